@@ -1,0 +1,59 @@
+"""The one exception hierarchy of irpo-data.
+
+Every error a user can cause derives from :class:`IrpoError`; the CLI turns each into one line and
+an exit code (``exit_code``), in one place (``irpo_cli.app``).
+"""
+
+from __future__ import annotations
+
+
+class IrpoError(Exception):
+    """Base of every error a user can cause. ``str(e)`` is one line that says what to do next."""
+
+    exit_code = 1
+
+
+class StoreNotFound(IrpoError):
+    exit_code = 2
+
+
+class VersionNotFound(IrpoError):
+    exit_code = 3
+
+
+class AmbiguousVersion(VersionNotFound):
+    pass
+
+
+class NameExists(IrpoError):
+    exit_code = 4
+
+
+class SchemaMismatch(IrpoError):
+    exit_code = 5
+
+
+class InvalidData(IrpoError):
+    """Incoming data that the store refuses: NaN, lengths that differ, goals off the grid, …"""
+
+    exit_code = 6
+
+
+class UnknownTask(IrpoError):
+    exit_code = 7
+
+
+class StoreLocked(IrpoError):
+    exit_code = 8
+
+
+class SqlRefused(IrpoError):
+    """A query or indicator expression that tries to leave the sandbox."""
+
+    exit_code = 9
+
+
+class IntegrityError(IrpoError):
+    """``verify`` found a file whose checksum does not match its manifest."""
+
+    exit_code = 10

@@ -1,0 +1,99 @@
+"""Atomic writes and the store's locks.
+
+Every file enters the store the same way: written under a temporary name, fsynced, renamed into
+place, and the folder fsynced. A crash leaves the old state plus ``.tmp-*`` leftovers that
+``gc`` removes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import os
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+from irpo_data.errors import StoreLocked
+
+TMP_PREFIX = ".tmp-"
+
+
+def tmp_path(folder: Path, suffix: str = "") -> Path:
+    return folder / f"{TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:12]}{suffix}"
+
+
+def fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_file(path: Path) -> None:
+    with open(path, "rb+") as fh:
+        os.fsync(fh.fileno())
+
+
+def publish(tmp: Path, final: Path) -> None:
+    """fsync ``tmp`` (file or folder of files), rename it to ``final``, fsync the parent."""
+    if tmp.is_dir():
+        for child in tmp.iterdir():
+            fsync_file(child)
+        fsync_dir(tmp)
+    else:
+        fsync_file(tmp)
+    os.replace(tmp, final)
+    fsync_dir(final.parent)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    tmp = tmp_path(path.parent)
+    tmp.write_bytes(data)
+    publish(tmp, path)
+
+
+def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+@contextlib.contextmanager
+def file_lock(path: Path, *, shared: bool = False, timeout: float | None = None) -> Iterator[None]:
+    """An flock on ``path``; :class:`StoreLocked` after ``timeout`` seconds (``IRPO_LOCK_TIMEOUT``,
+    default 60) saying which process holds it."""
+    if timeout is None:
+        timeout = float(os.environ.get("IRPO_LOCK_TIMEOUT", "60"))
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    mode = (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            try:
+                fcntl.flock(fd, mode)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    holder = _holder(fd)
+                    raise StoreLocked(
+                        f"{path.name} has been held by another writer{holder} for more than "
+                        f"{timeout:g} s; wait for it to finish or raise IRPO_LOCK_TIMEOUT"
+                    ) from None
+                time.sleep(0.02)
+        if not shared:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the flock
+
+
+def _holder(fd: int) -> str:
+    pid = os.pread(fd, 32, 0).decode(errors="replace").strip()
+    return f" (pid {pid})" if pid else ""

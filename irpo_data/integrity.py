@@ -1,0 +1,109 @@
+"""``verify``: every file against its checksum; ``gc``: remove what no version references."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from irpo_data import fsutil
+
+if TYPE_CHECKING:
+    from irpo_data.store import Store, VerifyReport
+
+
+def verify(store: Store) -> VerifyReport:
+    """Check each named version: its manifest's id, its episodes file, each of its segments
+    (sha256 = the file's name) and their Arrow copies. Files no version references are listed
+    as leftovers (``gc`` removes them); they are not problems."""
+    from irpo_data.store import VerifyReport, version_id
+
+    report = VerifyReport()
+    live_segments: set[str] = set()
+    live_versions: set[str] = set()
+    for name, vid in store.refs().items():
+        folder = store.root / "versions" / vid
+        if not (folder / "manifest.json").is_file():
+            report.problems.append(f"refs/{name}: version {vid[:12]} is missing")
+            continue
+        if vid in live_versions:
+            continue
+        live_versions.add(vid)
+        report.checked += 1
+        try:
+            manifest = json.loads((folder / "manifest.json").read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            report.problems.append(f"{_rel(store, folder / 'manifest.json')}: unreadable")
+            continue
+        core = {k: v for k, v in manifest.items() if k not in ("id", "created", "code_version")}
+        if manifest.get("id") != vid or version_id(core) != vid:
+            report.problems.append(f"{_rel(store, folder / 'manifest.json')}: id does not match")
+        for fname, sha in manifest.get("files", {}).items():
+            _check(store, folder / fname, sha, report)
+        live_segments.update(manifest.get("segments", []))
+    for seg in sorted(live_segments):
+        report.checked += 1
+        _check(store, store.segment_path(seg), seg, report)
+        cache = store.cache_path(seg)
+        side = cache.with_name(cache.name + ".sha256")
+        if cache.is_file() and side.is_file():
+            _check(store, cache, side.read_text().strip(), report,
+                   hint="a derived copy: `irpo-data gc --drop-cache` rebuilds it")
+    report.leftovers = [_rel(store, p) for p in _unreferenced(store, live_versions, live_segments)]
+    return report
+
+
+def gc(store: Store, drop_cache: bool = False) -> list[str]:
+    """Remove temporary files, unnamed versions, segments no version references, and Arrow
+    copies without a segment (all of them with ``drop_cache``). Returns what was removed."""
+    with fsutil.file_lock(store.root / "gc.lock"), fsutil.file_lock(store.root / "lock"):
+        live_versions = set(store.refs().values())
+        live_segments: set[str] = set()
+        for vid in live_versions:
+            path = store.root / "versions" / vid / "manifest.json"
+            if path.is_file():
+                live_segments.update(json.loads(path.read_text()).get("segments", []))
+        doomed = _unreferenced(store, live_versions, live_segments)
+        if drop_cache:
+            doomed += sorted((store.root / "cache").glob("*"))
+        removed = []
+        for path in dict.fromkeys(doomed):
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+            removed.append(_rel(store, path))
+        return removed
+
+
+def _unreferenced(store: Store, versions: set[str], segments: set[str]) -> list[Path]:
+    root = store.root
+    out: list[Path] = []
+    for sub in ("segments", "versions", "refs", "cache", "policies", "runs", "."):
+        folder = root / sub
+        if folder.is_dir():
+            out += sorted(p for p in folder.iterdir() if p.name.startswith(fsutil.TMP_PREFIX))
+    out += sorted(p for p in (root / "versions").iterdir()
+                  if not p.name.startswith(fsutil.TMP_PREFIX) and p.name not in versions)
+    out += sorted(p for p in (root / "segments").glob("*.parquet")
+                  if not p.name.startswith(fsutil.TMP_PREFIX) and p.stem not in segments)
+    out += sorted(p for p in (root / "cache").glob("*")
+                  if not p.name.startswith(fsutil.TMP_PREFIX)
+                  and p.name.split(".", 1)[0] not in segments)
+    return out
+
+
+def _check(store: Store, path: Path, sha: str, report: VerifyReport, hint: str = "") -> None:
+    rel = _rel(store, path)
+    if not path.is_file():
+        report.problems.append(f"{rel}: missing")
+    elif fsutil.sha256_file(path) != sha:
+        report.problems.append(f"{rel}: checksum mismatch{'; ' + hint if hint else ''}")
+
+
+def _rel(store: Store, path: Path) -> str:
+    try:
+        return str(path.relative_to(store.root))
+    except ValueError:
+        return str(path)
