@@ -4,7 +4,7 @@ Built-ins, each a SQL expression over a version's episode columns:
 
 * ``neg_length``      f(τ) = −T                     (the default for multi-goal tasks)
 * ``return``          f(τ) = Σ_t r_t
-* ``neg_smoothness``  f(τ) = −Sm(τ)                 (Mysore et al. 2021, CAPS; see :func:`smoothness`)
+* ``neg_smoothness``  f(τ) = −Sm(τ)                 (Mysore et al. 2021; :func:`smoothness`)
 * ``none``            f(τ) = 0                      covered cells never change
 
 and ``"sql: <expression>"``: any scalar SQL expression over episode columns, e.g.
@@ -24,6 +24,12 @@ BUILTINS: dict[str, str] = {
     "neg_smoothness": "-smoothness",
     "none": "0.0",
 }
+
+
+def f_input(relation: str) -> str:
+    """The episode columns an indicator expression sees: ``success`` as 0/1 so that arithmetic
+    such as ``-length + 10*success`` works."""
+    return f"(SELECT * REPLACE (CAST(success AS INTEGER) AS success) FROM {relation})"
 
 
 def smoothness(action: np.ndarray) -> float:

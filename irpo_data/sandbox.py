@@ -50,7 +50,7 @@ def lock_down(con: duckdb.DuckDBPyConnection, readable: Iterable[Path]) -> None:
 def run_sandboxed(con: duckdb.DuckDBPyConnection, sql: str):  # -> pyarrow.Table
     check_query(sql)
     try:
-        return con.sql(sql).fetch_arrow_table()
+        return con.sql(sql).to_arrow_table()
     except duckdb.PermissionException as e:
         raise SqlRefused(f"refused by the sandbox: {_first_line(e)}") from None
     except duckdb.Error as e:

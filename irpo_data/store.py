@@ -243,6 +243,7 @@ class Store:
                 "op": {"kind": op, "params": params or {}},
                 "parents": list(parents),
                 "schema": spec,
+                "grid": grid_meta(task),
                 "episodes": episodes.num_rows,
                 "steps": int(lengths.sum()),
                 "segments": sorted(set(episodes.column("segment").to_pylist())),
@@ -357,6 +358,15 @@ class Store:
         from irpo_data.interop.d4rl import import_d4rl
 
         return import_d4rl(self, path, task=task, name=name, allow_nan=allow_nan)
+
+
+def grid_meta(task: str | None) -> dict[str, Any] | None:
+    """The task's goal grid as the manifest records it (boost refuses versions whose differ)."""
+    card = load_task(task) if task else None
+    if card is None or card.grid is None:
+        return None
+    axes = [[a.name, a.start, a.step, a.count] for a in card.grid.axes]
+    return {"size": card.grid.size, "axes": axes}
 
 
 def version_id(core: dict[str, Any]) -> str:

@@ -1,0 +1,297 @@
+"""The ``irpo-data`` command line. Each command parses, calls one library function, renders.
+
+Library errors (:class:`irpo_data.errors.IrpoError`) become one line on stderr and a non-zero exit
+in :func:`main`, the one place that does it. Data commands never import torch: the trainer
+commands import ``irpo_train`` inside their bodies.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from irpo_cli.render import Format, console, emit_arrow, emit_record, err_console, rows_table, short
+
+from irpo_data.errors import IrpoError
+
+app = typer.Typer(
+    help="Versioned demonstration datasets for the IRPO loop (Gong et al., ICML 2024).",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+import_app = typer.Typer(help="Import demonstrations as a new version.", no_args_is_help=True)
+export_app = typer.Typer(help="Export a version for other tools.", no_args_is_help=True)
+plot_app = typer.Typer(help="PNG plots of a version's goals.", no_args_is_help=True)
+app.add_typer(import_app, name="import")
+app.add_typer(export_app, name="export")
+app.add_typer(plot_app, name="plot")
+
+StoreOpt = Annotated[
+    Path | None,
+    typer.Option("--store", help="Store folder (else $IRPO_STORE, else ./irpo-store).",
+                 show_default=False),
+]
+NameOpt = Annotated[
+    str | None, typer.Option("--name", help="Name of the new version (else the next vN).")
+]
+TaskOpt = Annotated[
+    str | None, typer.Option("--task", help="Task card (datasets/<task>.toml) that keys goals.")
+]
+FormatOpt = Annotated[Format, typer.Option("--format", help="Output format.")]
+AllowNanOpt = Annotated[
+    bool, typer.Option("--allow-nan", help="Accept NaN/inf in observations, actions, rewards.")
+]
+
+
+def _open(store: Path | None):
+    from irpo_data import open_store
+
+    return open_store(store)
+
+
+def _created(version) -> None:
+    console.print(f"{version.name} {version.id}  ({len(version)} episodes, "
+                  f"{version.manifest['steps']} steps)")
+
+
+# -- the store ------------------------------------------------------------------------------
+
+
+@app.command()
+def init(store: StoreOpt = None) -> None:
+    """Create a store (./irpo-store, or --store PATH, or $IRPO_STORE)."""
+    from irpo_data import init_store
+
+    s = init_store(store)
+    console.print(f"store ready at {s.root}")
+
+
+@app.command("list")
+def list_(store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
+    """A table of versions: name, id, task, episodes, steps, op, parents, created."""
+    s = _open(store)
+    rows = [
+        {"name": ", ".join(v.names), "id": short(v.id), "task": v.task, "episodes": len(v),
+         "steps": v.manifest["steps"], "op": v.manifest["op"]["kind"],
+         "parents": " ".join(_label(s, p) for p in v.parents),
+         "created": v.manifest.get("created", "")[:19]}
+        for v in s.list_versions()
+    ]
+    _emit_rows(rows, fmt)
+
+
+def _label(s, node_id: str) -> str:
+    names = s.names_of(node_id)
+    return names[0] if names else short(node_id)
+
+
+def _emit_rows(rows: list[dict], fmt: Format) -> None:
+    if fmt is Format.json:
+        sys.stdout.write(json.dumps(rows, indent=2, default=str) + "\n")
+    elif fmt is Format.table:
+        console.print(rows_table(rows))
+    else:
+        import pyarrow as pa
+
+        emit_arrow(pa.Table.from_pylist(rows), fmt, None)
+
+
+@app.command()
+def show(version: str, store: StoreOpt = None) -> None:
+    """A version's manifest, step schema and stats summary."""
+    from irpo_data.stats import stats
+
+    v = _open(store).get(version)
+    console.print_json(json.dumps(v.manifest, default=str))
+    emit_record(stats(v), Format.table, title=f"stats of {v.name or short(v.id)}")
+
+
+@app.command()
+def log(version: str, store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
+    """Lineage of a version back to its imports: datasets and policies, each with its operation."""
+    from irpo_data.lineage import log as lineage_log
+
+    s = _open(store)
+    entries = lineage_log(s, s.resolve(version))
+    rows = [{"depth": e["depth"], "kind": e["kind"], "name": ", ".join(n for n in e["names"] if n),
+             "id": short(e["id"]), "op": e["op"],
+             "params": json.dumps(e["params"], sort_keys=True, default=str)[:80],
+             "parents": " ".join(_label(s, p) for p in e["parents"])} for e in entries]
+    _emit_rows(rows, fmt)
+
+
+@app.command()
+def tag(version: str, name: str, store: StoreOpt = None) -> None:
+    """Give a version a second name. Names are never moved."""
+    v = _open(store).tag(version, name)
+    console.print(f"{name} -> {v.id}")
+
+
+@app.command()
+def verify(store: StoreOpt = None) -> None:
+    """Check the sha256 of every file against its manifest; names any bad file."""
+    report = _open(store).verify()
+    for p in report.problems:
+        err_console.print(f"BAD {p}")
+    if report.leftovers:
+        console.print(f"{len(report.leftovers)} unreferenced files (left by a crash; `gc` "
+                      "removes them)")
+    if not report.ok:
+        err_console.print(f"error: verify found {len(report.problems)} bad files")
+        raise typer.Exit(10)
+    console.print(f"ok: {report.checked} versions and segments verified")
+
+
+@app.command()
+def gc(
+    store: StoreOpt = None,
+    drop_cache: Annotated[bool, typer.Option(help="Also drop every derived Arrow copy.")] = False,
+) -> None:
+    """Remove files no version references (left by a crash or an interrupted write)."""
+    removed = _open(store).gc(drop_cache=drop_cache)
+    for r in removed:
+        console.print(f"removed {r}")
+    console.print(f"{len(removed)} files removed")
+
+
+# -- import / export ----------------------------------------------------------------------
+
+
+@import_app.command("minari")
+def import_minari(dataset: str, name: NameOpt = None, task: TaskOpt = None,
+                  allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
+    """A local Minari dataset, by id (ns/name-vN) or by path (either backend)."""
+    _created(_open(store).import_minari(dataset, task=task, name=name, allow_nan=allow_nan))
+
+
+@import_app.command("d4rl")
+def import_d4rl(file: Path, name: NameOpt = None, task: TaskOpt = None,
+                allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
+    """A D4RL flat-array HDF5 file (observations, actions, rewards, terminals, timeouts)."""
+    _created(_open(store).import_d4rl(file, task=task, name=name, allow_nan=allow_nan))
+
+
+@import_app.command("parquet")
+def import_parquet(folder: Path, name: NameOpt = None, task: TaskOpt = None,
+                   store: StoreOpt = None) -> None:
+    """A folder written by `export parquet` (steps.parquet + episodes.parquet)."""
+    from irpo_data.interop.parquet import import_parquet as run
+
+    _created(run(_open(store), folder, task=task, name=name))
+
+
+@export_app.command("minari")
+def export_minari(
+    version: str,
+    dataset_id: Annotated[str, typer.Option("--id", help="Minari id, e.g. mine/cheetah-v0.")],
+    fmt: Annotated[str, typer.Option("--format", help="Minari backend: arrow or hdf5.")] = "arrow",
+    store: StoreOpt = None,
+) -> None:
+    """A Minari dataset that minari.load_dataset reads back bit-exactly."""
+    from irpo_data.interop.minari import export_minari as run
+
+    path = run(_open(store).get(version), dataset_id, backend=fmt)
+    console.print(f"exported {version} as {dataset_id} ({fmt}) at {path}")
+
+
+@export_app.command("parquet")
+def export_parquet(version: str, folder: Path, store: StoreOpt = None) -> None:
+    """steps.parquet and episodes.parquet, readable by pandas, DuckDB and Spark."""
+    from irpo_data.interop.parquet import export_parquet as run
+
+    for p in run(_open(store).get(version), folder):
+        console.print(f"wrote {p}")
+
+
+# -- boost, SQL, stats ----------------------------------------------------------------------
+
+
+@app.command()
+def boost(
+    base: str,
+    new: str,
+    f: Annotated[str | None, typer.Option(
+        "--f", help="Indicator: neg_length, return, neg_smoothness, none, or 'sql: <expr>' "
+                    "(default: the task card's).")] = None,
+    key: Annotated[str | None, typer.Option(
+        "--key", help="goal: per goal cell; none: the whole set as one cell.")] = None,
+    name: NameOpt = None,
+    store: StoreOpt = None,
+) -> None:
+    """BASE ↑_f NEW: per goal cell keep the best trajectories by f (paper §4.2); no steps copied."""
+    from irpo_data.goals import load_task
+
+    s = _open(store)
+    card = load_task(s.get(base).task) if s.get(base).task else None
+    v = s.boost(base, new, f=f or (card.default_f if card else "neg_length"),
+                key=key or (card.default_key if card else "none"), name=name)
+    p = v.manifest["op"]["params"]
+    _created(v)
+    console.print(f"f={p['f']} key={p['key']}: kept {p['kept']}, replaced {p['replaced']}, "
+                  f"added {p['added']}")
+
+
+@app.command()
+def sql(
+    query: str,
+    fmt: FormatOpt = Format.table,
+    out: Annotated[Path | None, typer.Option("--out", help="Write the result to FILE.")] = None,
+    store: StoreOpt = None,
+) -> None:
+    """Read-only SQL: each version is a schema (v3.episodes, v3.steps); plus versions, lineage."""
+    emit_arrow(_open(store).sql(query), fmt, out)
+
+
+@app.command()
+def stats(version: str, fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
+    """Quantity, length/return/smoothness mean ± std, success rate, coverage of the grid."""
+    from irpo_data.stats import stats as run
+
+    v = _open(store).get(version)
+    emit_record(run(v), fmt, title=f"stats of {v.name or short(v.id)}")
+
+
+@app.command()
+def diff(a: str, b: str, f: Annotated[str | None, typer.Option("--f")] = None,
+         fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
+    """Compare two versions cell by cell: added, removed, replaced, kept; mean f before/after."""
+    from irpo_data.stats import diff as run
+
+    s = _open(store)
+    emit_record(run(s.get(a), s.get(b), f=f), fmt, title=f"{a} -> {b}")
+
+
+@plot_app.command("coverage")
+def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Path("coverage.png"),
+                  store: StoreOpt = None) -> None:
+    """Covered cells over the grid, shaded by mean demo length (paper Fig. 10)."""
+    from irpo_data.plots import plot_coverage as run
+
+    console.print(f"wrote {run(_open(store).get(version), out)}")
+
+
+@plot_app.command("difficulty")
+def plot_difficulty(versions: list[str],
+                    out: Annotated[Path, typer.Option("--out")] = Path("difficulty.png"),
+                    store: StoreOpt = None) -> None:
+    """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a)."""
+    from irpo_data.plots import plot_difficulty as run
+
+    s = _open(store)
+    console.print(f"wrote {run([s.get(v) for v in versions], out)}")
+
+
+def main() -> None:
+    """Entry point: library errors become one line and the error's exit code."""
+    try:
+        app()
+    except IrpoError as e:
+        sys.stderr.write(f"error: {e}\n")
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
+        sys.exit(130)

@@ -1,0 +1,138 @@
+"""Demonstration boosting ↑_f (paper §4.2, Algorithm 1, App. F) as one DuckDB merge.
+
+The paper's operator, per trajectory::
+
+    D ↑_f τ = (D \\ {τ'}) ∪ {τ}   if some τ' ∈ D has f(τ') < f(τ)   (τ' the worst of D)
+            = D                   otherwise
+    D ↑_f {τ1 … τm} = ((D ↑_f τ1) ↑_f τ2) … ↑_f τm
+
+applied per goal cell (``key="goal"``) or over the whole dataset as one cell (``key="none"``),
+where a cell not covered by D takes its first new trajectory. Applied one by one, in order, this
+leaves in each cell the ``k = max(#base in cell, 1)`` best trajectories of base ∪ new under the
+order "f descending, then base before new, then earlier before later": a newcomer enters only when
+strictly better than the worst kept one, and among equally bad ones the latest goes first. So the
+whole merge is one window over the cell, ranked by (f desc, side, ord), keeping rank ≤ k.
+``f = none`` (f ≡ 0) keeps every covered cell as it is and only fills new cells.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import duckdb
+import pyarrow as pa
+
+from irpo_data.errors import InvalidData, SchemaMismatch
+from irpo_data.indicators import f_input, indicator_sql
+from irpo_data.sandbox import lock_down
+from irpo_data.schema import compare_specs
+
+if TYPE_CHECKING:
+    from irpo_data.store import Store
+    from irpo_data.version import Version
+
+KEYS = ("goal", "none")
+
+BOOST_SQL = """
+WITH sides AS (
+    SELECT *, 0 AS side FROM base_episodes
+    UNION ALL BY NAME
+    SELECT *, 1 AS side FROM new_episodes
+),
+scored AS (
+    SELECT *, CAST({f} AS DOUBLE) AS f FROM {f_input}
+),
+ranked AS (
+    SELECT *,
+        sum(CASE WHEN side = 0 THEN 1 ELSE 0 END) OVER (PARTITION BY {cell}) AS base_in_cell,
+        row_number() OVER (PARTITION BY {cell} ORDER BY f DESC, side, ord) AS rank_in_cell
+    FROM scored
+)
+SELECT * EXCLUDE (f, rank_in_cell) REPLACE (CAST(success AS BOOLEAN) AS success)
+FROM ranked
+WHERE rank_in_cell <= greatest(base_in_cell, 1)
+ORDER BY side, ord
+"""
+
+
+def boost(
+    store: Store, base: str, new: str, f: str = "neg_length", key: str = "goal",
+    name: str | None = None,
+) -> Version:
+    """``base ↑_f new`` as a new version over the same segments (no step data is copied)."""
+    b, n = store.get(base), store.get(new)
+    if key not in KEYS:
+        raise InvalidData(f"unknown key {key!r}; use 'goal' (per goal cell) or 'none'")
+    check_compatible(b, n, key)
+    merged = merge(b.episodes(), n.episodes(), f=f, key=key)
+    counts = _counts(merged)
+    episodes = merged.drop_columns(["side", "ord", "base_in_cell"])
+    return store.commit(
+        episodes, spec=b.spec, task=b.task, op="boost",
+        params={"f": f, "key": key, "base": b.id, "new": n.id, **counts},
+        parents=[b.id, n.id], name=name,
+    )
+
+
+def merge(base: pa.Table, new: pa.Table, f: str = "neg_length", key: str = "goal") -> pa.Table:
+    """Run :data:`BOOST_SQL` on two episodes tables; the result keeps ``side``, ``ord`` and
+    ``base_in_cell`` for the caller's counts."""
+    f_sql = indicator_sql(f)
+    con = duckdb.connect(":memory:")
+    con.register("base_episodes", _with_order(base))
+    con.register("new_episodes", _with_order(new))
+    lock_down(con, readable=[])
+    _refuse_missing_f(con, f_sql, f)
+    cell = "goal_key" if key == "goal" else "NULL"
+    query = BOOST_SQL.format(f=f_sql, cell=cell, f_input=f_input("sides"))
+    try:
+        return con.sql(query).to_arrow_table()
+    except duckdb.Error as e:
+        raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
+    finally:
+        con.close()
+
+
+def check_compatible(b: Version, n: Version, key: str) -> None:
+    """Refuse versions of different tasks, step schemas or grids, naming the difference."""
+    names = (b.name or b.id[:12], n.name or n.id[:12])
+    if b.task != n.task:
+        raise SchemaMismatch(f"tasks differ: {names[0]} is {b.task!r}, {names[1]} is {n.task!r}")
+    compare_specs(b.spec, n.spec, names)
+    if b.manifest.get("grid") != n.manifest.get("grid"):
+        raise SchemaMismatch(f"goal grids differ between {names[0]} and {names[1]}")
+    if key == "goal":
+        for v, label in ((b, names[0]), (n, names[1])):
+            if v.episodes().column("goal_key").null_count:
+                raise InvalidData(
+                    f"{label} has episodes without a goal cell (task {v.task!r} has no grid); "
+                    "use --key none"
+                )
+
+
+def _with_order(table: pa.Table) -> pa.Table:
+    return table.append_column("ord", pa.array(range(table.num_rows), pa.int64()))
+
+
+def _refuse_missing_f(con: duckdb.DuckDBPyConnection, f_sql: str, f: str) -> None:
+    for side in ("base_episodes", "new_episodes"):
+        try:
+            row = con.execute(
+                f"SELECT ord FROM (SELECT ord, CAST({f_sql} AS DOUBLE) AS f FROM {f_input(side)}) "
+                "WHERE f IS NULL OR isnan(f) LIMIT 1"
+            ).fetchone()
+        except duckdb.Error as e:
+            raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
+        if row is not None:
+            which = "base" if side == "base_episodes" else "new"
+            raise InvalidData(f"indicator {f!r} is NULL or NaN for {which} episode {row[0]}")
+
+
+def _counts(merged: pa.Table) -> dict[str, int]:
+    side = merged.column("side").to_numpy()
+    covered = merged.column("base_in_cell").to_numpy() > 0
+    return {
+        "kept": int((side == 0).sum()),
+        "replaced": int(((side == 1) & covered).sum()),
+        "added": int(((side == 1) & ~covered).sum()),
+    }

@@ -1,0 +1,42 @@
+"""The history DAG: datasets and policies, each naming what it came from."""
+
+from __future__ import annotations
+
+import json
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from irpo_data.store import Store
+
+
+def node(store: Store, node_id: str) -> dict[str, Any]:
+    """One node of the DAG: a version (its manifest) or a policy (its card)."""
+    vpath = store.root / "versions" / node_id / "manifest.json"
+    if vpath.is_file():
+        m = json.loads(vpath.read_text())
+        return {"kind": "version", "id": node_id, "names": store.names_of(node_id),
+                "op": m["op"]["kind"], "params": m["op"]["params"], "parents": m["parents"],
+                "episodes": m["episodes"], "steps": m["steps"], "created": m.get("created")}
+    ppath = store.root / "policies" / node_id / "card.json"
+    if ppath.is_file():
+        c = json.loads(ppath.read_text())
+        parents = [p for p in (c.get("dataset"), c.get("init"), c.get("reference")) if p]
+        return {"kind": "policy", "id": node_id, "names": [c.get("name")], "op": c.get("algo"),
+                "params": c.get("hyperparameters", {}), "parents": list(dict.fromkeys(parents)),
+                "created": c.get("created")}
+    return {"kind": "missing", "id": node_id, "names": [], "op": None, "params": {},
+            "parents": []}
+
+
+def log(store: Store, start_id: str) -> list[dict[str, Any]]:
+    """Every ancestor of ``start_id`` (itself first), breadth first, each once, with its depth."""
+    seen: dict[str, dict[str, Any]] = {}
+    frontier = [(start_id, 0)]
+    while frontier:
+        nid, depth = frontier.pop(0)
+        if nid in seen:
+            continue
+        entry = node(store, nid) | {"depth": depth}
+        seen[nid] = entry
+        frontier += [(p, depth + 1) for p in entry["parents"]]
+    return list(seen.values())

@@ -1,0 +1,92 @@
+"""PNG plots of a version's goals (matplotlib, Agg; imported only when a plot is asked for)."""
+
+from __future__ import annotations
+
+from itertools import combinations
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from irpo_data.errors import InvalidData
+from irpo_data.goals import load_task
+
+if TYPE_CHECKING:
+    from irpo_data.version import Version
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_coverage(version: Version, out: str | Path) -> Path:
+    """Covered cells over the grid, shaded by mean demo length (paper Fig. 10): one panel per
+    pair of goal axes, each pixel the mean length over the cells behind it; blank = uncovered."""
+    card = load_task(version.task) if version.task else None
+    if card is None or card.grid is None:
+        raise InvalidData(f"version {version.name or version.id[:12]} has no goal grid to plot")
+    grid = card.grid
+    eps = version.episodes()
+    keys = eps.column("goal_key").to_numpy()
+    lengths = eps.column("length").to_numpy().astype(np.float64)
+    idx = np.stack(np.unravel_index(keys, grid.shape), axis=1)
+    plt = _pyplot()
+    pairs = list(combinations(range(len(grid.axes)), 2))
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5 * len(pairs), 4.2), squeeze=False)
+    for ax, (i, j) in zip(axes[0], pairs, strict=True):
+        total = np.zeros((grid.shape[i], grid.shape[j]))
+        count = np.zeros_like(total)
+        np.add.at(total, (idx[:, i], idx[:, j]), lengths)
+        np.add.at(count, (idx[:, i], idx[:, j]), 1)
+        with np.errstate(invalid="ignore"):
+            mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        a_i, a_j = grid.axes[i], grid.axes[j]
+        extent = (a_j.low, a_j.high, a_i.low, a_i.high)
+        im = ax.imshow(mean, origin="lower", extent=extent, aspect="auto", cmap="viridis_r")
+        ax.set_xlabel(a_j.name)
+        ax.set_ylabel(a_i.name)
+        fig.colorbar(im, ax=ax, label="mean demo length")
+    covered = int(np.unique(keys).size)
+    fig.suptitle(f"{version.name or version.id[:12]}: {covered} of {grid.size} cells covered")
+    return _save(fig, out)
+
+
+def plot_difficulty(versions: list[Version], out: str | Path, bins: int = 10) -> Path:
+    """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a/3b), with
+    the whole grid's histogram ("all goals") for reference."""
+    task = versions[0].task
+    card = load_task(task) if task else None
+    if card is None or card.grid is None or card.difficulty_x0 is None:
+        raise InvalidData(f"task {task!r} defines no goal difficulty")
+    all_d = card.difficulty(card.grid.centers())
+    edges = np.linspace(all_d.min(), all_d.max(), bins + 1)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    width = (edges[1] - edges[0]) / (len(versions) + 1)
+    centers = edges[:-1]
+    ax.bar(centers, np.histogram(all_d, edges)[0], width=width, align="edge", label="all goals")
+    for n, v in enumerate(versions, 1):
+        keys = v.episodes().column("goal_key").drop_null().to_numpy()
+        counts = np.histogram(card.difficulty(card.grid.centers(keys)), edges)[0]
+        ax.bar(centers + n * width, counts, width=width, align="edge",
+               label=v.name or v.id[:12])
+    ax.set_xlabel("goal difficulty (Eq. 11)")
+    ax.set_ylabel("goals")
+    ax.legend()
+    return _save(fig, out)
+
+
+def _save(fig, out: str | Path) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return out
