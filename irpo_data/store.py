@@ -269,6 +269,8 @@ class Store:
         """Give version ``ref`` a second name. Names are never moved."""
         vid = self.resolve(ref)
         self._check_new_name(name)
+        if AUTO_NAME_RE.match(name):
+            raise InvalidData(f"{name!r}: v-names are assigned automatically; pick another tag")
         with fsutil.file_lock(self.root / "lock"):
             self._write_ref(name, vid, new=True)
         return self.get(vid)

@@ -1,0 +1,427 @@
+"""Minari datasets in and out: both storage backends (hdf5, arrow), flat Box or Dict-of-Box
+observations.
+
+A Minari dataset on disk (``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``)::
+
+    <root>/<namespace>/<name>-v<N>/
+      data/
+        metadata.json               dataset_id, data_format, observation/action space, env_spec
+        main_data.hdf5              hdf5: one group episode_<i> of T+1 observations, T actions …
+        <i>/part-0.arrow            arrow: one folder per episode, T+1 rows (actions padded)
+        <i>/metadata.json
+
+Import reads each backend's files directly (whole episodes, no per-step Python), which is what
+makes it several times faster than ``MinariDataset.iterate_episodes``; a backend it does not
+know is read through Minari's own storage API. Export writes through Minari's storage API
+(``MinariStorage.new`` + ``update_episodes``, what ``minari.create_dataset_from_buffers`` calls)
+into a hidden folder that is renamed into place, so ``minari.load_dataset`` gives back every
+observation (all T+1), action, reward and flag bit for bit, dtypes included.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import uuid
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+import pyarrow as pa
+
+from irpo_data.episode import Episode
+from irpo_data.errors import InvalidData, NameExists, SchemaMismatch
+from irpo_data.fsutil import sha256_file
+from irpo_data.goals import list_tasks, load_task
+from irpo_data.schema import column_to_numpy
+
+if TYPE_CHECKING:
+    from irpo_data.store import Store
+    from irpo_data.version import Version
+
+METADATA = "metadata.json"
+BACKENDS = ("arrow", "hdf5")
+_HDF5_FILE = "main_data.hdf5"
+
+
+# -- where a dataset is -------------------------------------------------------------------------
+
+
+def minari_root() -> Path:
+    """Where Minari keeps local datasets: ``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``.
+
+    Unlike ``minari.storage.get_dataset_path`` this creates nothing."""
+    env = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(env) if env else Path.home() / ".minari" / "datasets"
+
+
+def resolve_dataset(dataset: str | os.PathLike) -> tuple[Path, str]:
+    """A dataset folder, its ``data`` folder, or a local dataset id -> (data folder, label).
+
+    The label is the id when ``dataset`` was found as an id, else the absolute path."""
+    path = Path(dataset).expanduser()
+    for data in (path / "data", path):
+        if (data / METADATA).is_file():
+            return data, str(path.resolve())
+    root = minari_root()
+    by_id = root / str(dataset) / "data"
+    if not path.is_absolute() and (by_id / METADATA).is_file():
+        return by_id, str(dataset)
+    where = "a folder without one" if path.exists() else f"no local dataset with that id in {root}"
+    raise InvalidData(
+        f"{dataset} is not a Minari dataset (no data/metadata.json; {where}); pass a dataset "
+        "folder or the id of a downloaded one (irpo-data never downloads: `minari download ID`)"
+    )
+
+
+def read_metadata(data: Path) -> dict[str, Any]:
+    try:
+        meta = json.loads((data / METADATA).read_text())
+    except (OSError, ValueError) as e:
+        raise InvalidData(
+            f"{data / METADATA} is not readable JSON ({e}); is it a Minari dataset?"
+        ) from None
+    if not isinstance(meta, dict) or "data_format" not in meta:
+        raise InvalidData(f"{data / METADATA} has no data_format; it is not a Minari dataset")
+    return meta
+
+
+def dataset_checksum(data: Path) -> str:
+    """sha256 over every file under the ``data`` folder: relative path and content sha256 of
+    each, in sorted order."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in data.rglob("*") if p.is_file()):
+        h.update(f"{f.relative_to(data).as_posix()}\0{sha256_file(f)}\n".encode())
+    return h.hexdigest()
+
+
+def env_id_of(meta: dict[str, Any]) -> str | None:
+    spec = meta.get("env_spec")
+    if not spec:
+        return None
+    try:
+        return json.loads(spec).get("id")
+    except (TypeError, ValueError):
+        return None
+
+
+def infer_task(env_id: str | None) -> str | None:
+    """The task whose card's ``env_id`` is ``env_id`` (else the same id without its version
+    suffix, so HalfCheetah-v4 data finds the HalfCheetah-v5 card), or None."""
+    if not env_id:
+        return None
+    cards = [load_task(name) for name in list_tasks()]
+    for card in cards:
+        if card.env_id == env_id:
+            return card.name
+    stem = env_id.rsplit("-v", 1)[0]
+    hits = [c.name for c in cards if c.env_id.rsplit("-v", 1)[0] == stem]
+    return hits[0] if len(hits) == 1 else None
+
+
+# -- spaces --------------------------------------------------------------------------------------
+
+
+def _spaces(data: Path, meta: dict[str, Any]) -> tuple[gym.Space, gym.Space]:
+    from minari.serialization import deserialize_space
+
+    if "observation_space" in meta and "action_space" in meta:
+        return deserialize_space(meta["observation_space"]), deserialize_space(meta["action_space"])
+    from minari.dataset.minari_storage import MinariStorage  # old datasets: spaces from the env
+
+    try:
+        storage = MinariStorage.read(data)
+    except Exception as e:  # noqa: BLE001 - any failure to make the env means the same to a user
+        raise InvalidData(f"{data} names no spaces and its env cannot be made here ({e})") from None
+    return storage.observation_space, storage.action_space
+
+
+def _box_shapes(space: gym.Space, what: str) -> dict[str, tuple[int, ...]] | tuple[int, ...]:
+    """Shapes of a Box, or of each Box of a flat Dict; anything else is refused."""
+    if isinstance(space, gym.spaces.Box):
+        return tuple(space.shape)
+    if isinstance(space, gym.spaces.Dict) and all(
+        isinstance(s, gym.spaces.Box) for s in space.spaces.values()
+    ):
+        return {k: tuple(s.shape) for k, s in space.spaces.items()}
+    raise SchemaMismatch(
+        f"{what} space {space} is not supported; irpo-data imports Box or Dict-of-Box spaces"
+    )
+
+
+# -- reading the backends ------------------------------------------------------------------------
+
+
+def _episodes_hdf5(data: Path, n: int, obs_shape) -> Iterator[Episode]:
+    import h5py
+
+    path = data / _HDF5_FILE
+    if not h5py.is_hdf5(path):
+        raise InvalidData(f"{path} is missing or not HDF5; the Minari dataset is incomplete")
+    with h5py.File(path, "r") as f:
+        for i in range(n):
+            g = f.get(f"episode_{i}")
+            if g is None:
+                raise InvalidData(f"{path} has no episode_{i} but metadata says {n} episodes")
+            obs_ref = g["observations"]
+            obs = ({k: obs_ref[k][()] for k in obs_shape} if isinstance(obs_shape, dict)
+                   else obs_ref[()])
+            infos = g.get("infos")
+            success = None
+            if infos is not None and "is_success" in infos and len(infos["is_success"]):
+                success = bool(infos["is_success"][-1])
+            yield Episode(obs=obs, action=g["actions"][()], reward=g["rewards"][()],
+                          terminated=g["terminations"][()], truncated=g["truncations"][()],
+                          success=success)
+
+
+def _fixed(col: pa.Array, shape: tuple[int, ...]) -> np.ndarray:
+    """A fixed_size_list column -> (N, *shape), reading the flat values once."""
+    return col.flatten().to_numpy(zero_copy_only=False).reshape((len(col), *shape))
+
+
+def _read_arrow_folder(folder: Path, fmt: str) -> pa.Table:
+    files = sorted(folder.glob(f"*.{fmt}"))
+    if not files:
+        raise InvalidData(f"{folder} holds no .{fmt} file; the Minari dataset is incomplete")
+    if fmt == "parquet":
+        import pyarrow.parquet as pq
+
+        tables = [pq.read_table(f) for f in files]
+    else:
+        import pyarrow.ipc as ipc
+
+        tables = [ipc.open_file(pa.memory_map(str(f))).read_all() for f in files]
+    return pa.concat_tables(tables).combine_chunks()
+
+
+def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str) -> Iterator[Episode]:
+    for i in range(n):
+        table = _read_arrow_folder(data / str(i), fmt)
+        obs_col = table.column("observations").chunk(0)
+        obs = ({k: _fixed(obs_col.field(k), s) for k, s in obs_shape.items()}
+               if isinstance(obs_shape, dict) else _fixed(obs_col, obs_shape))
+        t = table.num_rows - 1  # actions, rewards and flags carry one padding row at the end
+
+        def scalar(name: str, t: int = t, table: pa.Table = table) -> np.ndarray:
+            return table.column(name).chunk(0).to_numpy(zero_copy_only=False)[:t]
+
+        success = None
+        if "infos" in table.column_names:
+            infos = table.column("infos").chunk(0)
+            if "is_success" in [f.name for f in infos.type] and len(infos):
+                success = bool(infos.field("is_success")[-1].as_py())
+        yield Episode(obs=obs, action=_fixed(table.column("actions").chunk(0), act_shape)[:t],
+                      reward=scalar("rewards"), terminated=scalar("terminations"),
+                      truncated=scalar("truncations"), success=success)
+
+
+def _episodes_minari_api(data: Path, n: int) -> Iterator[Episode]:
+    """Any other backend, through Minari's storage (slower, but it knows the format)."""
+    from minari.dataset.minari_storage import MinariStorage
+
+    for ep in MinariStorage.read(data).get_episodes(range(n)):
+        infos = ep.get("infos") or {}
+        ok = infos.get("is_success")
+        yield Episode(obs=ep["observations"], action=ep["actions"], reward=ep["rewards"],
+                      terminated=ep["terminations"], truncated=ep["truncations"],
+                      success=None if ok is None or not len(ok) else bool(ok[-1]))
+
+
+def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episode]:
+    """Every episode of the Minari dataset in ``data``, in episode-id order."""
+    meta = meta or read_metadata(data)
+    obs_space, act_space = _spaces(data, meta)
+    obs_shape = _box_shapes(obs_space, "observation")
+    act_shape = _box_shapes(act_space, "action")
+    if isinstance(act_shape, dict):
+        raise SchemaMismatch("a Dict action space is not supported; irpo-data imports Box actions")
+    n = int(meta.get("total_episodes", 0))
+    fmt = meta["data_format"]
+    if fmt == "hdf5":
+        return list(_episodes_hdf5(data, n, obs_shape))
+    if fmt in ("arrow", "parquet"):
+        return list(_episodes_arrow(data, n, obs_shape, act_shape, fmt))
+    return list(_episodes_minari_api(data, n))
+
+
+# -- import --------------------------------------------------------------------------------------
+
+
+def import_minari(
+    store: Store,
+    dataset: str,
+    task: str | None = None,
+    name: str | None = None,
+    allow_nan: bool = False,
+) -> Version:
+    """Import a local Minari dataset (an id such as ``mujoco/halfcheetah/medium-v0``, a dataset
+    folder or its ``data`` folder) as one new version.
+
+    ``task`` defaults to the task card whose ``env_id`` is the dataset's env spec id. Each
+    episode keeps all T+1 observations; ``success`` is the last ``infos['is_success']`` where
+    the dataset has it.
+    """
+    data, label = resolve_dataset(dataset)
+    meta = read_metadata(data)
+    episodes = read_episodes(data, meta)
+    if not episodes:
+        raise InvalidData(f"Minari dataset {label} has no episodes; there is nothing to import")
+    env_id = env_id_of(meta)
+    params: dict[str, Any] = {
+        "format": "minari",
+        "dataset": label,
+        "dataset_id": meta.get("dataset_id"),
+        "backend": meta["data_format"],
+        "env_id": env_id,
+        "checksum": dataset_checksum(data),
+    }
+    if task is None:
+        task = infer_task(env_id)
+        params["task_inferred"] = task is not None
+    source_id = meta.get("dataset_id") or label
+    return store.ingest(episodes, task=task, op="import", params=params,
+                        source=f"import:{source_id}", name=name, allow_nan=allow_nan)
+
+
+# -- export --------------------------------------------------------------------------------------
+
+
+def _box(spec: dict[str, Any]) -> gym.spaces.Box:
+    dtype = np.dtype(spec["dtype"])
+    return gym.spaces.Box(-np.inf, np.inf, shape=tuple(spec["shape"]), dtype=dtype)
+
+
+def _obs_space(spec: dict[str, Any]) -> gym.Space:
+    if "fields" in spec:
+        return gym.spaces.Dict({k: _box(s) for k, s in spec["fields"].items()})
+    return _box(spec)
+
+
+def _env_spec(version: Version):
+    """The task's env spec: Gymnasium's registered one, else a bare spec naming the id."""
+    from gymnasium.envs.registration import EnvSpec
+
+    card = version.store.task_card(version)
+    if card is None or not card.env_id:
+        return None
+    if card.env_id in gym.registry:
+        return gym.spec(card.env_id)
+    return EnvSpec(id=card.env_id, max_episode_steps=card.raw.get("max_episode_steps"))
+
+
+def _final_obs(version: Version) -> np.ndarray | dict[str, np.ndarray]:
+    col = version.episodes().column("final_obs").combine_chunks()
+    spec = version.spec["obs"]
+    if "fields" in spec:
+        return {k: column_to_numpy(col.field(k), s) for k, s in spec["fields"].items()}
+    return column_to_numpy(col, spec)
+
+
+def _buffers(version: Version) -> Iterator[Any]:
+    """One ``EpisodeBuffer`` per episode, slicing the version's contiguous arrays."""
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    steps = version.to_numpy(["obs", "action", "reward", "terminated", "truncated"])
+    final = _final_obs(version)
+    lengths = version.episodes().column("length").to_numpy()
+    ends = np.cumsum(lengths)
+    keys = list(version.spec["obs"].get("fields", {}))
+    for i, (end, n) in enumerate(zip(ends, lengths, strict=True)):
+        s = slice(int(end - n), int(end))
+        if keys:
+            obs = {k: np.concatenate([steps[f"obs.{k}"][s], final[k][i : i + 1]]) for k in keys}
+        else:
+            obs = np.concatenate([steps["obs"][s], final[i : i + 1]])
+        yield EpisodeBuffer(observations=obs, actions=steps["action"][s],
+                            rewards=steps["reward"][s], terminations=steps["terminated"][s],
+                            truncations=steps["truncated"][s])
+
+
+def _write_namespaces(root: Path, dataset_id: str) -> None:
+    """Minari's namespace_metadata.json for the id's namespace and its parents, where missing."""
+    from minari.dataset.minari_dataset import parse_dataset_id
+    from minari.namespace import NAMESPACE_METADATA_FILENAME
+
+    namespace = parse_dataset_id(dataset_id)[0]
+    if not namespace:
+        return
+    parts = namespace.split("/")
+    for i in range(1, len(parts) + 1):
+        meta = root.joinpath(*parts[:i], NAMESPACE_METADATA_FILENAME)
+        if not meta.exists():
+            meta.parent.mkdir(parents=True, exist_ok=True)
+            meta.write_text("{}")
+
+
+def export_minari(
+    version: Version,
+    dataset_id: str,
+    backend: str = "arrow",
+    path: str | os.PathLike | None = None,
+    overwrite: bool = False,
+) -> str:
+    """Write ``version`` as the Minari dataset ``dataset_id`` and return its folder.
+
+    ``path`` is the datasets root to write under (default: Minari's, ``MINARI_DATASETS_PATH``
+    or ``~/.minari/datasets``), so ``minari.load_dataset(dataset_id)`` finds it there. Spaces
+    are Boxes (or a Dict of Boxes) of the stored shapes and dtypes; the env spec is the task
+    card's env id, if any. An existing dataset id is refused unless ``overwrite``.
+    """
+    from minari import __version__ as minari_version
+    from minari.dataset.minari_dataset import parse_dataset_id
+    from minari.dataset.minari_storage import MinariStorage
+
+    if backend not in BACKENDS:
+        raise InvalidData(f"unknown Minari backend {backend!r}; use one of {', '.join(BACKENDS)}")
+    try:
+        parse_dataset_id(dataset_id)
+    except (ValueError, TypeError):
+        raise InvalidData(
+            f"invalid Minari dataset id {dataset_id!r}; use (namespace/)name-vN, e.g. irpo/reach-v0"
+        ) from None
+    root = Path(path) if path is not None else minari_root()
+    final = root / dataset_id
+    if final.exists() and not overwrite:
+        raise NameExists(
+            f"Minari dataset {dataset_id!r} already exists at {final}; pick another id "
+            "(e.g. bump its -vN) or pass overwrite"
+        )
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".tmp-irpo-{uuid.uuid4().hex[:12]}"
+    tmp.mkdir()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Minari warns about every metadata field left out
+            storage = MinariStorage.new(
+                tmp / "data",
+                observation_space=_obs_space(version.spec["obs"]),
+                action_space=_box(version.spec["action"]),
+                env_spec=_env_spec(version),
+                data_format=backend,
+                jpeg_encoding=False,
+            )
+            storage.update_metadata({
+                "dataset_id": dataset_id,
+                "minari_version": minari_version,
+                "algorithm_name": f"irpo-data {version.manifest['op']['kind']}",
+                "description": f"irpo-data version {version.name or ''} ({version.id})",
+            })
+            storage.update_episodes(_buffers(version))
+        _write_namespaces(root, dataset_id)
+        if final.exists():
+            old = final.parent / f".tmp-irpo-old-{uuid.uuid4().hex[:12]}"
+            os.replace(final, old)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return str(final)

@@ -1,0 +1,206 @@
+"""A version as two plain Parquet files, and back.
+
+::
+
+    <folder>/
+      steps.parquet      every step in episode order: episode_index, episode_uid, t, obs, action,
+                         reward, terminated, truncated, <extra> (obs a fixed_size_list, or a
+                         struct of them for a dict observation, exactly as the store keeps it)
+      episodes.parquet   one row per episode: episode_index, episode_uid, row_start (its first
+                         row in steps.parquet), length, goal, goal_key, return, success,
+                         smoothness, source, final_obs (observation T), <user columns>
+
+Both are readable by pyarrow and DuckDB alone (``SELECT * FROM 'folder/steps.parquet'``); the
+store's step schema (shapes and dtypes) rides along in the Parquet schema metadata under
+``irpo_data`` so that :func:`import_parquet` gives back the same arrays.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from irpo_data import fsutil
+from irpo_data.episode import Episode
+from irpo_data.errors import InvalidData, NameExists
+from irpo_data.goals import list_tasks
+from irpo_data.schema import column_to_numpy
+
+if TYPE_CHECKING:
+    from irpo_data.store import Store
+    from irpo_data.version import Version
+
+STEPS = "steps.parquet"
+EPISODES = "episodes.parquet"
+META_KEY = b"irpo_data"
+_NOT_EXTRA = ("episode_index", "episode_uid", "t", "obs", "action", "reward", "terminated",
+              "truncated")
+
+
+# -- export --------------------------------------------------------------------------------------
+
+
+def _steps_in_order(version: Version) -> pa.Table:
+    """The version's steps in episode order: one ``take`` per run of episodes that share a
+    segment, so a version over one segment costs one gather."""
+    eps = version.episodes()
+    segment = eps.column("segment").to_numpy(zero_copy_only=False)
+    start = eps.column("row_start").to_numpy()
+    length = eps.column("length").to_numpy()
+    cut = np.flatnonzero(segment[1:] != segment[:-1]) + 1
+    pieces = []
+    for lo, hi in zip(np.r_[0, cut], np.r_[cut, len(eps)], strict=True):
+        n = length[lo:hi]
+        first = np.repeat(start[lo:hi] - np.r_[0, np.cumsum(n)[:-1]], n)
+        rows = first + np.arange(int(n.sum()))
+        pieces.append(version.store.segment_table(str(segment[lo])).take(pa.array(rows)))
+    steps = pa.concat_tables(pieces, promote_options="default")
+    index = np.repeat(np.arange(len(eps), dtype=np.int64), length)
+    return steps.add_column(0, "episode_index", pa.array(index))
+
+
+def _episodes_out(version: Version) -> pa.Table:
+    eps = version.episodes()
+    length = eps.column("length").to_numpy()
+    rows = np.r_[0, np.cumsum(length)[:-1]].astype(np.int64)
+    eps = eps.drop_columns(["segment"])
+    eps = eps.set_column(eps.schema.get_field_index("row_start"), "row_start", pa.array(rows))
+    return eps.add_column(0, "episode_index", pa.array(np.arange(len(eps), dtype=np.int64)))
+
+
+def export_parquet(version: Version, folder: str | os.PathLike) -> list[Path]:
+    """Write ``version`` as ``steps.parquet`` and ``episodes.parquet`` in ``folder`` (new or
+    empty; a non-empty one is refused). Returns the two paths."""
+    folder = Path(folder)
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        raise NameExists(f"{folder} exists and is not an empty folder; pick a new or empty one")
+    folder.mkdir(parents=True, exist_ok=True)
+    meta = {META_KEY: json.dumps({"version": version.id, "name": version.name,
+                                  "task": version.task, "spec": version.spec}).encode()}
+    out = []
+    for fname, table in ((STEPS, _steps_in_order(version)), (EPISODES, _episodes_out(version))):
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
+        tmp = fsutil.tmp_path(folder, ".parquet")
+        pq.write_table(table, tmp, compression="zstd")
+        fsutil.publish(tmp, folder / fname)
+        out.append(folder / fname)
+    return out
+
+
+# -- import --------------------------------------------------------------------------------------
+
+
+def _infer_spec(field_type: pa.DataType) -> dict[str, Any]:
+    """Shape and dtype of a column written by someone else (no irpo_data metadata)."""
+    if pa.types.is_struct(field_type):
+        return {"fields": {f.name: _infer_spec(f.type) for f in field_type}}
+    if pa.types.is_fixed_size_list(field_type):
+        return {"shape": [field_type.list_size],
+                "dtype": str(np.dtype(field_type.value_type.to_pandas_dtype()))}
+    return {"shape": [], "dtype": str(np.dtype(field_type.to_pandas_dtype()))}
+
+
+def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
+    paths = [folder / STEPS, folder / EPISODES]
+    missing = [p.name for p in paths if not p.is_file()]
+    if missing:
+        raise InvalidData(
+            f"{folder} has no {' or '.join(missing)}; pass a folder written by export parquet"
+        )
+    try:
+        steps, eps = (pq.read_table(p) for p in paths)
+    except (pa.ArrowInvalid, OSError) as e:
+        raise InvalidData(f"{folder}: not readable Parquet ({e})") from None
+    need = [c for c in _NOT_EXTRA if c not in ("episode_uid", "t") and c not in steps.column_names]
+    need += [f"episodes.{c}" for c in ("length", "final_obs") if c not in eps.column_names]
+    if need:
+        raise InvalidData(
+            f"{folder} lacks columns {', '.join(need)}; it is not an irpo-data export"
+        )
+    raw = (steps.schema.metadata or {}).get(META_KEY)
+    meta = json.loads(raw) if raw else {}
+    if "spec" not in meta:
+        schema = steps.schema
+        meta["spec"] = {
+            "obs": _infer_spec(schema.field("obs").type),
+            "action": _infer_spec(schema.field("action").type),
+            "extra": {c: _infer_spec(schema.field(c).type) for c in steps.column_names
+                      if c not in _NOT_EXTRA},
+        }
+    return steps, eps, meta
+
+
+def _obs(col: pa.ChunkedArray | pa.Array, spec: dict[str, Any]):
+    if isinstance(col, pa.ChunkedArray):
+        col = col.combine_chunks()
+    if "fields" in spec:
+        return {k: column_to_numpy(col.field(k), s) for k, s in spec["fields"].items()}
+    return column_to_numpy(col, spec)
+
+
+def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: Path
+                   ) -> list[Episode]:
+    index = steps.column("episode_index").to_numpy()
+    lengths = eps.column("length").to_numpy()
+    counts = np.bincount(index, minlength=len(eps)) if len(index) else np.zeros(len(eps), int)
+    if (np.diff(index) < 0).any() or len(counts) != len(eps) or (counts != lengths).any():
+        raise InvalidData(
+            f"{where}: steps.parquet's episode_index does not match episodes.parquet's lengths "
+            "(steps must be in episode order); re-export the version"
+        )
+    obs = _obs(steps.column("obs"), spec["obs"])
+    final = _obs(eps.column("final_obs"), spec["obs"])
+    action = column_to_numpy(steps.column("action"), spec["action"])
+    reward = column_to_numpy(steps.column("reward"), {"shape": []})
+    term = column_to_numpy(steps.column("terminated"), {"shape": []})
+    trunc = column_to_numpy(steps.column("truncated"), {"shape": []})
+    extra = {k: column_to_numpy(steps.column(k), s) for k, s in spec.get("extra", {}).items()}
+    goals = eps.column("goal").to_pylist() if "goal" in eps.column_names else [None] * len(eps)
+    success = (eps.column("success").to_pylist() if "success" in eps.column_names
+               else [None] * len(eps))
+    out = []
+    ends = np.cumsum(lengths)
+    for i, (end, n) in enumerate(zip(ends.tolist(), lengths.tolist(), strict=True)):
+        s = slice(end - n, end)
+        if isinstance(obs, dict):
+            ep_obs = {k: np.concatenate([v[s], final[k][i : i + 1]]) for k, v in obs.items()}
+        else:
+            ep_obs = np.concatenate([obs[s], final[i : i + 1]])
+        out.append(Episode(
+            obs=ep_obs, action=action[s], reward=reward[s], terminated=term[s],
+            truncated=trunc[s], success=success[i],
+            goal=None if goals[i] is None else np.asarray(goals[i], np.float64),
+            extra={k: v[s] for k, v in extra.items()},
+        ))
+    return out
+
+
+def import_parquet(
+    store: Store,
+    folder: str | os.PathLike,
+    task: str | None = None,
+    name: str | None = None,
+    allow_nan: bool = False,
+) -> Version:
+    """Import a folder written by :func:`export_parquet` as one new version.
+
+    ``task`` defaults to the exported version's task, where this store knows that card."""
+    folder = Path(folder)
+    steps, eps, meta = _read(folder)
+    if task is None and meta.get("task") in list_tasks():
+        task = meta["task"]
+    episodes = _episodes_from(steps, eps, meta["spec"], folder)
+    h = hashlib.sha256()
+    for fname in (STEPS, EPISODES):
+        h.update(f"{fname}\0{fsutil.sha256_file(folder / fname)}\n".encode())
+    params = {"format": "parquet", "folder": str(folder.resolve()), "checksum": h.hexdigest(),
+              "exported_from": meta.get("version")}
+    return store.ingest(episodes, task=task, op="import", params=params,
+                        source=f"import:{folder.name}", name=name, allow_nan=allow_nan)
