@@ -2,8 +2,9 @@
 
 The tasks return dict observations (``achieved_goal``, ``desired_goal``, ``observation``). Every
 policy in the project — BC on stored steps, PPO on a live environment, evaluation — sees the
-vector that :class:`gymnasium.wrappers.FlattenObservation` produces for a :class:`gymnasium.spaces.Dict`
-built from a plain ``dict``: the keys in **sorted** order, each entry flattened, concatenated::
+vector that :class:`gymnasium.wrappers.FlattenObservation` produces for a
+:class:`gymnasium.spaces.Dict` built from a plain ``dict``: the keys in **sorted** order, each entry
+flattened, concatenated::
 
     [ achieved_goal | desired_goal | observation ]
 

@@ -100,7 +100,8 @@ def test_boost_commits_counts_lineage_and_copies_no_steps(store):
         v2.manifest["segments"])
     rows = store.sql("SELECT source, count(*) AS n FROM v3.episodes GROUP BY 1 ORDER BY 1")
     assert rows.to_pylist() == [{"source": "policy:p", "n": 3}, {"source": "test", "n": 2}]
-    assert store.sql("SELECT count(*) AS n FROM v3.steps").to_pylist() == [{"n": 30 + 20 + 25 + 39 + 9}]
+    n_steps = store.sql("SELECT count(*) AS n FROM v3.steps").to_pylist()
+    assert n_steps == [{"n": 30 + 20 + 25 + 39 + 9}]
     steps = v3.to_numpy(["action"])["action"]
     assert steps.shape == (123, 4)
     assert store.verify().ok

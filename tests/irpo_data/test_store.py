@@ -54,7 +54,8 @@ def test_ambiguous_prefix_lists_candidates(store):
     # Two ids sharing a 4-character prefix are a 1-in-65536 event; make the refs by hand.
     for name, vid in (("a", "abcd" + "1" * 60), ("b", "abcd" + "2" * 60)):
         (store.root / "refs" / name).write_text(vid)
-    with pytest.raises(AmbiguousVersion, match=r"abcd.*ambiguous: abcd11111111 \(a\), abcd22222222 \(b\)"):
+    listed = r"ambiguous: abcd11111111 \(a\), abcd22222222 \(b\)"
+    with pytest.raises(AmbiguousVersion, match=listed):
         store.resolve("abcd")
     assert store.resolve("abcd1") == "abcd" + "1" * 60
     with pytest.raises(VersionNotFound):
