@@ -1,7 +1,7 @@
 """The ``irpo-data`` command line. Each command parses, calls one library function, renders.
 
 Library errors (:class:`irpo_data.errors.IrpoError`) become one line on stderr and a non-zero exit
-in :func:`main`, the one place that does it. Data commands never import torch: the trainer
+in :class:`_Group`, the one place that does it. Data commands never import torch: the trainer
 commands import ``irpo_train`` inside their bodies.
 """
 
@@ -12,12 +12,27 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
+import click
 import typer
-from irpo_cli.render import Format, console, emit_arrow, emit_record, err_console, rows_table, short
+from typer.core import TyperGroup
 
+from irpo_cli.render import Format, console, emit_arrow, emit_record, err_console, rows_table, short
 from irpo_data.errors import IrpoError
 
+
+class _Group(TyperGroup):
+    """Turns every library error into one line on stderr and its exit code: the one place."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except IrpoError as e:
+            click.echo(f"error: {e}", err=True)
+            ctx.exit(e.exit_code)
+
+
 app = typer.Typer(
+    cls=_Group,
     help="Versioned demonstration datasets for the IRPO loop (Gong et al., ICML 2024).",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -286,12 +301,9 @@ def plot_difficulty(versions: list[str],
 
 
 def main() -> None:
-    """Entry point: library errors become one line and the error's exit code."""
+    """Entry point (library errors are mapped in :class:`_Group`)."""
     try:
         app()
-    except IrpoError as e:
-        sys.stderr.write(f"error: {e}\n")
-        sys.exit(e.exit_code)
     except KeyboardInterrupt:
         sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
         sys.exit(130)

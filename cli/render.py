@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.table import Table
 
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True, markup=False, highlight=False)
 
 
 class Format(StrEnum):

@@ -28,9 +28,10 @@ def check_query(sql: str) -> None:
         raise SqlRefused(f"SQL does not parse: {_first_line(e)}") from None
     if len(statements) != 1:
         raise SqlRefused(f"one SELECT statement expected, found {len(statements)} statements")
-    kind = statements[0].type
-    if kind != duckdb.StatementType.SELECT:
-        name = str(kind).rsplit(".", 1)[-1]
+    statement = statements[0]
+    if statement.type != duckdb.StatementType.SELECT:
+        words = statement.query.split()
+        name = words[0].upper() if words else str(statement.type).rsplit(".", 1)[-1]
         raise SqlRefused(f"only SELECT queries may run; refused a {name} statement")
 
 

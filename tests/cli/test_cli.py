@@ -1,0 +1,168 @@
+"""The CLI contract of DESIGN §4: forms, exit codes, one-line errors, store untouched."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import click
+import pytest
+from typer.main import get_command
+from typer.testing import CliRunner
+
+from irpo_cli.app import app
+from tests.factories import reach_version
+
+runner = CliRunner()
+
+
+def run(store, *args: str):
+    return runner.invoke(app, [*args, "--store", str(store.root)])
+
+
+def snapshot(store) -> list[tuple[str, int]]:
+    return sorted((str(p), p.stat().st_size) for p in store.root.rglob("*") if p.is_file()
+                  and p.name not in ("lock", "gc.lock"))
+
+
+@pytest.fixture
+def boosted(store):
+    reach_version(store, [(1, 40), (2, 30), (2, 35), (3, 20)])
+    reach_version(store, [(2, 25), (5, 10), (1, 40), (1, 39), (5, 9)], seed=100)
+    return store
+
+
+def _commands(group: click.Group, prefix=()):
+    for name, cmd in group.commands.items():
+        if isinstance(cmd, click.Group):
+            yield from _commands(cmd, (*prefix, name))
+        else:
+            yield (*prefix, name)
+
+
+@pytest.mark.parametrize("command", list(_commands(get_command(app))))
+def test_every_command_has_help(command):
+    result = runner.invoke(app, [*command, "--help"])
+    assert result.exit_code == 0
+    assert "Usage" in result.output and len(result.output.splitlines()) > 3
+
+
+def test_init_list_show_log_tag(tmp_path):
+    root = tmp_path / "s"
+    assert runner.invoke(app, ["init", "--store", str(root)]).exit_code == 0
+    import irpo_data
+
+    store = irpo_data.open_store(root)
+    reach_version(store, [(1, 4)])
+    out = run(store, "list", "--format", "json")
+    assert out.exit_code == 0 and json.loads(out.output)[0]["name"] == "v1"
+    assert run(store, "show", "v1").exit_code == 0
+    assert run(store, "tag", "v1", "best").exit_code == 0
+    assert "best" in run(store, "list").output
+    log = run(store, "log", "best", "--format", "json")
+    assert json.loads(log.output)[0]["op"] == "test"
+
+
+@pytest.mark.parametrize("f", ["neg_length", "return", "neg_smoothness", "none",
+                               "sql: -length + 10*success"])
+def test_boost_forms(boosted, f):
+    result = run(boosted, "boost", "--f", f, "v1", "v2")
+    assert result.exit_code == 0, result.output
+    assert result.output.startswith("v3 ")
+    manifest = boosted.get("v3").manifest
+    assert manifest["op"]["params"]["f"] == f
+
+
+def test_boost_name_and_key_none(boosted):
+    result = run(boosted, "boost", "--f", "return", "v1", "v2", "--name", "boosted")
+    assert result.exit_code == 0 and "boosted" in result.output
+    result = run(boosted, "boost", "--f", "neg_length", "--key", "none", "v1", "v2")
+    assert result.exit_code == 0
+    assert len(boosted.get("v3")) == 4  # the dataset keeps its size
+
+
+def test_sql_formats(boosted, tmp_path):
+    q = "SELECT goal_key, length FROM v1.episodes ORDER BY length DESC LIMIT 2"
+    out = run(boosted, "sql", q, "--format", "json")
+    assert json.loads(out.output) == [{"goal_key": 1, "length": 40}, {"goal_key": 2, "length": 35}]
+    out = run(boosted, "sql", q, "--format", "csv")
+    assert out.output.splitlines() == ["goal_key,length", "1,40", "2,35"]
+    target = tmp_path / "r.parquet"
+    out = run(boosted, "sql", "SELECT count(*) AS n FROM v2.steps", "--format", "parquet",
+              "--out", str(target))
+    import pyarrow.parquet as pq
+
+    assert out.exit_code == 0 and pq.read_table(target).to_pylist() == [{"n": 123}]
+    assert "40" in run(boosted, "sql", q).output
+
+
+def test_stats_json_keys(boosted):
+    out = run(boosted, "stats", "v1", "--format", "json")
+    data = json.loads(out.output)
+    for key in ("episodes", "steps", "length_mean", "length_std", "return_mean",
+                "smoothness_mean", "success_rate", "goals_covered", "goal_cells"):
+        assert key in data
+    assert data["goal_cells"] == 4096 and data["episodes"] == 4
+
+
+def test_diff_and_plots(boosted, tmp_path):
+    assert run(boosted, "boost", "v1", "v2").exit_code == 0
+    out = run(boosted, "diff", "v1", "v3", "--format", "json")
+    assert json.loads(out.output)["replaced"] == 2
+    png = tmp_path / "c.png"
+    assert run(boosted, "plot", "coverage", "v3", "--out", str(png)).exit_code == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (("show", "v9"), 3, "no version 'v9'"),
+    (("boost", "v1", "v9"), 3, "no version 'v9'"),
+    (("tag", "v1", "v2"), 4, "already names"),
+    (("boost", "v1", "v2", "--name", "v1"), 4, "already names"),
+    (("boost", "v1", "v2", "--f", "bogus"), 6, "unknown indicator"),
+    (("boost", "v1", "v2", "--key", "cell"), 6, "unknown key"),
+    (("sql", "COPY (SELECT 1) TO 'x.csv'"), 9, "refused a COPY"),
+    (("sql", "SELECT * FROM read_csv('/etc/passwd')"), 9, "sandbox"),
+    (("plot", "difficulty", "v1"), 6, "defines no goal difficulty"),
+])
+def test_errors_are_one_line_and_leave_the_store_unchanged(boosted, args, code, message):
+    before = snapshot(boosted)
+    result = run(boosted, *args)
+    assert result.exit_code == code, result.output
+    lines = [x for x in result.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+    assert "Traceback" not in result.output
+    assert snapshot(boosted) == before
+
+
+def test_not_a_store(tmp_path):
+    (tmp_path / "x").mkdir()
+    result = runner.invoke(app, ["list", "--store", str(tmp_path / "x")])
+    assert result.exit_code == 2 and "not an irpo-data store" in result.output
+
+
+def test_verify_names_the_bad_file_and_gc_tidies(boosted):
+    v = boosted.get("v1")
+    seg = boosted.segment_path(v.manifest["segments"][0])
+    (boosted.root / "segments" / ".tmp-99-x.parquet").write_bytes(b"partial")
+    assert run(boosted, "verify").exit_code == 0
+    out = run(boosted, "gc")
+    assert out.exit_code == 0 and "1 files removed" in out.output
+    seg.write_bytes(seg.read_bytes()[:100])
+    out = run(boosted, "verify")
+    assert out.exit_code == 10 and seg.name in out.output
+
+
+def test_data_commands_do_not_import_torch(boosted):
+    code = (
+        "import sys; from irpo_cli.app import app\n"
+        "from typer.testing import CliRunner\n"
+        f"r = CliRunner().invoke(app, ['list', '--store', {str(boosted.root)!r}])\n"
+        f"r2 = CliRunner().invoke(app, ['boost', 'v1', 'v2', '--store', {str(boosted.root)!r}])\n"
+        "assert r.exit_code == 0 and r2.exit_code == 0, r2.output\n"
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"

@@ -1,0 +1,97 @@
+"""SQL over versions, its sandbox, stats and diff against numbers computed by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from irpo_data.errors import SqlRefused
+from irpo_data.stats import diff, stats
+from tests.factories import reach_version
+
+
+@pytest.fixture
+def two_versions(store):
+    reach_version(store, [(1, 40), (2, 30), (2, 35), (3, 20)])
+    reach_version(store, [(2, 25), (5, 10), (1, 40), (1, 39), (5, 9)], seed=100)
+    store.boost("v1", "v2")
+    return store
+
+
+def test_each_version_is_a_schema(two_versions):
+    s = two_versions
+    rows = s.sql("SELECT goal_key, length FROM v3.episodes ORDER BY length DESC").to_pylist()
+    assert [r["length"] for r in rows] == [39, 30, 25, 20, 9]
+    assert s.sql("SELECT count(*) AS n FROM v1.steps").to_pylist() == [{"n": 125}]
+    per_episode = s.sql(
+        "SELECT episode_uid, count(*) AS n FROM v3.steps GROUP BY 1 ORDER BY n").to_pylist()
+    assert [r["n"] for r in per_episode] == [9, 20, 25, 30, 39]
+    versions = s.sql("SELECT name, op, episodes FROM versions ORDER BY created").to_pylist()
+    assert [v["name"] for v in versions] == ["v1", "v2", "v3"]
+    lineage = s.sql("SELECT count(*) AS n FROM lineage").to_pylist()
+    assert lineage == [{"n": 2}]
+
+
+def test_quoted_names_work(store):
+    reach_version(store, [(1, 4)], name="my-run")
+    assert store.sql('SELECT count(*) AS n FROM "my-run".episodes').to_pylist() == [{"n": 1}]
+
+
+@pytest.mark.parametrize("query, message", [
+    ("COPY (SELECT 1) TO '/tmp/out.csv'", "COPY"),
+    ("ATTACH '/tmp/other.db'", "ATTACH"),
+    ("INSTALL httpfs", "INSTALL"),
+    ("LOAD httpfs", "LOAD"),
+    ("SET threads = 1", "SET"),
+    ("PRAGMA version", "PRAGMA"),
+    ("SELECT 1; COPY (SELECT 1) TO '/tmp/out.csv'", "2 statements"),
+    ("SELECT * FROM read_csv('/etc/passwd')", "sandbox"),
+    ("SELECT * FROM read_text('/etc/hostname')", "sandbox"),
+    ("SELECT * FROM glob('/*')", "sandbox"),
+    ("SELECT * FROM read_parquet('/tmp/*.parquet')", "sandbox"),
+    ("CREATE TABLE t AS SELECT 1", "CREATE"),
+    ("SELEC 1", "does not parse"),
+])
+def test_sandbox_refuses_escapes(two_versions, query, message, tmp_path):
+    s = two_versions
+    before = sorted(str(p) for p in s.root.rglob("*"))
+    with pytest.raises(SqlRefused, match=message):
+        s.sql(query)
+    assert sorted(str(p) for p in s.root.rglob("*")) == before
+    assert s.verify().ok
+
+
+def test_stats_against_hand_computation(two_versions):
+    v3 = two_versions.get("v3")
+    lengths = np.array([30, 20, 25, 39, 9], dtype=float)
+    got = stats(v3)
+    assert got["episodes"] == 5 and got["steps"] == int(lengths.sum())
+    assert got["length_mean"] == pytest.approx(lengths.mean())
+    assert got["length_std"] == pytest.approx(lengths.std())
+    assert got["return_mean"] == pytest.approx(-lengths.mean())  # reward -1 per step
+    assert got["success_rate"] == 1.0
+    assert got["goals_covered"] == 4 and got["goal_cells"] == 4096
+    for key in ("smoothness_mean", "smoothness_std"):
+        assert np.isfinite(got[key])
+
+
+def test_diff_cell_by_cell(two_versions):
+    s = two_versions
+    d = diff(s.get("v1"), s.get("v3"))
+    assert (d["added"], d["removed"], d["replaced"], d["kept"]) == (1, 0, 2, 1)
+    # shared cells 1, 2, 3: before mean f per cell (-40, -32.5, -20), after (-39, -27.5, -20)
+    assert d["f_shared_before"] == pytest.approx(np.mean([-40, -32.5, -20]))
+    assert d["f_shared_after"] == pytest.approx(np.mean([-39, -27.5, -20]))
+
+
+def test_difficulty_histogram_on_attitude(store):
+    from irpo_data.goals import load_task
+    from tests.factories import goal_episode
+
+    card = load_task("attitude")
+    goals = card.grid.centers([0, 100, 25000, 50714])
+    v = store.ingest([goal_episode(g, 5, seed=i) for i, g in enumerate(goals)],
+                     task="attitude", op="test")
+    hist = stats(v)["difficulty_histogram"]
+    assert sum(hist["counts"]) == 4
+    assert sum(hist["all_goals"]) == 50715
