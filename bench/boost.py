@@ -1,0 +1,202 @@
+"""Benchmark of ``boost`` at the paper's attitude scale, as ratios measured in one run.
+
+Base: 10,184 episodes of ~282 steps; new: 24,924 episodes of ~125 steps (paper App. C.3.5), goals
+on the 50,715-cell attitude grid. Compared against
+
+(a) a plain-Python loop over episodes applying the operator and writing the result as a new
+    dataset (what the authors' scripts do; loading the two datasets is not timed), and
+(b) Minari: ``combine_datasets`` of the two, then selecting the best episode per goal into a new
+    dataset (hdf5 backend). Minari writes slowly, so (b) runs at ``--minari-scale`` of the
+    episodes and is compared with ``boost`` at that same scale in this run.
+
+And ``boost`` with episodes 10× shorter (same episode counts): boost reads no steps, so its
+time must not grow with episode length (target: ≤ 1.5× from 10× shorter to full length).
+
+    python bench/boost.py [--scale 1.0] [--minari-scale 0.05]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import irpo_data
+from irpo_data import Episode
+from irpo_data.goals import load_task
+
+BASE_EPISODES, BASE_LENGTH = 10_184, 282
+NEW_EPISODES, NEW_LENGTH = 24_924, 125
+
+
+def synthetic(n: int, mean_length: int, seed: int) -> list[Episode]:
+    """Attitude-shaped episodes (obs 8 + goals 3 + 3, action 4) on random grid cells."""
+    rng = np.random.default_rng(seed)
+    grid = load_task("attitude").grid
+    goals = grid.centers(rng.integers(0, grid.size, n)).astype(np.float32)
+    lengths = np.maximum(1, rng.normal(mean_length, mean_length / 4, n).astype(int))
+    total = int(lengths.sum() + n)
+    obs = rng.normal(size=(total, 8)).astype(np.float32)
+    ach = rng.normal(size=(total, 3)).astype(np.float32)
+    act = rng.uniform(-1, 1, (total, 4)).astype(np.float32)
+    eps, at = [], 0
+    for g, t in zip(goals, lengths, strict=True):
+        sl = slice(at, at + t + 1)
+        term = np.zeros(t, bool)
+        term[-1] = True
+        eps.append(Episode(
+            obs={"observation": obs[sl], "achieved_goal": ach[sl],
+                 "desired_goal": np.broadcast_to(g, (t + 1, 3))},
+            action=act[at:at + t], reward=np.full(t, -0.1, np.float32), terminated=term,
+            truncated=np.zeros(t, bool), success=True,
+        ))
+        at += t + 1
+    return eps
+
+
+def timed(fn, repeat: int = 3) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def make_store(root: Path, scale: float, length_scale: float) -> irpo_data.Store:
+    store = irpo_data.init_store(root)
+    for n, length, seed in ((BASE_EPISODES, BASE_LENGTH, 1), (NEW_EPISODES, NEW_LENGTH, 2)):
+        eps = synthetic(int(n * scale), max(1, int(length * length_scale)), seed)
+        store.ingest(eps, task="attitude", op="bench")
+    return store
+
+
+def boost_time(store: irpo_data.Store) -> float:
+    names = iter(f"b{i}" for i in range(100))
+    return timed(lambda: store.boost("v1", "v2", f="neg_length", name=next(names)))
+
+
+def python_loop(store: irpo_data.Store, out: Path) -> float:
+    """(a): the operator episode by episode over in-memory episodes, then write the result."""
+    grid = load_task("attitude").grid
+
+    def load(name: str) -> list[dict]:
+        v = store.get(name)
+        arrays = v.to_numpy(["obs", "action", "reward"])
+        eps = v.episodes()
+        bounds = np.concatenate([[0], np.cumsum(eps.column("length").to_numpy())])
+        goals = np.array(eps.column("goal").to_pylist())
+        return [{k: a[s:e] for k, a in arrays.items()} | {"goal": g}
+                for s, e, g in zip(bounds[:-1], bounds[1:], goals, strict=True)]
+
+    base, new = load("v1"), load("v2")
+
+    def run() -> None:
+        cells: dict[int, list[dict]] = {}
+        for ep in base:
+            cells.setdefault(int(grid.goal_key(ep["goal"][None])[0]), []).append(ep)
+        for ep in new:
+            key = int(grid.goal_key(ep["goal"][None])[0])
+            kept = cells.get(key)
+            if not kept:
+                cells[key] = [ep]
+                continue
+            worst = min(range(len(kept)), key=lambda i: -len(kept[i]["action"]))
+            if -len(kept[worst]["action"]) < -len(ep["action"]):
+                kept[worst] = ep
+        result = [ep for eps in cells.values() for ep in eps]
+        arrays = {k: np.concatenate([ep[k] for ep in result]) for k in result[0] if k != "goal"}
+        np.savez(out, **arrays)
+
+    return timed(run, repeat=1)
+
+
+def minari_select(store: irpo_data.Store, tmp: Path) -> float:
+    """(b): Minari combine_datasets, then the best episode per goal into a new dataset."""
+    import os
+
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp / "minari")
+    box = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    obs_space = gym.spaces.Dict({"achieved_goal": box, "desired_goal": box,
+                                 "observation": gym.spaces.Box(-np.inf, np.inf, (8,), np.float32)})
+    act_space = gym.spaces.Box(-1, 1, (4,), np.float32)
+
+    def buffers(name: str) -> list[EpisodeBuffer]:
+        v = store.get(name)
+        arrays = v.to_numpy(["obs", "action", "reward", "terminated", "truncated"])
+        eps = v.episodes()
+        final = eps.column("final_obs").to_pylist()
+        bounds = np.concatenate([[0], np.cumsum(eps.column("length").to_numpy())])
+        out = []
+        for i, (s, e) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
+            obs = {k: np.concatenate([arrays[f"obs.{k}"][s:e], np.array([final[i][k]],
+                   np.float32)]) for k in ("achieved_goal", "desired_goal", "observation")}
+            out.append(EpisodeBuffer(id=i, observations=obs, actions=arrays["action"][s:e],
+                                     rewards=arrays["reward"][s:e],
+                                     terminations=arrays["terminated"][s:e],
+                                     truncations=arrays["truncated"][s:e]))
+        return out
+
+    kwargs = {"observation_space": obs_space, "action_space": act_space, "data_format": "hdf5"}
+    a = minari.create_dataset_from_buffers("bench/base-v0", buffers("v1"), **kwargs)
+    b = minari.create_dataset_from_buffers("bench/new-v0", buffers("v2"), **kwargs)
+    grid = load_task("attitude").grid
+
+    def run() -> None:
+        combined = minari.combine_datasets([a, b], "bench/combined-v0")
+        best: dict[int, tuple[int, int]] = {}
+        for ep in combined.iterate_episodes():
+            key = int(grid.goal_key(ep.observations["desired_goal"][:1])[0])
+            if key not in best or len(ep.actions) < best[key][1]:
+                best[key] = (ep.id, len(ep.actions))
+        ids = sorted(i for i, _ in best.values())
+        selected = [EpisodeBuffer(id=n, observations=ep.observations, actions=ep.actions,
+                                  rewards=ep.rewards, terminations=ep.terminations,
+                                  truncations=ep.truncations)
+                    for n, ep in enumerate(combined.iterate_episodes(ids))]
+        minari.create_dataset_from_buffers("bench/selected-v0", selected, **kwargs)
+
+    return timed(run, repeat=1)
+
+
+def main() -> None:
+    warnings.filterwarnings("ignore", module="minari")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scale", type=float, default=1.0, help="fraction of episodes")
+    parser.add_argument("--minari-scale", type=float, default=0.05)
+    args = parser.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="irpo-bench-"))
+    try:
+        full = make_store(tmp / "full", args.scale, 1.0)
+        short = make_store(tmp / "short", args.scale, 0.1)
+        t_boost = boost_time(full)
+        t_short = boost_time(short)
+        t_loop = python_loop(full, tmp / "loop.npz")
+        small = make_store(tmp / "small", args.minari_scale, 1.0)
+        t_boost_small = boost_time(small)
+        t_minari = minari_select(small, tmp)
+        v1, v2 = full.get("v1"), full.get("v2")
+        print(f"scale: base {len(v1)} episodes / {v1.manifest['steps']} steps, "
+              f"new {len(v2)} / {v2.manifest['steps']} steps, grid 50715 cells")
+        print(f"boost (neg_length, key goal): {t_boost:.3f} s "
+              f"({'under' if t_boost < 1 else 'OVER'} the 1 s target)")
+        print(f"(a) plain-Python operator + write / boost: {t_loop / t_boost:.1f}x")
+        print(f"(b) Minari combine + select per goal / boost, at {args.minari_scale:g} of the "
+              f"episodes: {t_minari / t_boost_small:.1f}x (target >= 100x)")
+        print(f"boost with episodes 10x longer / 10x shorter: {t_boost / t_short:.2f}x "
+              "(target <= 1.5x)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
