@@ -307,3 +307,12 @@ def main() -> None:
     except KeyboardInterrupt:
         sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
         sys.exit(130)
+
+
+def _register_training_commands() -> None:
+    from irpo_cli.train_cmds import register
+
+    register(app)
+
+
+_register_training_commands()

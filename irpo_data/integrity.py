@@ -50,8 +50,23 @@ def verify(store: Store) -> VerifyReport:
         if cache.is_file() and side.is_file():
             _check(store, cache, side.read_text().strip(), report,
                    hint="a derived copy: `irpo-data gc --drop-cache` rebuilds it")
-    report.leftovers = [_rel(store, p) for p in _unreferenced(store, live_versions, live_segments)]
+    for pid in sorted(set(_policy_refs(store).values())):
+        report.checked += 1
+        card_path = store.root / "policies" / pid / "card.json"
+        if not card_path.is_file():
+            report.problems.append(f"{_rel(store, card_path)}: missing")
+            continue
+        for fname, sha in json.loads(card_path.read_text()).get("files", {}).items():
+            _check(store, card_path.parent / fname, sha, report)
+    leftovers = _unreferenced(store, live_versions, live_segments)
+    report.leftovers = [_rel(store, p) for p in leftovers]
     return report
+
+
+def _policy_refs(store: Store) -> dict[str, str]:
+    from irpo_data.policies import PolicyRegistry
+
+    return PolicyRegistry(store).refs()
 
 
 def gc(store: Store, drop_cache: bool = False) -> list[str]:
@@ -80,7 +95,7 @@ def gc(store: Store, drop_cache: bool = False) -> list[str]:
 def _unreferenced(store: Store, versions: set[str], segments: set[str]) -> list[Path]:
     root = store.root
     out: list[Path] = []
-    for sub in ("segments", "versions", "refs", "cache", "policies", "runs", "."):
+    for sub in ("segments", "versions", "refs", "refs/policies", "cache", "policies", "runs", "."):
         folder = root / sub
         if folder.is_dir():
             out += sorted(p for p in folder.iterdir() if p.name.startswith(fsutil.TMP_PREFIX))
@@ -88,6 +103,10 @@ def _unreferenced(store: Store, versions: set[str], segments: set[str]) -> list[
                   if not p.name.startswith(fsutil.TMP_PREFIX) and p.name not in versions)
     out += sorted(p for p in (root / "segments").glob("*.parquet")
                   if not p.name.startswith(fsutil.TMP_PREFIX) and p.stem not in segments)
+    policies = set(_policy_refs(store).values())
+    if (root / "policies").is_dir():
+        out += sorted(p for p in (root / "policies").iterdir()
+                      if not p.name.startswith(fsutil.TMP_PREFIX) and p.name not in policies)
     out += sorted(p for p in (root / "cache").glob("*")
                   if not p.name.startswith(fsutil.TMP_PREFIX)
                   and p.name.split(".", 1)[0] not in segments)

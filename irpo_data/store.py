@@ -338,6 +338,13 @@ class Store:
 
     # -- the operations of the other modules --------------------------------------------------
 
+    @property
+    def policies(self):
+        """The store's policies (:class:`irpo_data.policies.PolicyRegistry`)."""
+        from irpo_data.policies import PolicyRegistry
+
+        return PolicyRegistry(self)
+
     def sql(self, query: str) -> pa.Table:
         from irpo_data.query import run_sql
 

@@ -1,0 +1,206 @@
+"""Commands that run environments or trainers: demos, rollout, train, eval, policies.
+
+``irpo_train`` (and so torch) is imported inside each command, never at start-up.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from contextlib import contextmanager
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from irpo_cli.render import Format, console, emit_record, rows_table, short
+
+StoreOpt = Annotated[str | None, typer.Option("--store", help="Store folder.", show_default=False)]
+NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
+GoalsOpt = Annotated[str, typer.Option("--goals", help="grid, sample:N or keys:a,b,…")]
+WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processes.")]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Seeds goal sampling and each episode.")]
+KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
+FormatOpt = Annotated[Format, typer.Option("--format", help="Output format.")]
+
+
+def _open(store):
+    from irpo_data import open_store
+
+    return open_store(store)
+
+
+@contextmanager
+def rollout_progress(total: int):
+    """A bar of goals done, with successes so far and steps/s."""
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
+               "{task.total} goals"), TextColumn("{task.fields[info]}"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task("rollout", total=total, info="")
+
+        def update(stats) -> None:
+            bar.update(task, completed=stats.tried,
+                       info=f"succeeded {stats.succeeded}, {stats.steps_per_second:,.0f} steps/s")
+
+        yield update
+
+
+def _report(version, stats) -> None:
+    console.print(f"tried {stats.tried} goals, {stats.succeeded} succeeded"
+                  + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
+                  + f"; {stats.steps_per_second:,.0f} steps/s")
+    if version is None:
+        console.print("no episode kept: nothing written")
+    else:
+        console.print(f"{version.name} {version.id}  ({len(version)} episodes, "
+                      f"{version.manifest['steps']} steps)")
+
+
+def demos(
+    task: Annotated[str, typer.Option("--task", help="reach or attitude.")],
+    demonstrator: Annotated[str, typer.Option("--demonstrator")] = "pid",
+    goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
+    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+) -> None:
+    """Run the task's imperfect demonstrator over goals of the grid -> a new version (D_E)."""
+    from irpo_data.goals import load_task
+    from irpo_train.rollout import ActorSpec, choose_goals, record
+
+    s = _open(store)
+    total = len(choose_goals(load_task(task), goals, seed))
+    spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
+    with rollout_progress(total) as progress:
+        version, stats = record(s, task, spec, goals, seed=seed, keep=keep, workers=workers,
+                                name=name, op="demos", progress=progress)
+    _report(version, stats)
+
+
+def rollout(
+    policy: Annotated[str, typer.Option("--policy", help="A stored policy: name, id or prefix.")],
+    task: Annotated[str | None, typer.Option("--task")] = None,
+    goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
+    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+) -> None:
+    """Roll out a stored policy over goals -> a new version (D'_k), lineage to the policy."""
+    from irpo_data.goals import load_task
+    from irpo_train.rollout import ActorSpec, choose_goals, record
+
+    s = _open(store)
+    rec = s.policies.get(policy)
+    task = task or rec.task
+    _same_task(rec, task)
+    total = len(choose_goals(load_task(task), goals, seed))
+    spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
+    with rollout_progress(total) as progress:
+        version, stats = record(s, task, spec, goals, seed=seed, keep=keep, workers=workers,
+                                name=name, parents=[rec.id], progress=progress)
+    _report(version, stats)
+
+
+def _same_task(rec, task: str) -> None:
+    from irpo_data.errors import SchemaMismatch
+
+    if rec.task != task:
+        raise SchemaMismatch(f"policy {rec.name} was trained for task {rec.task!r}, not {task!r}")
+
+
+train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_help=True)
+
+
+@train_app.command("bc")
+def train_bc(
+    dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
+    task: Annotated[str | None, typer.Option("--task")] = None,
+    epochs: Annotated[int | None, typer.Option("--epochs", help="Override Table 7.")] = None,
+    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+) -> None:
+    """Behaviour cloning (Eq. 6) with the task card's Table 7 values -> a policy (pi1_0, …)."""
+    from irpo_train.train import train_bc_on
+
+    s = _open(store)
+    with Progress(TextColumn("BC epoch {task.completed}/{task.total}"), BarColumn(),
+                  TextColumn("{task.fields[info]}"), console=console) as bar:
+        bar_task = bar.add_task("bc", total=None, info="")
+
+        def progress(log) -> None:
+            val = "" if log.val_nll is None else f" val nll {log.val_nll:.3f}"
+            bar.update(bar_task, completed=log.epoch, info=f"nll {log.train_nll:.3f}{val}")
+
+        rec = train_bc_on(s, dataset, task, name=name, progress=progress, epochs=epochs,
+                          seed=seed)
+    console.print(f"{rec.name} {rec.id}  (BC on {short(rec.card['dataset'])})")
+
+
+@train_app.command("ppo")
+def train_ppo(
+    init: Annotated[str, typer.Option("--init", help="The BC policy to start from (π_ref).")],
+    task: Annotated[str | None, typer.Option("--task")] = None,
+    lam: Annotated[float, typer.Option("--lambda", help="λ of the KL term (≥ 0).")] = 0.1,
+    steps: Annotated[int | None, typer.Option("--steps", help="Env steps (Table 8).")] = None,
+    kl_schedule: Annotated[str, typer.Option("--kl-schedule",
+                                             help="fixed, annealed or ema.")] = "fixed",
+    warmup: Annotated[int | None, typer.Option("--value-warmup",
+                                               help="Value-only steps first.")] = None,
+    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+) -> None:
+    """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
+    from irpo_data.errors import InvalidData
+    from irpo_train.train import train_ppo_from
+
+    if lam < 0:
+        raise InvalidData(f"--lambda must be >= 0, got {lam}")
+    s = _open(store)
+    rec = train_ppo_from(s, init, task, name=name, kl_coef=lam, total_timesteps=steps,
+                         kl_schedule=kl_schedule, value_warmup_steps=warmup, seed=seed,
+                         callback=_ppo_bar())
+    console.print(f"{rec.name} {rec.id}  (KL-PPO from {rec.card['init'][:12]}, λ={lam})")
+
+
+def _ppo_bar():
+    from irpo_train.progress import ProgressCallback
+
+    return ProgressCallback(console)
+
+
+def eval_(
+    policy: Annotated[str, typer.Option("--policy")],
+    task: Annotated[str | None, typer.Option("--task")] = None,
+    goals: GoalsOpt = "grid", workers: WorkersOpt = 1, seed: SeedOpt = 0,
+    fmt: FormatOpt = Format.table, store: StoreOpt = None,
+) -> None:
+    """Deterministic rollouts: success rate, return and length (mean ± std)."""
+    from irpo_data.goals import load_task
+    from irpo_train.rollout import choose_goals
+    from irpo_train.train import evaluate_policy
+
+    s = _open(store)
+    task = task or s.policies.get(policy).task
+    total = len(choose_goals(load_task(task), goals, seed))
+    with rollout_progress(total) as progress:
+        result = evaluate_policy(s, policy, task, goals, seed=seed, workers=workers,
+                                 progress=progress)
+    emit_record(result, fmt, title=f"eval of {policy}")
+
+
+def policies(fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
+    """A table of policies and what they came from."""
+    s = _open(store)
+    rows = [{"name": r.name, "id": r.id if fmt is Format.json else short(r.id), "task": r.task,
+             "algo": r.card.get("algo"), "dataset": r.card.get("dataset"),
+             "reference": r.card.get("reference"), "created": r.card.get("created", "")[:19]}
+            for r in s.policies.list()]
+    if fmt is Format.json:
+        sys.stdout.write(json.dumps(rows, indent=2) + "\n")
+    else:
+        for r in rows:
+            r["dataset"] = short(r["dataset"])
+            r["reference"] = short(r["reference"])
+        console.print(rows_table(rows))
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(demos)
+    app.command()(rollout)
+    app.add_typer(train_app, name="train")
+    app.command("eval")(eval_)
+    app.command()(policies)

@@ -1,0 +1,256 @@
+"""Algorithm 1 of the paper as recorded, resumable steps::
+
+    D_0 <- D_E
+    for k in 1..K:
+        pi_k^0 <- BC on D_{k-1}                                  step "bc"
+        pi_k*  <- PPO from pi_k^0, reward r - λ_k log(pi/pi_k^0)  step "ppo"
+        D'_k   <- roll out pi_k* over the goals, successful only  step "rollout"
+        D_k    <- D_{k-1} ↑_f D'_k                                step "boost"
+    (plus "eval_bc" and "eval_ppo": the two policies' success, return and length)
+
+The run file ``runs/<run>.json`` lists each finished step with what it wrote. Every artifact is
+named after its run and step (``run-1-pi2_0``, ``run-1-D2``), so a step that committed but was
+killed before the run file was updated is found by name on resume and used as it is; a step
+killed before its commit left nothing named, and is redone from its inputs.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from irpo_data import fsutil
+from irpo_data.errors import InvalidData, SchemaMismatch, VersionNotFound
+
+STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
+
+
+@dataclass
+class CycleConfig:
+    """Arguments of a cycle. Budgets default to small values; the paper's are in the cards."""
+
+    task: str = "reach"
+    """Task card."""
+    iterations: int = 3
+    """K, the number of IRPO iterations."""
+    start: str | None = None
+    """D_0: a version (name, id or prefix); None runs the task's demonstrator first."""
+    f: str | None = None
+    """Indicator of boost (default: the task card's)."""
+    lambdas: list[float] = field(default_factory=lambda: [0.1])
+    """λ_k per iteration; one value applies to all, else one per iteration."""
+    ppo_steps: int = 20_000
+    """Env steps of each PPO run (warm-up included)."""
+    value_warmup: int = 2_048
+    """Value-only env steps before PPO updates the policy."""
+    bc_epochs: int | None = None
+    """BC epochs (default: the task card's)."""
+    goals: str = "sample:256"
+    """Goals of the demonstrator, the rollouts and the evaluations."""
+    workers: int = 1
+    """Environment processes for rollouts."""
+    seed: int = 0
+    """Seeds goal sampling, episodes and trainers."""
+    device: str = "cpu"
+    """Torch device of the trainers."""
+
+    def lam(self, k: int) -> float:
+        return self.lambdas[0] if len(self.lambdas) == 1 else self.lambdas[k - 1]
+
+    def check(self) -> None:
+        if self.iterations < 1:
+            raise InvalidData(f"--iterations must be at least 1, got {self.iterations}")
+        if len(self.lambdas) not in (1, self.iterations):
+            raise InvalidData(f"give one λ or one per iteration ({self.iterations}), "
+                              f"got {len(self.lambdas)}")
+        if any(lam < 0 for lam in self.lambdas):
+            raise InvalidData("λ must be >= 0")
+
+
+Notify = Callable[[str], None]
+
+
+def new_run(store, config: CycleConfig) -> str:
+    """Create ``runs/run-N.json`` for ``config``; returns the run id."""
+    from irpo_data.goals import load_task
+    from irpo_data.store import _now
+
+    config.check()
+    card = load_task(config.task)
+    config.f = config.f or card.default_f
+    if config.start is not None:
+        v = store.get(config.start)
+        if v.task != config.task:
+            raise SchemaMismatch(f"--from {config.start} is of task {v.task!r}, "
+                                 f"not {config.task!r}")
+        config.start = v.id
+    folder = store.root / "runs"
+    folder.mkdir(exist_ok=True)
+    with fsutil.file_lock(store.root / "lock"):
+        taken = [int(m.group(1)) for p in folder.glob("run-*.json")
+                 if (m := re.fullmatch(r"run-(\d+)\.json", p.name))]
+        run_id = f"run-{max(taken, default=0) + 1}"
+        _write(store, {"id": run_id, "config": asdict(config), "status": "running",
+                       "created": _now(), "steps": []})
+    return run_id
+
+
+def load_run(store, run_id: str) -> dict[str, Any]:
+    path = store.root / "runs" / f"{run_id}.json"
+    if not path.is_file():
+        known = sorted(p.stem for p in (store.root / "runs").glob("run-*.json"))
+        raise VersionNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
+    return json.loads(path.read_text())
+
+
+def _write(store, run: dict[str, Any]) -> None:
+    path = store.root / "runs" / f"{run['id']}.json"
+    fsutil.write_atomic(path, json.dumps(run, indent=2, default=str).encode())
+
+
+def resume(store, run_id: str, notify: Notify | None = None, progress=None) -> dict[str, Any]:
+    """Run (or continue) ``run_id`` to its end; finished steps are skipped."""
+    run = load_run(store, run_id)
+    if run["status"] == "finished":
+        raise InvalidData(f"run {run_id} is finished; start a new one with `irpo-data cycle`")
+    config = CycleConfig(**run["config"])
+    notify = notify or (lambda message: None)
+    runner = _Runner(store, run, config, notify, progress)
+    runner.run()
+    run["status"] = "finished"
+    _write(store, run)
+    return run
+
+
+def run_cycle(store, config: CycleConfig, notify: Notify | None = None,
+              progress=None) -> dict[str, Any]:
+    return resume(store, new_run(store, config), notify, progress)
+
+
+class _Runner:
+    def __init__(self, store, run, config: CycleConfig, notify: Notify, progress):
+        self.store, self.run_file, self.config = store, run, config
+        self.notify, self.progress = notify, progress
+        self.done = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+
+    def name(self, k: int, kind: str) -> str:
+        labels = {"bc": f"pi{k}_0", "ppo": f"pi{k}_star", "rollout": f"R{k}", "boost": f"D{k}",
+                  "demos": "D0"}
+        return f"{self.run_file['id']}-{labels[kind]}"
+
+    def step(self, k: int, kind: str, make: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+        """A finished step's record, or run ``make`` and record it."""
+        if (k, kind) in self.done:
+            return self.done[(k, kind)]
+        self.notify(f"iteration {k}: {kind}")
+        record = {"iteration": k, "kind": kind, **make()}
+        self.run_file["steps"].append(record)
+        self.done[(k, kind)] = record
+        _write(self.store, self.run_file)
+        return record
+
+    def existing_version(self, name: str) -> str | None:
+        try:
+            return self.store.get(name).id
+        except VersionNotFound:
+            return None
+
+    def existing_policy(self, name: str) -> str | None:
+        try:
+            return self.store.policies.get(name).id
+        except VersionNotFound:
+            return None
+
+    def run(self) -> None:
+        c = self.config
+        dataset = self.step(0, "demos", self.demos)["output"] if c.start is None else c.start
+        for k in range(1, c.iterations + 1):
+            bc = self.step(k, "bc", lambda k=k, d=dataset: self.bc(k, d))["output"]
+            ppo = self.step(k, "ppo", lambda k=k, p=bc: self.ppo(k, p))["output"]
+            self.step(k, "eval_bc", lambda p=bc: self.evaluate(p))
+            self.step(k, "eval_ppo", lambda p=ppo: self.evaluate(p))
+            rolled = self.step(k, "rollout", lambda k=k, p=ppo: self.rollout(k, p))["output"]
+            dataset = self.step(k, "boost", lambda k=k, d=dataset, r=rolled:
+                                self.boost(k, d, r))["output"]
+
+    # -- the steps: each returns what the run file records ----------------------------------
+
+    def demos(self) -> dict[str, Any]:
+        from irpo_train.rollout import ActorSpec, record
+
+        name = self.name(0, "demos")
+        found = self.existing_version(name)
+        if found:
+            return {"output": found, "name": name}
+        c = self.config
+        spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
+        version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
+                                workers=c.workers, name=name, op="demos", progress=self.progress)
+        if version is None:
+            raise InvalidData("the demonstrator succeeded on no goal: D_0 would be empty")
+        return {"output": version.id, "name": name, "tried": stats.tried,
+                "succeeded": stats.succeeded}
+
+    def bc(self, k: int, dataset: str) -> dict[str, Any]:
+        from irpo_train.train import train_bc_on
+
+        name = self.name(k, "bc")
+        found = self.existing_policy(name)
+        if found is None:
+            found = train_bc_on(self.store, dataset, self.config.task, name=name,
+                                epochs=self.config.bc_epochs, seed=self.config.seed + k,
+                                device=self.config.device).id
+        return {"output": found, "name": name, "dataset": dataset}
+
+    def ppo(self, k: int, init: str) -> dict[str, Any]:
+        from irpo_train.train import train_ppo_from
+
+        name = self.name(k, "ppo")
+        found = self.existing_policy(name)
+        c = self.config
+        if found is None:
+            callback = None
+            if self.progress is not None:
+                from irpo_train.progress import ProgressCallback
+
+                callback = ProgressCallback(label=f"PPO {k}")
+            found = train_ppo_from(self.store, init, c.task, name=name, kl_coef=c.lam(k),
+                                   total_timesteps=c.ppo_steps, value_warmup_steps=c.value_warmup,
+                                   seed=c.seed + k, device=c.device, callback=callback).id
+        return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
+
+    def evaluate(self, policy: str) -> dict[str, Any]:
+        from irpo_train.train import evaluate_policy
+
+        c = self.config
+        result = evaluate_policy(self.store, policy, c.task, c.goals, seed=c.seed,
+                                 workers=c.workers, progress=self.progress)
+        return {"policy": policy, "metrics": result}
+
+    def rollout(self, k: int, policy: str) -> dict[str, Any]:
+        from irpo_train.rollout import ActorSpec, record
+
+        name = self.name(k, "rollout")
+        found = self.existing_version(name)
+        if found:
+            return {"output": found, "name": name, "policy": policy}
+        c = self.config
+        rec = self.store.policies.get(policy)
+        spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
+        version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
+                                workers=c.workers, name=name, parents=[rec.id],
+                                progress=self.progress)
+        return {"output": version.id if version else None, "name": name, "policy": policy,
+                "tried": stats.tried, "succeeded": stats.succeeded}
+
+    def boost(self, k: int, dataset: str, rolled: str | None) -> dict[str, Any]:
+        name = self.name(k, "boost")
+        if rolled is None:  # D'_k is empty: D_k = D_{k-1}
+            return {"output": dataset, "name": None, "base": dataset, "new": None}
+        found = self.existing_version(name)
+        if found is None:
+            found = self.store.boost(dataset, rolled, f=self.config.f, key="goal", name=name).id
+        return {"output": found, "name": name, "base": dataset, "new": rolled}

@@ -1,0 +1,266 @@
+"""Record a policy's or a demonstrator's trajectories straight into a new version.
+
+One episode per goal, seeded per goal (``seed + goal_key``), so the same goal always gives the
+same trajectory. Episodes are collected in memory (in goal order, whatever the worker count) and
+committed as one segment and one version at the end: an interrupted rollout writes nothing.
+A demonstrator that diverges (a non-finite observation) has its episode dropped and counted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from irpo_data import Episode
+from irpo_data.errors import InvalidData, SchemaMismatch
+from irpo_data.goals import TaskCard, load_task
+
+Progress = Callable[["RolloutStats"], None]
+
+
+@dataclass(frozen=True)
+class ActorSpec:
+    """What acts, in a form a worker process can rebuild: a demonstrator by name, or a stored
+    policy by its artifact folder."""
+
+    kind: str  # "demonstrator" | "policy"
+    ref: str  # demonstrator name, or the policy's artifact folder
+    label: str  # what episodes record as their source
+    deterministic: bool = True
+
+
+@dataclass
+class RolloutStats:
+    tried: int = 0
+    succeeded: int = 0
+    diverged: int = 0
+    steps: int = 0
+    seconds: float = 0.0
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.seconds if self.seconds else 0.0
+
+    def add(self, other: RolloutStats) -> None:
+        self.tried += other.tried
+        self.succeeded += other.succeeded
+        self.diverged += other.diverged
+        self.steps += other.steps
+
+
+@dataclass
+class RolloutResult:
+    episodes: list[Episode]
+    goal_keys: list[int]
+    stats: RolloutStats = field(default_factory=RolloutStats)
+
+
+def choose_goals(card: TaskCard, goals: str, seed: int = 0) -> np.ndarray:
+    """``grid``: every cell in key order; ``sample:N``: N distinct cells drawn with ``seed``;
+    ``keys:a,b,c``: those cells. Returns goal keys."""
+    if card.grid is None:
+        if goals not in ("grid", "single") and not goals.startswith("sample:"):
+            raise InvalidData(f"task {card.name!r} has a single goal; use --goals sample:N")
+        n = int(goals.split(":", 1)[1]) if goals.startswith("sample:") else 1
+        return np.arange(n, dtype=np.int64)
+    size = card.grid.size
+    if goals == "grid":
+        return np.arange(size, dtype=np.int64)
+    if goals.startswith("sample:"):
+        try:
+            n = int(goals.split(":", 1)[1])
+        except ValueError:
+            raise InvalidData(f"bad --goals {goals!r}; use grid or sample:N") from None
+        if not 0 < n <= size:
+            raise InvalidData(f"sample size {n} is outside 1..{size} (the grid's cells)")
+        return np.sort(np.random.default_rng(seed).choice(size, n, replace=False))
+    if goals.startswith("keys:"):
+        keys = np.array([int(k) for k in goals[5:].split(",") if k], dtype=np.int64)
+        if keys.size == 0 or keys.min() < 0 or keys.max() >= size:
+            raise InvalidData(f"goal keys must be in 0..{size - 1}")
+        return keys
+    raise InvalidData(f"bad --goals {goals!r}; use grid, sample:N or keys:a,b,…")
+
+
+def make_actor(task: str, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
+    """obs -> action for a demonstrator or a stored policy (fed the flattened observation)."""
+    if spec.kind == "demonstrator":
+        from irpo_train.tasks import make_demonstrator
+
+        return make_demonstrator(task, spec.ref)
+    from irpo_train.policy_io import load_policy
+    from irpo_train.spaces import flatten_obs
+
+    policy = load_policy(spec.ref)
+    check_fits(policy, env, task)
+
+    def act(obs: Any) -> np.ndarray:
+        flat = flatten_obs(obs) if isinstance(obs, dict) else obs
+        action, _ = policy.predict(flat, deterministic=spec.deterministic)
+        return action
+
+    return act
+
+
+def check_fits(policy, env, task: str) -> None:
+    """Refuse a policy whose observation or action shape is not the task's."""
+    import gymnasium as gym
+
+    obs_dim = gym.spaces.flatdim(env.observation_space)
+    got_obs = int(np.prod(policy.observation_space.shape))
+    got_act = tuple(policy.action_space.shape)
+    if got_obs != obs_dim or got_act != tuple(env.action_space.shape):
+        raise SchemaMismatch(
+            f"policy spaces (obs {got_obs}, action {got_act}) do not fit task {task!r} "
+            f"(obs {obs_dim}, action {tuple(env.action_space.shape)})"
+        )
+
+
+def run_episode(env, actor, goal: np.ndarray | None, seed: int) -> Episode | None:
+    """One episode from ``reset(seed, options={"goal": goal})`` to termination or truncation;
+    None when the state stops being finite (the episode is dropped and counted)."""
+    if hasattr(actor, "reset"):
+        actor.reset()
+    obs, info = env.reset(seed=seed, options=None if goal is None else {"goal": goal})
+    observations, actions, rewards, terms, truncs = [obs], [], [], [], []
+    while True:
+        action = np.asarray(actor(obs), dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        terms.append(terminated)
+        truncs.append(truncated)
+        observations.append(obs)
+        if not _finite(obs) or not math.isfinite(float(reward)):
+            return None
+        if terminated or truncated:
+            break
+    if isinstance(obs, dict):
+        stacked: Any = {k: np.stack([o[k] for o in observations]) for k in obs}
+    else:
+        stacked = np.stack(observations)
+    success = info.get("is_success")
+    return Episode(
+        obs=stacked, action=np.stack(actions), reward=np.asarray(rewards, np.float64),
+        terminated=np.asarray(terms, bool), truncated=np.asarray(truncs, bool),
+        success=None if success is None else bool(success),
+    )
+
+
+def _finite(obs: Any) -> bool:
+    if isinstance(obs, dict):
+        return all(np.isfinite(v).all() for v in obs.values())
+    return bool(np.isfinite(obs).all())
+
+
+def _goals_of(card: TaskCard, keys: np.ndarray) -> list[np.ndarray | None]:
+    if card.grid is None:
+        return [None] * len(keys)
+    return list(card.grid.centers(keys).astype(np.float32))
+
+
+def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
+    """Run one chunk of goals in this process with its own environment and actor."""
+    import torch
+
+    from irpo_train.tasks import make_env
+
+    task, spec, keys, seed, keep = args
+    torch.set_num_threads(1)
+    card = load_task(task)
+    stats, out = RolloutStats(), []
+    env = make_env(task)
+    try:
+        actor = make_actor(task, spec, env)
+        for key, goal in zip(keys, _goals_of(card, np.asarray(keys)), strict=True):
+            ep = run_episode(env, actor, goal, seed + int(key))
+            stats.tried += 1
+            if ep is None:
+                stats.diverged += 1
+                continue
+            stats.steps += ep.length
+            stats.succeeded += bool(ep.success)
+            if keep == "all" or ep.success:
+                out.append((key, ep))
+    finally:
+        env.close()
+    return out, stats
+
+
+def rollout(
+    task: str,
+    spec: ActorSpec,
+    goal_keys: np.ndarray,
+    *,
+    seed: int = 0,
+    keep: str = "successful",
+    workers: int = 1,
+    progress: Progress | None = None,
+    chunk: int = 16,
+) -> RolloutResult:
+    """Run ``spec`` on every goal; keep the successful episodes (``keep="all"``: every one)."""
+    if keep not in ("successful", "all"):
+        raise InvalidData(f"--keep must be successful or all, not {keep!r}")
+    if workers < 1:
+        raise InvalidData("--workers must be at least 1")
+    keys = [int(k) for k in goal_keys]
+    chunks = [keys[i:i + chunk] for i in range(0, len(keys), chunk)]
+    jobs = [(task, spec, c, seed, keep) for c in chunks]
+    total = RolloutStats()
+    kept: list[tuple[int, Episode]] = []
+    start = time.perf_counter()
+
+    def absorb(result) -> None:
+        episodes, stats = result
+        kept.extend(episodes)
+        total.add(stats)
+        total.seconds = time.perf_counter() - start
+        if progress is not None:
+            progress(total)
+
+    if workers == 1:
+        for job in jobs:
+            absorb(_chunk_worker(job))
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            for result in pool.map(_chunk_worker, jobs):
+                absorb(result)
+    order = {k: i for i, k in enumerate(keys)}
+    kept.sort(key=lambda pair: order[pair[0]])
+    return RolloutResult([e for _, e in kept], [k for k, _ in kept], total)
+
+
+def record(
+    store,
+    task: str,
+    spec: ActorSpec,
+    goals: str = "grid",
+    *,
+    seed: int = 0,
+    keep: str = "successful",
+    workers: int = 1,
+    name: str | None = None,
+    parents: list[str] | None = None,
+    op: str = "rollout",
+    progress: Progress | None = None,
+):
+    """Roll out and commit the kept episodes as a new version (``source`` = the actor).
+
+    Returns ``(version or None, stats)``: None when no episode was kept (nothing is written)."""
+    card = load_task(task)
+    keys = choose_goals(card, goals, seed)
+    result = rollout(task, spec, keys, seed=seed, keep=keep, workers=workers, progress=progress)
+    if not result.episodes:
+        return None, result.stats
+    params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals, "seed": seed,
+              "keep": keep, "tried": result.stats.tried, "succeeded": result.stats.succeeded,
+              "diverged": result.stats.diverged}
+    version = store.ingest(result.episodes, task=task, op=op, params=params,
+                           parents=parents or [], source=spec.label, name=name)
+    return version, result.stats
