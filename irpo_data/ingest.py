@@ -94,7 +94,7 @@ def _steps_table(eps: list[Episode], uids: list[str]) -> pa.Table:
     cols: dict[str, pa.Array] = {
         "episode_uid": pa.DictionaryArray.from_arrays(
             pa.array(np.repeat(np.arange(len(eps), dtype=np.int32), lengths)), pa.array(uids)
-        ).cast(pa.string()),
+        ),  # dictionary-encoded: one string per episode, not per step
         "t": pa.array(np.concatenate([np.arange(n, dtype=np.int32) for n in lengths])),
         "obs": obs_array(obs),
         "action": fixed_list(cat(lambda ep: ep.action)),

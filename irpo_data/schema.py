@@ -87,9 +87,10 @@ def obs_array(obs: np.ndarray | dict[str, np.ndarray]) -> pa.Array:
 def column_to_numpy(col: pa.Array | pa.ChunkedArray, spec: dict[str, Any]) -> np.ndarray:
     """A fixed_size_list (or scalar) column back to an (N, *shape) array, without a copy."""
     if isinstance(col, pa.ChunkedArray):
-        col = col.combine_chunks()
+        # combine_chunks copies even a single chunk; a segment's Arrow copy has one.
+        col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
     if pa.types.is_fixed_size_list(col.type):
-        flat = col.values.to_numpy(zero_copy_only=False)
+        flat = col.flatten().to_numpy(zero_copy_only=False)  # flatten() honours the offset
         return flat.reshape((len(col), *spec["shape"]))
     return col.to_numpy(zero_copy_only=False)
 

@@ -206,7 +206,7 @@ class Store:
         """Write steps as a content-addressed Parquet file (and its Arrow copy); its sha256."""
         folder = self.root / "segments"
         tmp = fsutil.tmp_path(folder, ".parquet")
-        pq.write_table(steps, tmp, compression="zstd")
+        pq.write_table(steps, tmp, compression="zstd", compression_level=1)
         sha = fsutil.sha256_file(tmp)
         final = folder / f"{sha}.parquet"
         if final.exists():

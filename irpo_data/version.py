@@ -118,7 +118,8 @@ class Version:
 
 def _column(table: pa.Table, col: str, spec: dict[str, Any]) -> np.ndarray:
     if col.startswith("obs."):
-        arr = table.column("obs").combine_chunks().field(col[4:])
+        obs = table.column("obs")
+        arr = (obs.chunk(0) if obs.num_chunks == 1 else obs.combine_chunks()).field(col[4:])
     else:
         arr = table.column(col)
     return column_to_numpy(arr, spec)

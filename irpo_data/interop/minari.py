@@ -157,6 +157,18 @@ def _box_shapes(space: gym.Space, what: str) -> dict[str, tuple[int, ...]] | tup
 # -- reading the backends ------------------------------------------------------------------------
 
 
+def _h5_read(fid: Any, name: str) -> np.ndarray:
+    """One whole dataset through h5py's low-level API: a third of the high-level call's cost,
+    which is what dominates reading a thousand small episodes."""
+    import h5py
+
+    dsid = h5py.h5d.open(fid, name.encode())
+    out = np.empty(dsid.shape, dsid.dtype)
+    if out.size:
+        dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+    return out
+
+
 def _episodes_hdf5(data: Path, n: int, obs_shape) -> Iterator[Episode]:
     import h5py
 
@@ -165,19 +177,20 @@ def _episodes_hdf5(data: Path, n: int, obs_shape) -> Iterator[Episode]:
         raise InvalidData(f"{path} is missing or not HDF5; the Minari dataset is incomplete")
     with h5py.File(path, "r") as f:
         for i in range(n):
-            g = f.get(f"episode_{i}")
-            if g is None:
-                raise InvalidData(f"{path} has no episode_{i} but metadata says {n} episodes")
-            obs_ref = g["observations"]
-            obs = ({k: obs_ref[k][()] for k in obs_shape} if isinstance(obs_shape, dict)
-                   else obs_ref[()])
-            infos = g.get("infos")
-            success = None
-            if infos is not None and "is_success" in infos and len(infos["is_success"]):
-                success = bool(infos["is_success"][-1])
-            yield Episode(obs=obs, action=g["actions"][()], reward=g["rewards"][()],
-                          terminated=g["terminations"][()], truncated=g["truncations"][()],
-                          success=success)
+            g = f"episode_{i}"
+            if g not in f:
+                raise InvalidData(f"{path} has no {g} but its metadata says {n} episodes")
+            obs = ({k: _h5_read(f.id, f"{g}/observations/{k}") for k in obs_shape}
+                   if isinstance(obs_shape, dict) else _h5_read(f.id, f"{g}/observations"))
+            try:
+                ok = _h5_read(f.id, f"{g}/infos/is_success")
+            except KeyError:
+                ok = None
+            yield Episode(obs=obs, action=_h5_read(f.id, f"{g}/actions"),
+                          reward=_h5_read(f.id, f"{g}/rewards"),
+                          terminated=_h5_read(f.id, f"{g}/terminations"),
+                          truncated=_h5_read(f.id, f"{g}/truncations"),
+                          success=None if ok is None or not ok.size else bool(ok[-1]))
 
 
 def _fixed(col: pa.Array, shape: tuple[int, ...]) -> np.ndarray:
@@ -420,7 +433,13 @@ def export_minari(
             os.replace(tmp, final)
             shutil.rmtree(old, ignore_errors=True)
         else:
-            os.replace(tmp, final)
+            try:
+                os.replace(tmp, final)
+            except OSError:  # another export of the same id got there first
+                raise NameExists(
+                    f"Minari dataset {dataset_id!r} was just written at {final} by another "
+                    "export; pick another id or pass overwrite"
+                ) from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
