@@ -144,11 +144,8 @@ def train_ppo(
     seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
-    from irpo_data.errors import InvalidData
     from irpo_train.train import train_ppo_from
 
-    if lam < 0:
-        raise InvalidData(f"--lambda must be >= 0, got {lam}")
     s = _open(store)
     rec = train_ppo_from(s, init, task, name=name, kl_coef=lam, total_timesteps=steps,
                          kl_schedule=kl_schedule, value_warmup_steps=warmup, seed=seed,
@@ -198,9 +195,102 @@ def policies(fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
         console.print(rows_table(rows))
 
 
+def _parse_lambdas(text: str) -> list[float]:
+    from irpo_data.errors import InvalidData
+
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise InvalidData(f"--lambda takes numbers separated by commas, not {text!r}") from None
+
+
+def _notify(message: str) -> None:
+    console.rule(message)
+
+
+def cycle(
+    task: Annotated[str | None, typer.Option("--task")] = None,
+    iterations: Annotated[int, typer.Option("--iterations", help="K.")] = 3,
+    start: Annotated[str | None, typer.Option("--from", help="D_0 (else run the demonstrator)."
+                                              )] = None,
+    f: Annotated[str | None, typer.Option("--f", help="Boost indicator (card default).")] = None,
+    lam: Annotated[str, typer.Option("--lambda", help="λ, or λ_1,λ_2,… per iteration.")] = "0.1",
+    ppo_steps: Annotated[int, typer.Option("--ppo-steps", help="Env steps per PPO run.")] = 20_000,
+    value_warmup: Annotated[int, typer.Option("--value-warmup")] = 2_048,
+    bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
+    goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: SeedOpt = 0,
+    device: Annotated[str, typer.Option("--device", help="Torch device of the trainers.")] = "cpu",
+    resume_run: Annotated[str | None, typer.Option("--resume", help="Continue RUN.")] = None,
+    store: StoreOpt = None,
+) -> None:
+    """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
+    from irpo_data.errors import InvalidData
+    from irpo_train.cycle import CycleConfig, new_run, resume
+
+    s = _open(store)
+    if resume_run is None:
+        if task is None:
+            raise InvalidData("--task is required (or --resume RUN)")
+        config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
+                             lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps,
+                             value_warmup=value_warmup, bc_epochs=bc_epochs, goals=goals,
+                             workers=workers, seed=seed, device=device)
+        run_id = new_run(s, config)
+    else:
+        run_id = resume_run
+    console.print(f"run {run_id}")
+    resume(s, run_id, notify=_notify, progress=None)
+    console.print(f"run {run_id} finished; `irpo-data report {run_id}`")
+
+
+def report(
+    run: str,
+    out: Annotated[str | None, typer.Option("--out", help="Folder for the PNG plots.")] = None,
+    fmt: FormatOpt = Format.table, store: StoreOpt = None,
+) -> None:
+    """Per iteration: demos (quantity, length, smoothness, coverage) and policy success/return."""
+    from irpo_train.report import plot_report
+    from irpo_train.report import report as build
+
+    s = _open(store)
+    records = build(s, run)
+    if fmt is Format.json:
+        sys.stdout.write(json.dumps(records, indent=2) + "\n")
+    else:
+        rows = [{k: (short(v) if k == "dataset" else v) for k, v in r.items()} for r in records]
+        console.print(rows_table(rows, title=f"report of {run}"))
+    if out:
+        for p in plot_report(s, run, records, out):
+            console.print(f"wrote {p}")
+
+
+def quickstart(store: StoreOpt = None) -> None:
+    """The README's main job: a small IRPO cycle on Reach, then its report and plots."""
+    from irpo_data import init_store
+    from irpo_train.cycle import CycleConfig, new_run, resume
+    from irpo_train.report import plot_report
+    from irpo_train.report import report as build
+
+    s = init_store(store)
+    config = CycleConfig(task="reach", iterations=3, goals="sample:200", ppo_steps=8_192,
+                         value_warmup=1_024, lambdas=[0.1], workers=2)
+    run_id = new_run(s, config)
+    console.print(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
+                  f"goals {config.goals}, {config.ppo_steps} PPO steps each")
+    resume(s, run_id, notify=_notify)
+    records = build(s, run_id)
+    rows = [{k: (short(v) if k == "dataset" else v) for k, v in r.items()} for r in records]
+    console.print(rows_table(rows, title=f"report of {run_id}"))
+    for p in plot_report(s, run_id, records, s.root / "reports" / run_id):
+        console.print(f"wrote {p}")
+
+
 def register(app: typer.Typer) -> None:
     app.command()(demos)
     app.command()(rollout)
     app.add_typer(train_app, name="train")
     app.command("eval")(eval_)
     app.command()(policies)
+    app.command()(cycle)
+    app.command()(report)
+    app.command()(quickstart)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from irpo_data.errors import InvalidData, SchemaMismatch
+from irpo_data.errors import SchemaMismatch
 from irpo_data.goals import load_task
 from irpo_data.policies import PolicyRecord
 
@@ -131,9 +131,7 @@ def train_ppo_from(
     task = task or record.task
     if record.task != task:
         raise SchemaMismatch(f"policy {init} was trained for task {record.task!r}, not {task!r}")
-    if overrides.get("kl_coef") is not None and overrides["kl_coef"] < 0:
-        raise InvalidData(f"--lambda must be >= 0, got {overrides['kl_coef']}")
-    config = ppo_config(task, **overrides)
+    config = ppo_config(task, **overrides)  # refuses λ < 0 before any work
     init_policy = load_policy(record.folder, device=config.device)
     env = make_env(task)
     if isinstance(env.observation_space, gym.spaces.Dict):

@@ -1,0 +1,275 @@
+"""Behavioural cloning, paper Eq. 6, with the regularisers of Table 7.
+
+    π_k^0 ← argmin_π  −E_{(s,a)~D_{k−1}}[log π(a|s)]                              (Eq. 6)
+
+minimised per minibatch as (the loss of the ``imitation`` library's BC, which the paper used)::
+
+    loss = −mean log π(a|s) − ent_weight · mean H[π(·|s)] + l2_weight · ½‖θ‖²
+
+θ is every parameter of the policy. The policy is the SB3 ``ActorCriticPolicy`` that PPO then
+fine-tunes (a Gaussian over actions, not squashed; gSDE when ``use_sde``), so its weights carry over
+unchanged. A held-out split picks the epoch whose validation −log-likelihood is lowest.
+"""
+
+from __future__ import annotations
+
+import copy
+import numbers
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from irpo_data.errors import InvalidData
+from irpo_train.policy_io import build_policy, new_spec
+from irpo_train.spaces import check_sorted
+
+
+@dataclass
+class BCConfig:
+    """Arguments of :func:`train_bc`. Defaults: the reach task (paper Table 7b, App. D)."""
+
+    l2_weight: float = 1e-4
+    """Weight of the L2 penalty ½‖θ‖² (``imitation``'s convention, so Table 7's values apply)."""
+    ent_weight: float = 1e-2
+    """Weight of the entropy bonus: the loss subtracts ``ent_weight · H[π(·|s)]``."""
+    batch_size: int = 256
+    """Minibatch size (state-action pairs per gradient step)."""
+    epochs: int = 10
+    """Passes over the training split."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    net_arch: list[int] = field(default_factory=lambda: [256, 256])
+    """Hidden layer sizes of the policy and value MLPs (paper: 256×256; attitude 128×128 first)."""
+    activation: str = "Tanh"
+    """Activation of the MLPs, a ``torch.nn`` class name (paper: Tanh throughout)."""
+    use_sde: bool = True
+    """gSDE Gaussian as PPO uses (Table 8); must match PPO's ``use_sde`` for the weights to fit."""
+    normalize_obs: bool = True
+    """Standardise observations with the training split's mean/std, frozen inside the policy."""
+    val_fraction: float = 0.1
+    """Share of state-action pairs held out to pick the best epoch; 0 keeps the last epoch."""
+    seed: int = 0
+    """Seeds the split, the shuffling and the network initialisation."""
+    device: str = "cpu"
+    """Torch device."""
+    num_threads: int = 1
+    """``torch.set_num_threads`` for the run (more threads make small MLPs slower on few cores)."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "l2_weight must be >= 0": self.l2_weight >= 0,
+            "ent_weight must be >= 0": self.ent_weight >= 0,
+            "batch_size must be >= 1": self.batch_size >= 1,
+            "epochs must be >= 1": self.epochs >= 1,
+            "lr must be > 0": self.lr > 0,
+            "val_fraction must be in [0, 1)": 0 <= self.val_fraction < 1,
+            "net_arch must be a list of positive ints": all(
+                isinstance(n, numbers.Integral) and n > 0 for n in self.net_arch
+            ),
+            "num_threads must be >= 1": self.num_threads >= 1,
+        }
+        for message, ok in checks.items():
+            if not ok:
+                raise InvalidData(f"BCConfig: {message}")
+
+
+@dataclass
+class EpochLog:
+    """One point of the training curve."""
+
+    epoch: int
+    train_loss: float
+    """Mean minibatch loss over the epoch (the regularised objective)."""
+    train_nll: float
+    """Mean −log π(a|s) over the epoch's minibatches."""
+    val_nll: float | None
+    """−log π(a|s) on the validation split after the epoch (None without one)."""
+    entropy: float
+    """Mean policy entropy over the epoch's minibatches."""
+
+
+@dataclass
+class BCResult:
+    """What :func:`train_bc` did: the curve, the chosen epoch, the data it saw."""
+
+    history: list[EpochLog]
+    best_epoch: int
+    best_val_nll: float | None
+    n_train: int
+    n_val: int
+    actions_clipped: int
+    """Rows whose action lay outside the action space and were clipped to it."""
+    seconds: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class BCLoss(NamedTuple):
+    loss: th.Tensor
+    neglogp: th.Tensor
+    entropy: th.Tensor
+    l2_norm: th.Tensor
+
+
+def bc_loss(
+    policy: ActorCriticPolicy,
+    obs: th.Tensor,
+    actions: th.Tensor,
+    ent_weight: float,
+    l2_weight: float,
+) -> BCLoss:
+    """``−mean log π(a|s) − ent_weight · mean H[π(·|s)] + l2_weight · ½‖θ‖²`` on one minibatch."""
+    distribution = policy.get_distribution(obs)
+    neglogp = -distribution.log_prob(actions).mean()
+    entropy = distribution.entropy().mean()
+    l2_norm = sum(th.sum(th.square(p)) for p in policy.parameters()) / 2
+    loss = neglogp - ent_weight * entropy + l2_weight * l2_norm
+    return BCLoss(loss, neglogp, entropy, l2_norm)
+
+
+def _check_inputs(
+    obs: np.ndarray, actions: np.ndarray, observation_space: spaces.Box, action_space: spaces.Box
+) -> tuple[np.ndarray, np.ndarray, int]:
+    obs = np.asarray(obs, dtype=np.float32)
+    actions = np.asarray(actions, dtype=np.float32)
+    if obs.ndim != 2 or obs.shape[1:] != observation_space.shape:
+        raise InvalidData(f"obs must have shape (N, {observation_space.shape[0]}), got {obs.shape}")
+    n = obs.shape[0]
+    if actions.size != n * int(np.prod(action_space.shape)):
+        raise InvalidData(f"actions {actions.shape} do not fit {n} observations of {action_space}")
+    actions = actions.reshape(n, *action_space.shape)
+    for name, a in (("obs", obs), ("actions", actions)):
+        bad = int((~np.isfinite(a)).any(axis=tuple(range(1, a.ndim))).sum())
+        if bad:
+            raise InvalidData(f"{name} has {bad} rows with NaN or inf")
+    clipped = np.clip(actions, action_space.low, action_space.high)
+    n_clipped = int((clipped != actions).any(axis=1).sum())
+    return obs, clipped, n_clipped
+
+
+def _as_flat_box(space: spaces.Space, what: str) -> spaces.Box:
+    if isinstance(space, spaces.Dict):
+        check_sorted(space)
+        space = spaces.flatten_space(space)
+    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+        raise InvalidData(f"{what} space must be a 1-D Box (or a Dict of them), got {space}")
+    return space
+
+
+@th.no_grad()
+def _nll(
+    policy: ActorCriticPolicy, obs: th.Tensor, actions: th.Tensor, chunk: int = 2**16
+) -> float:
+    total = 0.0
+    for i in range(0, len(obs), chunk):
+        total += -policy.get_distribution(obs[i : i + chunk]).log_prob(actions[i : i + chunk]).sum()
+    return float(total) / len(obs)
+
+
+def train_bc(
+    obs: np.ndarray,
+    actions: np.ndarray,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    config: BCConfig | None = None,
+    progress: Callable[[EpochLog], None] | None = None,
+) -> tuple[ActorCriticPolicy, BCResult]:
+    """Fit an ``ActorCriticPolicy`` to state-action pairs by Eq. 6; return the best epoch's policy.
+
+    ``obs`` is ``(N, d)`` float32 in the project's flat layout (:mod:`irpo_train.spaces`; a Dict
+    ``observation_space`` is flattened the same way), ``actions`` is ``(N, a)`` in the action space
+    (rows outside it are clipped and counted). ``progress`` is called after every epoch.
+    """
+    config = config or BCConfig()
+    started = time.perf_counter()
+    th.set_num_threads(config.num_threads)
+    observation_space = _as_flat_box(observation_space, "observation")
+    action_space = _as_flat_box(action_space, "action")
+    obs, actions, n_clipped = _check_inputs(obs, actions, observation_space, action_space)
+
+    # ---- split: a seeded permutation; the validation rows never reach the optimiser
+    n = len(obs)
+    n_val = int(round(config.val_fraction * n))
+    if config.val_fraction > 0:
+        n_val = max(n_val, 1)
+    if n - n_val < 1:
+        raise InvalidData(f"{n} state-action pairs are too few for a validation split")
+    order = np.random.default_rng(config.seed).permutation(n)
+    train_idx, val_idx = order[n_val:], order[:n_val]
+
+    # ---- the policy: normalisation stats from the training split become part of it
+    obs_mean = obs_std = None
+    if config.normalize_obs:
+        obs_mean = obs[train_idx].mean(axis=0)
+        obs_std = obs[train_idx].std(axis=0)
+        obs_std = np.where(obs_std < 1e-6, 1.0, obs_std)
+    spec = new_spec(
+        observation_space,
+        action_space,
+        net_arch=[int(x) for x in config.net_arch],
+        use_sde=config.use_sde,
+        activation=config.activation,
+        obs_mean=obs_mean,
+        obs_std=obs_std,
+    )
+    th.manual_seed(config.seed)
+    policy = build_policy(spec, lr=config.lr, device=config.device)
+    policy.set_training_mode(True)
+    optimizer = th.optim.Adam(policy.parameters(), lr=config.lr)
+
+    device = policy.device
+    train_obs = th.as_tensor(obs[train_idx], device=device)
+    train_act = th.as_tensor(actions[train_idx], device=device)
+    val_obs = th.as_tensor(obs[val_idx], device=device)
+    val_act = th.as_tensor(actions[val_idx], device=device)
+    generator = th.Generator().manual_seed(config.seed)
+
+    history: list[EpochLog] = []
+    best_state, best_epoch, best_val = None, config.epochs, None
+    for epoch in range(1, config.epochs + 1):
+        # ---- one pass over the shuffled training split
+        losses, nlls, entropies = [], [], []
+        for batch in th.randperm(len(train_obs), generator=generator).split(config.batch_size):
+            batch = batch.to(device)
+            terms = bc_loss(
+                policy, train_obs[batch], train_act[batch], config.ent_weight, config.l2_weight
+            )
+            optimizer.zero_grad()
+            terms.loss.backward()
+            optimizer.step()
+            losses.append(terms.loss.item())
+            nlls.append(terms.neglogp.item())
+            entropies.append(terms.entropy.item())
+
+        # ---- validation picks the checkpoint
+        val_nll = _nll(policy, val_obs, val_act) if n_val else None
+        log = EpochLog(
+            epoch, float(np.mean(losses)), float(np.mean(nlls)), val_nll, float(np.mean(entropies))
+        )
+        history.append(log)
+        if val_nll is not None and (best_val is None or val_nll < best_val):
+            best_val, best_epoch = val_nll, epoch
+            best_state = copy.deepcopy(policy.state_dict())
+        if progress is not None:
+            progress(log)
+
+    if best_state is not None:
+        policy.load_state_dict(best_state)
+    policy.set_training_mode(False)
+    result = BCResult(
+        history=history,
+        best_epoch=best_epoch,
+        best_val_nll=best_val,
+        n_train=len(train_idx),
+        n_val=n_val,
+        actions_clipped=n_clipped,
+        seconds=time.perf_counter() - started,
+    )
+    return policy, result

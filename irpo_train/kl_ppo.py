@@ -1,0 +1,445 @@
+"""PPO regularised towards the BC policy, paper Eq. 7.
+
+    π_k* ← argmax_π E[ Σ_t γ^t ( r(s_t, a_t) − λ_k log(π(a_t|s_t) / π_k^0(a_t|s_t)) ) ]    (Eq. 7)
+
+implemented as the authors did (SB3 PPO, App. D): PPO's loss plus ONE term, the analytic
+``λ · KL(π_ref(·|s) ‖ π(·|s))`` averaged over the minibatch's states, where π_ref is a frozen copy
+of the BC policy π_k^0 and π starts from its weights::
+
+    loss = policy_loss + ent_coef · entropy_loss + vf_coef · value_loss + λ · kl_to_ref
+
+Before PPO proper, a value warm-up (App. D): the policy is frozen and only V(s) is fitted on
+on-policy rollouts, so the first policy gradients use a value function that knows the BC policy.
+
+λ schedules (the paper's three baselines, §5.1; IRPO itself passes a fixed λ_k per iteration):
+
+- ``fixed``:    λ_t = λ
+- ``annealed``: λ_t = λ · (fraction of ``learn()``'s steps left), linearly to 0
+- ``ema``:      λ_t = λ, and after every PPO iteration π_ref ← α · π_ref + (1 − α) · π (parameters)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.utils import explained_variance, polyak_update
+from stable_baselines3.common.vec_env import VecEnv
+from torch.distributions import Normal
+from torch.nn import functional as F
+
+from irpo_data.errors import InvalidData
+from irpo_train.policy_io import policy_kwargs, policy_spec
+from irpo_train.spaces import check_sorted
+
+KLSchedule = Literal["fixed", "annealed", "ema"]
+KL_SCHEDULES: tuple[str, ...] = ("fixed", "annealed", "ema")
+
+
+def gaussian_kl(p: Normal, q: Normal) -> th.Tensor:
+    """KL(p ‖ q) of two diagonal Gaussians, summed over action dimensions, one value per state::
+
+    Σ_i  log(σ_q,i / σ_p,i) + (σ_p,i² + (μ_p,i − μ_q,i)²) / (2 σ_q,i²) − ½
+    """
+    var_p, var_q = p.scale.square(), q.scale.square()
+    per_dim = th.log(q.scale / p.scale) + (var_p + (p.loc - q.loc).square()) / (2 * var_q) - 0.5
+    return per_dim.sum(dim=-1)
+
+
+def kl_to_reference(ref_policy: ActorCriticPolicy, obs: th.Tensor, pi: Distribution) -> th.Tensor:
+    """KL(π_ref(·|s) ‖ π(·|s)) per state; gradients flow into π only.
+
+    Both SB3 Gaussians (``DiagGaussianDistribution`` and gSDE's ``StateDependentNoiseDistribution``)
+    keep the per-state Normal in ``.distribution``; with gSDE its variance is
+    ``latent_sde(s)² · exp(log_std)²``, still a diagonal Gaussian per state.
+    """
+    with th.no_grad():
+        ref = ref_policy.get_distribution(obs).distribution
+    return gaussian_kl(ref, pi.distribution)
+
+
+def _check_kl_args(kl_coef: float, kl_schedule: str, ema_alpha: float, warmup: int) -> None:
+    if not np.isfinite(kl_coef) or kl_coef < 0:
+        raise InvalidData(f"the KL coefficient λ must be a finite number >= 0, got {kl_coef}")
+    if kl_schedule not in KL_SCHEDULES:
+        raise InvalidData(f"unknown λ schedule {kl_schedule!r}; one of {', '.join(KL_SCHEDULES)}")
+    if not 0 <= ema_alpha <= 1:
+        raise InvalidData(f"ema_alpha must be in [0, 1], got {ema_alpha}")
+    if warmup < 0:
+        raise InvalidData(f"value_warmup_steps must be >= 0, got {warmup}")
+
+
+def _frozen_copy(policy: ActorCriticPolicy) -> ActorCriticPolicy:
+    """A new policy with the same constructor arguments and weights, eval mode, no gradients.
+
+    (Rebuilt the way SB3 reloads policies; ``deepcopy`` fails on gSDE's sampled noise matrix.)
+    """
+    ref = type(policy)(**policy._get_constructor_parameters()).to(policy.device)
+    ref.load_state_dict(policy.state_dict())
+    ref.optimizer = None  # type: ignore[assignment]  # never stepped
+    ref.set_training_mode(False)
+    return ref.requires_grad_(False)
+
+
+class KLPPO(PPO):
+    """SB3 PPO with ``λ · KL(π_ref ‖ π)`` added to its loss and a value warm-up first.
+
+    :param init_policy: the BC policy π_k^0. PPO starts from its weights (its architecture and
+        ``use_sde`` become this model's) and π_ref is a frozen copy of it. Without it, π_ref is a
+        frozen copy of the freshly initialised policy.
+    :param kl_coef: λ ≥ 0.
+    :param kl_schedule: ``fixed``, ``annealed`` or ``ema`` (see the module docstring).
+    :param ema_alpha: α of the ``ema`` schedule, applied once per PPO iteration.
+    :param value_warmup_steps: environment steps (counted in ``learn()``'s total, rounded up to
+        whole rollouts) during which only the value function trains.
+    :param ppo_kwargs: passed to :class:`stable_baselines3.PPO` unchanged.
+    """
+
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: gym.Env | VecEnv | str,
+        *,
+        init_policy: ActorCriticPolicy | None = None,
+        kl_coef: float = 0.1,
+        kl_schedule: KLSchedule = "fixed",
+        ema_alpha: float = 0.99,
+        value_warmup_steps: int = 0,
+        **ppo_kwargs: Any,
+    ) -> None:
+        _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps)
+        if init_policy is not None:
+            if ppo_kwargs.get("policy_kwargs"):
+                raise InvalidData("pass either init_policy or policy_kwargs, not both")
+            if ppo_kwargs.setdefault("use_sde", init_policy.use_sde) != init_policy.use_sde:
+                raise InvalidData(
+                    f"the BC policy has use_sde={init_policy.use_sde} but PPO is asked for "
+                    f"use_sde={ppo_kwargs['use_sde']}; train BC with the same use_sde"
+                )
+            ppo_kwargs["policy_kwargs"] = policy_kwargs(policy_spec(init_policy))
+        self.kl_coef = float(kl_coef)
+        self.kl_schedule = kl_schedule
+        self.ema_alpha = float(ema_alpha)
+        self.value_warmup_steps = int(value_warmup_steps)
+        self.warmup_steps_done = 0
+        self.kl_history: list[dict[str, Any]] = []
+        super().__init__(policy, env, **ppo_kwargs)
+        if init_policy is not None:
+            self._start_from(init_policy)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if not isinstance(self.action_space, spaces.Box):
+            raise InvalidData(f"KL-PPO needs a Box action space, got {self.action_space}")
+        self.ref_policy = _frozen_copy(self.policy)
+
+    def _start_from(self, init_policy: ActorCriticPolicy) -> None:
+        """π ← π_k^0 (weights), π_ref ← frozen copy of π_k^0."""
+        obs_shape, act_space = init_policy.observation_space.shape, init_policy.action_space
+        if obs_shape != self.observation_space.shape:
+            raise InvalidData(
+                f"the BC policy sees observations of shape {obs_shape}, "
+                f"the environment gives {self.observation_space.shape}"
+            )
+        same_bounds = np.array_equal(act_space.low, self.action_space.low) and np.array_equal(
+            act_space.high, self.action_space.high
+        )
+        if act_space.shape != self.action_space.shape or not same_bounds:
+            raise InvalidData(f"the BC policy acts in {act_space}, the env in {self.action_space}")
+        self.policy.load_state_dict(init_policy.state_dict())
+        self.ref_policy = _frozen_copy(self.policy)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "ref_policy"], variables
+
+    def current_kl_coef(self) -> float:
+        """λ_t under the schedule (``annealed``: λ times SB3's progress remaining, 1 → 0)."""
+        if self.kl_schedule == "annealed":
+            return self.kl_coef * max(0.0, float(self._current_progress_remaining))
+        return self.kl_coef
+
+    def _evaluate(self, obs: th.Tensor) -> tuple[th.Tensor, Distribution]:
+        """V(s) and π(·|s) from one forward pass (``ActorCriticPolicy.evaluate_actions``'s body)."""
+        features = self.policy.extract_features(obs)
+        if self.policy.share_features_extractor:
+            latent_pi, latent_vf = self.policy.mlp_extractor(features)
+        else:
+            latent_pi = self.policy.mlp_extractor.forward_actor(features[0])
+            latent_vf = self.policy.mlp_extractor.forward_critic(features[1])
+        values = self.policy.value_net(latent_vf).flatten()
+        return values, self.policy._get_action_dist_from_latent(latent_pi)
+
+    def train(self) -> None:
+        """One PPO iteration on the rollout buffer: SB3's clipped loss plus ``λ · kl_to_ref``."""
+        if self.warmup_steps_done < self.value_warmup_steps:
+            self._train_value_only()
+            return
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
+        clip_range_vf = None
+        if self.clip_range_vf is not None:
+            clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+        kl_coef = self.current_kl_coef()
+
+        pg_losses, value_losses, entropy_losses, kl_to_refs, clip_fractions = [], [], [], [], []
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for rollout_data in self.rollout_buffer.get(self.batch_size):
+                obs, actions = rollout_data.observations, rollout_data.actions
+                values, distribution = self._evaluate(obs)
+                log_prob = distribution.log_prob(actions)
+                entropy = distribution.entropy()
+
+                # ---- clipped surrogate on (per-minibatch normalised) advantages
+                advantages = rollout_data.advantages
+                if self.normalize_advantage and len(advantages) > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+                ratio = th.exp(log_prob - rollout_data.old_log_prob)
+                policy_loss_1 = advantages * ratio
+                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
+
+                # ---- value loss against the TD(λ) returns, optionally clipped
+                values_pred = values
+                if clip_range_vf is not None:
+                    values_pred = rollout_data.old_values + th.clamp(
+                        values - rollout_data.old_values, -clip_range_vf, clip_range_vf
+                    )
+                value_loss = F.mse_loss(rollout_data.returns, values_pred)
+                entropy_loss = -th.mean(entropy)
+
+                # ---- the added term (Eq. 7): λ · KL(π_ref ‖ π), averaged over the states
+                kl_to_ref = kl_to_reference(self.ref_policy, obs, distribution).mean()
+
+                loss = (
+                    policy_loss
+                    + self.ent_coef * entropy_loss
+                    + self.vf_coef * value_loss
+                    + kl_coef * kl_to_ref
+                )
+
+                # ---- approx_kl (old → new policy) for logging and SB3's target_kl early stop
+                with th.no_grad():
+                    log_ratio = log_prob - rollout_data.old_log_prob
+                    approx_kl = th.mean((th.exp(log_ratio) - 1) - log_ratio).item()
+                approx_kl_divs.append(approx_kl)
+                if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl}")
+                    break
+
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+
+                pg_losses.append(policy_loss.item())
+                value_losses.append(value_loss.item())
+                entropy_losses.append(entropy_loss.item())
+                kl_to_refs.append(kl_to_ref.item())
+                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
+
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        if self.kl_schedule == "ema":
+            # π_ref ← α·π_ref + (1 − α)·π, i.e. SB3's polyak_update with τ = 1 − α
+            tau = 1 - self.ema_alpha
+            polyak_update(self.policy.parameters(), self.ref_policy.parameters(), tau)
+
+        self._append_curve(
+            "ppo",
+            kl_to_ref=float(np.mean(kl_to_refs)) if kl_to_refs else None,
+            kl_coef=kl_coef,
+            approx_kl=float(np.mean(approx_kl_divs)),
+        )
+        buffer = self.rollout_buffer
+        explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
+        record = self.logger.record
+        if pg_losses:  # empty only if target_kl stopped the first minibatch
+            record("train/entropy_loss", np.mean(entropy_losses))
+            record("train/policy_gradient_loss", np.mean(pg_losses))
+            record("train/value_loss", np.mean(value_losses))
+            record("train/kl_to_ref", np.mean(kl_to_refs))
+            record("train/clip_fraction", np.mean(clip_fractions))
+            record("train/loss", loss.item())
+        record("train/approx_kl", np.mean(approx_kl_divs))
+        record("train/kl_coef", kl_coef)
+        record("train/explained_variance", explained_var)
+        if hasattr(self.policy, "log_std"):
+            record("train/std", th.exp(self.policy.log_std).mean().item())
+        record("train/n_updates", self._n_updates, exclude="tensorboard")
+        record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            record("train/clip_range_vf", clip_range_vf)
+
+    def _append_curve(self, phase: str, **values: float | None) -> None:
+        """One point of the training curve per iteration (``kl_history``, plain JSON values)."""
+        rewards = [info["r"] for info in self.ep_info_buffer or []]
+        self.kl_history.append(
+            {
+                "timesteps": int(self.num_timesteps),
+                "phase": phase,
+                "ep_rew_mean": float(np.mean(rewards)) if rewards else None,
+                **values,
+            }
+        )
+
+    def _train_value_only(self) -> None:
+        """Value warm-up (App. D): fit V(s) to this rollout's returns; the policy does not move.
+
+        Only the value path (``predict_values``) enters the loss, so the actor's parameters get no
+        gradient and Adam leaves them as they are.
+        """
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        value_losses = []
+        for _ in range(self.n_epochs):
+            for rollout_data in self.rollout_buffer.get(self.batch_size):
+                values = self.policy.predict_values(rollout_data.observations).flatten()
+                value_loss = F.mse_loss(rollout_data.returns, values)
+                self.policy.optimizer.zero_grad()
+                value_loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+                value_losses.append(value_loss.item())
+        self.warmup_steps_done += self.rollout_buffer.buffer_size * self.rollout_buffer.n_envs
+        self._append_curve("value_warmup", value_loss=float(np.mean(value_losses)))
+        buffer = self.rollout_buffer
+        self.logger.record("train/value_warmup_loss", np.mean(value_losses))
+        self.logger.record(
+            "train/explained_variance",
+            explained_variance(buffer.values.flatten(), buffer.returns.flatten()),
+        )
+        self.logger.record("train/value_warmup_steps", self.warmup_steps_done)
+
+
+@dataclass
+class KLPPOConfig:
+    """Arguments of :func:`make_kl_ppo`. Defaults: the reach task (paper Table 8b, App. D)."""
+
+    kl_coef: float = 0.1
+    """λ, the strength of KL(π_ref ‖ π) (App. D: 0.1 for reach, HalfCheetah, Hopper)."""
+    kl_schedule: KLSchedule = "fixed"
+    """``fixed`` (IRPO, and baseline 1), ``annealed`` (λ → 0 linearly) or ``ema`` (moving π_ref)."""
+    ema_alpha: float = 0.99
+    """α of ``ema``: π_ref ← α·π_ref + (1 − α)·π after every PPO iteration."""
+    value_warmup_steps: int = 25_600
+    """Environment steps of value-only training before PPO starts (part of ``total_timesteps``)."""
+    total_timesteps: int = 1_250_000
+    """Environment steps of the whole run, warm-up included (Table 8: train_steps)."""
+    learning_rate: float = 1e-4
+    """Adam learning rate of policy and value (Table 8: lr)."""
+    n_steps: int = 256
+    """Steps per environment per rollout."""
+    batch_size: int = 64
+    """PPO minibatch size."""
+    n_epochs: int = 5
+    """Passes over each rollout."""
+    gamma: float = 0.98
+    """Discount factor γ."""
+    gae_lambda: float = 0.92
+    """GAE λ (not the KL λ)."""
+    ent_coef: float = 1e-4
+    """Entropy bonus coefficient."""
+    clip_range: float = 0.2
+    """PPO ratio clipping (SB3 default)."""
+    vf_coef: float = 0.5
+    """Value loss coefficient (SB3 default)."""
+    max_grad_norm: float = 0.5
+    """Gradient norm clip (SB3 default)."""
+    use_sde: bool = True
+    """gSDE exploration; must equal the BC policy's ``use_sde``."""
+    normalize_advantage: bool = True
+    """Normalise advantages per minibatch."""
+    seed: int | None = 0
+    """Seeds SB3 (environment, torch, numpy)."""
+    device: str = "cpu"
+    """Torch device."""
+    num_threads: int = 1
+    """``torch.set_num_threads`` for the run (two threads make SB3 10–15× slower on 2 cores)."""
+    verbose: int = 0
+    """SB3 verbosity."""
+
+    def __post_init__(self) -> None:
+        _check_kl_args(self.kl_coef, self.kl_schedule, self.ema_alpha, self.value_warmup_steps)
+        checks = {
+            "total_timesteps must be >= 1": self.total_timesteps >= 1,
+            "learning_rate must be > 0": self.learning_rate > 0,
+            "n_steps must be >= 2": self.n_steps >= 2,
+            "batch_size must be >= 2": self.batch_size >= 2,
+            "n_epochs must be >= 1": self.n_epochs >= 1,
+            "gamma must be in (0, 1]": 0 < self.gamma <= 1,
+            "gae_lambda must be in [0, 1]": 0 <= self.gae_lambda <= 1,
+            "clip_range must be > 0": self.clip_range > 0,
+            "num_threads must be >= 1": self.num_threads >= 1,
+        }
+        for message, ok in checks.items():
+            if not ok:
+                raise InvalidData(f"KLPPOConfig: {message}")
+
+
+def make_kl_ppo(
+    env: gym.Env | VecEnv,
+    init_policy: ActorCriticPolicy,
+    config: KLPPOConfig | None = None,
+) -> KLPPO:
+    """A :class:`KLPPO` starting from ``init_policy`` (the BC policy), ready to ``learn()``.
+
+    A ``gym.Env`` with dict observations is wrapped in ``FlattenObservation`` (the project's one
+    layout, :mod:`irpo_train.spaces`); a ``VecEnv`` must already give flat observations.
+    """
+    config = config or KLPPOConfig()
+    th.set_num_threads(config.num_threads)
+    if isinstance(env, gym.Env) and isinstance(env.observation_space, spaces.Dict):
+        check_sorted(env.observation_space)
+        env = gym.wrappers.FlattenObservation(env)
+    return KLPPO(
+        "MlpPolicy",
+        env,
+        init_policy=init_policy,
+        kl_coef=config.kl_coef,
+        kl_schedule=config.kl_schedule,
+        ema_alpha=config.ema_alpha,
+        value_warmup_steps=config.value_warmup_steps,
+        learning_rate=config.learning_rate,
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        gamma=config.gamma,
+        gae_lambda=config.gae_lambda,
+        ent_coef=config.ent_coef,
+        clip_range=config.clip_range,
+        vf_coef=config.vf_coef,
+        max_grad_norm=config.max_grad_norm,
+        use_sde=config.use_sde,
+        normalize_advantage=config.normalize_advantage,
+        seed=config.seed,
+        device=config.device,
+        verbose=config.verbose,
+    )
+
+
+def train_kl_ppo(
+    env: gym.Env | VecEnv,
+    init_policy: ActorCriticPolicy,
+    config: KLPPOConfig | None = None,
+    callback: BaseCallback | None = None,
+) -> KLPPO:
+    """Eq. 7 end to end: :func:`make_kl_ppo` then ``learn(config.total_timesteps)``."""
+    config = config or KLPPOConfig()
+    model = make_kl_ppo(env, init_policy, config)
+    return model.learn(config.total_timesteps, callback=callback)

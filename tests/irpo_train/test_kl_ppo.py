@@ -1,0 +1,276 @@
+"""KL-PPO (Eq. 7): the KL term, its strength, the value warm-up, the λ schedules, the checks."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.logger import configure
+
+from irpo_data.errors import InvalidData
+from irpo_train.kl_ppo import (
+    KLPPO,
+    KLPPOConfig,
+    gaussian_kl,
+    kl_to_reference,
+    make_kl_ppo,
+    train_kl_ppo,
+)
+from irpo_train.policy_io import build_policy, new_spec
+
+PENDULUM = gym.make("Pendulum-v1")
+
+
+def pendulum_policy(use_sde: bool = True, seed: int = 0, net_arch=(32, 32), **spec_kwargs):
+    th.manual_seed(seed)
+    spec = new_spec(
+        PENDULUM.observation_space,
+        PENDULUM.action_space,
+        net_arch=list(net_arch),
+        use_sde=use_sde,
+        **spec_kwargs,
+    )
+    return build_policy(spec)
+
+
+def quiet(model: KLPPO) -> KLPPO:
+    model.set_logger(configure(None, []))
+    return model
+
+
+def small_config(**overrides) -> KLPPOConfig:
+    base = dict(value_warmup_steps=0, total_timesteps=512, n_steps=256, batch_size=64)
+    return KLPPOConfig(**{**base, **overrides})
+
+
+def rollout_obs(model: KLPPO) -> th.Tensor:
+    buffer = model.rollout_buffer
+    return th.as_tensor(buffer.observations.reshape(-1, *model.observation_space.shape))
+
+
+# --------------------------------------------------------------------------- the KL term
+
+
+def test_gaussian_kl_matches_torch():
+    g = th.Generator().manual_seed(0)
+    p = th.distributions.Normal(th.randn(7, 3, generator=g), th.rand(7, 3, generator=g) + 0.1)
+    q = th.distributions.Normal(th.randn(7, 3, generator=g), th.rand(7, 3, generator=g) + 0.1)
+    expected = th.distributions.kl_divergence(p, q).sum(-1)
+    assert th.allclose(gaussian_kl(p, q), expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_kl_is_zero_for_identical_policies(use_sde):
+    model = quiet(make_kl_ppo(PENDULUM, pendulum_policy(use_sde), small_config(use_sde=use_sde)))
+    obs = th.as_tensor(np.stack([PENDULUM.observation_space.sample() for _ in range(32)]))
+    kl = kl_to_reference(model.ref_policy, obs, model.policy.get_distribution(obs))
+    assert kl.shape == (32,)
+    assert th.all(kl.abs() < 1e-6)
+
+
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_kl_matches_a_monte_carlo_estimate(use_sde):
+    ref = pendulum_policy(use_sde, seed=1, log_std_init=-0.5)
+    pi = pendulum_policy(use_sde, seed=2, log_std_init=-1.0)
+    obs = th.tensor([[1.0, 0.0, 0.5], [0.0, 1.0, -2.0], [-0.6, 0.8, 4.0]])
+    with th.no_grad():
+        analytic = kl_to_reference(ref, obs, pi.get_distribution(obs))
+        # E_{a ~ π_ref}[log π_ref(a|s) − log π(a|s)], 200k samples per state
+        ref_normal = ref.get_distribution(obs).distribution
+        pi_normal = pi.get_distribution(obs).distribution
+        a = ref_normal.sample((200_000,))
+        estimate = (ref_normal.log_prob(a) - pi_normal.log_prob(a)).sum(-1).mean(0)
+    assert th.all(analytic > 0.05)
+    assert th.allclose(analytic, estimate, rtol=0.03, atol=0.01)
+
+
+def test_kl_gradient_reaches_the_policy_only():
+    model = quiet(make_kl_ppo(PENDULUM, pendulum_policy(), small_config()))
+    with th.no_grad():
+        model.policy.action_net.bias.add_(0.3)
+    obs = th.as_tensor(np.stack([PENDULUM.observation_space.sample() for _ in range(8)]))
+    kl = kl_to_reference(model.ref_policy, obs, model.policy.get_distribution(obs)).mean()
+    kl.backward()
+    assert model.policy.action_net.bias.grad.abs().sum() > 0
+    assert all(p.grad is None and not p.requires_grad for p in model.ref_policy.parameters())
+
+
+# --------------------------------------------------------------------------- training
+
+
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_large_lambda_keeps_the_policy_at_the_reference(use_sde):
+    kls = {}
+    for lam in (0.0, 1e3):
+        config = small_config(
+            kl_coef=lam, use_sde=use_sde, learning_rate=1e-3, total_timesteps=1024
+        )
+        model = quiet(make_kl_ppo(PENDULUM, pendulum_policy(use_sde), config))
+        model.learn(config.total_timesteps)
+        obs = rollout_obs(model)
+        with th.no_grad():
+            dist = model.policy.get_distribution(obs)
+            kls[lam] = kl_to_reference(model.ref_policy, obs, dist).mean().item()
+    assert kls[1e3] < 1e-5
+    assert kls[1e3] < kls[0.0] / 100
+
+
+def test_value_warmup_trains_the_value_and_freezes_the_policy():
+    init = pendulum_policy()
+    model = quiet(make_kl_ppo(PENDULUM, init, small_config(value_warmup_steps=512)))
+    model.learn(512)
+    assert model.warmup_steps_done == 512
+    before, after = init.state_dict(), model.policy.state_dict()
+    actor = [k for k in before if not k.startswith(("value_net", "mlp_extractor.value_net"))]
+    critic = [k for k in before if k not in actor]
+    assert all(th.equal(before[k], after[k]) for k in actor)
+    assert any(not th.equal(before[k], after[k]) for k in critic)
+    assert "train/value_warmup_loss" in model.logger.name_to_value
+
+    model.learn(256, reset_num_timesteps=False)  # warm-up is over: PPO moves the policy now
+    assert "train/kl_to_ref" in model.logger.name_to_value
+    assert not th.equal(before["action_net.weight"], model.policy.state_dict()["action_net.weight"])
+
+
+@pytest.mark.parametrize("schedule", ["fixed", "annealed", "ema"])
+def test_schedules_smoke(schedule):
+    init = pendulum_policy()
+    config = small_config(
+        kl_schedule=schedule,
+        value_warmup_steps=256,
+        total_timesteps=768,
+        learning_rate=1e-3,
+        ema_alpha=0.5,
+    )
+    model = quiet(make_kl_ppo(PENDULUM, init, config))
+    coefs = []
+    original_train = model.train
+
+    def train_and_record():
+        original_train()
+        coefs.append(model.logger.name_to_value.get("train/kl_coef"))
+
+    model.train = train_and_record
+    model.learn(config.total_timesteps)
+
+    logged = model.logger.name_to_value
+    assert np.isfinite(logged["train/kl_to_ref"]) and logged["train/kl_to_ref"] >= 0
+    ppo_coefs = [c for c in coefs if c is not None]
+    assert len(ppo_coefs) == 2
+    ref_moved = not th.equal(init.action_net.weight, model.ref_policy.action_net.weight)
+    if schedule == "annealed":
+        assert ppo_coefs[0] > ppo_coefs[1] and ppo_coefs[0] < 0.1
+    else:
+        assert ppo_coefs == [0.1, 0.1]
+    assert ref_moved == (schedule == "ema")
+    curve = model.kl_history  # one JSON-plain point per iteration, for the policy card
+    assert [p["phase"] for p in curve] == ["value_warmup", "ppo", "ppo"]
+    assert [p["timesteps"] for p in curve] == [256, 512, 768]
+    assert [p["kl_coef"] for p in curve[1:]] == ppo_coefs
+    json.dumps(curve, allow_nan=False)
+
+
+def test_train_kl_ppo_runs_a_whole_config():
+    model = train_kl_ppo(PENDULUM, pendulum_policy(), small_config(total_timesteps=256))
+    assert model.num_timesteps == 256
+
+
+def test_sb3_save_and_load_keep_the_reference(tmp_path):
+    init = pendulum_policy()
+    model = quiet(
+        make_kl_ppo(
+            PENDULUM, init, small_config(kl_schedule="ema", ema_alpha=0.5, learning_rate=1e-3)
+        )
+    )
+    model.learn(512)
+    model.save(tmp_path / "model.zip")
+    loaded = KLPPO.load(tmp_path / "model.zip", env=PENDULUM)
+    assert loaded.kl_schedule == "ema" and loaded.ema_alpha == 0.5
+    for a, b in zip(model.ref_policy.parameters(), loaded.ref_policy.parameters(), strict=True):
+        assert th.equal(a, b)
+    assert not any(p.requires_grad for p in loaded.ref_policy.parameters())
+
+
+class DictGoalEnv(gym.Env):
+    """A one-step dict-observation env: enough to check the flattening in ``make_kl_ppo``."""
+
+    def __init__(self):
+        box = spaces.Box(-1, 1, (2,), np.float32)
+        self.observation_space = spaces.Dict(
+            {"observation": box, "achieved_goal": box, "desired_goal": box}
+        )
+        self.action_space = spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, True, False, {}
+
+
+def test_dict_observation_env_is_flattened():
+    flat = spaces.flatten_space(DictGoalEnv().observation_space)
+    th.manual_seed(0)
+    init = build_policy(new_spec(flat, DictGoalEnv().action_space, net_arch=[8], use_sde=True))
+    model = quiet(make_kl_ppo(DictGoalEnv(), init, small_config(total_timesteps=128, n_steps=128)))
+    model.learn(128)
+    assert model.observation_space.shape == (6,)
+
+
+# --------------------------------------------------------------------------- user errors
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"kl_coef": -0.1}, "λ"),
+        ({"kl_coef": float("nan")}, "λ"),
+        ({"kl_schedule": "cosine"}, "schedule"),
+        ({"ema_alpha": 1.5}, "ema_alpha"),
+        ({"value_warmup_steps": -1}, "value_warmup_steps"),
+        ({"batch_size": 1}, "batch_size"),
+    ],
+)
+def test_bad_config_raises_invalid_data(kwargs, message):
+    with pytest.raises(InvalidData, match=message):
+        KLPPOConfig(**kwargs)
+
+
+def test_negative_lambda_is_refused_by_the_class_too():
+    with pytest.raises(InvalidData, match="λ"):
+        KLPPO("MlpPolicy", PENDULUM, kl_coef=-1.0)
+
+
+def test_use_sde_mismatch_is_refused():
+    with pytest.raises(InvalidData, match="use_sde"):
+        make_kl_ppo(PENDULUM, pendulum_policy(use_sde=False), small_config(use_sde=True))
+
+
+def test_policy_for_another_observation_shape_is_refused():
+    other = build_policy(
+        new_spec(
+            spaces.Box(-1, 1, (5,), np.float32), PENDULUM.action_space, net_arch=[8], use_sde=True
+        )
+    )
+    with pytest.raises(InvalidData, match="shape"):
+        make_kl_ppo(PENDULUM, other, small_config())
+
+
+@pytest.mark.slow
+def test_stronger_lambda_stays_closer_over_a_longer_run():
+    """Over 8k steps, the final KL to π_ref falls as λ grows (0 > 0.1 > 10)."""
+    kls = []
+    for lam in (0.0, 0.1, 10.0):
+        config = small_config(kl_coef=lam, learning_rate=1e-3, total_timesteps=8192)
+        model = quiet(make_kl_ppo(PENDULUM, pendulum_policy(), config))
+        model.learn(config.total_timesteps)
+        obs = rollout_obs(model)
+        with th.no_grad():
+            dist = model.policy.get_distribution(obs)
+            kls.append(kl_to_reference(model.ref_policy, obs, dist).mean().item())
+    assert kls[0] > kls[1] > kls[2]

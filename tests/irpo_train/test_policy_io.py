@@ -1,0 +1,155 @@
+"""Policy artifacts: save → load gives the same policy; a damaged one is refused in one line."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+from irpo_data.errors import IntegrityError, InvalidData
+from irpo_train.bc import BCConfig, train_bc
+from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.policy_io import (
+    META_FILE,
+    WEIGHTS_FILE,
+    build_policy,
+    load_policy,
+    new_spec,
+    policy_spec,
+    read_policy_record,
+    save_policy,
+)
+
+OBS = spaces.Box(-np.inf, np.inf, (4,), np.float32)
+ACT = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+
+def bc_policy(use_sde: bool = True, normalize_obs: bool = True):
+    rng = np.random.default_rng(0)
+    obs = (rng.normal(size=(400, 4)) * 20 + 100).astype(np.float32)
+    actions = np.tanh((obs[:, :2] - 100) / 20).astype(np.float32)
+    config = BCConfig(epochs=2, net_arch=[16, 16], use_sde=use_sde, normalize_obs=normalize_obs)
+    return train_bc(obs, actions, OBS, ACT, config)[0], obs
+
+
+@pytest.mark.parametrize("use_sde, normalize_obs", [(True, True), (False, False), (True, False)])
+def test_save_load_reproduces_deterministic_actions(tmp_path, use_sde, normalize_obs):
+    policy, obs = bc_policy(use_sde, normalize_obs)
+    save_policy(policy, tmp_path / "pi", {"trained_on": "v3", "epochs": 2})
+    loaded = load_policy(tmp_path / "pi")
+
+    assert type(loaded) is type(policy)
+    assert policy_spec(loaded) == policy_spec(policy)
+    expected, _ = policy.predict(obs, deterministic=True)
+    actual, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(actual, expected)
+    for (k, a), (k2, b) in zip(
+        policy.state_dict().items(), loaded.state_dict().items(), strict=True
+    ):
+        assert k == k2 and th.equal(a, b)
+
+
+def test_record_holds_spec_meta_and_checksum(tmp_path):
+    policy, _ = bc_policy()
+    save_policy(policy, tmp_path / "pi", {"trained_on": "v3"})
+    record = read_policy_record(tmp_path / "pi")
+    assert record["meta"] == {"trained_on": "v3"}
+    assert record["spec"]["net_arch"] == [16, 16] and record["spec"]["activation"] == "Tanh"
+    assert record["spec"]["use_sde"] is True and len(record["spec"]["obs_norm"]["mean"]) == 4
+    assert record["spec"]["observation_space"]["low"] == ["-inf"] * 4  # strict JSON
+    data = (tmp_path / "pi" / WEIGHTS_FILE).read_bytes()
+    assert record["weights"]["sha256"] == hashlib.sha256(data).hexdigest()
+    assert sorted(p.name for p in (tmp_path / "pi").iterdir()) == [META_FILE, WEIGHTS_FILE]
+
+
+def test_a_ppo_policy_round_trips(tmp_path):
+    env = gym.make("Pendulum-v1")
+    th.manual_seed(0)
+    init = build_policy(
+        new_spec(env.observation_space, env.action_space, net_arch=[8], use_sde=True)
+    )
+    model = make_kl_ppo(env, init, KLPPOConfig(value_warmup_steps=0, total_timesteps=256))
+    model.learn(256)
+    save_policy(model.policy, tmp_path / "ppo")
+    obs = np.stack([env.observation_space.sample() for _ in range(50)])
+    expected, _ = model.policy.predict(obs, deterministic=True)
+    actual, _ = load_policy(tmp_path / "ppo").predict(obs, deterministic=True)
+    np.testing.assert_array_equal(actual, expected)
+
+
+def corrupt_truncate(folder):
+    path = folder / WEIGHTS_FILE
+    path.write_bytes(path.read_bytes()[:-100])
+
+
+def corrupt_flip_byte(folder):
+    path = folder / WEIGHTS_FILE
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def corrupt_delete_weights(folder):
+    (folder / WEIGHTS_FILE).unlink()
+
+
+def corrupt_record(folder):
+    (folder / META_FILE).write_text("{not json")
+
+
+def corrupt_delete_record(folder):
+    (folder / META_FILE).unlink()
+
+
+def _replace_weights(folder, data: bytes):
+    """Swap in other bytes and fix the checksum, so that only the content is wrong."""
+    (folder / WEIGHTS_FILE).write_bytes(data)
+    record = json.loads((folder / META_FILE).read_text())
+    record["weights"]["sha256"] = hashlib.sha256(data).hexdigest()
+    (folder / META_FILE).write_text(json.dumps(record))
+
+
+def corrupt_wrong_tensors(folder):
+    buffer = io.BytesIO()
+    th.save({"action_net.weight": th.zeros(3, 3)}, buffer)
+    _replace_weights(folder, buffer.getvalue())
+
+
+def corrupt_pickled_code(folder):
+    code = pickle.dumps({"x": hashlib.sha256}, protocol=2)  # a pickled object, not tensors
+    _replace_weights(folder, code)
+
+
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        corrupt_truncate,
+        corrupt_flip_byte,
+        corrupt_delete_weights,
+        corrupt_record,
+        corrupt_delete_record,
+        corrupt_wrong_tensors,
+        corrupt_pickled_code,
+    ],
+)
+def test_damaged_artifact_raises_integrity_error(tmp_path, corrupt):
+    policy, _ = bc_policy()
+    folder = save_policy(policy, tmp_path / "pi")
+    corrupt(folder)
+    with pytest.raises(IntegrityError) as err:
+        load_policy(folder)
+    assert "\n" not in str(err.value)
+
+
+def test_meta_must_be_plain_json(tmp_path):
+    policy, _ = bc_policy()
+    with pytest.raises(InvalidData, match="JSON"):
+        save_policy(policy, tmp_path / "pi", {"when": object()})
+    assert not (tmp_path / "pi").exists()
