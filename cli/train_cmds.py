@@ -22,6 +22,7 @@ WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processe
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seeds goal sampling and each episode.")]
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
 FormatOpt = Annotated[Format, typer.Option("--format", help="Output format.")]
+ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
 
 
 def _open(store):
@@ -60,7 +61,8 @@ def demos(
     task: Annotated[str, typer.Option("--task", help="reach or attitude.")],
     demonstrator: Annotated[str, typer.Option("--demonstrator")] = "pid",
     goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
-    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+    seed: SeedOpt = 0, executor: ExecutorOpt = "local", name: NameOpt = None,
+    store: StoreOpt = None,
 ) -> None:
     """Run the task's imperfect demonstrator over goals of the grid -> a new version (D_E)."""
     from irpo_data.goals import load_task
@@ -71,7 +73,7 @@ def demos(
     spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
     with rollout_progress(total) as progress:
         version, stats = record(s, task, spec, goals, seed=seed, keep=keep, workers=workers,
-                                name=name, op="demos", progress=progress)
+                                name=name, op="demos", progress=progress, executor=executor)
     _report(version, stats)
 
 
@@ -79,7 +81,8 @@ def rollout(
     policy: Annotated[str, typer.Option("--policy", help="A stored policy: name, id or prefix.")],
     task: Annotated[str | None, typer.Option("--task")] = None,
     goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
-    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+    seed: SeedOpt = 0, executor: ExecutorOpt = "local", name: NameOpt = None,
+    store: StoreOpt = None,
 ) -> None:
     """Roll out a stored policy over goals -> a new version (D'_k), lineage to the policy."""
     from irpo_data.goals import load_task
@@ -93,7 +96,8 @@ def rollout(
     spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
     with rollout_progress(total) as progress:
         version, stats = record(s, task, spec, goals, seed=seed, keep=keep, workers=workers,
-                                name=name, parents=[rec.id], progress=progress)
+                                name=name, parents=[rec.id], progress=progress,
+                                executor=executor)
     _report(version, stats)
 
 
@@ -219,6 +223,7 @@ def cycle(
     value_warmup: Annotated[int, typer.Option("--value-warmup")] = 2_048,
     bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
     goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: SeedOpt = 0,
+    executor: ExecutorOpt = "local",
     device: Annotated[str, typer.Option("--device", help="Torch device of the trainers.")] = "cpu",
     resume_run: Annotated[str | None, typer.Option("--resume", help="Continue RUN.")] = None,
     store: StoreOpt = None,
@@ -234,7 +239,7 @@ def cycle(
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
                              lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps,
                              value_warmup=value_warmup, bc_epochs=bc_epochs, goals=goals,
-                             workers=workers, seed=seed, device=device)
+                             workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)
     else:
         run_id = resume_run

@@ -56,6 +56,8 @@ class CycleConfig:
     """Seeds goal sampling, episodes and trainers."""
     device: str = "cpu"
     """Torch device of the trainers."""
+    executor: str = "local"
+    """Where rollouts run: local processes or ray."""
 
     def lam(self, k: int) -> float:
         return self.lambdas[0] if len(self.lambdas) == 1 else self.lambdas[k - 1]
@@ -188,7 +190,8 @@ class _Runner:
         c = self.config
         spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
         version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
-                                workers=c.workers, name=name, op="demos", progress=self.progress)
+                                workers=c.workers, name=name, op="demos", progress=self.progress,
+                                executor=c.executor)
         if version is None:
             raise InvalidData("the demonstrator succeeded on no goal: D_0 would be empty")
         return {"output": version.id, "name": name, "tried": stats.tried,
@@ -242,7 +245,7 @@ class _Runner:
         spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
         version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
                                 workers=c.workers, name=name, parents=[rec.id],
-                                progress=self.progress)
+                                progress=self.progress, executor=c.executor)
         return {"output": version.id if version else None, "name": name, "policy": policy,
                 "tried": stats.tried, "succeeded": stats.succeeded}
 

@@ -193,6 +193,30 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
     return out, stats
 
 
+EXECUTORS = ("local", "ray")
+
+
+def _execute(jobs: list, workers: int, executor: str):
+    """Yield each chunk's result, in order."""
+    if executor == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise InvalidData("--executor ray needs Ray: pip install 'irpo-data[ray]'") from None
+        if not ray.is_initialized():
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(_chunk_worker)
+        refs = [remote.remote(job) for job in jobs]
+        for ref in refs:
+            yield ray.get(ref)
+    elif workers == 1:
+        for job in jobs:
+            yield _chunk_worker(job)
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            yield from pool.map(_chunk_worker, jobs)
+
+
 def rollout(
     task: str,
     spec: ActorSpec,
@@ -203,8 +227,15 @@ def rollout(
     workers: int = 1,
     progress: Progress | None = None,
     chunk: int = 16,
+    executor: str = "local",
 ) -> RolloutResult:
-    """Run ``spec`` on every goal; keep the successful episodes (``keep="all"``: every one)."""
+    """Run ``spec`` on every goal; keep the successful episodes (``keep="all"``: every one).
+
+    Goals split into chunks; ``executor="local"`` runs them in this process (one worker) or a
+    process pool, ``"ray"`` as Ray tasks (a local Ray, or the cluster ``RAY_ADDRESS`` names).
+    Results come back in goal order either way, and only this process writes to the store."""
+    if executor not in EXECUTORS:
+        raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")
     if keep not in ("successful", "all"):
         raise InvalidData(f"--keep must be successful or all, not {keep!r}")
     if workers < 1:
@@ -224,13 +255,8 @@ def rollout(
         if progress is not None:
             progress(total)
 
-    if workers == 1:
-        for job in jobs:
-            absorb(_chunk_worker(job))
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            for result in pool.map(_chunk_worker, jobs):
-                absorb(result)
+    for result in _execute(jobs, workers, executor):
+        absorb(result)
     order = {k: i for i, k in enumerate(keys)}
     kept.sort(key=lambda pair: order[pair[0]])
     return RolloutResult([e for _, e in kept], [k for k, _ in kept], total)
@@ -249,13 +275,15 @@ def record(
     parents: list[str] | None = None,
     op: str = "rollout",
     progress: Progress | None = None,
+    executor: str = "local",
 ):
     """Roll out and commit the kept episodes as a new version (``source`` = the actor).
 
     Returns ``(version or None, stats)``: None when no episode was kept (nothing is written)."""
     card = load_task(task)
     keys = choose_goals(card, goals, seed)
-    result = rollout(task, spec, keys, seed=seed, keep=keep, workers=workers, progress=progress)
+    result = rollout(task, spec, keys, seed=seed, keep=keep, workers=workers, progress=progress,
+                     executor=executor)
     if not result.episodes:
         return None, result.stats
     params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals, "seed": seed,
