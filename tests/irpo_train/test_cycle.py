@@ -1,0 +1,140 @@
+"""A tiny IRPO cycle end to end: lineage, resume after SIGKILL in each step kind, report."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from irpo_data.errors import InvalidData, SchemaMismatch, VersionNotFound
+from irpo_data.stats import stats
+from irpo_train.cycle import CycleConfig, load_run, new_run, resume, run_cycle
+from irpo_train.report import plot_report, report
+
+REPO = Path(__file__).resolve().parents[2]
+GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))  # 11 goals
+
+
+def tiny(**overrides) -> CycleConfig:
+    values = dict(task="reach", iterations=2, goals=GOALS, ppo_steps=512, value_warmup=256,
+                  bc_epochs=30, lambdas=[0.1])
+    return CycleConfig(**(values | overrides))
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    import irpo_data
+
+    store = irpo_data.init_store(tmp_path_factory.mktemp("cycle") / "store")
+    run = run_cycle(store, tiny())
+    return store, run
+
+
+def test_the_cycle_leaves_linked_lineage(finished):
+    store, run = finished
+    steps = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+    d0 = steps[(0, "demos")]["output"]
+    pi1 = store.policies.get(steps[(1, "bc")]["output"])
+    assert pi1.card["dataset"] == d0 and pi1.card["algo"] == "bc"
+    star1 = store.policies.get(steps[(1, "ppo")]["output"])
+    assert star1.card["init"] == pi1.id and star1.card["reference"] == pi1.id
+    d1 = steps[(1, "boost")]["output"]
+    if steps[(1, "rollout")]["output"] is not None:
+        rolled = store.get(steps[(1, "rollout")]["output"])
+        assert rolled.parents == [star1.id]
+        assert store.get(d1).parents == [d0, rolled.id]
+    pi2 = store.policies.get(steps[(2, "bc")]["output"])
+    assert pi2.card["dataset"] == d1
+    assert run["status"] == "finished"
+    from irpo_data.lineage import log
+
+    ids = {e["id"] for e in log(store, steps[(2, "boost")]["output"])}
+    assert {d0, d1} <= ids
+    assert store.verify().ok
+
+
+def test_report_numbers_equal_stats(finished, tmp_path):
+    store, run = finished
+    records = report(store, run["id"])
+    assert [r["iteration"] for r in records] == [0, 1, 2]
+    for r in records:
+        s = stats(store.get(r["dataset"]))
+        assert r["demos"] == s["episodes"]
+        assert r["demo_length_mean"] == s["length_mean"]
+        assert r["coverage"] == s["coverage"]
+    assert records[1]["bc_success"] is not None and records[1]["ppo_return"] is not None
+    paths = plot_report(store, run["id"], records, tmp_path)
+    assert all(p.read_bytes()[:4] == b"\x89PNG" for p in paths)
+
+
+def test_resume_of_a_finished_or_unknown_run(finished):
+    store, run = finished
+    with pytest.raises(InvalidData, match="is finished"):
+        resume(store, run["id"])
+    with pytest.raises(VersionNotFound, match="no run 'run-99'"):
+        resume(store, "run-99")
+
+
+def test_bad_configs(store):
+    with pytest.raises(InvalidData, match="at least 1"):
+        new_run(store, tiny(iterations=0))
+    from tests.factories import flat_episode
+
+    store.ingest([flat_episode(4)], task="halfcheetah", op="test")
+    with pytest.raises(SchemaMismatch, match="of task 'halfcheetah'"):
+        new_run(store, tiny(start="v1"))
+
+
+KILLER = textwrap.dedent("""
+    import os, signal, sys
+    import irpo_data
+    from irpo_data.policies import PolicyRegistry
+    from irpo_data.store import Store
+    from irpo_train.cycle import resume
+
+    store_root, run_id, target, when = sys.argv[1:5]
+
+    def wrap(cls, method):
+        real = getattr(cls, method)
+        def patched(self, *args, **kwargs):
+            name = kwargs.get("name") or (args[2] if len(args) > 2 else "")
+            hit = str(name).endswith(target)
+            if hit and when == "before":
+                os.kill(os.getpid(), signal.SIGKILL)
+            out = real(self, *args, **kwargs)
+            if hit and when == "after":
+                os.kill(os.getpid(), signal.SIGKILL)
+            return out
+        setattr(cls, method, patched)
+
+    wrap(Store, "commit")
+    wrap(PolicyRegistry, "commit")
+    resume(irpo_data.open_store(store_root), run_id)
+""")
+
+
+@pytest.mark.parametrize("target, when", [
+    ("D0", "before"), ("pi1_0", "after"), ("pi1_star", "before"), ("R1", "after"),
+    ("D1", "before"), ("D1", "after"),
+])
+def test_resume_after_sigkill_in_each_step_kind(store, target, when):
+    # PPO's budget is all value warm-up, so pi1_star acts as pi1_0 and R1 is not empty.
+    run_id = new_run(store, tiny(iterations=1, value_warmup=512))
+    proc = subprocess.run([sys.executable, "-c", KILLER, str(store.root), run_id, target, when],
+                          cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -9, proc.stderr[-2000:]
+    assert store.verify().ok
+    run = resume(store, run_id)
+    kinds = [(s["iteration"], s["kind"]) for s in run["steps"]]
+    assert len(kinds) == len(set(kinds)) == 7  # demos + 6 steps, each once
+    assert load_run(store, run_id)["status"] == "finished"
+    names = [n for n in list(store.refs()) + list(store.policies.refs()) if n.startswith(run_id)]
+    assert len(names) == len(set(names))
+    assert not any(n.endswith("_2") for n in names)  # nothing was made twice
+    store.gc()
+    assert store.verify().ok and store.verify().leftovers == []

@@ -1,0 +1,116 @@
+"""The rollout recorder: goals, seeds, what is kept, what is written, executors."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from irpo_data.errors import InvalidData
+from irpo_data.goals import load_task
+from irpo_train.rollout import ActorSpec, choose_goals, record, rollout, run_episode
+
+PID = ActorSpec("demonstrator", "pid", "demonstrator:pid")
+KEYS = "keys:0,5,100,1365,2730,4095"
+
+
+def test_choose_goals():
+    card = load_task("reach")
+    assert len(choose_goals(card, "grid")) == 4096
+    sample = choose_goals(card, "sample:50", seed=3)
+    assert len(set(sample.tolist())) == 50
+    np.testing.assert_array_equal(sample, choose_goals(card, "sample:50", seed=3))
+    assert choose_goals(card, "keys:1,2").tolist() == [1, 2]
+    for bad in ("sample:0", "sample:5000", "keys:4096", "everything"):
+        with pytest.raises(InvalidData):
+            choose_goals(card, bad)
+
+
+def test_recorded_episodes_equal_a_hand_run(store):
+    from irpo_train.tasks import make_demonstrator, make_env
+
+    version, stats = record(store, "reach", PID, KEYS, seed=7, keep="all")
+    assert stats.tried == 6 and len(version) == 6
+    env, demo = make_env("reach"), make_demonstrator("reach", "pid")
+    card = load_task("reach")
+    arrays = version.to_numpy(["action", "obs"])
+    start = 0
+    for key in (0, 5, 100, 1365, 2730, 4095):
+        ep = run_episode(env, demo, card.grid.centers([key])[0].astype(np.float32), 7 + key)
+        stop = start + ep.length
+        np.testing.assert_array_equal(arrays["action"][start:stop], ep.action)
+        np.testing.assert_array_equal(arrays["obs.observation"][start:stop],
+                                      ep.obs["observation"][:-1])
+        start = stop
+    env.close()
+    rows = version.episodes().to_pylist()
+    assert [r["goal_key"] for r in rows] == [0, 5, 100, 1365, 2730, 4095]
+    assert {r["source"] for r in rows} == {"demonstrator:pid"}
+    params = version.manifest["op"]["params"]
+    assert version.manifest["op"]["kind"] == "rollout" and params["tried"] == 6
+
+
+def test_keep_successful_only(store):
+    version, stats = record(store, "reach", PID, KEYS, keep="successful")
+    assert version is None or len(version) == stats.succeeded
+    if version is not None:
+        assert all(version.episodes().column("success").to_pylist())
+
+
+def test_two_workers_give_the_same_episodes(store):
+    one = rollout("reach", PID, choose_goals(load_task("reach"), KEYS), keep="all", workers=1,
+                  chunk=2)
+    two = rollout("reach", PID, choose_goals(load_task("reach"), KEYS), keep="all", workers=2,
+                  chunk=2)
+    assert one.goal_keys == two.goal_keys
+    for a, b in zip(one.episodes, two.episodes, strict=True):
+        np.testing.assert_array_equal(a.action, b.action)
+
+
+def test_interrupted_rollout_writes_nothing(store):
+    def interrupt(stats):
+        raise KeyboardInterrupt
+
+    before = sorted(p.name for p in store.root.rglob("*"))
+    with pytest.raises(KeyboardInterrupt):
+        record(store, "reach", PID, KEYS, progress=interrupt)
+    assert sorted(p.name for p in store.root.rglob("*")) == before
+
+
+class _Diverging(gym.Env):
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        obs = np.full(2, np.nan if self.t == 3 else 0.0, np.float32)
+        return obs, 0.0, False, self.t >= 10, {}
+
+
+def test_a_diverging_episode_is_dropped():
+    assert run_episode(_Diverging(), lambda obs: np.zeros(1, np.float32), None, 0) is None
+
+
+def test_unknown_task_lists_the_known_ones():
+    from irpo_data.errors import UnknownTask
+    from irpo_train.tasks import make_env
+
+    with pytest.raises(UnknownTask, match="known tasks: .*reach"):
+        make_env("nope")
+
+
+def test_ray_executor_gives_the_same_episodes():
+    pytest.importorskip("ray")
+    keys = choose_goals(load_task("reach"), "keys:0,5,100")
+    local = rollout("reach", PID, keys, keep="all")
+    remote = rollout("reach", PID, keys, keep="all", executor="ray", chunk=1)
+    import ray
+
+    ray.shutdown()
+    assert local.goal_keys == remote.goal_keys
+    for a, b in zip(local.episodes, remote.episodes, strict=True):
+        np.testing.assert_array_equal(a.action, b.action)
