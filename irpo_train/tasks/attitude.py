@@ -1,0 +1,330 @@
+"""``irpo/Attitude-v0``: steer an F-16's velocity vector to a goal (paper App. C.3).
+
+The aircraft starts trimmed in level flight at 5000 m and 200 m/s, heading north. A goal is a
+velocity vector ``g = (v_g, mu_g, chi_g)``: true airspeed (m/s), flight-path angle (deg, climb
+positive) and ground-track azimuth (deg, 0 = north, 90 = east), in the units of
+``datasets/attitude.toml``. The agent acts at 10 Hz over JSBSim's 120 Hz FDM
+(:mod:`irpo_train.tasks.jsbsim_f16`, where every JSBSim call lives).
+
+Observation (a dict, float32):
+
+- ``observation`` = (φ/180, θ/90, ψ/180, (v − 200)/100, μ/90, χ/180, p/π, (h − 5000)/1000) with
+  roll φ, pitch θ, heading ψ, μ and χ in degrees, v in m/s, body roll rate p in rad/s and
+  altitude h in m: zero at the start state, ±1 for a half turn, 100 m/s or 1 km.
+- ``achieved_goal`` = (v, μ, χ) and ``desired_goal`` = (v_g, μ_g, χ_g), unscaled.
+
+Action in [-1, 1]^4: aileron, elevator (negative = pull), rudder, throttle; the throttle maps to
+JSBSim's ``fcs/throttle-cmd-norm`` = (a + 1)/2, so a = 0 is full military power and a = 1 full
+afterburner (trim ≈ -0.44).
+
+Reward (the authors' code, a form of paper Eq. 10 with w_v = w_d = 0.5)::
+
+    r = -0.5 * (angle / 180) ** 0.5 - 0.5 * min(|v - v_g| / 100, 1) ** 0.5
+
+with ``angle`` the angle in degrees between the current velocity vector and the goal's.
+Success: over the last second (the last 10 agent steps, a full window), the mean of |v - v_g| is
+below 10 m/s and the mean angle below 3°. An episode terminates on success, on a crash (altitude
+below ``CRASH_ALTITUDE`` or the FDM failing) or on an extreme state (see :func:`extreme_state`);
+``info["termination"]`` names which ("success", "crash", "extreme_state"; None while flying) and
+``info["is_success"]`` is set on every step. ``irpo/Attitude-v0`` truncates at 400 steps.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from irpo_data.errors import InvalidData
+from irpo_data.goals import load_task
+from irpo_train.tasks.jsbsim_f16 import F16, FDM_HZ, FDMError, FlightState, wrap_deg
+
+AGENT_HZ = 10
+FDM_STEPS = FDM_HZ // AGENT_HZ
+MAX_EPISODE_STEPS = 400
+START_ALTITUDE = 5000.0
+START_SPEED = 200.0
+
+SUCCESS_WINDOW = 10
+"""Agent steps averaged for success: one second."""
+SUCCESS_SPEED_ERROR = 10.0
+SUCCESS_ANGLE = 3.0
+
+CRASH_ALTITUDE = 10.0
+"""Metres above sea level (the terrain's height) below which the aircraft has crashed."""
+SPEED_LIMITS = (50.0, 500.0)
+ROLL_RATE_LIMIT = 2 * np.pi
+ALTITUDE_LIMIT = 20000.0
+
+# observation = (raw - OBS_OFFSET) / OBS_SCALE
+OBS_OFFSET = np.array([0, 0, 0, START_SPEED, 0, 0, 0, START_ALTITUDE])
+OBS_SCALE = np.array([180, 90, 180, 100, 90, 180, np.pi, 1000])
+_RAW_LOW = np.array([-180, -90, -180, 0, -90, -180, -2 * ROLL_RATE_LIMIT, 0])
+_RAW_HIGH = np.array([180, 90, 180, 2 * SPEED_LIMITS[1], 90, 180, 2 * ROLL_RATE_LIMIT,
+                      2 * ALTITUDE_LIMIT])
+GOAL_LOW = np.array([0.0, -90.0, -180.0])
+GOAL_HIGH = np.array([2 * SPEED_LIMITS[1], 90.0, 180.0])
+
+
+def velocity_direction(mu: np.ndarray, chi: np.ndarray) -> np.ndarray:
+    """Unit vectors (..., 3) in north-east-down axes of flight-path angles ``mu`` and azimuths
+    ``chi`` (deg): ``(cos μ cos χ, cos μ sin χ, -sin μ)``."""
+    mu, chi = np.radians(mu), np.radians(chi)
+    return np.stack([np.cos(mu) * np.cos(chi), np.cos(mu) * np.sin(chi), -np.sin(mu)], -1)
+
+
+def velocity_angle(mu: np.ndarray, chi: np.ndarray, mu_g: np.ndarray, chi_g: np.ndarray
+                   ) -> np.ndarray:
+    """Angle in degrees between the directions (μ, χ) and (μ_g, χ_g):
+    ``atan2(|d × d_g|, d · d_g)``, accurate near 0 where ``arccos`` is not."""
+    (n, e, d), (n_g, e_g, d_g) = _directions(mu, chi), _directions(mu_g, chi_g)
+    cross = np.sqrt((e * d_g - d * e_g) ** 2 + (d * n_g - n * d_g) ** 2
+                    + (n * e_g - e * n_g) ** 2)
+    return np.degrees(np.arctan2(cross, n * n_g + e * e_g + d * d_g))
+
+
+def _directions(mu: np.ndarray, chi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    mu, chi = np.radians(mu), np.radians(chi)
+    return np.cos(mu) * np.cos(chi), np.cos(mu) * np.sin(chi), -np.sin(mu)
+
+
+def reward_from_errors(angle: np.ndarray, speed_error: np.ndarray) -> np.ndarray:
+    """``-0.5 (angle/180)^0.5 - 0.5 min(|Δv|/100, 1)^0.5`` of angles (deg) and speed errors."""
+    return (-0.5 * np.sqrt(np.asarray(angle) / 180.0)
+            - 0.5 * np.sqrt(np.minimum(np.abs(speed_error) / 100.0, 1.0)))
+
+
+def attitude_reward(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+    """``r = -0.5 (angle/180)^0.5 - 0.5 min(|v - v_g|/100, 1)^0.5`` of (..., 3) arrays
+    (v, μ, χ); a float for one pair, an array for a batch (HER-style)."""
+    a, g = np.asarray(achieved_goal, np.float64), np.asarray(desired_goal, np.float64)
+    angle = velocity_angle(a[..., 1], a[..., 2], g[..., 1], g[..., 2])
+    return reward_from_errors(angle, a[..., 0] - g[..., 0])
+
+
+def extreme_state(s: FlightState) -> bool:
+    """True when the aircraft leaves the envelope the task is about: airspeed outside
+    ``SPEED_LIMITS`` (m/s), |p| above ``ROLL_RATE_LIMIT`` (rad/s, a departure) or altitude above
+    ``ALTITUDE_LIMIT`` (m)."""
+    return (not SPEED_LIMITS[0] <= s.v <= SPEED_LIMITS[1] or abs(s.p) > ROLL_RATE_LIMIT
+            or s.h > ALTITUDE_LIMIT)
+
+
+def raw_observation(s: FlightState) -> np.ndarray:
+    """(φ, θ, ψ, v, μ, χ, p, h) in deg, deg, deg, m/s, deg, deg, rad/s, m."""
+    return np.array([s.phi, s.theta, s.psi, s.v, s.mu, s.chi, s.p, s.h])
+
+
+def scale_observation(raw: np.ndarray) -> np.ndarray:
+    """``(raw - OBS_OFFSET) / OBS_SCALE``, clipped to the observation space, as float32."""
+    raw = np.clip(raw, _RAW_LOW, _RAW_HIGH)
+    return ((raw - OBS_OFFSET) / OBS_SCALE).astype(np.float32)
+
+
+def unscale_observation(obs: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`scale_observation` (within its clipping)."""
+    return np.asarray(obs, np.float64) * OBS_SCALE + OBS_OFFSET
+
+
+class AttitudeEnv(gym.Env):
+    """The F-16 velocity-vector task; see the module docstring for spaces, reward and ends.
+
+    ``reset(options={"goal": (v_g, mu_g, chi_g)})`` flies to that goal; without options the goal
+    is a grid cell of ``datasets/attitude.toml`` drawn from the env's seeded generator.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "render_fps": AGENT_HZ}
+
+    def __init__(self, start_altitude: float = START_ALTITUDE, start_speed: float = START_SPEED
+                 ) -> None:
+        """``start_altitude`` (m) and ``start_speed`` (m/s) of the trimmed start: the task's are
+        5000 m and 200 m/s; other values are for tests and experiments."""
+        self.start_altitude, self.start_speed = float(start_altitude), float(start_speed)
+        self.card = load_task("attitude")
+        obs_low, obs_high = scale_observation(_RAW_LOW), scale_observation(_RAW_HIGH)
+        goal = spaces.Box(GOAL_LOW.astype(np.float32), GOAL_HIGH.astype(np.float32),
+                          dtype=np.float32)
+        self.observation_space = spaces.Dict({
+            "observation": spaces.Box(obs_low, obs_high, dtype=np.float32),
+            "achieved_goal": goal,
+            "desired_goal": goal,
+        })
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.f16 = F16()
+        self.goal = np.array([START_SPEED, 0.0, 0.0])
+        self._state: FlightState | None = None
+        self._window: deque[tuple[float, float]] = deque(maxlen=SUCCESS_WINDOW)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        if options is not None and options.get("goal") is not None:
+            goal = np.asarray(options["goal"], np.float64).reshape(-1)
+            if goal.shape != (3,) or not np.isfinite(goal).all() or (goal < GOAL_LOW).any() \
+                    or (goal > GOAL_HIGH).any():
+                raise InvalidData(f"attitude goal must be finite (v m/s, mu deg, chi deg) within "
+                                  f"{GOAL_LOW.tolist()}..{GOAL_HIGH.tolist()}, got {goal}")
+        else:
+            grid = self.card.grid
+            goal = grid.centers(np.array([self.np_random.integers(grid.size)]))[0]
+        self.goal = goal
+        self._state = self.f16.reset(h=self.start_altitude, v=self.start_speed, psi=0.0)
+        self._window.clear()
+        difficulty = self.card.difficulty(goal)
+        info = {"is_success": False, "termination": None,
+                "difficulty": float(difficulty[0]) if difficulty is not None else None}
+        return self._obs(self._state), info
+
+    def step(self, action: np.ndarray
+             ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._state is None:
+            raise RuntimeError("AttitudeEnv.reset() must be called before step()")
+        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        self.f16.set_controls(a[0], a[1], a[2], (a[3] + 1.0) / 2.0)
+        termination = None
+        try:
+            self._state = self.f16.run(FDM_STEPS)
+        except FDMError:
+            termination = "crash"  # keeps the last finite state for the observation
+        s = self._state
+        angle = float(velocity_angle(s.mu, s.chi, self.goal[1], self.goal[2]))
+        speed_error = abs(s.v - self.goal[0])
+        reward = float(reward_from_errors(angle, speed_error))  # = attitude_reward(state, goal)
+        self._window.append((speed_error, angle))
+        if termination is None and s.h < CRASH_ALTITUDE:
+            termination = "crash"
+        elif termination is None and extreme_state(s):
+            termination = "extreme_state"
+        elif termination is None and self._success():
+            termination = "success"
+        info = {"is_success": termination == "success", "termination": termination,
+                "speed_error": speed_error, "angle": angle}
+        return self._obs(s), reward, termination is not None, False, info
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray,
+                       info: Any = None) -> np.ndarray:
+        """The step reward of (batches of) goals, as for HER: :func:`attitude_reward`."""
+        return attitude_reward(achieved_goal, desired_goal)
+
+    def _success(self) -> bool:
+        if len(self._window) < SUCCESS_WINDOW:
+            return False
+        dv = sum(w[0] for w in self._window) / SUCCESS_WINDOW
+        angle = sum(w[1] for w in self._window) / SUCCESS_WINDOW
+        return dv < SUCCESS_SPEED_ERROR and angle < SUCCESS_ANGLE
+
+    def _obs(self, s: FlightState) -> dict[str, np.ndarray]:
+        achieved = np.clip([s.v, s.mu, s.chi], GOAL_LOW, GOAL_HIGH)
+        return {"observation": scale_observation(raw_observation(s)),
+                "achieved_goal": achieved.astype(np.float32),
+                "desired_goal": self.goal.astype(np.float32)}
+
+
+G0 = 9.80665
+"""Standard gravity, m/s²."""
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Gains of :class:`AttitudePID` (deg, s, m/s, g). Defaults were tuned by hand on a seeded
+    sample of the grid (``bench/demonstrators.py``)."""
+
+    k_mu: float = 0.5          # flight-path rate command per degree of μ error, 1/s
+    mu_rate_max: float = 10.0  # deg/s
+    k_chi: float = 0.5         # turn-rate command per degree of χ error, 1/s
+    chi_rate_max: float = 15.0  # deg/s
+    phi_max: float = 80.0      # bank limit, deg
+    lift_eps: float = 0.5      # floor of the vertical demand when choosing the bank, g
+    n_min: float = -2.0        # load-factor command limits, g
+    n_max: float = 7.0
+    q_unit: float = 25.0       # pitch rate of a unit elevator command (feed-forward), deg/s
+    kp_n: float = 0.05         # elevator per g of load-factor error
+    ki_n: float = 0.1          # elevator per g·s
+    k_phi: float = 2.0         # roll-rate command per degree of bank error, 1/s
+    p_unit: float = 150.0      # roll rate of a unit aileron command, deg/s
+    throttle_trim: float = 0.28
+    k_throttle_climb: float = 1.0  # throttle feed-forward per unit sin μ_g
+    kp_v: float = 0.02         # throttle per m/s of speed error
+    ki_v: float = 0.002        # throttle per m
+    k_energy: float = 0.5      # extra climb per m/s of excess speed beyond the dead zone, deg
+    energy_dead_zone: float = 5.0  # m/s
+    energy_bias_max: float = 20.0  # deg
+
+
+class AttitudePID:
+    """The attitude demonstrator D_E: a cascaded PID on the velocity vector, from observations.
+
+    Outer loops turn the goal errors into rates of the velocity vector, with an energy trade
+    (excess speed raises the flight-path command, a lack of it lowers it)::
+
+        μ_c  = μ_g + clip(k_e · sign(Δv) · max(|Δv| − dz, 0), ±b),   Δv = v − v_g
+        μ̇_c  = clip(k_μ (μ_c − μ), ±μ̇_max),   χ̇_c = clip(k_χ wrap(χ_g − χ), ±χ̇_max)
+
+    The lift must supply the acceleration a = (v cos μ χ̇_c / g, cos μ + v μ̇_c / g) (horizontal,
+    vertical, in g); the bank command points the lift at it and the load-factor command is its
+    projection on the current lift direction::
+
+        φ_c = clip(atan2(a_h, max(a_v, ε)), ±φ_max),   n_c = a_h sin φ + a_v cos φ
+
+    Inner loops: aileron = k_φ (φ_c − φ) / p_unit (the F-16's aileron commands roll rate);
+    elevator = −(q_ff / q_unit + k_pn e_n + k_in ∫e_n) with q_ff = g (n_c − cos μ cos φ) / v and
+    e_n = n_c − n̂, where n̂ is estimated from the finite differences of μ and χ; throttle =
+    trim + k_climb sin μ_g + PI(v_g − v) with anti-windup; rudder 0. No speed brake, no planning:
+    the controller fails where the goal cannot be held in steady flight, such as slow steep dives
+    (speed builds up until the ground) and fast steep climbs (speed bleeds off).
+    """
+
+    def __init__(self, gains: PIDGains | None = None) -> None:
+        self.gains = gains or PIDGains()
+        self.dt = 1.0 / AGENT_HZ
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear the integrators and the finite-difference memory (call at each episode start)."""
+        self._prev: tuple[float, float] | None = None
+        self._int_n = 0.0
+        self._int_v = 0.0
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The action (aileron, elevator, rudder, throttle) in [-1, 1]^4, float32."""
+        k, dt = self.gains, self.dt
+        phi, _, _, v, mu, chi, _, _ = unscale_observation(obs["observation"])
+        v_g, mu_g, chi_g = np.asarray(obs["desired_goal"], np.float64)
+        mu_rate = 0.0 if self._prev is None else (mu - self._prev[0]) / dt
+        chi_rate = 0.0 if self._prev is None else wrap_deg(chi - self._prev[1]) / dt
+        self._prev = (mu, chi)
+        c_mu = np.cos(np.radians(mu))
+        c_phi, s_phi = np.cos(np.radians(phi)), np.sin(np.radians(phi))
+        n_est = ((c_mu + v * np.radians(mu_rate) / G0) * c_phi
+                 + v * c_mu * np.radians(chi_rate) / G0 * s_phi)
+
+        dv = v - v_g
+        bias = np.clip(k.k_energy * np.sign(dv) * max(abs(dv) - k.energy_dead_zone, 0.0),
+                       -k.energy_bias_max, k.energy_bias_max)
+        mu_c = np.clip(mu_g + bias, -88.0, 88.0)
+        mu_rate_c = np.clip(k.k_mu * (mu_c - mu), -k.mu_rate_max, k.mu_rate_max)
+        chi_rate_c = np.clip(k.k_chi * wrap_deg(chi_g - chi), -k.chi_rate_max, k.chi_rate_max)
+        a_v = c_mu + v * np.radians(mu_rate_c) / G0
+        a_h = v * c_mu * np.radians(chi_rate_c) / G0
+        phi_c = np.clip(np.degrees(np.arctan2(a_h, max(a_v, k.lift_eps))), -k.phi_max, k.phi_max)
+        n_c = np.clip(a_v * c_phi + a_h * s_phi, k.n_min, k.n_max)
+
+        q_ff = np.degrees(G0 * (n_c - c_mu * c_phi) / max(v, SPEED_LIMITS[0]))
+        e_n = n_c - n_est
+        self._int_n = float(np.clip(self._int_n + e_n * dt, -5.0, 5.0))
+        elevator = -(q_ff / k.q_unit + k.kp_n * e_n + k.ki_n * self._int_n)
+        aileron = k.k_phi * wrap_deg(phi_c - phi) / k.p_unit
+
+        e_v = v_g - v
+        throttle = (k.throttle_trim + k.k_throttle_climb * np.sin(np.radians(mu_g))
+                    + k.kp_v * e_v + k.ki_v * self._int_v)
+        if 0.0 < throttle < 1.0 or throttle * e_v < 0:  # anti-windup: hold the integral when
+            self._int_v += e_v * dt                      # saturated in the error's direction
+        throttle = np.clip(throttle, 0.0, 1.0)
+        action = np.array([aileron, elevator, 0.0, 2.0 * throttle - 1.0])
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+

@@ -1,0 +1,163 @@
+"""The JSBSim F-16 flight dynamics model: every JSBSim call of irpo-data lives in this module.
+
+:class:`F16` wraps one ``jsbsim.FGFDMExec``: it loads ``f16`` from the data root that ships with
+the ``jsbsim`` wheel, runs the FDM at 120 Hz, starts it trimmed in straight and level flight, sets
+the four normalised commands and reads the state in SI units and degrees.
+
+Facts this module relies on (jsbsim 1.3.3, measured; DESIGN.md §5):
+
+- Trim recipe: ``ic/h-sl-ft``, ``ic/vt-fps``, ``ic/psi-true-deg``, ``ic/gamma-deg`` = 0,
+  ``propulsion/set-running`` = -1, ``gear/gear-cmd-norm`` = 0, ``run_ic()``, then
+  ``simulation/do_simple_trim`` = 1 (``simulation/trim-completed`` = 1; at 5000 m and 200 m/s
+  α ≈ 1.9°, throttle ≈ 0.28). The trim leaves the elevator trim in ``fcs/pitch-trim-cmd-norm``
+  (≈ -0.075), which is kept, so an elevator command of 0 holds the trimmed flight path.
+- The fly-by-wire controls: aileron is a roll-rate command (~150°/s per unit); elevator is mostly a
+  pitch-rate command, negative = pull, clipped to [-1, 0.44]; ``fcs/throttle-pos-norm`` is twice
+  ``fcs/throttle-cmd-norm``: a command of 0.5 is full military power, above it afterburner.
+- ``flight-path/psi-gt-rad`` is in [0, 2π); :meth:`F16.state` wraps it to χ in [-180, 180).
+
+A fresh ``FGFDMExec`` is built on every :meth:`F16.reset` (3–5 ms), so an episode never depends on
+the episodes flown before it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jsbsim
+import numpy as np
+
+FT = 0.3048
+"""Metres per foot."""
+
+FDM_HZ = 120
+"""Rate of the flight dynamics model (``set_dt(1 / FDM_HZ)``)."""
+
+
+class FDMError(RuntimeError):
+    """The FDM stopped (``run()`` returned False), failed to trim or gave a non-finite state."""
+
+
+@dataclass(frozen=True)
+class FlightState:
+    """One reading of the aircraft state.
+
+    Angles in degrees: ``phi`` roll, ``theta`` pitch, ``psi`` heading (all Euler angles, ``phi`` and
+    ``psi`` in [-180, 180)), ``mu`` flight-path angle (climb positive), ``chi`` ground-track azimuth
+    in [-180, 180) (0 = north, 90 = east). ``v`` true airspeed (m/s), ``p`` body roll rate (rad/s),
+    ``h`` altitude above sea level (m), ``v_ned`` inertial velocity (north, east, down) in m/s.
+    """
+
+    phi: float
+    theta: float
+    psi: float
+    v: float
+    mu: float
+    chi: float
+    p: float
+    h: float
+    v_ned: tuple[float, float, float]
+
+    def is_finite(self) -> bool:
+        values = (self.phi, self.theta, self.psi, self.v, self.mu, self.chi, self.p, self.h)
+        return all(math.isfinite(x) for x in values + self.v_ned)
+
+
+def wrap_deg(angle: float) -> float:
+    """An angle in degrees wrapped to [-180, 180)."""
+    return (angle + 180.0) % 360.0 - 180.0
+
+
+class F16:
+    """One JSBSim F-16, trimmed on :meth:`reset`, stepped at ``FDM_HZ``.
+
+    ``f16 = F16(); f16.reset(h=5000, v=200); f16.set_controls(0, 0, 0, 0.3); f16.run(12)``
+    """
+
+    def __init__(self, root_dir: str | None = None) -> None:
+        self._root_dir = root_dir
+        self._fdm: jsbsim.FGFDMExec | None = None
+        # JSBSim prints a banner and per-model messages at the default debug level; 0 is silent.
+        jsbsim.FGJSBBase().debug_lvl = 0
+
+    @property
+    def fdm(self) -> jsbsim.FGFDMExec:
+        if self._fdm is None:
+            raise RuntimeError("F16.reset() must be called before flying")
+        return self._fdm
+
+    def reset(self, h: float = 5000.0, v: float = 200.0, psi: float = 0.0) -> FlightState:
+        """Load a fresh F-16 at altitude ``h`` (m), airspeed ``v`` (m/s) and heading ``psi`` (deg),
+        level flight, engine running, gear up, and trim it. Raises :class:`FDMError` if the trim
+        does not complete."""
+        fdm = jsbsim.FGFDMExec(self._root_dir)
+        fdm.set_debug_level(0)
+        if not fdm.load_model("f16"):
+            raise FDMError("JSBSim could not load the f16 model")
+        fdm.set_dt(1.0 / FDM_HZ)
+        fdm["ic/h-sl-ft"] = h / FT
+        fdm["ic/vt-fps"] = v / FT
+        fdm["ic/psi-true-deg"] = psi
+        fdm["ic/gamma-deg"] = 0.0
+        fdm["propulsion/set-running"] = -1
+        fdm["gear/gear-cmd-norm"] = 0.0
+        if not fdm.run_ic():
+            raise FDMError("JSBSim run_ic() failed")
+        try:
+            fdm["simulation/do_simple_trim"] = 1
+        except jsbsim.TrimFailureError as e:  # pragma: no cover - the trim converges at 5000 m
+            raise FDMError(f"F-16 trim failed at h={h} m, v={v} m/s: {e}") from e
+        if fdm["simulation/trim-completed"] != 1:
+            raise FDMError(f"F-16 trim did not complete at h={h} m, v={v} m/s")
+        self._fdm = fdm
+        return self.state()
+
+    def trim_throttle(self) -> float:
+        """The throttle command the trim found (``fcs/throttle-cmd-norm``, in [0, 1])."""
+        return float(self.fdm["fcs/throttle-cmd-norm"])
+
+    def set_controls(self, aileron: float, elevator: float, rudder: float, throttle: float) -> None:
+        """Normalised commands: aileron, elevator, rudder in [-1, 1] (elevator negative = pull;
+        the FCS clips it to [-1, 0.44]), throttle in [0, 1] (0.5 = military power, 1 = full
+        afterburner). The trim's ``fcs/pitch-trim-cmd-norm`` is left as it is."""
+        fdm = self.fdm
+        fdm["fcs/aileron-cmd-norm"] = float(np.clip(aileron, -1.0, 1.0))
+        fdm["fcs/elevator-cmd-norm"] = float(np.clip(elevator, -1.0, 1.0))
+        fdm["fcs/rudder-cmd-norm"] = float(np.clip(rudder, -1.0, 1.0))
+        fdm["fcs/throttle-cmd-norm"] = float(np.clip(throttle, 0.0, 1.0))
+
+    def run(self, n: int) -> FlightState:
+        """Advance the FDM ``n`` steps of 1/120 s and return the state; :class:`FDMError` if JSBSim
+        stops or the state stops being finite."""
+        fdm = self.fdm
+        for _ in range(n):
+            if not fdm.run():
+                raise FDMError("JSBSim run() returned False")
+        state = self.state()
+        if not state.is_finite():
+            raise FDMError("the FDM state is not finite")
+        return state
+
+    def state(self) -> FlightState:
+        """The current state (see :class:`FlightState` for units)."""
+        fdm = self.fdm
+        return FlightState(
+            phi=wrap_deg(fdm["attitude/phi-deg"]),
+            theta=float(fdm["attitude/theta-deg"]),
+            psi=wrap_deg(fdm["attitude/psi-deg"]),
+            v=float(fdm["velocities/vt-fps"]) * FT,
+            mu=float(fdm["flight-path/gamma-deg"]),
+            chi=wrap_deg(math.degrees(fdm["flight-path/psi-gt-rad"])),
+            p=float(fdm["velocities/p-rad_sec"]),
+            h=float(fdm["position/h-sl-meters"]),
+            v_ned=(
+                float(fdm["velocities/v-north-fps"]) * FT,
+                float(fdm["velocities/v-east-fps"]) * FT,
+                float(fdm["velocities/v-down-fps"]) * FT,
+            ),
+        )
+
+    def sim_time(self) -> float:
+        """Seconds flown since the last reset."""
+        return float(self.fdm["simulation/sim-time-sec"])

@@ -1,0 +1,108 @@
+"""``irpo/Reach-v0``: panda-gym's Panda reach with the paper's precise goal (App. C.2).
+
+It is panda-gym 3's ``PandaReach-v3`` (end-effector displacement control, sparse reward, gripper
+blocked, robot base at (-0.6, 0, 0)) with ``distance_threshold = 0.01`` m and ``goal_range = 0.3``
+m. (The paper's App. C.2.2 swaps the two parameters' names: panda-gym's default threshold is
+0.05 and its default range 0.3, so a range of 0.01 would make nearly every goal start reached.)
+
+- Goals are in panda-gym's frame (world coordinates): panda-gym samples them uniformly in
+  ``[-r/2, r/2] × [-r/2, r/2] × [0, r]`` with r = ``goal_range``, which is exactly the box that the
+  grid of ``datasets/reach.toml`` covers (x, y on odd hundredths in ±0.15, z in 0..0.30), so a grid
+  centre *is* the goal position. ``reset(options={"goal": (x, y, z)})`` sets that episode's goal;
+  without it the goal is panda-gym's uniform draw from the seeded generator.
+- Observation: a dict of float32 arrays, ``observation`` = end-effector position and velocity
+  (6), ``achieved_goal`` = end-effector position, ``desired_goal`` = the goal.
+- Action: end-effector displacement in [-1, 1]^3, times 0.05 m per step (panda-gym).
+- Each step: ``reward = -(d > 0.01)``, ``terminated = d < 0.01``, ``info["is_success"] = d < 0.01``
+  with d the end-effector-to-goal distance after the step (panda-gym's own check); the
+  registered env truncates at 50 steps. An episode's length is the number of actions up to and
+  including the one that reached the goal.
+
+:class:`ReachP` is the paper's demonstrator, Eq. 9 with η = 1.5.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from panda_gym.envs.core import RobotTaskEnv
+from panda_gym.envs.robots.panda import Panda
+from panda_gym.envs.tasks.reach import Reach
+from panda_gym.pybullet import PyBullet
+
+from irpo_data.errors import InvalidData
+
+DISTANCE_THRESHOLD = 0.01
+GOAL_RANGE = 0.3
+MAX_EPISODE_STEPS = 50
+ROBOT_BASE = np.array([-0.6, 0.0, 0.0])
+
+
+class ReachEnv(RobotTaskEnv):
+    """Panda reach with ``distance_threshold`` 0.01 m and goals settable on reset.
+
+    ``render_mode`` and ``renderer`` are panda-gym's ("rgb_array"/"human", "Tiny"/"OpenGL").
+    """
+
+    def __init__(
+        self,
+        render_mode: str = "rgb_array",
+        reward_type: str = "sparse",
+        distance_threshold: float = DISTANCE_THRESHOLD,
+        goal_range: float = GOAL_RANGE,
+        renderer: str = "Tiny",
+    ) -> None:
+        sim = PyBullet(render_mode=render_mode, renderer=renderer)
+        robot = Panda(sim, block_gripper=True, base_position=ROBOT_BASE, control_type="ee")
+        task = Reach(sim, get_ee_position=robot.get_ee_position, reward_type=reward_type,
+                     distance_threshold=distance_threshold, goal_range=goal_range)
+        super().__init__(robot, task)
+        # RobotTaskEnv mutates its class-level metadata; give this env its own copy.
+        self.metadata = {**RobotTaskEnv.metadata, "render_fps": 1 / self.sim.dt}
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """panda-gym's reset (arm to its neutral pose, goal drawn from the env's generator), then
+        ``options["goal"]``, if given, replaces the goal.
+
+        Unlike panda-gym 3.0.7, whose reset re-seeds the task's generator from the OS when no seed
+        is given, the task draws from the env's ``np_random``: a seeded env gives the same goals
+        as panda-gym with that seed on its first reset, and then stays deterministic."""
+        gym.Env.reset(self, seed=seed)
+        self.task.np_random = self.np_random
+        with self.sim.no_rendering():
+            self.robot.reset()
+            self.task.reset()
+        observation = self._get_obs()
+        if options is not None and options.get("goal") is not None:
+            goal = np.asarray(options["goal"], np.float64).reshape(-1)
+            if goal.shape != (3,) or not np.isfinite(goal).all():
+                raise InvalidData(f"a reach goal is a finite (x, y, z) in metres, got {goal}")
+            self.task.goal = goal.copy()
+            self.sim.set_base_pose("target", goal, np.array([0.0, 0.0, 0.0, 1.0]))
+            observation = self._get_obs()
+        success = self.task.is_success(observation["achieved_goal"], self.task.get_goal())
+        return observation, {"is_success": bool(success)}
+
+    def step(self, action: np.ndarray
+             ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        observation, reward, terminated, truncated, info = super().step(
+            np.asarray(action, dtype=np.float32))
+        return observation, reward, terminated, truncated, {"is_success": bool(info["is_success"])}
+
+
+class ReachP:
+    """The reach demonstrator (paper Eq. 9): ``a = clip(η · (g − x_ee), −1, 1)``, η = 1.5, from
+    the observation's ``desired_goal`` and ``achieved_goal``. It has no state."""
+
+    def __init__(self, gain: float = 1.5) -> None:
+        self.gain = gain
+
+    def reset(self) -> None:
+        """Nothing to clear (a P controller)."""
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        error = np.asarray(obs["desired_goal"]) - np.asarray(obs["achieved_goal"])
+        return np.clip(self.gain * error, -1.0, 1.0).astype(np.float32)
