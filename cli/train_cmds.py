@@ -220,6 +220,8 @@ def cycle(
     f: Annotated[str | None, typer.Option("--f", help="Boost indicator (card default).")] = None,
     lam: Annotated[str, typer.Option("--lambda", help="λ, or λ_1,λ_2,… per iteration.")] = "0.1",
     ppo_steps: Annotated[int, typer.Option("--ppo-steps", help="Env steps per PPO run.")] = 20_000,
+    ppo_lr: Annotated[float | None, typer.Option("--ppo-lr", help="PPO learning rate "
+                                                 "(task card's by default).")] = None,
     value_warmup: Annotated[int, typer.Option("--value-warmup")] = 2_048,
     bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
     goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: SeedOpt = 0,
@@ -238,7 +240,8 @@ def cycle(
             raise InvalidData("--task is required (or --resume RUN)")
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
                              lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps,
-                             value_warmup=value_warmup, bc_epochs=bc_epochs, goals=goals,
+                             value_warmup=value_warmup, ppo_lr=ppo_lr, bc_epochs=bc_epochs,
+                             goals=goals,
                              workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)
     else:
@@ -277,8 +280,10 @@ def quickstart(store: StoreOpt = None) -> None:
     from irpo_train.report import report as build
 
     s = init_store(store)
-    config = CycleConfig(task="reach", iterations=3, goals="sample:200", ppo_steps=8_192,
-                         value_warmup=1_024, lambdas=[0.1], workers=2)
+    # Small budgets; PPO's learning rate is 1e-5, not Table 8's 1e-4: with 16k steps, 1e-4
+    # moves the BC policy off the 1 cm goals before PPO learns anything (success 50% -> 0.5%).
+    config = CycleConfig(task="reach", iterations=3, goals="sample:200", ppo_steps=16_384,
+                         value_warmup=2_048, ppo_lr=1e-5, lambdas=[0.1], workers=2)
     run_id = new_run(s, config)
     console.print(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
                   f"goals {config.goals}, {config.ppo_steps} PPO steps each")

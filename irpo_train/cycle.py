@@ -46,6 +46,8 @@ class CycleConfig:
     """Env steps of each PPO run (warm-up included)."""
     value_warmup: int = 2_048
     """Value-only env steps before PPO updates the policy."""
+    ppo_lr: float | None = None
+    """PPO learning rate (default: the task card's, paper Table 8)."""
     bc_epochs: int | None = None
     """BC epochs (default: the task card's)."""
     goals: str = "sample:256"
@@ -222,6 +224,7 @@ class _Runner:
                 callback = ProgressCallback(label=f"PPO {k}")
             found = train_ppo_from(self.store, init, c.task, name=name, kl_coef=c.lam(k),
                                    total_timesteps=c.ppo_steps, value_warmup_steps=c.value_warmup,
+                                   learning_rate=c.ppo_lr,
                                    seed=c.seed + k, device=c.device, callback=callback).id
         return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
 

@@ -27,12 +27,15 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from panda_gym.envs.core import RobotTaskEnv
-from panda_gym.envs.robots.panda import Panda
-from panda_gym.envs.tasks.reach import Reach
-from panda_gym.pybullet import PyBullet
 
 from irpo_data.errors import InvalidData
+from irpo_train.tasks.quiet import native_output_silenced
+
+with native_output_silenced():  # PyBullet prints its build time on import
+    from panda_gym.envs.core import RobotTaskEnv
+    from panda_gym.envs.robots.panda import Panda
+    from panda_gym.envs.tasks.reach import Reach
+    from panda_gym.pybullet import PyBullet
 
 DISTANCE_THRESHOLD = 0.01
 GOAL_RANGE = 0.3
@@ -54,7 +57,8 @@ class ReachEnv(RobotTaskEnv):
         goal_range: float = GOAL_RANGE,
         renderer: str = "Tiny",
     ) -> None:
-        sim = PyBullet(render_mode=render_mode, renderer=renderer)
+        with native_output_silenced():  # and its connection options on connect
+            sim = PyBullet(render_mode=render_mode, renderer=renderer)
         robot = Panda(sim, block_gripper=True, base_position=ROBOT_BASE, control_type="ee")
         task = Reach(sim, get_ee_position=robot.get_ee_position, reward_type=reward_type,
                      distance_threshold=distance_threshold, goal_range=goal_range)

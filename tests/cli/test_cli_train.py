@@ -1,0 +1,104 @@
+"""The training commands end to end on tiny budgets: demos -> BC -> PPO -> eval -> rollout."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from irpo_cli.app import app
+from tests.cli.test_cli import snapshot
+
+runner = CliRunner()
+GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))
+
+
+def run(store, *args):
+    return runner.invoke(app, [*args, "--store", str(store.root)])
+
+
+def one_error_line(result, code: int, message: str) -> None:
+    assert result.exit_code == code, result.output
+    lines = [x for x in result.output.splitlines() if x.strip()]
+    assert lines[-1].startswith("error: ") and message in lines[-1], lines
+    assert "Traceback" not in result.output
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    import irpo_data
+
+    store = irpo_data.init_store(tmp_path_factory.mktemp("train") / "store")
+    out = run(store, "demos", "--task", "reach", "--goals", GOALS)
+    assert out.exit_code == 0, out.output
+    assert "tried 11 goals" in out.output
+    out = run(store, "train", "bc", "--dataset", "v1", "--task", "reach", "--epochs", "20")
+    assert out.exit_code == 0, out.output
+    out = run(store, "train", "ppo", "--init", "pi1_0", "--task", "reach", "--lambda", "0.1",
+              "--steps", "512", "--value-warmup", "256")
+    assert out.exit_code == 0, out.output
+    return store
+
+
+def test_names_and_cards(trained):
+    store = trained
+    rows = json.loads(run(store, "policies", "--format", "json").output)
+    by_name = {r["name"]: r for r in rows}
+    assert set(by_name) == {"pi1_0", "pi1_star"}
+    v1 = store.get("v1").id
+    assert by_name["pi1_0"]["dataset"] == v1 and by_name["pi1_0"]["task"] == "reach"
+    assert by_name["pi1_star"]["reference"] == by_name["pi1_0"]["id"]
+
+
+def test_eval_json(trained):
+    out = run(trained, "eval", "--policy", "pi1_0", "--goals", "keys:1000,1300",
+              "--format", "json")
+    assert out.exit_code == 0, out.output
+    data = json.loads(out.output[out.output.index("{"):])
+    for key in ("success_rate", "return_mean", "return_std", "length_mean", "episodes"):
+        assert key in data
+    assert data["tried"] == 2
+
+
+def test_rollout_then_log_shows_the_policy(trained):
+    out = run(trained, "rollout", "--policy", "pi1_0", "--goals", GOALS, "--keep", "all",
+              "--name", "R")
+    assert out.exit_code == 0, out.output
+    log = json.loads(run(trained, "log", "R", "--format", "json").output)
+    kinds = [(e["kind"], e["name"]) for e in log]
+    assert ("policy", "pi1_0") in kinds and ("version", "v1") in kinds
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (("demos", "--task", "nope"), 7, "known tasks"),
+    (("demos", "--task", "reach", "--goals", "keys:5000"), 6, "goal keys must be in"),
+    (("train", "ppo", "--init", "pi1_0", "--lambda", "-1"), 6, "λ must be"),
+    (("train", "bc", "--dataset", "v1", "--task", "attitude"), 5, "of task 'reach'"),
+    (("train", "ppo", "--init", "pi1_0", "--task", "attitude"), 5, "trained for task"),
+    (("eval", "--policy", "nobody"), 3, "no policy 'nobody'"),
+    (("cycle", "--task", "reach", "--iterations", "0"), 6, "at least 1"),
+    (("cycle", "--resume", "run-9"), 3, "no run 'run-9'"),
+    (("cycle", "--task", "attitude", "--from", "v1"), 5, "of task 'reach'"),
+])
+def test_training_errors(trained, args, code, message):
+    before = snapshot(trained)
+    one_error_line(run(trained, *args), code, message)
+    assert snapshot(trained) == before
+
+
+def test_a_corrupt_policy_file(trained, tmp_path):
+    import shutil
+
+    record = trained.policies.get("pi1_0")
+    copy = tmp_path / "backup"
+    shutil.copytree(record.folder, copy)
+    weights = record.folder / "weights.pt"
+    weights.write_bytes(weights.read_bytes()[:200])
+    try:
+        one_error_line(run(trained, "eval", "--policy", "pi1_0", "--goals", "keys:1"), 10,
+                       "corrupt")
+        assert "weights.pt" in run(trained, "verify").output
+    finally:
+        shutil.rmtree(record.folder)
+        shutil.copytree(copy, record.folder)
