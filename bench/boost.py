@@ -20,11 +20,11 @@ from __future__ import annotations
 import argparse
 import shutil
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
 import numpy as np
+from _timing import best_of  # bench/ is on sys.path when run as a script
 
 import irpo_data
 from irpo_data import Episode
@@ -59,15 +59,6 @@ def synthetic(n: int, mean_length: int, seed: int) -> list[Episode]:
     return eps
 
 
-def timed(fn, repeat: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def make_store(root: Path, scale: float, length_scale: float) -> irpo_data.Store:
     store = irpo_data.init_store(root)
     for n, length, seed in ((BASE_EPISODES, BASE_LENGTH, 1), (NEW_EPISODES, NEW_LENGTH, 2)):
@@ -78,7 +69,7 @@ def make_store(root: Path, scale: float, length_scale: float) -> irpo_data.Store
 
 def boost_time(store: irpo_data.Store) -> float:
     names = iter(f"b{i}" for i in range(100))
-    return timed(lambda: store.boost("v1", "v2", f="neg_length", name=next(names)))
+    return best_of(lambda: store.boost("v1", "v2", f="neg_length", name=next(names)))
 
 
 def python_loop(store: irpo_data.Store, out: Path) -> float:
@@ -113,7 +104,7 @@ def python_loop(store: irpo_data.Store, out: Path) -> float:
         arrays = {k: np.concatenate([ep[k] for ep in result]) for k in result[0] if k != "goal"}
         np.savez(out, **arrays)
 
-    return timed(run, repeat=1)
+    return best_of(run, repeat=1)
 
 
 def minari_select(store: irpo_data.Store, tmp: Path) -> float:
@@ -165,7 +156,7 @@ def minari_select(store: irpo_data.Store, tmp: Path) -> float:
                     for n, ep in enumerate(combined.iterate_episodes(ids))]
         minari.create_dataset_from_buffers("bench/selected-v0", selected, **kwargs)
 
-    return timed(run, repeat=1)
+    return best_of(run, repeat=1)
 
 
 def main() -> None:

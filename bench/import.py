@@ -19,14 +19,13 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-import time
 import warnings
-from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
 import h5py
 import numpy as np
+from _timing import best_of  # bench/ is on sys.path when run as a script
 
 import irpo_data
 from irpo_data.interop.d4rl import import_d4rl, read_d4rl, split_episodes
@@ -80,15 +79,6 @@ def minari_read(dataset_id: str) -> int:
     return steps
 
 
-def best(fn: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1_000_000)
@@ -111,15 +101,15 @@ def main() -> None:
         store = irpo_data.init_store(tmp / "store")
         r = args.repeat
 
-        t_read_hdf5 = best(lambda: minari_read("bench/hdf5-v0"), r)
-        t_read_arrow = best(lambda: minari_read("bench/arrow-v0"), r)
+        t_read_hdf5 = best_of(lambda: minari_read("bench/hdf5-v0"), r)
+        t_read_arrow = best_of(lambda: minari_read("bench/arrow-v0"), r)
         hdf5_data, arrow_data = (resolve_dataset(f"bench/{b}-v0")[0] for b in ("hdf5", "arrow"))
-        t_ours_hdf5 = best(lambda: read_episodes(hdf5_data), r)
-        t_ours_arrow = best(lambda: read_episodes(arrow_data), r)
-        t_ours_d4rl = best(lambda: split_episodes(read_d4rl(tmp / "d4rl.hdf5")[0]), r)
-        t_minari = best(lambda: import_minari(store, "bench/hdf5-v0"), r)
-        t_arrow = best(lambda: import_minari(store, "bench/arrow-v0"), r)
-        t_d4rl = best(lambda: import_d4rl(store, tmp / "d4rl.hdf5"), r)
+        t_ours_hdf5 = best_of(lambda: read_episodes(hdf5_data), r)
+        t_ours_arrow = best_of(lambda: read_episodes(arrow_data), r)
+        t_ours_d4rl = best_of(lambda: split_episodes(read_d4rl(tmp / "d4rl.hdf5")[0]), r)
+        t_minari = best_of(lambda: import_minari(store, "bench/hdf5-v0"), r)
+        t_arrow = best_of(lambda: import_minari(store, "bench/arrow-v0"), r)
+        t_d4rl = best_of(lambda: import_d4rl(store, tmp / "d4rl.hdf5"), r)
 
     def line(what: str, n: int, t: float, t_ref: float) -> None:
         print(f"{what:34s} {n / t / 1e6:6.2f} M steps/s   {t_ref / t:5.2f}x Minari's reading")

@@ -24,25 +24,10 @@ import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.logger import configure
 
-from irpo_train.kl_ppo import KLPPO, KLPPOConfig
+from irpo_train.kl_ppo import KLPPO, KLPPOConfig, ppo_kwargs
 from irpo_train.policy_io import build_policy, new_spec, policy_kwargs, policy_spec
 
 ANCHOR = 0.9
-
-
-def ppo_kwargs(config: KLPPOConfig) -> dict:
-    return dict(
-        learning_rate=config.learning_rate,
-        n_steps=config.n_steps,
-        batch_size=config.batch_size,
-        n_epochs=config.n_epochs,
-        gamma=config.gamma,
-        gae_lambda=config.gae_lambda,
-        ent_coef=config.ent_coef,
-        use_sde=config.use_sde,
-        seed=config.seed,
-        device="cpu",
-    )
 
 
 def steps_per_second(model: PPO, steps: int) -> tuple[float, float]:

@@ -20,10 +20,10 @@ import argparse
 import os
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from _timing import best_of  # bench/ is on sys.path when run as a script
 
 import irpo_data
 from irpo_data import Episode
@@ -46,15 +46,6 @@ def synthetic_episodes(steps: int, length: int, seed: int = 0) -> list[Episode]:
     return out
 
 
-def best(fn: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def load_minari(dataset_id: str) -> dict[str, np.ndarray]:
     import minari
 
@@ -72,7 +63,7 @@ def diagnose(store: irpo_data.Store, v: irpo_data.Version, repeat: int) -> None:
 
     seg = v.episodes().column("segment")[0].as_py()
     table = store.segment_table(seg)
-    whole = best(lambda: store.get(v.id).to_numpy(["obs", "action"]), repeat)
+    whole = best_of(lambda: store.get(v.id).to_numpy(["obs", "action"]), repeat)
     parts = {
         "open version + read episodes.parquet": lambda: store.get(v.id).episodes(),
         "Store.segment_table (memory map)": lambda: store.segment_table(seg),
@@ -85,7 +76,7 @@ def diagnose(store: irpo_data.Store, v: irpo_data.Version, repeat: int) -> None:
             for c in ("obs", "action")],
     }
     for what, fn in parts.items():
-        print(f"  {what:40s} {best(fn, repeat) / whole:5.2f} of to_numpy")
+        print(f"  {what:40s} {best_of(fn, repeat) / whole:5.2f} of to_numpy")
 
 
 def main() -> None:
@@ -120,9 +111,10 @@ def main() -> None:
         # ours and copy interleaved, so that a busy machine slows both alike
         t_ours, t_copy = np.inf, np.inf
         for _ in range(args.repeat):
-            t_ours = min(t_ours, best(lambda: store.get(v.id).to_numpy(["obs", "action"]), 1))
-            t_copy = min(t_copy, best(lambda: (np.copy(ours["obs"]), np.copy(ours["action"])), 1))
-        t_minari = best(lambda: load_minari("bench/load-v0"), max(1, args.repeat // 2))
+            t_ours = min(t_ours, best_of(lambda: store.get(v.id).to_numpy(["obs", "action"]), 1))
+            copy = lambda: (np.copy(ours["obs"]), np.copy(ours["action"]))  # noqa: E731
+            t_copy = min(t_copy, best_of(copy, 1))
+        t_minari = best_of(lambda: load_minari("bench/load-v0"), max(1, args.repeat // 2))
         if args.diagnose:
             diagnose(store, v, args.repeat)
 

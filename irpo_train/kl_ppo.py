@@ -415,22 +415,29 @@ def make_kl_ppo(
         kl_schedule=config.kl_schedule,
         ema_alpha=config.ema_alpha,
         value_warmup_steps=config.value_warmup_steps,
-        learning_rate=config.learning_rate,
-        n_steps=config.n_steps,
-        batch_size=config.batch_size,
-        n_epochs=config.n_epochs,
-        gamma=config.gamma,
-        gae_lambda=config.gae_lambda,
-        ent_coef=config.ent_coef,
-        clip_range=config.clip_range,
-        vf_coef=config.vf_coef,
-        max_grad_norm=config.max_grad_norm,
-        use_sde=config.use_sde,
-        normalize_advantage=config.normalize_advantage,
-        seed=config.seed,
-        device=config.device,
-        verbose=config.verbose,
+        **ppo_kwargs(config),
     )
+
+
+def ppo_kwargs(config: KLPPOConfig) -> dict:
+    """The plain SB3 ``PPO`` arguments of ``config`` (everything but the KL term's)."""
+    return {
+        "learning_rate": config.learning_rate,
+        "n_steps": config.n_steps,
+        "batch_size": config.batch_size,
+        "n_epochs": config.n_epochs,
+        "gamma": config.gamma,
+        "gae_lambda": config.gae_lambda,
+        "ent_coef": config.ent_coef,
+        "clip_range": config.clip_range,
+        "vf_coef": config.vf_coef,
+        "max_grad_norm": config.max_grad_norm,
+        "use_sde": config.use_sde,
+        "normalize_advantage": config.normalize_advantage,
+        "seed": config.seed,
+        "device": config.device,
+        "verbose": config.verbose,
+    }
 
 
 def train_kl_ppo(
