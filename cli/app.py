@@ -100,7 +100,8 @@ def list_(store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
 
 
 def _label(s, node_id: str) -> str:
-    names = s.names_of(node_id)
+    """A version's or a policy's first name, else its short id."""
+    names = s.names_of(node_id) or [n for n, i in s.policies.refs().items() if i == node_id]
     return names[0] if names else short(node_id)
 
 
@@ -132,11 +133,22 @@ def log(version: str, store: StoreOpt = None, fmt: FormatOpt = Format.table) -> 
 
     s = _open(store)
     entries = lineage_log(s, s.resolve(version))
+    if fmt is Format.json:
+        _emit_rows(entries, fmt)
+        return
     rows = [{"depth": e["depth"], "kind": e["kind"], "name": ", ".join(n for n in e["names"] if n),
-             "id": short(e["id"]), "op": e["op"],
-             "params": json.dumps(e["params"], sort_keys=True, default=str)[:80],
+             "id": short(e["id"])[:8], "op": e["op"], "what": _summary(e["params"]),
              "parents": " ".join(_label(s, p) for p in e["parents"])} for e in entries]
     _emit_rows(rows, fmt)
+
+
+SUMMARY_KEYS = ("f", "key", "added", "replaced", "kept", "format", "dataset", "goals", "tried",
+                "succeeded", "kl_coef", "kl_schedule", "total_timesteps", "epochs")
+
+
+def _summary(params: dict) -> str:
+    """The parameters of an operation that say what it did, on one short line."""
+    return " ".join(f"{k}={params[k]}" for k in SUMMARY_KEYS if params.get(k) is not None)
 
 
 @app.command()

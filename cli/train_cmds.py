@@ -32,12 +32,12 @@ def _open(store):
 
 
 @contextmanager
-def rollout_progress(total: int):
+def rollout_progress(total: int, label: str = "rollout"):
     """A bar of goals done, with successes so far and steps/s."""
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
                "{task.total} goals"), TextColumn("{task.fields[info]}"), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=False) as bar:
-        task = bar.add_task("rollout", total=total, info="")
+        task = bar.add_task(label, total=total, info="")
 
         def update(stats) -> None:
             bar.update(task, completed=stats.tried,
@@ -208,8 +208,33 @@ def _parse_lambdas(text: str) -> list[float]:
         raise InvalidData(f"--lambda takes numbers separated by commas, not {text!r}") from None
 
 
+def _report_rows(records: list[dict]) -> list[dict]:
+    """The report's columns, formatted to fit a terminal."""
+    def num(v, fmt):
+        return "" if v is None else format(v, fmt)
+
+    return [{"k": r["iteration"], "D_k": short(r["dataset"])[:8], "demos": r["demos"],
+             "length": f"{r['demo_length_mean']:.2f}±{r['demo_length_std']:.1f}",
+             "cells": r["goals_covered"], "cover": num(r["coverage"], ".1%"),
+             "BC ok": num(r["bc_success"], ".2f"), "BC R": num(r["bc_return"], ".1f"),
+             "PPO ok": num(r["ppo_success"], ".2f"), "PPO R": num(r["ppo_return"], ".1f")}
+            for r in records]
+
+
 def _notify(message: str) -> None:
     console.rule(message)
+
+
+class _Bars:
+    """The cycle's progress shown as rich bars (irpo_train.cycle.Reporter)."""
+
+    def rollout(self, label: str, total: int):
+        return rollout_progress(total, label)
+
+    def ppo(self, label: str):
+        from irpo_train.progress import ProgressCallback
+
+        return ProgressCallback(console, label=label)
 
 
 def cycle(
@@ -247,7 +272,7 @@ def cycle(
     else:
         run_id = resume_run
     console.print(f"run {run_id}")
-    resume(s, run_id, notify=_notify, progress=None)
+    resume(s, run_id, notify=_notify, progress=_Bars())
     console.print(f"run {run_id} finished; `irpo-data report {run_id}`")
 
 
@@ -265,8 +290,7 @@ def report(
     if fmt is Format.json:
         sys.stdout.write(json.dumps(records, indent=2) + "\n")
     else:
-        rows = [{k: (short(v) if k == "dataset" else v) for k, v in r.items()} for r in records]
-        console.print(rows_table(rows, title=f"report of {run}"))
+        console.print(rows_table(_report_rows(records), title=f"report of {run}"))
     if out:
         for p in plot_report(s, run, records, out):
             console.print(f"wrote {p}")
@@ -287,10 +311,9 @@ def quickstart(store: StoreOpt = None) -> None:
     run_id = new_run(s, config)
     console.print(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
                   f"goals {config.goals}, {config.ppo_steps} PPO steps each")
-    resume(s, run_id, notify=_notify)
+    resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
-    rows = [{k: (short(v) if k == "dataset" else v) for k, v in r.items()} for r in records]
-    console.print(rows_table(rows, title=f"report of {run_id}"))
+    console.print(rows_table(_report_rows(records), title=f"report of {run_id}"))
     for p in plot_report(s, run_id, records, s.root / "reports" / run_id):
         console.print(f"wrote {p}")
 

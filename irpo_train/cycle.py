@@ -16,6 +16,7 @@ killed before its commit left nothing named, and is redone from its inputs.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from collections.abc import Callable
@@ -77,6 +78,19 @@ class CycleConfig:
 Notify = Callable[[str], None]
 
 
+class Reporter:
+    """How a cycle shows progress; the default shows nothing. The CLI passes one that draws
+    rich progress bars."""
+
+    def rollout(self, label: str, total: int):
+        """A context manager yielding a callback for :class:`~irpo_train.rollout.RolloutStats`."""
+        return contextlib.nullcontext(None)
+
+    def ppo(self, label: str):
+        """An SB3 callback for a PPO run, or None."""
+        return None
+
+
 def new_run(store, config: CycleConfig) -> str:
     """Create ``runs/run-N.json`` for ``config``; returns the run id."""
     from irpo_data.goals import load_task
@@ -115,14 +129,15 @@ def _write(store, run: dict[str, Any]) -> None:
     fsutil.write_atomic(path, json.dumps(run, indent=2, default=str).encode())
 
 
-def resume(store, run_id: str, notify: Notify | None = None, progress=None) -> dict[str, Any]:
+def resume(store, run_id: str, notify: Notify | None = None,
+           progress: Reporter | None = None) -> dict[str, Any]:
     """Run (or continue) ``run_id`` to its end; finished steps are skipped."""
     run = load_run(store, run_id)
     if run["status"] == "finished":
         raise InvalidData(f"run {run_id} is finished; start a new one with `irpo-data cycle`")
     config = CycleConfig(**run["config"])
     notify = notify or (lambda message: None)
-    runner = _Runner(store, run, config, notify, progress)
+    runner = _Runner(store, run, config, notify, progress or Reporter())
     runner.run()
     run["status"] = "finished"
     _write(store, run)
@@ -130,12 +145,12 @@ def resume(store, run_id: str, notify: Notify | None = None, progress=None) -> d
 
 
 def run_cycle(store, config: CycleConfig, notify: Notify | None = None,
-              progress=None) -> dict[str, Any]:
+              progress: Reporter | None = None) -> dict[str, Any]:
     return resume(store, new_run(store, config), notify, progress)
 
 
 class _Runner:
-    def __init__(self, store, run, config: CycleConfig, notify: Notify, progress):
+    def __init__(self, store, run, config: CycleConfig, notify: Notify, progress: Reporter):
         self.store, self.run_file, self.config = store, run, config
         self.notify, self.progress = notify, progress
         self.done = {(s["iteration"], s["kind"]): s for s in run["steps"]}
@@ -155,6 +170,12 @@ class _Runner:
         self.done[(k, kind)] = record
         _write(self.store, self.run_file)
         return record
+
+    def goal_count(self) -> int:
+        from irpo_data.goals import load_task
+        from irpo_train.rollout import choose_goals
+
+        return len(choose_goals(load_task(self.config.task), self.config.goals, self.config.seed))
 
     def existing_version(self, name: str) -> str | None:
         try:
@@ -191,9 +212,10 @@ class _Runner:
             return {"output": found, "name": name}
         c = self.config
         spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-        version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
-                                workers=c.workers, name=name, op="demos", progress=self.progress,
-                                executor=c.executor)
+        with self.progress.rollout("demos", self.goal_count()) as bar:
+            version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
+                                    workers=c.workers, name=name, op="demos", progress=bar,
+                                    executor=c.executor)
         if version is None:
             raise InvalidData("the demonstrator succeeded on no goal: D_0 would be empty")
         return {"output": version.id, "name": name, "tried": stats.tried,
@@ -217,11 +239,7 @@ class _Runner:
         found = self.existing_policy(name)
         c = self.config
         if found is None:
-            callback = None
-            if self.progress is not None:
-                from irpo_train.progress import ProgressCallback
-
-                callback = ProgressCallback(label=f"PPO {k}")
+            callback = self.progress.ppo(f"PPO {k}")
             found = train_ppo_from(self.store, init, c.task, name=name, kl_coef=c.lam(k),
                                    total_timesteps=c.ppo_steps, value_warmup_steps=c.value_warmup,
                                    learning_rate=c.ppo_lr,
@@ -232,8 +250,9 @@ class _Runner:
         from irpo_train.train import evaluate_policy
 
         c = self.config
-        result = evaluate_policy(self.store, policy, c.task, c.goals, seed=c.seed,
-                                 workers=c.workers, progress=self.progress)
+        with self.progress.rollout("eval", self.goal_count()) as bar:
+            result = evaluate_policy(self.store, policy, c.task, c.goals, seed=c.seed,
+                                     workers=c.workers, progress=bar)
         return {"policy": policy, "metrics": result}
 
     def rollout(self, k: int, policy: str) -> dict[str, Any]:
@@ -246,9 +265,10 @@ class _Runner:
         c = self.config
         rec = self.store.policies.get(policy)
         spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
-        version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
-                                workers=c.workers, name=name, parents=[rec.id],
-                                progress=self.progress, executor=c.executor)
+        with self.progress.rollout(f"rollout {k}", self.goal_count()) as bar:
+            version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
+                                    workers=c.workers, name=name, parents=[rec.id],
+                                    progress=bar, executor=c.executor)
         return {"output": version.id if version else None, "name": name, "policy": policy,
                 "tried": stats.tried, "succeeded": stats.succeeded}
 
