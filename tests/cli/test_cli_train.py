@@ -66,7 +66,7 @@ def test_rollout_then_log_shows_the_policy(trained):
               "--name", "R")
     assert out.exit_code == 0, out.output
     log = json.loads(run(trained, "log", "R", "--format", "json").output)
-    kinds = [(e["kind"], e["name"]) for e in log]
+    kinds = [(e["kind"], n) for e in log for n in e["names"]]
     assert ("policy", "pi1_0") in kinds and ("version", "v1") in kinds
 
 
