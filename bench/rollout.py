@@ -4,7 +4,7 @@ For each task: the demonstrator over the same seeded goals (a) stepping the envi
 recording, single process (the baseline), (b) recorded into a new version on one worker and
 (c) on two workers. Targets: (b)/(a) >= 0.9, (c)/(a) >= 1.7.
 
-    python bench/rollout.py [--goals 128] [--tasks reach,attitude]
+    python bench/rollout.py [--goals 256] [--tasks reach,attitude]
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def recorded_steps_per_second(task: str, goals: str, seed: int, workers: int, ro
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--goals", type=int, default=128)
+    parser.add_argument("--goals", type=int, default=256)
     parser.add_argument("--tasks", default="reach,attitude")
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="irpo-bench-rollout-"))

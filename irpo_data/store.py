@@ -203,7 +203,7 @@ class Store:
                                parents=parents, name=name)
 
     def write_segment(self, steps: pa.Table) -> str:
-        """Write steps as a content-addressed Parquet file (and its Arrow copy); its sha256."""
+        """Write steps as a content-addressed Parquet file; returns its sha256."""
         folder = self.root / "segments"
         tmp = fsutil.tmp_path(folder, ".parquet")
         pq.write_table(steps, tmp, compression="zstd", compression_level=1)
@@ -213,8 +213,7 @@ class Store:
             tmp.unlink()
         else:
             fsutil.publish(tmp, final)
-        self._write_cache(sha, steps)
-        return sha
+        return sha  # the Arrow copy is made by the first load that needs it
 
     def commit(
         self,

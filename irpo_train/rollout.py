@@ -94,9 +94,12 @@ def make_actor(task: str, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
         from irpo_train.tasks import make_demonstrator
 
         return make_demonstrator(task, spec.ref)
+    import torch
+
     from irpo_train.policy_io import load_policy
     from irpo_train.spaces import flatten_obs
 
+    torch.set_num_threads(1)  # two threads make small MLPs slower on this machine
     policy = load_policy(spec.ref)
     check_fits(policy, env, task)
 
@@ -165,31 +168,46 @@ def _goals_of(card: TaskCard, keys: np.ndarray) -> list[np.ndarray | None]:
     return list(card.grid.centers(keys).astype(np.float32))
 
 
+_ACTORS: dict[tuple[str, ActorSpec], tuple[Any, Callable[[Any], np.ndarray]]] = {}
+"""Per process: the environment and actor of each (task, actor), kept across chunks so that a
+worker builds them once (PyBullet's start-up alone costs as much as dozens of steps)."""
+
+
+def _env_and_actor(task: str, spec: ActorSpec):
+    if (task, spec) not in _ACTORS:
+        from irpo_train.tasks import make_env
+
+        env = make_env(task)
+        try:
+            _ACTORS[(task, spec)] = (env, make_actor(task, spec, env))
+        except BaseException:
+            env.close()
+            raise
+    return _ACTORS[(task, spec)]
+
+
+def _close_actors() -> None:
+    while _ACTORS:
+        env, _ = _ACTORS.popitem()[1]
+        env.close()
+
+
 def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
-    """Run one chunk of goals in this process with its own environment and actor."""
-    import torch
-
-    from irpo_train.tasks import make_env
-
+    """Run one chunk of goals with this process's environment and actor."""
     task, spec, keys, seed, keep = args
-    torch.set_num_threads(1)
+    env, actor = _env_and_actor(task, spec)
     card = load_task(task)
     stats, out = RolloutStats(), []
-    env = make_env(task)
-    try:
-        actor = make_actor(task, spec, env)
-        for key, goal in zip(keys, _goals_of(card, np.asarray(keys)), strict=True):
-            ep = run_episode(env, actor, goal, seed + int(key))
-            stats.tried += 1
-            if ep is None:
-                stats.diverged += 1
-                continue
-            stats.steps += ep.length
-            stats.succeeded += bool(ep.success)
-            if keep == "all" or ep.success:
-                out.append((key, ep))
-    finally:
-        env.close()
+    for key, goal in zip(keys, _goals_of(card, np.asarray(keys)), strict=True):
+        ep = run_episode(env, actor, goal, seed + int(key))
+        stats.tried += 1
+        if ep is None:
+            stats.diverged += 1
+            continue
+        stats.steps += ep.length
+        stats.succeeded += bool(ep.success)
+        if keep == "all" or ep.success:
+            out.append((key, ep))
     return out, stats
 
 
@@ -210,8 +228,11 @@ def _execute(jobs: list, workers: int, executor: str):
         for ref in refs:
             yield ray.get(ref)
     elif workers == 1:
-        for job in jobs:
-            yield _chunk_worker(job)
+        try:
+            for job in jobs:
+                yield _chunk_worker(job)
+        finally:
+            _close_actors()
     else:
         with ProcessPoolExecutor(workers) as pool:
             yield from pool.map(_chunk_worker, jobs)
