@@ -206,7 +206,8 @@ class Store:
         """Write steps as a content-addressed Parquet file; returns its sha256."""
         folder = self.root / "segments"
         tmp = fsutil.tmp_path(folder, ".parquet")
-        pq.write_table(steps, tmp, compression="zstd", compression_level=1)
+        pq.write_table(steps, tmp, compression="zstd", compression_level=1,
+                       use_dictionary=["episode_uid"])
         sha = fsutil.sha256_file(tmp)
         final = folder / f"{sha}.parquet"
         if final.exists():
