@@ -1,0 +1,70 @@
+"""Reach policies against the paper (slow; not in CI): BC on the PID demos, KL-PPO's λ sweep.
+
+1. D_E: the P controller over the full 4096-goal grid (paper: 2621 successes, mean length 43.03).
+2. BC (Eq. 6, Table 7) on D_E, evaluated deterministically (paper Table 1, BC: return −42.68).
+3. KL-PPO (Eq. 7) from the BC policy with λ in {1, 0.1, 0.01} at one stated budget, as the
+   paper's Table 2 reports: KL to the reference at the end of training, and return.
+
+    python bench/reach_policies.py [--ppo-steps 50000] [--eval-goals sample:1024] [--ppo-lr 1e-5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import irpo_data
+from irpo_data.stats import stats
+from irpo_train.rollout import ActorSpec, record
+from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--demo-goals", default="grid")
+    parser.add_argument("--eval-goals", default="sample:1024")
+    parser.add_argument("--ppo-steps", type=int, default=50_000)
+    parser.add_argument("--ppo-lr", type=float, default=None, help="default: Table 8's 1e-4")
+    parser.add_argument("--lambdas", default="1,0.1,0.01")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--store", default=None)
+    args = parser.parse_args()
+    root = Path(args.store) if args.store else Path(tempfile.mkdtemp(prefix="irpo-policies-"))
+    started = time.perf_counter()
+    try:
+        store = irpo_data.init_store(root)
+        spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
+        demos, run = record(store, "reach", spec, args.demo_goals, workers=args.workers,
+                            op="demos")
+        s = stats(demos)
+        print(f"D_E over {args.demo_goals}: {run.succeeded} of {run.tried} succeeded, mean length "
+              f"{s['length_mean']:.2f} (paper: 2621 of 4096, 43.03)", flush=True)
+        bc = train_bc_on(store, demos.id, "reach")
+        bc_eval = evaluate_policy(store, bc.id, "reach", args.eval_goals, workers=args.workers)
+        print(f"BC on D_E, eval over {args.eval_goals}: success {bc_eval['success_rate']:.3f}, "
+              f"return {bc_eval['return_mean']:.2f} ± {bc_eval['return_std']:.2f} "
+              f"(paper BC: −42.68)", flush=True)
+        lr = f"lr {args.ppo_lr:g}" if args.ppo_lr else "lr 1e-4 (Table 8)"
+        print(f"KL-PPO from BC, {args.ppo_steps} env steps each, {lr}:")
+        print("  λ       KL to ref   success   return")
+        for lam in (float(x) for x in args.lambdas.split(",")):
+            t0 = time.perf_counter()
+            pol = train_ppo_from(store, bc.id, "reach", name=f"lam_{lam:g}", kl_coef=lam,
+                                 total_timesteps=args.ppo_steps, learning_rate=args.ppo_lr)
+            ev = evaluate_policy(store, pol.id, "reach", args.eval_goals, workers=args.workers)
+            kl = [p["kl_to_ref"] for p in pol.card["curve"] if p.get("kl_to_ref") is not None]
+            rate = args.ppo_steps / (time.perf_counter() - t0)
+            print(f"  {lam:<7g} {kl[-1] if kl else float('nan'):9.4f}   "
+                  f"{ev['success_rate']:.3f}     {ev['return_mean']:.2f}   "
+                  f"({rate:.0f} env steps/s incl. eval)", flush=True)
+        print(f"total {(time.perf_counter() - started) / 60:.1f} min on this machine")
+    finally:
+        if not args.store:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
