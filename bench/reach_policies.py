@@ -54,12 +54,12 @@ def main() -> None:
             t0 = time.perf_counter()
             pol = train_ppo_from(store, bc.id, "reach", name=f"lam_{lam:g}", kl_coef=lam,
                                  total_timesteps=args.ppo_steps, learning_rate=args.ppo_lr)
+            rate = args.ppo_steps / (time.perf_counter() - t0)
             ev = evaluate_policy(store, pol.id, "reach", args.eval_goals, workers=args.workers)
             kl = [p["kl_to_ref"] for p in pol.card["curve"] if p.get("kl_to_ref") is not None]
-            rate = args.ppo_steps / (time.perf_counter() - t0)
             print(f"  {lam:<7g} {kl[-1] if kl else float('nan'):9.4f}   "
                   f"{ev['success_rate']:.3f}     {ev['return_mean']:.2f}   "
-                  f"({rate:.0f} env steps/s incl. eval)", flush=True)
+                  f"(training {rate:.0f} env steps/s)", flush=True)
         print(f"total {(time.perf_counter() - started) / 60:.1f} min on this machine")
     finally:
         if not args.store:
