@@ -59,25 +59,27 @@ def plot_coverage(version: Version, out: str | Path) -> Path:
 def plot_difficulty(versions: list[Version], out: str | Path, bins: int = 10) -> Path:
     """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a/3b), with
     the whole grid's histogram ("all goals") for reference."""
-    task = versions[0].task
-    card = load_task(task) if task else None
-    if card is None or card.grid is None or card.difficulty_x0 is None:
-        raise InvalidData(f"task {task!r} defines no goal difficulty")
-    all_d = card.difficulty(card.grid.centers())
-    edges = np.linspace(all_d.min(), all_d.max(), bins + 1)
+    from irpo_data.stats import difficulty_histogram
+
+    hists = [difficulty_histogram(v, bins) for v in versions]
+    if any(h is None for h in hists):
+        raise InvalidData(f"task {versions[0].task!r} defines no goal difficulty "
+                          "(or a version has no goals)")
+    edges = np.array(hists[0]["edges"])
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     width = (edges[1] - edges[0]) / (len(versions) + 1)
-    centers = edges[:-1]
-    ax.bar(centers, np.histogram(all_d, edges)[0], width=width, align="edge", label="all goals")
-    for n, v in enumerate(versions, 1):
-        keys = v.episodes().column("goal_key").drop_null().to_numpy()
-        counts = np.histogram(card.difficulty(card.grid.centers(keys)), edges)[0]
-        ax.bar(centers + n * width, counts, width=width, align="edge",
+    for n, (v, h) in enumerate(zip(versions, hists, strict=True)):
+        ax.bar(edges[:-1] + (n + 0.5) * width, h["counts"], width=width, align="edge",
                label=v.name or v.id[:12])
     ax.set_xlabel("goal difficulty (Eq. 11)")
-    ax.set_ylabel("goals")
-    ax.legend()
+    ax.set_ylabel("goals in the version")
+    grid_ax = ax.twinx()  # the grid's own counts are orders of magnitude larger
+    grid_ax.stairs(hists[0]["all_goals"], edges, color="gray", label="all goals (right axis)")
+    grid_ax.set_ylabel("cells of the grid")
+    lines = ax.get_legend_handles_labels()
+    grid_lines = grid_ax.get_legend_handles_labels()
+    ax.legend(lines[0] + grid_lines[0], lines[1] + grid_lines[1])
     return _save(fig, out)
 
 

@@ -1,9 +1,10 @@
 """Evaluate a policy: success rate, return and length over goals × seeds.
 
-One episode per (goal, seed) pair, goals outermost. An episode starts with
-``env.reset(seed=seed, options={"goal": goal})`` (no options when ``goals`` is None) and ends when
-the environment terminates or truncates. Success is the ``is_success`` entry of the final step's
-``info``, as SB3's ``evaluate_policy`` and Monitor read it.
+One episode per (goal, seed) pair, goals outermost, run by the rollout recorder's episode loop
+(:func:`irpo_train.rollout.run_episode`): ``env.reset(seed=seed, options={"goal": goal})`` (no
+options when ``goals`` is None), then steps until the environment terminates or truncates.
+Success is the ``is_success`` entry of the final step's ``info``, as SB3's ``evaluate_policy`` and
+Monitor read it.
 """
 
 from __future__ import annotations
@@ -16,25 +17,32 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 
+from irpo_data import Episode
 from irpo_data.errors import InvalidData
-from irpo_train.spaces import check_sorted, flatten_obs
+from irpo_train.rollout import PolicyActor, run_episode
+from irpo_train.spaces import check_sorted
 
 Policy = BasePolicy | Callable[[Any], np.ndarray]
 
 
-def _actor(policy: Policy, env: gym.Env, deterministic: bool) -> Callable[[Any], np.ndarray]:
-    """obs → action. SB3 policies see the flat layout; plain callables see the raw observation."""
-    if not isinstance(policy, BasePolicy):
-        return lambda obs: np.asarray(policy(obs))
-    flat = isinstance(env.observation_space, spaces.Dict)
-    if flat:
-        check_sorted(env.observation_space)
-
-    def act(obs: Any) -> np.ndarray:
-        action, _ = policy.predict(flatten_obs(obs) if flat else obs, deterministic=deterministic)
-        return action
-
-    return act
+def summarise(episodes: Sequence[Episode], tried: int | None = None) -> dict[str, Any]:
+    """``success_rate`` (over ``tried`` episodes, default all; None if no episode reports
+    ``is_success``), ``return_mean``/``return_std``, ``length_mean``/``length_std``,
+    ``episodes``."""
+    tried = len(episodes) if tried is None else tried
+    returns = [float(np.sum(e.reward, dtype=np.float64)) for e in episodes]
+    lengths = [e.length for e in episodes]
+    reported = [bool(e.success) for e in episodes if e.success is not None]
+    nan = float("nan")
+    return {
+        "success_rate": float(np.sum(reported)) / tried if reported and tried else None,
+        "return_mean": float(np.mean(returns)) if returns else nan,
+        "return_std": float(np.std(returns)) if returns else nan,
+        "length_mean": float(np.mean(lengths)) if lengths else nan,
+        "length_std": float(np.std(lengths)) if lengths else nan,
+        "episodes": len(episodes),
+        "tried": tried,
+    }
 
 
 def evaluate(
@@ -53,9 +61,8 @@ def evaluate(
     :param goals: ``(G, goal_dim)`` goals passed as ``options={"goal": g}``, or None.
     :param seeds: reset seeds; every goal is run with every seed.
     :param max_steps: optional cap on an episode's length (the environment's TimeLimit otherwise).
-    :return: ``success_rate`` (None if the env never reports ``is_success``), ``return_mean``,
-        ``return_std``, ``length_mean``, ``length_std``, ``episodes``, and the per-episode lists
-        ``returns``, ``lengths``, ``successes``.
+    :return: :func:`summarise`'s figures and the per-episode lists ``returns``, ``lengths``,
+        ``successes``.
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -69,40 +76,23 @@ def evaluate(
 
     env = env_factory()
     try:
-        act = _actor(policy, env, deterministic)
-        reset_noise = (
-            isinstance(policy, BasePolicy)
-            and getattr(policy, "use_sde", False)
-            and not deterministic
-        )
-        returns, lengths, successes = [], [], []
+        if isinstance(policy, BasePolicy):
+            if isinstance(env.observation_space, spaces.Dict):
+                check_sorted(env.observation_space)
+            actor: Any = PolicyActor(policy, deterministic)
+        else:
+            actor = policy
+        episodes = []
         for goal in goal_list:
             for seed in seeds:
-                options = None if goal is None else {"goal": goal}
-                obs, info = env.reset(seed=seed, options=options)
-                if reset_noise:
-                    policy.reset_noise()  # type: ignore[union-attr]
-                total, steps, done = 0.0, 0, False
-                while not done and (max_steps is None or steps < max_steps):
-                    obs, reward, terminated, truncated, info = env.step(act(obs))
-                    total += float(reward)
-                    steps += 1
-                    done = terminated or truncated
-                returns.append(total)
-                lengths.append(steps)
-                successes.append(bool(info["is_success"]) if "is_success" in info else None)
+                ep = run_episode(env, actor, goal, seed, max_steps=max_steps)
+                if ep is None:
+                    raise InvalidData(f"the state became non-finite (goal {goal}, seed {seed})")
+                episodes.append(ep)
     finally:
         env.close()
-
-    reported = [s for s in successes if s is not None]
-    return {
-        "success_rate": float(np.mean(reported)) if reported else None,
-        "return_mean": float(np.mean(returns)),
-        "return_std": float(np.std(returns)),
-        "length_mean": float(np.mean(lengths)),
-        "length_std": float(np.std(lengths)),
-        "episodes": len(returns),
-        "returns": returns,
-        "lengths": lengths,
-        "successes": successes,
+    return summarise(episodes) | {
+        "returns": [float(np.sum(e.reward, dtype=np.float64)) for e in episodes],
+        "lengths": [e.length for e in episodes],
+        "successes": [None if e.success is None else bool(e.success) for e in episodes],
     }

@@ -88,8 +88,28 @@ def choose_goals(card: TaskCard, goals: str, seed: int = 0) -> np.ndarray:
     raise InvalidData(f"bad --goals {goals!r}; use grid, sample:N or keys:a,b,…")
 
 
+class PolicyActor:
+    """obs -> action of an SB3 policy, fed the project's flat observation layout
+    (:mod:`irpo_train.spaces`); ``reset()`` draws new gSDE noise for stochastic actions."""
+
+    def __init__(self, policy, deterministic: bool = True):
+        self.policy = policy
+        self.deterministic = deterministic
+
+    def reset(self) -> None:
+        if not self.deterministic and getattr(self.policy, "use_sde", False):
+            self.policy.reset_noise()
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        from irpo_train.spaces import flatten_obs
+
+        flat = flatten_obs(obs) if isinstance(obs, dict) else obs
+        action, _ = self.policy.predict(flat, deterministic=self.deterministic)
+        return action
+
+
 def make_actor(task: str, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
-    """obs -> action for a demonstrator or a stored policy (fed the flattened observation)."""
+    """obs -> action for a demonstrator or a stored policy."""
     if spec.kind == "demonstrator":
         from irpo_train.tasks import make_demonstrator
 
@@ -97,18 +117,11 @@ def make_actor(task: str, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
     import torch
 
     from irpo_train.policy_io import load_policy
-    from irpo_train.spaces import flatten_obs
 
     torch.set_num_threads(1)  # two threads make small MLPs slower on this machine
     policy = load_policy(spec.ref)
     check_fits(policy, env, task)
-
-    def act(obs: Any) -> np.ndarray:
-        flat = flatten_obs(obs) if isinstance(obs, dict) else obs
-        action, _ = policy.predict(flat, deterministic=spec.deterministic)
-        return action
-
-    return act
+    return PolicyActor(policy, spec.deterministic)
 
 
 def check_fits(policy, env, task: str) -> None:
@@ -125,9 +138,11 @@ def check_fits(policy, env, task: str) -> None:
         )
 
 
-def run_episode(env, actor, goal: np.ndarray | None, seed: int) -> Episode | None:
-    """One episode from ``reset(seed, options={"goal": goal})`` to termination or truncation;
-    None when the state stops being finite (the episode is dropped and counted)."""
+def run_episode(env, actor, goal: np.ndarray | None, seed: int,
+                max_steps: int | None = None) -> Episode | None:
+    """One episode from ``reset(seed, options={"goal": goal})`` to termination, truncation or
+    ``max_steps``; None when the state stops being finite (the episode is dropped and counted).
+    ``success`` is the last step's ``info["is_success"]``, None where the env reports none."""
     if hasattr(actor, "reset"):
         actor.reset()
     obs, info = env.reset(seed=seed, options=None if goal is None else {"goal": goal})
@@ -142,7 +157,7 @@ def run_episode(env, actor, goal: np.ndarray | None, seed: int) -> Episode | Non
         observations.append(obs)
         if not _finite(obs) or not math.isfinite(float(reward)):
             return None
-        if terminated or truncated:
+        if terminated or truncated or (max_steps is not None and len(actions) >= max_steps):
             break
     if isinstance(obs, dict):
         stacked: Any = {k: np.stack([o[k] for o in observations]) for k in obs}

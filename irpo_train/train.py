@@ -156,6 +156,7 @@ def evaluate_policy(
     workers: int = 1, progress: Callable | None = None,
 ) -> dict[str, Any]:
     """Success rate, return and length (mean ± std) of deterministic rollouts over goals."""
+    from irpo_train.evaluate import summarise
     from irpo_train.rollout import ActorSpec, choose_goals, rollout
 
     record = store.policies.get(policy)
@@ -166,19 +167,3 @@ def evaluate_policy(
     spec = ActorSpec("policy", str(record.folder), f"policy:{record.id}")
     result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=progress)
     return summarise(result.episodes, result.stats.tried) | {"policy": record.id, "task": task}
-
-
-def summarise(episodes, tried: int) -> dict[str, Any]:
-    returns = np.array([float(np.sum(e.reward)) for e in episodes]) if episodes else np.zeros(0)
-    lengths = np.array([e.length for e in episodes], dtype=float) if episodes else np.zeros(0)
-    success = [bool(e.success) if e.success is not None else bool(e.terminated[-1])
-               for e in episodes]
-    if not episodes:
-        return {"episodes": 0, "tried": tried, "success_rate": 0.0, "return_mean": None,
-                "return_std": None, "length_mean": None, "length_std": None}
-    return {
-        "episodes": len(episodes), "tried": tried,
-        "success_rate": float(np.sum(success) / max(tried, 1)),
-        "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-        "length_mean": float(lengths.mean()), "length_std": float(lengths.std()),
-    }
