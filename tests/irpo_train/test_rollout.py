@@ -114,3 +114,20 @@ def test_ray_executor_gives_the_same_episodes():
     assert local.goal_keys == remote.goal_keys
     for a, b in zip(local.episodes, remote.episodes, strict=True):
         np.testing.assert_array_equal(a.action, b.action)
+
+
+def test_a_policy_whose_spaces_do_not_fit_the_task():
+    from irpo_data.errors import SchemaMismatch
+    from irpo_train.policy_io import build_policy, new_spec
+    from irpo_train.rollout import check_fits
+    from irpo_train.tasks import make_env
+
+    box = gym.spaces.Box(-1, 1, (5,), np.float32)
+    policy = build_policy(new_spec(box, gym.spaces.Box(-1, 1, (3,), np.float32),
+                                   net_arch=[8], use_sde=False))
+    env = make_env("reach")
+    try:
+        with pytest.raises(SchemaMismatch, match=r"do not fit task 'reach' \(obs 12"):
+            check_fits(policy, env, "reach")
+    finally:
+        env.close()
