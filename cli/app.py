@@ -250,12 +250,7 @@ def boost(
     store: StoreOpt = None,
 ) -> None:
     """BASE ↑_f NEW: per goal cell keep the best trajectories by f (paper §4.2); no steps copied."""
-    from irpo_data.goals import load_task
-
-    s = _open(store)
-    card = load_task(s.get(base).task) if s.get(base).task else None
-    v = s.boost(base, new, f=f or (card.default_f if card else "neg_length"),
-                key=key or (card.default_key if card else "none"), name=name)
+    v = _open(store).boost(base, new, f=f, key=key, name=name)
     p = v.manifest["op"]["params"]
     _created(v)
     console.print(f"f={p['f']} key={p['key']}: kept {p['kept']}, replaced {p['replaced']}, "

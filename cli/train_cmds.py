@@ -299,15 +299,12 @@ def report(
 def quickstart(store: StoreOpt = None) -> None:
     """The README's main job: a small IRPO cycle on Reach, then its report and plots."""
     from irpo_data import init_store
-    from irpo_train.cycle import CycleConfig, new_run, resume
+    from irpo_train.cycle import new_run, quickstart_config, resume
     from irpo_train.report import plot_report
     from irpo_train.report import report as build
 
     s = init_store(store)
-    # Small budgets; PPO's learning rate is 1e-5, not Table 8's 1e-4: with 16k steps, 1e-4
-    # moves the BC policy off the 1 cm goals before PPO learns anything (success 50% -> 0.5%).
-    config = CycleConfig(task="reach", iterations=3, goals="sample:200", ppo_steps=16_384,
-                         value_warmup=2_048, ppo_lr=1e-5, lambdas=[0.1], workers=2)
+    config = quickstart_config()
     run_id = new_run(s, config)
     console.print(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
                   f"goals {config.goals}, {config.ppo_steps} PPO steps each")

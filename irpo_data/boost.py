@@ -23,6 +23,7 @@ import duckdb
 import pyarrow as pa
 
 from irpo_data.errors import InvalidData, SchemaMismatch
+from irpo_data.goals import load_task
 from irpo_data.indicators import f_input, indicator_sql
 from irpo_data.sandbox import lock_down
 from irpo_data.schema import compare_specs
@@ -56,11 +57,17 @@ ORDER BY side, ord
 
 
 def boost(
-    store: Store, base: str, new: str, f: str = "neg_length", key: str = "goal",
+    store: Store, base: str, new: str, f: str | None = None, key: str | None = None,
     name: str | None = None,
 ) -> Version:
-    """``base ↑_f new`` as a new version over the same segments (no step data is copied)."""
+    """``base ↑_f new`` as a new version over the same segments (no step data is copied).
+
+    ``f`` and ``key`` default to the task card's (``neg_length`` per goal cell for reach and
+    attitude; ``return`` over the whole set for the single-goal tasks)."""
     b, n = store.get(base), store.get(new)
+    card = load_task(b.task) if b.task else None
+    f = f or (card.default_f if card else "neg_length")
+    key = key or (card.default_key if card else "none")
     if key not in KEYS:
         raise InvalidData(f"unknown key {key!r}; use 'goal' (per goal cell) or 'none'")
     check_compatible(b, n, key)

@@ -350,7 +350,7 @@ class Store:
 
         return run_sql(self, query)
 
-    def boost(self, base: str, new: str, f: str = "neg_length", key: str = "goal",
+    def boost(self, base: str, new: str, f: str | None = None, key: str | None = None,
               name: str | None = None) -> Version:
         from irpo_data.boost import boost
 

@@ -78,6 +78,14 @@ class CycleConfig:
 Notify = Callable[[str], None]
 
 
+def quickstart_config() -> CycleConfig:
+    """The README's main job: Reach, 3 iterations over 200 sampled goals, budgets that finish in
+    a few minutes on 2 cores. PPO's learning rate is 1e-5, not Table 8's 1e-4: at 16k steps,
+    1e-4 moves the BC policy off the 1 cm goals before PPO sees a reward (success 50% -> 0.5%)."""
+    return CycleConfig(task="reach", iterations=3, goals="sample:200", ppo_steps=16_384,
+                       value_warmup=2_048, ppo_lr=1e-5, lambdas=[0.1], workers=2)
+
+
 class Reporter:
     """How a cycle shows progress; the default shows nothing. The CLI passes one that draws
     rich progress bars."""
