@@ -7,7 +7,7 @@ paper). BC is π_1^0 itself. All policies are evaluated deterministically on the
 Printed next to the paper's Table 1 row for Reach (returns: BC −42.68, fixed −10.39, IRPO −5.32;
 the demonstrator's D_E: 2621 trajectories of mean length 43.03 over the full grid).
 
-    python bench/reproduce_reach.py [--goals sample:1024] [--ppo-steps 50000] [--iterations 2]
+    python bench/reproduce_reach.py [--goals grid] [--ppo-steps 50000] [--iterations 2]
 """
 
 from __future__ import annotations
@@ -28,11 +28,12 @@ PAPER = {"bc": -42.68, "fixed": -10.39, "irpo": -5.32, "demos": 2621, "length": 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--goals", default="sample:1024")
+    parser.add_argument("--goals", default="grid")
     parser.add_argument("--ppo-steps", type=int, default=50_000)
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--lam", type=float, default=0.1)
-    parser.add_argument("--ppo-lr", type=float, default=1e-5)
+    parser.add_argument("--ppo-lr", type=float, default=None, help="default: Table 8's 1e-4")
+    parser.add_argument("--value-warmup", type=int, default=25_600)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--store", default=None, help="keep the store here (else a temp dir)")
     args = parser.parse_args()
@@ -42,7 +43,7 @@ def main() -> None:
         store = irpo_data.init_store(root)
         config = CycleConfig(task="reach", iterations=args.iterations, goals=args.goals,
                              ppo_steps=args.ppo_steps, lambdas=[args.lam], ppo_lr=args.ppo_lr,
-                             workers=args.workers)
+                             value_warmup=args.value_warmup, workers=args.workers)
         run = run_cycle(store, config, notify=lambda m: print(f"  {m}", flush=True))
         records = report(store, run["id"])
         bc = next(s for s in run["steps"] if s["kind"] == "bc" and s["iteration"] == 1)
@@ -52,8 +53,10 @@ def main() -> None:
                                value_warmup_steps=config.value_warmup)
         fixed_eval = evaluate_policy(store, fixed.id, "reach", args.goals, workers=args.workers)
         minutes = (time.perf_counter() - started) / 60
+        lr = f"{args.ppo_lr:g}" if args.ppo_lr else "1e-4 (Table 8)"
         print(f"\nReach, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} "
-              f"PPO steps (lr {args.ppo_lr:g}, λ {args.lam}); {minutes:.1f} min on this machine")
+              f"PPO steps (value warm-up {args.value_warmup}, lr {lr}, λ {args.lam}); "
+              f"{minutes:.1f} min on this machine")
         print("iter  demos  length  coverage   BC success/return   PPO success/return")
         for r in records:
             pol = ("" if r["iteration"] == 0 else
