@@ -199,7 +199,10 @@ def import_minari(dataset: str, name: NameOpt = None, task: TaskOpt = None,
 def import_d4rl(file: Path, name: NameOpt = None, task: TaskOpt = None,
                 allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
     """A D4RL flat-array HDF5 file (observations, actions, rewards, terminals, timeouts)."""
-    _created(_open(store).import_d4rl(file, task=task, name=name, allow_nan=allow_nan))
+    v = _open(store).import_d4rl(file, task=task, name=name, allow_nan=allow_nan)
+    _created(v)
+    for dataset, why in v.manifest["op"]["params"].get("skipped", {}).items():
+        console.print(f"not imported: {dataset} ({why})")
 
 
 @import_app.command("parquet")
