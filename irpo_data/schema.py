@@ -169,7 +169,7 @@ def episode_uid(ep: Episode) -> str:
 
 def compare_specs(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str]) -> None:
     """Raise :class:`SchemaMismatch` naming the first difference of two step schemas."""
-    for key in ("obs", "action", "reward"):
+    for key in ("obs", "action", "reward", "extra"):
         if a.get(key) != b.get(key):
             raise SchemaMismatch(
                 f"{key} differs: {names[0]} has {a.get(key)}, {names[1]} has {b.get(key)}"

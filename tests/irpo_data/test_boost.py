@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pyarrow as pa
 import pytest
 from hypothesis import given, settings
@@ -113,8 +114,6 @@ def test_boost_steps_match_the_source_episodes(store):
     v3 = store.boost(v1.id, v2.id[:8])
     got = v3.to_numpy(["action"])["action"]
     a1, a2 = v1.to_numpy(["action"])["action"], v2.to_numpy(["action"])["action"]
-    import numpy as np
-
     expected = np.concatenate([a1[:4], a2[:2], a2[2:7]])
     np.testing.assert_array_equal(got, expected)
 
@@ -161,3 +160,12 @@ def test_indicator_expression_is_sandboxed(store, expr):
     with pytest.raises((SqlRefused, InvalidData)):
         store.boost("v1", "v2", f=f"sql: {expr}")
     assert [v.name for v in store.list_versions()] == ["v1", "v2"]
+
+
+def test_boost_refuses_different_extra_step_columns(store):
+    a, b = flat_episode(4), flat_episode(5, seed=1)
+    b.extra = {"infos_qpos": np.zeros((5, 2), np.float32)}
+    store.ingest([a], task="halfcheetah", op="test")
+    store.ingest([b], task="halfcheetah", op="test")
+    with pytest.raises(SchemaMismatch, match="extra differs"):
+        store.boost("v1", "v2", key="none")
