@@ -29,6 +29,9 @@ class _Group(TyperGroup):
         except IrpoError as e:
             click.echo(f"error: {e}", err=True)
             ctx.exit(e.exit_code)
+        except OSError as e:  # a path the user named: missing folder, no permission, …
+            click.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
+            ctx.exit(1)
 
 
 app = typer.Typer(

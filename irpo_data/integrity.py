@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -56,7 +57,12 @@ def verify(store: Store) -> VerifyReport:
         if not card_path.is_file():
             report.problems.append(f"{_rel(store, card_path)}: missing")
             continue
-        for fname, sha in json.loads(card_path.read_text()).get("files", {}).items():
+        try:
+            files = json.loads(card_path.read_text()).get("files", {})
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            report.problems.append(f"{_rel(store, card_path)}: unreadable")
+            continue
+        for fname, sha in files.items():
             _check(store, card_path.parent / fname, sha, report)
     leftovers = _unreferenced(store, live_versions, live_segments)
     report.leftovers = [_rel(store, p) for p in leftovers]
@@ -85,7 +91,11 @@ def gc(store: Store, drop_cache: bool = False) -> list[str]:
         removed = []
         for path in dict.fromkeys(doomed):
             if path.is_dir():
-                shutil.rmtree(path)
+                # renamed first: a gc killed mid-delete leaves a .tmp-* leftover, never a half
+                # folder under a version's own id that a later commit of it would reuse
+                doomed_dir = fsutil.tmp_path(path.parent)
+                os.replace(path, doomed_dir)
+                shutil.rmtree(doomed_dir)
             elif path.exists():
                 path.unlink()
             removed.append(_rel(store, path))

@@ -59,8 +59,7 @@ def _create_views(con: duckdb.DuckDBPyConnection, store: Store, v: Version, name
     )
     paths = [store.segment_path(s) for s in v.manifest["segments"]]
     files = "[" + ", ".join(_path(p) for p in paths) + "]"
-    whole = sum(pq.ParquetFile(p).metadata.num_rows for p in paths) == v.manifest["steps"]
-    if whole:  # the version holds every row of its segments: no join needed
+    if _tiles_its_segments(v, paths):  # every row of its segments, once: no join needed
         con.execute(f"CREATE VIEW {schema}.steps AS SELECT * FROM read_parquet({files})")
         return
     seg_dir = str((store.root / "segments").resolve()).replace("'", "''")
@@ -74,6 +73,15 @@ def _create_views(con: duckdb.DuckDBPyConnection, store: Store, v: Version, name
          AND s.file_row_number >= e.row_start
          AND s.file_row_number < e.row_start + e.length"""
     )
+
+
+def _tiles_its_segments(v: Version, paths) -> bool:
+    """The version's episodes cover each row of its segments exactly once."""
+    eps = v.episodes().select(["segment", "row_start"])
+    starts = set(zip(eps.column("segment").to_pylist(), eps.column("row_start").to_pylist(),
+                     strict=True))
+    rows = sum(pq.ParquetFile(p).metadata.num_rows for p in paths)
+    return len(starts) == eps.num_rows and rows == v.manifest["steps"]
 
 
 def _versions_table(versions: list[Version]) -> pa.Table:

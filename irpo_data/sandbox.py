@@ -42,7 +42,9 @@ def check_expression(expr: str) -> None:
 
 def lock_down(con: duckdb.DuckDBPyConnection, readable: Iterable[Path]) -> None:
     """Allow reads under ``readable`` only, then lock the connection's configuration."""
-    dirs = ", ".join(f"'{str(Path(p).resolve())}/'" for p in readable)
+    dirs = ", ".join("'" + str(Path(p).resolve()).replace("'", "''") + "/'" for p in readable)
+    # DuckDB adds its temp_directory (./.tmp by default) to the allowed ones: switch it off
+    con.execute("SET temp_directory = ''")
     con.execute(f"SET allowed_directories = [{dirs}]")
     con.execute("SET enable_external_access = false")
     con.execute("SET lock_configuration = true")

@@ -53,6 +53,7 @@ DEFAULT_STORE = "irpo-store"
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_.\-]{0,63}$")
 AUTO_NAME_RE = re.compile(r"^v(\d+)$")
 MIN_PREFIX = 4
+RESERVED_NAMES = ("policies",)  # refs/policies/ holds the policies' names
 
 
 def code_version() -> str:
@@ -78,7 +79,7 @@ def init_store(path: str | os.PathLike | None = None) -> Store:
         return open_store(root)
     if root.exists() and any(root.iterdir()):
         raise StoreNotFound(f"{root} exists and is not an irpo-data store; pick an empty folder")
-    for sub in ("segments", "versions", "refs", "policies", "runs", "cache"):
+    for sub in ("segments", "versions", "refs", "refs/policies", "policies", "runs", "cache"):
         (root / sub).mkdir(parents=True, exist_ok=True)
     fsutil.write_atomic(root / "store.json", json.dumps({"format": FORMAT}).encode())
     return Store(root)
@@ -91,7 +92,10 @@ def open_store(path: str | os.PathLike | None = None) -> Store:
         raise StoreNotFound(
             f"{root} is not an irpo-data store (no store.json); run `irpo-data init --store {root}`"
         )
-    fmt = json.loads(meta.read_text()).get("format")
+    try:
+        fmt = json.loads(meta.read_text()).get("format")
+    except (ValueError, AttributeError, UnicodeDecodeError):
+        raise StoreNotFound(f"{meta} is unreadable; this folder is not a usable store") from None
     if fmt != FORMAT:
         raise StoreNotFound(f"{root} has store format {fmt}; this irpo-data reads format {FORMAT}")
     return Store(root)
@@ -151,9 +155,16 @@ class Store:
     def get(self, ref: str) -> Version:
         vid = self.resolve(ref)
         path = self.root / "versions" / vid / "manifest.json"
-        if not path.is_file():
-            raise VersionNotFound(f"version {ref!r} ({vid[:12]}) has no manifest; run verify")
-        return Version(self, vid, json.loads(path.read_text()))
+        try:
+            manifest = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise VersionNotFound(
+                f"version {ref!r} ({vid[:12]}) has no manifest; run verify") from None
+        except (ValueError, UnicodeDecodeError):
+            raise VersionNotFound(
+                f"the manifest of version {ref!r} ({vid[:12]}) is unreadable; run verify"
+            ) from None
+        return Version(self, vid, manifest)
 
     def list_versions(self) -> list[Version]:
         """Committed versions, oldest first."""
@@ -232,6 +243,10 @@ class Store:
         self._check_new_name(name)
         if episodes.num_rows == 0:
             raise InvalidData("refusing to commit a version with no episodes")
+        with self.writing():
+            return self._commit(episodes, spec, task, op, params, parents, name, extra)
+
+    def _commit(self, episodes, spec, task, op, params, parents, name, extra) -> Version:
         tmp = fsutil.tmp_path(self.root / "versions")
         tmp.mkdir()
         try:
@@ -255,9 +270,12 @@ class Store:
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
             final = self.root / "versions" / vid
             with fsutil.file_lock(self.root / "lock"):
-                if final.exists():
+                complete = all((final / f).is_file() for f in ("manifest.json", "episodes.parquet"))
+                if complete:  # the same content, committed before
                     shutil.rmtree(tmp)
                 else:
+                    if final.exists():  # an incomplete folder of this id: never reuse it
+                        shutil.rmtree(final)
                     fsutil.publish(tmp, final)
                 self._write_ref(name or self._next_auto_name(), vid, new=True)
         except BaseException:
@@ -278,9 +296,10 @@ class Store:
     def _check_new_name(self, name: str | None) -> None:
         if name is None:
             return
-        if not NAME_RE.match(name):
+        if not NAME_RE.match(name) or name in RESERVED_NAMES:
             raise InvalidData(
-                f"invalid name {name!r}: use a letter, then letters, digits, '_', '.' or '-'"
+                f"invalid name {name!r}: use a letter, then letters, digits, '_', '.' or '-' "
+                f"(not {', '.join(RESERVED_NAMES)})"
             )
         if (self.root / "refs" / name).exists():
             raise NameExists(
@@ -308,9 +327,13 @@ class Store:
     def segment_table(self, segment: str) -> pa.Table:
         """A segment's steps, memory-mapped from its Arrow copy (made from the Parquet if gone)."""
         path = self.cache_path(segment)
-        if not path.is_file():
-            self._write_cache(segment, pq.read_table(self.segment_path(segment)))
-        return ipc.open_file(pa.memory_map(str(path))).read_all()
+        try:
+            with self.writing():  # gc neither drops the copy being made nor the one being mapped
+                if not path.is_file():
+                    self._write_cache(segment, pq.read_table(self.segment_path(segment)))
+                return ipc.open_file(pa.memory_map(str(path))).read_all()
+        except OSError:  # a read-only store: read the Parquet itself
+            return pq.read_table(self.segment_path(segment))
 
     def _write_cache(self, segment: str, steps: pa.Table) -> None:
         folder = self.root / "cache"

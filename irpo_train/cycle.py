@@ -73,6 +73,15 @@ class CycleConfig:
                               f"got {len(self.lambdas)}")
         if any(lam < 0 for lam in self.lambdas):
             raise InvalidData("λ must be >= 0")
+        from irpo_data.goals import load_task
+        from irpo_data.indicators import indicator_sql
+        from irpo_train.rollout import EXECUTORS, choose_goals
+
+        choose_goals(load_task(self.task), self.goals, self.seed)
+        if self.f is not None:
+            indicator_sql(self.f)
+        if self.executor not in EXECUTORS:
+            raise InvalidData(f"unknown executor {self.executor!r}; use {' or '.join(EXECUTORS)}")
 
 
 Notify = Callable[[str], None]
@@ -106,6 +115,12 @@ def new_run(store, config: CycleConfig) -> str:
 
     config.check()
     card = load_task(config.task)
+    if config.start is None:
+        from irpo_train.tasks import DEMONSTRATORS
+
+        if config.task not in DEMONSTRATORS:
+            raise InvalidData(f"task {config.task!r} has no demonstrator: pass --from VERSION "
+                              "(its D_E, imported from D4RL or Minari)")
     config.f = config.f or card.default_f
     if config.start is not None:
         v = store.get(config.start)
@@ -205,7 +220,8 @@ class _Runner:
             ppo = self.step(k, "ppo", lambda k=k, p=bc: self.ppo(k, p))["output"]
             self.step(k, "eval_bc", lambda p=bc: self.evaluate(p))
             self.step(k, "eval_ppo", lambda p=ppo: self.evaluate(p))
-            rolled = self.step(k, "rollout", lambda k=k, p=ppo: self.rollout(k, p))["output"]
+            rolled = self.step(k, "rollout", lambda k=k, p=ppo, d=dataset:
+                               self.rollout(k, p, d))["output"]
             dataset = self.step(k, "boost", lambda k=k, d=dataset, r=rolled:
                                 self.boost(k, d, r))["output"]
 
@@ -263,7 +279,7 @@ class _Runner:
                                      workers=c.workers, progress=bar)
         return {"policy": policy, "metrics": result}
 
-    def rollout(self, k: int, policy: str) -> dict[str, Any]:
+    def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         from irpo_train.rollout import ActorSpec, record
 
         name = self.name(k, "rollout")
@@ -273,10 +289,15 @@ class _Runner:
         c = self.config
         rec = self.store.policies.get(policy)
         spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
+        # single-goal tasks report no success: their D'_k is every episode, boosted by return
+        from irpo_data.goals import load_task
+
+        keep = "successful" if load_task(c.task).grid is not None else "all"
         with self.progress.rollout(f"rollout {k}", self.goal_count()) as bar:
             version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
                                     workers=c.workers, name=name, parents=[rec.id],
-                                    progress=bar, executor=c.executor)
+                                    keep=keep, progress=bar, executor=c.executor,
+                                    like=self.store.get(dataset).spec)
         return {"output": version.id if version else None, "name": name, "policy": policy,
                 "tried": stats.tried, "succeeded": stats.succeeded}
 
@@ -286,5 +307,5 @@ class _Runner:
             return {"output": dataset, "name": None, "base": dataset, "new": None}
         found = self.existing_version(name)
         if found is None:
-            found = self.store.boost(dataset, rolled, f=self.config.f, key="goal", name=name).id
+            found = self.store.boost(dataset, rolled, f=self.config.f, name=name).id
         return {"output": found, "name": name, "base": dataset, "new": rolled}

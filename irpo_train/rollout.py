@@ -67,21 +67,21 @@ def choose_goals(card: TaskCard, goals: str, seed: int = 0) -> np.ndarray:
     if card.grid is None:
         if goals not in ("grid", "single") and not goals.startswith("sample:"):
             raise InvalidData(f"task {card.name!r} has a single goal; use --goals sample:N")
-        n = int(goals.split(":", 1)[1]) if goals.startswith("sample:") else 1
+        n = _count(goals) if goals.startswith("sample:") else 1
         return np.arange(n, dtype=np.int64)
     size = card.grid.size
     if goals == "grid":
         return np.arange(size, dtype=np.int64)
     if goals.startswith("sample:"):
-        try:
-            n = int(goals.split(":", 1)[1])
-        except ValueError:
-            raise InvalidData(f"bad --goals {goals!r}; use grid or sample:N") from None
+        n = _count(goals)
         if not 0 < n <= size:
             raise InvalidData(f"sample size {n} is outside 1..{size} (the grid's cells)")
         return np.sort(np.random.default_rng(seed).choice(size, n, replace=False))
     if goals.startswith("keys:"):
-        keys = np.array([int(k) for k in goals[5:].split(",") if k], dtype=np.int64)
+        try:
+            keys = np.array([int(k) for k in goals[5:].split(",") if k], dtype=np.int64)
+        except ValueError:
+            raise InvalidData(f"bad --goals {goals!r}; keys:a,b,… takes cell numbers") from None
         if keys.size == 0 or keys.min() < 0 or keys.max() >= size:
             raise InvalidData(f"goal keys must be in 0..{size - 1}")
         return keys
@@ -106,6 +106,13 @@ class PolicyActor:
         flat = flatten_obs(obs) if isinstance(obs, dict) else obs
         action, _ = self.policy.predict(flat, deterministic=self.deterministic)
         return action
+
+
+def _count(goals: str) -> int:
+    try:
+        return int(goals.split(":", 1)[1])
+    except ValueError:
+        raise InvalidData(f"bad --goals {goals!r}; sample:N takes a number") from None
 
 
 def make_actor(task: str, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
@@ -298,6 +305,19 @@ def rollout(
     return RolloutResult([e for _, e in kept], [k for k, _ in kept], total)
 
 
+def _cast_like(ep: Episode, spec: dict[str, Any]) -> Episode:
+    """``ep`` with its observations, actions and rewards in the dtypes of step schema ``spec``."""
+    def cast(a: np.ndarray, field: dict[str, Any]) -> np.ndarray:
+        return a.astype(field["dtype"], copy=False)
+
+    obs_spec = spec["obs"]
+    obs = ({k: cast(v, obs_spec["fields"][k]) for k, v in ep.obs.items()}
+           if isinstance(ep.obs, dict) and "fields" in obs_spec else cast(ep.obs, obs_spec))
+    return Episode(obs=obs, action=cast(ep.action, spec["action"]),
+                   reward=cast(ep.reward, spec["reward"]), terminated=ep.terminated,
+                   truncated=ep.truncated, success=ep.success, goal=ep.goal, extra=ep.extra)
+
+
 def record(
     store,
     task: str,
@@ -312,8 +332,13 @@ def record(
     op: str = "rollout",
     progress: Progress | None = None,
     executor: str = "local",
+    like: dict[str, Any] | None = None,
 ):
     """Roll out and commit the kept episodes as a new version (``source`` = the actor).
+
+    ``like``: a version's step schema (``Version.spec``) whose dtypes the episodes take, so that
+    the result can be boosted into that version (a D4RL import keeps float32 observations where
+    a MuJoCo environment gives float64).
 
     Returns ``(version or None, stats)``: None when no episode was kept (nothing is written)."""
     card = load_task(task)
@@ -322,6 +347,8 @@ def record(
                      executor=executor)
     if not result.episodes:
         return None, result.stats
+    if like is not None:
+        result.episodes = [_cast_like(ep, like) for ep in result.episodes]
     params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals, "seed": seed,
               "keep": keep, "tried": result.stats.tried, "succeeded": result.stats.succeeded,
               "diverged": result.stats.diverged}

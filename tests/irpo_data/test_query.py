@@ -95,3 +95,24 @@ def test_difficulty_histogram_on_attitude(store):
     hist = stats(v)["difficulty_histogram"]
     assert sum(hist["counts"]) == 4
     assert sum(hist["all_goals"]) == 50715
+
+
+def test_the_sandbox_does_not_open_duckdbs_temp_directory(two_versions, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / ".tmp").mkdir()
+    (tmp_path / ".tmp" / "secret.csv").write_text("a\n1\n")
+    with pytest.raises(SqlRefused, match="sandbox"):
+        two_versions.sql(f"SELECT * FROM '{tmp_path / '.tmp' / 'secret.csv'}'")
+
+
+def test_steps_of_a_version_with_a_repeated_episode(store):
+    v1 = reach_version(store, [(1, 3), (2, 4), (3, 5)])
+    eps = v1.episodes()
+    second = eps.slice(1, 1)
+    import pyarrow as pa
+
+    # three times the 4-step episode: 12 steps, as many as the segment's rows, yet not them
+    repeated = pa.concat_tables([second, second, second])
+    store.commit(repeated, spec=v1.spec, task="reach", op="test", name="dup")
+    n = store.sql("SELECT count(*) AS n, count(DISTINCT episode_uid) AS u FROM dup.steps")
+    assert n.to_pylist() == [{"n": 12, "u": 1}]

@@ -205,3 +205,21 @@ def test_gc_removes_leftovers_only(store):
     assert store.verify().leftovers == []
     assert store.get("v1").to_numpy(["action"])["action"].shape == (4, 4)
     assert store.get(v.id).id == v.id
+
+
+def test_a_half_deleted_version_folder_is_never_reused(store):
+    v = reach_version(store, [(1, 4)])
+    (store.root / "refs" / "v1").unlink()  # as if killed before its name was written
+    (v.folder / "episodes.parquet").unlink()  # and a gc killed while deleting the folder
+    again = reach_version(store, [(1, 4)])
+    assert again.id == v.id and store.verify().ok
+    assert again.episodes().num_rows == 1
+
+
+def test_reserved_and_unreadable(store):
+    reach_version(store, [(1, 4)])
+    with pytest.raises(InvalidData, match="not policies"):
+        store.tag("v1", "policies")
+    (store.root / "store.json").write_text("[1]")
+    with pytest.raises(StoreNotFound, match="unreadable"):
+        irpo_data.open_store(store.root)

@@ -138,3 +138,43 @@ def test_resume_after_sigkill_in_each_step_kind(store, target, when):
     assert not any(n.endswith("_2") for n in names)  # nothing was made twice
     store.gc()
     assert store.verify().ok and store.verify().leftovers == []
+
+
+def test_config_errors_leave_no_run_file(store):
+    for bad, message in ((tiny(goals="keys:a"), "keys:a"), (tiny(f="bogus"), "unknown indicator"),
+                         (tiny(executor="spark"), "unknown executor"),
+                         (tiny(task="halfcheetah", goals="sample:2"), "has no demonstrator")):
+        with pytest.raises(InvalidData, match=message):
+            new_run(store, bad)
+    assert not list((store.root / "runs").glob("*.json"))
+
+
+def test_a_single_goal_cycle_keeps_every_rollout_and_boosts_by_return(store):
+    import numpy as np
+
+    from irpo_data import Episode
+    from irpo_train.tasks import make_env
+
+    env = make_env("hopper")
+    episodes = []
+    for seed in range(3):  # a tiny D_E: random actions, as an imported file would give
+        obs, _ = env.reset(seed=seed)
+        rows, acts, rews, terms, truncs = [obs], [], [], [], []
+        for _ in range(20):
+            a = env.action_space.sample().astype(np.float32)
+            obs, r, term, trunc, _ = env.step(a)
+            rows.append(obs), acts.append(a), rews.append(r), terms.append(term)
+            truncs.append(trunc or len(acts) == 20)
+            if term:
+                break
+        episodes.append(Episode(np.array(rows, np.float32), np.array(acts), np.array(rews),
+                                np.array(terms), np.array(truncs)))
+    env.close()
+    d0 = store.ingest(episodes, task="hopper", op="import")
+    run = run_cycle(store, CycleConfig(task="hopper", iterations=1, start=d0.id,
+                                       goals="sample:2", ppo_steps=512, value_warmup=256,
+                                       bc_epochs=2))
+    steps = {s["kind"]: s for s in run["steps"]}
+    assert steps["rollout"]["output"] is not None  # kept though Hopper reports no success
+    d1 = store.get(steps["boost"]["output"])
+    assert d1.manifest["op"]["params"]["key"] == "none" and len(d1) == len(d0)
