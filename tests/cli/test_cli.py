@@ -125,6 +125,9 @@ def test_diff_and_plots(boosted, tmp_path):
     (("sql", "COPY (SELECT 1) TO 'x.csv'"), 9, "refused a COPY"),
     (("sql", "SELECT * FROM read_csv('/etc/passwd')"), 9, "sandbox"),
     (("plot", "difficulty", "v1"), 6, "defines no goal difficulty"),
+    (("sql", "SELECT 1 AS a", "--format", "csv", "--out", "/nonexistent/x.csv"), 1,
+     "No such file or directory"),
+    (("tag", "v1", "policies"), 6, "invalid name"),
 ])
 def test_errors_are_one_line_and_leave_the_store_unchanged(boosted, args, code, message):
     before = snapshot(boosted)
