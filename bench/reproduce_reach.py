@@ -3,16 +3,29 @@
 IRPO runs ``--iterations`` of Algorithm 1 with ``--ppo-steps`` PPO steps each. The fixed-KL
 baseline (λ 0.1, KL to π_1^0) trains once from the same π_1^0 for iterations × ppo-steps, so both
 spend the same PPO environment steps (IRPO's extra rollouts for D'_k are not counted, as in the
-paper). BC is π_1^0 itself. All policies are evaluated deterministically on the same goals.
-Printed next to the paper's Table 1 row for Reach (returns: BC −42.68, fixed −10.39, IRPO −5.32;
-the demonstrator's D_E: 2621 trajectories of mean length 43.03 over the full grid).
+paper). BC is π_1^0 itself. Both use the same PPO settings: Table 8, the learning rate decayed
+linearly to 0 (the authors' code), a value warm-up of a tenth of the steps (their configs), and,
+with ``--select-every``, the best checkpoint on 128 sampled goals (their EvalCallback). All
+policies are evaluated deterministically on the same goals. Printed next to the paper's Table 1
+row for Reach (returns: BC −42.68, fixed −10.39, IRPO −5.32; the demonstrator's D_E: 2621
+trajectories of mean length 43.03 over the full grid).
 
     python bench/reproduce_reach.py [--goals grid] [--ppo-steps 50000] [--iterations 2]
+
+The two arms can run as two processes (one core each), then be compared::
+
+    python bench/reproduce_reach.py --part irpo  --json irpo.json  &
+    python bench/reproduce_reach.py --part fixed --json fixed.json &
+    wait; python bench/reproduce_reach.py --compare irpo.json fixed.json
+
+BC is deterministic, so the fixed arm's π_1^0, trained in its own store, is the IRPO arm's
+(the printed policy ids show it).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import tempfile
 import time
@@ -21,9 +34,76 @@ from pathlib import Path
 import irpo_data
 from irpo_train.cycle import CycleConfig, run_cycle
 from irpo_train.report import report
-from irpo_train.train import evaluate_policy, train_ppo_from
+from irpo_train.rollout import ActorSpec, record
+from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
 
 PAPER = {"bc": -42.68, "fixed": -10.39, "irpo": -5.32, "demos": 2621, "length": 43.03}
+
+
+def _config(args) -> CycleConfig:
+    return CycleConfig(task="reach", iterations=args.iterations, goals=args.goals,
+                       ppo_steps=args.ppo_steps, lambdas=[args.lam], ppo_lr=args.ppo_lr,
+                       value_warmup=args.value_warmup, workers=args.workers,
+                       select_every=args.select_every)
+
+
+def irpo_arm(store, args) -> dict:
+    """Algorithm 1 as the cycle runs it; the report's records, one per iteration."""
+    run = run_cycle(store, _config(args), notify=lambda m: print(f"  {m}", flush=True))
+    bc = next(s for s in run["steps"] if s["kind"] == "bc" and s["iteration"] == 1)
+    return {"part": "irpo", "run": run["id"], "bc": bc["output"],
+            "records": report(store, run["id"])}
+
+
+def fixed_arm(store, args, bc: str | None = None) -> dict:
+    """π_1^0 (BC on D_0, as the cycle trains it unless given), then one KL-PPO run of
+    iterations × ppo-steps steps with λ fixed, evaluated like the cycle's policies."""
+    config = _config(args)
+    if bc is None:
+        spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
+        d0, _ = record(store, "reach", spec, args.goals, seed=config.seed,
+                       workers=args.workers, op="demos")
+        bc = train_bc_on(store, d0.id, "reach", seed=config.seed + 1).id
+        print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
+    fixed = train_ppo_from(store, bc, "reach", name="fixed_kl", kl_coef=args.lam,
+                           learning_rate=args.ppo_lr,
+                           total_timesteps=args.ppo_steps * args.iterations,
+                           value_warmup_steps=args.value_warmup,
+                           select_every=args.select_every, seed=config.seed + 1)
+    metrics = evaluate_policy(store, fixed.id, "reach", args.goals, workers=args.workers)
+    selection = fixed.card.get("selection") or {}
+    return {"part": "fixed", "bc": bc, "policy": fixed.id, "metrics": metrics,
+            "chosen_timesteps": selection.get("chosen_timesteps")}
+
+
+def compare(irpo: dict, fixed: dict, args) -> None:
+    records = irpo["records"]
+    print(f"\nReach, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} PPO "
+          f"steps (value warm-up {args.value_warmup}, lr {args.ppo_lr or '1e-4 (Table 8)'} "
+          f"decayed linearly, λ {args.lam}, best checkpoint every {args.select_every} steps)")
+    if irpo["bc"] != fixed["bc"]:
+        print(f"warning: the arms' π_1^0 differ ({irpo['bc'][:12]} vs {fixed['bc'][:12]})")
+    print("iter  demos  length  coverage   BC success/return   PPO success/return")
+    for r in records:
+        pol = ("" if r["iteration"] == 0 else
+               f"   {r['bc_success']:.3f} / {r['bc_return']:7.2f}"
+               f"     {r['ppo_success']:.3f} / {r['ppo_return']:7.2f}")
+        print(f"{r['iteration']:4d}  {r['demos']:5d}  {r['demo_length_mean']:6.2f}  "
+              f"{r['coverage']:.4f}{pol}")
+    last, fm = records[-1], fixed["metrics"]
+    print(f"BC (π_1^0):              success {records[1]['bc_success']:.3f}, return "
+          f"{records[1]['bc_return']:.2f}   (paper {PAPER['bc']})")
+    print(f"fixed KL, same PPO steps: success {fm['success_rate']:.3f}, return "
+          f"{fm['return_mean']:.2f}   (paper {PAPER['fixed']}); "
+          f"checkpoint at {fixed['chosen_timesteps']} steps")
+    print(f"IRPO π_{args.iterations}*:               success {last['ppo_success']:.3f}, "
+          f"return {last['ppo_return']:.2f}   (paper {PAPER['irpo']})")
+    better = all(b["demo_length_mean"] <= a["demo_length_mean"] and
+                 b["goals_covered"] >= a["goals_covered"]
+                 for a, b in zip(records, records[1:], strict=False))
+    print(f"D_k better than D_(k-1) at every k (no longer, no fewer cells): {better}")
+    print(f"IRPO's policy at least as good as fixed KL (return): "
+          f"{last['ppo_return'] >= fm['return_mean']}")
 
 
 def main() -> None:
@@ -33,50 +113,38 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--lam", type=float, default=0.1)
     parser.add_argument("--ppo-lr", type=float, default=None, help="default: Table 8's 1e-4")
-    parser.add_argument("--value-warmup", type=int, default=25_600)
+    parser.add_argument("--value-warmup", type=int, default=None,
+                        help="default: a tenth of --ppo-steps")
+    parser.add_argument("--select-every", type=int, default=25_000,
+                        help="score checkpoints every N PPO steps; 0 keeps the last")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both")
+    parser.add_argument("--json", default=None, help="write this arm's results here")
+    parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"))
     parser.add_argument("--store", default=None, help="keep the store here (else a temp dir)")
     args = parser.parse_args()
+    if args.value_warmup is None:
+        args.value_warmup = args.ppo_steps // 10
+    if args.compare:
+        irpo, fixed = (json.loads(Path(p).read_text()) for p in args.compare)
+        compare(irpo, fixed, argparse.Namespace(**irpo["args"]))
+        return
     root = Path(args.store) if args.store else Path(tempfile.mkdtemp(prefix="irpo-repro-"))
     started = time.perf_counter()
     try:
         store = irpo_data.init_store(root)
-        config = CycleConfig(task="reach", iterations=args.iterations, goals=args.goals,
-                             ppo_steps=args.ppo_steps, lambdas=[args.lam], ppo_lr=args.ppo_lr,
-                             value_warmup=args.value_warmup, workers=args.workers)
-        run = run_cycle(store, config, notify=lambda m: print(f"  {m}", flush=True))
-        records = report(store, run["id"])
-        bc = next(s for s in run["steps"] if s["kind"] == "bc" and s["iteration"] == 1)
-        fixed = train_ppo_from(store, bc["output"], "reach", name="fixed_kl",
-                               kl_coef=args.lam, learning_rate=args.ppo_lr,
-                               total_timesteps=args.ppo_steps * args.iterations,
-                               value_warmup_steps=config.value_warmup)
-        fixed_eval = evaluate_policy(store, fixed.id, "reach", args.goals, workers=args.workers)
+        irpo = irpo_arm(store, args) if args.part in ("both", "irpo") else None
+        fixed = (fixed_arm(store, args, irpo["bc"] if irpo else None)
+                 if args.part in ("both", "fixed") else None)
         minutes = (time.perf_counter() - started) / 60
-        lr = f"{args.ppo_lr:g}" if args.ppo_lr else "1e-4 (Table 8)"
-        print(f"\nReach, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} "
-              f"PPO steps (value warm-up {args.value_warmup}, lr {lr}, λ {args.lam}); "
-              f"{minutes:.1f} min on this machine")
-        print("iter  demos  length  coverage   BC success/return   PPO success/return")
-        for r in records:
-            pol = ("" if r["iteration"] == 0 else
-                   f"   {r['bc_success']:.3f} / {r['bc_return']:7.2f}"
-                   f"     {r['ppo_success']:.3f} / {r['ppo_return']:7.2f}")
-            print(f"{r['iteration']:4d}  {r['demos']:5d}  {r['demo_length_mean']:6.2f}  "
-                  f"{r['coverage']:.4f}{pol}")
-        last = records[-1]
-        print(f"BC (π_1^0):              success {records[1]['bc_success']:.3f}, return "
-              f"{records[1]['bc_return']:.2f}   (paper {PAPER['bc']})")
-        print(f"fixed KL, same PPO steps: success {fixed_eval['success_rate']:.3f}, return "
-              f"{fixed_eval['return_mean']:.2f}   (paper {PAPER['fixed']})")
-        print(f"IRPO π_{args.iterations}*:               success {last['ppo_success']:.3f}, "
-              f"return {last['ppo_return']:.2f}   (paper {PAPER['irpo']})")
-        better = all(b["demo_length_mean"] <= a["demo_length_mean"] and
-                     b["goals_covered"] >= a["goals_covered"]
-                     for a, b in zip(records, records[1:], strict=False))
-        print(f"D_k better than D_(k-1) at every k (no longer, no fewer cells): {better}")
-        print(f"IRPO's policy at least as good as fixed KL (return): "
-              f"{last['ppo_return'] >= fixed_eval['return_mean']}")
+        print(f"\n{args.part}: {minutes:.1f} min on this machine")
+        for arm in (irpo, fixed):
+            if arm is not None:
+                arm.update(args=vars(args), minutes=minutes)
+        if args.json:
+            Path(args.json).write_text(json.dumps(irpo or fixed, indent=2))
+        if irpo and fixed:
+            compare(irpo, fixed, args)
     finally:
         if not args.store:
             shutil.rmtree(root, ignore_errors=True)

@@ -49,6 +49,11 @@ class CycleConfig:
     """Value-only env steps before PPO updates the policy."""
     ppo_lr: float | None = None
     """PPO learning rate (default: the task card's, paper Table 8)."""
+    select_every: int = 0
+    """> 0: π_k* is PPO's best checkpoint, scored every this many env steps on
+    ``select_goals`` (as the authors' EvalCallback); 0: π_k* is the last."""
+    select_goals: str = "sample:128"
+    """Goals that score the checkpoints."""
     bc_epochs: int | None = None
     """BC epochs (default: the task card's)."""
     goals: str = "sample:256"
@@ -73,11 +78,15 @@ class CycleConfig:
                               f"got {len(self.lambdas)}")
         if any(lam < 0 for lam in self.lambdas):
             raise InvalidData("λ must be >= 0")
+        if self.select_every < 0:
+            raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
         from irpo_data.goals import load_task
         from irpo_data.indicators import indicator_sql
         from irpo_train.rollout import EXECUTORS, choose_goals
 
         choose_goals(load_task(self.task), self.goals, self.seed)
+        if self.select_every:
+            choose_goals(load_task(self.task), self.select_goals, self.seed)
         if self.f is not None:
             indicator_sql(self.f)
         if self.executor not in EXECUTORS:
@@ -266,8 +275,9 @@ class _Runner:
             callback = self.progress.ppo(f"PPO {k}")
             found = train_ppo_from(self.store, init, c.task, name=name, kl_coef=c.lam(k),
                                    total_timesteps=c.ppo_steps, value_warmup_steps=c.value_warmup,
-                                   learning_rate=c.ppo_lr,
-                                   seed=c.seed + k, device=c.device, callback=callback).id
+                                   learning_rate=c.ppo_lr, select_every=c.select_every,
+                                   select_goals=c.select_goals, seed=c.seed + k,
+                                   device=c.device, callback=callback).id
         return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
 
     def evaluate(self, policy: str) -> dict[str, Any]:

@@ -31,7 +31,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.utils import explained_variance, polyak_update
+from stable_baselines3.common.utils import LinearSchedule, explained_variance, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
 from torch.distributions import Normal
 from torch.nn import functional as F
@@ -42,6 +42,8 @@ from irpo_train.spaces import check_sorted
 
 KLSchedule = Literal["fixed", "annealed", "ema"]
 KL_SCHEDULES: tuple[str, ...] = ("fixed", "annealed", "ema")
+LRSchedule = Literal["linear", "constant"]
+LR_SCHEDULES: tuple[str, ...] = ("linear", "constant")
 
 
 def gaussian_kl(p: Normal, q: Normal) -> th.Tensor:
@@ -343,6 +345,9 @@ class KLPPOConfig:
     """Environment steps of the whole run, warm-up included (Table 8: train_steps)."""
     learning_rate: float = 1e-4
     """Adam learning rate of policy and value (Table 8: lr)."""
+    lr_schedule: LRSchedule = "linear"
+    """``linear``: from ``learning_rate`` at the start to 0 at ``total_timesteps`` (the authors'
+    code wraps Table 8's lr in a linear schedule); ``constant``: ``learning_rate`` throughout."""
     n_steps: int = 256
     """Steps per environment per rollout."""
     batch_size: int = 64
@@ -379,6 +384,8 @@ class KLPPOConfig:
         checks = {
             "total_timesteps must be >= 1": self.total_timesteps >= 1,
             "learning_rate must be > 0": self.learning_rate > 0,
+            f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}":
+                self.lr_schedule in LR_SCHEDULES,
             "n_steps must be >= 2": self.n_steps >= 2,
             "batch_size must be >= 2": self.batch_size >= 2,
             "n_epochs must be >= 1": self.n_epochs >= 1,
@@ -421,8 +428,11 @@ def make_kl_ppo(
 
 def ppo_kwargs(config: KLPPOConfig) -> dict:
     """The plain SB3 ``PPO`` arguments of ``config`` (everything but the KL term's)."""
+    learning_rate: float | LinearSchedule = config.learning_rate
+    if config.lr_schedule == "linear":  # SB3 calls it with the progress remaining, 1 -> 0
+        learning_rate = LinearSchedule(config.learning_rate, 0.0, 1.0)
     return {
-        "learning_rate": config.learning_rate,
+        "learning_rate": learning_rate,
         "n_steps": config.n_steps,
         "batch_size": config.batch_size,
         "n_epochs": config.n_epochs,
@@ -444,7 +454,7 @@ def train_kl_ppo(
     env: gym.Env | VecEnv,
     init_policy: ActorCriticPolicy,
     config: KLPPOConfig | None = None,
-    callback: BaseCallback | None = None,
+    callback: BaseCallback | list[BaseCallback] | None = None,
 ) -> KLPPO:
     """Eq. 7 end to end: :func:`make_kl_ppo` then ``learn(config.total_timesteps)``."""
     config = config or KLPPOConfig()

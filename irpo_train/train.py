@@ -118,9 +118,14 @@ def train_ppo_from(
     *,
     name: str | None = None,
     callback=None,
+    select_every: int = 0,
+    select_goals: str = "sample:128",
     **overrides: Any,
 ) -> PolicyRecord:
-    """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen."""
+    """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen.
+
+    ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
+    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`); 0 keeps the last."""
     import gymnasium as gym
 
     from irpo_train.kl_ppo import train_kl_ppo
@@ -133,10 +138,16 @@ def train_ppo_from(
         raise SchemaMismatch(f"policy {init} was trained for task {record.task!r}, not {task!r}")
     config = ppo_config(task, **overrides)  # refuses λ < 0 before any work
     init_policy = load_policy(record.folder, device=config.device)
+    selector = None
+    if select_every:
+        from irpo_train.selection import BestCheckpoint
+
+        selector = BestCheckpoint(task, select_every, select_goals, seed=config.seed or 0)
     env = make_env(task)
     if isinstance(env.observation_space, gym.spaces.Dict):
         env = gym.wrappers.FlattenObservation(env)
-    model = train_kl_ppo(env, init_policy, config, callback=callback)
+    callbacks = [cb for cb in (callback, selector) if cb is not None]
+    model = train_kl_ppo(env, init_policy, config, callback=callbacks or None)
     env.close()
     curve = list(getattr(model, "kl_history", []))
     card = {
@@ -144,6 +155,7 @@ def train_ppo_from(
         "init": record.id, "reference": record.id,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
         "metrics": {"timesteps": int(model.num_timesteps)}, "curve": curve,
+        "selection": selector.card() if selector else None,
     }
     with store.writing():
         staged = store.policies.staging()

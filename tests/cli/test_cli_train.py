@@ -78,6 +78,7 @@ def test_rollout_then_log_shows_the_policy(trained):
     (("train", "ppo", "--init", "pi1_0", "--task", "attitude"), 5, "trained for task"),
     (("eval", "--policy", "nobody"), 3, "no policy 'nobody'"),
     (("cycle", "--task", "reach", "--iterations", "0"), 6, "at least 1"),
+    (("cycle", "--task", "reach", "--select-every", "-1"), 6, "--select-every must be >= 0"),
     (("cycle", "--resume", "run-9"), 3, "no run 'run-9'"),
     (("cycle", "--task", "attitude", "--from", "v1"), 5, "of task 'reach'"),
 ])

@@ -142,3 +142,15 @@ def test_bad_inputs_raise_invalid_data(mutate, message):
 def test_bad_config_raises_invalid_data(kwargs):
     with pytest.raises(InvalidData, match="BCConfig"):
         BCConfig(**kwargs)
+
+
+def test_same_data_and_seed_give_bit_identical_weights():
+    """A version trained on twice is the same policy (the store then gives it the same id)."""
+    obs, actions = linear_demos(600)
+    config = BCConfig(net_arch=[16, 16], epochs=3, batch_size=64, seed=3)
+    first, _ = train_bc(obs, actions, OBS, ACT, config)
+    second, _ = train_bc(obs, actions, OBS, ACT, config)
+    other, _ = train_bc(obs, actions, OBS, ACT, BCConfig(**{**config.__dict__, "seed": 4}))
+    a, b, c = first.state_dict(), second.state_dict(), other.state_dict()
+    assert all(th.equal(a[k], b[k]) for k in a)
+    assert not all(th.equal(a[k], c[k]) for k in a)

@@ -121,7 +121,8 @@ def test_large_lambda_keeps_the_policy_at_the_reference(use_sde):
 
 def test_value_warmup_trains_the_value_and_freezes_the_policy():
     init = pendulum_policy()
-    model = quiet(make_kl_ppo(PENDULUM, init, small_config(value_warmup_steps=512)))
+    config = small_config(value_warmup_steps=512, lr_schedule="constant")  # linear: 0 at the end
+    model = quiet(make_kl_ppo(PENDULUM, init, config))
     model.learn(512)
     assert model.warmup_steps_done == 512
     before, after = init.state_dict(), model.policy.state_dict()
@@ -274,3 +275,16 @@ def test_stronger_lambda_stays_closer_over_a_longer_run():
             dist = model.policy.get_distribution(obs)
             kls.append(kl_to_reference(model.ref_policy, obs, dist).mean().item())
     assert kls[0] > kls[1] > kls[2]
+
+
+@pytest.mark.parametrize("schedule, at_quarter", [("linear", 2.5e-5), ("constant", 1e-4)])
+def test_learning_rate_schedule(schedule, at_quarter):
+    """``linear`` decays Table 8's lr to 0 over the run (SB3 passes the progress remaining)."""
+    model = make_kl_ppo(PENDULUM, pendulum_policy(), small_config(lr_schedule=schedule))
+    assert model.lr_schedule(1.0) == pytest.approx(1e-4)
+    assert model.lr_schedule(0.25) == pytest.approx(at_quarter)
+
+
+def test_unknown_learning_rate_schedule_is_refused():
+    with pytest.raises(InvalidData, match="lr_schedule must be one of linear, constant"):
+        small_config(lr_schedule="cosine")
