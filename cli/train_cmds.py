@@ -20,6 +20,10 @@ NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this w
 GoalsOpt = Annotated[str, typer.Option("--goals", help="grid, sample:N or keys:a,b,…")]
 WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processes.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seeds goal sampling and each episode.")]
+TrainSeedOpt = Annotated[int, typer.Option(
+    "--seed", help="Seeds the trainer (network initialisation, shuffling, PPO's episodes).")]
+CycleSeedOpt = Annotated[int, typer.Option(
+    "--seed", help="Seeds goal sampling, episodes and the trainers (iteration k: seed + k).")]
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
 FormatOpt = Annotated[Format, typer.Option("--format", help="Output format.")]
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
@@ -116,15 +120,16 @@ def train_bc(
     dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
     task: Annotated[str | None, typer.Option("--task")] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Override Table 7.")] = None,
-    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+    seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
     """Behaviour cloning (Eq. 6) with the task card's Table 7 values -> a policy (pi1_0, …)."""
-    from irpo_train.train import train_bc_on
+    from irpo_train.train import bc_config, train_bc_on
 
     s = _open(store)
+    total = epochs or bc_config(task or s.get(dataset).task).epochs
     with Progress(TextColumn("BC epoch {task.completed}/{task.total}"), BarColumn(),
                   TextColumn("{task.fields[info]}"), console=console) as bar:
-        bar_task = bar.add_task("bc", total=None, info="")
+        bar_task = bar.add_task("bc", total=total, info="")
 
         def progress(log) -> None:
             val = "" if log.val_nll is None else f" val nll {log.val_nll:.3f}"
@@ -151,7 +156,7 @@ def train_ppo(
     warmup: Annotated[int | None, typer.Option("--value-warmup",
                                                help="Value-only steps first.")] = None,
     select_every: SelectOpt = 0,
-    seed: SeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+    seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
     from irpo_train.train import train_ppo_from
@@ -192,7 +197,9 @@ def eval_(
 def policies(fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
     """A table of policies and what they came from."""
     s = _open(store)
-    rows = [{"name": r.name, "id": r.id if fmt is Format.json else short(r.id), "task": r.task,
+    rows = [{"name": r.name if fmt is Format.json else ", ".join(r.names) or r.name,
+             "names": list(r.names),
+             "id": r.id if fmt is Format.json else short(r.id), "task": r.task,
              "algo": r.card.get("algo"), "dataset": r.card.get("dataset"),
              "reference": r.card.get("reference"), "created": r.card.get("created", "")[:19]}
             for r in s.policies.list()]
@@ -200,6 +207,7 @@ def policies(fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
         sys.stdout.write(json.dumps(rows, indent=2) + "\n")
     else:
         for r in rows:
+            del r["names"]
             r["dataset"] = short(r["dataset"])
             r["reference"] = short(r["reference"])
         console.print(rows_table(rows))
@@ -256,7 +264,7 @@ def cycle(
     value_warmup: Annotated[int, typer.Option("--value-warmup")] = 2_048,
     select_every: SelectOpt = 0,
     bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
-    goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: SeedOpt = 0,
+    goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: CycleSeedOpt = 0,
     executor: ExecutorOpt = "local",
     device: Annotated[str, typer.Option("--device", help="Torch device of the trainers.")] = "cpu",
     resume_run: Annotated[str | None, typer.Option("--resume", help="Continue RUN.")] = None,

@@ -34,10 +34,13 @@ class PolicyRecord:
     id: str
     card: dict[str, Any]
     folder: Path
+    names: tuple[str, ...] = ()
+    """Every name that points at this policy; the one it was looked up by comes first."""
 
     @property
     def name(self) -> str | None:
-        return self.card.get("name")
+        """The name it was looked up by, else its first name, else the one it was made with."""
+        return self.names[0] if self.names else self.card.get("name")
 
     @property
     def task(self) -> str | None:
@@ -56,8 +59,8 @@ class PolicyRegistry:
         return {p.name: p.read_text().strip() for p in sorted(self.refs_dir.iterdir())
                 if p.is_file() and not p.name.startswith(fsutil.TMP_PREFIX)}
 
-    def resolve(self, ref: str) -> str:
-        refs = self.refs()
+    def resolve(self, ref: str, refs: dict[str, str] | None = None) -> str:
+        refs = self.refs() if refs is None else refs
         if ref in refs:
             return refs[ref]
         ids = set(refs.values())
@@ -70,16 +73,21 @@ class PolicyRegistry:
         known = ", ".join(refs) or "none yet"
         raise VersionNotFound(f"no policy {ref!r} in {self.store.root}; known policies: {known}")
 
-    def get(self, ref: str) -> PolicyRecord:
-        pid = self.resolve(ref)
+    def get(self, ref: str, refs: dict[str, str] | None = None) -> PolicyRecord:
+        refs = self.refs() if refs is None else refs
+        pid = self.resolve(ref, refs)
         folder = self.root / pid
         card_path = folder / "card.json"
         if not card_path.is_file():
             raise VersionNotFound(f"policy {ref!r} ({pid[:12]}) has no card; run verify")
-        return PolicyRecord(pid, json.loads(card_path.read_text()), folder)
+        names = sorted(n for n, p in refs.items() if p == pid)
+        if ref in names:
+            names = [ref] + [n for n in names if n != ref]
+        return PolicyRecord(pid, json.loads(card_path.read_text()), folder, tuple(names))
 
     def list(self) -> list[PolicyRecord]:
-        records = [self.get(pid) for pid in set(self.refs().values())]
+        refs = self.refs()  # read once for every record
+        records = [self.get(pid, refs) for pid in set(refs.values())]
         return sorted(records, key=lambda r: (r.card.get("created", ""), r.id))
 
     def staging(self) -> Path:
@@ -114,7 +122,7 @@ class PolicyRegistry:
             else:
                 fsutil.publish(staged, final)
             fsutil.write_atomic(self.refs_dir / name, pid.encode())
-        return self.get(pid)
+        return self.get(name)  # the same weights and card trained again: one policy, two names
 
     def next_name(self, prefix: str) -> str:
         """``prefix`` if free, else ``prefix_2``, ``prefix_3`` …"""

@@ -103,3 +103,15 @@ def test_a_corrupt_policy_file(trained, tmp_path):
     finally:
         shutil.rmtree(record.folder)
         shutil.copytree(copy, record.folder)
+
+
+def test_training_the_same_policy_again_adds_the_name_asked_for(trained):
+    out = run(trained, "train", "bc", "--dataset", "v1", "--task", "reach", "--epochs", "20",
+              "--name", "again")
+    assert out.exit_code == 0, out.output
+    first = trained.policies.get("pi1_0")
+    assert "BC epoch 20/20" in out.output
+    assert f"\nagain {first.id}" in out.output  # BC is deterministic: the same policy
+    rows = json.loads(run(trained, "policies", "--format", "json").output)
+    row = next(r for r in rows if r["id"] == first.id)
+    assert row["names"] == ["again", "pi1_0"] and row["name"] == "again"
