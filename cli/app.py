@@ -92,19 +92,20 @@ def init(store: StoreOpt = None) -> None:
 def list_(store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
     """A table of versions: name, id, task, episodes, steps, op, parents, created."""
     s = _open(store)
+    index = s.name_index()
     rows = [
         {"name": ", ".join(v.names), "id": short(v.id), "task": v.task, "episodes": len(v),
          "steps": v.manifest["steps"], "op": v.manifest["op"]["kind"],
-         "parents": " ".join(_label(s, p) for p in v.parents),
+         "parents": " ".join(_label(index, p) for p in v.parents),
          "created": v.manifest.get("created", "")[:19]}
         for v in s.list_versions()
     ]
     _emit_rows(rows, fmt)
 
 
-def _label(s, node_id: str) -> str:
-    """A version's or a policy's first name, else its short id."""
-    names = s.names_of(node_id) or [n for n, i in s.policies.refs().items() if i == node_id]
+def _label(index: dict[str, list[str]], node_id: str) -> str:
+    """A version's or a policy's first name (``Store.name_index``), else its short id."""
+    names = index.get(node_id)
     return names[0] if names else short(node_id)
 
 
@@ -135,13 +136,14 @@ def log(version: str, store: StoreOpt = None, fmt: FormatOpt = Format.table) -> 
     from irpo_data.lineage import log as lineage_log
 
     s = _open(store)
-    entries = lineage_log(s, s.resolve(version))
+    index = s.name_index()
+    entries = lineage_log(s, s.resolve(version), index)
     if fmt is Format.json:
         _emit_rows(entries, fmt)
         return
     rows = [{"depth": e["depth"], "kind": e["kind"], "name": ", ".join(n for n in e["names"] if n),
              "id": short(e["id"])[:8], "op": e["op"], "what": _summary(e["params"]),
-             "parents": " ".join(_label(s, p) for p in e["parents"])} for e in entries]
+             "parents": " ".join(_label(index, p) for p in e["parents"])} for e in entries]
     _emit_rows(rows, fmt)
 
 

@@ -9,34 +9,40 @@ if TYPE_CHECKING:
     from irpo_data.store import Store
 
 
-def node(store: Store, node_id: str) -> dict[str, Any]:
-    """One node of the DAG: a version (its manifest) or a policy (its card)."""
+def node(store: Store, node_id: str, index: dict[str, list[str]] | None = None
+         ) -> dict[str, Any]:
+    """One node of the DAG: a version (its manifest) or a policy (its card). ``index`` is
+    ``Store.name_index()``, read once by callers that visit many nodes."""
+    index = store.name_index() if index is None else index
     vpath = store.root / "versions" / node_id / "manifest.json"
     if vpath.is_file():
         m = json.loads(vpath.read_text())
-        return {"kind": "version", "id": node_id, "names": store.names_of(node_id),
+        return {"kind": "version", "id": node_id, "names": index.get(node_id, []),
                 "op": m["op"]["kind"], "params": m["op"]["params"], "parents": m["parents"],
                 "episodes": m["episodes"], "steps": m["steps"], "created": m.get("created")}
     ppath = store.root / "policies" / node_id / "card.json"
     if ppath.is_file():
         c = json.loads(ppath.read_text())
         parents = [p for p in (c.get("dataset"), c.get("init"), c.get("reference")) if p]
-        return {"kind": "policy", "id": node_id, "names": [c.get("name")], "op": c.get("algo"),
+        return {"kind": "policy", "id": node_id, "names": index.get(node_id) or [c.get("name")],
+                "op": c.get("algo"),
                 "params": c.get("hyperparameters", {}), "parents": list(dict.fromkeys(parents)),
                 "created": c.get("created")}
     return {"kind": "missing", "id": node_id, "names": [], "op": None, "params": {},
             "parents": []}
 
 
-def log(store: Store, start_id: str) -> list[dict[str, Any]]:
+def log(store: Store, start_id: str, index: dict[str, list[str]] | None = None
+        ) -> list[dict[str, Any]]:
     """Every ancestor of ``start_id`` (itself first), breadth first, each once, with its depth."""
+    index = store.name_index() if index is None else index
     seen: dict[str, dict[str, Any]] = {}
     frontier = [(start_id, 0)]
     while frontier:
         nid, depth = frontier.pop(0)
         if nid in seen:
             continue
-        entry = node(store, nid) | {"depth": depth}
+        entry = node(store, nid, index) | {"depth": depth}
         seen[nid] = entry
         frontier += [(p, depth + 1) for p in entry["parents"]]
     return list(seen.values())

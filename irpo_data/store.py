@@ -128,8 +128,20 @@ class Store:
                 if p.is_file() and not p.name.startswith(fsutil.TMP_PREFIX)}
 
     def names_of(self, version_id: str) -> list[str]:
-        names = [n for n, i in self.refs().items() if i == version_id]
-        return sorted(names, key=lambda n: (AUTO_NAME_RE.match(n) is None, _natural(n)))
+        """A version's names, v-names first (one read of ``refs/``)."""
+        return self.name_index(policies=False).get(version_id, [])
+
+    def name_index(self, policies: bool = True) -> dict[str, list[str]]:
+        """Every named id -> its names in display order (v-names first), versions and (with
+        ``policies``) policies, from one read of ``refs/``: for commands that label many ids."""
+        index: dict[str, list[str]] = {}
+        refs = dict(self.policies.refs()) if policies else {}
+        refs.update(self.refs())
+        for name, target in refs.items():
+            index.setdefault(target, []).append(name)
+        for names in index.values():
+            names.sort(key=lambda n: (AUTO_NAME_RE.match(n) is None, _natural(n)))
+        return index
 
     def version_ids(self) -> list[str]:
         return sorted(p.name for p in (self.root / "versions").iterdir()
@@ -153,7 +165,9 @@ class Store:
         raise VersionNotFound(f"no version {ref!r} in {self.root}; known names: {known}")
 
     def get(self, ref: str) -> Version:
-        vid = self.resolve(ref)
+        return self._load(self.resolve(ref), ref)
+
+    def _load(self, vid: str, ref: str, names: list[str] | None = None) -> Version:
         path = self.root / "versions" / vid / "manifest.json"
         try:
             manifest = json.loads(path.read_text())
@@ -164,11 +178,12 @@ class Store:
             raise VersionNotFound(
                 f"the manifest of version {ref!r} ({vid[:12]}) is unreadable; run verify"
             ) from None
-        return Version(self, vid, manifest)
+        return Version(self, vid, manifest, None if names is None else tuple(names))
 
     def list_versions(self) -> list[Version]:
-        """Committed versions, oldest first."""
-        versions = [self.get(i) for i in set(self.refs().values())]
+        """Committed versions, oldest first, with their names as ``refs/`` had them (read once)."""
+        index = self.name_index(policies=False)
+        versions = [self._load(i, i, index[i]) for i in index]
         return sorted(versions, key=lambda v: (v.manifest.get("created", ""), v.id))
 
     def task_card(self, version: Version) -> TaskCard | None:

@@ -25,6 +25,8 @@ class Version:
     store: Store = field(repr=False)
     id: str
     manifest: dict[str, Any] = field(repr=False)
+    known_names: tuple[str, ...] | None = field(default=None, repr=False, compare=False)
+    """The names as read with the version (``Store.list_versions``); None reads ``refs/``."""
 
     @property
     def name(self) -> str | None:
@@ -34,6 +36,8 @@ class Version:
 
     @property
     def names(self) -> list[str]:
+        if self.known_names is not None:
+            return list(self.known_names)
         return self.store.names_of(self.id)
 
     @property

@@ -88,6 +88,10 @@ def test_tag_gives_a_second_name(store):
     assert store.get("v1").names == ["v1", "best"]
     v2 = reach_version(store, [(1, 3)], seed=4)
     assert v2.name == "v2"
+    # one read of refs/ names every version the same way as asking each one
+    listed = {v.id: v.names for v in store.list_versions()}
+    assert listed == {v1.id: ["v1", "best"], v2.id: ["v2"]}
+    assert {i: store.name_index()[i] for i in listed} == listed
 
 
 def test_metrics_computed_at_ingest(store):
