@@ -18,6 +18,7 @@ def verify(store: Store) -> VerifyReport:
     """Check each named version: its manifest's id, its episodes file, each of its segments
     (sha256 = the file's name) and their Arrow copies. Files no version references are listed
     as leftovers (``gc`` removes them); they are not problems."""
+    from irpo_data.policies import policy_id
     from irpo_data.store import VerifyReport, version_id
 
     report = VerifyReport()
@@ -58,11 +59,13 @@ def verify(store: Store) -> VerifyReport:
             report.problems.append(f"{_rel(store, card_path)}: missing")
             continue
         try:
-            files = json.loads(card_path.read_text()).get("files", {})
+            card = json.loads(card_path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError):
             report.problems.append(f"{_rel(store, card_path)}: unreadable")
             continue
-        for fname, sha in files.items():
+        if card.get("id") != pid or policy_id(card) != pid:
+            report.problems.append(f"{_rel(store, card_path)}: id does not match")
+        for fname, sha in card.get("files", {}).items():
             _check(store, card_path.parent / fname, sha, report)
     leftovers = _unreferenced(store, live_versions, live_segments)
     report.leftovers = [_rel(store, p) for p in leftovers]

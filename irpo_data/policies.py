@@ -29,6 +29,13 @@ if TYPE_CHECKING:
 VOLATILE = ("id", "name", "created", "code_version")
 
 
+def policy_id(card: dict[str, Any]) -> str:
+    """sha256 of the card without its volatile keys (id, name, created, code_version); the card
+    lists every file's sha256, so the id pins the weights too."""
+    core = {k: v for k, v in card.items() if k not in VOLATILE}
+    return hashlib.sha256(json.dumps(core, sort_keys=True, default=str).encode()).hexdigest()
+
+
 @dataclass(frozen=True)
 class PolicyRecord:
     id: str
@@ -108,7 +115,7 @@ class PolicyRegistry:
         files = {p.name: fsutil.sha256_file(p) for p in sorted(staged.iterdir())
                  if p.name != "card.json"}
         core = {k: v for k, v in card.items() if k not in VOLATILE} | {"files": files}
-        pid = hashlib.sha256(json.dumps(core, sort_keys=True, default=str).encode()).hexdigest()
+        pid = policy_id(core)
         full = {"id": pid, "name": name, **core, "created": _now(),
                 "code_version": code_version()}
         (staged / "card.json").write_text(json.dumps(full, indent=2, sort_keys=True, default=str))

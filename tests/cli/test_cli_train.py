@@ -105,6 +105,22 @@ def test_a_corrupt_policy_file(trained, tmp_path):
         shutil.copytree(copy, record.folder)
 
 
+def test_verify_recomputes_a_policy_id_from_its_card(trained):
+    record = trained.policies.get("pi1_star")
+    card_path = record.folder / "card.json"
+    original = card_path.read_text()
+    assert run(trained, "verify").exit_code == 0
+    card = json.loads(original)
+    card["hyperparameters"]["kl_coef"] = 0.0  # an edited card no longer matches its id
+    card_path.write_text(json.dumps(card))
+    try:
+        out = run(trained, "verify")
+        assert out.exit_code != 0 and "card.json: id does not match" in out.output, out.output
+    finally:
+        card_path.write_text(original)
+    assert run(trained, "verify").exit_code == 0
+
+
 def test_training_the_same_policy_again_adds_the_name_asked_for(trained):
     out = run(trained, "train", "bc", "--dataset", "v1", "--task", "reach", "--epochs", "20",
               "--name", "again")
