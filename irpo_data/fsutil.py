@@ -80,20 +80,30 @@ def file_lock(path: Path, *, shared: bool = False, timeout: float | None = None)
                 break
             except BlockingIOError:
                 if time.monotonic() >= deadline:
-                    holder = _holder(fd)
+                    holder = _holders(fd)
                     raise StoreLocked(
                         f"{path.name} has been held by another writer{holder} for more than "
                         f"{timeout:g} s; wait for it to finish or raise IRPO_LOCK_TIMEOUT"
                     ) from None
                 time.sleep(0.02)
-        if not shared:
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, str(os.getpid()).encode(), 0)
         yield
     finally:
         os.close(fd)  # closing the descriptor releases the flock
 
 
-def _holder(fd: int) -> str:
-    pid = os.pread(fd, 32, 0).decode(errors="replace").strip()
-    return f" (pid {pid})" if pid else ""
+def _holders(fd: int) -> str:
+    """`` (pid 123, 456)``: the processes holding an flock on ``fd``'s file now, from Linux's
+    ``/proc/locks`` (waiters, marked ``->``, are not holders); empty where it cannot be read."""
+    st = os.fstat(fd)
+    where = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    try:
+        lines = Path("/proc/locks").read_text().splitlines()
+    except OSError:
+        return ""
+    pids = []
+    for line in lines:
+        fields = line.split()
+        if len(fields) >= 6 and fields[1] == "FLOCK" and fields[5] == where:
+            if fields[4].isdigit() and int(fields[4]) not in (0, os.getpid()):
+                pids.append(fields[4])
+    return f" (pid {', '.join(dict.fromkeys(pids))})" if pids else ""

@@ -71,23 +71,28 @@ def test_two_concurrent_imports_both_land_with_distinct_names(store):
     _check_every_version(store)
 
 
-def test_a_lock_held_too_long_is_named(store, monkeypatch):
-    import fcntl
+def test_a_lock_held_too_long_names_the_process_holding_it(store, monkeypatch):
+    import subprocess
+    import sys
 
     import pytest
 
     from irpo_data.errors import StoreLocked
 
     monkeypatch.setenv("IRPO_LOCK_TIMEOUT", "0.2")
-    fd = os.open(store.root / "lock", os.O_RDWR | os.O_CREAT)
-    os.write(fd, b"4242")
-    fcntl.flock(fd, fcntl.LOCK_EX)
+    hold = ("import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); time.sleep(30)")
+    holder = subprocess.Popen([sys.executable, "-c", hold, str(store.root / "lock")],
+                              stdout=subprocess.PIPE, text=True)
     try:
-        with pytest.raises(StoreLocked, match=r"pid 4242.*0\.2 s"):
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(StoreLocked, match=rf"\(pid {holder.pid}\).*0\.2 s"):
             store.ingest([_tiny()], task="reach", op="test")
     finally:
-        os.close(fd)
+        holder.kill()
+        holder.wait()
     assert store.list_versions() == []
+    store.ingest([_tiny()], task="reach", op="test")  # the holder is gone: the lock is free
 
 
 def _tiny():
