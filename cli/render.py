@@ -29,13 +29,21 @@ def short(vid: str | None) -> str:
     return vid[:12] if vid else ""
 
 
-def rows_table(rows: list[dict[str, Any]], title: str | None = None) -> Table:
-    table = Table(title=title, show_lines=False)
+def rows_table(rows: list[dict[str, Any]], title: str | None = None,
+               compact: bool = False) -> Table:
+    """One row per dict; ``compact`` drops the vertical rules so wide tables fit 80 columns."""
+    from rich import box
+
+    table = Table(title=title, show_lines=False, pad_edge=not compact,
+                  box=box.SIMPLE_HEAD if compact else box.HEAVY_HEAD)
     columns = list(rows[0]) if rows else []
-    for c in columns:
-        table.add_column(str(c))
-    for r in rows:
-        table.add_row(*(_cell(r[c]) for c in columns))
+    cells = [[_cell(r[c]) for c in columns] for r in rows]
+    for i, c in enumerate(columns):
+        # compact tables keep every cell whole; the terminal may wrap the line instead
+        widest = max([len(str(c)), *(len(row[i]) for row in cells)])
+        table.add_column(str(c), no_wrap=compact, min_width=widest if compact else None)
+    for row in cells:
+        table.add_row(*row)
     return table
 
 

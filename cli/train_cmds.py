@@ -229,7 +229,7 @@ def _report_rows(records: list[dict]) -> list[dict]:
 
     return [{"k": r["iteration"], "D_k": short(r["dataset"])[:8], "demos": r["demos"],
              "length": f"{r['demo_length_mean']:.2f}±{r['demo_length_std']:.1f}",
-             "cells": r["goals_covered"], "cover": num(r["coverage"], ".1%"),
+             "cover": num(r["coverage"], ".1%"),
              "BC ok": num(r["bc_success"], ".2f"), "BC R": num(r["bc_return"], ".1f"),
              "PPO ok": num(r["ppo_success"], ".2f"), "PPO R": num(r["ppo_return"], ".1f")}
             for r in records]
@@ -305,7 +305,7 @@ def report(
     if fmt is Format.json:
         sys.stdout.write(json.dumps(records, indent=2) + "\n")
     else:
-        console.print(rows_table(_report_rows(records), title=f"report of {run}"))
+        console.print(rows_table(_report_rows(records), title=f"report of {run}", compact=True))
     if out:
         for p in plot_report(s, run, records, out):
             console.print(f"wrote {p}")
@@ -325,7 +325,7 @@ def quickstart(store: StoreOpt = None) -> None:
                   f"goals {config.goals}, {config.ppo_steps} PPO steps each")
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
-    console.print(rows_table(_report_rows(records), title=f"report of {run_id}"))
+    console.print(rows_table(_report_rows(records), title=f"report of {run_id}", compact=True))
     for p in plot_report(s, run_id, records, s.root / "reports" / run_id):
         console.print(f"wrote {p}")
 

@@ -131,3 +131,25 @@ def test_training_the_same_policy_again_adds_the_name_asked_for(trained):
     rows = json.loads(run(trained, "policies", "--format", "json").output)
     row = next(r for r in rows if r["id"] == first.id)
     assert row["names"] == ["again", "pi1_0"] and row["name"] == "again"
+
+
+def test_cycle_then_report_as_table_json_and_plots(tmp_path):
+    import irpo_data
+
+    store = irpo_data.init_store(tmp_path / "store")
+    out = run(store, "cycle", "--task", "reach", "--iterations", "1", "--goals",
+              "keys:1000,1300,1600,1900", "--ppo-steps", "512", "--value-warmup", "256",
+              "--bc-epochs", "2")
+    assert out.exit_code == 0, out.output
+    assert "run run-1 finished" in out.output
+    records = json.loads(run(store, "report", "run-1", "--format", "json").output)
+    assert [r["iteration"] for r in records] == [0, 1]
+    assert records[1]["dataset"] in {v.id for v in store.list_versions()}
+    table = run(store, "report", "run-1", "--out", str(tmp_path / "plots"))
+    assert table.exit_code == 0, table.output
+    rows = [line for line in table.output.splitlines()
+            if line.strip() and not line.startswith("wrote ")]
+    assert all(len(line) <= 80 for line in rows), rows  # fits a terminal, no cell cut
+    assert records[0]["dataset"][:8] in table.output and "…" not in table.output
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
+        "demos.png", "lineage.png", "policies.png"]
