@@ -62,6 +62,7 @@ class ReachEnv(RobotTaskEnv):
         robot = Panda(sim, block_gripper=True, base_position=ROBOT_BASE, control_type="ee")
         task = Reach(sim, get_ee_position=robot.get_ee_position, reward_type=reward_type,
                      distance_threshold=distance_threshold, goal_range=goal_range)
+        self._start_state: int | None = None  # before super().__init__, which resets
         super().__init__(robot, task)
         # RobotTaskEnv mutates its class-level metadata; give this env its own copy.
         self.metadata = {**RobotTaskEnv.metadata, "render_fps": 1 / self.sim.dt}
@@ -77,6 +78,7 @@ class ReachEnv(RobotTaskEnv):
         gym.Env.reset(self, seed=seed)
         self.task.np_random = self.np_random
         with self.sim.no_rendering():
+            self._restore_start()
             self.robot.reset()
             self.task.reset()
         observation = self._get_obs()
@@ -89,6 +91,21 @@ class ReachEnv(RobotTaskEnv):
             observation = self._get_obs()
         success = self.task.is_success(observation["achieved_goal"], self.task.get_goal())
         return observation, {"is_success": bool(success)}
+
+    def _restore_start(self) -> None:
+        """Every episode starts from the same simulator state, contact points included.
+
+        PyBullet warm-starts its contact solver from the previous step's contacts, and resetting
+        joint angles does not clear them: without this, an episode that touches the table could
+        differ (by 3e-4 m in one step, measured) depending on which episodes this process ran
+        before, so the same goals gave different data with 1 or 2 workers."""
+        client = self.sim.physics_client
+        if self._start_state is None:
+            client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
+            self.robot.reset()
+            self._start_state = client.saveState()
+        else:
+            client.restoreState(stateId=self._start_state)
 
     def step(self, action: np.ndarray
              ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:

@@ -134,3 +134,33 @@ def test_demonstrator_on_the_full_grid_matches_the_paper(fly) -> None:
     assert (n, int(length[success].sum())) == (FULL_SUCCESSES, FULL_LENGTH_SUM)
     assert abs(n - PAPER_SUCCESSES) <= 0.01 * PAPER_SUCCESSES
     assert abs(mean_length - PAPER_MEAN_LENGTH) <= 0.05
+
+
+def test_an_episode_does_not_depend_on_the_episodes_before_it() -> None:
+    """Goal (0.03, -0.15, 0) drives the hand into the table. Before every reset restored one
+    start state and PyBullet sorted its contact pairs, this episode came out 3e-4 m different
+    after goal 2303's episode than in a fresh env (so 1 and 2 workers recorded different data)."""
+    grid = load_task("reach").grid
+    g, before = grid.centers([2304])[0], grid.centers([2303, 0])
+
+    def episode(previous) -> np.ndarray:
+        env, pilot = make_env("reach"), ReachP()
+        for goal in previous:
+            obs, _ = env.reset(seed=1, options={"goal": goal})
+            for _ in range(50):
+                obs, _, terminated, truncated, _ = env.step(pilot(obs))
+                if terminated or truncated:
+                    break
+        obs, _ = env.reset(seed=2304, options={"goal": g})
+        trace = [obs["observation"]]
+        for _ in range(50):
+            obs, _, terminated, truncated, _ = env.step(pilot(obs))
+            trace.append(obs["observation"])
+            if terminated or truncated:
+                break
+        env.close()
+        return np.array(trace)
+
+    fresh = episode([])
+    for previous in ([before[0]], list(before)):
+        np.testing.assert_array_equal(episode(previous), fresh)
