@@ -184,7 +184,9 @@ def _finite(obs: Any) -> bool:
     return bool(np.isfinite(obs).all())
 
 
-def _goals_of(card: TaskCard, keys: np.ndarray) -> list[np.ndarray | None]:
+def goals_of(card: TaskCard, keys: np.ndarray) -> list[np.ndarray | None]:
+    """The goal each key's episode is reset to: its grid cell's centre (float32, as the envs
+    take it), or None for single-goal tasks."""
     if card.grid is None:
         return [None] * len(keys)
     return list(card.grid.centers(keys).astype(np.float32))
@@ -220,7 +222,7 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
     env, actor = _env_and_actor(task, spec)
     card = load_task(task)
     stats, out = RolloutStats(), []
-    for key, goal in zip(keys, _goals_of(card, np.asarray(keys)), strict=True):
+    for key, goal in zip(keys, goals_of(card, np.asarray(keys)), strict=True):
         ep = run_episode(env, actor, goal, seed + int(key))
         stats.tried += 1
         if ep is None:

@@ -33,12 +33,12 @@ class BestCheckpoint(BaseCallback):
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         from irpo_data.goals import load_task
-        from irpo_train.rollout import _goals_of, choose_goals
+        from irpo_train.rollout import choose_goals, goals_of
 
         card = load_task(task)
         self.task, self.every, self.seed = task, int(every), int(seed)
         self.keys = choose_goals(card, goals, seed)
-        self.goal_values = _goals_of(card, self.keys)
+        self.goal_values = goals_of(card, self.keys)
         self.history: list[dict[str, Any]] = []
         self.best: tuple[float, float] | None = None
         self.best_state: dict | None = None
