@@ -133,12 +133,12 @@ class Store:
 
     def name_index(self, policies: bool = True) -> dict[str, list[str]]:
         """Every named id -> its names in display order (v-names first), versions and (with
-        ``policies``) policies, from one read of ``refs/``: for commands that label many ids."""
+        ``policies``) policies, from one read of ``refs/``: for commands that label many ids.
+        (Versions and policies name in their own folders, so one name may be both.)"""
         index: dict[str, list[str]] = {}
-        refs = dict(self.policies.refs()) if policies else {}
-        refs.update(self.refs())
-        for name, target in refs.items():
-            index.setdefault(target, []).append(name)
+        for refs in (self.refs(), self.policies.refs() if policies else {}):
+            for name, target in refs.items():
+                index.setdefault(target, []).append(name)
         for names in index.values():
             names.sort(key=lambda n: (AUTO_NAME_RE.match(n) is None, _natural(n)))
         return index

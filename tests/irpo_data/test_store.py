@@ -94,6 +94,16 @@ def test_tag_gives_a_second_name(store):
     assert {i: store.name_index()[i] for i in listed} == listed
 
 
+def test_a_version_and_a_policy_may_share_a_name(store):
+    v1 = reach_version(store, [(1, 4)])
+    store.tag("v1", "best")
+    staged = store.policies.staging()
+    (staged / "weights.pt").write_bytes(b"not really weights")
+    policy = store.policies.commit(staged, {"algo": "bc", "task": "reach"}, "best")
+    index = store.name_index()
+    assert index[v1.id] == ["v1", "best"] and index[policy.id] == ["best"]
+
+
 def test_metrics_computed_at_ingest(store):
     ep = goal_episode(reach_cell_goal(5), 6, reward=-1.0, success=True)
     v = store.ingest([ep], task="reach", op="test")
