@@ -84,9 +84,10 @@ class CycleConfig:
         from irpo_data.indicators import indicator_sql
         from irpo_train.rollout import EXECUTORS, choose_goals
 
-        choose_goals(load_task(self.task), self.goals, self.seed)
+        card = load_task(self.task)
+        choose_goals(card, self.goals, self.seed)
         if self.select_every:
-            choose_goals(load_task(self.task), self.select_goals, self.seed)
+            choose_goals(card, self.select_goals, self.seed)
         if self.f is not None:
             indicator_sql(self.f)
         if self.executor not in EXECUTORS:

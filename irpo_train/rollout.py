@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -184,12 +184,21 @@ def _finite(obs: Any) -> bool:
     return bool(np.isfinite(obs).all())
 
 
-def goals_of(card: TaskCard, keys: np.ndarray) -> list[np.ndarray | None]:
+def _goals_of(card: TaskCard, keys: np.ndarray) -> list[np.ndarray | None]:
     """The goal each key's episode is reset to: its grid cell's centre (float32, as the envs
     take it), or None for single-goal tasks."""
     if card.grid is None:
         return [None] * len(keys)
     return list(card.grid.centers(keys).astype(np.float32))
+
+
+def run_goals(env, actor, card: TaskCard, keys, seed: int
+              ) -> Iterator[tuple[int, Episode | None]]:
+    """Each key's episode (None if it diverged), reset to its cell's centre with seed
+    ``seed + key``: the one convention of recordings, evaluations and checkpoint scores."""
+    keys = [int(k) for k in keys]
+    for key, goal in zip(keys, _goals_of(card, np.asarray(keys)), strict=True):
+        yield key, run_episode(env, actor, goal, seed + key)
 
 
 _ACTORS: dict[tuple[str, ActorSpec], tuple[Any, Callable[[Any], np.ndarray]]] = {}
@@ -222,8 +231,7 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
     env, actor = _env_and_actor(task, spec)
     card = load_task(task)
     stats, out = RolloutStats(), []
-    for key, goal in zip(keys, goals_of(card, np.asarray(keys)), strict=True):
-        ep = run_episode(env, actor, goal, seed + int(key))
+    for key, ep in run_goals(env, actor, card, keys, seed):
         stats.tried += 1
         if ep is None:
             stats.diverged += 1

@@ -33,12 +33,11 @@ class BestCheckpoint(BaseCallback):
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         from irpo_data.goals import load_task
-        from irpo_train.rollout import choose_goals, goals_of
+        from irpo_train.rollout import choose_goals
 
-        card = load_task(task)
+        self.task_card = load_task(task)
         self.task, self.every, self.seed = task, int(every), int(seed)
-        self.keys = choose_goals(card, goals, seed)
-        self.goal_values = goals_of(card, self.keys)
+        self.keys = choose_goals(self.task_card, goals, seed)
         self.history: list[dict[str, Any]] = []
         self.best: tuple[float, float] | None = None
         self.best_state: dict | None = None
@@ -48,15 +47,14 @@ class BestCheckpoint(BaseCallback):
 
     def _score(self) -> None:
         from irpo_train.evaluate import summarise
-        from irpo_train.rollout import PolicyActor, run_episode
+        from irpo_train.rollout import PolicyActor, run_goals
         from irpo_train.tasks import make_env
 
         if self._env is None:
             self._env = make_env(self.task)
-        actor = PolicyActor(self.model.policy, deterministic=True)
-        episodes = [run_episode(self._env, actor, g, self.seed + int(k))
-                    for k, g in zip(self.keys, self.goal_values, strict=True)]
-        self.model.policy.set_training_mode(False)
+        actor = PolicyActor(self.model.policy, deterministic=True)  # predict(): eval mode
+        runs = run_goals(self._env, actor, self.task_card, self.keys, self.seed)
+        episodes = [ep for _, ep in runs]
         kept = [ep for ep in episodes if ep is not None]
         summary = summarise(kept, len(episodes))
         ret = summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
