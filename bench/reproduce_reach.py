@@ -44,7 +44,8 @@ def _config(args) -> CycleConfig:
     return CycleConfig(task="reach", iterations=args.iterations, goals=args.goals,
                        ppo_steps=args.ppo_steps, lambdas=[args.lam], ppo_lr=args.ppo_lr,
                        value_warmup=args.value_warmup, workers=args.workers,
-                       select_every=args.select_every)
+                       select_every=args.select_every, log_std_floor=args.log_std_floor,
+                       seed=args.seed)
 
 
 def irpo_arm(store, args) -> dict:
@@ -69,7 +70,8 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
                            learning_rate=args.ppo_lr,
                            total_timesteps=args.ppo_steps * args.iterations,
                            value_warmup_steps=args.value_warmup,
-                           select_every=args.select_every, seed=config.seed + 1)
+                           select_every=args.select_every, seed=config.seed + 1,
+                           log_std_floor=args.log_std_floor)
     metrics = evaluate_policy(store, fixed.id, "reach", args.goals, workers=args.workers)
     selection = fixed.card.get("selection") or {}
     return {"part": "fixed", "bc": bc, "policy": fixed.id, "metrics": metrics,
@@ -80,7 +82,8 @@ def compare(irpo: dict, fixed: dict, args) -> None:
     records = irpo["records"]
     print(f"\nReach, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} PPO "
           f"steps (value warm-up {args.value_warmup}, lr {args.ppo_lr or '1e-4 (Table 8)'} "
-          f"decayed linearly, λ {args.lam}, best checkpoint every {args.select_every} steps)")
+          f"decayed linearly, λ {args.lam}, best checkpoint every {args.select_every} steps, "
+          f"log σ floor {getattr(args, 'log_std_floor', None)})")
     if irpo["bc"] != fixed["bc"]:
         print(f"warning: the arms' π_1^0 differ ({irpo['bc'][:12]} vs {fixed['bc'][:12]})")
     print("iter  demos  length  coverage   BC success/return   PPO success/return")
@@ -117,6 +120,9 @@ def main() -> None:
                         help="default: a tenth of --ppo-steps")
     parser.add_argument("--select-every", type=int, default=25_000,
                         help="score checkpoints every N PPO steps; 0 keeps the last")
+    parser.add_argument("--log-std-floor", type=float, default=None,
+                        help="raise the median log σ of each PPO start to this (default: BC's σ)")
+    parser.add_argument("--seed", type=int, default=0, help="the cycle's seed (both arms)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both")
     parser.add_argument("--json", default=None, help="write this arm's results here")

@@ -140,6 +140,10 @@ def train_bc(
     console.print(f"{rec.name} {rec.id}  (BC on {short(rec.card['dataset'])})")
 
 
+FloorOpt = Annotated[float | None, typer.Option(
+    "--log-std-floor", help="Raise the median of π's log σ parameters to at least this before "
+    "PPO (BC on a deterministic policy's rollouts leaves σ too small to explore); π_ref keeps "
+    "BC's σ. Default: BC's σ, as the paper.")]
 SelectOpt = Annotated[int, typer.Option(
     "--select-every", help="Keep PPO's best checkpoint, scored every N env steps on "
     "128 sampled goals (the authors' EvalCallback); 0 keeps the last.")]
@@ -155,7 +159,7 @@ def train_ppo(
                                              help="fixed, annealed or ema.")] = "fixed",
     warmup: Annotated[int | None, typer.Option("--value-warmup",
                                                help="Value-only steps first.")] = None,
-    select_every: SelectOpt = 0,
+    select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
     seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
@@ -164,7 +168,8 @@ def train_ppo(
     s = _open(store)
     rec = train_ppo_from(s, init, task, name=name, kl_coef=lam, total_timesteps=steps,
                          kl_schedule=kl_schedule, value_warmup_steps=warmup, seed=seed,
-                         select_every=select_every, callback=_ppo_bar())
+                         select_every=select_every, log_std_floor=log_std_floor,
+                         callback=_ppo_bar())
     console.print(f"{rec.name} {rec.id}  (KL-PPO from {rec.card['init'][:12]}, λ={lam})")
 
 
@@ -262,7 +267,7 @@ def cycle(
     ppo_lr: Annotated[float | None, typer.Option("--ppo-lr", help="PPO learning rate "
                                                  "(task card's by default).")] = None,
     value_warmup: Annotated[int, typer.Option("--value-warmup")] = 2_048,
-    select_every: SelectOpt = 0,
+    select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
     bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
     goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: CycleSeedOpt = 0,
     executor: ExecutorOpt = "local",
@@ -281,7 +286,8 @@ def cycle(
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
                              lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps,
                              value_warmup=value_warmup, ppo_lr=ppo_lr, bc_epochs=bc_epochs,
-                             select_every=select_every, goals=goals,
+                             select_every=select_every, log_std_floor=log_std_floor,
+                             goals=goals,
                              workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)
     else:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -54,6 +55,9 @@ class CycleConfig:
     ``select_goals`` (as the authors' EvalCallback); 0: π_k* is the last."""
     select_goals: str = "sample:128"
     """Goals that score the checkpoints."""
+    log_std_floor: float | None = None
+    """None: each PPO starts with π_k^0's σ (the paper). A number: PPO first raises the median
+    of π's log σ parameters to at least this (π_ref keeps BC's σ), see ``raise_log_std``."""
     bc_epochs: int | None = None
     """BC epochs (default: the task card's)."""
     goals: str = "sample:256"
@@ -80,6 +84,8 @@ class CycleConfig:
             raise InvalidData("λ must be >= 0")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
+        if self.log_std_floor is not None and not math.isfinite(self.log_std_floor):
+            raise InvalidData(f"the log σ floor must be a finite number, got {self.log_std_floor}")
         from irpo_data.goals import load_task
         from irpo_data.indicators import indicator_sql
         from irpo_train.rollout import EXECUTORS, choose_goals
@@ -278,6 +284,7 @@ class _Runner:
                                    total_timesteps=c.ppo_steps, value_warmup_steps=c.value_warmup,
                                    learning_rate=c.ppo_lr, select_every=c.select_every,
                                    select_goals=c.select_goals, seed=c.seed + k,
+                                   log_std_floor=c.log_std_floor,
                                    device=c.device, callback=callback).id
         return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
 

@@ -68,6 +68,28 @@ def kl_to_reference(ref_policy: ActorCriticPolicy, obs: th.Tensor, pi: Distribut
     return gaussian_kl(ref, pi.distribution)
 
 
+def raise_log_std(policy: ActorCriticPolicy, floor: float) -> float:
+    """Raise π's exploration noise to a floor; return the shift (0 when already at or above it)::
+
+        shift = max(0, floor − median(log σ)),   log σ ← log σ + shift   (every parameter)
+
+    log σ is the policy's ``log_std`` parameter (gSDE: one per latent feature and action; σ(s) is
+    then scaled by the same ``e^shift`` in every state). BC on rollouts of a deterministic policy
+    fits σ to its own residual; on reach's D_1 that left log σ at about −3.9 against −2.8 on the
+    demonstrator's D_0, and PPO's clipped ratio then barely moves the policy.
+    """
+    _check_floor(floor)
+    with th.no_grad():
+        shift = max(0.0, float(floor) - float(policy.log_std.median()))
+        policy.log_std.add_(shift)
+    return shift
+
+
+def _check_floor(floor: float | None) -> None:
+    if floor is not None and not np.isfinite(floor):
+        raise InvalidData(f"the log σ floor must be a finite number, got {floor}")
+
+
 def _check_kl_args(kl_coef: float, kl_schedule: str, ema_alpha: float, warmup: int) -> None:
     if not np.isfinite(kl_coef) or kl_coef < 0:
         raise InvalidData(f"the KL coefficient λ must be a finite number >= 0, got {kl_coef}")
@@ -102,6 +124,8 @@ class KLPPO(PPO):
     :param ema_alpha: α of the ``ema`` schedule, applied once per PPO iteration.
     :param value_warmup_steps: environment steps (counted in ``learn()``'s total, rounded up to
         whole rollouts) during which only the value function trains.
+    :param log_std_floor: None, or the least median of π's log σ parameters at the start: below
+        it, every one is raised by the difference (:func:`raise_log_std`). π_ref keeps the BC σ.
     :param ppo_kwargs: passed to :class:`stable_baselines3.PPO` unchanged.
     """
 
@@ -115,9 +139,11 @@ class KLPPO(PPO):
         kl_schedule: KLSchedule = "fixed",
         ema_alpha: float = 0.99,
         value_warmup_steps: int = 0,
+        log_std_floor: float | None = None,
         **ppo_kwargs: Any,
     ) -> None:
         _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps)
+        _check_floor(log_std_floor)
         if init_policy is not None:
             if ppo_kwargs.get("policy_kwargs"):
                 raise InvalidData("pass either init_policy or policy_kwargs, not both")
@@ -136,6 +162,9 @@ class KLPPO(PPO):
         super().__init__(policy, env, **ppo_kwargs)
         if init_policy is not None:
             self._start_from(init_policy)
+        self.log_std_shift = 0.0
+        if log_std_floor is not None:
+            self.log_std_shift = raise_log_std(self.policy, log_std_floor)
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -360,6 +389,9 @@ class KLPPOConfig:
     """GAE λ (not the KL λ)."""
     ent_coef: float = 1e-4
     """Entropy bonus coefficient."""
+    log_std_floor: float | None = None
+    """None: π starts with the BC policy's σ (the paper). A number: PPO first raises π's log σ
+    parameters so their median is at least this (:func:`raise_log_std`); π_ref keeps BC's σ."""
     clip_range: float = 0.2
     """PPO ratio clipping (SB3 default)."""
     vf_coef: float = 0.5
@@ -381,6 +413,7 @@ class KLPPOConfig:
 
     def __post_init__(self) -> None:
         _check_kl_args(self.kl_coef, self.kl_schedule, self.ema_alpha, self.value_warmup_steps)
+        _check_floor(self.log_std_floor)
         checks = {
             "total_timesteps must be >= 1": self.total_timesteps >= 1,
             "learning_rate must be > 0": self.learning_rate > 0,
@@ -422,6 +455,7 @@ def make_kl_ppo(
         kl_schedule=config.kl_schedule,
         ema_alpha=config.ema_alpha,
         value_warmup_steps=config.value_warmup_steps,
+        log_std_floor=config.log_std_floor,
         **ppo_kwargs(config),
     )
 

@@ -154,7 +154,8 @@ def train_ppo_from(
         "algo": "kl_ppo", "task": task, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
-        "metrics": {"timesteps": int(model.num_timesteps)}, "curve": curve,
+        "metrics": {"timesteps": int(model.num_timesteps),
+                    "log_std_shift": model.log_std_shift}, "curve": curve,
         "selection": selector.card() if selector else None,
     }
     with store.writing():

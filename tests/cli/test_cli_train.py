@@ -70,6 +70,15 @@ def test_rollout_then_log_shows_the_policy(trained):
     assert ("policy", "pi1_0") in kinds and ("version", "v1") in kinds
 
 
+def test_ppo_with_a_log_std_floor_records_the_shift(trained):
+    out = run(trained, "train", "ppo", "--init", "pi1_0", "--steps", "256", "--value-warmup",
+              "0", "--log-std-floor", "0", "--name", "floored")
+    assert out.exit_code == 0, out.output
+    card = trained.policies.get("floored").card
+    assert card["hyperparameters"]["log_std_floor"] == 0.0
+    assert card["metrics"]["log_std_shift"] > 0
+
+
 @pytest.mark.parametrize("args, code, message", [
     (("demos", "--task", "nope"), 7, "known tasks"),
     (("demos", "--task", "reach", "--goals", "keys:5000"), 6, "goal keys must be in"),
@@ -80,6 +89,8 @@ def test_rollout_then_log_shows_the_policy(trained):
     (("cycle", "--task", "reach", "--iterations", "0"), 6, "at least 1"),
     (("cycle", "--task", "reach", "--select-every", "-1"), 6, "--select-every must be >= 0"),
     (("cycle", "--resume", "run-9"), 3, "no run 'run-9'"),
+    (("cycle", "--task", "reach", "--log-std-floor", "nan"), 6, "log σ floor must be a finite"),
+    (("train", "ppo", "--init", "pi1_0", "--log-std-floor", "inf"), 6, "log σ floor must be"),
     (("cycle", "--task", "attitude", "--from", "v1"), 5, "of task 'reach'"),
 ])
 def test_training_errors(trained, args, code, message):

@@ -57,6 +57,23 @@ def test_the_cycle_leaves_linked_lineage(finished):
     assert store.verify().ok
 
 
+def test_log_std_floor_reaches_each_ppo_and_is_recorded(finished):
+    """Without a floor PPO starts from BC's σ (shift 0 on the card); with one above BC's σ the
+    card records the floor and a positive shift, and π_ref is still the BC policy."""
+    store, run = finished
+    steps = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+    plain = store.policies.get(steps[(1, "ppo")]["output"])
+    assert plain.card["metrics"]["log_std_shift"] == 0.0
+    assert plain.card["hyperparameters"]["log_std_floor"] is None
+    floored = run_cycle(store, tiny(iterations=1, start=steps[(1, "boost")]["output"],
+                                    log_std_floor=1.0, seed=7))
+    ppo = store.policies.get(next(s["output"] for s in floored["steps"] if s["kind"] == "ppo"))
+    bc = next(s["output"] for s in floored["steps"] if s["kind"] == "bc")
+    assert ppo.card["hyperparameters"]["log_std_floor"] == 1.0
+    assert ppo.card["metrics"]["log_std_shift"] > 0
+    assert ppo.card["reference"] == bc
+
+
 def test_report_numbers_equal_stats(finished, tmp_path):
     store, run = finished
     records = report(store, run["id"])

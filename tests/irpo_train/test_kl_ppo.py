@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from stable_baselines3.common.logger import configure
 
 from irpo_data.errors import InvalidData
@@ -18,6 +20,7 @@ from irpo_train.kl_ppo import (
     gaussian_kl,
     kl_to_reference,
     make_kl_ppo,
+    raise_log_std,
     train_kl_ppo,
 )
 from irpo_train.policy_io import build_policy, new_spec
@@ -288,3 +291,52 @@ def test_learning_rate_schedule(schedule, at_quarter):
 def test_unknown_learning_rate_schedule_is_refused():
     with pytest.raises(InvalidData, match="lr_schedule must be one of linear, constant"):
         small_config(lr_schedule="cosine")
+
+
+# --------------------------------------------------------------------------- the log σ floor
+
+POLICY = pendulum_policy()
+
+
+@settings(max_examples=40, deadline=None)
+@given(floor=st.floats(-6.0, 2.0), offset=st.floats(-3.0, 3.0))
+def test_raise_log_std_is_the_least_uniform_shift_to_the_floor(floor, offset):
+    """shift = max(0, floor − median log σ): after it the median is ≥ floor, every parameter
+    moved by the same shift, and a policy already at the floor is left as it was."""
+    with th.no_grad():
+        POLICY.log_std.copy_(th.linspace(-1, 1, POLICY.log_std.numel()).view_as(POLICY.log_std)
+                             + offset)
+    before = POLICY.log_std.detach().clone()
+    shift = raise_log_std(POLICY, floor)
+    after = POLICY.log_std.detach()
+    assert shift == pytest.approx(max(0.0, floor - float(before.median())))
+    assert th.allclose(after - before, th.full_like(before, shift), atol=1e-5)
+    assert float(after.median()) >= floor - 1e-5
+    if float(before.median()) >= floor:
+        assert shift == 0.0 and th.equal(after, before)
+
+
+def test_log_std_floor_raises_pi_and_leaves_the_reference():
+    init = pendulum_policy()
+    with th.no_grad():
+        init.log_std.fill_(-4.0)
+    model = make_kl_ppo(PENDULUM, init, small_config(log_std_floor=-3.0))
+    assert model.log_std_shift == pytest.approx(1.0)
+    assert th.allclose(model.policy.log_std, th.full_like(init.log_std, -3.0))
+    assert th.equal(model.ref_policy.log_std, init.log_std)
+    obs = th.as_tensor(PENDULUM.observation_space.sample()[None])
+    with th.no_grad():  # same mean, so the KL comes from σ alone, and it is > 0
+        kl = kl_to_reference(model.ref_policy, obs, model.policy.get_distribution(obs))
+    assert kl.item() > 0
+
+
+def test_without_a_floor_pi_starts_with_the_bc_sigma():
+    init = pendulum_policy()
+    model = make_kl_ppo(PENDULUM, init, small_config())
+    assert model.log_std_shift == 0.0
+    assert th.equal(model.policy.log_std, init.log_std)
+
+
+def test_a_non_finite_floor_is_refused():
+    with pytest.raises(InvalidData, match="log σ floor"):
+        small_config(log_std_floor=float("nan"))
