@@ -19,7 +19,9 @@ The two arms can run as two processes (one core each), then be compared::
     wait; python bench/reproduce_reach.py --compare irpo.json fixed.json
 
 BC is deterministic, so the fixed arm's π_1^0, trained in its own store, is the IRPO arm's
-(the printed policy ids show it).
+(the printed policy ids show it). The README's runs (``--ppo-steps 500000 --ppo-lr 2e-5``, and
+``--ppo-steps 1000000`` at Table 8's lr) are in ``bench/results/``; ``--compare`` reprints them.
+``--log-std-floor`` and ``--seed`` reach both arms.
 """
 
 from __future__ import annotations
