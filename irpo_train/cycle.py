@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -84,12 +83,12 @@ class CycleConfig:
             raise InvalidData("λ must be >= 0")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
-        if self.log_std_floor is not None and not math.isfinite(self.log_std_floor):
-            raise InvalidData(f"the log σ floor must be a finite number, got {self.log_std_floor}")
         from irpo_data.goals import load_task
         from irpo_data.indicators import indicator_sql
+        from irpo_train.kl_ppo import check_log_std_floor
         from irpo_train.rollout import EXECUTORS, choose_goals
 
+        check_log_std_floor(self.log_std_floor)
         card = load_task(self.task)
         choose_goals(card, self.goals, self.seed)
         if self.select_every:

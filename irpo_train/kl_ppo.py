@@ -78,14 +78,15 @@ def raise_log_std(policy: ActorCriticPolicy, floor: float) -> float:
     fits σ to its own residual; on reach's D_1 that left log σ at about −3.9 against −2.8 on the
     demonstrator's D_0, and PPO's clipped ratio then barely moves the policy.
     """
-    _check_floor(floor)
+    check_log_std_floor(floor)
     with th.no_grad():
         shift = max(0.0, float(floor) - float(policy.log_std.median()))
         policy.log_std.add_(shift)
     return shift
 
 
-def _check_floor(floor: float | None) -> None:
+def check_log_std_floor(floor: float | None) -> None:
+    """Refuse a floor that is not None and not finite (KLPPOConfig, KLPPO, the cycle)."""
     if floor is not None and not np.isfinite(floor):
         raise InvalidData(f"the log σ floor must be a finite number, got {floor}")
 
@@ -143,7 +144,7 @@ class KLPPO(PPO):
         **ppo_kwargs: Any,
     ) -> None:
         _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps)
-        _check_floor(log_std_floor)
+        check_log_std_floor(log_std_floor)
         if init_policy is not None:
             if ppo_kwargs.get("policy_kwargs"):
                 raise InvalidData("pass either init_policy or policy_kwargs, not both")
@@ -413,7 +414,7 @@ class KLPPOConfig:
 
     def __post_init__(self) -> None:
         _check_kl_args(self.kl_coef, self.kl_schedule, self.ema_alpha, self.value_warmup_steps)
-        _check_floor(self.log_std_floor)
+        check_log_std_floor(self.log_std_floor)
         checks = {
             "total_timesteps must be >= 1": self.total_timesteps >= 1,
             "learning_rate must be > 0": self.learning_rate > 0,
