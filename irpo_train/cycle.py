@@ -43,12 +43,19 @@ class CycleConfig:
     """Indicator of boost (default: the task card's)."""
     lambdas: list[float] = field(default_factory=lambda: [0.1])
     """λ_k per iteration; one value applies to all, else one per iteration."""
+    preset: str | None = None
+    """The task card's PPO preset (``paper``, ``authors``; None: the card's default)."""
     ppo_steps: int = 20_000
-    """Env steps of each PPO run (warm-up included)."""
-    value_warmup: int = 2_048
-    """Value-only env steps before PPO updates the policy."""
+    """Env steps of each PPO run (``total_timesteps``; the warm-up is included only when the
+    preset's warm-up is ``inside``)."""
+    value_warmup: int | None = 2_048
+    """Value warm-up env steps of each PPO run (None: the preset's)."""
     ppo_lr: float | None = None
-    """PPO learning rate (default: the task card's, paper Table 8)."""
+    """PPO learning rate (None: the preset's)."""
+    envs: int | None = None
+    """Parallel PPO environments (None: the preset's)."""
+    env_processes: int | None = None
+    """Processes that step them (None: the preset's)."""
     select_every: int = 0
     """> 0: π_k* is PPO's best checkpoint, scored every this many env steps on
     ``select_goals`` (as the authors' EvalCallback); 0: π_k* is the last."""
@@ -70,6 +77,16 @@ class CycleConfig:
     executor: str = "local"
     """Where rollouts run: local processes or ray."""
 
+    def ppo_config(self, k: int):
+        """The KL-PPO settings of iteration ``k``: the preset with this cycle's overrides."""
+        from irpo_train.train import ppo_config
+
+        return ppo_config(self.task, self.preset, kl_coef=self.lam(k),
+                          total_timesteps=self.ppo_steps, value_warmup_steps=self.value_warmup,
+                          learning_rate=self.ppo_lr, n_envs=self.envs,
+                          env_processes=self.env_processes, seed=self.seed + k,
+                          log_std_floor=self.log_std_floor, device=self.device)
+
     def lam(self, k: int) -> float:
         return self.lambdas[0] if len(self.lambdas) == 1 else self.lambdas[k - 1]
 
@@ -89,6 +106,7 @@ class CycleConfig:
         from irpo_train.rollout import EXECUTORS, choose_goals
 
         check_log_std_floor(self.log_std_floor)
+        self.ppo_config(1)  # refuses bad PPO settings (a budget that is all warm-up, …)
         card = load_task(self.task)
         choose_goals(card, self.goals, self.seed)
         if self.select_every:
@@ -279,12 +297,16 @@ class _Runner:
         c = self.config
         if found is None:
             callback = self.progress.ppo(f"PPO {k}")
-            found = train_ppo_from(self.store, init, c.task, name=name, kl_coef=c.lam(k),
-                                   total_timesteps=c.ppo_steps, value_warmup_steps=c.value_warmup,
-                                   learning_rate=c.ppo_lr, select_every=c.select_every,
-                                   select_goals=c.select_goals, seed=c.seed + k,
-                                   log_std_floor=c.log_std_floor,
-                                   device=c.device, callback=callback).id
+            folder = self.store.root / "runs" / f"{self.run_file['id']}.ckpt" / f"ppo-{k}"
+            found = train_ppo_from(self.store, init, c.task, name=name, preset=c.preset,
+                                   kl_coef=c.lam(k), total_timesteps=c.ppo_steps,
+                                   value_warmup_steps=c.value_warmup, learning_rate=c.ppo_lr,
+                                   n_envs=c.envs, env_processes=c.env_processes,
+                                   select_every=c.select_every, select_goals=c.select_goals,
+                                   seed=c.seed + k, log_std_floor=c.log_std_floor,
+                                   device=c.device, callback=callback, checkpoint_dir=folder,
+                                   resume=(folder / "state.json").is_file(),
+                                   notify=self.notify).id
         return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
 
     def evaluate(self, policy: str) -> dict[str, Any]:

@@ -20,6 +20,7 @@ on-policy rollouts, so the first policy gradients use a value function that know
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -41,23 +42,31 @@ from irpo_train.policy_io import policy_kwargs, policy_spec
 from irpo_train.spaces import check_sorted
 
 KLSchedule = Literal["fixed", "annealed", "ema"]
+KLReduction = Literal["mean", "sum"]
+KL_REDUCTIONS: tuple[str, ...] = ("mean", "sum")
+WarmupMode = Literal["separate", "inside"]
+WARMUP_MODES: tuple[str, ...] = ("separate", "inside")
 KL_SCHEDULES: tuple[str, ...] = ("fixed", "annealed", "ema")
 LRSchedule = Literal["linear", "constant"]
 LR_SCHEDULES: tuple[str, ...] = ("linear", "constant")
 
 
-def gaussian_kl(p: Normal, q: Normal) -> th.Tensor:
-    """KL(p ‖ q) of two diagonal Gaussians, summed over action dimensions, one value per state::
+def gaussian_kl(p: Normal, q: Normal, reduction: KLReduction = "sum") -> th.Tensor:
+    """KL(p ‖ q) of two diagonal Gaussians over the d action dimensions, one value per state::
 
-    Σ_i  log(σ_q,i / σ_p,i) + (σ_p,i² + (μ_p,i − μ_q,i)²) / (2 σ_q,i²) − ½
+    kl_i = log(σ_q,i / σ_p,i) + (σ_p,i² + (μ_p,i − μ_q,i)²) / (2 σ_q,i²) − ½
+    sum:  Σ_i kl_i             (the KL of the joint distribution)
+    mean: (1/d) Σ_i kl_i       (the authors' code: SB3's per-dimension KL, averaged)
     """
     var_p, var_q = p.scale.square(), q.scale.square()
     per_dim = th.log(q.scale / p.scale) + (var_p + (p.loc - q.loc).square()) / (2 * var_q) - 0.5
-    return per_dim.sum(dim=-1)
+    return per_dim.mean(dim=-1) if reduction == "mean" else per_dim.sum(dim=-1)
 
 
-def kl_to_reference(ref_policy: ActorCriticPolicy, obs: th.Tensor, pi: Distribution) -> th.Tensor:
-    """KL(π_ref(·|s) ‖ π(·|s)) per state; gradients flow into π only.
+def kl_to_reference(ref_policy: ActorCriticPolicy, obs: th.Tensor, pi: Distribution,
+                    reduction: KLReduction = "sum") -> th.Tensor:
+    """KL(π_ref(·|s) ‖ π(·|s)) per state, summed or averaged over action dimensions
+    (:func:`gaussian_kl`); gradients flow into π only.
 
     Both SB3 Gaussians (``DiagGaussianDistribution`` and gSDE's ``StateDependentNoiseDistribution``)
     keep the per-state Normal in ``.distribution``; with gSDE its variance is
@@ -65,7 +74,7 @@ def kl_to_reference(ref_policy: ActorCriticPolicy, obs: th.Tensor, pi: Distribut
     """
     with th.no_grad():
         ref = ref_policy.get_distribution(obs).distribution
-    return gaussian_kl(ref, pi.distribution)
+    return gaussian_kl(ref, pi.distribution, reduction)
 
 
 def raise_log_std(policy: ActorCriticPolicy, floor: float) -> float:
@@ -91,23 +100,53 @@ def check_log_std_floor(floor: float | None) -> None:
         raise InvalidData(f"the log σ floor must be a finite number, got {floor}")
 
 
-def _check_kl_args(kl_coef: float, kl_schedule: str, ema_alpha: float, warmup: int) -> None:
+def _check_kl_args(kl_coef: float, kl_schedule: str, ema_alpha: float, warmup: int,
+                   kl_reduction: str = "mean", warmup_mode: str = "inside") -> None:
     if not np.isfinite(kl_coef) or kl_coef < 0:
         raise InvalidData(f"the KL coefficient λ must be a finite number >= 0, got {kl_coef}")
     if kl_schedule not in KL_SCHEDULES:
         raise InvalidData(f"unknown λ schedule {kl_schedule!r}; one of {', '.join(KL_SCHEDULES)}")
+    if kl_reduction not in KL_REDUCTIONS:
+        raise InvalidData(f"unknown KL reduction {kl_reduction!r}; one of "
+                          f"{', '.join(KL_REDUCTIONS)}")
+    if warmup_mode not in WARMUP_MODES:
+        raise InvalidData(f"unknown warm-up mode {warmup_mode!r}; one of {', '.join(WARMUP_MODES)}")
     if not 0 <= ema_alpha <= 1:
         raise InvalidData(f"ema_alpha must be in [0, 1], got {ema_alpha}")
     if warmup < 0:
         raise InvalidData(f"value_warmup_steps must be >= 0, got {warmup}")
 
 
+def warmup_timesteps(value_warmup_steps: int, rollout_steps: int) -> int:
+    """Env steps a warm-up takes: ``value_warmup_steps`` rounded up to whole rollouts."""
+    return -(-int(value_warmup_steps) // int(rollout_steps)) * int(rollout_steps)
+
+
+def learn_timesteps(ppo_timesteps: int, value_warmup_steps: int, rollout_steps: int,
+                    warmup_mode: str) -> int:
+    """Env steps of ``learn()`` for a PPO budget: the budget itself (``inside``: the warm-up is
+    its first part) or the warm-up plus the budget (``separate``).
+
+    An ``inside`` budget that the warm-up fills is refused: it would train nothing."""
+    warmup = warmup_timesteps(value_warmup_steps, rollout_steps)
+    if warmup_mode == "separate":
+        return warmup + int(ppo_timesteps)
+    if value_warmup_steps and ppo_timesteps <= warmup:
+        raise InvalidData(
+            f"a PPO budget of {ppo_timesteps} env steps is all value warm-up ({warmup} steps, "
+            f"inside the budget): raise the steps or lower the warm-up")
+    return int(ppo_timesteps)
+
+
 def _frozen_copy(policy: ActorCriticPolicy) -> ActorCriticPolicy:
     """A new policy with the same constructor arguments and weights, eval mode, no gradients.
 
     (Rebuilt the way SB3 reloads policies; ``deepcopy`` fails on gSDE's sampled noise matrix.)
+    Building it draws initial weights from torch's generator; that draw happens on a fork of the
+    generator, so a KLPPO run consumes the same random numbers as SB3's PPO.
     """
-    ref = type(policy)(**policy._get_constructor_parameters()).to(policy.device)
+    with th.random.fork_rng(devices=[]):
+        ref = type(policy)(**policy._get_constructor_parameters()).to(policy.device)
     ref.load_state_dict(policy.state_dict())
     ref.optimizer = None  # type: ignore[assignment]  # never stepped
     ref.set_training_mode(False)
@@ -122,9 +161,14 @@ class KLPPO(PPO):
         frozen copy of the freshly initialised policy.
     :param kl_coef: λ ≥ 0.
     :param kl_schedule: ``fixed``, ``annealed`` or ``ema`` (see the module docstring).
+    :param kl_reduction: ``mean`` (the authors': KL per action dimension, averaged) or ``sum``
+        (the KL of the joint Gaussian, d times the mean).
     :param ema_alpha: α of the ``ema`` schedule, applied once per PPO iteration.
-    :param value_warmup_steps: environment steps (counted in ``learn()``'s total, rounded up to
-        whole rollouts) during which only the value function trains.
+    :param value_warmup_steps: environment steps (rounded up to whole rollouts) of value warm-up.
+    :param warmup_mode: ``separate`` (the authors'): the warm-up is its own phase before the PPO
+        budget, with its own lr schedule over its own length; the actor's layers are frozen and
+        V(s) and log σ train under the full loss. ``inside``: the warm-up is the first part of
+        the budget and trains V(s) alone (log σ frozen too).
     :param log_std_floor: None, or the least median of π's log σ parameters at the start: below
         it, every one is raised by the difference (:func:`raise_log_std`). π_ref keeps the BC σ.
     :param ppo_kwargs: passed to :class:`stable_baselines3.PPO` unchanged.
@@ -138,12 +182,15 @@ class KLPPO(PPO):
         init_policy: ActorCriticPolicy | None = None,
         kl_coef: float = 0.1,
         kl_schedule: KLSchedule = "fixed",
+        kl_reduction: KLReduction = "mean",
         ema_alpha: float = 0.99,
         value_warmup_steps: int = 0,
+        warmup_mode: WarmupMode = "inside",
         log_std_floor: float | None = None,
         **ppo_kwargs: Any,
     ) -> None:
-        _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps)
+        _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps, kl_reduction,
+                       warmup_mode)
         check_log_std_floor(log_std_floor)
         if init_policy is not None:
             if ppo_kwargs.get("policy_kwargs"):
@@ -156,16 +203,64 @@ class KLPPO(PPO):
             ppo_kwargs["policy_kwargs"] = policy_kwargs(policy_spec(init_policy))
         self.kl_coef = float(kl_coef)
         self.kl_schedule = kl_schedule
+        self.kl_reduction = kl_reduction
         self.ema_alpha = float(ema_alpha)
         self.value_warmup_steps = int(value_warmup_steps)
+        self.warmup_mode = warmup_mode
         self.warmup_steps_done = 0
         self.kl_history: list[dict[str, Any]] = []
+        self.after_update: Callable[[KLPPO], None] | None = None
+        """Called after every update (the checkpointer of :mod:`irpo_train.checkpoint`)."""
+        self._run_end = 0
         super().__init__(policy, env, **ppo_kwargs)
         if init_policy is not None:
             self._start_from(init_policy)
         self.log_std_shift = 0.0
         if log_std_floor is not None:
             self.log_std_shift = raise_log_std(self.policy, log_std_floor)
+
+    # -- the run's phases: value warm-up, then PPO ---------------------------------------------
+
+    @property
+    def rollout_steps(self) -> int:
+        """Environment steps of one rollout (``n_steps`` × number of envs)."""
+        return self.n_steps * self.n_envs
+
+    def warmup_timesteps(self) -> int:
+        """Env steps the warm-up takes: ``value_warmup_steps`` rounded up to whole rollouts."""
+        return warmup_timesteps(self.value_warmup_steps, self.rollout_steps)
+
+    def learn_timesteps(self, ppo_timesteps: int) -> int:
+        """What to pass to ``learn()`` for a PPO budget (:func:`learn_timesteps`)."""
+        return learn_timesteps(ppo_timesteps, self.value_warmup_steps, self.rollout_steps,
+                               self.warmup_mode)
+
+    def warming_up(self) -> bool:
+        """Whether the next update is one of the value warm-up's."""
+        return self.warmup_steps_done < self.value_warmup_steps
+
+    def _setup_learn(self, total_timesteps: int, *args: Any, **kwargs: Any):
+        total, callback = super()._setup_learn(total_timesteps, *args, **kwargs)
+        self._run_end = int(total)
+        return total, callback
+
+    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int
+                                           ) -> None:
+        """Progress of the current phase, 1 → 0: the lr, clip range and ``annealed`` λ schedules
+        run over the warm-up and then again over PPO when the warm-up is ``separate``."""
+        start, end = 0, max(self._run_end, total_timesteps)
+        if self.warmup_mode == "separate" and self.value_warmup_steps:
+            if self.warming_up():
+                end = self.warmup_timesteps()
+            else:
+                start = self.warmup_timesteps()
+        self._current_progress_remaining = 1.0 - (num_timesteps - start) / max(end - start, 1)
+
+    def restart_episodes(self, seed: int) -> None:
+        """End every env's episode and start new ones from ``seed`` (env i: seed + i)."""
+        self.env.seed(seed)
+        self._last_obs = self.env.reset()  # type: ignore[assignment]
+        self._last_episode_starts = np.ones((self.env.num_envs,), dtype=bool)
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -189,6 +284,9 @@ class KLPPO(PPO):
         self.policy.load_state_dict(init_policy.state_dict())
         self.ref_policy = _frozen_copy(self.policy)
 
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "after_update"]
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         return [*state_dicts, "ref_policy"], variables
@@ -211,10 +309,40 @@ class KLPPO(PPO):
         return values, self.policy._get_action_dist_from_latent(latent_pi)
 
     def train(self) -> None:
-        """One PPO iteration on the rollout buffer: SB3's clipped loss plus ``λ · kl_to_ref``."""
-        if self.warmup_steps_done < self.value_warmup_steps:
+        """One update on the rollout buffer: a warm-up update while the warm-up lasts, else PPO's
+        clipped loss plus ``λ · kl_to_ref``; then ``after_update``."""
+        if not self.warming_up():
+            self._train_ppo("ppo")
+        elif self.warmup_mode == "inside":
             self._train_value_only()
-            return
+        else:
+            self._train_frozen_actor()
+        if self.after_update is not None:
+            self.after_update(self)
+
+    def _actor_parameters(self) -> list[th.nn.Parameter]:
+        """The layers that give π's mean: frozen in a ``separate`` warm-up (log σ is not one)."""
+        policy = self.policy
+        modules = [policy.mlp_extractor.policy_net, policy.action_net]
+        if not policy.share_features_extractor:
+            modules.append(policy.pi_features_extractor)
+        return [p for m in modules for p in m.parameters()]
+
+    def _train_frozen_actor(self) -> None:
+        """The authors' warm-up: the full loss, with the actor's layers frozen, so V(s) and log σ
+        learn while π's mean stays π_k^0's."""
+        frozen = self._actor_parameters()
+        for p in frozen:
+            p.requires_grad_(False)
+        try:
+            self._train_ppo("value_warmup")
+        finally:
+            for p in frozen:
+                p.requires_grad_(True)
+        self.warmup_steps_done += self.rollout_steps
+
+    def _train_ppo(self, phase: str) -> None:
+        """SB3's ``PPO.train`` with ``λ · kl_to_ref`` added to the loss."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
@@ -252,14 +380,13 @@ class KLPPO(PPO):
                 entropy_loss = -th.mean(entropy)
 
                 # ---- the added term (Eq. 7): λ · KL(π_ref ‖ π), averaged over the states
-                kl_to_ref = kl_to_reference(self.ref_policy, obs, distribution).mean()
-
-                loss = (
-                    policy_loss
-                    + self.ent_coef * entropy_loss
-                    + self.vf_coef * value_loss
-                    + kl_coef * kl_to_ref
-                )
+                # (with λ = 0 it is only logged, so the update is SB3's PPO's to the bit)
+                with th.set_grad_enabled(kl_coef > 0 and th.is_grad_enabled()):
+                    kl_to_ref = kl_to_reference(self.ref_policy, obs, distribution,
+                                                self.kl_reduction).mean()
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+                if kl_coef > 0:
+                    loss = loss + kl_coef * kl_to_ref
 
                 # ---- approx_kl (old → new policy) for logging and SB3's target_kl early stop
                 with th.no_grad():
@@ -287,13 +414,13 @@ class KLPPO(PPO):
             if not continue_training:
                 break
 
-        if self.kl_schedule == "ema":
+        if self.kl_schedule == "ema" and phase == "ppo":
             # π_ref ← α·π_ref + (1 − α)·π, i.e. SB3's polyak_update with τ = 1 − α
             tau = 1 - self.ema_alpha
             polyak_update(self.policy.parameters(), self.ref_policy.parameters(), tau)
 
         self._append_curve(
-            "ppo",
+            phase,
             kl_to_ref=float(np.mean(kl_to_refs)) if kl_to_refs else None,
             kl_coef=kl_coef,
             approx_kl=float(np.mean(approx_kl_divs)),
@@ -361,23 +488,40 @@ class KLPPO(PPO):
 
 @dataclass
 class KLPPOConfig:
-    """Arguments of :func:`make_kl_ppo`. Defaults: the reach task (paper Table 8b, App. D)."""
+    """Arguments of :func:`make_kl_ppo`. The task cards' presets (``[ppo.paper]``,
+    ``[ppo.authors]``) fill them in; the defaults here are SB3's and the paper's Table 8."""
 
     kl_coef: float = 0.1
-    """λ, the strength of KL(π_ref ‖ π) (App. D: 0.1 for reach, HalfCheetah, Hopper)."""
+    """λ, the weight of KL(π_ref ‖ π) in the loss; its unit is set by ``kl_reduction``."""
+    kl_reduction: KLReduction = "mean"
+    """How the KL of the d action dimensions is reduced per state: ``mean`` (the authors' code:
+    SB3's per-dimension KL averaged, so λ weighs nats per dimension) or ``sum`` (the joint KL,
+    d times larger: ``sum`` with λ/d is ``mean`` with λ)."""
     kl_schedule: KLSchedule = "fixed"
     """``fixed`` (IRPO, and baseline 1), ``annealed`` (λ → 0 linearly) or ``ema`` (moving π_ref)."""
     ema_alpha: float = 0.99
     """α of ``ema``: π_ref ← α·π_ref + (1 − α)·π after every PPO iteration."""
-    value_warmup_steps: int = 25_600
-    """Environment steps of value-only training before PPO starts (part of ``total_timesteps``)."""
     total_timesteps: int = 1_250_000
-    """Environment steps of the whole run, warm-up included (Table 8: train_steps)."""
+    """PPO's budget in env steps (Table 8: train_steps); includes the warm-up only when
+    ``warmup_mode`` is ``inside``."""
+    value_warmup_steps: int = 25_600
+    """Env steps of value warm-up (rounded up to whole rollouts)."""
+    warmup_mode: WarmupMode = "inside"
+    """``separate``: a phase of its own before the budget, its own lr schedule, the actor's
+    layers frozen, V(s) and log σ trained under the full loss (the authors'). ``inside``: the
+    first steps of the budget, V(s) alone."""
     learning_rate: float = 1e-4
     """Adam learning rate of policy and value (Table 8: lr)."""
     lr_schedule: LRSchedule = "linear"
-    """``linear``: from ``learning_rate`` at the start to 0 at ``total_timesteps`` (the authors'
-    code wraps Table 8's lr in a linear schedule); ``constant``: ``learning_rate`` throughout."""
+    """``linear``: from ``learning_rate`` to 0 over each phase (the authors' code wraps the lr
+    in a linear schedule); ``constant``: ``learning_rate`` throughout."""
+    n_envs: int = 1
+    """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps."""
+    env_processes: int = 1
+    """Processes that step the ``n_envs`` environments (1: all in this process)."""
+    normalize_reward: bool = False
+    """Scale rewards by a running std of the discounted return (SB3 ``VecNormalize`` with
+    ``norm_obs=False``); its statistics are saved with the policy."""
     n_steps: int = 256
     """Steps per environment per rollout."""
     batch_size: int = 64
@@ -403,6 +547,10 @@ class KLPPOConfig:
     """gSDE exploration; must equal the BC policy's ``use_sde``."""
     normalize_advantage: bool = True
     """Normalise advantages per minibatch."""
+    checkpoint_every: int = 50_000
+    """Env steps between checkpoints of a run that has a checkpoint folder (0: none). At each,
+    every env starts a new episode from seeds derived from ``seed``, so a resumed run continues
+    exactly as the uninterrupted one."""
     seed: int | None = 0
     """Seeds SB3 (environment, torch, numpy)."""
     device: str = "cpu"
@@ -411,11 +559,17 @@ class KLPPOConfig:
     """``torch.set_num_threads`` for the run (two threads make SB3 10–15× slower on 2 cores)."""
     verbose: int = 0
     """SB3 verbosity."""
+    preset: str | None = None
+    """The task card's preset these values came from (recorded on the card)."""
 
     def __post_init__(self) -> None:
-        _check_kl_args(self.kl_coef, self.kl_schedule, self.ema_alpha, self.value_warmup_steps)
+        _check_kl_args(self.kl_coef, self.kl_schedule, self.ema_alpha, self.value_warmup_steps,
+                       self.kl_reduction, self.warmup_mode)
         check_log_std_floor(self.log_std_floor)
         checks = {
+            "n_envs must be >= 1": self.n_envs >= 1,
+            "env_processes must be between 1 and n_envs": 1 <= self.env_processes <= self.n_envs,
+            "checkpoint_every must be >= 0": self.checkpoint_every >= 0,
             "total_timesteps must be >= 1": self.total_timesteps >= 1,
             "learning_rate must be > 0": self.learning_rate > 0,
             f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}":
@@ -431,6 +585,8 @@ class KLPPOConfig:
         for message, ok in checks.items():
             if not ok:
                 raise InvalidData(f"KLPPOConfig: {message}")
+        learn_timesteps(self.total_timesteps, self.value_warmup_steps,
+                        self.n_steps * self.n_envs, self.warmup_mode)
 
 
 def make_kl_ppo(
@@ -454,8 +610,10 @@ def make_kl_ppo(
         init_policy=init_policy,
         kl_coef=config.kl_coef,
         kl_schedule=config.kl_schedule,
+        kl_reduction=config.kl_reduction,
         ema_alpha=config.ema_alpha,
         value_warmup_steps=config.value_warmup_steps,
+        warmup_mode=config.warmup_mode,
         log_std_floor=config.log_std_floor,
         **ppo_kwargs(config),
     )
@@ -494,4 +652,4 @@ def train_kl_ppo(
     """Eq. 7 end to end: :func:`make_kl_ppo` then ``learn(config.total_timesteps)``."""
     config = config or KLPPOConfig()
     model = make_kl_ppo(env, init_policy, config)
-    return model.learn(config.total_timesteps, callback=callback)
+    return model.learn(model.learn_timesteps(config.total_timesteps), callback=callback)

@@ -89,6 +89,18 @@ class BestCheckpoint(BaseCallback):
             self._env.close()
             self._env = None
 
+    def checkpoint_state(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """What a PPO checkpoint keeps of the selection: (JSON values, tensors)."""
+        values = {"history": self.history, "best": list(self.best) if self.best else None,
+                  "best_timesteps": self.best_timesteps, "next": self._next}
+        return values, {"best_state": self.best_state} if self.best_state is not None else {}
+
+    def restore_state(self, values: dict[str, Any], tensors: dict[str, Any]) -> None:
+        self.history = list(values["history"])
+        self.best = tuple(values["best"]) if values["best"] is not None else None
+        self.best_timesteps, self._next = values["best_timesteps"], values["next"]
+        self.best_state = tensors.get("best_state")
+
     def card(self) -> dict[str, Any]:
         """What the policy card records: the rule, the curve and the step chosen."""
         return {"rule": "best mean return of deterministic episodes", "every": self.every,

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from irpo_data.errors import SchemaMismatch
+from irpo_data.errors import InvalidData, SchemaMismatch
 from irpo_data.goals import load_task
 from irpo_data.policies import PolicyRecord
 
@@ -44,15 +44,32 @@ def bc_config(task: str, **overrides: Any):
     return BCConfig(**values)
 
 
-def ppo_config(task: str, **overrides: Any):
-    """The task card's Table 8 values, with ``overrides`` (None values ignored)."""
+def ppo_presets(task: str) -> list[str]:
+    """The PPO presets of the task card (``[ppo.<name>]`` tables)."""
+    raw = load_task(task).raw.get("ppo", {})
+    return [k for k, v in raw.items() if isinstance(v, dict)]
+
+
+def ppo_config(task: str, preset: str | None = None, **overrides: Any):
+    """The task card's PPO preset (``[ppo.<preset>]``; None: the card's ``[ppo] preset``), with
+    ``overrides`` (None values ignored). A key the config does not have is refused, naming it."""
     from irpo_train.kl_ppo import KLPPOConfig
 
-    raw = dict(load_task(task).raw.get("ppo", {}))
-    if "train_steps" in raw:
-        raw["total_timesteps"] = raw.pop("train_steps")
+    raw = load_task(task).raw.get("ppo", {})
+    presets = ppo_presets(task)
+    preset = preset or raw.get("preset") or (presets[0] if presets else None)
+    if preset is not None and preset not in presets:
+        raise InvalidData(f"task {task!r} has no PPO preset {preset!r}; its presets: "
+                          f"{', '.join(presets) or 'none'}")
+    values = dict(raw.get(preset, {})) if preset else {}
     names = {f.name for f in dataclasses.fields(KLPPOConfig)}
-    values = {k: v for k, v in raw.items() if k in names}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise InvalidData(f"task card {task!r}, [ppo.{preset}]: unknown key "
+                          f"{unknown[0]!r}; known: {', '.join(sorted(names))}")
+    if "use_sde" in raw:
+        values["use_sde"] = bool(raw["use_sde"])
+    values["preset"] = preset
     values.update({k: v for k, v in overrides.items() if v is not None})
     return KLPPOConfig(**values)
 
@@ -111,6 +128,18 @@ def train_bc_on(
         return store.policies.commit(staged, card, name or _next_bc_name(store))
 
 
+def ppo_checkpoint_dir(store, init_id: str, task: str, config, select_every: int,
+                       select_goals: str):
+    """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings)."""
+    from irpo_train.checkpoint import config_key
+
+    settings = {k: v for k, v in dataclasses.asdict(config).items()
+                if k not in ("device", "verbose", "num_threads", "checkpoint_every")}
+    key = config_key({"init": init_id, "task": task, "config": settings,
+                      "select_every": select_every, "select_goals": select_goals})
+    return store.root / "checkpoints" / f"ppo-{key}"
+
+
 def train_ppo_from(
     store,
     init: str,
@@ -120,48 +149,90 @@ def train_ppo_from(
     callback=None,
     select_every: int = 0,
     select_goals: str = "sample:128",
+    preset: str | None = None,
+    checkpoint_dir=None,
+    resume: bool = False,
+    notify: Callable[[str], None] | None = None,
     **overrides: Any,
 ) -> PolicyRecord:
     """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen.
 
+    The settings are the task card's ``preset`` with ``overrides`` (:func:`ppo_config`).
     ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
-    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`); 0 keeps the last."""
-    import gymnasium as gym
-
-    from irpo_train.kl_ppo import train_kl_ppo
+    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`); 0 keeps the last.
+    With ``checkpoint_every`` > 0 the run saves its state in ``checkpoint_dir`` (default: a
+    folder under ``<store>/checkpoints/`` named by the run's inputs); ``resume`` continues from
+    it, else a checkpoint left there is discarded. The checkpoint is removed once the policy is
+    committed."""
+    from irpo_train.checkpoint import Checkpointer
+    from irpo_train.kl_ppo import make_kl_ppo
     from irpo_train.policy_io import load_policy, save_policy
-    from irpo_train.tasks import make_env
+    from irpo_train.vec_env import make_training_env, normalizer_state
 
     record = store.policies.get(init)
     task = task or record.task
     if record.task != task:
         raise SchemaMismatch(f"policy {init} was trained for task {record.task!r}, not {task!r}")
-    config = ppo_config(task, **overrides)  # refuses λ < 0 before any work
+    config = ppo_config(task, preset, **overrides)  # refuses bad values before any work
+    notify = notify or (lambda message: None)
     init_policy = load_policy(record.folder, device=config.device)
     selector = None
     if select_every:
         from irpo_train.selection import BestCheckpoint
 
         selector = BestCheckpoint(task, select_every, select_goals, seed=config.seed or 0)
-    env = make_env(task)
-    if isinstance(env.observation_space, gym.spaces.Dict):
-        env = gym.wrappers.FlattenObservation(env)
-    callbacks = [cb for cb in (callback, selector) if cb is not None]
-    model = train_kl_ppo(env, init_policy, config, callback=callbacks or None)
-    env.close()
-    curve = list(getattr(model, "kl_history", []))
+    env = make_training_env(task, config.n_envs, config.env_processes,
+                            normalize_reward=config.normalize_reward, gamma=config.gamma)
+    try:
+        model = make_kl_ppo(env, init_policy, config)
+        learn_steps = model.learn_timesteps(config.total_timesteps)  # refuses a warm-up-only run
+        checkpointer = None
+        if config.checkpoint_every:
+            folder = checkpoint_dir or ppo_checkpoint_dir(store, record.id, task, config,
+                                                          select_every, select_goals)
+            extras = {"selection": selector} if selector else {}
+            checkpointer = Checkpointer(folder, config.checkpoint_every, extras)
+            model.after_update = checkpointer
+            if resume and checkpointer.resume(model):
+                notify(f"resumed from the checkpoint at {model.num_timesteps:,} env steps")
+            elif resume:
+                raise InvalidData("no checkpoint of this PPO run to resume (same --init, task "
+                                  "and settings)")
+            else:
+                checkpointer.discard()
+        callbacks = [cb for cb in (callback, selector) if cb is not None]
+        model.learn(learn_steps - model.num_timesteps, callback=callbacks or None,
+                    reset_num_timesteps=model.num_timesteps == 0)
+        normalizer = normalizer_state(model.env)
+    finally:
+        env.close()
     card = {
         "algo": "kl_ppo", "task": task, "dataset": record.card.get("dataset"),
-        "init": record.id, "reference": record.id,
+        "init": record.id, "reference": record.id, "preset": config.preset,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
+        "lambda": {"value": config.kl_coef, "reduction": config.kl_reduction,
+                   "meaning": _lambda_meaning(config.kl_reduction)},
         "metrics": {"timesteps": int(model.num_timesteps),
-                    "log_std_shift": model.log_std_shift}, "curve": curve,
+                    "warmup_timesteps": model.warmup_timesteps(),
+                    "log_std_shift": model.log_std_shift,
+                    "reward_normalization": normalizer},
+        "curve": list(model.kl_history),
         "selection": selector.card() if selector else None,
     }
     with store.writing():
         staged = store.policies.staging()
-        save_policy(model.policy, staged, meta={"task": task, "init": record.id})
-        return store.policies.commit(staged, card, name or _ppo_name(store, record))
+        save_policy(model.policy, staged, meta={"task": task, "init": record.id,
+                                                "reward_normalization": normalizer})
+        committed = store.policies.commit(staged, card, name or _ppo_name(store, record))
+    if checkpointer is not None:
+        checkpointer.discard()
+    return committed
+
+
+def _lambda_meaning(reduction: str) -> str:
+    if reduction == "mean":
+        return "λ weighs KL(π_ref ‖ π) per action dimension, averaged over dimensions and states"
+    return "λ weighs KL(π_ref ‖ π) of the joint action distribution, averaged over states"
 
 
 def evaluate_policy(

@@ -124,7 +124,8 @@ def test_large_lambda_keeps_the_policy_at_the_reference(use_sde):
 
 def test_value_warmup_trains_the_value_and_freezes_the_policy():
     init = pendulum_policy()
-    config = small_config(value_warmup_steps=512, lr_schedule="constant")  # linear: 0 at the end
+    config = small_config(value_warmup_steps=512, total_timesteps=768,
+                          lr_schedule="constant")  # linear: 0 at the end
     model = quiet(make_kl_ppo(PENDULUM, init, config))
     model.learn(512)
     assert model.warmup_steps_done == 512
@@ -340,3 +341,88 @@ def test_without_a_floor_pi_starts_with_the_bc_sigma():
 def test_a_non_finite_floor_is_refused():
     with pytest.raises(InvalidData, match="log σ floor"):
         small_config(log_std_floor=float("nan"))
+
+
+# --------------------------------------------------------------------------- KL units, SB3 parity
+
+
+def test_mean_reduction_is_the_sum_over_the_action_dimensions():
+    g = th.Generator().manual_seed(3)
+    p = th.distributions.Normal(th.randn(9, 4, generator=g), th.rand(9, 4, generator=g) + 0.05)
+    q = th.distributions.Normal(th.randn(9, 4, generator=g), th.rand(9, 4, generator=g) + 0.05)
+    summed, mean = gaussian_kl(p, q, "sum"), gaussian_kl(p, q, "mean")
+    assert th.allclose(mean, summed / 4, rtol=1e-6)
+    assert th.allclose(mean, th.distributions.kl_divergence(p, q).mean(-1), atol=1e-5)
+
+
+def test_the_config_defaults_to_the_authors_mean_reduction():
+    assert KLPPOConfig().kl_reduction == "mean"
+    with pytest.raises(InvalidData, match="KL reduction"):
+        KLPPOConfig(kl_reduction="max")
+
+
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
+    from stable_baselines3 import PPO
+
+    from irpo_train.kl_ppo import ppo_kwargs
+    from irpo_train.policy_io import policy_kwargs, policy_spec
+
+    init = pendulum_policy(use_sde)
+    config = small_config(kl_coef=0.0, use_sde=use_sde, total_timesteps=768, learning_rate=1e-3)
+    ours = quiet(make_kl_ppo(gym.make("Pendulum-v1"), init, config))
+    ours.learn(config.total_timesteps)
+    theirs = PPO("MlpPolicy", gym.make("Pendulum-v1"),
+                 policy_kwargs=policy_kwargs(policy_spec(init)), **ppo_kwargs(config))
+    theirs.set_logger(configure(None, []))
+    theirs.policy.load_state_dict(init.state_dict())
+    theirs.learn(config.total_timesteps)
+    a, b = ours.policy.state_dict(), theirs.policy.state_dict()
+    assert a.keys() == b.keys()
+    assert all(th.equal(a[k], b[k]) for k in a)
+    assert not th.equal(a["action_net.weight"], init.state_dict()["action_net.weight"])
+
+
+# --------------------------------------------------------------------------- the warm-up
+
+
+def test_a_budget_that_is_all_inside_warmup_is_refused():
+    with pytest.raises(InvalidData, match="all value warm-up"):
+        KLPPOConfig(total_timesteps=20_000, value_warmup_steps=25_600)
+    with pytest.raises(InvalidData, match="all value warm-up"):  # rounded up to whole rollouts
+        KLPPOConfig(total_timesteps=512, value_warmup_steps=300, n_steps=256)
+    # a separate warm-up comes on top of the budget, so any budget trains
+    assert KLPPOConfig(total_timesteps=512, value_warmup_steps=25_600, warmup_mode="separate")
+
+
+def test_separate_warmup_trains_value_and_log_std_and_keeps_the_mean():
+    init = pendulum_policy(use_sde=True)
+    config = small_config(value_warmup_steps=512, warmup_mode="separate", total_timesteps=512,
+                          learning_rate=1e-3)
+    model = quiet(make_kl_ppo(PENDULUM, init, config))
+    assert model.learn_timesteps(512) == 1024
+    model.learn(512)  # the warm-up alone
+    before, after = init.state_dict(), model.policy.state_dict()
+    actor = [k for k in before if k.startswith(("mlp_extractor.policy_net", "action_net"))]
+    assert actor and all(th.equal(before[k], after[k]) for k in actor)
+    assert not th.equal(before["log_std"], after["log_std"])
+    assert not th.equal(before["value_net.weight"], after["value_net.weight"])
+    assert [p["phase"] for p in model.kl_history] == ["value_warmup", "value_warmup"]
+    assert all(p.requires_grad for p in model.policy.parameters())
+
+
+def test_separate_warmup_has_its_own_lr_schedule():
+    config = small_config(value_warmup_steps=512, warmup_mode="separate", total_timesteps=1024,
+                          learning_rate=1e-3)
+    model = quiet(make_kl_ppo(PENDULUM, pendulum_policy(), config))
+    rates = []
+    original = model.train
+
+    def train_and_record():
+        original()  # sets the lr of this update, then steps with it
+        rates.append(model.policy.optimizer.param_groups[0]["lr"])
+
+    model.train = train_and_record
+    model.learn(model.learn_timesteps(config.total_timesteps))
+    # warm-up: 2 rollouts over 512 steps (lr 1e-3·(1 − t/512)); PPO: 4 over 1024 steps
+    assert rates == pytest.approx([5e-4, 0.0, 7.5e-4, 5e-4, 2.5e-4, 0.0])

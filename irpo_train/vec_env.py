@@ -1,0 +1,269 @@
+"""Training environments for PPO: N copies of a task's env, stepped in P processes.
+
+- P = 1: SB3's ``DummyVecEnv``, every env in this process.
+- P > 1: :class:`ProcessGroupVecEnv`: the N envs split into P contiguous groups, each group a
+  ``DummyVecEnv`` in its own worker process. P = N is SB3's ``SubprocVecEnv`` layout; P < N lets
+  8 envs (the authors' rollout of 8 × 256) share the 2 cores of a small machine.
+
+Env i is seeded ``seed + i`` by SB3 (``VecEnv.seed``), whichever process holds it, so a run gives
+the same numbers for any P. Each env is the task's env with flat observations (the project's one
+layout) inside a ``Monitor`` (episode returns for logging). ``normalize_reward`` wraps the whole in
+``VecNormalize(norm_obs=False, norm_reward=True, gamma=γ)``, the authors' reward scaling; its
+running statistics are plain numbers (:func:`normalizer_state`), saved without pickle.
+"""
+
+from __future__ import annotations
+
+import functools
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, unwrap_vec_normalize
+from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
+
+from irpo_data.errors import InvalidData
+
+
+def task_env(task: str) -> gym.Env:
+    """The task's env with flat observations, in a ``Monitor``."""
+    from irpo_train.spaces import check_sorted
+    from irpo_train.tasks import make_env
+
+    env = make_env(task)
+    if isinstance(env.observation_space, gym.spaces.Dict):
+        check_sorted(env.observation_space)
+        env = gym.wrappers.FlattenObservation(env)
+    return Monitor(env)
+
+
+def make_training_env(task: str, n_envs: int = 1, processes: int = 1, *,
+                      normalize_reward: bool = False, gamma: float = 0.99) -> VecEnv:
+    """``n_envs`` envs of ``task`` over ``processes`` processes, rewards optionally normalised."""
+    if not 1 <= processes <= n_envs:
+        raise InvalidData(f"env processes must be between 1 and the number of envs ({n_envs}), "
+                          f"got {processes}")
+    fns = [functools.partial(task_env, task) for _ in range(n_envs)]
+    venv: VecEnv = DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)
+    if normalize_reward:
+        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
+    return venv
+
+
+def normalizer_state(env: VecEnv) -> dict[str, Any] | None:
+    """The reward normaliser's running statistics as JSON values (None: rewards not normalised).
+
+    ``returns`` is each env's running discounted return, needed to continue a run exactly."""
+    norm = unwrap_vec_normalize(env)
+    if norm is None:
+        return None
+    rms = norm.ret_rms
+    return {"ret_mean": float(np.asarray(rms.mean)), "ret_var": float(np.asarray(rms.var)),
+            "count": float(rms.count), "gamma": float(norm.gamma), "epsilon": float(norm.epsilon),
+            "clip_reward": float(norm.clip_reward),
+            "returns": [float(x) for x in np.asarray(norm.returns).ravel()]}
+
+
+def restore_normalizer(env: VecEnv, state: dict[str, Any] | None) -> None:
+    """Put :func:`normalizer_state`'s values back; refuses a state that does not fit ``env``."""
+    norm = unwrap_vec_normalize(env)
+    if (norm is None) != (state is None):
+        raise InvalidData("the checkpoint and the run disagree on reward normalisation")
+    if norm is None or state is None:
+        return
+    norm.ret_rms.mean = np.float64(state["ret_mean"])
+    norm.ret_rms.var = np.float64(state["ret_var"])
+    norm.ret_rms.count = float(state["count"])
+    returns = np.asarray(state["returns"], dtype=np.float64)
+    if returns.shape != (env.num_envs,):
+        raise InvalidData(f"the checkpoint has {returns.size} envs, the run {env.num_envs}")
+    norm.returns = returns
+
+
+# --------------------------------------------------------------------------- processes
+
+
+def _next_command(remote, spin_s: float = 0.005):
+    """The next message, polled for ``spin_s`` before blocking: on a virtual machine an idle
+    CPU is descheduled, and waking it for every step cost about as much as the step itself.
+    (With more processes than CPUs, spinning would take their time: it is then skipped.)"""
+    if _OVERSUBSCRIBED:
+        return remote.recv()
+    deadline = time.perf_counter() + spin_s
+    while not remote.poll() and time.perf_counter() < deadline:
+        pass
+    return remote.recv()
+
+
+_OVERSUBSCRIBED = False
+"""Set in each worker (and here) when the processes outnumber the CPUs."""
+
+
+def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, oversubscribed: bool) -> None:
+    """One process: a ``DummyVecEnv`` of its group, driven by commands on the pipe."""
+    global _OVERSUBSCRIBED
+    _OVERSUBSCRIBED = oversubscribed
+    parent_remote.close()
+    venv = DummyVecEnv(env_fns.var)
+    try:
+        while True:
+            cmd, data = _next_command(remote)
+            if cmd == "step":
+                venv.step_async(data)
+                remote.send(venv.step_wait())
+            elif cmd == "reset":
+                seeds, options = data
+                venv._seeds, venv._options = list(seeds), list(options)
+                obs = venv.reset()
+                remote.send((obs, venv.reset_infos))
+            elif cmd == "spaces":
+                remote.send((venv.observation_space, venv.action_space))
+            elif cmd == "get_attr":
+                remote.send(venv.get_attr(*data))
+            elif cmd == "set_attr":
+                remote.send(venv.set_attr(*data))
+            elif cmd == "env_method":
+                name, args, kwargs, indices = data
+                remote.send(venv.env_method(name, *args, indices=indices, **kwargs))
+            elif cmd == "is_wrapped":
+                remote.send(venv.env_is_wrapped(*data))
+            elif cmd == "close":
+                break
+    except (KeyboardInterrupt, EOFError):
+        pass
+    finally:
+        venv.close()
+        remote.close()
+
+
+def _concat(parts: list) -> Any:
+    if isinstance(parts[0], dict):
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return np.concatenate(parts)
+
+
+class ProcessGroupVecEnv(VecEnv):
+    """N envs in P processes, ``N // P`` (or one more) per process: the first group steps in
+    this process while the other P − 1 step in worker processes.
+
+    Steps are sent to every worker, the local group is stepped, and the results are gathered in
+    env order, so they equal a ``DummyVecEnv``'s of the same envs."""
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], processes: int,
+                 start_method: str = "forkserver") -> None:
+        n = len(env_fns)
+        bounds = np.linspace(0, n, processes + 1).round().astype(int)
+        self.groups = [range(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        ctx = mp.get_context(start_method)
+        self.remotes, self.processes = [], []
+        self.closed = False
+        global _OVERSUBSCRIBED
+        _OVERSUBSCRIBED = processes > (os.cpu_count() or 1)
+        try:
+            for group in self.groups[1:]:
+                remote, work_remote = ctx.Pipe()
+                fns = CloudpickleWrapper([env_fns[i] for i in group])
+                args = (work_remote, remote, fns, _OVERSUBSCRIBED)
+                process = ctx.Process(target=_worker, args=args, daemon=True)
+                process.start()
+                work_remote.close()
+                self.remotes.append(remote)
+                self.processes.append(process)
+            self.local = DummyVecEnv([env_fns[i] for i in self.groups[0]])
+        except BaseException:
+            self.close()
+            raise
+        super().__init__(n, self.local.observation_space, self.local.action_space)
+
+    def _recv(self, remote) -> Any:
+        try:
+            return _next_command(remote, spin_s=0.002)
+        except (EOFError, ConnectionError):
+            self.close()
+            raise InvalidData("an environment process died; see its error above") from None
+
+    def _gather(self) -> list:
+        return [self._recv(r) for r in self.remotes]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        for remote, group in zip(self.remotes, self.groups[1:], strict=True):
+            remote.send(("step", actions[group.start:group.stop]))
+        self._local_actions = actions[: len(self.groups[0])]
+
+    def step_wait(self):
+        self.local.step_async(self._local_actions)
+        results = [self.local.step_wait(), *self._gather()]
+        obs = _concat([r[0] for r in results])
+        rewards = np.concatenate([r[1] for r in results])
+        dones = np.concatenate([r[2] for r in results])
+        infos = [info for r in results for info in r[3]]
+        return obs, rewards, dones, infos
+
+    def reset(self):
+        for remote, group in zip(self.remotes, self.groups[1:], strict=True):
+            remote.send(("reset", ([self._seeds[i] for i in group],
+                                   [self._options[i] for i in group])))
+        local = self.groups[0]
+        self.local._seeds = [self._seeds[i] for i in local]
+        self.local._options = [self._options[i] for i in local]
+        results = [(self.local.reset(), self.local.reset_infos), *self._gather()]
+        self.reset_infos = [info for r in results for info in r[1]]
+        self._reset_seeds()
+        self._reset_options()
+        return _concat([r[0] for r in results])
+
+    def _ask(self, cmd: str, make: Callable[[list[int]], tuple], indices) -> list:
+        """``cmd`` on every group that holds one of ``indices``, results in env order."""
+        wanted = self._get_indices(indices)
+        out: list = []
+        local = [i for i in wanted if i in self.groups[0]]
+        if local:
+            out += self._local_call(cmd, make(local)) or []
+        asked = []
+        for remote, group in zip(self.remotes, self.groups[1:], strict=True):
+            mine = [i - group.start for i in wanted if i in group]
+            if mine:
+                remote.send((cmd, make(mine)))
+                asked.append(remote)
+        return out + [x for remote in asked for x in (self._recv(remote) or [])]
+
+    def _local_call(self, cmd: str, data: tuple) -> Any:
+        if cmd == "env_method":
+            name, args, kwargs, indices = data
+            return self.local.env_method(name, *args, indices=indices, **kwargs)
+        method = self.local.env_is_wrapped if cmd == "is_wrapped" else getattr(self.local, cmd)
+        return method(*data)
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        return self._ask("get_attr", lambda local: (attr_name, local), indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        self._ask("set_attr", lambda local: (attr_name, value, local), indices)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
+        return self._ask("env_method",
+                         lambda local: (method_name, method_args, method_kwargs, local), indices)
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return self._ask("is_wrapped", lambda local: (wrapper_class, local), indices)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for remote in self.remotes:
+            try:
+                remote.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for process in self.processes:
+            process.join(timeout=10)
+            if process.is_alive():
+                process.terminate()
+        if hasattr(self, "local"):
+            self.local.close()

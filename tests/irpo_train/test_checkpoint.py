@@ -1,0 +1,97 @@
+"""PPO checkpoints: a run interrupted and resumed ends exactly where the uninterrupted run does;
+a damaged checkpoint is refused."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from irpo_data.errors import IntegrityError
+from irpo_train.checkpoint import TENSORS_FILE, Checkpointer, episode_seed
+from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.policy_io import build_policy, new_spec
+from irpo_train.vec_env import normalizer_state
+
+CONFIG = KLPPOConfig(total_timesteps=1536, value_warmup_steps=256, warmup_mode="separate",
+                     n_steps=128, batch_size=64, n_envs=2, normalize_reward=True,
+                     learning_rate=1e-3, checkpoint_every=512, seed=3)
+
+
+class Interrupt(BaseCallback):
+    """Ctrl-C at ``at`` env steps."""
+
+    def __init__(self, at: int):
+        super().__init__()
+        self.at = at
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.at:
+            raise KeyboardInterrupt
+        return True
+
+
+def build(folder):
+    th.manual_seed(0)
+    probe = gym.make("Pendulum-v1")
+    init = build_policy(new_spec(probe.observation_space, probe.action_space, net_arch=[16, 16],
+                                 use_sde=True))
+    venv = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1"))] * 2),
+                        norm_obs=False, gamma=CONFIG.gamma)
+    model = make_kl_ppo(venv, init, CONFIG)
+    model.set_logger(configure(None, []))
+    checkpointer = Checkpointer(folder, CONFIG.checkpoint_every)
+    model.after_update = checkpointer
+    return model, checkpointer
+
+
+def learn(model, callback=None):
+    total = model.learn_timesteps(CONFIG.total_timesteps)
+    model.learn(total - model.num_timesteps, callback=callback,
+                reset_num_timesteps=model.num_timesteps == 0)
+    return model
+
+
+def test_a_resumed_run_equals_the_uninterrupted_run(tmp_path):
+    whole, _ = build(tmp_path / "whole")
+    learn(whole)
+
+    cut, _ = build(tmp_path / "cut")
+    with pytest.raises(KeyboardInterrupt):
+        learn(cut, Interrupt(at=1300))  # after the checkpoint at 1024 (a multiple of 512)
+    resumed, checkpointer = build(tmp_path / "cut")
+    assert checkpointer.resume(resumed)
+    assert resumed.num_timesteps == 1024
+    learn(resumed)
+
+    assert resumed.num_timesteps == whole.num_timesteps == 1792  # 256 warm-up + 1536
+    a, b = whole.policy.state_dict(), resumed.policy.state_dict()
+    assert all(th.equal(a[k], b[k]) for k in a)
+    assert resumed.kl_history == whole.kl_history
+    assert normalizer_state(resumed.env) == normalizer_state(whole.env)
+
+
+def test_no_checkpoint_means_nothing_to_resume(tmp_path):
+    model, checkpointer = build(tmp_path / "none")
+    assert not checkpointer.resume(model)
+
+
+def test_a_damaged_checkpoint_is_refused(tmp_path):
+    model, _ = build(tmp_path / "ck")
+    with pytest.raises(KeyboardInterrupt):
+        learn(model, Interrupt(at=600))
+    data = bytearray((tmp_path / "ck" / TENSORS_FILE).read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (tmp_path / "ck" / TENSORS_FILE).write_bytes(bytes(data))
+    fresh, checkpointer = build(tmp_path / "ck")
+    with pytest.raises(IntegrityError, match="damaged"):
+        checkpointer.resume(fresh)
+
+
+def test_episode_seeds_differ_by_checkpoint_and_run():
+    seeds = {episode_seed(s, i) for s in (0, 1) for i in range(50)}
+    assert len(seeds) == 100

@@ -1,0 +1,111 @@
+"""Training envs: N envs over P processes give the same numbers as one process, runs are
+deterministic for a seed, and the reward normaliser's statistics travel as plain JSON."""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from irpo_data.errors import InvalidData
+from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.policy_io import build_policy, new_spec
+from irpo_train.vec_env import (
+    ProcessGroupVecEnv,
+    make_training_env,
+    normalizer_state,
+    restore_normalizer,
+)
+
+
+def pendulum() -> gym.Env:
+    return Monitor(gym.make("Pendulum-v1"))
+
+
+def envs(n: int, processes: int):
+    fns = [functools.partial(pendulum) for _ in range(n)]
+    return DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)
+
+
+def trace(venv, steps: int = 230) -> list[np.ndarray]:
+    """Observations, rewards and dones of ``steps`` seeded random steps (one auto-reset)."""
+    venv.seed(7)
+    out = [venv.reset()]
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        obs, rewards, dones, infos = venv.step(rng.uniform(-2, 2, (venv.num_envs, 1)))
+        out += [obs, rewards, dones]
+    venv.close()
+    return out
+
+
+def test_process_groups_step_like_one_process():
+    one, two, three = trace(envs(5, 1)), trace(envs(5, 2)), trace(envs(5, 3))
+    assert all(np.array_equal(a, b) and np.array_equal(a, c)
+               for a, b, c in zip(one, two, three, strict=True))
+    assert any(d.any() for d in one[3::3])  # the trace crosses an episode end
+
+
+def test_process_groups_answer_env_queries_in_env_order():
+    venv = envs(4, 2)
+    try:
+        assert venv.get_attr("spec")[0].id == "Pendulum-v1"
+        assert venv.env_is_wrapped(Monitor) == [True] * 4
+        venv.set_attr("marker", 5, indices=[1, 3])
+        assert venv.env_method("get_wrapper_attr", "marker", indices=[1, 3]) == [5, 5]
+    finally:
+        venv.close()
+
+
+def pendulum_policy():
+    th.manual_seed(0)
+    env = gym.make("Pendulum-v1")
+    return build_policy(new_spec(env.observation_space, env.action_space, net_arch=[16, 16],
+                                 use_sde=True))
+
+
+def train(n_envs: int, processes: int, seed: int = 0) -> dict:
+    config = KLPPOConfig(total_timesteps=1024, value_warmup_steps=0, n_steps=128,
+                         batch_size=64, n_envs=n_envs, env_processes=processes, seed=seed)
+    venv = VecNormalize(envs(n_envs, processes), norm_obs=False, gamma=config.gamma)
+    model = make_kl_ppo(venv, pendulum_policy(), config)
+    model.set_logger(configure(None, []))
+    model.learn(model.learn_timesteps(config.total_timesteps))
+    venv.close()
+    return model.policy.state_dict()
+
+
+def test_vectorised_kl_ppo_is_deterministic_for_a_seed_and_any_process_count():
+    a, b, c = train(4, 1), train(4, 1), train(4, 2)
+    assert all(th.equal(a[k], b[k]) and th.equal(a[k], c[k]) for k in a)
+    d = train(4, 1, seed=1)
+    assert not all(th.equal(a[k], d[k]) for k in a)
+
+
+def test_normalizer_state_is_json_and_round_trips():
+    venv = VecNormalize(envs(2, 1), norm_obs=False, gamma=0.98)
+    venv.reset()
+    for _ in range(50):
+        venv.step(np.ones((2, 1)))
+    state = normalizer_state(venv)
+    json.dumps(state, allow_nan=False)
+    other = VecNormalize(envs(2, 1), norm_obs=False, gamma=0.98)
+    restore_normalizer(other, state)
+    assert normalizer_state(other) == state
+    assert normalizer_state(envs(2, 1)) is None
+    with pytest.raises(InvalidData, match="reward normalisation"):
+        restore_normalizer(envs(2, 1), state)
+
+
+def test_bad_process_counts_are_refused():
+    with pytest.raises(InvalidData, match="between 1 and"):
+        make_training_env("reach", 2, 3)
+    with pytest.raises(InvalidData, match="env_processes"):
+        KLPPOConfig(n_envs=2, env_processes=3)
