@@ -34,25 +34,48 @@ import time
 from pathlib import Path
 
 import irpo_data
-from irpo_train.cycle import CycleConfig, run_cycle
+from irpo_data.errors import IrpoError
+from irpo_train.cycle import CycleConfig, load_run, resume, run_cycle
 from irpo_train.report import report
 from irpo_train.rollout import ActorSpec, record
 from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
 
 PAPER = {"bc": -42.68, "fixed": -10.39, "irpo": -5.32, "demos": 2621, "length": 43.03}
+AUTHORS = {"reached": 3971, "length": 5.93}  # their iteration-3 policy (DESIGN §6)
+TARGET = -25.0
 
 
 def _config(args) -> CycleConfig:
     return CycleConfig(task="reach", iterations=args.iterations, goals=args.goals,
-                       ppo_steps=args.ppo_steps, lambdas=[args.lam], ppo_lr=args.ppo_lr,
-                       value_warmup=args.value_warmup, workers=args.workers,
+                       preset=args.preset, ppo_steps=args.ppo_steps, lambdas=[args.lam],
+                       ppo_lr=args.ppo_lr, value_warmup=args.value_warmup,
+                       envs=args.envs, env_processes=args.env_processes, workers=args.workers,
                        select_every=args.select_every, log_std_floor=args.log_std_floor,
                        seed=args.seed)
 
 
+def _fixed_steps(args) -> int:
+    """The fixed-KL arm's PPO budget: IRPO's PPO steps in all, each iteration's warm-up
+    included when the preset's warm-up is separate (so both arms step the envs as often)."""
+    from irpo_train.kl_ppo import warmup_timesteps
+
+    config = _config(args).ppo_config(1)
+    steps = args.ppo_steps * args.iterations
+    if config.warmup_mode == "separate":  # IRPO warms up K times, the fixed arm once
+        rollout = config.n_steps * config.n_envs
+        steps += (args.iterations - 1) * warmup_timesteps(config.value_warmup_steps, rollout)
+    return steps
+
+
 def irpo_arm(store, args) -> dict:
     """Algorithm 1 as the cycle runs it; the report's records, one per iteration."""
-    run = run_cycle(store, _config(args), notify=lambda m: print(f"  {m}", flush=True))
+    runs = sorted((store.root / "runs").glob("run-*.json"))
+    notify = lambda m: print(f"  {m}", flush=True)  # noqa: E731
+    if runs and load_run(store, runs[-1].stem)["status"] != "finished":
+        print(f"  resuming {runs[-1].stem}", flush=True)
+        run = resume(store, runs[-1].stem, notify=notify)
+    else:
+        run = run_cycle(store, _config(args), notify=notify)
     bc = next(s for s in run["steps"] if s["kind"] == "bc" and s["iteration"] == 1)
     return {"part": "irpo", "run": run["id"], "bc": bc["output"],
             "records": report(store, run["id"])}
@@ -63,17 +86,24 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
     iterations × ppo-steps steps with λ fixed, evaluated like the cycle's policies."""
     config = _config(args)
     if bc is None:
-        spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-        d0, _ = record(store, "reach", spec, args.goals, seed=config.seed,
-                       workers=args.workers, op="demos")
-        bc = train_bc_on(store, d0.id, "reach", seed=config.seed + 1).id
+        try:
+            bc = store.policies.get("fixed_bc").id  # a resumed fixed arm
+        except IrpoError:
+            spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
+            d0, _ = record(store, "reach", spec, args.goals, seed=config.seed,
+                           workers=args.workers, op="demos")
+            bc = train_bc_on(store, d0.id, "reach", seed=config.seed + 1, name="fixed_bc").id
         print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
-    fixed = train_ppo_from(store, bc, "reach", name="fixed_kl", kl_coef=args.lam,
-                           learning_rate=args.ppo_lr,
-                           total_timesteps=args.ppo_steps * args.iterations,
-                           value_warmup_steps=args.value_warmup,
-                           select_every=args.select_every, seed=config.seed + 1,
-                           log_std_floor=args.log_std_floor)
+    ppo = config.ppo_config(1)
+    folder = store.root / "checkpoints" / "fixed_kl"
+    fixed = train_ppo_from(store, bc, "reach", name="fixed_kl", preset=args.preset,
+                           kl_coef=args.lam, learning_rate=args.ppo_lr,
+                           total_timesteps=_fixed_steps(args),
+                           value_warmup_steps=ppo.value_warmup_steps, n_envs=ppo.n_envs,
+                           env_processes=ppo.env_processes, select_every=args.select_every,
+                           seed=config.seed + 1, log_std_floor=args.log_std_floor,
+                           checkpoint_dir=folder, resume=(folder / "state.json").is_file(),
+                           notify=lambda m: print(f"  fixed arm: {m}", flush=True))
     metrics = evaluate_policy(store, fixed.id, "reach", args.goals, workers=args.workers)
     selection = fixed.card.get("selection") or {}
     return {"part": "fixed", "bc": bc, "policy": fixed.id, "metrics": metrics,
@@ -83,7 +113,8 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
 def compare(irpo: dict, fixed: dict, args) -> None:
     records = irpo["records"]
     print(f"\nReach, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} PPO "
-          f"steps (value warm-up {args.value_warmup}, lr {args.ppo_lr or '1e-4 (Table 8)'} "
+          f"steps, preset {getattr(args, 'preset', None) or 'paper'} "
+          f"(value warm-up {args.value_warmup}, lr {args.ppo_lr or '1e-4 (Table 8)'} "
           f"decayed linearly, λ {args.lam}, best checkpoint every {args.select_every} steps, "
           f"log σ floor {getattr(args, 'log_std_floor', None)})")
     if irpo["bc"] != fixed["bc"]:
@@ -109,6 +140,12 @@ def compare(irpo: dict, fixed: dict, args) -> None:
     print(f"D_k better than D_(k-1) at every k (no longer, no fewer cells): {better}")
     print(f"IRPO's policy at least as good as fixed KL (return): "
           f"{last['ppo_return'] >= fm['return_mean']}")
+    print(f"both arms at return >= {TARGET} (the issue's target): "
+          f"{min(last['ppo_return'], fm['return_mean']) >= TARGET}")
+    print(f"the authors' final Reach policy: {AUTHORS['reached']} of 4096 goals at mean length "
+          f"{AUTHORS['length']}; IRPO here: {last['ppo_success'] * 4096:.0f} at "
+          f"{last.get('ppo_length') or float('nan'):.2f}, fixed KL: "
+          f"{fm['success_rate'] * 4096:.0f} at {fm['length_mean']:.2f} (on the goals above)")
 
 
 def main() -> None:
@@ -118,8 +155,13 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--lam", type=float, default=0.1)
     parser.add_argument("--ppo-lr", type=float, default=None, help="default: Table 8's 1e-4")
+    parser.add_argument("--preset", default=None, help="the card's PPO preset (paper, "
+                        "authors; default: the card's)")
     parser.add_argument("--value-warmup", type=int, default=None,
                         help="default: a tenth of --ppo-steps")
+    parser.add_argument("--envs", type=int, default=None, help="default: the preset's")
+    parser.add_argument("--env-processes", type=int, default=None,
+                        help="default: the preset's")
     parser.add_argument("--select-every", type=int, default=25_000,
                         help="score checkpoints every N PPO steps; 0 keeps the last")
     parser.add_argument("--log-std-floor", type=float, default=None,
@@ -140,7 +182,8 @@ def main() -> None:
     root = Path(args.store) if args.store else Path(tempfile.mkdtemp(prefix="irpo-repro-"))
     started = time.perf_counter()
     try:
-        store = irpo_data.init_store(root)
+        store = (irpo_data.open_store(root) if (root / "store.json").is_file()
+                 else irpo_data.init_store(root))
         irpo = irpo_arm(store, args) if args.part in ("both", "irpo") else None
         fixed = (fixed_arm(store, args, irpo["bc"] if irpo else None)
                  if args.part in ("both", "fixed") else None)

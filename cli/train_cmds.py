@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 from contextlib import contextmanager
 from typing import Annotated
@@ -13,7 +14,7 @@ from typing import Annotated
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from irpo_cli.render import Format, console, emit_record, rows_table, short
+from irpo_cli.render import Format, console, emit_record, err_console, rows_table, short
 
 StoreOpt = Annotated[str | None, typer.Option("--store", help="Store folder.", show_default=False)]
 NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
@@ -147,30 +148,80 @@ FloorOpt = Annotated[float | None, typer.Option(
 SelectOpt = Annotated[int, typer.Option(
     "--select-every", help="Keep PPO's best checkpoint, scored every N env steps on "
     "128 sampled goals (the authors' EvalCallback); 0 keeps the last.")]
+PresetOpt = Annotated[str | None, typer.Option(
+    "--preset", help="The task card's PPO preset: paper (Table 8: 1 env, minibatch 64, warm-up "
+    "inside the budget) or authors (their code: 8 envs, minibatch 256, reward normalisation, "
+    "a separate 1M-step warm-up, 10M steps). (default: the card's; reach: authors)",
+    show_default=False)]
+LambdaOpt = Annotated[float | None, typer.Option(
+    "--lambda", help="λ ≥ 0, the weight of KL(π_ref ‖ π) in the loss, in nats per action "
+    "dimension with --kl-reduction mean (the authors' unit), of the joint action distribution "
+    "with sum (d times larger). (default: the preset's; reach: 0.1)", show_default=False)]
+ReductionOpt = Annotated[str | None, typer.Option(
+    "--kl-reduction", help="mean or sum over action dimensions. (default: the preset's: mean)",
+    show_default=False)]
+EnvsOpt = Annotated[int | None, typer.Option(
+    "--envs", help="Parallel PPO environments; a rollout is n_steps × envs. (default: the "
+    "preset's; reach authors: 8, paper: 1)", show_default=False)]
+ProcsOpt = Annotated[int | None, typer.Option(
+    "--env-processes", help="Processes that step the envs (1: all in this one). (default: the "
+    "preset's; reach authors: 2)", show_default=False)]
+WarmupOpt = Annotated[int | None, typer.Option(
+    "--value-warmup", help="Env steps of value warm-up. (default: the preset's; reach authors: "
+    "1,000,000 (separate), paper: 25,600 (inside the budget))", show_default=False)]
+LrOpt = Annotated[float | None, typer.Option(
+    "--lr", help="Adam learning rate, decayed linearly to 0 over each phase. (default: the "
+    "preset's: 1e-4)", show_default=False)]
+CkptOpt = Annotated[int | None, typer.Option(
+    "--checkpoint-every", help="Env steps between checkpoints (0: none); at each, every env "
+    "starts a new episode so that a resumed run continues exactly. (default: 50,000)",
+    show_default=False)]
 
 
 @train_app.command("ppo")
 def train_ppo(
-    init: Annotated[str, typer.Option("--init", help="The BC policy to start from (π_ref).")],
-    task: Annotated[str | None, typer.Option("--task")] = None,
-    lam: Annotated[float, typer.Option("--lambda", help="λ of the KL term (≥ 0).")] = 0.1,
-    steps: Annotated[int | None, typer.Option("--steps", help="Env steps (Table 8).")] = None,
+    init: Annotated[str, typer.Option("--init", help="The BC policy to start from (π_ref): "
+                                      "name, id or prefix.")],
+    task: Annotated[str | None, typer.Option("--task", help="Task (default: the policy's).",
+                                             show_default=False)] = None,
+    preset: PresetOpt = None, lam: LambdaOpt = None, kl_reduction: ReductionOpt = None,
+    steps: Annotated[int | None, typer.Option(
+        "--steps", help="PPO's budget in env steps (total_timesteps; the warm-up is on top of it "
+        "when the preset's warm-up is separate). (default: the preset's; reach authors: "
+        "10,000,000, paper: 1,250,000)", show_default=False)] = None,
+    warmup: WarmupOpt = None, lr: LrOpt = None, envs: EnvsOpt = None,
+    env_processes: ProcsOpt = None,
     kl_schedule: Annotated[str, typer.Option("--kl-schedule",
                                              help="fixed, annealed or ema.")] = "fixed",
-    warmup: Annotated[int | None, typer.Option("--value-warmup",
-                                               help="Value-only steps first.")] = None,
     select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
+    checkpoint_every: CkptOpt = None,
+    resume: Annotated[bool, typer.Option(
+        "--resume", help="Continue this run (same --init and settings) from its last "
+        "checkpoint.")] = False,
     seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
     from irpo_train.train import train_ppo_from
 
     s = _open(store)
-    rec = train_ppo_from(s, init, task, name=name, kl_coef=lam, total_timesteps=steps,
-                         kl_schedule=kl_schedule, value_warmup_steps=warmup, seed=seed,
-                         select_every=select_every, log_std_floor=log_std_floor,
-                         callback=_ppo_bar())
-    console.print(f"{rec.name} {rec.id}  (KL-PPO from {rec.card['init'][:12]}, λ={lam})")
+    try:
+        rec = train_ppo_from(s, init, task, name=name, preset=preset, kl_coef=lam,
+                             kl_reduction=kl_reduction, total_timesteps=steps,
+                             kl_schedule=kl_schedule, value_warmup_steps=warmup,
+                             learning_rate=lr, n_envs=envs, env_processes=env_processes,
+                             checkpoint_every=checkpoint_every, seed=seed,
+                             select_every=select_every, log_std_floor=log_std_floor,
+                             resume=resume, notify=lambda m: err_console.print(m),
+                             callback=_ppo_bar())
+    except KeyboardInterrupt:
+        again = " ".join(shlex.quote(a) for a in sys.argv if a != "--resume")
+        sys.stderr.write(f"interrupted; continue from the last checkpoint with: {again} "
+                         "--resume\n")
+        raise SystemExit(130) from None
+    card = rec.card
+    console.print(f"{rec.name} {rec.id}  (KL-PPO from {card['init'][:12]}, preset "
+                  f"{card.get('preset')}, λ={card['lambda']['value']} "
+                  f"({card['lambda']['reduction']} over action dims))")
 
 
 def _ppo_bar():
@@ -262,11 +313,18 @@ def cycle(
     start: Annotated[str | None, typer.Option("--from", help="D_0 (else run the demonstrator)."
                                               )] = None,
     f: Annotated[str | None, typer.Option("--f", help="Boost indicator (card default).")] = None,
-    lam: Annotated[str, typer.Option("--lambda", help="λ, or λ_1,λ_2,… per iteration.")] = "0.1",
-    ppo_steps: Annotated[int, typer.Option("--ppo-steps", help="Env steps per PPO run.")] = 20_000,
+    lam: Annotated[str, typer.Option(
+        "--lambda", help="λ, or λ_1,λ_2,… per iteration, in nats per action dimension (the "
+        "preset's KL reduction: mean).")] = "0.1",
+    ppo_steps: Annotated[int, typer.Option(
+        "--ppo-steps", help="PPO's budget of each iteration in env steps (the warm-up comes on "
+        "top when the preset's warm-up is separate).")] = 20_000,
+    preset: PresetOpt = None,
     ppo_lr: Annotated[float | None, typer.Option("--ppo-lr", help="PPO learning rate "
-                                                 "(task card's by default).")] = None,
-    value_warmup: Annotated[int, typer.Option("--value-warmup")] = 2_048,
+                                                 "(default: the preset's).")] = None,
+    value_warmup: Annotated[int, typer.Option(
+        "--value-warmup", help="Value warm-up env steps of each PPO run.")] = 2_048,
+    envs: EnvsOpt = None, env_processes: ProcsOpt = None,
     select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
     bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
     goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: CycleSeedOpt = 0,
@@ -284,7 +342,8 @@ def cycle(
         if task is None:
             raise InvalidData("--task is required (or --resume RUN)")
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
-                             lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps,
+                             lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps, preset=preset,
+                             envs=envs, env_processes=env_processes,
                              value_warmup=value_warmup, ppo_lr=ppo_lr, bc_epochs=bc_epochs,
                              select_every=select_every, log_std_floor=log_std_floor,
                              goals=goals,
@@ -293,7 +352,12 @@ def cycle(
     else:
         run_id = resume_run
     console.print(f"run {run_id}")
-    resume(s, run_id, notify=_notify, progress=_Bars())
+    try:
+        resume(s, run_id, notify=_notify, progress=_Bars())
+    except KeyboardInterrupt:
+        sys.stderr.write(f"interrupted; continue with: irpo-data cycle --resume {run_id}"
+                         + (f" --store {shlex.quote(str(s.root))}" if store else "") + "\n")
+        raise SystemExit(130) from None
     console.print(f"run {run_id} finished; `irpo-data report {run_id}`")
 
 

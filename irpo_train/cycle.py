@@ -252,9 +252,12 @@ class _Runner:
             bc = self.step(k, "bc", lambda k=k, d=dataset: self.bc(k, d))["output"]
             ppo = self.step(k, "ppo", lambda k=k, p=bc: self.ppo(k, p))["output"]
             self.step(k, "eval_bc", lambda p=bc: self.evaluate(p))
-            self.step(k, "eval_ppo", lambda p=ppo: self.evaluate(p))
             rolled = self.step(k, "rollout", lambda k=k, p=ppo, d=dataset:
-                               self.rollout(k, p, d))["output"]
+                               self.rollout(k, p, d))
+            self.step(k, "eval_ppo", lambda r=rolled: {"policy": r["policy"],
+                                                       "metrics": r["metrics"],
+                                                       "episodes_of": "rollout"})
+            rolled = rolled["output"]
             dataset = self.step(k, "boost", lambda k=k, d=dataset, r=rolled:
                                 self.boost(k, d, r))["output"]
 
@@ -319,13 +322,15 @@ class _Runner:
         return {"policy": policy, "metrics": result}
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
-        from irpo_train.rollout import ActorSpec, record
+        """D'_k and the evaluation of π_k*, from one deterministic pass over the goals."""
+        from irpo_train.rollout import ActorSpec, record_evaluated
 
         name = self.name(k, "rollout")
         found = self.existing_version(name)
-        if found:
-            return {"output": found, "name": name, "policy": policy}
         c = self.config
+        if found:  # committed, then killed before the run file was written: evaluate again
+            return {"output": found, "name": name, "policy": policy,
+                    "metrics": self.evaluate(policy)["metrics"]}
         rec = self.store.policies.get(policy)
         spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
         # single-goal tasks report no success: their D'_k is every episode, boosted by return
@@ -333,12 +338,13 @@ class _Runner:
 
         keep = "successful" if load_task(c.task).grid is not None else "all"
         with self.progress.rollout(f"rollout {k}", self.goal_count()) as bar:
-            version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
-                                    workers=c.workers, name=name, parents=[rec.id],
-                                    keep=keep, progress=bar, executor=c.executor,
-                                    like=self.store.get(dataset).spec)
+            version, stats, metrics = record_evaluated(
+                self.store, c.task, spec, c.goals, seed=c.seed, workers=c.workers, name=name,
+                parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
+                like=self.store.get(dataset).spec)
+        metrics |= {"policy": rec.id, "task": c.task}
         return {"output": version.id if version else None, "name": name, "policy": policy,
-                "tried": stats.tried, "succeeded": stats.succeeded}
+                "tried": stats.tried, "succeeded": stats.succeeded, "metrics": metrics}
 
     def boost(self, k: int, dataset: str, rolled: str | None) -> dict[str, Any]:
         name = self.name(k, "boost")

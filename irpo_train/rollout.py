@@ -351,12 +351,48 @@ def record(
     a MuJoCo environment gives float64).
 
     Returns ``(version or None, stats)``: None when no episode was kept (nothing is written)."""
+    version, stats, _ = record_evaluated(
+        store, task, spec, goals, seed=seed, keep=keep, workers=workers, name=name,
+        parents=parents, op=op, progress=progress, executor=executor, like=like, evaluate=False)
+    return version, stats
+
+
+def record_evaluated(
+    store,
+    task: str,
+    spec: ActorSpec,
+    goals: str = "grid",
+    *,
+    seed: int = 0,
+    keep: str = "successful",
+    workers: int = 1,
+    name: str | None = None,
+    parents: list[str] | None = None,
+    op: str = "rollout",
+    progress: Progress | None = None,
+    executor: str = "local",
+    like: dict[str, Any] | None = None,
+    evaluate: bool = True,
+):
+    """:func:`record` and the evaluation of the same episodes in one pass: every episode is
+    rolled out once, all of them give the metrics (``irpo_train.evaluate.summarise``: success
+    rate, return and length), the kept ones the new version. The cycle's D'_k and its
+    evaluation of π_k* are thus the same episodes.
+
+    Returns ``(version or None, stats, metrics or None)``."""
+    from irpo_train.evaluate import summarise
+
     card = load_task(task)
     keys = choose_goals(card, goals, seed)
-    result = rollout(task, spec, keys, seed=seed, keep=keep, workers=workers, progress=progress,
-                     executor=executor)
+    result = rollout(task, spec, keys, seed=seed, keep="all" if evaluate else keep,
+                     workers=workers, progress=progress, executor=executor)
+    metrics = summarise(result.episodes, result.stats.tried) if evaluate else None
+    if keep == "successful":
+        pairs = [(k, e) for k, e in zip(result.goal_keys, result.episodes, strict=True)
+                 if e.success]
+        result.goal_keys, result.episodes = [k for k, _ in pairs], [e for _, e in pairs]
     if not result.episodes:
-        return None, result.stats
+        return None, result.stats, metrics
     if like is not None:
         result.episodes = [_cast_like(ep, like) for ep in result.episodes]
     params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals, "seed": seed,
@@ -364,4 +400,4 @@ def record(
               "diverged": result.stats.diverged}
     version = store.ingest(result.episodes, task=task, op=op, params=params,
                            parents=parents or [], source=spec.label, name=name)
-    return version, result.stats
+    return version, result.stats, metrics

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 from typer.testing import CliRunner
@@ -92,11 +93,46 @@ def test_ppo_with_a_log_std_floor_records_the_shift(trained):
     (("cycle", "--task", "reach", "--log-std-floor", "nan"), 6, "log σ floor must be a finite"),
     (("train", "ppo", "--init", "pi1_0", "--log-std-floor", "inf"), 6, "log σ floor must be"),
     (("cycle", "--task", "attitude", "--from", "v1"), 5, "of task 'reach'"),
+    (("train", "ppo", "--init", "pi1_0", "--preset", "paper", "--steps", "20000"), 6,
+     "all value warm-up"),
+    (("cycle", "--task", "reach", "--preset", "paper", "--ppo-steps", "2000",
+      "--value-warmup", "2048"), 6, "all value warm-up"),
+    (("train", "ppo", "--init", "pi1_0", "--preset", "nope"), 6, "no PPO preset 'nope'"),
+    (("train", "ppo", "--init", "pi1_0", "--steps", "512", "--resume"), 6,
+     "no checkpoint of this PPO run"),
+    (("train", "ppo", "--init", "pi1_0", "--kl-reduction", "max"), 6, "unknown KL reduction"),
+    (("train", "ppo", "--init", "pi1_0", "--envs", "2", "--env-processes", "3"), 6,
+     "env_processes must be between 1 and n_envs"),
 ])
 def test_training_errors(trained, args, code, message):
     before = snapshot(trained)
     one_error_line(run(trained, *args), code, message)
     assert snapshot(trained) == before
+
+
+def test_the_ppo_card_records_the_preset_and_what_lambda_means(trained):
+    card = trained.policies.get("pi1_star").card
+    assert card["preset"] == "authors" == card["hyperparameters"]["preset"]
+    hp = card["hyperparameters"]
+    assert (hp["n_envs"], hp["env_processes"], hp["batch_size"]) == (8, 2, 256)
+    assert hp["normalize_reward"] and hp["warmup_mode"] == "separate"
+    assert card["lambda"]["value"] == 0.1 and card["lambda"]["reduction"] == "mean"
+    assert "per action dimension" in card["lambda"]["meaning"]
+    # a separate warm-up of 256 steps is one rollout of 8 x 256, then 512 PPO steps: one more
+    assert card["metrics"]["warmup_timesteps"] == 2048 and card["metrics"]["timesteps"] == 4096
+    assert card["metrics"]["reward_normalization"]["gamma"] == 0.98
+    assert not (trained.root / "checkpoints").exists() or not any(
+        (trained.root / "checkpoints").iterdir())  # removed once the policy is committed
+
+
+def test_ppo_help_shows_every_default():
+    out = runner.invoke(app, ["train", "ppo", "--help"])
+    assert out.exit_code == 0
+    text = " ".join(line.strip("│ ") for line in out.output.splitlines())
+    helps = {part.split()[0]: part for part in re.split(r"\s--(?=[a-z-]+\s+<)", text)[1:]}
+    for flag in ("preset", "lambda", "steps", "value-warmup", "envs", "env-processes", "lr",
+                 "checkpoint-every", "kl-reduction", "kl-schedule", "seed"):
+        assert "default" in helps[flag], (flag, helps[flag])
 
 
 def test_a_corrupt_policy_file(trained, tmp_path):
