@@ -324,7 +324,7 @@ def cycle(
                                                  "(default: the preset's).")] = None,
     value_warmup: Annotated[int, typer.Option(
         "--value-warmup", help="Value warm-up env steps of each PPO run.")] = 2_048,
-    envs: EnvsOpt = None, env_processes: ProcsOpt = None,
+    envs: EnvsOpt = None, env_processes: ProcsOpt = None, checkpoint_every: CkptOpt = None,
     select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
     bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
     goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: CycleSeedOpt = 0,
@@ -344,6 +344,7 @@ def cycle(
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
                              lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps, preset=preset,
                              envs=envs, env_processes=env_processes,
+                             checkpoint_every=checkpoint_every,
                              value_warmup=value_warmup, ppo_lr=ppo_lr, bc_epochs=bc_epochs,
                              select_every=select_every, log_std_floor=log_std_floor,
                              goals=goals,

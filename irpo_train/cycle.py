@@ -56,6 +56,9 @@ class CycleConfig:
     """Parallel PPO environments (None: the preset's)."""
     env_processes: int | None = None
     """Processes that step them (None: the preset's)."""
+    checkpoint_every: int | None = None
+    """Env steps between a PPO run's checkpoints (None: the preset's; 0: none): an interrupted
+    run resumes inside its PPO step."""
     select_every: int = 0
     """> 0: π_k* is PPO's best checkpoint, scored every this many env steps on
     ``select_goals`` (as the authors' EvalCallback); 0: π_k* is the last."""
@@ -85,6 +88,7 @@ class CycleConfig:
                           total_timesteps=self.ppo_steps, value_warmup_steps=self.value_warmup,
                           learning_rate=self.ppo_lr, n_envs=self.envs,
                           env_processes=self.env_processes, seed=self.seed + k,
+                          checkpoint_every=self.checkpoint_every,
                           log_std_floor=self.log_std_floor, device=self.device)
 
     def lam(self, k: int) -> float:
@@ -305,6 +309,7 @@ class _Runner:
                                    kl_coef=c.lam(k), total_timesteps=c.ppo_steps,
                                    value_warmup_steps=c.value_warmup, learning_rate=c.ppo_lr,
                                    n_envs=c.envs, env_processes=c.env_processes,
+                                   checkpoint_every=c.checkpoint_every,
                                    select_every=c.select_every, select_goals=c.select_goals,
                                    seed=c.seed + k, log_std_floor=c.log_std_floor,
                                    device=c.device, callback=callback, checkpoint_dir=folder,

@@ -88,7 +88,7 @@ def restore_normalizer(env: VecEnv, state: dict[str, Any] | None) -> None:
 # --------------------------------------------------------------------------- processes
 
 
-def _next_command(remote, spin_s: float = 0.005):
+def _next_command(remote, spin_s: float = 0.03):
     """The next message, polled for ``spin_s`` before blocking: on a virtual machine an idle
     CPU is descheduled, and waking it for every step cost about as much as the step itself.
     (With more processes than CPUs, spinning would take their time: it is then skipped.)"""

@@ -21,7 +21,7 @@ GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))  # 11 goals
 
 def tiny(**overrides) -> CycleConfig:
     values = dict(task="reach", iterations=2, goals=GOALS, ppo_steps=512, value_warmup=256,
-                  bc_epochs=30, lambdas=[0.1])
+                  bc_epochs=30, lambdas=[0.1], preset="paper")
     return CycleConfig(**(values | overrides))
 
 
@@ -139,8 +139,8 @@ KILLER = textwrap.dedent("""
     ("D1", "before"), ("D1", "after"),
 ])
 def test_resume_after_sigkill_in_each_step_kind(store, target, when):
-    # PPO's budget is all value warm-up, so pi1_star acts as pi1_0 and R1 is not empty.
-    run_id = new_run(store, tiny(iterations=1, value_warmup=512))
+    # PPO's learning rate is tiny, so pi1_star acts as pi1_0 and R1 is not empty.
+    run_id = new_run(store, tiny(iterations=1, ppo_lr=1e-12))
     proc = subprocess.run([sys.executable, "-c", KILLER, str(store.root), run_id, target, when],
                           cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
                           capture_output=True, text=True, timeout=300)
@@ -195,3 +195,52 @@ def test_a_single_goal_cycle_keeps_every_rollout_and_boosts_by_return(store):
     assert steps["rollout"]["output"] is not None  # kept though Hopper reports no success
     d1 = store.get(steps["boost"]["output"])
     assert d1.manifest["op"]["params"]["key"] == "none" and len(d1) == len(d0)
+
+
+class _StopAt:
+    """A cycle Reporter whose PPO callback is Ctrl-C at ``at`` env steps."""
+
+    def __init__(self, at: int | None):
+        self.at = at
+
+    def rollout(self, label, total):
+        import contextlib
+
+        return contextlib.nullcontext(None)
+
+    def ppo(self, label):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        at = self.at
+
+        class Stop(BaseCallback):
+            def _on_step(self) -> bool:
+                if at is not None and self.num_timesteps >= at:
+                    raise KeyboardInterrupt
+                return True
+
+        return Stop()
+
+
+def test_an_interrupted_ppo_step_resumes_from_its_checkpoint_and_ends_the_same(tmp_path):
+    """Ctrl-C inside PPO, then --resume: the run continues from the PPO checkpoint (not from
+    the start of the step) and commits the very policy an uninterrupted run commits."""
+    import irpo_data
+
+    config = dict(iterations=1, preset="authors", envs=2, env_processes=1, ppo_steps=2048,
+                  value_warmup=512, checkpoint_every=1024)
+    whole_store = irpo_data.init_store(tmp_path / "whole")
+    whole = run_cycle(whole_store, tiny(**config))
+    cut_store = irpo_data.init_store(tmp_path / "cut")
+    run_id = new_run(cut_store, tiny(**config))
+    with pytest.raises(KeyboardInterrupt):
+        resume(cut_store, run_id, progress=_StopAt(1800))
+    heard: list[str] = []
+    resumed = resume(cut_store, run_id, notify=heard.append, progress=_StopAt(None))
+    assert any("resumed from the checkpoint at 1,024 env steps" in m for m in heard), heard
+
+    def ppo(run):
+        return next(s["output"] for s in run["steps"] if s["kind"] == "ppo")
+
+    assert ppo(resumed) == ppo(whole)  # the policy id pins weights, curve and settings
+    assert not any((cut_store.root / "runs" / f"{run_id}.ckpt").rglob("state.json"))
