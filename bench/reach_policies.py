@@ -3,14 +3,17 @@
 1. D_E: the P controller over the full 4096-goal grid (paper: 2621 successes, mean length 43.03).
 2. BC (Eq. 6, Table 7) on D_E, evaluated deterministically (paper Table 1, BC: return −42.68).
 3. KL-PPO (Eq. 7) from the BC policy with λ in {1, 0.1, 0.01} at one stated budget, as the
-   paper's Table 2 reports: KL to the reference at the end of training, and return.
+   paper's Table 2 reports: KL to the reference at the end of training, and return. λ and the
+   KL are in the preset's unit (``kl_reduction``; both presets: mean, nats per action dimension,
+   the authors' unit).
 
-    python bench/reach_policies.py [--ppo-steps 50000] [--eval-goals sample:1024] [--ppo-lr 1e-5]
+    python bench/reach_policies.py [--preset paper] [--ppo-steps 50000] [--eval-goals sample:1024]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import tempfile
 import time
@@ -29,6 +32,9 @@ def main() -> None:
     parser.add_argument("--ppo-steps", type=int, default=50_000)
     parser.add_argument("--ppo-lr", type=float, default=None, help="default: Table 8's 1e-4")
     parser.add_argument("--lambdas", default="1,0.1,0.01")
+    parser.add_argument("--preset", default="paper", help="the card's PPO preset")
+    parser.add_argument("--value-warmup", type=int, default=None, help="default: the preset's")
+    parser.add_argument("--json", default=None, help="write the rows here")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--store", default=None)
     args = parser.parse_args()
@@ -49,17 +55,26 @@ def main() -> None:
               f"(paper BC: −42.68)", flush=True)
         lr = f"lr {args.ppo_lr:g}" if args.ppo_lr else "lr 1e-4 (Table 8)"
         print(f"KL-PPO from BC, {args.ppo_steps} env steps each, {lr}:")
+        print(f"  preset {args.preset}; λ and KL in nats per action dimension (mean)")
         print("  λ       KL to ref   success   return")
+        rows: list[dict] = []
         for lam in (float(x) for x in args.lambdas.split(",")):
             t0 = time.perf_counter()
             pol = train_ppo_from(store, bc.id, "reach", name=f"lam_{lam:g}", kl_coef=lam,
-                                 total_timesteps=args.ppo_steps, learning_rate=args.ppo_lr)
+                                 preset=args.preset, total_timesteps=args.ppo_steps,
+                                 value_warmup_steps=args.value_warmup,
+                                 learning_rate=args.ppo_lr, checkpoint_every=0)
             rate = args.ppo_steps / (time.perf_counter() - t0)
             ev = evaluate_policy(store, pol.id, "reach", args.eval_goals, workers=args.workers)
             kl = [p["kl_to_ref"] for p in pol.card["curve"] if p.get("kl_to_ref") is not None]
             print(f"  {lam:<7g} {kl[-1] if kl else float('nan'):9.4f}   "
                   f"{ev['success_rate']:.3f}     {ev['return_mean']:.2f}   "
                   f"(training {rate:.0f} env steps/s)", flush=True)
+            rows.append({"lambda": lam, "kl_to_ref_end": kl[-1] if kl else None,
+                         "reduction": pol.card["lambda"]["reduction"], **ev})
+            if args.json:
+                Path(args.json).write_text(json.dumps({"args": vars(args), "bc": bc_eval,
+                                                       "rows": rows}, indent=2))
         print(f"total {(time.perf_counter() - started) / 60:.1f} min on this machine")
     finally:
         if not args.store:

@@ -193,6 +193,10 @@ def train_ppo(
     env_processes: ProcsOpt = None,
     kl_schedule: Annotated[str, typer.Option("--kl-schedule",
                                              help="fixed, annealed or ema.")] = "fixed",
+    train_goals: Annotated[str | None, typer.Option(
+        "--train-goals", help="Cells whose centres PPO's training episodes take as goals "
+        "(grid, sample:N or keys:…). (default: the env's own goal distribution)",
+        show_default=False)] = None,
     select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
     checkpoint_every: CkptOpt = None,
     resume: Annotated[bool, typer.Option(
@@ -212,6 +216,7 @@ def train_ppo(
                              checkpoint_every=checkpoint_every, seed=seed,
                              select_every=select_every, log_std_floor=log_std_floor,
                              resume=resume, notify=lambda m: err_console.print(m),
+                             train_goals=train_goals,
                              callback=_ppo_bar())
     except KeyboardInterrupt:
         again = " ".join(shlex.quote(a) for a in sys.argv if a != "--resume")
@@ -325,6 +330,9 @@ def cycle(
     value_warmup: Annotated[int, typer.Option(
         "--value-warmup", help="Value warm-up env steps of each PPO run.")] = 2_048,
     envs: EnvsOpt = None, env_processes: ProcsOpt = None, checkpoint_every: CkptOpt = None,
+    ppo_goals: Annotated[str, typer.Option(
+        "--ppo-goals", help="Goals of PPO's training episodes: cycle (the cells of --goals) "
+        "or env (the env's own distribution).")] = "cycle",
     select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
     bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
     goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: CycleSeedOpt = 0,
@@ -344,7 +352,7 @@ def cycle(
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
                              lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps, preset=preset,
                              envs=envs, env_processes=env_processes,
-                             checkpoint_every=checkpoint_every,
+                             checkpoint_every=checkpoint_every, ppo_goals=ppo_goals,
                              value_warmup=value_warmup, ppo_lr=ppo_lr, bc_epochs=bc_epochs,
                              select_every=select_every, log_std_floor=log_std_floor,
                              goals=goals,

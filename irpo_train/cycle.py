@@ -56,6 +56,9 @@ class CycleConfig:
     """Parallel PPO environments (None: the preset's)."""
     env_processes: int | None = None
     """Processes that step them (None: the preset's)."""
+    ppo_goals: str = "cycle"
+    """Where PPO's training episodes take their goals: ``cycle`` (the cells of ``goals``, which
+    the cycle also evaluates and rolls out on) or ``env`` (the env's own distribution)."""
     checkpoint_every: int | None = None
     """Env steps between a PPO run's checkpoints (None: the preset's; 0: none): an interrupted
     run resumes inside its PPO step."""
@@ -102,6 +105,8 @@ class CycleConfig:
                               f"got {len(self.lambdas)}")
         if any(lam < 0 for lam in self.lambdas):
             raise InvalidData("λ must be >= 0")
+        if self.ppo_goals not in ("cycle", "env"):
+            raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
         from irpo_data.goals import load_task
@@ -310,6 +315,7 @@ class _Runner:
                                    value_warmup_steps=c.value_warmup, learning_rate=c.ppo_lr,
                                    n_envs=c.envs, env_processes=c.env_processes,
                                    checkpoint_every=c.checkpoint_every,
+                                   train_goals=c.goals if c.ppo_goals == "cycle" else None,
                                    select_every=c.select_every, select_goals=c.select_goals,
                                    seed=c.seed + k, log_std_floor=c.log_std_floor,
                                    device=c.device, callback=callback, checkpoint_dir=folder,

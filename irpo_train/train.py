@@ -129,14 +129,15 @@ def train_bc_on(
 
 
 def ppo_checkpoint_dir(store, init_id: str, task: str, config, select_every: int,
-                       select_goals: str):
+                       select_goals: str, train_goals: str | None = None):
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings)."""
     from irpo_train.checkpoint import config_key
 
     settings = {k: v for k, v in dataclasses.asdict(config).items()
                 if k not in ("device", "verbose", "num_threads", "checkpoint_every")}
     key = config_key({"init": init_id, "task": task, "config": settings,
-                      "select_every": select_every, "select_goals": select_goals})
+                      "select_every": select_every, "select_goals": select_goals,
+                      "train_goals": train_goals})
     return store.root / "checkpoints" / f"ppo-{key}"
 
 
@@ -150,6 +151,7 @@ def train_ppo_from(
     select_every: int = 0,
     select_goals: str = "sample:128",
     preset: str | None = None,
+    train_goals: str | None = None,
     checkpoint_dir=None,
     resume: bool = False,
     notify: Callable[[str], None] | None = None,
@@ -158,6 +160,8 @@ def train_ppo_from(
     """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen.
 
     The settings are the task card's ``preset`` with ``overrides`` (:func:`ppo_config`).
+    ``train_goals`` (``sample:N``, ``grid``, ``keys:…``): training episodes draw their goals
+    from those cells' centres; None: from the env's own goal distribution.
     ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
     ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`); 0 keeps the last.
     With ``checkpoint_every`` > 0 the run saves its state in ``checkpoint_dir`` (default: a
@@ -181,15 +185,18 @@ def train_ppo_from(
         from irpo_train.selection import BestCheckpoint
 
         selector = BestCheckpoint(task, select_every, select_goals, seed=config.seed or 0)
+    goals = _goal_set(task, train_goals, config.seed or 0)
     env = make_training_env(task, config.n_envs, config.env_processes,
-                            normalize_reward=config.normalize_reward, gamma=config.gamma)
+                            normalize_reward=config.normalize_reward, gamma=config.gamma,
+                            goals=goals)
     try:
         model = make_kl_ppo(env, init_policy, config)
         learn_steps = model.learn_timesteps(config.total_timesteps)  # refuses a warm-up-only run
         checkpointer = None
         if config.checkpoint_every:
             folder = checkpoint_dir or ppo_checkpoint_dir(store, record.id, task, config,
-                                                          select_every, select_goals)
+                                                          select_every, select_goals,
+                                                          train_goals)
             extras = {"selection": selector} if selector else {}
             checkpointer = Checkpointer(folder, config.checkpoint_every, extras)
             model.after_update = checkpointer
@@ -209,6 +216,7 @@ def train_ppo_from(
     card = {
         "algo": "kl_ppo", "task": task, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id, "preset": config.preset,
+        "train_goals": train_goals,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
         "lambda": {"value": config.kl_coef, "reduction": config.kl_reduction,
                    "meaning": _lambda_meaning(config.kl_reduction)},
@@ -227,6 +235,18 @@ def train_ppo_from(
     if checkpointer is not None:
         checkpointer.discard()
     return committed
+
+
+def _goal_set(task: str, goals: str | None, seed: int):
+    """The centres of the cells ``goals`` names, or None (the env draws its own goals)."""
+    if goals is None:
+        return None
+    from irpo_train.rollout import choose_goals
+
+    card = load_task(task)
+    if card.grid is None:
+        raise InvalidData(f"task {task!r} has one goal: it takes no training goals")
+    return card.grid.centers(choose_goals(card, goals, seed)).astype("float32")
 
 
 def _lambda_meaning(reduction: str) -> str:

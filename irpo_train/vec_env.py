@@ -30,12 +30,39 @@ from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 from irpo_data.errors import InvalidData
 
 
-def task_env(task: str) -> gym.Env:
-    """The task's env with flat observations, in a ``Monitor``."""
+class GoalSet(gym.Wrapper):
+    """Each episode's goal drawn uniformly from a fixed set (grid cell centres) instead of the
+    env's own distribution, with a generator seeded by the ``seed`` given to ``reset``.
+
+    The cycle trains PPO on the goals it evaluates and rolls out on: a BC policy cloned from
+    demos of 200 cells fails nearly every goal drawn from the whole range, and PPO then sees
+    no success to learn from."""
+
+    def __init__(self, env: gym.Env, goals: np.ndarray) -> None:
+        super().__init__(env)
+        self.goals = np.asarray(goals, dtype=np.float32)
+        if self.goals.ndim != 2 or not len(self.goals):
+            raise InvalidData("a goal set needs at least one goal")
+        self._rng = np.random.default_rng()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        if not (options and options.get("goal") is not None):
+            goal = self.goals[self._rng.integers(len(self.goals))]
+            options = {**(options or {}), "goal": goal}
+        return self.env.reset(seed=seed, options=options)
+
+
+def task_env(task: str, goals: np.ndarray | None = None) -> gym.Env:
+    """The task's env with flat observations, in a ``Monitor``; with ``goals``, episodes
+    draw their goal from them (:class:`GoalSet`)."""
     from irpo_train.spaces import check_sorted
     from irpo_train.tasks import make_env
 
     env = make_env(task)
+    if goals is not None:
+        env = GoalSet(env, goals)
     if isinstance(env.observation_space, gym.spaces.Dict):
         check_sorted(env.observation_space)
         env = gym.wrappers.FlattenObservation(env)
@@ -43,12 +70,14 @@ def task_env(task: str) -> gym.Env:
 
 
 def make_training_env(task: str, n_envs: int = 1, processes: int = 1, *,
-                      normalize_reward: bool = False, gamma: float = 0.99) -> VecEnv:
-    """``n_envs`` envs of ``task`` over ``processes`` processes, rewards optionally normalised."""
+                      normalize_reward: bool = False, gamma: float = 0.99,
+                      goals: np.ndarray | None = None) -> VecEnv:
+    """``n_envs`` envs of ``task`` over ``processes`` processes, rewards optionally normalised,
+    goals optionally drawn from ``goals`` (:class:`GoalSet`)."""
     if not 1 <= processes <= n_envs:
         raise InvalidData(f"env processes must be between 1 and the number of envs ({n_envs}), "
                           f"got {processes}")
-    fns = [functools.partial(task_env, task) for _ in range(n_envs)]
+    fns = [functools.partial(task_env, task, goals) for _ in range(n_envs)]
     venv: VecEnv = DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)
     if normalize_reward:
         venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)

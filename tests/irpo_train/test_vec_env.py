@@ -109,3 +109,28 @@ def test_bad_process_counts_are_refused():
         make_training_env("reach", 2, 3)
     with pytest.raises(InvalidData, match="env_processes"):
         KLPPOConfig(n_envs=2, env_processes=3)
+
+
+def test_training_goals_come_from_the_goal_set_and_follow_the_seed():
+    from irpo_data.goals import load_task
+    from irpo_train.vec_env import task_env
+
+    centres = load_task("reach").grid.centers(np.array([5, 700, 4000])).astype(np.float32)
+    env = task_env("reach", centres)
+    drawn = []
+    for seed in (1, None, None, 2, None, 1):
+        env.reset(seed=seed)
+        drawn.append(env.unwrapped.task.goal.astype(np.float32))
+    env.close()
+    assert all(any(np.allclose(g, c) for c in centres) for g in drawn)
+    assert np.allclose(drawn[0], drawn[5])  # the same seed, the same goal
+    assert len({tuple(g) for g in drawn}) > 1
+
+
+def test_training_goals_are_refused_for_a_single_goal_task(tmp_path):
+    import irpo_data
+    from irpo_train.train import _goal_set
+
+    irpo_data.init_store(tmp_path / "s")
+    with pytest.raises(InvalidData, match="one goal"):
+        _goal_set("hopper", "sample:4", 0)
