@@ -328,32 +328,14 @@ def _cast_like(ep: Episode, spec: dict[str, Any]) -> Episode:
                    truncated=ep.truncated, success=ep.success, goal=ep.goal, extra=ep.extra)
 
 
-def record(
-    store,
-    task: str,
-    spec: ActorSpec,
-    goals: str = "grid",
-    *,
-    seed: int = 0,
-    keep: str = "successful",
-    workers: int = 1,
-    name: str | None = None,
-    parents: list[str] | None = None,
-    op: str = "rollout",
-    progress: Progress | None = None,
-    executor: str = "local",
-    like: dict[str, Any] | None = None,
-):
+def record(store, task: str, spec: ActorSpec, goals: str = "grid", **options: Any):
     """Roll out and commit the kept episodes as a new version (``source`` = the actor).
 
-    ``like``: a version's step schema (``Version.spec``) whose dtypes the episodes take, so that
-    the result can be boosted into that version (a D4RL import keeps float32 observations where
-    a MuJoCo environment gives float64).
+    ``options`` are :func:`record_evaluated`'s (``seed``, ``keep``, ``workers``, ``name``,
+    ``parents``, ``op``, ``progress``, ``executor``, ``like``).
 
     Returns ``(version or None, stats)``: None when no episode was kept (nothing is written)."""
-    version, stats, _ = record_evaluated(
-        store, task, spec, goals, seed=seed, keep=keep, workers=workers, name=name,
-        parents=parents, op=op, progress=progress, executor=executor, like=like, evaluate=False)
+    version, stats, _ = record_evaluated(store, task, spec, goals, evaluate=False, **options)
     return version, stats
 
 
@@ -374,10 +356,13 @@ def record_evaluated(
     like: dict[str, Any] | None = None,
     evaluate: bool = True,
 ):
-    """:func:`record` and the evaluation of the same episodes in one pass: every episode is
-    rolled out once, all of them give the metrics (``irpo_train.evaluate.summarise``: success
-    rate, return and length), the kept ones the new version. The cycle's D'_k and its
-    evaluation of π_k* are thus the same episodes.
+    """Roll out ``spec`` on the goals, commit the kept episodes as a new version, and (with
+    ``evaluate``) summarise every episode (``irpo_train.evaluate.summarise``: success rate,
+    return and length): the cycle's D'_k and its evaluation of π_k* are one pass.
+
+    ``like``: a version's step schema (``Version.spec``) whose dtypes the episodes take, so that
+    the result can be boosted into that version (a D4RL import keeps float32 observations where
+    a MuJoCo environment gives float64).
 
     Returns ``(version or None, stats, metrics or None)``."""
     from irpo_train.evaluate import summarise

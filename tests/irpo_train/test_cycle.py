@@ -244,3 +244,20 @@ def test_an_interrupted_ppo_step_resumes_from_its_checkpoint_and_ends_the_same(t
 
     assert ppo(resumed) == ppo(whole)  # the policy id pins weights, curve and settings
     assert not any((cut_store.root / "runs" / f"{run_id}.ckpt").rglob("state.json"))
+
+
+@pytest.mark.slow
+def test_the_quickstart_shows_both_halves_working(tmp_path):
+    """The README's main job: no iteration's π_k* is worse than its π_k^0 on the quickstart's
+    goals (by more than 0.03 success), and the last iteration's better policy is clearly better
+    than the first BC (+0.05 success)."""
+    import irpo_data
+    from irpo_train.cycle import quickstart_config
+
+    store = irpo_data.init_store(tmp_path / "store")
+    run = run_cycle(store, quickstart_config())
+    records = report(store, run["id"])[1:]
+    for r in records:
+        assert r["ppo_success"] >= r["bc_success"] - 0.03, records
+    best_last = max(records[-1]["bc_success"], records[-1]["ppo_success"])
+    assert best_last >= records[0]["bc_success"] + 0.05, records
