@@ -16,7 +16,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from irpo_cli.render import Format, console, emit_record, err_console, rows_table, short
 
-StoreOpt = Annotated[str | None, typer.Option("--store", help="Store folder.", show_default=False)]
+StoreOpt = Annotated[str | None, typer.Option(
+    "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",
+    show_default=False)]
 NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
 GoalsOpt = Annotated[str, typer.Option("--goals", help="grid, sample:N or keys:a,b,…")]
 WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processes.")]
@@ -64,7 +66,8 @@ def _report(version, stats) -> None:
 
 def demos(
     task: Annotated[str, typer.Option("--task", help="reach or attitude.")],
-    demonstrator: Annotated[str, typer.Option("--demonstrator")] = "pid",
+    demonstrator: Annotated[str, typer.Option(
+        "--demonstrator", help="The task's demonstrator (reach, attitude: pid).")] = "pid",
     goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
     seed: SeedOpt = 0, executor: ExecutorOpt = "local", name: NameOpt = None,
     store: StoreOpt = None,
@@ -84,7 +87,8 @@ def demos(
 
 def rollout(
     policy: Annotated[str, typer.Option("--policy", help="A stored policy: name, id or prefix.")],
-    task: Annotated[str | None, typer.Option("--task")] = None,
+    task: Annotated[str | None, typer.Option(
+        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
     seed: SeedOpt = 0, executor: ExecutorOpt = "local", name: NameOpt = None,
     store: StoreOpt = None,
@@ -119,7 +123,8 @@ train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_he
 @train_app.command("bc")
 def train_bc(
     dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
-    task: Annotated[str | None, typer.Option("--task")] = None,
+    task: Annotated[str | None, typer.Option(
+        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Override Table 7.")] = None,
     seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
@@ -236,8 +241,9 @@ def _ppo_bar():
 
 
 def eval_(
-    policy: Annotated[str, typer.Option("--policy")],
-    task: Annotated[str | None, typer.Option("--task")] = None,
+    policy: Annotated[str, typer.Option("--policy", help="A stored policy: name, id or prefix.")],
+    task: Annotated[str | None, typer.Option(
+        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: GoalsOpt = "grid", workers: WorkersOpt = 1, seed: SeedOpt = 0,
     fmt: FormatOpt = Format.table, store: StoreOpt = None,
 ) -> None:
@@ -313,7 +319,9 @@ class _Bars:
 
 
 def cycle(
-    task: Annotated[str | None, typer.Option("--task")] = None,
+    task: Annotated[str | None, typer.Option(
+        "--task", help="Task card: reach, attitude, … (required unless --resume).",
+        show_default=False)] = None,
     iterations: Annotated[int, typer.Option("--iterations", help="K.")] = 3,
     start: Annotated[str | None, typer.Option("--from", help="D_0 (else run the demonstrator)."
                                               )] = None,
@@ -334,11 +342,15 @@ def cycle(
         "--ppo-goals", help="Goals of PPO's training episodes: cycle (the cells of --goals) "
         "or env (the env's own distribution).")] = "cycle",
     select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
-    bc_epochs: Annotated[int | None, typer.Option("--bc-epochs")] = None,
+    bc_epochs: Annotated[int | None, typer.Option(
+        "--bc-epochs", help="BC epochs of each iteration. (default: the card's Table 7 value; "
+        "reach: 10)", show_default=False)] = None,
     goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: CycleSeedOpt = 0,
     executor: ExecutorOpt = "local",
     device: Annotated[str, typer.Option("--device", help="Torch device of the trainers.")] = "cpu",
-    resume_run: Annotated[str | None, typer.Option("--resume", help="Continue RUN.")] = None,
+    resume_run: Annotated[str | None, typer.Option(
+        "--resume", help="Continue RUN (run-N) where it stopped, inside a PPO step too; the "
+        "other options are the run's own.", show_default=False)] = None,
     store: StoreOpt = None,
 ) -> None:
     """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
