@@ -29,6 +29,10 @@ class _Group(TyperGroup):
         except IrpoError as e:
             click.echo(f"error: {e}", err=True)
             ctx.exit(e.exit_code)
+        except KeyboardInterrupt:  # typer would exit 130 without a word
+            click.echo("interrupted; committed versions are unchanged (`irpo-data gc` tidies)",
+                       err=True)
+            ctx.exit(130)
         except OSError as e:  # a path the user named: missing folder, no permission, …
             click.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
             ctx.exit(1)
@@ -270,10 +274,20 @@ def sql(
     query: str,
     fmt: FormatOpt = Format.table,
     out: Annotated[Path | None, typer.Option("--out", help="Write the result to FILE.")] = None,
+    timeout: Annotated[float, typer.Option(
+        "--timeout", help="Seconds before the query is stopped.")] = 60.0,
+    memory_limit: Annotated[str, typer.Option(
+        "--memory-limit", help="DuckDB's memory for the query (nothing spills to disk).")] = "2GB",
     store: StoreOpt = None,
 ) -> None:
-    """Read-only SQL: each version is a schema (v3.episodes, v3.steps); plus versions, lineage."""
-    emit_arrow(_open(store).sql(query), fmt, out)
+    """Read-only SQL: each version is a schema (v3.episodes, v3.steps); plus versions, lineage.
+
+    A query past --timeout or --memory-limit is stopped with one line; Ctrl-C stops it at once.
+    """
+    from irpo_data.sandbox import QueryLimits
+
+    limits = QueryLimits(timeout_s=timeout, memory_limit=memory_limit)
+    emit_arrow(_open(store).sql(query, limits), fmt, out)
 
 
 @app.command()
@@ -331,3 +345,6 @@ def _register_training_commands() -> None:
 
 
 _register_training_commands()
+
+if __name__ == "__main__":
+    main()

@@ -25,7 +25,7 @@ import pyarrow as pa
 from irpo_data.errors import InvalidData, SchemaMismatch
 from irpo_data.goals import load_task
 from irpo_data.indicators import f_input, indicator_sql
-from irpo_data.sandbox import lock_down
+from irpo_data.sandbox import lock_down, run_bounded
 from irpo_data.schema import compare_specs
 
 if TYPE_CHECKING:
@@ -93,7 +93,8 @@ def merge(base: pa.Table, new: pa.Table, f: str = "neg_length", key: str = "goal
     cell = "goal_key" if key == "goal" else "NULL"
     query = BOOST_SQL.format(f=f_sql, cell=cell, f_input=f_input("sides"))
     try:
-        return con.sql(query).to_arrow_table()
+        return run_bounded(con, lambda: con.sql(query).to_arrow_table(),
+                           what=f"indicator {f!r}")
     except duckdb.Error as e:
         raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
     finally:
@@ -123,11 +124,11 @@ def _with_order(table: pa.Table) -> pa.Table:
 
 def _refuse_missing_f(con: duckdb.DuckDBPyConnection, f_sql: str, f: str) -> None:
     for side in ("base_episodes", "new_episodes"):
+        check = (f"SELECT ord FROM (SELECT ord, CAST({f_sql} AS DOUBLE) AS f FROM "
+                 f"{f_input(side)}) WHERE f IS NULL OR isnan(f) LIMIT 1")
         try:
-            row = con.execute(
-                f"SELECT ord FROM (SELECT ord, CAST({f_sql} AS DOUBLE) AS f FROM {f_input(side)}) "
-                "WHERE f IS NULL OR isnan(f) LIMIT 1"
-            ).fetchone()
+            row = run_bounded(con, lambda q=check: con.execute(q).fetchone(),
+                              what=f"indicator {f!r}")
         except duckdb.Error as e:
             raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
         if row is not None:

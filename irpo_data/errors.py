@@ -57,3 +57,9 @@ class IntegrityError(IrpoError):
     """``verify`` found a file whose checksum does not match its manifest."""
 
     exit_code = 10
+
+
+class QueryLimitExceeded(IrpoError):
+    """A query or indicator ran past its time or memory limit and was stopped."""
+
+    exit_code = 11

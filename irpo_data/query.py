@@ -14,14 +14,14 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from irpo_data.sandbox import lock_down, run_sandboxed
+from irpo_data.sandbox import DEFAULT_LIMITS, QueryLimits, lock_down, run_sandboxed
 
 if TYPE_CHECKING:
     from irpo_data.store import Store
     from irpo_data.version import Version
 
 
-def connect(store: Store) -> duckdb.DuckDBPyConnection:
+def connect(store: Store, limits: QueryLimits = DEFAULT_LIMITS) -> duckdb.DuckDBPyConnection:
     """A sandboxed connection with every version's views; it reads the store and nothing else."""
     con = duckdb.connect(":memory:")
     versions = store.list_versions()
@@ -30,14 +30,15 @@ def connect(store: Store) -> duckdb.DuckDBPyConnection:
             _create_views(con, store, v, name)
     con.register("versions", _versions_table(versions))
     con.register("lineage", _lineage_table(versions))
-    lock_down(con, readable=[store.root / "segments", store.root / "versions"])
+    lock_down(con, readable=[store.root / "segments", store.root / "versions"], limits=limits)
     return con
 
 
-def run_sql(store: Store, query: str) -> pa.Table:
-    con = connect(store)
+def run_sql(store: Store, query: str, limits: QueryLimits = DEFAULT_LIMITS) -> pa.Table:
+    """``query`` (one SELECT) on the store's views, within ``limits`` (time and memory)."""
+    con = connect(store, limits)
     try:
-        return run_sandboxed(con, query)
+        return run_sandboxed(con, query, limits)
     finally:
         con.close()
 

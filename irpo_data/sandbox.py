@@ -12,12 +12,35 @@ Two layers, so that one mistake in either does not open the store:
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import duckdb
 
-from irpo_data.errors import SqlRefused
+from irpo_data.errors import InvalidData, QueryLimitExceeded, SqlRefused
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class QueryLimits:
+    """Bounds on one query or indicator: wall-clock time and DuckDB's memory."""
+
+    timeout_s: float = 60.0
+    """Seconds before the query is stopped (``sql --timeout``)."""
+    memory_limit: str = "2GB"
+    """DuckDB's ``memory_limit`` (``sql --memory-limit``); nothing spills to disk."""
+
+    def __post_init__(self) -> None:
+        if not self.timeout_s > 0:
+            raise InvalidData(f"the query timeout must be > 0 seconds, got {self.timeout_s}")
+
+
+DEFAULT_LIMITS = QueryLimits()
 
 
 def check_query(sql: str) -> None:
@@ -40,24 +63,76 @@ def check_expression(expr: str) -> None:
     check_query(f"SELECT ({expr}) AS f FROM episodes")
 
 
-def lock_down(con: duckdb.DuckDBPyConnection, readable: Iterable[Path]) -> None:
-    """Allow reads under ``readable`` only, then lock the connection's configuration."""
+def lock_down(con: duckdb.DuckDBPyConnection, readable: Iterable[Path],
+              limits: QueryLimits = DEFAULT_LIMITS) -> None:
+    """Allow reads under ``readable`` only, bound memory, then lock the configuration."""
     dirs = ", ".join("'" + str(Path(p).resolve()).replace("'", "''") + "/'" for p in readable)
     # DuckDB adds its temp_directory (./.tmp by default) to the allowed ones: switch it off
     con.execute("SET temp_directory = ''")
+    memory = limits.memory_limit.replace("'", "''")
+    try:
+        con.execute(f"SET memory_limit = '{memory}'")
+    except duckdb.Error:
+        raise InvalidData(f"--memory-limit takes a size such as 512MB or 2GB, not "
+                          f"{limits.memory_limit!r}") from None
     con.execute(f"SET allowed_directories = [{dirs}]")
     con.execute("SET enable_external_access = false")
     con.execute("SET lock_configuration = true")
 
 
-def run_sandboxed(con: duckdb.DuckDBPyConnection, sql: str):  # -> pyarrow.Table
+def run_sandboxed(con: duckdb.DuckDBPyConnection, sql: str,
+                  limits: QueryLimits = DEFAULT_LIMITS):  # -> pyarrow.Table
     check_query(sql)
     try:
-        return con.sql(sql).to_arrow_table()
+        return run_bounded(con, lambda: con.sql(sql).to_arrow_table(), limits)
     except duckdb.PermissionException as e:
         raise SqlRefused(f"refused by the sandbox: {_first_line(e)}") from None
     except duckdb.Error as e:
         raise SqlRefused(f"SQL error: {_first_line(e)}") from None
+
+
+def run_bounded(con: duckdb.DuckDBPyConnection, work: Callable[[], T],
+                limits: QueryLimits | None = None, what: str = "the query") -> T:
+    """``work()`` (DuckDB calls on ``con``) in a thread of its own, interrupted at the time
+    limit or at Ctrl-C.
+
+    DuckDB does not return to Python while it executes, so a Ctrl-C in this thread would wait
+    for the query to end; here this thread waits in short joins, and a KeyboardInterrupt or
+    the deadline calls ``con.interrupt()``, which stops the query within a fraction of a
+    second. The memory limit was set by :func:`lock_down`; both limits end in one line."""
+    limits = limits or DEFAULT_LIMITS
+    outcome: dict[str, object] = {}
+    done = threading.Event()  # not Thread.join: a Ctrl-C inside join() can leave it broken
+
+    def target() -> None:
+        try:
+            outcome["value"] = work()
+        except BaseException as e:  # handed to the caller's thread below
+            outcome["error"] = e
+        finally:
+            done.set()
+
+    deadline = time.monotonic() + limits.timeout_s
+    threading.Thread(target=target, name="irpo-sql", daemon=True).start()
+    try:
+        while not done.wait(0.05):
+            if time.monotonic() > deadline and "late" not in outcome:
+                outcome["late"] = True
+                con.interrupt()
+    except KeyboardInterrupt:
+        con.interrupt()
+        done.wait(5)
+        raise
+    error = outcome.get("error")
+    if isinstance(error, duckdb.InterruptException) and outcome.get("late"):
+        raise QueryLimitExceeded(f"{what} was stopped at its time limit of "
+                                 f"{limits.timeout_s:g} s (--timeout)") from None
+    if isinstance(error, duckdb.OutOfMemoryException):
+        raise QueryLimitExceeded(f"{what} needed more than its memory limit of "
+                                 f"{limits.memory_limit} (--memory-limit)") from None
+    if isinstance(error, BaseException):
+        raise error
+    return outcome["value"]  # type: ignore[return-value]
 
 
 def _first_line(e: Exception) -> str:

@@ -9,7 +9,7 @@ import numpy as np
 
 from irpo_data.goals import load_task
 from irpo_data.indicators import f_input, indicator_sql
-from irpo_data.sandbox import lock_down
+from irpo_data.sandbox import lock_down, run_bounded
 
 if TYPE_CHECKING:
     from irpo_data.version import Version
@@ -97,7 +97,7 @@ def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
     con.register("b_episodes", b.episodes().drop_columns(["final_obs"]))
     lock_down(con, readable=[])
     query = DIFF_SQL.format(f=f_sql, a=f_input("a_episodes"), b=f_input("b_episodes"))
-    row = con.execute(query).fetchone()
+    row = run_bounded(con, lambda: con.execute(query).fetchone(), what=f"indicator {f!r}")
     names = ("added", "removed", "replaced", "kept", "f_shared_before", "f_shared_after")
     out: dict[str, Any] = {"a": a.id, "b": b.id, "f": f, **dict(zip(names, row, strict=True))}
     for side in ("a", "b"):

@@ -383,10 +383,13 @@ class Store:
 
         return PolicyRegistry(self)
 
-    def sql(self, query: str) -> pa.Table:
+    def sql(self, query: str, limits=None) -> pa.Table:
+        """``query`` (one SELECT) over the store's views, within ``limits``
+        (:class:`irpo_data.sandbox.QueryLimits`; default 60 s and 2 GB)."""
         from irpo_data.query import run_sql
+        from irpo_data.sandbox import DEFAULT_LIMITS
 
-        return run_sql(self, query)
+        return run_sql(self, query, limits or DEFAULT_LIMITS)
 
     def boost(self, base: str, new: str, f: str | None = None, key: str | None = None,
               name: str | None = None) -> Version:

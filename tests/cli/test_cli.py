@@ -169,3 +169,17 @@ def test_data_commands_do_not_import_torch(boosted):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--timeout", "0.5"), "time limit of 0.5 s (--timeout)"),
+    (("--memory-limit", "nonsense"), "--memory-limit takes a size"),
+    (("--timeout", "0"), "timeout must be > 0"),
+])
+def test_sql_limits_are_one_line(store, args, message):
+    before = snapshot(store)
+    out = run(store, "sql", "SELECT count(*) FROM range(1000000000000000::BIGINT)", *args)
+    assert out.exit_code in (6, 11), out.output
+    lines = [x for x in out.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
+    assert snapshot(store) == before

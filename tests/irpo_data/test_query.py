@@ -116,3 +116,75 @@ def test_steps_of_a_version_with_a_repeated_episode(store):
     store.commit(repeated, spec=v1.spec, task="reach", op="test", name="dup")
     n = store.sql("SELECT count(*) AS n, count(DISTINCT episode_uid) AS u FROM dup.steps")
     assert n.to_pylist() == [{"n": 12, "u": 1}]
+
+
+# --------------------------------------------------------------------------- bounded queries
+
+RUNAWAY = "SELECT count(*) FROM range(1000000000000000::BIGINT)"
+ENDLESS = ("WITH RECURSIVE r(n) AS (SELECT 1 UNION ALL SELECT n + 1 FROM r) "
+           "SELECT count(*) FROM r")
+
+
+@pytest.mark.parametrize("query", [RUNAWAY, ENDLESS])
+def test_a_runaway_query_stops_at_its_timeout(store, query):
+    import time
+
+    from irpo_data.errors import QueryLimitExceeded
+    from irpo_data.sandbox import QueryLimits
+
+    started = time.monotonic()
+    with pytest.raises(QueryLimitExceeded, match=r"time limit of 0.5 s \(--timeout\)"):
+        store.sql(query, QueryLimits(timeout_s=0.5))
+    assert time.monotonic() - started < 3
+
+
+def test_a_query_past_its_memory_limit_is_stopped(store):
+    from irpo_data.errors import QueryLimitExceeded
+    from irpo_data.sandbox import QueryLimits
+
+    with pytest.raises(QueryLimitExceeded, match=r"memory limit of 64MB \(--memory-limit\)"):
+        store.sql("SELECT list(range) FROM range(300000000)", QueryLimits(memory_limit="64MB"))
+    assert store.sql("SELECT 1 AS x").column("x").to_pylist() == [1]  # the store still answers
+
+
+def test_bad_limits_are_refused(store):
+    from irpo_data.errors import InvalidData
+    from irpo_data.sandbox import QueryLimits
+
+    with pytest.raises(InvalidData, match="--memory-limit takes a size"):
+        store.sql("SELECT 1", QueryLimits(memory_limit="lots"))
+    with pytest.raises(InvalidData, match="timeout must be > 0"):
+        QueryLimits(timeout_s=0)
+
+
+def test_an_sql_indicator_is_bounded_too(store, monkeypatch):
+    from irpo_data import sandbox
+    from irpo_data.errors import QueryLimitExceeded
+    from tests.factories import goal_episode
+
+    base = store.ingest([goal_episode((0.01, 0.01, 0.1), 3)], task="reach", op="test")
+    new = store.ingest([goal_episode((0.01, 0.01, 0.1), 2)], task="reach", op="test")
+    monkeypatch.setattr(sandbox, "DEFAULT_LIMITS", sandbox.QueryLimits(timeout_s=0.5))
+    slow = "sql: (SELECT count(*) FROM range(1000000000000000::BIGINT)) - length"
+    with pytest.raises(QueryLimitExceeded, match="indicator"):
+        store.boost(base.id, new.id, f=slow)
+
+
+def test_ctrl_c_stops_a_running_query_at_once(store):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "irpo_cli.app", "sql", RUNAWAY, "--timeout", "300",
+         "--store", str(store.root)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": os.getcwd()})
+    time.sleep(4)  # start-up, then well inside the query
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert time.monotonic() - sent < 2.5
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
