@@ -224,7 +224,7 @@ def train_ppo(
                              train_goals=train_goals,
                              callback=_ppo_bar())
     except KeyboardInterrupt:
-        again = " ".join(shlex.quote(a) for a in sys.argv if a != "--resume")
+        again = " ".join(["irpo-data", *(shlex.quote(a) for a in sys.argv[1:] if a != "--resume")])
         sys.stderr.write(f"interrupted; continue from the last checkpoint with: {again} "
                          "--resume\n")
         raise SystemExit(130) from None

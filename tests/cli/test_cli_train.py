@@ -200,3 +200,31 @@ def test_cycle_then_report_as_table_json_and_plots(tmp_path):
     assert records[0]["dataset"][:8] in table.output and "…" not in table.output
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
         "demos.png", "lineage.png", "policies.png"]
+
+
+def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ["train", "ppo", "--init", "pi1_0", "--preset", "paper", "--steps", "6144",
+            "--value-warmup", "256", "--checkpoint-every", "1024", "--name", "resumed",
+            "--store", str(trained.root)]
+    proc = subprocess.Popen([sys.executable, "-m", "irpo_cli.app", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": os.getcwd()})
+    checkpoints = trained.root / "checkpoints"
+    deadline = time.monotonic() + 120
+    while not any(checkpoints.glob("*/state.json")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].endswith("--resume"), err
+    out = runner.invoke(app, [*args, "--resume"])
+    assert out.exit_code == 0, out.output
+    assert "resumed from the checkpoint at" in out.output
+    assert trained.policies.get("resumed").card["metrics"]["timesteps"] == 6144
