@@ -315,13 +315,21 @@ class _Runner:
                                    value_warmup_steps=c.value_warmup, learning_rate=c.ppo_lr,
                                    n_envs=c.envs, env_processes=c.env_processes,
                                    checkpoint_every=c.checkpoint_every,
-                                   train_goals=c.goals if c.ppo_goals == "cycle" else None,
+                                   train_goals=self.train_goals(),
                                    select_every=c.select_every, select_goals=c.select_goals,
                                    seed=c.seed + k, log_std_floor=c.log_std_floor,
                                    device=c.device, callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
                                    notify=self.notify).id
         return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
+
+    def train_goals(self) -> str | None:
+        """PPO's training goals: the cycle's cells, unless ``ppo_goals`` is ``env`` or the task
+        has one goal."""
+        from irpo_data.goals import load_task
+
+        grid = load_task(self.config.task).grid
+        return self.config.goals if self.config.ppo_goals == "cycle" and grid else None
 
     def evaluate(self, policy: str) -> dict[str, Any]:
         from irpo_train.train import evaluate_policy

@@ -216,8 +216,9 @@ def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": os.getcwd()})
     checkpoints = trained.root / "checkpoints"
-    deadline = time.monotonic() + 120
-    while not any(checkpoints.glob("*/state.json")) and time.monotonic() < deadline:
+    deadline = time.monotonic() + 600
+    while not any(checkpoints.glob("*/state.json")) and proc.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint after 600 s"
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

@@ -24,7 +24,8 @@ def bc_policy(tmp_path_factory):
 
 def test_the_kept_policy_is_the_best_scored_checkpoint(bc_policy):
     store, bc = bc_policy
-    star = train_ppo_from(store, bc, "reach", total_timesteps=1536, value_warmup_steps=256,
+    star = train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1536,
+                          value_warmup_steps=256,
                           learning_rate=1e-3, select_every=512, select_goals=SCORED)
     selection = star.card["selection"]
     curve = selection["curve"]
@@ -40,7 +41,8 @@ def test_the_kept_policy_is_the_best_scored_checkpoint(bc_policy):
 
 def test_without_selection_the_card_says_so(bc_policy):
     store, bc = bc_policy
-    star = train_ppo_from(store, bc, "reach", total_timesteps=512, value_warmup_steps=256)
+    star = train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=512,
+                          value_warmup_steps=256)
     assert star.card["selection"] is None
 
 
