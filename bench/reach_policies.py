@@ -25,6 +25,23 @@ from irpo_train.rollout import ActorSpec, record
 from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
 
 
+def _demos_and_bc(root: Path, args):
+    """D_E and BC on it; a kept ``--store`` that has them (named ``D_E`` and ``bc_D_E``) is
+    reused, so that the sweep can run again on the same π^0."""
+    if (root / "store.json").is_file():
+        store = irpo_data.open_store(root)
+        try:
+            return store, store.get("D_E"), store.policies.get("bc_D_E")
+        except irpo_data.errors.IrpoError:
+            pass
+    else:
+        store = irpo_data.init_store(root)
+    spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
+    demos, _ = record(store, "reach", spec, args.demo_goals, workers=args.workers, op="demos",
+                      name="D_E")
+    return store, demos, train_bc_on(store, demos.id, "reach", name="bc_D_E")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--demo-goals", default="grid")
@@ -41,14 +58,10 @@ def main() -> None:
     root = Path(args.store) if args.store else Path(tempfile.mkdtemp(prefix="irpo-policies-"))
     started = time.perf_counter()
     try:
-        store = irpo_data.init_store(root)
-        spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-        demos, run = record(store, "reach", spec, args.demo_goals, workers=args.workers,
-                            op="demos")
+        store, demos, bc = _demos_and_bc(root, args)
         s = stats(demos)
-        print(f"D_E over {args.demo_goals}: {run.succeeded} of {run.tried} succeeded, mean length "
+        print(f"D_E over {args.demo_goals}: {s['episodes']} successful demos, mean length "
               f"{s['length_mean']:.2f} (paper: 2621 of 4096, 43.03)", flush=True)
-        bc = train_bc_on(store, demos.id, "reach")
         bc_eval = evaluate_policy(store, bc.id, "reach", args.eval_goals, workers=args.workers)
         print(f"BC on D_E, eval over {args.eval_goals}: success {bc_eval['success_rate']:.3f}, "
               f"return {bc_eval['return_mean']:.2f} ± {bc_eval['return_std']:.2f} "

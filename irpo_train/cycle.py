@@ -66,7 +66,8 @@ class CycleConfig:
     """> 0: π_k* is PPO's best checkpoint, scored every this many env steps on
     ``select_goals`` (as the authors' EvalCallback); 0: π_k* is the last."""
     select_goals: str = "sample:128"
-    """Goals that score the checkpoints."""
+    """Goals that score the checkpoints; ``cycle``: the cycle's own goals (the cells PPO trains
+    on when ``ppo_goals`` is ``cycle``, and that the cycle evaluates)."""
     log_std_floor: float | None = None
     """None: each PPO starts with π_k^0's σ (the paper). A number: PPO first raises the median
     of π's log σ parameters to at least this (π_ref keeps BC's σ), see ``raise_log_std``."""
@@ -82,6 +83,16 @@ class CycleConfig:
     """Torch device of the trainers."""
     executor: str = "local"
     """Where rollouts run: local processes or ray."""
+
+    def select_keys(self) -> str:
+        """``select_goals`` as PPO's selection takes it: ``cycle`` becomes the cycle's cells."""
+        if self.select_goals != "cycle":
+            return self.select_goals
+        from irpo_data.goals import load_task
+        from irpo_train.rollout import choose_goals
+
+        keys = choose_goals(load_task(self.task), self.goals, self.seed)
+        return "keys:" + ",".join(str(int(k)) for k in keys)
 
     def ppo_config(self, k: int):
         """The KL-PPO settings of iteration ``k``: the preset with this cycle's overrides."""
@@ -119,7 +130,7 @@ class CycleConfig:
         card = load_task(self.task)
         choose_goals(card, self.goals, self.seed)
         if self.select_every:
-            choose_goals(card, self.select_goals, self.seed)
+            choose_goals(card, self.select_keys(), self.seed)
         if self.f is not None:
             indicator_sql(self.f)
         if self.executor not in EXECUTORS:
@@ -130,11 +141,15 @@ Notify = Callable[[str], None]
 
 
 def quickstart_config() -> CycleConfig:
-    """The README's main job: Reach, 3 iterations over 200 sampled goals, budgets that finish in
-    a few minutes on 2 cores. PPO's learning rate is 1e-5, not Table 8's 1e-4: at 16k steps,
-    1e-4 moves the BC policy off the 1 cm goals before PPO sees a reward (success 50% -> 0.5%)."""
-    return CycleConfig(task="reach", iterations=3, goals="sample:200", ppo_steps=16_384,
-                       value_warmup=2_048, ppo_lr=1e-5, lambdas=[0.1], workers=2)
+    """The README's main job: Reach, 3 iterations over 200 sampled goals, the ``authors``
+    preset (8 envs on 2 processes, reward normalisation, a separate warm-up) at budgets that
+    finish in under 10 minutes on 2 cores. PPO trains on the cycle's 200 cells and keeps its
+    best checkpoint on them; BC runs 200 epochs (on ~5k steps, the card's 10 leave σ near its
+    initial value, and the noisy policy then never reaches a 1 cm goal in training); the lr is
+    2e-5 (the README says what 1e-4 did)."""
+    return CycleConfig(task="reach", iterations=3, goals="sample:200", preset="authors",
+                       ppo_steps=32_768, value_warmup=8_192, ppo_lr=2e-5, lambdas=[0.1],
+                       bc_epochs=200, select_every=16_384, select_goals="cycle", workers=2)
 
 
 class Reporter:
@@ -316,7 +331,7 @@ class _Runner:
                                    n_envs=c.envs, env_processes=c.env_processes,
                                    checkpoint_every=c.checkpoint_every,
                                    train_goals=self.train_goals(),
-                                   select_every=c.select_every, select_goals=c.select_goals,
+                                   select_every=c.select_every, select_goals=c.select_keys(),
                                    seed=c.seed + k, log_std_floor=c.log_std_floor,
                                    device=c.device, callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
