@@ -91,6 +91,18 @@ def file_lock(path: Path, *, shared: bool = False, timeout: float | None = None)
         os.close(fd)  # closing the descriptor releases the flock
 
 
+def lock_holders(path: Path) -> str:
+    """`` (pid 123)``: the processes that hold an flock on ``path`` now (empty if none)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return ""
+    try:
+        return _holders(fd)
+    finally:
+        os.close(fd)
+
+
 def _holders(fd: int) -> str:
     """`` (pid 123, 456)``: the processes holding an flock on ``fd``'s file now, from Linux's
     ``/proc/locks`` (waiters, marked ``->``, are not holders); empty where it cannot be read."""

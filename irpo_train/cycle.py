@@ -211,8 +211,27 @@ def _write(store, run: dict[str, Any]) -> None:
 
 def resume(store, run_id: str, notify: Notify | None = None,
            progress: Reporter | None = None) -> dict[str, Any]:
-    """Run (or continue) ``run_id`` to its end; finished steps are skipped."""
-    run = load_run(store, run_id)
+    """Run (or continue) ``run_id`` to its end; finished steps are skipped.
+
+    One process at a time: a second ``resume`` of the same run is refused in one line naming
+    the process that holds it (two would each redo the unfinished step)."""
+    from irpo_data.errors import StoreLocked
+
+    load_run(store, run_id)  # an unknown run is named before any lock file is made
+    path = store.root / "runs" / f"{run_id}.lock"
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(fsutil.file_lock(path, timeout=0))
+        except StoreLocked:
+            raise StoreLocked(f"run {run_id} is being run by another process"
+                              f"{fsutil.lock_holders(path)}; wait for it or stop it first"
+                              ) from None
+        return _resume_locked(store, run_id, notify, progress)
+
+
+def _resume_locked(store, run_id: str, notify: Notify | None,
+                   progress: Reporter | None) -> dict[str, Any]:
+    run = load_run(store, run_id)  # read again under the lock
     if run["status"] == "finished":
         raise InvalidData(f"run {run_id} is finished; start a new one with `irpo-data cycle`")
     config = CycleConfig(**run["config"])

@@ -261,3 +261,15 @@ def test_the_quickstart_shows_both_halves_working(tmp_path):
         assert r["ppo_success"] >= r["bc_success"] - 0.03, records
     best_last = max(records[-1]["bc_success"], records[-1]["ppo_success"])
     assert best_last >= records[0]["bc_success"] + 0.05, records
+
+
+def test_a_run_is_resumed_by_one_process_at_a_time(store):
+    """Two resumes of one run would both redo its unfinished step: the second is refused."""
+    from irpo_data import fsutil
+    from irpo_data.errors import StoreLocked
+
+    run_id = new_run(store, tiny(iterations=1))
+    with fsutil.file_lock(store.root / "runs" / f"{run_id}.lock"):
+        with pytest.raises(StoreLocked, match=f"run {run_id} is being run by another process"):
+            resume(store, run_id)
+    assert load_run(store, run_id)["steps"] == []  # nothing ran
