@@ -94,16 +94,19 @@ class CycleConfig:
         keys = choose_goals(load_task(self.task), self.goals, self.seed)
         return "keys:" + ",".join(str(int(k)) for k in keys)
 
+    def ppo_overrides(self, k: int) -> dict[str, Any]:
+        """This cycle's overrides of the preset's KL-PPO settings for iteration ``k``."""
+        return {"kl_coef": self.lam(k), "total_timesteps": self.ppo_steps,
+                "value_warmup_steps": self.value_warmup, "learning_rate": self.ppo_lr,
+                "n_envs": self.envs, "env_processes": self.env_processes,
+                "seed": self.seed + k, "checkpoint_every": self.checkpoint_every,
+                "log_std_floor": self.log_std_floor, "device": self.device}
+
     def ppo_config(self, k: int):
         """The KL-PPO settings of iteration ``k``: the preset with this cycle's overrides."""
         from irpo_train.train import ppo_config
 
-        return ppo_config(self.task, self.preset, kl_coef=self.lam(k),
-                          total_timesteps=self.ppo_steps, value_warmup_steps=self.value_warmup,
-                          learning_rate=self.ppo_lr, n_envs=self.envs,
-                          env_processes=self.env_processes, seed=self.seed + k,
-                          checkpoint_every=self.checkpoint_every,
-                          log_std_floor=self.log_std_floor, device=self.device)
+        return ppo_config(self.task, self.preset, **self.ppo_overrides(k))
 
     def lam(self, k: int) -> float:
         return self.lambdas[0] if len(self.lambdas) == 1 else self.lambdas[k - 1]
@@ -345,16 +348,11 @@ class _Runner:
             callback = self.progress.ppo(f"PPO {k}")
             folder = self.store.root / "runs" / f"{self.run_file['id']}.ckpt" / f"ppo-{k}"
             found = train_ppo_from(self.store, init, c.task, name=name, preset=c.preset,
-                                   kl_coef=c.lam(k), total_timesteps=c.ppo_steps,
-                                   value_warmup_steps=c.value_warmup, learning_rate=c.ppo_lr,
-                                   n_envs=c.envs, env_processes=c.env_processes,
-                                   checkpoint_every=c.checkpoint_every,
                                    train_goals=self.train_goals(),
                                    select_every=c.select_every, select_goals=c.select_keys(),
-                                   seed=c.seed + k, log_std_floor=c.log_std_floor,
-                                   device=c.device, callback=callback, checkpoint_dir=folder,
+                                   callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
-                                   notify=self.notify).id
+                                   notify=self.notify, **c.ppo_overrides(k)).id
         return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
 
     def train_goals(self) -> str | None:
