@@ -76,8 +76,13 @@ def _open(store: Path | None):
 
 
 def _created(version) -> None:
-    console.print(f"{version.name} {version.id}  ({len(version)} episodes, "
-                  f"{version.manifest['steps']} steps)")
+    """The new version's name and id; for content already in the store, the names it has."""
+    size = f"({len(version)} episodes, {version.manifest['steps']} steps)"
+    if version.reused:
+        console.print(f"{version.name} {version.id}  {size}: already in the store as "
+                      f"{', '.join(version.names)}; nothing new written")
+    else:
+        console.print(f"{version.name} {version.id}  {size}")
 
 
 # -- the store ------------------------------------------------------------------------------
@@ -97,14 +102,19 @@ def list_(store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
     """A table of versions: name, id, task, episodes, steps, op, parents, created."""
     s = _open(store)
     index = s.name_index()
+    versions, broken = s.scan_versions()
     rows = [
         {"name": ", ".join(v.names), "id": short(v.id), "task": v.task, "episodes": len(v),
          "steps": v.manifest["steps"], "op": v.manifest["op"]["kind"],
          "parents": " ".join(_label(index, p) for p in v.parents),
          "created": v.manifest.get("created", "")[:19]}
-        for v in s.list_versions()
+        for v in versions
     ]
+    rows += [{"name": ", ".join(b.names), "id": short(b.id), "task": None, "episodes": None,
+              "steps": None, "op": "BROKEN", "parents": "", "created": ""} for b in broken]
     _emit_rows(rows, fmt)
+    for b in broken:
+        err_console.print(f"broken: {b.problem}")
 
 
 def _label(index: dict[str, list[str]], node_id: str) -> str:
@@ -127,21 +137,18 @@ def _emit_rows(rows: list[dict], fmt: Format) -> None:
 @app.command()
 def show(version: str, store: StoreOpt = None) -> None:
     """A version's manifest, step schema and stats summary."""
-    from irpo_data.stats import stats
-
-    v = _open(store).get(version)
+    s = _open(store)
+    v = s.get(version)
     console.print_json(json.dumps(v.manifest, default=str))
-    emit_record(stats(v), Format.table, title=f"stats of {v.name or short(v.id)}")
+    emit_record(s.stats(v), Format.table, title=f"stats of {v.label}")
 
 
 @app.command()
 def log(version: str, store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
     """Lineage of a version back to its imports: datasets and policies, each with its operation."""
-    from irpo_data.lineage import log as lineage_log
-
     s = _open(store)
     index = s.name_index()
-    entries = lineage_log(s, s.resolve(version), index)
+    entries = s.log(version)
     if fmt is Format.json:
         _emit_rows(entries, fmt)
         return
@@ -168,6 +175,13 @@ def tag(version: str, name: str, store: StoreOpt = None) -> None:
 
 
 @app.command()
+def untag(name: str, store: StoreOpt = None) -> None:
+    """Remove a tag (never a v-name, never a version's last name)."""
+    vid = _open(store).untag(name)
+    console.print(f"removed {name}" + (f" (it named {vid})" if vid else " (a damaged ref)"))
+
+
+@app.command()
 def verify(store: StoreOpt = None) -> None:
     """Check the sha256 of every file against its manifest; names any bad file."""
     report = _open(store).verify()
@@ -177,7 +191,7 @@ def verify(store: StoreOpt = None) -> None:
         console.print(f"{len(report.leftovers)} unreferenced files (left by a crash; `gc` "
                       "removes them)")
     if not report.ok:
-        err_console.print(f"error: verify found {len(report.problems)} bad files")
+        err_console.print(f"error: verify found {len(report.problems)} problems")
         raise typer.Exit(10)
     console.print(f"ok: {report.checked} versions and segments verified")
 
@@ -188,10 +202,12 @@ def gc(
     drop_cache: Annotated[bool, typer.Option(help="Also drop every derived Arrow copy.")] = False,
 ) -> None:
     """Remove files no version references (left by a crash or an interrupted write)."""
-    removed = _open(store).gc(drop_cache=drop_cache)
-    for r in removed:
+    result = _open(store).gc(drop_cache=drop_cache)
+    for r in result.removed:
         console.print(f"removed {r}")
-    console.print(f"{len(removed)} files removed")
+    for link in result.symlinks:
+        err_console.print(f"left alone: {link} is a symlink (the store never follows one)")
+    console.print(f"{len(result.removed)} files removed")
 
 
 # -- import / export ----------------------------------------------------------------------
@@ -218,9 +234,7 @@ def import_d4rl(file: Path, name: NameOpt = None, task: TaskOpt = None,
 def import_parquet(folder: Path, name: NameOpt = None, task: TaskOpt = None,
                    store: StoreOpt = None) -> None:
     """A folder written by `export parquet` (steps.parquet + episodes.parquet)."""
-    from irpo_data.interop.parquet import import_parquet as run
-
-    _created(run(_open(store), folder, task=task, name=name))
+    _created(_open(store).import_parquet(folder, task=task, name=name))
 
 
 @export_app.command("minari")
@@ -231,18 +245,14 @@ def export_minari(
     store: StoreOpt = None,
 ) -> None:
     """A Minari dataset that minari.load_dataset reads back bit-exactly."""
-    from irpo_data.interop.minari import export_minari as run
-
-    path = run(_open(store).get(version), dataset_id, backend=fmt)
+    path = _open(store).export_minari(version, dataset_id, backend=fmt)
     console.print(f"exported {version} as {dataset_id} ({fmt}) at {path}")
 
 
 @export_app.command("parquet")
 def export_parquet(version: str, folder: Path, store: StoreOpt = None) -> None:
     """steps.parquet and episodes.parquet, readable by pandas, DuckDB and Spark."""
-    from irpo_data.interop.parquet import export_parquet as run
-
-    for p in run(_open(store).get(version), folder):
+    for p in _open(store).export_parquet(version, folder):
         console.print(f"wrote {p}")
 
 
@@ -287,35 +297,33 @@ def sql(
     from irpo_data.sandbox import QueryLimits
 
     limits = QueryLimits(timeout_s=timeout, memory_limit=memory_limit)
-    emit_arrow(_open(store).sql(query, limits), fmt, out)
+    s = _open(store)
+    if out is not None:
+        s.refuse_inside(out, "query result")
+    emit_arrow(s.sql(query, limits, warn=lambda line: err_console.print(f"warning: {line}")),
+               fmt, out)
 
 
 @app.command()
 def stats(version: str, fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
     """Quantity, length/return/smoothness mean ± std, success rate, coverage of the grid."""
-    from irpo_data.stats import stats as run
-
-    v = _open(store).get(version)
-    emit_record(run(v), fmt, title=f"stats of {v.name or short(v.id)}")
+    s = _open(store)
+    v = s.get(version)
+    emit_record(s.stats(v), fmt, title=f"stats of {v.label}")
 
 
 @app.command()
 def diff(a: str, b: str, f: Annotated[str | None, typer.Option("--f")] = None,
          fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
     """Compare two versions cell by cell: added, removed, replaced, kept; mean f before/after."""
-    from irpo_data.stats import diff as run
-
-    s = _open(store)
-    emit_record(run(s.get(a), s.get(b), f=f), fmt, title=f"{a} -> {b}")
+    emit_record(_open(store).diff(a, b, f=f), fmt, title=f"{a} -> {b}")
 
 
 @plot_app.command("coverage")
 def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Path("coverage.png"),
                   store: StoreOpt = None) -> None:
     """Covered cells over the grid, shaded by mean demo length (paper Fig. 10)."""
-    from irpo_data.plots import plot_coverage as run
-
-    console.print(f"wrote {run(_open(store).get(version), out)}")
+    console.print(f"wrote {_open(store).plot_coverage(version, out)}")
 
 
 @plot_app.command("difficulty")
@@ -323,10 +331,7 @@ def plot_difficulty(versions: list[str],
                     out: Annotated[Path, typer.Option("--out")] = Path("difficulty.png"),
                     store: StoreOpt = None) -> None:
     """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a)."""
-    from irpo_data.plots import plot_difficulty as run
-
-    s = _open(store)
-    console.print(f"wrote {run([s.get(v) for v in versions], out)}")
+    console.print(f"wrote {_open(store).plot_difficulty(versions, out)}")
 
 
 def main() -> None:

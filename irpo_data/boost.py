@@ -23,7 +23,6 @@ import duckdb
 import pyarrow as pa
 
 from irpo_data.errors import InvalidData, SchemaMismatch
-from irpo_data.goals import load_task
 from irpo_data.indicators import f_input, indicator_sql
 from irpo_data.sandbox import lock_down, run_bounded
 from irpo_data.schema import compare_specs
@@ -57,15 +56,16 @@ ORDER BY side, ord
 
 
 def boost(
-    store: Store, base: str, new: str, f: str | None = None, key: str | None = None,
-    name: str | None = None,
+    store: Store, base: str | Version, new: str | Version, f: str | None = None,
+    key: str | None = None, name: str | None = None,
 ) -> Version:
     """``base ↑_f new`` as a new version over the same segments (no step data is copied).
 
     ``f`` and ``key`` default to the task card's (``neg_length`` per goal cell for reach and
     attitude; ``return`` over the whole set for the single-goal tasks)."""
     b, n = store.get(base), store.get(new)
-    card = load_task(b.task) if b.task else None
+    store.check_new_name(name)
+    card = b.card
     f = f or (card.default_f if card else "neg_length")
     key = key or (card.default_key if card else "none")
     if key not in KEYS:
@@ -103,7 +103,7 @@ def merge(base: pa.Table, new: pa.Table, f: str = "neg_length", key: str = "goal
 
 def check_compatible(b: Version, n: Version, key: str) -> None:
     """Refuse versions of different tasks, step schemas or grids, naming the difference."""
-    names = (b.name or b.id[:12], n.name or n.id[:12])
+    names = (b.label, n.label)
     if b.task != n.task:
         raise SchemaMismatch(f"tasks differ: {names[0]} is {b.task!r}, {names[1]} is {n.task!r}")
     compare_specs(b.spec, n.spec, names)

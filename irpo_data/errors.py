@@ -17,11 +17,33 @@ class StoreNotFound(IrpoError):
     exit_code = 2
 
 
-class VersionNotFound(IrpoError):
+class NotFound(IrpoError):
+    """A name, id or id prefix that names nothing in the store (or more than one thing)."""
+
     exit_code = 3
 
 
-class AmbiguousVersion(VersionNotFound):
+class VersionNotFound(NotFound):
+    pass
+
+
+class PolicyNotFound(NotFound):
+    pass
+
+
+class RunNotFound(NotFound):
+    pass
+
+
+class Ambiguous(NotFound):
+    """An id prefix that more than one id starts with; the message lists them."""
+
+
+class AmbiguousVersion(Ambiguous, VersionNotFound):
+    pass
+
+
+class AmbiguousPolicy(Ambiguous, PolicyNotFound):
     pass
 
 
@@ -54,9 +76,14 @@ class SqlRefused(IrpoError):
 
 
 class IntegrityError(IrpoError):
-    """``verify`` found a file whose checksum does not match its manifest."""
+    """A file of the store that does not match its manifest, or a store that ``gc`` refuses."""
 
     exit_code = 10
+
+
+class Corrupted(IntegrityError):
+    """A read found a file whose bytes are not the ones its manifest pins; nothing was returned.
+    The message names the file and the versions that use it."""
 
 
 class QueryLimitExceeded(IrpoError):

@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from irpo_data.errors import InvalidData
-from irpo_data.goals import load_task
 
 if TYPE_CHECKING:
     from irpo_data.version import Version
@@ -27,9 +26,9 @@ def _pyplot():
 def plot_coverage(version: Version, out: str | Path) -> Path:
     """Covered cells over the grid, shaded by mean demo length (paper Fig. 10): one panel per
     pair of goal axes, each pixel the mean length over the cells behind it; blank = uncovered."""
-    card = load_task(version.task) if version.task else None
+    card = version.card
     if card is None or card.grid is None:
-        raise InvalidData(f"version {version.name or version.id[:12]} has no goal grid to plot")
+        raise InvalidData(f"version {version.label} has no goal grid to plot")
     grid = card.grid
     eps = version.episodes()
     keys = eps.column("goal_key").to_numpy()
@@ -52,7 +51,7 @@ def plot_coverage(version: Version, out: str | Path) -> Path:
         ax.set_ylabel(a_i.name)
         fig.colorbar(im, ax=ax, label="mean demo length")
     covered = int(np.unique(keys).size)
-    fig.suptitle(f"{version.name or version.id[:12]}: {covered} of {grid.size} cells covered")
+    fig.suptitle(f"{version.label}: {covered} of {grid.size} cells covered")
     return _save(fig, out)
 
 
@@ -71,7 +70,7 @@ def plot_difficulty(versions: list[Version], out: str | Path, bins: int = 10) ->
     width = (edges[1] - edges[0]) / (len(versions) + 1)
     for n, (v, h) in enumerate(zip(versions, hists, strict=True)):
         ax.bar(edges[:-1] + (n + 0.5) * width, h["counts"], width=width, align="edge",
-               label=v.name or v.id[:12])
+               label=v.label)
     ax.set_xlabel("goal difficulty (Eq. 11)")
     ax.set_ylabel("goals in the version")
     grid_ax = ax.twinx()  # the grid's own counts are orders of magnitude larger

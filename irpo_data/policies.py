@@ -15,13 +15,17 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from irpo_data import fsutil
-from irpo_data.errors import AmbiguousVersion, NameExists, VersionNotFound
+from irpo_data.errors import AmbiguousPolicy, Corrupted, PolicyNotFound
+from irpo_data.manifest import PLAIN_FILE, code_version, is_id, now
+from irpo_data.refs import RefTable
+from irpo_data.segments import corrupted
 
 if TYPE_CHECKING:
     from irpo_data.store import Store
@@ -59,38 +63,50 @@ class PolicyRegistry:
         self.store = store
         self.root = store.root / "policies"
         self.refs_dir = store.root / "refs" / "policies"
+        self.refs_table = RefTable(
+            self.refs_dir, "policy", self._has_policy, lock=store.root / "lock",
+            where=str(store.root), not_found=PolicyNotFound, ambiguous=AmbiguousPolicy)
+
+    def _has_policy(self, pid: str) -> bool:
+        return os.path.isfile(self.root / pid / "card.json")
 
     def refs(self) -> dict[str, str]:
-        if not self.refs_dir.is_dir():
-            return {}
-        return {p.name: p.read_text().strip() for p in sorted(self.refs_dir.iterdir())
-                if p.is_file() and not p.name.startswith(fsutil.TMP_PREFIX)}
+        """Every good policy name -> policy id."""
+        return self.refs_table.read()
 
     def resolve(self, ref: str, refs: dict[str, str] | None = None) -> str:
-        refs = self.refs() if refs is None else refs
-        if ref in refs:
-            return refs[ref]
-        ids = set(refs.values())
-        hits = sorted(i for i in ids if i == ref or (len(ref) >= 4 and i.startswith(ref)))
-        if len(hits) == 1:
-            return hits[0]
-        if hits:
-            raise AmbiguousVersion(f"policy prefix {ref!r} is ambiguous: "
-                                   + ", ".join(h[:12] for h in hits))
-        known = ", ".join(refs) or "none yet"
-        raise VersionNotFound(f"no policy {ref!r} in {self.store.root}; known policies: {known}")
+        """A policy name, full id or unique id prefix (≥ 4 characters) -> the policy id."""
+        return self.refs_table.resolve(ref)
 
     def get(self, ref: str, refs: dict[str, str] | None = None) -> PolicyRecord:
+        pid = self.resolve(ref)
         refs = self.refs() if refs is None else refs
-        pid = self.resolve(ref, refs)
-        folder = self.root / pid
-        card_path = folder / "card.json"
-        if not card_path.is_file():
-            raise VersionNotFound(f"policy {ref!r} ({pid[:12]}) has no card; run verify")
         names = sorted(n for n, p in refs.items() if p == pid)
         if ref in names:
             names = [ref] + [n for n in names if n != ref]
-        return PolicyRecord(pid, json.loads(card_path.read_text()), folder, tuple(names))
+        return PolicyRecord(pid, self.read_card(pid, names), self.root / pid, tuple(names))
+
+    def read_card(self, pid: str, names: list[str]) -> dict[str, Any]:
+        """The card of policy ``pid``, checked against its id; :class:`Corrupted` otherwise."""
+        card, why = self.card_problem(pid)
+        if why is not None:
+            raise corrupted(f"policies/{pid[:12]}…/card.json", why, names or [pid[:12]])
+        return card
+
+    def card_problem(self, pid: str) -> tuple[dict[str, Any] | None, str | None]:
+        """(the card, None), or (None, why the card of ``pid`` cannot be trusted)."""
+        path = self.root / pid / "card.json"
+        why = self.store.checks.outside(path)
+        if why is not None:
+            return None, why
+        try:
+            card = json.loads(path.read_bytes())
+        except FileNotFoundError:
+            return None, "missing"
+        except (OSError, ValueError, UnicodeDecodeError):
+            return None, "not JSON"
+        why = _card_damage(card, pid)
+        return (None, why) if why else (card, None)
 
     def list(self) -> list[PolicyRecord]:
         refs = self.refs()  # read once for every record
@@ -104,39 +120,64 @@ class PolicyRegistry:
         tmp.mkdir()
         return tmp
 
+    def check_new_name(self, name: str) -> None:
+        self.refs_table.check_new(name)
+
     def commit(self, staged: Path, card: dict[str, Any], name: str) -> PolicyRecord:
         """Checksum the staged artifact, add the card, publish it as ``name``."""
-        from irpo_data.store import NAME_RE, _now, code_version
-
-        if not NAME_RE.match(name):
-            raise NameExists(f"invalid policy name {name!r}")
-        if (self.refs_dir / name).exists():
-            raise NameExists(f"policy name {name!r} is taken; pick another with --name")
+        self.refs_table.check_new(name)
         files = {p.name: fsutil.sha256_file(p) for p in sorted(staged.iterdir())
                  if p.name != "card.json"}
         core = {k: v for k, v in card.items() if k not in VOLATILE} | {"files": files}
         pid = policy_id(core)
-        full = {"id": pid, "name": name, **core, "created": _now(),
+        full = {"id": pid, "name": name, **core, "created": now(),
                 "code_version": code_version()}
         (staged / "card.json").write_text(json.dumps(full, indent=2, sort_keys=True, default=str))
         self.refs_dir.mkdir(parents=True, exist_ok=True)
         final = self.root / pid
         with fsutil.file_lock(self.store.root / "lock"):
-            if (self.refs_dir / name).exists():
-                raise NameExists(f"policy name {name!r} is taken; pick another with --name")
-            if final.exists():
+            self.refs_table.check_new(name)
+            if final.is_dir() and not final.is_symlink() and self._intact(pid):
                 shutil.rmtree(staged)
             else:
+                if final.is_symlink():
+                    final.unlink()
+                elif final.exists():  # a damaged folder of this id: the new one replaces it
+                    doomed = fsutil.tmp_path(self.root)
+                    os.replace(final, doomed)
+                    shutil.rmtree(doomed, ignore_errors=True)
                 fsutil.publish(staged, final)
             fsutil.write_atomic(self.refs_dir / name, pid.encode())
         return self.get(name)  # the same weights and card trained again: one policy, two names
 
+    def _intact(self, pid: str) -> bool:
+        try:
+            card = self.read_card(pid, [])
+        except Corrupted:
+            return False
+        return all(self.store.checks.problem(self.root / pid / f, sha) is None
+                   for f, sha in card["files"].items())
+
     def next_name(self, prefix: str) -> str:
         """``prefix`` if free, else ``prefix_2``, ``prefix_3`` …"""
-        refs = self.refs()
-        if prefix not in refs:
+        taken = {n.lower() for n in self.refs_table.scan().names} | {
+            n.lower() for n in self.refs_table.scan().damaged}
+        if prefix.lower() not in taken:
             return prefix
         n = 2
-        while f"{prefix}_{n}" in refs:
+        while f"{prefix}_{n}".lower() in taken:
             n += 1
         return f"{prefix}_{n}"
+
+
+def _card_damage(card: Any, pid: str) -> str | None:
+    """Why ``card`` is not the card of policy ``pid`` (None when it is)."""
+    if not isinstance(card, dict):
+        return f"a JSON {type(card).__name__}, not an object"
+    files = card.get("files")
+    if not isinstance(files, dict) or not all(
+            isinstance(k, str) and PLAIN_FILE.fullmatch(k) and is_id(v) for k, v in files.items()):
+        return "its files are not plain names with checksums"
+    if card.get("id") != pid or policy_id(card) != pid:
+        return "its content does not hash to its id"
+    return None

@@ -8,12 +8,16 @@ op). Queries run in the sandbox of :mod:`irpo_data.sandbox`.
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from irpo_data.errors import Corrupted, SqlRefused
+from irpo_data.refs import RESERVED
 from irpo_data.sandbox import DEFAULT_LIMITS, QueryLimits, lock_down, run_sandboxed
 
 if TYPE_CHECKING:
@@ -21,26 +25,71 @@ if TYPE_CHECKING:
     from irpo_data.version import Version
 
 
-def connect(store: Store, limits: QueryLimits = DEFAULT_LIMITS) -> duckdb.DuckDBPyConnection:
-    """A sandboxed connection with every version's views; it reads the store and nothing else."""
+Warn = Callable[[str], None]
+
+
+def connect(store: Store, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn | None = None
+            ) -> tuple[duckdb.DuckDBPyConnection, dict[str, str]]:
+    """A sandboxed connection with a schema per name of every readable version, whose files are
+    checked against their checksums first; it reads the store and nothing else. Returns it with
+    the names left out (a damaged version, a name DuckDB cannot take) and why, each also told
+    to ``warn``."""
+    warn = warn or _warn
     con = duckdb.connect(":memory:")
-    versions = store.list_versions()
+    versions, broken = store.scan_versions()
+    skipped = {n: b.problem for b in broken for n in b.names}
+    readable = []
     for v in versions:
+        try:
+            v.check_files()
+        except Corrupted as e:
+            skipped.update({n: str(e) for n in v.names})
+            continue
+        readable.append(v)
         for name in v.names:
-            _create_views(con, store, v, name)
-    con.register("versions", _versions_table(versions))
-    con.register("lineage", _lineage_table(versions))
+            why = _schema_clash(con, name)
+            if why:
+                skipped[name] = why
+            else:
+                _create_views(con, store, v, name)
+    for name, why in skipped.items():
+        warn(f"{name} is left out of sql: {why}")
+    con.register("versions", _versions_table(readable))
+    con.register("lineage", _lineage_table(readable))
     lock_down(con, readable=[store.root / "segments", store.root / "versions"], limits=limits)
-    return con
+    return con, skipped
 
 
-def run_sql(store: Store, query: str, limits: QueryLimits = DEFAULT_LIMITS) -> pa.Table:
-    """``query`` (one SELECT) on the store's views, within ``limits`` (time and memory)."""
-    con = connect(store, limits)
+def run_sql(store: Store, query: str, limits: QueryLimits = DEFAULT_LIMITS,
+            warn: Warn | None = None) -> pa.Table:
+    """``query`` (one SELECT) on the store's views, within ``limits`` (time and memory). A query
+    that needs a version left out (damaged) fails naming it."""
+    con, skipped = connect(store, limits, warn)
     try:
         return run_sandboxed(con, query, limits)
+    except SqlRefused as e:
+        for name, why in skipped.items():
+            if f"{name}.".lower() in query.lower() or f'"{name}"'.lower() in query.lower():
+                raise Corrupted(f"{name} cannot be queried: {why}") from None
+        raise e from None
     finally:
         con.close()
+
+
+def _warn(line: str) -> None:
+    warnings.warn(line, stacklevel=3)
+
+
+def _schema_clash(con: duckdb.DuckDBPyConnection, name: str) -> str | None:
+    """Why ``name`` cannot be a schema here (a reserved name, or one that differs only in case
+    from a schema made already: DuckDB's names are case-insensitive), else None."""
+    if name.lower() in RESERVED:
+        return "a name DuckDB reserves; `irpo-data untag` it and tag the version anew"
+    taken = con.execute("SELECT schema_name FROM information_schema.schemata").fetchall()
+    other = next((s for (s,) in taken if s.lower() == name.lower()), None)
+    if other is not None:
+        return f"differs only in case from the name {other!r}; `irpo-data untag` one of them"
+    return None
 
 
 def _quote(name: str) -> str:

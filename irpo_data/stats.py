@@ -7,7 +7,6 @@ from typing import TYPE_CHECKING, Any
 import duckdb
 import numpy as np
 
-from irpo_data.goals import load_task
 from irpo_data.indicators import f_input, indicator_sql
 from irpo_data.sandbox import lock_down, run_bounded
 
@@ -25,7 +24,7 @@ def stats(version: Version) -> dict[str, Any]:
     ret = eps.column("return").to_numpy()
     smooth = eps.column("smoothness").to_numpy()
     keys = eps.column("goal_key").drop_null().to_numpy()
-    card = load_task(version.task) if version.task else None
+    card = version.card
     out: dict[str, Any] = {
         "version": version.id,
         "name": version.name,
@@ -52,7 +51,7 @@ def stats(version: Version) -> dict[str, Any]:
 def difficulty_histogram(version: Version, bins: int = DIFFICULTY_BINS) -> dict[str, list] | None:
     """Counts of the version's goals per difficulty bin, with the grid's own counts beside them
     (the paper's Fig. 3a "all goals"); bin edges over the grid's range of difficulty."""
-    card = load_task(version.task) if version.task else None
+    card = version.card
     if card is None or card.grid is None or card.difficulty_x0 is None:
         return None
     keys = version.episodes().column("goal_key").drop_null().to_numpy()
@@ -89,7 +88,7 @@ def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
     """Compare two versions cell by cell: cells added (only in b), removed (only in a), replaced
     (in both, other episodes), kept (the same episodes); the mean of f over the shared cells
     before and after, and over each whole version."""
-    card = load_task(b.task) if b.task else None
+    card = b.card
     f = f or (card.default_f if card else "neg_length")
     f_sql = indicator_sql(f)
     con = duckdb.connect(":memory:")

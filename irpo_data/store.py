@@ -1,4 +1,4 @@
-"""The store on disk: segments, versions, refs, atomic commits, verify and gc.
+"""The store's front door: open or create one, commit versions, and one short method per operation.
 
 ::
 
@@ -6,17 +6,20 @@
       store.json                      {"format": 1}
       lock, gc.lock                   flock files: naming/refs (short), gc vs. writers
       segments/<sha256>.parquet       immutable steps, one file per ingest, named by its checksum
-      cache/<sha256>.arrow(.sha256)   derived uncompressed Arrow IPC copy, memory-mapped by loads
-      versions/<id>/manifest.json     what the version is and where it came from
+      cache/                          derived Arrow copies and check stamps (:mod:`segments`)
+      versions/<id>/manifest.json     what the version is and where it came from (:mod:`manifest`)
       versions/<id>/episodes.parquet  one row per episode: where its steps are, and its metrics
-      refs/<name>                     a name -> version id (v1, v2 … in order; tags)
-      policies/<id>/                  policy artifacts with their card
+      refs/<name>                     a name -> version id (:mod:`refs`)
+      policies/<id>/                  policy artifacts with their card (:mod:`policies`)
       runs/<id>.json                  a cycle's steps
 
-A version's id is the sha256 of its manifest's content (episodes file checksum, segments, schema,
-task, operation, parents), so a pinned id names the same bytes forever. A commit writes the
-segment, then the version folder, then the ref, each under a temporary name, fsynced and renamed:
-a version exists for users once its ref does.
+A version's id is the sha256 of its manifest's content, so a pinned id names the same bytes
+forever, and every read checks that it does (:mod:`segments`). A commit writes the segment, then
+the version folder, then the ref, each under a temporary name, fsynced and renamed: a version
+exists for users once its ref does. Committing content that is already there returns the version
+that holds it and adds a name only when asked to.
+
+Every method that takes a version accepts a name, a full id, an id prefix or a :class:`Version`.
 """
 
 from __future__ import annotations
@@ -24,45 +27,37 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import re
 import shutil
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
-from datetime import UTC, datetime
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
-import pyarrow.ipc as ipc
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from irpo_data import fsutil
 from irpo_data.episode import Episode
 from irpo_data.errors import (
     AmbiguousVersion,
+    Corrupted,
     InvalidData,
-    NameExists,
     StoreNotFound,
     VersionNotFound,
 )
 from irpo_data.goals import TaskCard, load_task
+from irpo_data.manifest import FORMAT, ManifestDamaged, build, grid_meta, is_id, read_manifest
+from irpo_data.refs import RefTable, display_order
+from irpo_data.segments import FileChecks, Segments, corrupted
 from irpo_data.version import Version
 
-FORMAT = 1
+if TYPE_CHECKING:
+    from irpo_data.integrity import GcResult, VerifyReport
+    from irpo_data.policies import PolicyRegistry
+    from irpo_data.sandbox import QueryLimits
+
 DEFAULT_STORE = "irpo-store"
-NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_.\-]{0,63}$")
-AUTO_NAME_RE = re.compile(r"^v(\d+)$")
-MIN_PREFIX = 4
-RESERVED_NAMES = ("policies",)  # refs/policies/ holds the policies' names
-
-
-def code_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("irpo-data")
-    except Exception:  # noqa: BLE001 - running from a bare checkout
-        return "unknown"
 
 
 def resolve_store_path(path: str | os.PathLike | None = None) -> Path:
@@ -101,31 +96,36 @@ def open_store(path: str | os.PathLike | None = None) -> Store:
     return Store(root)
 
 
-@dataclass
-class VerifyReport:
-    checked: int = 0
-    problems: list[str] = field(default_factory=list)
-    leftovers: list[str] = field(default_factory=list)
+@dataclass(frozen=True)
+class BrokenVersion:
+    """A named version that cannot be read; ``problem`` says which file and why."""
 
-    @property
-    def ok(self) -> bool:
-        return not self.problems
+    id: str
+    names: tuple[str, ...]
+    problem: str
 
 
 class Store:
     def __init__(self, root: Path):
         self.root = Path(root)
+        self.checks = FileChecks(self.root)
+        self.segments = Segments(self.root, self.checks, self.writing, self.segment_users)
+        self.version_refs = RefTable(
+            self.root / "refs", "version", self._has_version, lock=self.root / "lock",
+            where=str(self.root), not_found=VersionNotFound, ambiguous=AmbiguousVersion)
 
     def __repr__(self) -> str:
         return f"Store({str(self.root)!r})"
 
     # -- names and lookup -------------------------------------------------------------------
 
+    def _has_version(self, vid: str) -> bool:
+        return os.path.isfile(self.root / "versions" / vid / "manifest.json")
+
     def refs(self) -> dict[str, str]:
-        """Every name -> version id."""
-        folder = self.root / "refs"
-        return {p.name: p.read_text().strip() for p in sorted(folder.iterdir())
-                if p.is_file() and not p.name.startswith(fsutil.TMP_PREFIX)}
+        """Every good version name -> version id (damaged refs are left out; ``verify`` names
+        them)."""
+        return self.version_refs.read()
 
     def names_of(self, version_id: str) -> list[str]:
         """A version's names, v-names first (one read of ``refs/``)."""
@@ -133,61 +133,90 @@ class Store:
 
     def name_index(self, policies: bool = True) -> dict[str, list[str]]:
         """Every named id -> its names in display order (v-names first), versions and (with
-        ``policies``) policies, from one read of ``refs/``: for commands that label many ids.
-        (Versions and policies name in their own folders, so one name may be both.)"""
-        index: dict[str, list[str]] = {}
-        for refs in (self.refs(), self.policies.refs() if policies else {}):
-            for name, target in refs.items():
-                index.setdefault(target, []).append(name)
+        ``policies``) policies, from one read of the ref folders. (Versions and policies name in
+        their own folders, so one name may be both.)"""
+        index = self.version_refs.scan().index()
+        if policies:
+            for pid, names in self.policies.refs_table.scan().index().items():
+                index.setdefault(pid, []).extend(names)
         for names in index.values():
-            names.sort(key=lambda n: (AUTO_NAME_RE.match(n) is None, _natural(n)))
+            names.sort(key=display_order)
         return index
 
-    def version_ids(self) -> list[str]:
-        return sorted(p.name for p in (self.root / "versions").iterdir()
-                      if (p / "manifest.json").is_file())
+    def resolve(self, ref: str | Version) -> str:
+        """A name, a full id, an unambiguous id prefix (≥ 4 characters) or a :class:`Version`
+        -> the version id."""
+        if isinstance(ref, Version):
+            return ref.id
+        if not isinstance(ref, str):
+            raise InvalidData(f"a version is named by a string or a Version, not {type(ref)}")
+        return self.version_refs.resolve(ref)
 
-    def resolve(self, ref: str) -> str:
-        """A name, a full id or an unambiguous id prefix (≥ 4 characters) -> the version id."""
-        refs = self.refs()
-        if ref in refs:
-            return refs[ref]
-        committed = set(refs.values())
-        if ref in committed:
-            return ref
-        hits = sorted(i for i in committed if len(ref) >= MIN_PREFIX and i.startswith(ref))
-        if len(hits) == 1:
-            return hits[0]
-        if len(hits) > 1:
-            listed = ", ".join(f"{h[:12]} ({', '.join(self.names_of(h))})" for h in hits)
-            raise AmbiguousVersion(f"version prefix {ref!r} is ambiguous: {listed}")
-        known = ", ".join(refs) or "none yet"
-        raise VersionNotFound(f"no version {ref!r} in {self.root}; known names: {known}")
+    def get(self, ref: str | Version) -> Version:
+        vid = self.resolve(ref)
+        return self._load(vid, self.names_of(vid))
 
-    def get(self, ref: str) -> Version:
-        return self._load(self.resolve(ref), ref)
-
-    def _load(self, vid: str, ref: str, names: list[str] | None = None) -> Version:
+    def _load(self, vid: str, names: list[str]) -> Version:
         path = self.root / "versions" / vid / "manifest.json"
-        try:
-            manifest = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise VersionNotFound(
-                f"version {ref!r} ({vid[:12]}) has no manifest; run verify") from None
-        except (ValueError, UnicodeDecodeError):
-            raise VersionNotFound(
-                f"the manifest of version {ref!r} ({vid[:12]}) is unreadable; run verify"
-            ) from None
-        return Version(self, vid, manifest, None if names is None else tuple(names))
+        why = self.checks.outside(path)
+        if why is None:
+            try:
+                return Version(self, vid, read_manifest(path, vid), tuple(names))
+            except FileNotFoundError:
+                why = "missing"
+            except OSError as e:
+                why = f"unreadable ({e.strerror})"
+            except ManifestDamaged as e:
+                why = str(e)
+        raise corrupted(f"versions/{vid[:12]}…/manifest.json", why, names or [vid[:12]])
+
+    def scan_versions(self) -> tuple[list[Version], list[BrokenVersion]]:
+        """Every named version, oldest first, and apart those that cannot be read (a damaged
+        manifest, a missing file): one broken version leaves the others usable."""
+        index = self.name_index(policies=False)
+        good, broken = [], []
+        for vid, names in index.items():
+            try:
+                v = self._load(vid, names)
+                v.check_files_present()
+                good.append(v)
+            except Corrupted as e:
+                broken.append(BrokenVersion(vid, tuple(names), str(e)))
+        good.sort(key=lambda v: (v.manifest.get("created", ""), v.id))
+        return good, broken
 
     def list_versions(self) -> list[Version]:
-        """Committed versions, oldest first, with their names as ``refs/`` had them (read once)."""
-        index = self.name_index(policies=False)
-        versions = [self._load(i, i, index[i]) for i in index]
-        return sorted(versions, key=lambda v: (v.manifest.get("created", ""), v.id))
+        """Committed, readable versions, oldest first (:meth:`scan_versions` names the rest)."""
+        return self.scan_versions()[0]
 
-    def task_card(self, version: Version) -> TaskCard | None:
-        return load_task(version.task) if version.task else None
+    def task_card(self, version: str | Version) -> TaskCard | None:
+        v = version if isinstance(version, Version) else self.get(version)
+        return v.card
+
+    def segment_users(self, segment: str) -> list[str]:
+        """Labels (first name, else short id) of the versions whose manifest names ``segment``,
+        read from the raw manifests, damaged or not: for messages about a damaged segment."""
+        index = self.name_index(policies=False)
+        users = []
+        for vid, names in index.items():
+            try:
+                manifest = json.loads((self.root / "versions" / vid / "manifest.json").read_bytes())
+                if segment in manifest.get("segments", ()):
+                    users.append(names[0])
+            except (OSError, ValueError, AttributeError, TypeError):
+                continue
+        return users
+
+    def refuse_inside(self, path: str | os.PathLike, what: str = "output") -> Path:
+        """``path`` as given, unless it lies inside the store (where it could overwrite a
+        segment or a manifest): then one clear error."""
+        target = Path(path)
+        real = Path(os.path.realpath(target))
+        root = Path(os.path.realpath(self.root))
+        if real == root or root in real.parents:
+            raise InvalidData(f"refusing to write the {what} {target} inside the store {self.root};"
+                              " pick a path outside it")
+        return target
 
     # -- writing ----------------------------------------------------------------------------
 
@@ -196,6 +225,11 @@ class Store:
         """Held (shared) by every writer for its whole write, so gc never removes its files."""
         with fsutil.file_lock(self.root / "gc.lock", shared=True):
             yield
+
+    def check_new_name(self, name: str | None) -> None:
+        """Refuse ``name`` for a new version before any work is done (:mod:`refs` rules)."""
+        if name is not None:
+            self.version_refs.check_new(name)
 
     def ingest(
         self,
@@ -216,11 +250,11 @@ class Store:
         """
         from irpo_data.ingest import prepare
 
-        self._check_new_name(name)
+        self.check_new_name(name)
         card = load_task(task) if task else None
         prepared = prepare(episodes, card, source or op, allow_nan=allow_nan)
         with self.writing():
-            segment = self.write_segment(prepared.steps)
+            segment = self.segments.write(prepared.steps)
             n = prepared.episodes.num_rows
             table = prepared.episodes.set_column(
                 1, "segment", pa.array([segment] * n, pa.string())
@@ -230,17 +264,7 @@ class Store:
 
     def write_segment(self, steps: pa.Table) -> str:
         """Write steps as a content-addressed Parquet file; returns its sha256."""
-        folder = self.root / "segments"
-        tmp = fsutil.tmp_path(folder, ".parquet")
-        pq.write_table(steps, tmp, compression="zstd", compression_level=1,
-                       use_dictionary=["episode_uid"])
-        sha = fsutil.sha256_file(tmp)
-        final = folder / f"{sha}.parquet"
-        if final.exists():
-            tmp.unlink()
-        else:
-            fsutil.publish(tmp, final)
-        return sha  # the Arrow copy is made by the first load that needs it
+        return self.segments.write(steps)
 
     def commit(
         self,
@@ -254,11 +278,19 @@ class Store:
         name: str | None = None,
         extra: dict[str, Any] | None = None,
     ) -> Version:
-        """Commit an episodes table over existing segments as a new version named ``name``."""
-        self._check_new_name(name)
+        """Commit an episodes table over existing segments as a version named ``name``.
+
+        Content that is already in the store gives back the version that holds it
+        (``Version.reused``), named ``name`` too if given, else left with the names it has."""
+        self.check_new_name(name)
         if episodes.num_rows == 0:
             raise InvalidData("refusing to commit a version with no episodes")
+        segments = pc.unique(episodes.column("segment")).to_pylist()
+        if not all(is_id(s) for s in segments):
+            raise InvalidData("an episodes table names a segment that is not a checksum")
         with self.writing():
+            for s in segments:  # a version is only committed over segments that are whole
+                self.segments.verified(s)
             return self._commit(episodes, spec, task, op, params, parents, name, extra)
 
     def _commit(self, episodes, spec, task, op, params, parents, name, extra) -> Version:
@@ -266,7 +298,7 @@ class Store:
         tmp.mkdir()
         try:
             pq.write_table(episodes, tmp / "episodes.parquet", compression="zstd")
-            lengths = episodes.column("length").to_numpy()
+            lengths = episodes.column("length")
             core = {
                 "format": FORMAT,
                 "task": task,
@@ -275,127 +307,139 @@ class Store:
                 "schema": spec,
                 "grid": grid_meta(task),
                 "episodes": episodes.num_rows,
-                "steps": int(lengths.sum()),
-                "segments": sorted(set(episodes.column("segment").to_pylist())),
+                "steps": int(pc.sum(lengths).as_py() or 0),
+                "segments": sorted(pc.unique(episodes.column("segment")).to_pylist()),
                 "files": {"episodes.parquet": fsutil.sha256_file(tmp / "episodes.parquet")},
                 **(extra or {}),
             }
-            vid = version_id(core)
-            manifest = {"id": vid, **core, "created": _now(), "code_version": code_version()}
+            manifest = build(core)
+            vid = manifest["id"]
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
-            final = self.root / "versions" / vid
             with fsutil.file_lock(self.root / "lock"):
-                complete = all((final / f).is_file() for f in ("manifest.json", "episodes.parquet"))
-                if complete:  # the same content, committed before
-                    shutil.rmtree(tmp)
-                else:
-                    if final.exists():  # an incomplete folder of this id: never reuse it
-                        shutil.rmtree(final)
-                    fsutil.publish(tmp, final)
-                self._write_ref(name or self._next_auto_name(), vid, new=True)
+                reused = self._publish(tmp, vid, core)
+                names = self.names_of(vid)
+                if name is not None or not names:
+                    self._name(name, vid)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        return self.get(vid)
+        v = self.get(vid)
+        return Version(self, v.id, v.manifest, v.known_names, reused=reused)
 
-    def tag(self, ref: str, name: str) -> Version:
-        """Give version ``ref`` a second name. Names are never moved."""
-        vid = self.resolve(ref)
-        self._check_new_name(name)
-        if AUTO_NAME_RE.match(name):
-            raise InvalidData(f"{name!r}: v-names are assigned automatically; pick another tag")
-        with fsutil.file_lock(self.root / "lock"):
-            self._write_ref(name, vid, new=True)
-        return self.get(vid)
+    def _publish(self, tmp: Path, vid: str, core: dict[str, Any]) -> bool:
+        """Move the version folder ``tmp`` into place; True when an intact folder of this id was
+        already there (the same content, committed before), which is kept as it is."""
+        final = self.root / "versions" / vid
+        if final.is_dir() and not final.is_symlink():
+            try:
+                read_manifest(final / "manifest.json", vid)
+                episodes_ok = self.checks.problem(
+                    final / "episodes.parquet", core["files"]["episodes.parquet"]) is None
+            except (OSError, ManifestDamaged):
+                episodes_ok = False
+            if episodes_ok:
+                shutil.rmtree(tmp)
+                return True
+        if final.is_symlink():  # not the store's: the real folder takes its place
+            final.unlink()
+        elif final.exists():  # a damaged or half-written folder of this id: never reused
+            doomed = fsutil.tmp_path(final.parent)
+            os.replace(final, doomed)
+            shutil.rmtree(doomed, ignore_errors=True)
+        fsutil.publish(tmp, final)
+        return False
 
-    def _check_new_name(self, name: str | None) -> None:
+    def _name(self, name: str | None, vid: str) -> None:
+        """Under the naming lock (held by the caller): ``name``, else the next v-name."""
+        scan = self.version_refs.scan()
         if name is None:
-            return
-        if not NAME_RE.match(name) or name in RESERVED_NAMES:
-            raise InvalidData(
-                f"invalid name {name!r}: use a letter, then letters, digits, '_', '.' or '-' "
-                f"(not {', '.join(RESERVED_NAMES)})"
-            )
-        if (self.root / "refs" / name).exists():
-            raise NameExists(
-                f"name {name!r} already names version {self.resolve(name)[:12]}; pick another"
-            )
+            name = self.version_refs.next_auto_name(scan)
+            self.version_refs.check_new(name, scan, auto=True)
+        else:
+            self.version_refs.check_new(name, scan)
+        self.root.joinpath("refs").mkdir(exist_ok=True)
+        fsutil.write_atomic(self.root / "refs" / name, vid.encode())
 
-    def _write_ref(self, name: str, vid: str, new: bool) -> None:
-        path = self.root / "refs" / name
-        if new and path.exists():
-            raise NameExists(f"name {name!r} already names version {self.resolve(name)[:12]}")
-        fsutil.write_atomic(path, vid.encode())
+    def tag(self, ref: str | Version, name: str) -> Version:
+        """Give version ``ref`` another name. Names are never moved."""
+        vid = self.resolve(ref)
+        self.version_refs.create(name, vid)
+        return self.get(vid)
 
-    def _next_auto_name(self) -> str:
-        numbers = [int(m.group(1)) for n in self.refs() if (m := AUTO_NAME_RE.match(n))]
-        return f"v{max(numbers, default=0) + 1}"
+    def untag(self, name: str) -> str:
+        """Remove the tag ``name`` (never a v-name, never a version's last name); returns the
+        id it named."""
+        return self.version_refs.remove(name)
 
-    # -- the loader's Arrow copies ------------------------------------------------------------
+    # -- the segments' Arrow copies -------------------------------------------------------------
 
     def segment_path(self, segment: str) -> Path:
-        return self.root / "segments" / f"{segment}.parquet"
+        return self.segments.path(segment)
 
     def cache_path(self, segment: str) -> Path:
-        return self.root / "cache" / f"{segment}.arrow"
+        return self.segments.cache_path(segment)
 
     def segment_table(self, segment: str) -> pa.Table:
-        """A segment's steps, memory-mapped from its Arrow copy (made from the Parquet if gone)."""
-        path = self.cache_path(segment)
-        try:
-            with self.writing():  # gc neither drops the copy being made nor the one being mapped
-                if not path.is_file():
-                    self._write_cache(segment, pq.read_table(self.segment_path(segment)))
-                return ipc.open_file(pa.memory_map(str(path))).read_all()
-        except OSError:  # a read-only store: read the Parquet itself
-            return pq.read_table(self.segment_path(segment))
+        """A segment's steps, verified, memory-mapped from its Arrow copy."""
+        return self.segments.table(segment)
 
-    def _write_cache(self, segment: str, steps: pa.Table) -> None:
-        folder = self.root / "cache"
-        folder.mkdir(exist_ok=True)
-        final = folder / f"{segment}.arrow"
-        if final.exists():
-            return
-        tmp = fsutil.tmp_path(folder, ".arrow")
-        with pa.OSFile(str(tmp), "wb") as sink, ipc.new_file(sink, steps.schema) as writer:
-            writer.write_table(steps.combine_chunks())
-        fsutil.write_atomic(folder / f"{segment}.arrow.sha256", fsutil.sha256_file(tmp).encode())
-        fsutil.publish(tmp, final)
-
-    # -- integrity ----------------------------------------------------------------------------
+    # -- the operations -------------------------------------------------------------------------
 
     def verify(self) -> VerifyReport:
         from irpo_data.integrity import verify
 
         return verify(self)
 
-    def gc(self, drop_cache: bool = False) -> list[str]:
+    def gc(self, drop_cache: bool = False) -> GcResult:
         from irpo_data.integrity import gc
 
         return gc(self, drop_cache=drop_cache)
 
-    # -- the operations of the other modules --------------------------------------------------
-
     @property
-    def policies(self):
+    def policies(self) -> PolicyRegistry:
         """The store's policies (:class:`irpo_data.policies.PolicyRegistry`)."""
         from irpo_data.policies import PolicyRegistry
 
         return PolicyRegistry(self)
 
-    def sql(self, query: str, limits=None) -> pa.Table:
-        """``query`` (one SELECT) over the store's views, within ``limits``
-        (:class:`irpo_data.sandbox.QueryLimits`; default 60 s and 2 GB)."""
+    def sql(self, query: str, limits: QueryLimits | None = None, warn=None) -> pa.Table:
+        """``query`` (one SELECT) over the store's views, within ``limits`` (default 60 s and
+        2 GB); ``warn(line)`` hears of each damaged version left out (default: ``warnings``)."""
         from irpo_data.query import run_sql
         from irpo_data.sandbox import DEFAULT_LIMITS
 
-        return run_sql(self, query, limits or DEFAULT_LIMITS)
+        return run_sql(self, query, limits or DEFAULT_LIMITS, warn=warn)
 
-    def boost(self, base: str, new: str, f: str | None = None, key: str | None = None,
-              name: str | None = None) -> Version:
+    def boost(self, base: str | Version, new: str | Version, f: str | None = None,
+              key: str | None = None, name: str | None = None) -> Version:
         from irpo_data.boost import boost
 
         return boost(self, base, new, f=f, key=key, name=name)
+
+    def stats(self, version: str | Version) -> dict[str, Any]:
+        from irpo_data.stats import stats
+
+        return stats(self.get(version))
+
+    def diff(self, a: str | Version, b: str | Version, f: str | None = None) -> dict[str, Any]:
+        from irpo_data.stats import diff
+
+        return diff(self.get(a), self.get(b), f=f)
+
+    def log(self, version: str | Version) -> list[dict[str, Any]]:
+        from irpo_data.lineage import log
+
+        return log(self, self.resolve(version))
+
+    def plot_coverage(self, version: str | Version, out: str | os.PathLike) -> Path:
+        from irpo_data.plots import plot_coverage
+
+        return plot_coverage(self.get(version), self.refuse_inside(out, "plot"))
+
+    def plot_difficulty(self, versions: Sequence[str | Version], out: str | os.PathLike) -> Path:
+        from irpo_data.plots import plot_difficulty
+
+        return plot_difficulty([self.get(v) for v in versions], self.refuse_inside(out, "plot"))
 
     def import_minari(self, dataset: str, task: str | None = None, name: str | None = None,
                       allow_nan: bool = False) -> Version:
@@ -409,27 +453,21 @@ class Store:
 
         return import_d4rl(self, path, task=task, name=name, allow_nan=allow_nan)
 
+    def import_parquet(self, folder: str | os.PathLike, task: str | None = None,
+                       name: str | None = None) -> Version:
+        from irpo_data.interop.parquet import import_parquet
 
-def grid_meta(task: str | None) -> dict[str, Any] | None:
-    """The task's goal grid as the manifest records it (boost refuses versions whose differ)."""
-    card = load_task(task) if task else None
-    if card is None or card.grid is None:
-        return None
-    axes = [[a.name, a.start, a.step, a.count] for a in card.grid.axes]
-    return {"size": card.grid.size, "axes": axes}
+        return import_parquet(self, folder, task=task, name=name)
 
+    def export_minari(self, version: str | Version, dataset_id: str, backend: str = "arrow",
+                      path: str | os.PathLike | None = None, overwrite: bool = False) -> str:
+        from irpo_data.interop.minari import export_minari, minari_root
 
-def version_id(core: dict[str, Any]) -> str:
-    """The id of a version: sha256 of its manifest's content, canonically serialised."""
-    import hashlib
+        self.refuse_inside(path if path is not None else minari_root(), "Minari dataset")
+        return export_minari(self.get(version), dataset_id, backend=backend, path=path,
+                             overwrite=overwrite)
 
-    return hashlib.sha256(json.dumps(core, sort_keys=True).encode()).hexdigest()
+    def export_parquet(self, version: str | Version, folder: str | os.PathLike) -> list[Path]:
+        from irpo_data.interop.parquet import export_parquet
 
-
-def _now() -> str:
-    return datetime.now(UTC).isoformat(timespec="microseconds")
-
-
-def _natural(name: str) -> tuple:
-    m = AUTO_NAME_RE.match(name)
-    return (int(m.group(1)), "") if m else (0, name)
+        return export_parquet(self.get(version), self.refuse_inside(folder, "export"))

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from irpo_data.episode import Episode
 from irpo_data.errors import InvalidData
+from irpo_data.goals import TaskCard, load_task
 from irpo_data.schema import column_to_numpy
+from irpo_data.segments import corrupted
 
 if TYPE_CHECKING:
     from irpo_data.store import Store
@@ -26,7 +31,9 @@ class Version:
     id: str
     manifest: dict[str, Any] = field(repr=False)
     known_names: tuple[str, ...] | None = field(default=None, repr=False, compare=False)
-    """The names as read with the version (``Store.list_versions``); None reads ``refs/``."""
+    """The names as read with the version; None reads ``refs/``."""
+    reused: bool = field(default=False, repr=False, compare=False)
+    """True when a commit found this content already in the store and wrote nothing."""
 
     @property
     def name(self) -> str | None:
@@ -41,12 +48,22 @@ class Version:
         return self.store.names_of(self.id)
 
     @property
+    def label(self) -> str:
+        """Its first name, else its short id: how messages name it."""
+        return self.name or self.id[:12]
+
+    @property
     def parents(self) -> list[str]:
         return list(self.manifest.get("parents", []))
 
     @property
     def task(self) -> str | None:
         return self.manifest.get("task")
+
+    @property
+    def card(self) -> TaskCard | None:
+        """The task card of its task (goal grid, default f), or None for a version without one."""
+        return load_task(self.task) if self.task else None
 
     @property
     def spec(self) -> dict[str, Any]:
@@ -56,13 +73,79 @@ class Version:
     def folder(self):
         return self.store.root / "versions" / self.id
 
+    def _users(self) -> list[str]:
+        return self.names or [self.id[:12]]
+
+    def check_files_present(self) -> None:
+        """Raise :class:`Corrupted` if a file of the version is missing or is not a plain file
+        of the store (a ``stat`` each; checksums are checked when the file is read)."""
+        files = [(self.folder / "episodes.parquet", "episodes table")]
+        files += [(self.store.segment_path(s), "segment") for s in self.manifest["segments"]]
+        for path, _ in files:
+            why = self.store.checks.outside(path)
+            if why is None and not path.is_file():
+                why = "missing"
+            if why is not None:
+                raise corrupted(self.store.checks.rel(path), why, self._users())
+
+    def check_files(self) -> None:
+        """Raise :class:`Corrupted` unless every file of the version has its pinned checksum
+        (hashing only the files whose stamp changed since their last check)."""
+        self.episodes()
+        for s in self.manifest["segments"]:
+            self.store.segments.verified(s)
+
     def episodes(self) -> pa.Table:
-        """One row per episode, in the order they came in."""
+        """One row per episode, in the order they came in (checked against the manifest)."""
         return self._episodes
 
     @cached_property
     def _episodes(self) -> pa.Table:
-        return pq.read_table(self.folder / "episodes.parquet")
+        path = self.folder / "episodes.parquet"
+        self.store.checks.require(path, self.manifest["files"]["episodes.parquet"], self._users)
+        table = pq.read_table(path)
+        named = set(pc.unique(table.column("segment")).to_pylist())
+        if not named <= set(self.manifest["segments"]):
+            raise corrupted(self.store.checks.rel(path), "it names segments its manifest does not",
+                            self._users())
+        return table
+
+    def final_obs(self) -> np.ndarray | dict[str, np.ndarray]:
+        """Observation T of every episode (an episode of T actions has T + 1 observations), as
+        one (N, *shape) array, or one per key of a dict observation."""
+        col = self.episodes().column("final_obs").combine_chunks()
+        spec = self.spec["obs"]
+        if "fields" in spec:
+            return {k: column_to_numpy(col.field(k), s) for k, s in spec["fields"].items()}
+        return column_to_numpy(col, spec)
+
+    def iter_episodes(self, columns: Sequence[str] | None = None) -> Iterator[Episode]:
+        """Each episode in order as an :class:`Episode`: T + 1 observations (the final one
+        included), T actions, rewards and flags, and its extra step columns. The arrays are
+        views of one :meth:`to_numpy` read."""
+        extra = list(self.spec["extra"]) if columns is None else list(columns)
+        steps = self.to_numpy(["obs", "action", "reward", "terminated", "truncated", *extra])
+        final = self.final_obs()
+        eps = self.episodes()
+        lengths = eps.column("length").to_numpy()
+        success = eps.column("success").to_numpy(zero_copy_only=False)
+        goals = eps.column("goal").to_pylist()
+        keys = list(self.spec["obs"].get("fields", {}))
+        ends = np.cumsum(lengths)
+        for i, (end, n) in enumerate(zip(ends, lengths, strict=True)):
+            s = slice(int(end - n), int(end))
+            if keys:
+                obs = {k: np.concatenate([steps[f"obs.{k}"][s], final[k][i : i + 1]])
+                       for k in keys}
+            else:
+                obs = np.concatenate([steps["obs"][s], final[i : i + 1]])
+            yield Episode(
+                obs=obs, action=steps["action"][s], reward=steps["reward"][s],
+                terminated=steps["terminated"][s], truncated=steps["truncated"][s],
+                success=bool(success[i]),
+                goal=None if goals[i] is None else np.asarray(goals[i]),
+                extra={c: steps[c][s] for c in extra},
+            )
 
     def __len__(self) -> int:
         return int(self.manifest["episodes"])

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from irpo_data import fsutil
-from irpo_data.errors import InvalidData, SchemaMismatch, VersionNotFound
+from irpo_data.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
@@ -171,7 +171,7 @@ class Reporter:
 def new_run(store, config: CycleConfig) -> str:
     """Create ``runs/run-N.json`` for ``config``; returns the run id."""
     from irpo_data.goals import load_task
-    from irpo_data.store import _now
+    from irpo_data.manifest import now
 
     config.check()
     card = load_task(config.task)
@@ -195,16 +195,25 @@ def new_run(store, config: CycleConfig) -> str:
                  if (m := re.fullmatch(r"run-(\d+)\.json", p.name))]
         run_id = f"run-{max(taken, default=0) + 1}"
         _write(store, {"id": run_id, "config": asdict(config), "status": "running",
-                       "created": _now(), "steps": []})
+                       "created": now(), "steps": []})
     return run_id
 
 
 def load_run(store, run_id: str) -> dict[str, Any]:
-    path = store.root / "runs" / f"{run_id}.json"
-    if not path.is_file():
-        known = sorted(p.stem for p in (store.root / "runs").glob("run-*.json"))
-        raise VersionNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
-    return json.loads(path.read_text())
+    from irpo_data.refs import check_run_id
+
+    known = sorted((p.stem for p in (store.root / "runs").glob("run-*.json")),
+                   key=lambda n: int(n[4:]) if n[4:].isdigit() else 0)
+    path = store.root / "runs" / f"{check_run_id(run_id, known)}.json"
+    if not path.is_file() or path.is_symlink():
+        raise RunNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
+    try:
+        run = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        run = None
+    if not isinstance(run, dict) or run.get("id") != run_id:
+        raise InvalidData(f"runs/{run_id}.json is damaged; it cannot be resumed")
+    return run
 
 
 def _write(store, run: dict[str, Any]) -> None:
@@ -282,13 +291,13 @@ class _Runner:
     def existing_version(self, name: str) -> str | None:
         try:
             return self.store.get(name).id
-        except VersionNotFound:
+        except NotFound:
             return None
 
     def existing_policy(self, name: str) -> str | None:
         try:
             return self.store.policies.get(name).id
-        except VersionNotFound:
+        except NotFound:
             return None
 
     def run(self) -> None:

@@ -72,3 +72,17 @@ def reach_version(
         for i, (cell, length) in enumerate(cells_and_lengths)
     ]
     return store.ingest(eps, task="reach", op="test", source=source, name=name)
+
+
+def store_files(store: irpo_data.Store) -> dict[str, str]:
+    """Every file of the store that is data (not a lock, not the derived ``cache/``), by path,
+    with its sha256: what a refused or read-only command must leave as it was."""
+    import hashlib
+
+    out = {}
+    for p in sorted(store.root.rglob("*")):
+        rel = p.relative_to(store.root)
+        if rel.parts[0] == "cache" or p.name in ("lock", "gc.lock") or not p.is_file():
+            continue
+        out[str(rel)] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out

@@ -38,7 +38,6 @@ from irpo_data.episode import Episode
 from irpo_data.errors import InvalidData, NameExists, SchemaMismatch
 from irpo_data.fsutil import sha256_file
 from irpo_data.goals import list_tasks, load_task
-from irpo_data.schema import column_to_numpy
 
 if TYPE_CHECKING:
     from irpo_data.store import Store
@@ -320,7 +319,7 @@ def _env_spec(version: Version):
     """The task's env spec: Gymnasium's registered one, else a bare spec naming the id."""
     from gymnasium.envs.registration import EnvSpec
 
-    card = version.store.task_card(version)
+    card = version.card
     if card is None or not card.env_id:
         return None
     if card.env_id in gym.registry:
@@ -328,32 +327,13 @@ def _env_spec(version: Version):
     return EnvSpec(id=card.env_id, max_episode_steps=card.raw.get("max_episode_steps"))
 
 
-def _final_obs(version: Version) -> np.ndarray | dict[str, np.ndarray]:
-    col = version.episodes().column("final_obs").combine_chunks()
-    spec = version.spec["obs"]
-    if "fields" in spec:
-        return {k: column_to_numpy(col.field(k), s) for k, s in spec["fields"].items()}
-    return column_to_numpy(col, spec)
-
-
 def _buffers(version: Version) -> Iterator[Any]:
-    """One ``EpisodeBuffer`` per episode, slicing the version's contiguous arrays."""
+    """One ``EpisodeBuffer`` per episode, from :meth:`Version.iter_episodes`."""
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
-    steps = version.to_numpy(["obs", "action", "reward", "terminated", "truncated"])
-    final = _final_obs(version)
-    lengths = version.episodes().column("length").to_numpy()
-    ends = np.cumsum(lengths)
-    keys = list(version.spec["obs"].get("fields", {}))
-    for i, (end, n) in enumerate(zip(ends, lengths, strict=True)):
-        s = slice(int(end - n), int(end))
-        if keys:
-            obs = {k: np.concatenate([steps[f"obs.{k}"][s], final[k][i : i + 1]]) for k in keys}
-        else:
-            obs = np.concatenate([steps["obs"][s], final[i : i + 1]])
-        yield EpisodeBuffer(observations=obs, actions=steps["action"][s],
-                            rewards=steps["reward"][s], terminations=steps["terminated"][s],
-                            truncations=steps["truncated"][s])
+    for ep in version.iter_episodes(columns=[]):
+        yield EpisodeBuffer(observations=ep.obs, actions=ep.action, rewards=ep.reward,
+                            terminations=ep.terminated, truncations=ep.truncated)
 
 
 def _write_namespaces(root: Path, dataset_id: str) -> None:

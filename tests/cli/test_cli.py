@@ -12,7 +12,7 @@ from typer.main import get_command
 from typer.testing import CliRunner
 
 from irpo_cli.app import app
-from tests.factories import reach_version
+from tests.factories import reach_version, store_files
 
 runner = CliRunner()
 
@@ -21,15 +21,15 @@ def run(store, *args: str):
     return runner.invoke(app, [*args, "--store", str(store.root)])
 
 
-def snapshot(store) -> list[tuple[str, int]]:
-    return sorted((str(p), p.stat().st_size) for p in store.root.rglob("*") if p.is_file()
-                  and p.name not in ("lock", "gc.lock"))
+def snapshot(store) -> dict[str, str]:
+    return store_files(store)
 
 
 @pytest.fixture
 def boosted(store):
     reach_version(store, [(1, 40), (2, 30), (2, 35), (3, 20)])
     reach_version(store, [(2, 25), (5, 10), (1, 40), (1, 39), (5, 9)], seed=100)
+    store.tag("v1", "best")
     return store
 
 
@@ -118,8 +118,11 @@ def test_diff_and_plots(boosted, tmp_path):
 @pytest.mark.parametrize("args, code, message", [
     (("show", "v9"), 3, "no version 'v9'"),
     (("boost", "v1", "v9"), 3, "no version 'v9'"),
-    (("tag", "v1", "v2"), 4, "already names"),
-    (("boost", "v1", "v2", "--name", "v1"), 4, "already names"),
+    (("tag", "v1", "v2"), 6, "v-names are given automatically"),
+    (("boost", "v1", "v2", "--name", "v9"), 6, "v-names are given automatically"),
+    (("tag", "v1", "best"), 4, "already names"),
+    (("tag", "v1", "BEST"), 4, "differs only in case"),
+    (("boost", "v1", "v2", "--name", "best"), 4, "already names"),
     (("boost", "v1", "v2", "--f", "bogus"), 6, "unknown indicator"),
     (("boost", "v1", "v2", "--key", "cell"), 6, "unknown key"),
     (("sql", "COPY (SELECT 1) TO 'x.csv'"), 9, "refused a COPY"),
@@ -127,7 +130,12 @@ def test_diff_and_plots(boosted, tmp_path):
     (("plot", "difficulty", "v1"), 6, "defines no goal difficulty"),
     (("sql", "SELECT 1 AS a", "--format", "csv", "--out", "/nonexistent/x.csv"), 1,
      "No such file or directory"),
-    (("tag", "v1", "policies"), 6, "invalid name"),
+    (("tag", "v1", "policies"), 6, "reserved"),
+    (("tag", "v1", "main"), 6, "reserved"),
+    (("tag", "v1", "Information_Schema"), 6, "reserved"),
+    (("tag", "v1", "cafe"), 6, "reads as an id prefix"),
+    (("tag", "v1", "ok\n"), 6, "invalid name"),
+    (("tag", "v1", "a/../../x"), 6, "invalid name"),
 ])
 def test_errors_are_one_line_and_leave_the_store_unchanged(boosted, args, code, message):
     before = snapshot(boosted)

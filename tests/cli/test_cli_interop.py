@@ -33,8 +33,8 @@ def test_import_minari_by_id_and_path_then_export_both_backends(store, tmp_path,
     import minari
 
     made = make_minari_dataset(tmp_path, 4, dict_obs=False, backend="hdf5")
-    result = run(store, "import", "minari", made.dataset_id, "--name", "v1")
-    assert result.exit_code == 0, result.output and result.output.startswith("v1 ")
+    result = run(store, "import", "minari", made.dataset_id)
+    assert result.exit_code == 0 and result.output.startswith("v1 "), result.output
     assert run(store, "import", "minari", str(made.path), "--name", "again").exit_code == 0
     for backend in ("arrow", "hdf5"):
         out = run(store, "export", "minari", "v1", "--id", f"mine/out-{backend}-v0",

@@ -7,7 +7,7 @@ import pytest
 
 from irpo_data.errors import SqlRefused
 from irpo_data.stats import diff, stats
-from tests.factories import reach_version
+from tests.factories import reach_version, store_files
 
 
 @pytest.fixture
@@ -54,10 +54,10 @@ def test_quoted_names_work(store):
 ])
 def test_sandbox_refuses_escapes(two_versions, query, message, tmp_path):
     s = two_versions
-    before = sorted(str(p) for p in s.root.rglob("*"))
+    before = store_files(s)
     with pytest.raises(SqlRefused, match=message):
         s.sql(query)
-    assert sorted(str(p) for p in s.root.rglob("*")) == before
+    assert store_files(s) == before
     assert s.verify().ok
 
 

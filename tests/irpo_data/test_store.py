@@ -53,6 +53,8 @@ def test_same_content_gives_the_same_id(tmp_path):
 def test_ambiguous_prefix_lists_candidates(store):
     # Two ids sharing a 4-character prefix are a 1-in-65536 event; make the refs by hand.
     for name, vid in (("a", "abcd" + "1" * 60), ("b", "abcd" + "2" * 60)):
+        (store.root / "versions" / vid).mkdir()
+        (store.root / "versions" / vid / "manifest.json").write_text("{}")
         (store.root / "refs" / name).write_text(vid)
     listed = r"ambiguous: abcd11111111 \(a\), abcd22222222 \(b\)"
     with pytest.raises(AmbiguousVersion, match=listed):
@@ -75,10 +77,12 @@ def test_name_that_exists_is_refused_and_nothing_written(store):
         reach_version(store, [(2, 4)], name="best")
     assert sorted(p.name for p in (store.root / "segments").iterdir()) == before
     reach_version(store, [(2, 4)])
-    with pytest.raises(NameExists):
+    with pytest.raises(InvalidData, match="given automatically"):
         store.tag("best", "v1")
-    with pytest.raises(InvalidData, match="assigned automatically"):
+    with pytest.raises(InvalidData, match="given automatically"):
         store.tag("best", "v7")
+    with pytest.raises(InvalidData, match="given automatically"):
+        reach_version(store, [(3, 4)], name="v9")
 
 
 def test_tag_gives_a_second_name(store):
@@ -204,7 +208,7 @@ def test_verify_catches_an_edited_manifest(store):
     m = json.loads(path.read_text())
     m["task"] = "attitude"
     path.write_text(json.dumps(m))
-    assert any("id does not match" in p for p in store.verify().problems)
+    assert any("does not hash to its id" in p for p in store.verify().problems)
 
 
 def test_gc_removes_leftovers_only(store):
@@ -214,7 +218,7 @@ def test_gc_removes_leftovers_only(store):
     (store.root / "versions" / ("1" * 64)).mkdir()
     report = store.verify()
     assert report.ok and len(report.leftovers) == 3
-    removed = store.gc()
+    removed = store.gc().removed
     assert len(removed) == 3
     assert store.verify().leftovers == []
     assert store.get("v1").to_numpy(["action"])["action"].shape == (4, 4)
@@ -232,7 +236,7 @@ def test_a_half_deleted_version_folder_is_never_reused(store):
 
 def test_reserved_and_unreadable(store):
     reach_version(store, [(1, 4)])
-    with pytest.raises(InvalidData, match="not policies"):
+    with pytest.raises(InvalidData, match="reserved"):
         store.tag("v1", "policies")
     (store.root / "store.json").write_text("[1]")
     with pytest.raises(StoreNotFound, match="unreadable"):

@@ -9,6 +9,7 @@ import pytest
 from irpo_data.errors import InvalidData
 from irpo_data.goals import load_task
 from irpo_train.rollout import ActorSpec, choose_goals, record, rollout, run_episode
+from tests.factories import store_files
 
 PID = ActorSpec("demonstrator", "pid", "demonstrator:pid")
 KEYS = "keys:0,5,100,1365,2730,4095"
@@ -71,10 +72,10 @@ def test_interrupted_rollout_writes_nothing(store):
     def interrupt(stats):
         raise KeyboardInterrupt
 
-    before = sorted(p.name for p in store.root.rglob("*"))
+    before = store_files(store)
     with pytest.raises(KeyboardInterrupt):
         record(store, "reach", PID, KEYS, progress=interrupt)
-    assert sorted(p.name for p in store.root.rglob("*")) == before
+    assert store_files(store) == before
 
 
 class _Diverging(gym.Env):
