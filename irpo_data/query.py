@@ -38,6 +38,8 @@ def connect(store: Store, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn | Non
     con = duckdb.connect(":memory:")
     versions, broken = store.scan_versions()
     skipped = {n: b.problem for b in broken for n in b.names}
+    skipped.update({n: f"refs/{n} is damaged ({why})"
+                    for n, why in store.version_refs.scan().damaged.items()})
     readable = []
     for v in versions:
         try:

@@ -138,14 +138,14 @@ class RefTable:
     def check_new(self, name: str, scan: RefScan | None = None, auto: bool = False) -> None:
         """Refuse a name that is malformed or could be read as another name or an id."""
         shown = _printable(name)
+        if isinstance(name, str) and LOOKS_HEX.fullmatch(name):
+            raise InvalidData(f"{shown} reads as an id prefix; pick a name with a letter past f")
         if not isinstance(name, str) or not NAME.fullmatch(name):
             raise InvalidData(f"invalid name {shown}: use a letter, then up to 63 letters, "
                               "digits, '_', '.' or '-'")
         if name.lower() in RESERVED:
             raise InvalidData(f"{shown} is reserved (a DuckDB schema name or a store folder); "
                               "pick another name")
-        if LOOKS_HEX.fullmatch(name):
-            raise InvalidData(f"{shown} reads as an id prefix; pick a name with a letter past f")
         if LOOKS_AUTO.fullmatch(name) and not auto:
             raise InvalidData(f"{shown}: v-names are given automatically, in order; pick another")
         scan = self.scan() if scan is None else scan

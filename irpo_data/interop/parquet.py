@@ -81,11 +81,12 @@ def export_parquet(version: Version, folder: str | os.PathLike) -> list[Path]:
     folder = Path(folder)
     if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
         raise NameExists(f"{folder} exists and is not an empty folder; pick a new or empty one")
-    folder.mkdir(parents=True, exist_ok=True)
+    tables = ((STEPS, _steps_in_order(version)), (EPISODES, _episodes_out(version)))
+    folder.mkdir(parents=True, exist_ok=True)  # made once the version has read back whole
     meta = {META_KEY: json.dumps({"version": version.id, "name": version.name,
                                   "task": version.task, "spec": version.spec}).encode()}
     out = []
-    for fname, table in ((STEPS, _steps_in_order(version)), (EPISODES, _episodes_out(version))):
+    for fname, table in tables:
         table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
         tmp = fsutil.tmp_path(folder, ".parquet")
         pq.write_table(table, tmp, compression="zstd")

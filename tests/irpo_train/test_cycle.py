@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from irpo_data.errors import InvalidData, SchemaMismatch, VersionNotFound
+from irpo_data.errors import InvalidData, RunNotFound, SchemaMismatch
 from irpo_data.stats import stats
 from irpo_train.cycle import CycleConfig, load_run, new_run, resume, run_cycle
 from irpo_train.report import plot_report, report
@@ -92,8 +92,10 @@ def test_resume_of_a_finished_or_unknown_run(finished):
     store, run = finished
     with pytest.raises(InvalidData, match="is finished"):
         resume(store, run["id"])
-    with pytest.raises(VersionNotFound, match="no run 'run-99'"):
+    with pytest.raises(RunNotFound, match="no run 'run-99'"):
         resume(store, "run-99")
+    with pytest.raises(RunNotFound, match="runs are named run-1"):
+        resume(store, "../../outside")
 
 
 def test_bad_configs(store):
