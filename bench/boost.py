@@ -12,7 +12,12 @@ on the 50,715-cell attitude grid. Compared against
 And ``boost`` with episodes 10× shorter (same episode counts): boost reads no steps, so its
 time must not grow with episode length (target: ≤ 1.5× from 10× shorter to full length).
 
+And, with ``--episodes N``: ``boost`` of N + N episodes of about two steps each on the attitude
+grid, against reading the two episodes tables (the least a merge must do; target < 2 s and
+≤ 5× that read).
+
     python bench/boost.py [--scale 1.0] [--minari-scale 0.05]
+    python bench/boost.py --episodes 1000000
 """
 
 from __future__ import annotations
@@ -67,9 +72,48 @@ def make_store(root: Path, scale: float, length_scale: float) -> irpo_data.Store
     return store
 
 
-def boost_time(store: irpo_data.Store) -> float:
-    names = iter(f"b{i}" for i in range(100))
-    return best_of(lambda: store.boost("v1", "v2", f="neg_length", name=next(names)))
+def boost_time(store: irpo_data.Store, base: str = "v1", new: str = "v2") -> float:
+    """Best of 3 boosts, each a new version: f = -length - i ranks as neg_length does, but makes
+    another manifest, so no run finds its result already in the store."""
+    shifts = iter(range(100))
+    return best_of(lambda: store.boost(base, new, f=f"sql: -length - {next(shifts)}"))
+
+
+def million_store(root: Path, n: int) -> irpo_data.Store:
+    """Two versions of ``n`` episodes each (about two steps, random attitude cells): rows of one
+    small ingest, repeated with new uids and goals (boost reads no steps)."""
+    import pyarrow as pa
+
+    store = irpo_data.init_store(root)
+    seed = store.ingest(synthetic(1000, 2, 1), task="attitude", op="bench", name="seed")
+    eps, grid = seed.episodes(), load_task("attitude").grid
+    rng = np.random.default_rng(0)
+    for side in ("base", "new"):
+        table = eps.take(pa.array(rng.integers(0, len(eps), n)))
+        keys = rng.integers(0, grid.size, n)
+        goals = pa.array(list(grid.centers(keys)), pa.list_(pa.float64()))
+        for column, values in (("goal_key", pa.array(keys, pa.int64())), ("goal", goals),
+                               ("episode_uid", pa.array([f"{side}{i:026d}" for i in range(n)]))):
+            table = table.set_column(table.schema.get_field_index(column), column, values)
+        store.commit(table, spec=seed.spec, task="attitude", op="bench", name=side)
+    return store
+
+
+def million(n: int) -> None:
+    import pyarrow.parquet as pq
+
+    tmp = Path(tempfile.mkdtemp(prefix="irpo-bench-"))
+    try:
+        store = million_store(tmp / "store", n)
+        files = [store.get(v).folder / "episodes.parquet" for v in ("base", "new")]
+        t_read = best_of(lambda: [pq.read_table(f) for f in files])
+        t_boost = boost_time(store, "base", "new")
+        print(f"scale: {n} + {n} episodes, attitude grid (50715 cells)")
+        print(f"boost: {t_boost:.2f} s ({'under' if t_boost < 2 else 'OVER'} the 2 s target)")
+        print(f"boost / reading the two episodes tables: {t_boost / t_read:.2f}x "
+              f"(target <= 5x; the read took {t_read:.2f} s)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def python_loop(store: irpo_data.Store, out: Path) -> float:
@@ -164,7 +208,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", type=float, default=1.0, help="fraction of episodes")
     parser.add_argument("--minari-scale", type=float, default=0.05)
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="only the N + N episodes run (e.g. 1000000)")
     args = parser.parse_args()
+    if args.episodes is not None:
+        million(args.episodes)
+        return
     tmp = Path(tempfile.mkdtemp(prefix="irpo-bench-"))
     try:
         full = make_store(tmp / "full", args.scale, 1.0)

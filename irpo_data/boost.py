@@ -17,10 +17,14 @@ whole merge is one window over the cell, ranked by (f desc, side, ord), keeping 
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import duckdb
+import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from irpo_data.errors import InvalidData, SchemaMismatch
 from irpo_data.indicators import f_input, indicator_sql
@@ -35,24 +39,23 @@ KEYS = ("goal", "none")
 
 BOOST_SQL = """
 WITH sides AS (
-    SELECT *, 0 AS side FROM base_episodes
-    UNION ALL BY NAME
-    SELECT *, 1 AS side FROM new_episodes
-),
-scored AS (
-    SELECT *, CAST({f} AS DOUBLE) AS f FROM {f_input}
+    SELECT {cell} AS cell, ord, 0 AS side, CAST({f} AS DOUBLE) AS f FROM {base}
+    UNION ALL
+    SELECT {cell} AS cell, ord, 1 AS side, CAST({f} AS DOUBLE) AS f FROM {new}
 ),
 ranked AS (
-    SELECT *,
-        sum(CASE WHEN side = 0 THEN 1 ELSE 0 END) OVER (PARTITION BY {cell}) AS base_in_cell,
-        row_number() OVER (PARTITION BY {cell} ORDER BY f DESC, side, ord) AS rank_in_cell
-    FROM scored
+    SELECT side, ord,
+        sum(CASE WHEN side = 0 THEN 1 ELSE 0 END) OVER (PARTITION BY cell) AS base_in_cell,
+        row_number() OVER (PARTITION BY cell ORDER BY f DESC, side, ord) AS rank_in_cell
+    FROM sides
 )
-SELECT * EXCLUDE (f, rank_in_cell) REPLACE (CAST(success AS BOOLEAN) AS success)
+SELECT side, ord, base_in_cell
 FROM ranked
 WHERE rank_in_cell <= greatest(base_in_cell, 1)
 ORDER BY side, ord
 """
+"""The merge ranks only (cell, f, side, ord): the episodes' other columns never enter DuckDB, and
+the kept rows are taken from the two tables afterwards."""
 
 
 def boost(
@@ -71,9 +74,15 @@ def boost(
     if key not in KEYS:
         raise InvalidData(f"unknown key {key!r}; use 'goal' (per goal cell) or 'none'")
     check_compatible(b, n, key)
-    merged = merge(b.episodes(), n.episodes(), f=f, key=key)
-    counts = _counts(merged)
-    episodes = merged.drop_columns(["side", "ord", "base_in_cell"])
+    files = (b.episodes_file(), n.episodes_file())  # checked against their checksums
+    with ThreadPoolExecutor(1) as pool:  # pyarrow reads the whole tables while DuckDB ranks
+        tables = pool.submit(lambda: (b.episodes(), n.episodes()))
+        try:
+            chosen = choose(*files, f=f, key=key)
+        finally:
+            base_eps, new_eps = tables.result()
+    episodes = take_chosen(base_eps, new_eps, chosen)
+    counts = _counts(chosen)
     return store.commit(
         episodes, spec=b.spec, task=b.task, op="boost",
         params={"f": f, "key": key, "base": b.id, "new": n.id, **counts},
@@ -82,23 +91,55 @@ def boost(
 
 
 def merge(base: pa.Table, new: pa.Table, f: str = "neg_length", key: str = "goal") -> pa.Table:
-    """Run :data:`BOOST_SQL` on two episodes tables; the result keeps ``side``, ``ord`` and
-    ``base_in_cell`` for the caller's counts."""
+    """``base ↑_f new`` of two episodes tables: the kept episodes, base's first in their order,
+    then new's in theirs."""
+    return take_chosen(base, new, choose(base, new, f=f, key=key))
+
+
+def choose(base: pa.Table | Path, new: pa.Table | Path, f: str = "neg_length",
+           key: str = "goal") -> pa.Table:
+    """Run :data:`BOOST_SQL`: the kept episodes as (side, ord, base_in_cell) rows, side 0 for
+    base and 1 for new, ``ord`` the row in that side's table, ordered by side then ord.
+
+    ``base`` and ``new`` are episodes tables, or their Parquet files: DuckDB then reads only the
+    columns that the cell and f need."""
     f_sql = indicator_sql(f)
     con = duckdb.connect(":memory:")
-    con.register("base_episodes", _with_order(base))
-    con.register("new_episodes", _with_order(new))
-    lock_down(con, readable=[])
+    readable = []
+    for name, source in (("base_episodes", base), ("new_episodes", new)):
+        if isinstance(source, Path):
+            con.execute(f"CREATE VIEW {name} AS SELECT * EXCLUDE (file_row_number), "
+                        f"file_row_number AS ord FROM read_parquet({_quoted(source)}, "
+                        "file_row_number = true)")
+            readable.append(source.parent)
+        else:
+            con.register(name, _with_order(source))
+    lock_down(con, readable=readable)
     _refuse_missing_f(con, f_sql, f)
     cell = "goal_key" if key == "goal" else "NULL"
-    query = BOOST_SQL.format(f=f_sql, cell=cell, f_input=f_input("sides"))
+    query = BOOST_SQL.format(f=f_sql, cell=cell, base=f_input("base_episodes"),
+                             new=f_input("new_episodes"))
     try:
-        return run_bounded(con, lambda: con.sql(query).to_arrow_table(),
-                           what=f"indicator {f!r}")
+        arrays = run_bounded(con, lambda: con.execute(query).fetchnumpy(),
+                             what=f"indicator {f!r}")
+        return pa.table({k: np.asarray(v) for k, v in arrays.items()})
     except duckdb.Error as e:
         raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
     finally:
         con.close()
+
+
+def take_chosen(base: pa.Table, new: pa.Table, chosen: pa.Table) -> pa.Table:
+    """The chosen rows of each side, in their order: one mask filter per side (a sequential
+    copy; cheaper than a gather, and the rows of a side are kept in order anyway)."""
+    side = chosen.column("side").to_numpy()
+    ords = chosen.column("ord").to_numpy()
+    parts = []
+    for s, table in enumerate((base, new)):
+        mask = np.zeros(table.num_rows, bool)
+        mask[ords[side == s]] = True
+        parts.append(table.filter(pa.array(mask)))
+    return pa.concat_tables(parts, promote_options="default")
 
 
 def check_compatible(b: Version, n: Version, key: str) -> None:
@@ -111,15 +152,19 @@ def check_compatible(b: Version, n: Version, key: str) -> None:
         raise SchemaMismatch(f"goal grids differ between {names[0]} and {names[1]}")
     if key == "goal":
         for v, label in ((b, names[0]), (n, names[1])):
-            if v.episodes().column("goal_key").null_count:
+            if pq.read_table(v.episodes_file(), columns=["goal_key"]).column("goal_key").null_count:
                 raise InvalidData(
                     f"{label} has episodes without a goal cell (task {v.task!r} has no grid); "
                     "use --key none"
                 )
 
 
+def _quoted(path: Path) -> str:
+    return "'" + str(path.resolve()).replace("'", "''") + "'"
+
+
 def _with_order(table: pa.Table) -> pa.Table:
-    return table.append_column("ord", pa.array(range(table.num_rows), pa.int64()))
+    return table.append_column("ord", pa.array(np.arange(table.num_rows, dtype=np.int64)))
 
 
 def _refuse_missing_f(con: duckdb.DuckDBPyConnection, f_sql: str, f: str) -> None:
@@ -136,9 +181,9 @@ def _refuse_missing_f(con: duckdb.DuckDBPyConnection, f_sql: str, f: str) -> Non
             raise InvalidData(f"indicator {f!r} is NULL or NaN for {which} episode {row[0]}")
 
 
-def _counts(merged: pa.Table) -> dict[str, int]:
-    side = merged.column("side").to_numpy()
-    covered = merged.column("base_in_cell").to_numpy() > 0
+def _counts(chosen: pa.Table) -> dict[str, int]:
+    side = chosen.column("side").to_numpy()
+    covered = chosen.column("base_in_cell").to_numpy() > 0
     return {
         "kept": int((side == 0).sum()),
         "replaced": int(((side == 1) & covered).sum()),

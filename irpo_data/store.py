@@ -96,6 +96,14 @@ def open_store(path: str | os.PathLike | None = None) -> Store:
     return Store(root)
 
 
+def write_episodes(episodes: pa.Table, path: Path) -> None:
+    """An episodes table as Parquet: dictionaries only for the columns of few values and
+    statistics only for the flat ones (the nested goal and final_obs cost most to encode)."""
+    flat = [f.name for f in episodes.schema if not pa.types.is_nested(f.type)]
+    pq.write_table(episodes, path, compression="zstd", use_dictionary=["segment", "source"],
+                   write_statistics=flat)
+
+
 @dataclass(frozen=True)
 class BrokenVersion:
     """A named version that cannot be read; ``problem`` says which file and why."""
@@ -291,13 +299,15 @@ class Store:
         with self.writing():
             for s in segments:  # a version is only committed over segments that are whole
                 self.segments.verified(s)
-            return self._commit(episodes, spec, task, op, params, parents, name, extra)
+            return self._commit(episodes, sorted(segments), spec, task, op, params, parents,
+                                name, extra)
 
-    def _commit(self, episodes, spec, task, op, params, parents, name, extra) -> Version:
+    def _commit(self, episodes, segments, spec, task, op, params, parents, name, extra
+                ) -> Version:
         tmp = fsutil.tmp_path(self.root / "versions")
         tmp.mkdir()
         try:
-            pq.write_table(episodes, tmp / "episodes.parquet", compression="zstd")
+            write_episodes(episodes, tmp / "episodes.parquet")
             lengths = episodes.column("length")
             core = {
                 "format": FORMAT,
@@ -308,7 +318,7 @@ class Store:
                 "grid": grid_meta(task),
                 "episodes": episodes.num_rows,
                 "steps": int(pc.sum(lengths).as_py() or 0),
-                "segments": sorted(pc.unique(episodes.column("segment")).to_pylist()),
+                "segments": segments,
                 "files": {"episodes.parquet": fsutil.sha256_file(tmp / "episodes.parquet")},
                 **(extra or {}),
             }

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -70,7 +71,7 @@ class Version:
         return self.manifest["schema"]
 
     @property
-    def folder(self):
+    def folder(self) -> Path:
         return self.store.root / "versions" / self.id
 
     def _users(self) -> list[str]:
@@ -99,10 +100,15 @@ class Version:
         """One row per episode, in the order they came in (checked against the manifest)."""
         return self._episodes
 
-    @cached_property
-    def _episodes(self) -> pa.Table:
+    def episodes_file(self) -> Path:
+        """The Parquet file of :meth:`episodes`, checked against its checksum."""
         path = self.folder / "episodes.parquet"
         self.store.checks.require(path, self.manifest["files"]["episodes.parquet"], self._users)
+        return path
+
+    @cached_property
+    def _episodes(self) -> pa.Table:
+        path = self.episodes_file()
         table = pq.read_table(path)
         named = set(pc.unique(table.column("segment")).to_pylist())
         if not named <= set(self.manifest["segments"]):

@@ -162,7 +162,8 @@ def test_verify_recomputes_a_policy_id_from_its_card(trained):
     card_path.write_text(json.dumps(card))
     try:
         out = run(trained, "verify")
-        assert out.exit_code != 0 and "card.json: its content does not hash to its id" in out.output, out.output
+        assert out.exit_code != 0, out.output
+        assert "card.json: its content does not hash to its id" in out.output, out.output
     finally:
         card_path.write_text(original)
     assert run(trained, "verify").exit_code == 0
