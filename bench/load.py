@@ -11,7 +11,9 @@ exports it as a Minari hdf5 dataset (Minari's arrow writer is O(N^2) in episodes
 * copy:   ``numpy.copy`` of the same obs and action arrays (memory speed),
 
 each the best of ``--repeat`` runs, and prints the ratios (targets: minari/ours >= 20,
-copy/ours >= 0.5).
+copy/ours >= 0.5). Every read is verified (:mod:`irpo_data.segments`): a warm one checks stamps;
+it also prints what a read costs in a new process (stamps read from disk) and the very first read
+(the segment hashed, its Arrow copy made and hashed), as multiples of a warm read.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from _timing import best_of  # bench/ is on sys.path when run as a script
 import irpo_data
 from irpo_data import Episode
 from irpo_data.interop.minari import export_minari
+from irpo_data.segments import forget_checks
 
 
 def synthetic_episodes(steps: int, length: int, seed: int = 0) -> list[Episode]:
@@ -117,6 +120,14 @@ def main() -> None:
         t_minari = best_of(lambda: load_minari("bench/load-v0"), max(1, args.repeat // 2))
         if args.diagnose:
             diagnose(store, v, args.repeat)
+        load = lambda: store.get(v.id).to_numpy(["obs", "action"])  # noqa: E731
+        t_new_process = np.inf
+        for _ in range(args.repeat):
+            forget_checks()
+            t_new_process = min(t_new_process, best_of(load, 1))
+        store.gc(drop_cache=True)
+        forget_checks()
+        t_first = best_of(load, 1)
 
     mb = (ours["obs"].nbytes + ours["action"].nbytes) / 1e6
     print(f"arrays: {mb:.0f} MB (obs {ours['obs'].shape}, action {ours['action'].shape})")
@@ -124,6 +135,10 @@ def main() -> None:
           f"  (target >= 20x: {'ok' if t_minari / t_ours >= 20 else 'MISSED'})")
     print(f"to_numpy vs numpy.copy of the same bytes:    {t_copy / t_ours:6.2f}x of memcpy speed"
           f"  (target >= 0.5x: {'ok' if t_copy / t_ours >= 0.5 else 'MISSED'})")
+    print(f"a new process on a warm store (stamps from disk): {t_new_process / t_ours:5.2f}x "
+          "a warm read")
+    print(f"first read (segment hashed, Arrow copy made and hashed): {t_first / t_ours:5.1f}x "
+          f"a warm read, {t_copy / t_first:.2f}x of memcpy speed")
 
 
 if __name__ == "__main__":

@@ -38,6 +38,12 @@ Stamp = tuple[int, int, int, int, int]
 _MEMO: dict[str, tuple[Stamp, str, int]] = {}
 
 
+def forget_checks() -> None:
+    """Forget the checks this process remembers: the next read behaves as in a new process
+    (stamps on disk still count)."""
+    _MEMO.clear()
+
+
 def _stamp(st: os.stat_result) -> Stamp:
     return (st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev)
 

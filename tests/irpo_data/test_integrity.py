@@ -49,13 +49,15 @@ def test_a_flipped_byte_in_a_segment_is_never_returned(two, tmp_path):
     _arrays(store, "v1")  # a warm cache and a stamp: the check must still see the change
     _flip(_segment(a))
     for read in (lambda: store.get("v1").to_numpy(["action"]),
-                 lambda: store.sql("SELECT count(*) FROM v1.steps"),
+                 lambda: store.sql("SELECT count(*) FROM v1.steps", warn=lambda line: None),
                  lambda: export_parquet(store.get("v1"), tmp_path / "out")):
         with pytest.raises(Corrupted, match=r"segments/.*\.parquet is damaged.*used by v1"):
             read()
     assert not (tmp_path / "out").exists()
     _same(_arrays(store, "v2"), good_b)  # the other version reads the same bytes
-    assert store.sql("SELECT count(*) AS n FROM v2.episodes").column("n").to_pylist() == [2]
+    with pytest.warns(UserWarning, match="v1 is left out"):
+        n = store.sql("SELECT count(*) AS n FROM v2.episodes").column("n").to_pylist()
+    assert n == [2]
 
 
 def test_a_damaged_arrow_copy_is_rebuilt_from_the_verified_segment(two):
@@ -95,7 +97,7 @@ def test_an_episodes_table_pointing_at_other_rows_is_refused(two):
     pq.write_table(eps, path)
     with pytest.raises(Corrupted, match="episodes.parquet is damaged"):
         store.get("v1").to_numpy(["action"])
-    with pytest.raises(Corrupted):
+    with pytest.warns(UserWarning, match="v1 is left out of sql"), pytest.raises(Corrupted):
         store.sql("SELECT * FROM v1.episodes")
     assert any("episodes.parquet: checksum mismatch" in p for p in store.verify().problems)
     _arrays(store, "v2")
