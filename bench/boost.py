@@ -166,20 +166,9 @@ def minari_select(store: irpo_data.Store, tmp: Path) -> float:
     act_space = gym.spaces.Box(-1, 1, (4,), np.float32)
 
     def buffers(name: str) -> list[EpisodeBuffer]:
-        v = store.get(name)
-        arrays = v.to_numpy(["obs", "action", "reward", "terminated", "truncated"])
-        eps = v.episodes()
-        final = eps.column("final_obs").to_pylist()
-        bounds = np.concatenate([[0], np.cumsum(eps.column("length").to_numpy())])
-        out = []
-        for i, (s, e) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
-            obs = {k: np.concatenate([arrays[f"obs.{k}"][s:e], np.array([final[i][k]],
-                   np.float32)]) for k in ("achieved_goal", "desired_goal", "observation")}
-            out.append(EpisodeBuffer(id=i, observations=obs, actions=arrays["action"][s:e],
-                                     rewards=arrays["reward"][s:e],
-                                     terminations=arrays["terminated"][s:e],
-                                     truncations=arrays["truncated"][s:e]))
-        return out
+        return [EpisodeBuffer(id=i, observations=ep.obs, actions=ep.action, rewards=ep.reward,
+                              terminations=ep.terminated, truncations=ep.truncated)
+                for i, ep in enumerate(store.get(name).iter_episodes(columns=[]))]
 
     kwargs = {"observation_space": obs_space, "action_space": act_space, "data_format": "hdf5"}
     a = minari.create_dataset_from_buffers("bench/base-v0", buffers("v1"), **kwargs)
