@@ -158,7 +158,7 @@ def log(version: str, store: StoreOpt = None, fmt: FormatOpt = Format.table) -> 
     _emit_rows(rows, fmt)
 
 
-SUMMARY_KEYS = ("f", "key", "added", "replaced", "kept", "format", "dataset", "goals", "tried",
+SUMMARY_KEYS = ("problem", "f", "key", "added", "replaced", "kept", "format", "dataset", "goals", "tried",
                 "succeeded", "kl_coef", "kl_schedule", "total_timesteps", "epochs")
 
 
@@ -191,7 +191,8 @@ def verify(store: StoreOpt = None) -> None:
         console.print(f"{len(report.leftovers)} unreferenced files (left by a crash; `gc` "
                       "removes them)")
     if not report.ok:
-        err_console.print(f"error: verify found {len(report.problems)} problems")
+        n = len(report.problems)
+        err_console.print(f"error: verify found {n} problem{'s' if n != 1 else ''}")
         raise typer.Exit(10)
     console.print(f"ok: {report.checked} versions and segments verified")
 

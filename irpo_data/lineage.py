@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from typing import TYPE_CHECKING, Any
+
+from irpo_data.manifest import ManifestDamaged, is_id, read_manifest
 
 if TYPE_CHECKING:
     from irpo_data.store import Store
@@ -15,14 +16,20 @@ def node(store: Store, node_id: str, index: dict[str, list[str]] | None = None
     ``Store.name_index()``, read once by callers that visit many nodes."""
     index = store.name_index() if index is None else index
     vpath = store.root / "versions" / node_id / "manifest.json"
-    if vpath.is_file():
-        m = json.loads(vpath.read_text())
+    if is_id(node_id) and vpath.is_file():
+        try:
+            m = read_manifest(vpath, node_id)
+        except (OSError, ManifestDamaged) as e:
+            return _damaged(node_id, index, f"version manifest: {e}")
         return {"kind": "version", "id": node_id, "names": index.get(node_id, []),
-                "op": m["op"]["kind"], "params": m["op"]["params"], "parents": m["parents"],
-                "episodes": m["episodes"], "steps": m["steps"], "created": m.get("created")}
+                "op": m["op"].get("kind"), "params": m["op"].get("params", {}),
+                "parents": m["parents"], "episodes": m["episodes"], "steps": m["steps"],
+                "created": m.get("created")}
     ppath = store.root / "policies" / node_id / "card.json"
-    if ppath.is_file():
-        c = json.loads(ppath.read_text())
+    if is_id(node_id) and ppath.is_file():
+        c, why = store.policies.card_problem(node_id)
+        if why is not None:
+            return _damaged(node_id, index, f"policy card: {why}")
         parents = [p for p in (c.get("dataset"), c.get("init"), c.get("reference")) if p]
         return {"kind": "policy", "id": node_id, "names": index.get(node_id) or [c.get("name")],
                 "op": c.get("algo"),
@@ -30,6 +37,11 @@ def node(store: Store, node_id: str, index: dict[str, list[str]] | None = None
                 "created": c.get("created")}
     return {"kind": "missing", "id": node_id, "names": [], "op": None, "params": {},
             "parents": []}
+
+
+def _damaged(node_id: str, index: dict[str, list[str]], why: str) -> dict[str, Any]:
+    return {"kind": "damaged", "id": node_id, "names": index.get(node_id, []), "op": None,
+            "params": {"problem": why}, "parents": []}
 
 
 def log(store: Store, start_id: str, index: dict[str, list[str]] | None = None

@@ -69,9 +69,11 @@ class FileChecks:
         except ValueError:
             return str(path)
 
-    def problem(self, path: Path, sha: str, full: bool = False) -> str | None:
+    def problem(self, path: Path, sha: str, full: bool = False, known_only: bool = False
+                ) -> str | None:
         """Why ``path`` is not the file of checksum ``sha`` (None when it is). ``full`` hashes
-        it whatever its stamp says (``verify``)."""
+        it whatever its stamp says (``verify``); ``known_only`` hashes only a file whose stamp
+        changed since its last good check, and takes a never-checked file as it is (``list``)."""
         try:
             st = os.lstat(path)
         except FileNotFoundError:
@@ -85,6 +87,8 @@ class FileChecks:
         stamp = _stamp(st)
         if not full and self._trusted(path, stamp, sha):
             return None
+        if known_only and not self._known(path, sha):
+            return self.outside(path)
         real = os.path.realpath(path)
         if not real.startswith(self._real_root + os.sep):
             return f"resolves outside the store ({real})"
@@ -112,6 +116,10 @@ class FileChecks:
         why = self.problem(path, sha)
         if why is not None:
             raise corrupted(self.rel(path), why, users())
+
+    def _known(self, path: Path, sha: str) -> bool:
+        known = _MEMO.get(str(path)) or self._load_stamp(path)
+        return known is not None and known[1] == sha
 
     def _trusted(self, path: Path, stamp: Stamp, sha: str) -> bool:
         key = str(path)

@@ -78,16 +78,17 @@ class Version:
         return self.names or [self.id[:12]]
 
     def check_files_present(self) -> None:
-        """Raise :class:`Corrupted` if a file of the version is missing or is not a plain file
-        of the store (a ``stat`` each; checksums are checked when the file is read)."""
-        files = [(self.folder / "episodes.parquet", "episodes table")]
-        files += [(self.store.segment_path(s), "segment") for s in self.manifest["segments"]]
-        for path, _ in files:
-            why = self.store.checks.outside(path)
-            if why is None and not path.is_file():
-                why = "missing"
+        """Raise :class:`Corrupted` if a file of the version is missing, is not a plain file of
+        the store, or changed since it last matched its checksum (a ``stat`` each; a file never
+        checked yet is hashed when it is read, not here)."""
+        files = [(self.folder / "episodes.parquet", self.manifest["files"]["episodes.parquet"],
+                  self._users)]
+        files += [(self.store.segment_path(s), s, lambda s=s: self.store.segment_users(s))
+                  for s in self.manifest["segments"]]
+        for path, sha, users in files:
+            why = self.store.checks.problem(path, sha, known_only=True)
             if why is not None:
-                raise corrupted(self.store.checks.rel(path), why, self._users())
+                raise corrupted(self.store.checks.rel(path), why, users())
 
     def check_files(self) -> None:
         """Raise :class:`Corrupted` unless every file of the version has its pinned checksum

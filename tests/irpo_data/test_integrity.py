@@ -55,6 +55,8 @@ def test_a_flipped_byte_in_a_segment_is_never_returned(two, tmp_path):
             read()
     assert not (tmp_path / "out").exists()
     _same(_arrays(store, "v2"), good_b)  # the other version reads the same bytes
+    good, broken = store.scan_versions()  # changed since its last check: listed as broken
+    assert [v.id for v in good] == [b.id] and [x.id for x in broken] == [a.id]
     with pytest.warns(UserWarning, match="v1 is left out"):
         n = store.sql("SELECT count(*) AS n FROM v2.episodes").column("n").to_pylist()
     assert n == [2]
@@ -238,3 +240,11 @@ def test_the_stamps_are_hints_not_trust(two):
     _flip(_segment(a))
     with pytest.raises(Corrupted):
         store.segments.verified(sha)
+
+
+def test_log_names_a_damaged_ancestor_instead_of_crashing(two):
+    store, a, b = two
+    v = store.boost(a, b)
+    (a.folder / "manifest.json").write_text("[]")
+    kinds = {e["id"]: e["kind"] for e in store.log(v)}
+    assert kinds == {v.id: "version", a.id: "damaged", b.id: "version"}
