@@ -158,8 +158,8 @@ def log(version: str, store: StoreOpt = None, fmt: FormatOpt = Format.table) -> 
     _emit_rows(rows, fmt)
 
 
-SUMMARY_KEYS = ("problem", "f", "key", "added", "replaced", "kept", "format", "dataset", "goals", "tried",
-                "succeeded", "kl_coef", "kl_schedule", "total_timesteps", "epochs")
+SUMMARY_KEYS = ("problem", "f", "key", "added", "replaced", "kept", "format", "dataset", "goals",
+                "tried", "succeeded", "kl_coef", "kl_schedule", "total_timesteps", "epochs")
 
 
 def _summary(params: dict) -> str:
