@@ -206,6 +206,18 @@ def check_run_id(run_id: str, known: list[str]) -> str:
     return run_id
 
 
+def run_ids(folder: Path) -> list[str]:
+    """The runs in ``folder`` (``runs/run-N.json``), in order."""
+    found = [p.stem for p in folder.glob("run-*.json") if RUN_ID.fullmatch(p.stem)]
+    return sorted(found, key=lambda n: int(n[4:]))
+
+
+def next_run_id(folder: Path) -> str:
+    """``run-N`` one past the highest run in ``folder``."""
+    ids = run_ids(folder)
+    return f"run-{int(ids[-1][4:]) + 1 if ids else 1}"
+
+
 def _read_small(path: str, limit: int = 256) -> str:
     with open(path, "rb") as fh:
         data = fh.read(limit + 1)

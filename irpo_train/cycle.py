@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import contextlib
 import json
-import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from irpo_data import fsutil
 from irpo_data.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
+from irpo_data.refs import check_run_id, next_run_id, run_ids
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
@@ -191,19 +191,14 @@ def new_run(store, config: CycleConfig) -> str:
     folder = store.root / "runs"
     folder.mkdir(exist_ok=True)
     with fsutil.file_lock(store.root / "lock"):
-        taken = [int(m.group(1)) for p in folder.glob("run-*.json")
-                 if (m := re.fullmatch(r"run-(\d+)\.json", p.name))]
-        run_id = f"run-{max(taken, default=0) + 1}"
+        run_id = next_run_id(folder)
         _write(store, {"id": run_id, "config": asdict(config), "status": "running",
                        "created": now(), "steps": []})
     return run_id
 
 
 def load_run(store, run_id: str) -> dict[str, Any]:
-    from irpo_data.refs import check_run_id
-
-    known = sorted((p.stem for p in (store.root / "runs").glob("run-*.json")),
-                   key=lambda n: int(n[4:]) if n[4:].isdigit() else 0)
+    known = run_ids(store.root / "runs")
     path = store.root / "runs" / f"{check_run_id(run_id, known)}.json"
     if not path.is_file() or path.is_symlink():
         raise RunNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
