@@ -16,7 +16,18 @@ import click
 import typer
 from typer.core import TyperGroup
 
-from irpo_cli.render import Format, console, emit_arrow, emit_record, err_console, rows_table, short
+from irpo_cli.output import (
+    ALL,
+    Format,
+    OutOpt,
+    console,
+    emit_record,
+    emit_rows,
+    emit_table,
+    err_console,
+    format_option,
+    short,
+)
 from irpo_data.errors import IrpoError
 
 
@@ -63,7 +74,7 @@ NameOpt = Annotated[
 TaskOpt = Annotated[
     str | None, typer.Option("--task", help="Task card (datasets/<task>.toml) that keys goals.")
 ]
-FormatOpt = Annotated[Format, typer.Option("--format", help="Output format.")]
+FormatOpt = format_option(*ALL)
 AllowNanOpt = Annotated[
     bool, typer.Option("--allow-nan", help="Accept NaN/inf in observations, actions, rewards.")
 ]
@@ -98,23 +109,29 @@ def init(store: StoreOpt = None) -> None:
 
 
 @app.command("list")
-def list_(store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
-    """A table of versions: name, id, task, episodes, steps, op, parents, created."""
+def list_(store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
+    """A table of versions: name, id, task, episodes, steps, op, parents, created (broken
+    versions too, marked BROKEN, with the reason on stderr)."""
     s = _open(store)
     index = s.name_index()
     versions, broken = s.scan_versions()
     rows = [
-        {"name": ", ".join(v.names), "id": short(v.id), "task": v.task, "episodes": len(v),
+        {"name": ", ".join(v.names), "id": _id(v.id, fmt), "task": v.task, "episodes": len(v),
          "steps": v.manifest["steps"], "op": v.manifest["op"]["kind"],
          "parents": " ".join(_label(index, p) for p in v.parents),
          "created": v.manifest.get("created", "")[:19]}
         for v in versions
     ]
-    rows += [{"name": ", ".join(b.names), "id": short(b.id), "task": None, "episodes": None,
+    rows += [{"name": ", ".join(b.names), "id": _id(b.id, fmt), "task": None, "episodes": None,
               "steps": None, "op": "BROKEN", "parents": "", "created": ""} for b in broken]
-    _emit_rows(rows, fmt)
+    emit_rows(rows, fmt, out)
     for b in broken:
         err_console.print(f"broken: {b.problem}")
+
+
+def _id(node_id: str, fmt: str) -> str:
+    """Short ids in a table (like git's), whole ones in data formats."""
+    return short(node_id) if fmt == Format.table else node_id
 
 
 def _label(index: dict[str, list[str]], node_id: str) -> str:
@@ -123,39 +140,34 @@ def _label(index: dict[str, list[str]], node_id: str) -> str:
     return names[0] if names else short(node_id)
 
 
-def _emit_rows(rows: list[dict], fmt: Format) -> None:
-    if fmt is Format.json:
-        sys.stdout.write(json.dumps(rows, indent=2, default=str) + "\n")
-    elif fmt is Format.table:
-        console.print(rows_table(rows))
-    else:
-        import pyarrow as pa
-
-        emit_arrow(pa.Table.from_pylist(rows), fmt, None)
-
-
 @app.command()
-def show(version: str, store: StoreOpt = None) -> None:
+def show(version: str, store: StoreOpt = None,
+         fmt: format_option(Format.table, Format.json) = "table") -> None:
     """A version's manifest, step schema and stats summary."""
     s = _open(store)
     v = s.get(version)
-    console.print_json(json.dumps(v.manifest, default=str))
-    emit_record(s.stats(v), Format.table, title=f"stats of {v.label}")
+    if fmt == "json":
+        emit_record({"manifest": v.manifest, "names": v.names, "stats": s.stats(v)}, "json")
+        return
+    emit_record({k: val for k, val in v.manifest.items()}, "table", title=f"version {v.label}")
+    emit_record(s.stats(v), "table", title=f"stats of {v.label}")
 
 
 @app.command()
-def log(version: str, store: StoreOpt = None, fmt: FormatOpt = Format.table) -> None:
+def log(version: str, store: StoreOpt = None, fmt: FormatOpt = "table",
+        out: OutOpt = None) -> None:
     """Lineage of a version back to its imports: datasets and policies, each with its operation."""
     s = _open(store)
     index = s.name_index()
     entries = s.log(version)
-    if fmt is Format.json:
-        _emit_rows(entries, fmt)
+    if fmt != Format.table:
+        emit_rows([{**e, "params": json.dumps(e["params"], default=str)} for e in entries],
+                  fmt, out)
         return
     rows = [{"depth": e["depth"], "kind": e["kind"], "name": ", ".join(n for n in e["names"] if n),
              "id": short(e["id"])[:8], "op": e["op"], "what": _summary(e["params"]),
              "parents": " ".join(_label(index, p) for p in e["parents"])} for e in entries]
-    _emit_rows(rows, fmt)
+    emit_rows(rows, fmt, out)
 
 
 SUMMARY_KEYS = ("problem", "f", "key", "added", "replaced", "kept", "format", "dataset", "goals",
@@ -188,8 +200,8 @@ def verify(store: StoreOpt = None) -> None:
     for p in report.problems:
         err_console.print(f"BAD {p}")
     if report.leftovers:
-        console.print(f"{len(report.leftovers)} unreferenced files (left by a crash; `gc` "
-                      "removes them)")
+        err_console.print(f"{len(report.leftovers)} unreferenced files (left by a crash; `gc` "
+                          "removes them)")
     if not report.ok:
         n = len(report.problems)
         err_console.print(f"error: verify found {n} problem{'s' if n != 1 else ''}")
@@ -228,7 +240,7 @@ def import_d4rl(file: Path, name: NameOpt = None, task: TaskOpt = None,
     v = _open(store).import_d4rl(file, task=task, name=name, allow_nan=allow_nan)
     _created(v)
     for dataset, why in v.manifest["op"]["params"].get("skipped", {}).items():
-        console.print(f"not imported: {dataset} ({why})")
+        err_console.print(f"not imported: {dataset} ({why})")
 
 
 @import_app.command("parquet")
@@ -254,7 +266,7 @@ def export_minari(
 def export_parquet(version: str, folder: Path, store: StoreOpt = None) -> None:
     """steps.parquet and episodes.parquet, readable by pandas, DuckDB and Spark."""
     for p in _open(store).export_parquet(version, folder):
-        console.print(f"wrote {p}")
+        err_console.print(f"wrote {p}")
 
 
 # -- boost, SQL, stats ----------------------------------------------------------------------
@@ -283,8 +295,8 @@ def boost(
 @app.command()
 def sql(
     query: str,
-    fmt: FormatOpt = Format.table,
-    out: Annotated[Path | None, typer.Option("--out", help="Write the result to FILE.")] = None,
+    fmt: FormatOpt = "table",
+    out: OutOpt = None,
     timeout: Annotated[float, typer.Option(
         "--timeout", help="Seconds before the query is stopped.")] = 60.0,
     memory_limit: Annotated[str, typer.Option(
@@ -301,30 +313,34 @@ def sql(
     s = _open(store)
     if out is not None:
         s.refuse_inside(out, "query result")
-    emit_arrow(s.sql(query, limits, warn=lambda line: err_console.print(f"warning: {line}")),
+    emit_table(s.sql(query, limits, warn=lambda line: err_console.print(f"warning: {line}")),
                fmt, out)
 
 
 @app.command()
-def stats(version: str, fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
+def stats(version: str, fmt: FormatOpt = "table", out: OutOpt = None,
+          store: StoreOpt = None) -> None:
     """Quantity, length/return/smoothness mean ± std, success rate, coverage of the grid."""
     s = _open(store)
     v = s.get(version)
-    emit_record(s.stats(v), fmt, title=f"stats of {v.label}")
+    emit_record(s.stats(v), fmt, out, title=f"stats of {v.label}")
 
 
 @app.command()
-def diff(a: str, b: str, f: Annotated[str | None, typer.Option("--f")] = None,
-         fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
+def diff(a: str, b: str,
+         f: Annotated[str | None, typer.Option(
+             "--f", help="Indicator whose mean is compared: neg_length, return, neg_smoothness, "
+             "none or 'sql: <expr>'. (default: the task card's)", show_default=False)] = None,
+         fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None) -> None:
     """Compare two versions cell by cell: added, removed, replaced, kept; mean f before/after."""
-    emit_record(_open(store).diff(a, b, f=f), fmt, title=f"{a} -> {b}")
+    emit_record(_open(store).diff(a, b, f=f), fmt, out, title=f"{a} -> {b}")
 
 
 @plot_app.command("coverage")
 def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Path("coverage.png"),
                   store: StoreOpt = None) -> None:
     """Covered cells over the grid, shaded by mean demo length (paper Fig. 10)."""
-    console.print(f"wrote {_open(store).plot_coverage(version, out)}")
+    err_console.print(f"wrote {_open(store).plot_coverage(version, out)}")
 
 
 @plot_app.command("difficulty")
@@ -332,7 +348,7 @@ def plot_difficulty(versions: list[str],
                     out: Annotated[Path, typer.Option("--out")] = Path("difficulty.png"),
                     store: StoreOpt = None) -> None:
     """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a)."""
-    console.print(f"wrote {_open(store).plot_difficulty(versions, out)}")
+    err_console.print(f"wrote {_open(store).plot_difficulty(versions, out)}")
 
 
 def main() -> None:

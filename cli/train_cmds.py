@@ -5,16 +5,27 @@
 
 from __future__ import annotations
 
-import json
 import shlex
 import sys
 from contextlib import contextmanager
 from typing import Annotated
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from irpo_cli.render import Format, console, emit_record, err_console, rows_table, short
+from irpo_cli.output import (
+    ALL,
+    Format,
+    OutOpt,
+    bar,
+    console,
+    emit_record,
+    emit_rows,
+    err_console,
+    format_option,
+    notice,
+    open_bar,
+    short,
+)
 
 StoreOpt = Annotated[str | None, typer.Option(
     "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",
@@ -28,7 +39,7 @@ TrainSeedOpt = Annotated[int, typer.Option(
 CycleSeedOpt = Annotated[int, typer.Option(
     "--seed", help="Seeds goal sampling, episodes and the trainers (iteration k: seed + k).")]
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
-FormatOpt = Annotated[Format, typer.Option("--format", help="Output format.")]
+FormatOpt = format_option(*ALL)
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
 
 
@@ -40,23 +51,20 @@ def _open(store):
 
 @contextmanager
 def rollout_progress(total: int, label: str = "rollout"):
-    """A bar of goals done, with successes so far and steps/s."""
-    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
-               "{task.total} goals"), TextColumn("{task.fields[info]}"), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=False) as bar:
-        task = bar.add_task(label, total=total, info="")
+    """A bar of goals done on stderr, with successes so far and steps/s."""
+    with bar(label, total, "goals") as b:
 
         def update(stats) -> None:
-            bar.update(task, completed=stats.tried,
-                       info=f"succeeded {stats.succeeded}, {stats.steps_per_second:,.0f} steps/s")
+            b.update(stats.tried,
+                     f"succeeded {stats.succeeded}, {stats.steps_per_second:,.0f} steps/s")
 
         yield update
 
 
 def _report(version, stats) -> None:
-    console.print(f"tried {stats.tried} goals, {stats.succeeded} succeeded"
-                  + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
-                  + f"; {stats.steps_per_second:,.0f} steps/s")
+    notice(f"tried {stats.tried} goals, {stats.succeeded} succeeded"
+           + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
+           + f"; {stats.steps_per_second:,.0f} steps/s")
     if version is None:
         console.print("no episode kept: nothing written")
     else:
@@ -133,13 +141,11 @@ def train_bc(
 
     s = _open(store)
     total = epochs or bc_config(task or s.get(dataset).task).epochs
-    with Progress(TextColumn("BC epoch {task.completed}/{task.total}"), BarColumn(),
-                  TextColumn("{task.fields[info]}"), console=console) as bar:
-        bar_task = bar.add_task("bc", total=total, info="")
+    with bar("BC", total, "epochs") as b:
 
         def progress(log) -> None:
             val = "" if log.val_nll is None else f" val nll {log.val_nll:.3f}"
-            bar.update(bar_task, completed=log.epoch, info=f"nll {log.train_nll:.3f}{val}")
+            b.update(log.epoch, f"nll {log.train_nll:.3f}{val}")
 
         rec = train_bc_on(s, dataset, task, name=name, progress=progress, epochs=epochs,
                           seed=seed)
@@ -234,10 +240,10 @@ def train_ppo(
                   f"({card['lambda']['reduction']} over action dims))")
 
 
-def _ppo_bar():
+def _ppo_bar(label: str = "PPO"):
     from irpo_train.progress import ProgressCallback
 
-    return ProgressCallback(console)
+    return ProgressCallback(lambda total: open_bar(label, total, "steps"))
 
 
 def eval_(
@@ -245,7 +251,7 @@ def eval_(
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: GoalsOpt = "grid", workers: WorkersOpt = 1, seed: SeedOpt = 0,
-    fmt: FormatOpt = Format.table, store: StoreOpt = None,
+    fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
     """Deterministic rollouts: success rate, return and length (mean ± std)."""
     from irpo_data.goals import load_task
@@ -258,26 +264,22 @@ def eval_(
     with rollout_progress(total) as progress:
         result = evaluate_policy(s, policy, task, goals, seed=seed, workers=workers,
                                  progress=progress)
-    emit_record(result, fmt, title=f"eval of {policy}")
+    emit_record(result, fmt, out, title=f"eval of {policy}")
 
 
-def policies(fmt: FormatOpt = Format.table, store: StoreOpt = None) -> None:
-    """A table of policies and what they came from."""
+def policies(fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None) -> None:
+    """A table of policies and what they came from (whole ids in csv, json and parquet)."""
     s = _open(store)
-    rows = [{"name": r.name if fmt is Format.json else ", ".join(r.names) or r.name,
-             "names": list(r.names),
-             "id": r.id if fmt is Format.json else short(r.id), "task": r.task,
-             "algo": r.card.get("algo"), "dataset": r.card.get("dataset"),
-             "reference": r.card.get("reference"), "created": r.card.get("created", "")[:19]}
+    cut = short if fmt == Format.table else (lambda x: x)
+    index = s.name_index(policies=False)
+    rows = [{"name": r.name, "names": list(r.names), "id": cut(r.id), "task": r.task,
+             "algo": r.card.get("algo"),
+             "dataset": cut(r.card.get("dataset")),
+             "dataset_name": (index.get(r.card.get("dataset")) or [None])[0],
+             "reference": cut(r.card.get("reference")),
+             "created": r.card.get("created", "")[:19]}
             for r in s.policies.list()]
-    if fmt is Format.json:
-        sys.stdout.write(json.dumps(rows, indent=2) + "\n")
-    else:
-        for r in rows:
-            del r["names"]
-            r["dataset"] = short(r["dataset"])
-            r["reference"] = short(r["reference"])
-        console.print(rows_table(rows))
+    emit_rows(rows, fmt, out)
 
 
 def _parse_lambdas(text: str) -> list[float]:
@@ -303,7 +305,7 @@ def _report_rows(records: list[dict]) -> list[dict]:
 
 
 def _notify(message: str) -> None:
-    console.rule(message)
+    notice(f"-- {message}")
 
 
 class _Bars:
@@ -313,9 +315,7 @@ class _Bars:
         return rollout_progress(total, label)
 
     def ppo(self, label: str):
-        from irpo_train.progress import ProgressCallback
-
-        return ProgressCallback(console, label=label)
+        return _ppo_bar(label)
 
 
 def cycle(
@@ -372,7 +372,7 @@ def cycle(
         run_id = new_run(s, config)
     else:
         run_id = resume_run
-    console.print(f"run {run_id}")
+    notice(f"run {run_id}")
     try:
         resume(s, run_id, notify=_notify, progress=_Bars())
     except KeyboardInterrupt:
@@ -384,8 +384,10 @@ def cycle(
 
 def report(
     run: str,
-    out: Annotated[str | None, typer.Option("--out", help="Folder for the PNG plots.")] = None,
-    fmt: FormatOpt = Format.table, store: StoreOpt = None,
+    plots: Annotated[str | None, typer.Option(
+        "--plots", help="Folder for the PNG plots (none unless given).", show_default=False)
+                     ] = None,
+    fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
     """Per iteration: demos (quantity, length, smoothness, coverage) and policy success/return."""
     from irpo_train.report import plot_report
@@ -393,13 +395,13 @@ def report(
 
     s = _open(store)
     records = build(s, run)
-    if fmt is Format.json:
-        sys.stdout.write(json.dumps(records, indent=2) + "\n")
+    if fmt == Format.table:
+        emit_rows(_report_rows(records), fmt, out, title=f"report of {run}")
     else:
-        console.print(rows_table(_report_rows(records), title=f"report of {run}", compact=True))
-    if out:
-        for p in plot_report(s, run, records, out):
-            console.print(f"wrote {p}")
+        emit_rows(records, fmt, out)
+    if plots:
+        for p in plot_report(s, run, records, s.refuse_inside(plots, "plots")):
+            notice(f"wrote {p}")
 
 
 def quickstart(store: StoreOpt = None) -> None:
@@ -412,13 +414,13 @@ def quickstart(store: StoreOpt = None) -> None:
     s = init_store(store)
     config = quickstart_config()
     run_id = new_run(s, config)
-    console.print(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
-                  f"goals {config.goals}, {config.ppo_steps} PPO steps each")
+    notice(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
+           f"goals {config.goals}, {config.ppo_steps} PPO steps each")
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
-    console.print(rows_table(_report_rows(records), title=f"report of {run_id}", compact=True))
+    emit_rows(_report_rows(records), "table", title=f"report of {run_id}")
     for p in plot_report(s, run_id, records, s.root / "reports" / run_id):
-        console.print(f"wrote {p}")
+        notice(f"wrote {p}")
 
 
 def register(app: typer.Typer) -> None:

@@ -1,39 +1,41 @@
-"""A Stable-Baselines3 callback that draws a rich progress bar of environment steps."""
+"""A Stable-Baselines3 callback that reports PPO's environment steps to a progress bar."""
 
 from __future__ import annotations
 
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from collections.abc import Callable
+from typing import Protocol
+
 from stable_baselines3.common.callbacks import BaseCallback
 
 
-class ProgressCallback(BaseCallback):
-    """Steps done of the run, with the latest ``train/kl_to_ref`` when the logger has one."""
+class Bar(Protocol):
+    def update(self, completed: int, info: str = "") -> None: ...
 
-    def __init__(self, console: Console | None = None, label: str = "PPO"):
+    def close(self) -> None: ...
+
+
+class ProgressCallback(BaseCallback):
+    """Steps done of the run, with the latest ``train/kl_to_ref`` when the logger has one.
+
+    ``open_bar(total)`` makes the bar when training starts (the CLI's: a rich bar on a
+    terminal, a line every few seconds elsewhere)."""
+
+    def __init__(self, open_bar: Callable[[int | None], Bar], every: int = 64):
         super().__init__()
-        self.console = console
-        self.label = label
-        self._bar: Progress | None = None
-        self._task = None
+        self.open_bar, self.every = open_bar, every
+        self._bar: Bar | None = None
 
     def _on_training_start(self) -> None:
-        self._bar = Progress(TextColumn(self.label), BarColumn(),
-                             TextColumn("{task.completed:,}/{task.total:,} steps"),
-                             TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-                             TimeRemainingColumn(), console=self.console)
-        self._bar.start()
-        total = self.locals.get("total_timesteps")
-        self._task = self._bar.add_task(self.label, total=total, info="")
+        self._bar = self.open_bar(self.locals.get("total_timesteps"))
 
     def _on_step(self) -> bool:
-        if self._bar is not None and self.num_timesteps % 64 == 0:
+        if self._bar is not None and self.num_timesteps % self.every == 0:
             kl = self.logger.name_to_value.get("train/kl_to_ref")
-            info = "" if kl is None else f"kl_to_ref {kl:.4f}"
-            self._bar.update(self._task, completed=self.num_timesteps, info=info)
+            self._bar.update(self.num_timesteps, "" if kl is None else f"kl_to_ref {kl:.4f}")
         return True
 
     def _on_training_end(self) -> None:
         if self._bar is not None:
-            self._bar.update(self._task, completed=self.num_timesteps)
-            self._bar.stop()
+            self._bar.update(self.num_timesteps)
+            self._bar.close()
+            self._bar = None

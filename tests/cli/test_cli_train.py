@@ -174,7 +174,7 @@ def test_training_the_same_policy_again_adds_the_name_asked_for(trained):
               "--name", "again")
     assert out.exit_code == 0, out.output
     first = trained.policies.get("pi1_0")
-    assert "BC epoch 20/20" in out.output
+    assert "BC: 20/20 epochs" in out.output
     assert f"\nagain {first.id}" in out.output  # BC is deterministic: the same policy
     rows = json.loads(run(trained, "policies", "--format", "json").output)
     row = next(r for r in rows if r["id"] == first.id)
@@ -193,7 +193,7 @@ def test_cycle_then_report_as_table_json_and_plots(tmp_path):
     records = json.loads(run(store, "report", "run-1", "--format", "json").output)
     assert [r["iteration"] for r in records] == [0, 1]
     assert records[1]["dataset"] in {v.id for v in store.list_versions()}
-    table = run(store, "report", "run-1", "--out", str(tmp_path / "plots"))
+    table = run(store, "report", "run-1", "--plots", str(tmp_path / "plots"))
     assert table.exit_code == 0, table.output
     rows = [line for line in table.output.splitlines()
             if line.strip() and not line.startswith("wrote ")]

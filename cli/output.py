@@ -1,0 +1,293 @@
+"""The one output layer of the CLI: results on stdout, everything else on stderr.
+
+* ``table``: rich, with markup off and control characters shown escaped (``\\x1b``), so data
+  prints literally; cells wrap, never cut; off a terminal no width limit applies. Long results
+  show their first :data:`TABLE_ROWS` rows and say how many more there are.
+* ``csv`` and ``json``: written by DuckDB from the Arrow result, in batches, at full precision,
+  ``\\n`` line ends. JSON is one document (an array of rows, or one object for a record).
+* ``parquet``: written by pyarrow to ``--out FILE``.
+
+Progress, notices and warnings go to stderr (:data:`err_console`, :func:`open_bar`): on a
+terminal a bar, elsewhere one line every :data:`LINE_EVERY_S` seconds.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
+import click
+import pyarrow as pa
+import typer
+from rich.console import Console
+from rich.table import Table
+from rich.text import Text
+
+TABLE_ROWS = 50
+LINE_EVERY_S = float(os.environ.get("IRPO_PROGRESS_EVERY", "5"))
+
+console = Console(markup=False, highlight=False, emoji=False,
+                  width=None if sys.stdout.isatty() else 1_000_000)
+err_console = Console(stderr=True, markup=False, highlight=False, emoji=False, soft_wrap=True)
+
+
+class Format(StrEnum):
+    table = "table"
+    csv = "csv"
+    json = "json"
+    parquet = "parquet"
+
+
+ALL = (Format.table, Format.csv, Format.json, Format.parquet)
+
+
+def format_option(*formats: Format):
+    """The ``--format`` option of a command that honours exactly ``formats`` (its own choices,
+    so ``--help`` lists only those)."""
+    names = [f.value for f in formats]
+    choices = StrEnum("Formats_" + "_".join(names), {n: n for n in names})
+    more = " (parquet needs --out FILE)" if Format.parquet in formats else ""
+    return Annotated[choices, typer.Option("--format", case_sensitive=False,
+                                           help=f"Output format{more}.")]
+
+
+OutOpt = Annotated[Path | None, typer.Option(
+    "--out", help="Write the result to FILE instead of stdout.", show_default=False)]
+
+
+def short(vid: str | None) -> str:
+    return vid[:12] if vid else ""
+
+
+def printable(value: Any) -> str:
+    """``value`` as text with control characters escaped, so that a terminal shows them."""
+    text = _plain(value)
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _plain(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_plain(x) for x in value) + "]"
+    if isinstance(value, dict):
+        return json.dumps(value, default=str)
+    return str(value)
+
+
+def rows_table(rows: list[dict[str, Any]], title: str | None = None) -> Table:
+    """A rich table of ``rows``: every cell literal text, wrapped rather than cut."""
+    table = Table(title=printable(title) if title else None)
+    columns = list(rows[0]) if rows else []
+    for c in columns:
+        table.add_column(Text(printable(c)), overflow="fold")
+    for r in rows:
+        table.add_row(*(Text(printable(r.get(c))) for c in columns))
+    return table
+
+
+def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
+               title: str | None = None) -> None:
+    """A result table in ``fmt``, on stdout or into ``out``."""
+    fmt = Format(fmt)
+    if fmt is Format.parquet:
+        import pyarrow.parquet as pq
+
+        if out is None:
+            raise click.UsageError("--format parquet needs --out FILE")
+        _atomic(out, lambda path: pq.write_table(table, path))
+        wrote(out, table.num_rows)
+    elif fmt is Format.table:
+        shown = table.slice(0, TABLE_ROWS).to_pylist()
+        target = console if out is None else Console(file=open(out, "w"), width=1_000_000,
+                                                     markup=False, highlight=False)
+        target.print(rows_table(shown, title))
+        if table.num_rows > TABLE_ROWS:
+            err_console.print(f"… {table.num_rows - TABLE_ROWS:,} more rows not shown; "
+                              "--format csv, json or parquet (with --out FILE) gives them all")
+        if out is not None:
+            target.file.close()
+            wrote(out, table.num_rows)
+    else:
+        _duckdb_write(table, fmt, out)
+
+
+def emit_rows(rows: list[dict[str, Any]], fmt: str, out: Path | None = None,
+              title: str | None = None) -> None:
+    emit_table(_from_rows(rows), fmt, out, title)
+
+
+def emit_record(record: dict[str, Any], fmt: str, out: Path | None = None,
+                title: str | None = None) -> None:
+    """One record (stats, diff, eval): a two-column table, a JSON object, or one row."""
+    fmt = Format(fmt)
+    if fmt is Format.json:
+        text = json.dumps(_finite(record), indent=2, default=str, allow_nan=False) + "\n"
+        _text_out(text, out)
+    elif fmt is Format.table:
+        table = Table(title=printable(title) if title else None, show_header=False)
+        table.add_column("key", style="bold")
+        table.add_column("value", overflow="fold")
+        for k, v in record.items():
+            table.add_row(Text(printable(k)), Text(printable(v)))
+        console.print(table)
+    else:
+        emit_table(_from_rows([{k: _flat(v) for k, v in record.items()}]), fmt, out)
+
+
+def _flat(v: Any) -> Any:
+    return json.dumps(v, default=str) if isinstance(v, dict) else v
+
+
+def _finite(v: Any) -> Any:
+    """NaN and ±inf as null: JSON has no such numbers."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    return v
+
+
+def _from_rows(rows: list[dict[str, Any]]) -> pa.Table:
+    if not rows:
+        return pa.table({})
+    return pa.Table.from_pylist(rows)
+
+
+def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
+    import duckdb
+
+    options = "FORMAT csv, HEADER true" if fmt is Format.csv else "FORMAT json, ARRAY true"
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("result", table)
+
+        def write(path: Path) -> None:
+            quoted = "'" + str(path).replace("'", "''") + "'"
+            if table.num_columns == 0:
+                path.write_text("" if fmt is Format.csv else "[]\n")
+            else:
+                con.execute(f"COPY result TO {quoted} ({options})")
+
+        if out is not None:
+            _atomic(out, write)
+            wrote(out, table.num_rows)
+            return
+        with tempfile.TemporaryDirectory(prefix="irpo-out-") as tmp:
+            path = Path(tmp) / f"result.{fmt.value}"
+            write(path)
+            with open(path, encoding="utf-8") as fh:
+                shutil.copyfileobj(fh, sys.stdout, 1 << 20)
+            sys.stdout.flush()
+    finally:
+        con.close()
+
+
+def _text_out(text: str, out: Path | None) -> None:
+    if out is None:
+        sys.stdout.write(text)
+    else:
+        _atomic(out, lambda path: path.write_text(text))
+        wrote(out, 1)
+
+
+def _atomic(out: Path, write) -> None:
+    """``write(tmp)`` next to ``out``, then renamed onto it: never a half-written file."""
+    out = Path(out)
+    if not out.parent.is_dir():
+        raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(out.parent))
+    if out.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "Is a directory", str(out))
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def wrote(path: Path, rows: int) -> None:
+    err_console.print(f"wrote {rows:,} row{'s' if rows != 1 else ''} to {path}")
+
+
+def notice(message: str) -> None:
+    err_console.print(message)
+
+
+# -- progress ---------------------------------------------------------------------------------
+
+
+class _LineBar:
+    """Progress off a terminal: one line every ``LINE_EVERY_S`` seconds, and one at the end."""
+
+    def __init__(self, label: str, total: int | None, unit: str):
+        self.label, self.total, self.unit = label, total, unit
+        self.start = self.last = time.monotonic()
+        self.done, self.info = 0, ""
+
+    def update(self, completed: int, info: str = "") -> None:
+        self.done, self.info = completed, info
+        now = time.monotonic()
+        if now - self.last >= LINE_EVERY_S:
+            self.last = now
+            self._line()
+
+    def _line(self) -> None:
+        of = f"/{self.total:,}" if self.total else ""
+        elapsed = time.strftime("%H:%M:%S", time.gmtime(time.monotonic() - self.start))
+        info = f", {self.info}" if self.info else ""
+        err_console.print(f"{self.label}: {self.done:,}{of} {self.unit}{info} [{elapsed}]")
+
+    def close(self) -> None:
+        self._line()
+
+
+class _RichBar:
+    def __init__(self, label: str, total: int | None, unit: str):
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.progress = Progress(
+            TextColumn(label.replace("[", "\\[")), BarColumn(),
+            TextColumn("{task.completed:,}/{task.total:,} " + unit),
+            TextColumn("{task.fields[info]}", markup=False), TimeElapsedColumn(),
+            console=err_console)
+        self.progress.start()
+        self.task = self.progress.add_task(label, total=total, info="")
+
+    def update(self, completed: int, info: str = "") -> None:
+        self.progress.update(self.task, completed=completed, info=info)
+
+    def close(self) -> None:
+        self.progress.stop()
+
+
+def open_bar(label: str, total: int | None, unit: str):
+    """A progress bar on stderr (a line every few seconds where stderr is not a terminal);
+    call ``update(completed, info)`` and ``close()``."""
+    return (_RichBar if err_console.is_terminal else _LineBar)(label, total, unit)
+
+
+@contextmanager
+def bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
+    b = open_bar(label, total, unit)
+    try:
+        yield b
+    finally:
+        b.close()
