@@ -27,7 +27,6 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
-import click
 import pyarrow as pa
 import typer
 from rich.console import Console
@@ -109,7 +108,10 @@ def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
         import pyarrow.parquet as pq
 
         if out is None:
-            raise click.UsageError("--format parquet needs --out FILE")
+            from irpo_data.errors import InvalidData
+
+            raise InvalidData("--format parquet needs --out FILE (Parquet is not written to a "
+                              "terminal)")
         _atomic(out, lambda path: pq.write_table(table, path))
         wrote(out, table.num_rows)
     elif fmt is Format.table:

@@ -230,3 +230,21 @@ def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
     assert out.exit_code == 0, out.output
     assert "resumed from the checkpoint at" in out.output
     assert trained.policies.get("resumed").card["metrics"]["timesteps"] == 6144
+
+
+@pytest.mark.parametrize("args", [("policies",), ("eval", "--policy", "pi1_0", "--goals",
+                                                  "keys:1,2")], ids=lambda a: a[0])
+def test_training_commands_honour_each_format(trained, args, tmp_path):
+    import csv
+    import io
+
+    import pyarrow.parquet as pq
+
+    as_json = run(trained, *args, "--format", "json")
+    assert as_json.exit_code == 0, as_json.output
+    json.loads(as_json.stdout)  # progress went to stderr
+    rows = list(csv.reader(io.StringIO(run(trained, *args, "--format", "csv").stdout)))
+    assert len(rows) >= 2 and len({len(r) for r in rows}) == 1
+    out = tmp_path / "x.parquet"
+    assert run(trained, *args, "--format", "parquet", "--out", str(out)).exit_code == 0
+    assert pq.read_table(out).num_rows >= 1

@@ -1,0 +1,119 @@
+"""What the CLI prints is what the data holds: each format a command lists, parsed from stdout
+alone; data printed literally; numbers at full precision."""
+
+import csv
+import io
+import json
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from irpo_cli.app import app
+from tests.factories import reach_version
+
+runner = CliRunner()
+TABLE_CHARS = set("│┃━┏┓┗┛┡┩└┘─")
+
+
+def run(store, *args: str):
+    return runner.invoke(app, [*args, "--store", str(store.root)])
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    import irpo_data
+
+    s = irpo_data.init_store(tmp_path_factory.mktemp("out") / "store")
+    reach_version(s, [(1, 40), (2, 30), (2, 35), (3, 20)])
+    reach_version(s, [(2, 25), (5, 10), (1, 40)], seed=100)
+    s.boost("v1", "v2")
+    return s
+
+
+COMMANDS = [("list",), ("log", "v3"), ("stats", "v1"), ("diff", "v1", "v3"),
+            ("sql", "SELECT goal_key, length, goal, 0.1 + 0.2 AS x FROM v3.episodes")]
+
+
+def _choices(args) -> list[str]:
+    """The formats that ``--help`` lists for the command."""
+    import re
+
+    help_text = runner.invoke(app, [args[0], "--help"]).output
+    return re.search(r"--format\s+<([a-z|]+)>", help_text).group(1).split("|")
+
+
+@pytest.mark.parametrize("args", COMMANDS, ids=lambda a: a[0])
+def test_every_listed_format_is_honoured(store, args, tmp_path):
+    formats = _choices(args)
+    assert set(formats) == {"table", "csv", "json", "parquet"}
+    for fmt in formats:
+        if fmt == "parquet":
+            out = tmp_path / f"{args[0]}.parquet"
+            result = run(store, *args, "--format", fmt, "--out", str(out))
+            assert result.exit_code == 0, result.output
+            assert pq.read_table(out).num_rows >= 1
+            continue
+        result = run(store, *args, "--format", fmt)
+        assert result.exit_code == 0, result.output
+        if fmt == "json":
+            json.loads(result.stdout)
+        elif fmt == "csv":
+            rows = list(csv.reader(io.StringIO(result.stdout)))
+            assert len(rows) >= 2 and len({len(r) for r in rows}) == 1
+            assert "\r" not in result.stdout
+        if fmt != "table":
+            assert not TABLE_CHARS & set(result.stdout)
+
+
+def test_parquet_without_out_is_one_line(store):
+    result = run(store, "list", "--format", "parquet")
+    assert result.exit_code == 6 and result.output.startswith("error: --format parquet needs")
+
+
+def test_csv_and_json_keep_full_precision(store):
+    query = "SELECT 0.1::DOUBLE + 0.2::DOUBLE AS x, 1e-300 AS z, 1.0::FLOAT / 3 AS f32"
+    rows = list(csv.DictReader(io.StringIO(run(store, "sql", query, "--format", "csv").stdout)))
+    assert float(rows[0]["x"]) == 0.1 + 0.2 and float(rows[0]["z"]) == 1e-300
+    assert rows[0]["x"] == "0.30000000000000004"
+    data = json.loads(run(store, "sql", query, "--format", "json").stdout)
+    assert data[0]["x"] == 0.1 + 0.2
+    stats = json.loads(run(store, "stats", "v1", "--format", "json").stdout)
+    assert stats["length_mean"] == 31.25 and stats["version"] == store.get("v1").id
+
+
+@pytest.mark.parametrize("text", ["[/]", "[red]x[/red]", "\x1b[31mred\x1b[0m", "a\tb\nc"])
+def test_data_prints_literally(store, text):
+    literal = text.replace("'", "''")
+    result = run(store, "sql", f"SELECT '{literal}' AS s")
+    assert result.exit_code == 0, result.output
+    shown = text.replace("\x1b", "\\x1b").replace("\t", "\\t").replace("\n", "\\n")
+    assert shown in result.stdout and "\x1b" not in result.stdout
+
+
+def test_tables_off_a_terminal_are_never_cut(store):
+    v = store.get("v3")
+    wide = "SELECT '" + "x" * 300 + "' AS wide, '" + v.id + "' AS id"
+    result = run(store, "sql", wide)
+    assert "x" * 300 in result.stdout and v.id in result.stdout and "…" not in result.stdout
+    stats = run(store, "stats", "v3").stdout
+    assert v.id in stats
+
+
+def test_long_tables_say_how_many_rows_are_not_shown(store):
+    result = run(store, "sql", "SELECT range AS i FROM range(1000)")
+    assert result.exit_code == 0
+    assert "950 more rows not shown" in result.output and "│ 49 " in result.stdout
+    assert "│ 50 " not in result.stdout
+
+
+def test_show_is_one_json_object(store):
+    data = json.loads(run(store, "show", "v3", "--format", "json").stdout)
+    assert data["manifest"]["id"] == store.get("v3").id and data["stats"]["episodes"] >= 1
+    result = run(store, "show", "v3", "--format", "csv")
+    assert result.exit_code == 2  # show lists table and json only
+
+
+def test_notices_go_to_stderr(store, tmp_path):
+    result = run(store, "sql", "SELECT 1 AS a", "--format", "csv", "--out", str(tmp_path / "a"))
+    assert result.stdout == "" and "wrote 1 row to" in result.stderr
