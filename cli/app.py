@@ -141,25 +141,51 @@ def _label(index: dict[str, list[str]], node_id: str) -> str:
 
 
 @app.command()
-def show(version: str, store: StoreOpt = None,
-         fmt: format_option(Format.table, Format.json) = "table") -> None:
-    """A version's manifest, step schema and stats summary."""
+def show(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
+                                            metavar="NAME")],
+         store: StoreOpt = None, fmt: format_option(Format.table, Format.json) = "table"
+         ) -> None:
+    """A version's manifest and stats, a policy's card, or a run's record (in that order of
+    lookup: a name may be both a version's and a policy's)."""
     s = _open(store)
-    v = s.get(version)
+    kind, target = s.find(ref)
+    if kind == "version":
+        v = s.get(target)
+        record = {"kind": kind, "names": v.names, "manifest": v.manifest, "stats": s.stats(v)}
+    elif kind == "policy":
+        rec = s.policies.get(target)
+        record = {"kind": kind, "names": list(rec.names), "card": rec.card}
+    else:
+        record = {"kind": kind, **s.run(target)}
     if fmt == "json":
-        emit_record({"manifest": v.manifest, "names": v.names, "stats": s.stats(v)}, "json")
+        emit_record(record, "json")
         return
-    emit_record({k: val for k, val in v.manifest.items()}, "table", title=f"version {v.label}")
-    emit_record(s.stats(v), "table", title=f"stats of {v.label}")
+    for key in ("manifest", "stats", "card", "config"):
+        if key in record:
+            emit_record(record.pop(key), "table", title=f"{kind} {ref}: {key}")
+    steps = record.pop("steps", None)
+    emit_record(record, "table", title=f"{kind} {ref}")
+    if steps:
+        emit_rows([{"iteration": st.get("iteration"), "kind": st.get("kind"),
+                    "name": st.get("name"), "output": st.get("output")} for st in steps],
+                  "table", title="steps")
 
 
 @app.command()
-def log(version: str, store: StoreOpt = None, fmt: FormatOpt = "table",
-        out: OutOpt = None) -> None:
-    """Lineage of a version back to its imports: datasets and policies, each with its operation."""
+def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
+                                           metavar="NAME")],
+        store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
+    """Lineage of a version or a policy back to its imports (datasets and policies, each with
+    its operation); for a run, its steps in order."""
     s = _open(store)
+    kind, target = s.find(ref)
     index = s.name_index()
-    entries = s.log(version)
+    if kind == "run":
+        emit_rows([{"iteration": st.get("iteration"), "kind": st.get("kind"),
+                    "name": st.get("name"), "output": st.get("output")}
+                   for st in s.run(target).get("steps", [])], fmt, out)
+        return
+    entries = s.log_of(target)
     if fmt != Format.table:
         emit_rows([{**e, "params": json.dumps(e["params"], default=str)} for e in entries],
                   fmt, out)
@@ -180,17 +206,26 @@ def _summary(params: dict) -> str:
 
 
 @app.command()
-def tag(version: str, name: str, store: StoreOpt = None) -> None:
-    """Give a version a second name. Names are never moved."""
-    v = _open(store).tag(version, name)
-    console.print(f"{name} -> {v.id}")
+def tag(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
+                                           metavar="TARGET")],
+        name: str, store: StoreOpt = None) -> None:
+    """Give a version, a policy or a run another name. Names are never moved."""
+    kind, target = _open(store).tag_any(ref, name)
+    console.print(f"{name} -> {kind} {target}")
 
 
 @app.command()
 def untag(name: str, store: StoreOpt = None) -> None:
-    """Remove a tag (never a v-name, never a version's last name)."""
-    vid = _open(store).untag(name)
-    console.print(f"removed {name}" + (f" (it named {vid})" if vid else " (a damaged ref)"))
+    """Remove a tag (never a v-name, never a version's or policy's last name)."""
+    kind, target = _open(store).untag(name)
+    console.print(f"removed {name}" + (f" (it named {kind} {target})" if target
+                                       else " (a damaged ref)"))
+
+
+@app.command()
+def runs(store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
+    """The store's cycle runs: state, task, steps done, and the command that resumes each."""
+    emit_rows(_open(store).runs(), fmt, out)
 
 
 @app.command()

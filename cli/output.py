@@ -8,7 +8,7 @@
 * ``parquet``: written by pyarrow to ``--out FILE``.
 
 Progress, notices and warnings go to stderr (:data:`err_console`, :func:`open_bar`): on a
-terminal a bar, elsewhere one line every :data:`LINE_EVERY_S` seconds.
+terminal a bar, elsewhere one line every :data:`LINE_EVERY_S` seconds (``IRPO_PROGRESS_EVERY``).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from rich.table import Table
 from rich.text import Text
 
 TABLE_ROWS = 50
-LINE_EVERY_S = float(os.environ.get("IRPO_PROGRESS_EVERY", "5"))
+LINE_EVERY_S = 5.0  # IRPO_PROGRESS_EVERY overrides it
 
 console = Console(markup=False, highlight=False, emoji=False,
                   width=None if sys.stdout.isatty() else 1_000_000)
@@ -241,13 +241,14 @@ class _LineBar:
 
     def __init__(self, label: str, total: int | None, unit: str):
         self.label, self.total, self.unit = label, total, unit
+        self.every = float(os.environ.get("IRPO_PROGRESS_EVERY", LINE_EVERY_S))
         self.start = self.last = time.monotonic()
         self.done, self.info = 0, ""
 
     def update(self, completed: int, info: str = "") -> None:
         self.done, self.info = completed, info
         now = time.monotonic()
-        if now - self.last >= LINE_EVERY_S:
+        if now - self.last >= self.every:
             self.last = now
             self._line()
 

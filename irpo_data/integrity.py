@@ -30,8 +30,8 @@ from irpo_data.manifest import ManifestDamaged, is_id, read_manifest
 if TYPE_CHECKING:
     from irpo_data.store import Store
 
-FOLDERS = ("segments", "versions", "refs", "refs/policies", "cache", "cache/checked", "policies",
-           "runs")
+FOLDERS = ("segments", "versions", "refs", "refs/policies", "refs/runs", "cache", "cache/checked",
+           "policies", "runs", "evals")
 
 
 @dataclass
@@ -67,11 +67,15 @@ def _live(store: Store, hash_files: bool, report: VerifyReport | None = None) ->
     hashed and each problem goes to ``report``; without (gc), only what gc must be sure of."""
     live = _Live()
     for table, prefix in ((store.version_refs, "refs"), (store.policies.refs_table,
-                                                          "refs/policies")):
+                                                          "refs/policies"),
+                          (store.run_refs, "refs/runs")):
         scan = table.scan()
         live.damage += [f"{prefix}/{name}: {why}" for name, why in scan.damaged.items()]
         ids = set(scan.names.values())
-        (live.versions if prefix == "refs" else live.policies).update(ids)
+        if prefix == "refs":
+            live.versions.update(ids)
+        elif prefix == "refs/policies":
+            live.policies.update(ids)
     for vid in sorted(live.versions):
         live.damage += _version(store, vid, live, hash_files, report)
     if report is not None:

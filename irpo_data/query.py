@@ -1,8 +1,10 @@
 """SQL over the store: a DuckDB connection with one schema per version name.
 
 ``v3.episodes`` and ``v3.steps`` for every name (quote names that are not identifiers:
-``"my-run".episodes``), plus ``versions`` (one row per version) and ``lineage`` (child, parent,
-op). Queries run in the sandbox of :mod:`irpo_data.sandbox`.
+``"my-run".episodes``), plus ``versions`` (one row per version), ``lineage`` (child, parent,
+op), ``policies``, ``evals`` (every evaluation), ``runs``, ``names`` (kind, name, id) and
+``sources`` (an episode's ``source`` with its producer's name). Queries run in the sandbox of
+:mod:`irpo_data.sandbox`.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from irpo_data import records
 from irpo_data.errors import Corrupted, SqlRefused
 from irpo_data.refs import RESERVED
 from irpo_data.sandbox import DEFAULT_LIMITS, QueryLimits, lock_down, run_sandboxed
@@ -58,6 +61,10 @@ def connect(store: Store, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn | Non
         warn(f"{name} is left out of sql: {why}")
     con.register("versions", _versions_table(readable))
     con.register("lineage", _lineage_table(readable))
+    for name, table in (("policies", records.policies_table), ("evals", records.evals_table),
+                        ("runs", records.runs_table), ("names", records.names_table),
+                        ("sources", records.sources_table)):
+        con.register(name, table(store))
     lock_down(con, readable=[store.root / "segments", store.root / "versions"], limits=limits)
     return con, skipped
 
@@ -73,9 +80,17 @@ def run_sql(store: Store, query: str, limits: QueryLimits = DEFAULT_LIMITS,
         for name, why in skipped.items():
             if f"{name}.".lower() in query.lower() or f'"{name}"'.lower() in query.lower():
                 raise Corrupted(f"{name} cannot be queried: {why}") from None
-        raise e from None
+        raise SqlRefused(str(e) + _quoting_hint(query, store.refs())) from None
     finally:
         con.close()
+
+
+def _quoting_hint(query: str, names: dict[str, str]) -> str:
+    """A hint for a name used unquoted that SQL reads as arithmetic (``run-1-D0.episodes``)."""
+    for name in sorted(names, key=len, reverse=True):
+        if any(c in name for c in "-.") and f"{name}." in query and f'"{name}".' not in query:
+            return f'; names with "-" or "." are quoted in SQL: "{name}".episodes'
+    return ""
 
 
 def _warn(line: str) -> None:

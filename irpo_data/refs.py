@@ -1,9 +1,10 @@
-"""One ref table for versions and policies (and the rule for run ids): names, ids, prefixes.
+"""One ref table for versions, policies and runs: names, ids, prefixes, rules.
 
-A ref is a plain file ``refs/<name>`` (``refs/policies/<name>``) whose content is exactly the
-64-hex id of an existing version (policy); anything else is a *damaged* ref, which resolves to
-nothing and stops ``gc``. Resolution, in order: a full id names itself, always; then a name; then
-an id prefix of at least :data:`MIN_PREFIX` hex characters that one named id starts with.
+A ref is a plain file ``refs/<name>`` (``refs/policies/<name>``, ``refs/runs/<name>``) whose
+content is exactly the 64-hex id of an existing version (policy), or the id ``run-N`` of an
+existing run; anything else is a *damaged* ref, which resolves to nothing and stops ``gc``.
+Resolution, in order: a full id names itself, always; then a name; then an id prefix of at
+least :data:`MIN_PREFIX` hex characters that one named id starts with.
 
 A new name is refused when it could be read as something else: all-hex names of four or more
 characters (an id prefix), a case-insensitive duplicate of an existing name, the schema names DuckDB
@@ -31,8 +32,9 @@ RUN_ID = re.compile(r"run-[1-9]\d{0,8}")
 MIN_PREFIX = 4
 # DuckDB's catalog and schema names (each version name becomes a schema in `sql`), and the folder
 # refs/policies/ that holds the policies' names.
+SUBFOLDERS = ("policies", "runs")  # refs/policies/, refs/runs/: the other kinds' names
 RESERVED = frozenset({"main", "temp", "information_schema", "pg_catalog", "system", "memory",
-                      "policies"})
+                      *SUBFOLDERS})
 _LISTED = 12  # names listed in a "not found" line
 
 
@@ -66,9 +68,11 @@ class RefTable:
     """
 
     def __init__(self, folder: Path, kind: str, exists: Callable[[str], bool], *, lock: Path,
-                 where: str, not_found: type[NotFound], ambiguous: type[Ambiguous]):
+                 where: str, not_found: type[NotFound], ambiguous: type[Ambiguous],
+                 id_rule: Callable[[object], bool] = is_id):
         self.folder, self.kind, self.exists, self.lock = Path(folder), kind, exists, lock
         self.where, self.not_found, self.ambiguous = where, not_found, ambiguous
+        self.id_rule = id_rule  # what a ref of this table may hold: a 64-hex id, or run-N
 
     # -- reading --------------------------------------------------------------------------------
 
@@ -79,7 +83,7 @@ class RefTable:
         with os.scandir(self.folder) as entries:
             for entry in sorted(entries, key=lambda e: e.name):
                 if entry.name.startswith(fsutil.TMP_PREFIX) or (
-                        entry.name == "policies" and self.kind == "version"):
+                        entry.name in SUBFOLDERS and self.kind == "version"):
                     continue
                 why = self._damage(entry)
                 if why:
@@ -99,7 +103,7 @@ class RefTable:
             content = _read_small(entry.path)
         except OSError as e:
             return f"unreadable ({e.strerror})"
-        if not is_id(content):
+        if not self.id_rule(content):
             return f"does not hold a {self.kind} id"
         if not self.exists(content):
             return f"names {self.kind} {content[:12]}, which is not in the store"
@@ -111,7 +115,7 @@ class RefTable:
 
     def resolve(self, ref: str, scan: RefScan | None = None) -> str:
         """A full id, a name or a unique id prefix -> the id; one clear error otherwise."""
-        if is_id(ref) and self.exists(ref):
+        if self.id_rule(ref) and self.exists(ref):
             return ref
         scan = self.scan() if scan is None else scan
         if ref in scan.names:
@@ -171,9 +175,9 @@ class RefTable:
             fsutil.write_atomic(self.folder / name, target.encode())
         return name
 
-    def remove(self, name: str) -> str:
-        """Remove the tag ``name``; refuses a v-name and an object's last name (gc would then
-        delete it). Returns the id it named."""
+    def remove(self, name: str, last_name_matters: bool = True) -> str:
+        """Remove the tag ``name``; refuses a v-name and (``last_name_matters``) an object's
+        last name, which gc would then delete. Returns the id it named."""
         with fsutil.file_lock(self.lock):
             scan = self.scan()
             if name not in scan.names and name not in scan.damaged:
@@ -182,7 +186,7 @@ class RefTable:
                 target = scan.names[name]
                 if AUTO_NAME.fullmatch(name):
                     raise InvalidData(f"{name!r} is an automatic name; those are never removed")
-                if scan.index()[target] == [name]:
+                if last_name_matters and scan.index()[target] == [name]:
                     raise InvalidData(f"{name!r} is the last name of {self.kind} {target[:12]}; "
                                       "tag it first, or gc would delete it")
             else:
@@ -196,6 +200,10 @@ class RefTable:
         numbers = [int(m.group(1)) for n in (*scan.names, *scan.damaged)
                    if (m := AUTO_NAME.fullmatch(n))]
         return f"v{max(numbers, default=0) + 1}"
+
+
+def is_run_id(text: object) -> bool:
+    return isinstance(text, str) and RUN_ID.fullmatch(text) is not None
 
 
 def check_run_id(run_id: str, known: list[str]) -> str:

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 import duckdb
 import numpy as np
 
+from irpo_data.errors import SchemaMismatch
 from irpo_data.indicators import f_input, indicator_sql
 from irpo_data.sandbox import lock_down, run_bounded
 
@@ -88,6 +89,9 @@ def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
     """Compare two versions cell by cell: cells added (only in b), removed (only in a), replaced
     (in both, other episodes), kept (the same episodes); the mean of f over the shared cells
     before and after, and over each whole version."""
+    if a.task != b.task or a.manifest.get("grid") != b.manifest.get("grid"):
+        raise SchemaMismatch(f"{a.label} is of task {a.task!r} and {b.label} of {b.task!r}: "
+                             "their goal cells cannot be compared")
     card = b.card
     f = f or (card.default_f if card else "neg_length")
     f_sql = indicator_sql(f)

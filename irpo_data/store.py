@@ -40,15 +40,18 @@ import pyarrow.parquet as pq
 from irpo_data import fsutil
 from irpo_data.episode import Episode
 from irpo_data.errors import (
+    Ambiguous,
     AmbiguousVersion,
     Corrupted,
     InvalidData,
+    NotFound,
+    RunNotFound,
     StoreNotFound,
     VersionNotFound,
 )
 from irpo_data.goals import TaskCard, load_task
 from irpo_data.manifest import FORMAT, ManifestDamaged, build, grid_meta, is_id, read_manifest
-from irpo_data.refs import RefTable, display_order
+from irpo_data.refs import RefTable, display_order, is_run_id
 from irpo_data.segments import FileChecks, Segments, corrupted
 from irpo_data.version import Version
 
@@ -121,6 +124,11 @@ class Store:
         self.version_refs = RefTable(
             self.root / "refs", "version", self._has_version, lock=self.root / "lock",
             where=str(self.root), not_found=VersionNotFound, ambiguous=AmbiguousVersion)
+        self.run_refs = RefTable(
+            self.root / "refs" / "runs", "run",
+            lambda rid: os.path.isfile(self.root / "runs" / f"{rid}.json"),
+            lock=self.root / "lock", where=str(self.root), not_found=RunNotFound,
+            ambiguous=Ambiguous, id_rule=is_run_id)
 
     def __repr__(self) -> str:
         return f"Store({str(self.root)!r})"
@@ -159,6 +167,29 @@ class Store:
         if not isinstance(ref, str):
             raise InvalidData(f"a version is named by a string or a Version, not {type(ref)}")
         return self.version_refs.resolve(ref)
+
+    def resolve_run(self, ref: str) -> str:
+        """A run id (``run-N``) or a run's tag -> the run id."""
+        return self.run_refs.resolve(ref)
+
+    def find(self, ref: str | Version) -> tuple[str, str]:
+        """What ``ref`` names, as (kind, id): a version first, else a policy, else a run (a name
+        may be both a version's and a policy's; the version wins)."""
+        if isinstance(ref, Version):
+            return "version", ref.id
+        errors = []
+        for kind, resolve in (("version", self.resolve), ("policy", self.policies.resolve),
+                              ("run", self.resolve_run)):
+            try:
+                return kind, resolve(ref)
+            except NotFound as e:
+                if isinstance(e, Ambiguous):
+                    raise
+                errors.append(e)
+        known = [f"{kind}: {str(e).split('known names: ', 1)[-1]}"
+                 for kind, e in zip(("versions", "policies", "runs"), errors, strict=True)]
+        raise NotFound(f"no version, policy or run {ref!r} in {self.root}; known "
+                       + "; ".join(known))
 
     def get(self, ref: str | Version) -> Version:
         vid = self.resolve(ref)
@@ -376,10 +407,24 @@ class Store:
         self.version_refs.create(name, vid)
         return self.get(vid)
 
-    def untag(self, name: str) -> str:
-        """Remove the tag ``name`` (never a v-name, never a version's last name); returns the
-        id it named."""
-        return self.version_refs.remove(name)
+    def tag_any(self, ref: str, name: str) -> tuple[str, str]:
+        """Name whatever ``ref`` names (:meth:`find`): a version, a policy or a run; returns
+        (kind, id)."""
+        kind, target = self.find(ref)
+        table = {"version": self.version_refs, "policy": self.policies.refs_table,
+                 "run": self.run_refs}[kind]
+        table.create(name, target)
+        return kind, target
+
+    def untag(self, name: str) -> tuple[str, str]:
+        """Remove the tag ``name`` (a version's, else a policy's, else a run's): never a v-name,
+        never a version's or policy's last name. Returns (kind, the id it named)."""
+        for kind, table in (("version", self.version_refs), ("policy", self.policies.refs_table),
+                            ("run", self.run_refs)):
+            scan = table.scan()
+            if name in scan.names or name in scan.damaged:
+                return kind, table.remove(name, last_name_matters=kind != "run")
+        raise NotFound(f"no tag {name!r} in {self.root}")
 
     # -- the segments' Arrow copies -------------------------------------------------------------
 
@@ -426,6 +471,32 @@ class Store:
 
         return boost(self, base, new, f=f, key=key, name=name)
 
+    def record_eval(self, *, policy: str, task: str, goals: str, seed: int,
+                    metrics: dict[str, Any], run: str | None = None,
+                    step: str | None = None) -> dict[str, Any]:
+        """Keep one evaluation of policy ``policy`` (an id) as a record (``evals`` in sql)."""
+        from irpo_data.records import record_eval
+
+        return record_eval(self, policy=policy, task=task, goals=goals, seed=seed,
+                           metrics=metrics, run=run, step=step)
+
+    def evals(self) -> list[dict[str, Any]]:
+        from irpo_data.records import evals
+
+        return evals(self)
+
+    def run(self, ref: str) -> dict[str, Any]:
+        """A run's record (``runs/<id>.json``), by id or tag."""
+        from irpo_data.records import read_run
+
+        return read_run(self, self.resolve_run(ref))
+
+    def runs(self) -> list[dict[str, Any]]:
+        """Every cycle run: id, status, task, iterations, steps done, the resume command."""
+        from irpo_data.records import runs
+
+        return runs(self)
+
     def stats(self, version: str | Version) -> dict[str, Any]:
         from irpo_data.stats import stats
 
@@ -437,9 +508,14 @@ class Store:
         return diff(self.get(a), self.get(b), f=f)
 
     def log(self, version: str | Version) -> list[dict[str, Any]]:
+        """The lineage of a version back to its imports (:mod:`lineage`)."""
+        return self.log_of(self.resolve(version))
+
+    def log_of(self, node_id: str) -> list[dict[str, Any]]:
+        """The lineage of a version or a policy, by id."""
         from irpo_data.lineage import log
 
-        return log(self, self.resolve(version))
+        return log(self, node_id)
 
     def plot_coverage(self, version: str | Version, out: str | os.PathLike) -> Path:
         from irpo_data.plots import plot_coverage

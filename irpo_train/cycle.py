@@ -199,6 +199,8 @@ def new_run(store, config: CycleConfig) -> str:
 
 def load_run(store, run_id: str) -> dict[str, Any]:
     known = run_ids(store.root / "runs")
+    with contextlib.suppress(RunNotFound):
+        run_id = store.resolve_run(run_id)  # a run's tag names it too
     path = store.root / "runs" / f"{check_run_id(run_id, known)}.json"
     if not path.is_file() or path.is_symlink():
         raise RunNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
@@ -301,7 +303,7 @@ class _Runner:
         for k in range(1, c.iterations + 1):
             bc = self.step(k, "bc", lambda k=k, d=dataset: self.bc(k, d))["output"]
             ppo = self.step(k, "ppo", lambda k=k, p=bc: self.ppo(k, p))["output"]
-            self.step(k, "eval_bc", lambda p=bc: self.evaluate(p))
+            self.step(k, "eval_bc", lambda k=k, p=bc: self.evaluate(p, f"eval_bc {k}"))
             rolled = self.step(k, "rollout", lambda k=k, p=ppo, d=dataset:
                                self.rollout(k, p, d))
             self.step(k, "eval_ppo", lambda r=rolled: {"policy": r["policy"],
@@ -367,13 +369,14 @@ class _Runner:
         grid = load_task(self.config.task).grid
         return self.config.goals if self.config.ppo_goals == "cycle" and grid else None
 
-    def evaluate(self, policy: str) -> dict[str, Any]:
+    def evaluate(self, policy: str, step: str) -> dict[str, Any]:
         from irpo_train.train import evaluate_policy
 
         c = self.config
         with self.progress.rollout("eval", self.goal_count()) as bar:
             result = evaluate_policy(self.store, policy, c.task, c.goals, seed=c.seed,
-                                     workers=c.workers, progress=bar)
+                                     workers=c.workers, progress=bar, run=self.run_file["id"],
+                                     step=step)
         return {"policy": policy, "metrics": result}
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
@@ -385,7 +388,7 @@ class _Runner:
         c = self.config
         if found:  # committed, then killed before the run file was written: evaluate again
             return {"output": found, "name": name, "policy": policy,
-                    "metrics": self.evaluate(policy)["metrics"]}
+                    "metrics": self.evaluate(policy, f"eval_ppo {k}")["metrics"]}
         rec = self.store.policies.get(policy)
         spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
         # single-goal tasks report no success: their D'_k is every episode, boosted by return
@@ -397,6 +400,8 @@ class _Runner:
                 self.store, c.task, spec, c.goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
                 like=self.store.get(dataset).spec)
+        self.store.record_eval(policy=rec.id, task=c.task, goals=c.goals, seed=c.seed,
+                               metrics=metrics, run=self.run_file["id"], step=f"eval_ppo {k}")
         metrics |= {"policy": rec.id, "task": c.task}
         return {"output": version.id if version else None, "name": name, "policy": policy,
                 "tried": stats.tried, "succeeded": stats.succeeded, "metrics": metrics}

@@ -257,9 +257,11 @@ def _lambda_meaning(reduction: str) -> str:
 
 def evaluate_policy(
     store, policy: str, task: str | None = None, goals: str = "grid", *, seed: int = 0,
-    workers: int = 1, progress: Callable | None = None,
+    workers: int = 1, progress: Callable | None = None, run: str | None = None,
+    step: str | None = None,
 ) -> dict[str, Any]:
-    """Success rate, return and length (mean ± std) of deterministic rollouts over goals."""
+    """Success rate, return and length (mean ± std) of deterministic rollouts over goals, kept
+    in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from)."""
     from irpo_train.evaluate import summarise
     from irpo_train.rollout import ActorSpec, choose_goals, rollout
 
@@ -270,4 +272,7 @@ def evaluate_policy(
     keys = choose_goals(load_task(task), goals, seed)
     spec = ActorSpec("policy", str(record.folder), f"policy:{record.id}")
     result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=progress)
-    return summarise(result.episodes, result.stats.tried) | {"policy": record.id, "task": task}
+    metrics = summarise(result.episodes, result.stats.tried)
+    store.record_eval(policy=record.id, task=task, goals=goals, seed=seed, metrics=metrics,
+                      run=run, step=step)
+    return metrics | {"policy": record.id, "task": task}

@@ -116,7 +116,7 @@ def test_diff_and_plots(boosted, tmp_path):
 
 
 @pytest.mark.parametrize("args, code, message", [
-    (("show", "v9"), 3, "no version 'v9'"),
+    (("show", "v9"), 3, "no version, policy or run 'v9'"),
     (("boost", "v1", "v9"), 3, "no version 'v9'"),
     (("tag", "v1", "v2"), 6, "v-names are given automatically"),
     (("boost", "v1", "v2", "--name", "v9"), 6, "v-names are given automatically"),

@@ -102,8 +102,8 @@ def test_tag_and_untag(two):
     _one_line_error(run(store, "tag", "v2", "BEST"), 4, "differs only in case")
     _one_line_error(run(store, "untag", "v1"), 6, "automatic name")
     out = run(store, "untag", "best")
-    assert out.exit_code == 0 and f"it named {a.id}" in out.output
-    _one_line_error(run(store, "show", "best"), 3, "no version 'best'")
+    assert out.exit_code == 0 and f"it named version {a.id}" in out.output
+    _one_line_error(run(store, "show", "best"), 3, "no version, policy or run 'best'")
 
 
 def test_a_legacy_name_duckdb_cannot_take_is_left_out_of_sql_with_a_warning(two):

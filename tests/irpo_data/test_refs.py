@@ -122,7 +122,7 @@ def test_committing_the_same_content_adds_no_name_unless_asked(two):
 def test_untag_removes_a_tag_but_never_a_v_name_or_the_last_name(two):
     store, a, _ = two
     store.tag(a, "best")
-    assert store.untag("best") == a.id
+    assert store.untag("best") == ("version", a.id)
     with pytest.raises(VersionNotFound):
         store.get("best")
     with pytest.raises(InvalidData, match="automatic name"):
