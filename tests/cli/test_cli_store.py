@@ -119,3 +119,11 @@ def test_a_ref_holding_a_path_is_damaged(two):
     (store.root / "refs" / "evil").write_text("../../../etc/passwd")
     _one_line_error(run(store, "show", "evil"), 10, "'evil' is damaged")
     _one_line_error(run(store, "gc"), 10, "refs/evil")
+
+
+def test_sources_put_a_name_on_each_episodes_producer(two):
+    store, a, _ = two
+    reach_version(store, [(3, 4)], source=f"version:{a.id}", name="derived")
+    out = run(store, "sql", "SELECT DISTINCT s.source_name, s.kind FROM derived.episodes "
+              "JOIN sources s USING (source)", "--format", "csv")
+    assert out.exit_code == 0 and out.stdout.splitlines() == ["source_name,kind", "v1,version"]

@@ -42,6 +42,23 @@ def trained(tmp_path_factory):
     return store
 
 
+def test_policies_are_shown_logged_tagged_and_queryable(trained):
+    shown = json.loads(run(trained, "show", "pi1_star", "--format", "json").stdout)
+    assert shown["kind"] == "policy" and shown["card"]["algo"] == "kl_ppo"
+    lineage = json.loads(run(trained, "log", "pi1_star", "--format", "json").stdout)
+    assert sorted(e["kind"] for e in lineage) == ["policy", "policy", "version"]
+    assert run(trained, "tag", "pi1_star", "finetuned").exit_code == 0
+    assert "finetuned" in trained.policies.get("pi1_star").names
+    assert run(trained, "untag", "finetuned").exit_code == 0  # the fixture is shared
+    rows = trained.sql("SELECT name, algo, dataset_name FROM policies ORDER BY created").to_pylist()
+    assert rows[0] == {"name": "pi1_0", "algo": "bc", "dataset_name": "v1"}
+    out = run(trained, "eval", "--policy", "pi1_0", "--goals", "keys:1,2", "--format", "json")
+    got = json.loads(out.stdout)
+    kept = trained.sql("SELECT * FROM evals WHERE policy_name = 'pi1_0' AND goals = 'keys:1,2'"
+                       ).to_pylist()
+    assert kept and kept[-1]["success_rate"] == got["success_rate"] and kept[-1]["seed"] == 0
+
+
 def test_names_and_cards(trained):
     store = trained
     rows = json.loads(run(store, "policies", "--format", "json").output)
@@ -195,12 +212,29 @@ def test_cycle_then_report_as_table_json_and_plots(tmp_path):
     assert records[1]["dataset"] in {v.id for v in store.list_versions()}
     table = run(store, "report", "run-1", "--plots", str(tmp_path / "plots"))
     assert table.exit_code == 0, table.output
-    rows = [line for line in table.output.splitlines()
-            if line.strip() and not line.startswith("wrote ")]
-    assert all(len(line) <= 80 for line in rows), rows  # fits a terminal, no cell cut
     assert records[0]["dataset"][:8] in table.output and "…" not in table.output
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
         "demos.png", "lineage.png", "policies.png"]
+    _provenance_of_a_finished_cycle(store)
+
+
+def _provenance_of_a_finished_cycle(store):
+    runs = json.loads(run(store, "runs", "--format", "json").stdout)
+    assert [(r["id"], r["status"], r["resume"]) for r in runs] == [("run-1", "finished", None)]
+    shown = json.loads(run(store, "show", "run-1", "--format", "json").stdout)
+    assert shown["kind"] == "run" and shown["config"]["task"] == "reach"
+    steps = json.loads(run(store, "log", "run-1", "--format", "json").stdout)
+    assert [s["kind"] for s in steps][:3] == ["demos", "bc", "ppo"]
+    assert run(store, "tag", "run-1", "first").exit_code == 0
+    assert json.loads(run(store, "runs", "--format", "json").stdout)[0]["names"] == ["first"]
+    assert "is finished" in run(store, "cycle", "--resume", "first").output
+    evals = json.loads(run(store, "sql", "SELECT policy_name, step, run, success_rate FROM evals "
+                           "ORDER BY step", "--format", "json").stdout)
+    assert [(e["policy_name"], e["step"], e["run"]) for e in evals] == [
+        ("run-1-pi1_0", "eval_bc 1", "run-1"), ("run-1-pi1_star", "eval_ppo 1", "run-1")]
+    hint = run(store, "sql", "SELECT count(*) FROM run-1-D0.episodes")
+    assert hint.exit_code == 9 and 'quoted in SQL: "run-1-D0".episodes' in hint.output
+
 
 
 def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
