@@ -243,7 +243,7 @@ class _LineBar:
         self.label, self.total, self.unit = label, total, unit
         self.every = float(os.environ.get("IRPO_PROGRESS_EVERY", LINE_EVERY_S))
         self.start = self.last = time.monotonic()
-        self.done, self.info = 0, ""
+        self.done, self.info, self.printed = 0, "", None
 
     def update(self, completed: int, info: str = "") -> None:
         self.done, self.info = completed, info
@@ -253,6 +253,9 @@ class _LineBar:
             self._line()
 
     def _line(self) -> None:
+        if self.printed == (self.done, self.info):
+            return
+        self.printed = (self.done, self.info)
         of = f"/{self.total:,}" if self.total else ""
         elapsed = time.strftime("%H:%M:%S", time.gmtime(time.monotonic() - self.start))
         info = f", {self.info}" if self.info else ""

@@ -81,15 +81,11 @@ def demos(
     store: StoreOpt = None,
 ) -> None:
     """Run the task's imperfect demonstrator over goals of the grid -> a new version (D_E)."""
-    from irpo_data.goals import load_task
-    from irpo_train.rollout import ActorSpec, choose_goals, record
+    from irpo_train.train import record_demos
 
-    s = _open(store)
-    total = len(choose_goals(load_task(task), goals, seed))
-    spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
-    with rollout_progress(total) as progress:
-        version, stats = record(s, task, spec, goals, seed=seed, keep=keep, workers=workers,
-                                name=name, op="demos", progress=progress, executor=executor)
+    version, stats = record_demos(_open(store), task, demonstrator, goals, reporter=_Bars(),
+                                  seed=seed, keep=keep, workers=workers, name=name,
+                                  executor=executor)
     _report(version, stats)
 
 
@@ -102,27 +98,12 @@ def rollout(
     store: StoreOpt = None,
 ) -> None:
     """Roll out a stored policy over goals -> a new version (D'_k), lineage to the policy."""
-    from irpo_data.goals import load_task
-    from irpo_train.rollout import ActorSpec, choose_goals, record
+    from irpo_train.train import record_rollout
 
-    s = _open(store)
-    rec = s.policies.get(policy)
-    task = task or rec.task
-    _same_task(rec, task)
-    total = len(choose_goals(load_task(task), goals, seed))
-    spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
-    with rollout_progress(total) as progress:
-        version, stats = record(s, task, spec, goals, seed=seed, keep=keep, workers=workers,
-                                name=name, parents=[rec.id], progress=progress,
-                                executor=executor)
+    version, stats = record_rollout(_open(store), policy, task, goals, reporter=_Bars(),
+                                    seed=seed, keep=keep, workers=workers, name=name,
+                                    executor=executor)
     _report(version, stats)
-
-
-def _same_task(rec, task: str) -> None:
-    from irpo_data.errors import SchemaMismatch
-
-    if rec.task != task:
-        raise SchemaMismatch(f"policy {rec.name} was trained for task {rec.task!r}, not {task!r}")
 
 
 train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_help=True)
@@ -137,18 +118,10 @@ def train_bc(
     seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
     """Behaviour cloning (Eq. 6) with the task card's Table 7 values -> a policy (pi1_0, …)."""
-    from irpo_train.train import bc_config, train_bc_on
+    from irpo_train.train import train_bc_on
 
-    s = _open(store)
-    total = epochs or bc_config(task or s.get(dataset).task).epochs
-    with bar("BC", total, "epochs") as b:
-
-        def progress(log) -> None:
-            val = "" if log.val_nll is None else f" val nll {log.val_nll:.3f}"
-            b.update(log.epoch, f"nll {log.train_nll:.3f}{val}")
-
-        rec = train_bc_on(s, dataset, task, name=name, progress=progress, epochs=epochs,
-                          seed=seed)
+    rec = train_bc_on(_open(store), dataset, task, name=name, reporter=_Bars(), epochs=epochs,
+                      seed=seed)
     console.print(f"{rec.name} {rec.id}  (BC on {short(rec.card['dataset'])})")
 
 
@@ -253,17 +226,12 @@ def eval_(
     goals: GoalsOpt = "grid", workers: WorkersOpt = 1, seed: SeedOpt = 0,
     fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
-    """Deterministic rollouts: success rate, return and length (mean ± std)."""
-    from irpo_data.goals import load_task
-    from irpo_train.rollout import choose_goals
+    """Deterministic rollouts: success rate, return and length (mean ± std), kept in the store
+    as an evaluation record (`sql "SELECT * FROM evals"`)."""
     from irpo_train.train import evaluate_policy
 
-    s = _open(store)
-    task = task or s.policies.get(policy).task
-    total = len(choose_goals(load_task(task), goals, seed))
-    with rollout_progress(total) as progress:
-        result = evaluate_policy(s, policy, task, goals, seed=seed, workers=workers,
-                                 progress=progress)
+    result = evaluate_policy(_open(store), policy, task, goals, seed=seed, workers=workers,
+                             reporter=_Bars())
     emit_record(result, fmt, out, title=f"eval of {policy}")
 
 
@@ -309,10 +277,21 @@ def _notify(message: str) -> None:
 
 
 class _Bars:
-    """The cycle's progress shown as rich bars (irpo_train.cycle.Reporter)."""
+    """Progress on stderr (:class:`irpo_train.progress.Reporter`): bars on a terminal, a line
+    every few seconds elsewhere."""
 
     def rollout(self, label: str, total: int):
         return rollout_progress(total, label)
+
+    @contextmanager
+    def epochs(self, label: str, total: int):
+        with bar(label, total, "epochs") as b:
+
+            def update(log) -> None:
+                val = "" if log.val_nll is None else f" val nll {log.val_nll:.3f}"
+                b.update(log.epoch, f"nll {log.train_nll:.3f}{val}")
+
+            yield update
 
     def ppo(self, label: str):
         return _ppo_bar(label)

@@ -25,6 +25,7 @@ from typing import Any
 from irpo_data import fsutil
 from irpo_data.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
 from irpo_data.refs import check_run_id, next_run_id, run_ids
+from irpo_train.progress import Reporter
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
@@ -153,19 +154,6 @@ def quickstart_config() -> CycleConfig:
     return CycleConfig(task="reach", iterations=3, goals="sample:200", preset="authors",
                        ppo_steps=32_768, value_warmup=8_192, ppo_lr=2e-5, lambdas=[0.1],
                        bc_epochs=200, select_every=16_384, select_goals="cycle", workers=2)
-
-
-class Reporter:
-    """How a cycle shows progress; the default shows nothing. The CLI passes one that draws
-    rich progress bars."""
-
-    def rollout(self, label: str, total: int):
-        """A context manager yielding a callback for :class:`~irpo_train.rollout.RolloutStats`."""
-        return contextlib.nullcontext(None)
-
-    def ppo(self, label: str):
-        """An SB3 callback for a PPO run, or None."""
-        return None
 
 
 def new_run(store, config: CycleConfig) -> str:
@@ -341,7 +329,7 @@ class _Runner:
         if found is None:
             found = train_bc_on(self.store, dataset, self.config.task, name=name,
                                 epochs=self.config.bc_epochs, seed=self.config.seed + k,
-                                device=self.config.device).id
+                                device=self.config.device, reporter=self.progress).id
         return {"output": found, "name": name, "dataset": dataset}
 
     def ppo(self, k: int, init: str) -> dict[str, Any]:

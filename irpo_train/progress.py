@@ -1,7 +1,9 @@
-"""A Stable-Baselines3 callback that reports PPO's environment steps to a progress bar."""
+"""How long jobs show progress: the :class:`Reporter` a command passes in, and an SB3 callback
+that reports PPO's environment steps to a bar."""
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from typing import Protocol
 
@@ -12,6 +14,24 @@ class Bar(Protocol):
     def update(self, completed: int, info: str = "") -> None: ...
 
     def close(self) -> None: ...
+
+
+class Reporter:
+    """What shows the progress of rollouts, BC and PPO; this default shows nothing. The CLI
+    passes one that draws bars on stderr (a line every few seconds off a terminal)."""
+
+    def rollout(self, label: str, total: int):
+        """A context manager yielding a callback for :class:`~irpo_train.rollout.RolloutStats`
+        (or None), over ``total`` goals."""
+        return contextlib.nullcontext(None)
+
+    def epochs(self, label: str, total: int):
+        """A context manager yielding a callback for BC's epoch logs (or None)."""
+        return contextlib.nullcontext(None)
+
+    def ppo(self, label: str):
+        """An SB3 callback for a PPO run, or None."""
+        return None
 
 
 class ProgressCallback(BaseCallback):

@@ -17,6 +17,7 @@ import numpy as np
 from irpo_data.errors import InvalidData, SchemaMismatch
 from irpo_data.goals import load_task
 from irpo_data.policies import PolicyRecord
+from irpo_train.progress import Reporter
 
 
 def _spaces(task: str):
@@ -95,19 +96,28 @@ def train_bc_on(
     *,
     name: str | None = None,
     progress: Callable | None = None,
+    reporter: Reporter | None = None,
     **overrides: Any,
 ) -> PolicyRecord:
-    """BC (Eq. 6) on a pinned version; the card names the version by id."""
-    from irpo_train.bc import train_bc
-    from irpo_train.policy_io import save_policy
-    from irpo_train.spaces import flatten_obs
-
+    """BC (Eq. 6) on a pinned version; the card names the version by id. ``progress`` hears
+    each epoch's log; else ``reporter.epochs`` shows them."""
     version = store.get(dataset)
     task = task or version.task
     if version.task != task:
         raise SchemaMismatch(f"version {dataset} is of task {version.task!r}, not {task!r}")
-    obs_space, act_space, _ = _spaces(task)
     config = bc_config(task, **overrides)
+    if progress is None and reporter is not None:
+        with reporter.epochs("BC", config.epochs) as bar:
+            return _train_bc(store, version, task, config, name, bar)
+    return _train_bc(store, version, task, config, name, progress)
+
+
+def _train_bc(store, version, task: str, config, name: str | None, progress) -> PolicyRecord:
+    from irpo_train.bc import train_bc
+    from irpo_train.policy_io import save_policy
+    from irpo_train.spaces import flatten_obs
+
+    obs_space, act_space, _ = _spaces(task)
     arrays = version.to_numpy(["obs", "action"])
     obs_keys = [k for k in arrays if k.startswith("obs")]
     if obs_keys == ["obs"]:
@@ -258,10 +268,11 @@ def _lambda_meaning(reduction: str) -> str:
 def evaluate_policy(
     store, policy: str, task: str | None = None, goals: str = "grid", *, seed: int = 0,
     workers: int = 1, progress: Callable | None = None, run: str | None = None,
-    step: str | None = None,
+    step: str | None = None, reporter: Reporter | None = None,
 ) -> dict[str, Any]:
     """Success rate, return and length (mean ± std) of deterministic rollouts over goals, kept
-    in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from)."""
+    in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from).
+    ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
     from irpo_train.evaluate import summarise
     from irpo_train.rollout import ActorSpec, choose_goals, rollout
 
@@ -271,8 +282,47 @@ def evaluate_policy(
         raise SchemaMismatch(f"policy {policy} was trained for task {record.task!r}, not {task!r}")
     keys = choose_goals(load_task(task), goals, seed)
     spec = ActorSpec("policy", str(record.folder), f"policy:{record.id}")
-    result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=progress)
+    with _progress(reporter, progress, "eval", len(keys)) as bar:
+        result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
     metrics = summarise(result.episodes, result.stats.tried)
     store.record_eval(policy=record.id, task=task, goals=goals, seed=seed, metrics=metrics,
                       run=run, step=step)
     return metrics | {"policy": record.id, "task": task}
+
+
+def record_demos(store, task: str, demonstrator: str = "pid", goals: str = "grid", *,
+                 reporter: Reporter | None = None, **options: Any):
+    """Run the task's imperfect demonstrator over ``goals`` -> a new version (D_E), or None when
+    no episode is kept. ``options``: :func:`irpo_train.rollout.record_evaluated`'s (seed, keep,
+    workers, name, executor). Returns ``(version or None, stats)``."""
+    from irpo_train.rollout import ActorSpec, choose_goals, record
+
+    total = len(choose_goals(load_task(task), goals, options.get("seed", 0)))
+    spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
+    with _progress(reporter, None, "rollout", total) as bar:
+        return record(store, task, spec, goals, op="demos", progress=bar, **options)
+
+
+def record_rollout(store, policy: str, task: str | None = None, goals: str = "grid", *,
+                   reporter: Reporter | None = None, **options: Any):
+    """Roll out a stored policy over ``goals`` -> a new version (D'_k) with lineage to the
+    policy. Returns ``(version or None, stats)``."""
+    from irpo_train.rollout import ActorSpec, choose_goals, record
+
+    rec = store.policies.get(policy)
+    task = task or rec.task
+    if rec.task != task:
+        raise SchemaMismatch(f"policy {rec.name} was trained for task {rec.task!r}, not {task!r}")
+    total = len(choose_goals(load_task(task), goals, options.get("seed", 0)))
+    spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
+    with _progress(reporter, None, "rollout", total) as bar:
+        return record(store, task, spec, goals, parents=[rec.id], progress=bar, **options)
+
+
+def _progress(reporter: Reporter | None, progress: Callable | None, label: str, total: int):
+    """``progress`` as it is, else the reporter's bar of ``total`` goals, else nothing."""
+    import contextlib
+
+    if progress is not None or reporter is None:
+        return contextlib.nullcontext(progress)
+    return reporter.rollout(label, total)

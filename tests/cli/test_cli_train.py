@@ -282,3 +282,12 @@ def test_training_commands_honour_each_format(trained, args, tmp_path):
     out = tmp_path / "x.parquet"
     assert run(trained, *args, "--format", "parquet", "--out", str(out)).exit_code == 0
     assert pq.read_table(out).num_rows >= 1
+
+
+def test_progress_off_a_terminal_is_a_line_every_few_seconds(trained, monkeypatch):
+    monkeypatch.setenv("IRPO_PROGRESS_EVERY", "0")
+    out = run(trained, "eval", "--policy", "pi1_0", "--goals", "keys:1,2,3", "--format", "json")
+    assert out.exit_code == 0, out.output
+    lines = [x for x in out.stderr.splitlines() if x.startswith("eval: ")]
+    assert lines and lines[-1].startswith("eval: 3/3 goals") and len(set(lines)) == len(lines)
+    json.loads(out.stdout)

@@ -13,6 +13,7 @@ import pytest
 from irpo_data.errors import InvalidData, RunNotFound, SchemaMismatch
 from irpo_data.stats import stats
 from irpo_train.cycle import CycleConfig, load_run, new_run, resume, run_cycle
+from irpo_train.progress import Reporter
 from irpo_train.report import plot_report, report
 
 REPO = Path(__file__).resolve().parents[2]
@@ -199,16 +200,11 @@ def test_a_single_goal_cycle_keeps_every_rollout_and_boosts_by_return(store):
     assert d1.manifest["op"]["params"]["key"] == "none" and len(d1) == len(d0)
 
 
-class _StopAt:
+class _StopAt(Reporter):
     """A cycle Reporter whose PPO callback is Ctrl-C at ``at`` env steps."""
 
     def __init__(self, at: int | None):
         self.at = at
-
-    def rollout(self, label, total):
-        import contextlib
-
-        return contextlib.nullcontext(None)
 
     def ppo(self, label):
         from stable_baselines3.common.callbacks import BaseCallback
