@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 
+from irpo_cli.options import CYCLE, PPO, default, option, ppo_option
 from irpo_cli.output import (
     ALL,
     Format,
@@ -137,29 +138,17 @@ PresetOpt = Annotated[str | None, typer.Option(
     "inside the budget) or authors (their code: 8 envs, minibatch 256, reward normalisation, "
     "a separate 1M-step warm-up, 10M steps). (default: the card's; reach: authors)",
     show_default=False)]
-LambdaOpt = Annotated[float | None, typer.Option(
-    "--lambda", help="λ ≥ 0, the weight of KL(π_ref ‖ π) in the loss, in nats per action "
-    "dimension with --kl-reduction mean (the authors' unit), of the joint action distribution "
-    "with sum (d times larger). (default: the preset's; reach: 0.1)", show_default=False)]
-ReductionOpt = Annotated[str | None, typer.Option(
-    "--kl-reduction", help="mean or sum over action dimensions. (default: the preset's: mean)",
-    show_default=False)]
-EnvsOpt = Annotated[int | None, typer.Option(
-    "--envs", help="Parallel PPO environments; a rollout is n_steps × envs. (default: the "
-    "preset's; reach authors: 8, paper: 1)", show_default=False)]
-ProcsOpt = Annotated[int | None, typer.Option(
-    "--env-processes", help="Processes that step the envs (1: all in this one). (default: the "
-    "preset's; reach authors: 2)", show_default=False)]
-WarmupOpt = Annotated[int | None, typer.Option(
-    "--value-warmup", help="Env steps of value warm-up. (default: the preset's; reach authors: "
-    "1,000,000 (separate), paper: 25,600 (inside the budget))", show_default=False)]
-LrOpt = Annotated[float | None, typer.Option(
-    "--lr", help="Adam learning rate, decayed linearly to 0 over each phase. (default: the "
-    "preset's: 1e-4)", show_default=False)]
-CkptOpt = Annotated[int | None, typer.Option(
-    "--checkpoint-every", help="Env steps between checkpoints (0: none); at each, every env "
-    "starts a new episode so that a resumed run continues exactly. (default: 50,000)",
-    show_default=False)]
+LambdaOpt = Annotated[float | None, ppo_option(
+    "kl_coef", "--lambda", note="λ ≥ 0; with --kl-reduction mean it weighs nats per action "
+    "dimension (the authors' unit).")]
+ReductionOpt = Annotated[str | None, ppo_option("kl_reduction", "--kl-reduction")]
+EnvsOpt = Annotated[int | None, ppo_option("n_envs", "--envs")]
+ProcsOpt = Annotated[int | None, ppo_option("env_processes", "--env-processes")]
+WarmupOpt = Annotated[int | None, ppo_option("value_warmup_steps", "--value-warmup")]
+LrOpt = Annotated[float | None, ppo_option("learning_rate", "--lr")]
+CkptOpt = Annotated[int | None, ppo_option(
+    "checkpoint_every", "--checkpoint-every", note="At each, every env starts a new episode "
+    "so that a resumed run continues exactly.")]
 
 
 @train_app.command("ppo")
@@ -169,14 +158,11 @@ def train_ppo(
     task: Annotated[str | None, typer.Option("--task", help="Task (default: the policy's).",
                                              show_default=False)] = None,
     preset: PresetOpt = None, lam: LambdaOpt = None, kl_reduction: ReductionOpt = None,
-    steps: Annotated[int | None, typer.Option(
-        "--steps", help="PPO's budget in env steps (total_timesteps; the warm-up is on top of it "
-        "when the preset's warm-up is separate). (default: the preset's; reach authors: "
-        "10,000,000, paper: 1,250,000)", show_default=False)] = None,
+    steps: Annotated[int | None, ppo_option("total_timesteps", "--steps")] = None,
     warmup: WarmupOpt = None, lr: LrOpt = None, envs: EnvsOpt = None,
     env_processes: ProcsOpt = None,
-    kl_schedule: Annotated[str, typer.Option("--kl-schedule",
-                                             help="fixed, annealed or ema.")] = "fixed",
+    kl_schedule: Annotated[str, option(PPO, "kl_schedule", "--kl-schedule")
+                           ] = default(PPO, "kl_schedule"),
     train_goals: Annotated[str | None, typer.Option(
         "--train-goals", help="Cells whose centres PPO's training episodes take as goals "
         "(grid, sample:N or keys:…). (default: the env's own goal distribution)",
@@ -297,39 +283,48 @@ class _Bars:
         return _ppo_bar(label)
 
 
+def _c(name: str, *flags: str, note: str = "", show_default: bool = True):
+    return option(CYCLE, name, *flags, note=note, show_default=show_default)
+
+
 def cycle(
-    task: Annotated[str | None, typer.Option(
-        "--task", help="Task card: reach, attitude, … (required unless --resume).",
-        show_default=False)] = None,
-    iterations: Annotated[int, typer.Option("--iterations", help="K.")] = 3,
-    start: Annotated[str | None, typer.Option("--from", help="D_0 (else run the demonstrator)."
-                                              )] = None,
-    f: Annotated[str | None, typer.Option("--f", help="Boost indicator (card default).")] = None,
-    lam: Annotated[str, typer.Option(
-        "--lambda", help="λ, or λ_1,λ_2,… per iteration, in nats per action dimension (the "
-        "preset's KL reduction: mean).")] = "0.1",
-    ppo_steps: Annotated[int, typer.Option(
-        "--ppo-steps", help="PPO's budget of each iteration in env steps (the warm-up comes on "
-        "top when the preset's warm-up is separate).")] = 20_000,
-    preset: PresetOpt = None,
-    ppo_lr: Annotated[float | None, typer.Option("--ppo-lr", help="PPO learning rate "
-                                                 "(default: the preset's).")] = None,
-    value_warmup: Annotated[int, typer.Option(
-        "--value-warmup", help="Value warm-up env steps of each PPO run.")] = 2_048,
-    envs: EnvsOpt = None, env_processes: ProcsOpt = None, checkpoint_every: CkptOpt = None,
-    ppo_goals: Annotated[str, typer.Option(
-        "--ppo-goals", help="Goals of PPO's training episodes: cycle (the cells of --goals) "
-        "or env (the env's own distribution).")] = "cycle",
-    select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
-    bc_epochs: Annotated[int | None, typer.Option(
-        "--bc-epochs", help="BC epochs of each iteration. (default: the card's Table 7 value; "
-        "reach: 10)", show_default=False)] = None,
-    goals: GoalsOpt = "sample:256", workers: WorkersOpt = 1, seed: CycleSeedOpt = 0,
-    executor: ExecutorOpt = "local",
-    device: Annotated[str, typer.Option("--device", help="Torch device of the trainers.")] = "cpu",
+    task: Annotated[str | None, _c("task", "--task", note="Required unless --resume.",
+                                   show_default=False)] = None,
+    iterations: Annotated[int, _c("iterations", "--iterations")] = default(CYCLE, "iterations"),
+    start: Annotated[str | None, _c("start", "--from")] = None,
+    f: Annotated[str | None, _c("f", "--f", show_default=False)] = None,
+    lam: Annotated[str, _c("lambdas", "--lambda", note="Comma-separated; in nats per action "
+                           "dimension (the preset's KL reduction: mean).")
+                   ] = ",".join(str(x) for x in default(CYCLE, "lambdas")),
+    ppo_steps: Annotated[int, _c("ppo_steps", "--ppo-steps")] = default(CYCLE, "ppo_steps"),
+    preset: Annotated[str | None, _c("preset", "--preset", show_default=False)] = None,
+    ppo_lr: Annotated[float | None, _c("ppo_lr", "--ppo-lr", show_default=False)] = None,
+    value_warmup: Annotated[int | None, _c("value_warmup", "--value-warmup")
+                            ] = default(CYCLE, "value_warmup"),
+    envs: Annotated[int | None, _c("envs", "--envs", show_default=False)] = None,
+    env_processes: Annotated[int | None, _c("env_processes", "--env-processes",
+                                            show_default=False)] = None,
+    checkpoint_every: Annotated[int | None, _c("checkpoint_every", "--checkpoint-every",
+                                               show_default=False)] = None,
+    ppo_goals: Annotated[str, _c("ppo_goals", "--ppo-goals")] = default(CYCLE, "ppo_goals"),
+    select_every: Annotated[int, _c("select_every", "--select-every")
+                            ] = default(CYCLE, "select_every"),
+    select_goals: Annotated[str, _c("select_goals", "--select-goals")
+                            ] = default(CYCLE, "select_goals"),
+    log_std_floor: Annotated[float | None, _c("log_std_floor", "--log-std-floor",
+                                              show_default=False)] = None,
+    bc_epochs: Annotated[int | None, _c("bc_epochs", "--bc-epochs", note="(reach: 10)",
+                                        show_default=False)] = None,
+    goals: Annotated[str, _c("goals", "--goals", note="grid, sample:N or keys:a,b,…")
+                     ] = default(CYCLE, "goals"),
+    workers: Annotated[int, _c("workers", "--workers")] = default(CYCLE, "workers"),
+    seed: Annotated[int, _c("seed", "--seed", note="(iteration k: seed + k)")
+                    ] = default(CYCLE, "seed"),
+    executor: Annotated[str, _c("executor", "--executor")] = default(CYCLE, "executor"),
+    device: Annotated[str, _c("device", "--device")] = default(CYCLE, "device"),
     resume_run: Annotated[str | None, typer.Option(
-        "--resume", help="Continue RUN (run-N) where it stopped, inside a PPO step too; the "
-        "other options are the run's own.", show_default=False)] = None,
+        "--resume", help="Continue RUN (run-N or a run's tag) where it stopped, inside a PPO "
+        "step too; the other options are the run's own.", show_default=False)] = None,
     store: StoreOpt = None,
 ) -> None:
     """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
@@ -345,8 +340,8 @@ def cycle(
                              envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, ppo_goals=ppo_goals,
                              value_warmup=value_warmup, ppo_lr=ppo_lr, bc_epochs=bc_epochs,
-                             select_every=select_every, log_std_floor=log_std_floor,
-                             goals=goals,
+                             select_every=select_every, select_goals=select_goals,
+                             log_std_floor=log_std_floor, goals=goals,
                              workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)
     else:

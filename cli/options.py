@@ -1,0 +1,109 @@
+"""Options defined once: a flag's help and default come from the config dataclass it sets.
+
+``cycle``'s flags set :class:`irpo_train.cycle.CycleConfig` and ``train ppo``'s the fields of
+:class:`irpo_train.kl_ppo.KLPPOConfig`; their help is the field's docstring and their default the
+field's default (or, for ``train ppo``, the task card's preset, named in the help). The classes
+are read from their source, not imported: that would import torch at start-up.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import re
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+import typer
+
+MISSING = object()
+
+
+@dataclass(frozen=True)
+class FieldDoc:
+    name: str
+    default: Any
+    doc: str
+
+
+@cache
+def fields_of(module: str, cls: str) -> dict[str, FieldDoc]:
+    """The fields of dataclass ``module.cls``: literal default (or MISSING) and docstring."""
+    spec = importlib.util.find_spec(module)
+    tree = ast.parse(open(spec.origin, encoding="utf-8").read())
+    node = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == cls)
+    out: dict[str, FieldDoc] = {}
+    body = node.body
+    for i, stmt in enumerate(body):
+        if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)):
+            continue
+        doc = ""
+        if i + 1 < len(body) and isinstance(body[i + 1], ast.Expr) and isinstance(
+                getattr(body[i + 1], "value", None), ast.Constant):
+            doc = str(body[i + 1].value.value)
+        out[stmt.target.id] = FieldDoc(stmt.target.id, _default(stmt.value), _clean(doc))
+    return out
+
+
+def _default(value: ast.expr | None) -> Any:
+    if value is None:
+        return MISSING
+    if isinstance(value, ast.Call) and getattr(value.func, "id", "") == "field":
+        for kw in value.keywords:
+            if kw.arg == "default_factory" and isinstance(kw.value, ast.Lambda):
+                return ast.literal_eval(kw.value.body)
+        return MISSING
+    try:
+        return ast.literal_eval(value)
+    except ValueError:
+        return MISSING
+
+
+def _clean(doc: str) -> str:
+    """One paragraph of plain text: rst literals unquoted, whitespace collapsed."""
+    text = re.sub(r":\w+:`~?([^`]+)`", r"\1", doc.split("\n\n")[0])
+    text = text.replace("``", "").replace("(None: ", "(default: ")
+    return re.sub(r"\s+", " ", text).strip()
+
+
+CYCLE = ("irpo_train.cycle", "CycleConfig")
+PPO = ("irpo_train.kl_ppo", "KLPPOConfig")
+
+
+def default(of: tuple[str, str], name: str) -> Any:
+    """The dataclass's default of field ``name``: the CLI's default is the library's."""
+    value = fields_of(*of)[name].default
+    if value is MISSING:
+        raise KeyError(f"{of[1]}.{name} has no literal default")
+    return value
+
+
+def option(of: tuple[str, str], name: str, *flags: str, note: str = "",
+           show_default: bool = True) -> Any:
+    """A typer option for field ``name`` of ``of``, with its docstring as help (and ``note``)."""
+    doc = fields_of(*of)[name].doc
+    text = f"{doc} {note}".strip()
+    return typer.Option(*flags, help=text, show_default=show_default)
+
+
+def preset_note(name: str, task: str = "reach") -> str:
+    """``(default: the preset's; reach authors: 8, paper: 1)``: the card's preset values of
+    KLPPOConfig field ``name``, else the dataclass's default."""
+    from irpo_data.goals import load_task
+
+    raw = load_task(task).raw.get("ppo", {})
+    base = fields_of(*PPO)[name].default
+    values = [f"{preset}: {_shown(table.get(name, base))}" for preset, table in raw.items()
+              if isinstance(table, dict)]
+    return f"(default: the preset's; {task} " + ", ".join(values) + ")" if values else ""
+
+
+def _shown(value: Any) -> str:
+    return f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else str(value)
+
+
+def ppo_option(name: str, *flags: str, note: str = "") -> Any:
+    """A ``train ppo`` option for KLPPOConfig field ``name``: None means the preset's value."""
+    return option(PPO, name, *flags, note=f"{note} {preset_note(name)}".strip(),
+                  show_default=False)

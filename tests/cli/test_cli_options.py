@@ -1,0 +1,51 @@
+"""Options defined once: the CLI's defaults and help are the config dataclasses'."""
+
+import dataclasses
+
+import typer.main
+
+from irpo_cli.app import app
+from irpo_cli.options import CYCLE, PPO, fields_of
+from irpo_train.cycle import CycleConfig
+from irpo_train.kl_ppo import KLPPOConfig
+
+
+def _command(*path: str):
+    cmd = typer.main.get_command(app)
+    for name in path:
+        cmd = cmd.get_command(None, name)
+    return cmd
+
+
+def test_cycle_defaults_are_the_configs():
+    library = {f.name: f for f in dataclasses.fields(CycleConfig)}
+    cli = {p.name: p.default for p in _command("cycle").params}
+    renamed = {"lam": "lambdas", "start": "start", "resume_run": None, "store": None}
+    checked = 0
+    for name, value in cli.items():
+        field = renamed.get(name, name)
+        if field is None or field in ("task",):
+            continue
+        f = library[field]
+        want = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        if field == "lambdas":
+            want = ",".join(str(x) for x in want)
+        assert value == want, (name, value, want)
+        checked += 1
+    assert checked >= 20
+
+
+def test_docstrings_are_read_from_the_source_as_the_classes_define_them():
+    for of, cls in ((CYCLE, CycleConfig), (PPO, KLPPOConfig)):
+        docs = fields_of(*of)
+        assert set(docs) == {f.name for f in dataclasses.fields(cls)}
+        for f in dataclasses.fields(cls):
+            if f.default is not dataclasses.MISSING:
+                assert docs[f.name].default == f.default, f.name
+
+
+def test_train_ppo_help_is_the_fields_docstring_and_the_cards_presets():
+    params = {p.name: p for p in _command("train", "ppo").params}
+    assert params["steps"].help.startswith(fields_of(*PPO)["total_timesteps"].doc)
+    assert "reach paper: 1,250,000, authors: 10,000,000" in params["steps"].help
+    assert params["kl_schedule"].default == KLPPOConfig.kl_schedule
