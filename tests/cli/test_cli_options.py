@@ -49,3 +49,22 @@ def test_train_ppo_help_is_the_fields_docstring_and_the_cards_presets():
     assert params["steps"].help.startswith(fields_of(*PPO)["total_timesteps"].doc)
     assert "reach paper: 1,250,000, authors: 10,000,000" in params["steps"].help
     assert params["kl_schedule"].default == KLPPOConfig.kl_schedule
+
+
+def _leaves(group, prefix=()):
+    import click
+
+    for name, cmd in group.commands.items():
+        if isinstance(cmd, click.Group):
+            yield from _leaves(cmd, (*prefix, name))
+        else:
+            yield (*prefix, name), cmd
+
+
+def test_every_option_of_every_command_says_what_it_does():
+    missing = [f"{' '.join(path)} {p.opts[0]}"
+               for path, cmd in _leaves(typer.main.get_command(app))
+               for p in cmd.params
+               if getattr(p, "opts", None) and p.opts[0].startswith("--") and not p.help
+               and p.opts[0] != "--help"]
+    assert missing == []
