@@ -145,7 +145,7 @@ ReductionOpt = Annotated[str | None, ppo_option("kl_reduction", "--kl-reduction"
 EnvsOpt = Annotated[int | None, ppo_option("n_envs", "--envs")]
 ProcsOpt = Annotated[int | None, ppo_option("env_processes", "--env-processes")]
 WarmupOpt = Annotated[int | None, ppo_option("value_warmup_steps", "--value-warmup")]
-LrOpt = Annotated[float | None, ppo_option("learning_rate", "--lr")]
+LrOpt = Annotated[float | None, ppo_option("learning_rate", "--lr", "--ppo-lr")]
 CkptOpt = Annotated[int | None, ppo_option(
     "checkpoint_every", "--checkpoint-every", note="At each, every env starts a new episode "
     "so that a resumed run continues exactly.")]
@@ -158,7 +158,7 @@ def train_ppo(
     task: Annotated[str | None, typer.Option("--task", help="Task (default: the policy's).",
                                              show_default=False)] = None,
     preset: PresetOpt = None, lam: LambdaOpt = None, kl_reduction: ReductionOpt = None,
-    steps: Annotated[int | None, ppo_option("total_timesteps", "--steps")] = None,
+    steps: Annotated[int | None, ppo_option("total_timesteps", "--steps", "--ppo-steps")] = None,
     warmup: WarmupOpt = None, lr: LrOpt = None, envs: EnvsOpt = None,
     env_processes: ProcsOpt = None,
     kl_schedule: Annotated[str, option(PPO, "kl_schedule", "--kl-schedule")
