@@ -9,9 +9,11 @@ keys on: a goal g is snapped to the cell whose centre is nearest on every axis, 
 from __future__ import annotations
 
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from functools import cache
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +21,17 @@ import numpy as np
 
 from irpo_data.errors import InvalidData, UnknownTask
 
-CARDS_DIR = Path(__file__).resolve().parent.parent / "datasets"
+TASK_NAME = re.compile(r"[a-z][a-z0-9_\-]{0,63}")
+# The card's own keys; [bc] and [ppo] belong to the trainers, which check theirs when they read
+# them (irpo_train.train.bc_config, ppo_config).
+CARD_KEYS: dict[str, type | tuple[type, ...]] = {
+    "name": str, "env_id": str, "description": str, "goal_field": str, "default_f": str,
+    "default_key": str, "max_episode_steps": int, "entry_point": str, "demonstrator": str,
+    "demonstrators": dict, "policy_net": list, "grid": list, "difficulty": dict, "bc": dict,
+    "ppo": dict,
+}
+REQUIRED_KEYS = ("name", "env_id")
+AXIS_KEYS = {"name": str, "start": (int, float), "step": (int, float), "count": int}
 
 
 @dataclass(frozen=True)
@@ -115,6 +127,11 @@ class TaskCard:
     grid: GoalGrid | None
     difficulty_x0: tuple[float, ...] | None = None
     difficulty_alpha: tuple[float, ...] | None = None
+    entry_point: str | None = None
+    """``module:Class`` of the env when the project defines it (else Gymnasium's ``env_id``)."""
+    max_episode_steps: int | None = None
+    demonstrators: dict[str, str] = field(default_factory=dict)
+    """Demonstrator name -> ``module:Class`` (the MuJoCo tasks' D_E is imported data)."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def difficulty(self, goals: np.ndarray) -> np.ndarray | None:
@@ -131,29 +148,41 @@ class TaskCard:
 
 
 def cards_dir() -> Path:
-    """``IRPO_TASKS`` when set, else the repository's ``datasets/``."""
-    return Path(os.environ.get("IRPO_TASKS", CARDS_DIR))
+    """``IRPO_TASKS`` when set, else the cards shipped in the package (``datasets/`` of the
+    repository, installed as :mod:`irpo_data.cards`)."""
+    if os.environ.get("IRPO_TASKS"):
+        return Path(os.environ["IRPO_TASKS"])
+    try:
+        return Path(str(resources.files("irpo_data.cards")))
+    except ModuleNotFoundError:  # a bare checkout on sys.path, not installed
+        return Path(__file__).resolve().parent.parent / "datasets"
 
 
 def list_tasks() -> list[str]:
-    return sorted(p.stem for p in cards_dir().glob("*.toml"))
+    return sorted(p.stem for p in cards_dir().glob("*.toml") if TASK_NAME.fullmatch(p.stem))
 
 
 def load_task(name: str) -> TaskCard:
-    """The task card ``name``; :class:`UnknownTask` lists the known ones."""
+    """The task card ``name`` (a name the package or ``IRPO_TASKS`` lists, never a path);
+    :class:`UnknownTask` lists the known ones, :class:`InvalidData` names a bad key."""
+    if not isinstance(name, str) or not TASK_NAME.fullmatch(name) or name not in list_tasks():
+        known = ", ".join(list_tasks()) or "none"
+        raise UnknownTask(f"unknown task {name!r}; known tasks: {known}")
     return _load_task(str(cards_dir()), name)
 
 
 @cache
 def _load_task(folder: str, name: str) -> TaskCard:
     path = Path(folder) / f"{name}.toml"
-    if not path.is_file():
-        known = ", ".join(list_tasks()) or "none"
-        raise UnknownTask(f"unknown task {name!r}; known tasks: {known}")
-    raw = tomllib.loads(path.read_text())
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise InvalidData(f"task card {path} does not parse: {e}") from None
+    _check_card(raw, path, name)
     axes = tuple(Axis(a["name"], float(a["start"]), float(a["step"]), int(a["count"]))
                  for a in raw.get("grid", []))
     diff = raw.get("difficulty")
+    demonstrators = dict(raw.get("demonstrators", {}))
     return TaskCard(
         name=raw["name"],
         env_id=raw["env_id"],
@@ -163,5 +192,49 @@ def _load_task(folder: str, name: str) -> TaskCard:
         grid=GoalGrid(axes) if axes else None,
         difficulty_x0=tuple(diff["x0"]) if diff else None,
         difficulty_alpha=tuple(diff["alpha"]) if diff else None,
+        entry_point=raw.get("entry_point"),
+        max_episode_steps=raw.get("max_episode_steps"),
+        demonstrators=demonstrators,
         raw=raw,
     )
+
+
+def _check_card(raw: dict[str, Any], path: Path, name: str) -> None:
+    """Refuse an unknown key, a key of the wrong type, a missing one, naming it and the card."""
+    def bad(what: str) -> InvalidData:
+        return InvalidData(f"task card {path.name}: {what}")
+
+    for key, value in raw.items():
+        if key not in CARD_KEYS:
+            raise bad(f"unknown key {key!r}; known: {', '.join(sorted(CARD_KEYS))}")
+        if not isinstance(value, CARD_KEYS[key]) or isinstance(value, bool):
+            raise bad(f"{key!r} must be {_kind(CARD_KEYS[key])}, not {value!r}")
+    for key in REQUIRED_KEYS:
+        if key not in raw:
+            raise bad(f"{key!r} is missing")
+    if raw["name"] != name:
+        raise bad(f"name {raw['name']!r} differs from its file name {name!r}")
+    for i, axis in enumerate(raw.get("grid", [])):
+        if not isinstance(axis, dict) or set(axis) != set(AXIS_KEYS) or not all(
+                isinstance(axis[k], t) and not isinstance(axis[k], bool)
+                for k, t in AXIS_KEYS.items()):
+            raise bad(f"grid axis {i} must have exactly name, start, step and count")
+        if axis["count"] < 1 or axis["step"] <= 0:
+            raise bad(f"grid axis {axis['name']!r} needs count >= 1 and step > 0")
+    diff = raw.get("difficulty")
+    if diff is not None and (set(diff) != {"x0", "alpha"} or not all(
+            isinstance(diff[k], list) and len(diff[k]) == len(raw.get("grid", []))
+            for k in ("x0", "alpha"))):
+        raise bad("difficulty needs x0 and alpha, one value per grid axis")
+    for label, target in {**raw.get("demonstrators", {}),
+                          **({"entry_point": raw["entry_point"]} if "entry_point" in raw
+                             else {})}.items():
+        if not isinstance(target, str) or not re.fullmatch(r"[\w.]+:\w+", target):
+            raise bad(f"{label} must be 'module:Class', not {target!r}")
+
+
+def _kind(t: type | tuple[type, ...]) -> str:
+    names = {str: "a string", int: "an integer", float: "a number", dict: "a table",
+             list: "a list"}
+    types = t if isinstance(t, tuple) else (t,)
+    return " or ".join(names.get(x, x.__name__) for x in types)

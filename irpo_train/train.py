@@ -37,8 +37,12 @@ def bc_config(task: str, **overrides: Any):
     from irpo_train.bc import BCConfig
 
     raw = load_task(task).raw
-    values = {k: v for k, v in raw.get("bc", {}).items()
-              if k in {f.name for f in dataclasses.fields(BCConfig)}}
+    names = {f.name for f in dataclasses.fields(BCConfig)}
+    values = dict(raw.get("bc", {}))
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise InvalidData(f"task card {task!r}, [bc]: unknown key {unknown[0]!r}; known: "
+                          f"{', '.join(sorted(names))}")
     values["net_arch"] = list(raw.get("policy_net", [256, 256]))
     values["use_sde"] = bool(raw.get("ppo", {}).get("use_sde", True))
     values.update({k: v for k, v in overrides.items() if v is not None})
@@ -58,6 +62,10 @@ def ppo_config(task: str, preset: str | None = None, **overrides: Any):
 
     raw = load_task(task).raw.get("ppo", {})
     presets = ppo_presets(task)
+    stray = sorted(k for k in raw if k not in ("preset", "use_sde") and k not in presets)
+    if stray:
+        raise InvalidData(f"task card {task!r}, [ppo]: unknown key {stray[0]!r}; known: preset, "
+                          "use_sde and one table per preset")
     preset = preset or raw.get("preset") or (presets[0] if presets else None)
     if preset is not None and preset not in presets:
         raise InvalidData(f"task {task!r} has no PPO preset {preset!r}; its presets: "

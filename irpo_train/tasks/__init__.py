@@ -1,7 +1,8 @@
 """The paper's four tasks as Gymnasium environments, and their demonstrators.
 
-Importing this package registers ``irpo/Reach-v0`` (:mod:`irpo_train.tasks.reach`, 50 steps) and
-``irpo/Attitude-v0`` (:mod:`irpo_train.tasks.attitude`, 400 steps) with Gymnasium.
+Importing this package registers the envs that the task cards define (``entry_point``, with the
+card's ``max_episode_steps``): ``irpo/Reach-v0`` (:mod:`irpo_train.tasks.reach`) and
+``irpo/Attitude-v0`` (:mod:`irpo_train.tasks.attitude`). One definition of a task: its card.
 
 ``make_env(task)`` builds the env of a task name — "reach", "attitude", "halfcheetah" (Gymnasium's
 ``HalfCheetah-v5``), "hopper" (``Hopper-v5``) — with its time limit; ``make_demonstrator(task)``
@@ -19,18 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from irpo_data.errors import UnknownTask
-from irpo_data.goals import list_tasks
-
-REACH_ID = "irpo/Reach-v0"
-ATTITUDE_ID = "irpo/Attitude-v0"
-
-TASK_ENVS: dict[str, str] = {
-    "reach": REACH_ID,
-    "attitude": ATTITUDE_ID,
-    "halfcheetah": "HalfCheetah-v5",
-    "hopper": "Hopper-v5",
-}
-"""Task name → Gymnasium id."""
+from irpo_data.goals import TaskCard, list_tasks, load_task
 
 
 class Demonstrator(Protocol):
@@ -41,23 +31,27 @@ class Demonstrator(Protocol):
     def __call__(self, obs: Any) -> np.ndarray: ...
 
 
-DEMONSTRATORS: dict[str, dict[str, str]] = {
-    "reach": {"pid": "irpo_train.tasks.reach:ReachP"},
-    "attitude": {"pid": "irpo_train.tasks.attitude:AttitudePID"},
-}
-"""Task name → demonstrator name → class (imported when asked for, so that importing this package
-loads neither PyBullet nor JSBSim). The MuJoCo tasks' D_E is imported data (D4RL)."""
+def _cards() -> list[TaskCard]:
+    return [load_task(t) for t in list_tasks()]
+
+
+TASK_ENVS: dict[str, str] = {c.name: c.env_id for c in _cards()}
+"""Task name → Gymnasium id, from the task cards."""
+
+DEMONSTRATORS: dict[str, dict[str, str]] = {c.name: c.demonstrators for c in _cards()
+                                            if c.demonstrators}
+"""Task name → demonstrator name → ``module:Class``, from the cards' ``[demonstrators]``
+(imported when asked for, so that importing this package loads neither PyBullet nor JSBSim).
+The MuJoCo tasks' D_E is imported data (D4RL)."""
 
 
 def _register() -> None:
-    # max_episode_steps: reach.MAX_EPISODE_STEPS and attitude.MAX_EPISODE_STEPS (the task cards'
-    # max_episode_steps), written out so that registering imports neither simulator.
-    if REACH_ID not in gym.registry:
-        gym.register(REACH_ID, entry_point="irpo_train.tasks.reach:ReachEnv",
-                     max_episode_steps=50)
-    if ATTITUDE_ID not in gym.registry:
-        gym.register(ATTITUDE_ID, entry_point="irpo_train.tasks.attitude:AttitudeEnv",
-                     max_episode_steps=400)
+    """Register every card's env that the project defines (``entry_point``), with the card's
+    ``max_episode_steps``; the MuJoCo envs are Gymnasium's own."""
+    for card in _cards():
+        if card.entry_point and card.env_id not in gym.registry:
+            gym.register(card.env_id, entry_point=card.entry_point,
+                         max_episode_steps=card.max_episode_steps)
 
 
 _register()

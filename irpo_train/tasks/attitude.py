@@ -45,7 +45,6 @@ from irpo_train.tasks.jsbsim_f16 import F16, FDM_HZ, FDMError, FlightState, wrap
 
 AGENT_HZ = 10
 FDM_STEPS = FDM_HZ // AGENT_HZ
-MAX_EPISODE_STEPS = 400
 START_ALTITUDE = 5000.0
 START_SPEED = 200.0
 

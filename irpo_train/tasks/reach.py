@@ -39,7 +39,6 @@ with native_output_silenced():  # PyBullet prints its build time on import
 
 DISTANCE_THRESHOLD = 0.01
 GOAL_RANGE = 0.3
-MAX_EPISODE_STEPS = 50
 ROBOT_BASE = np.array([-0.6, 0.0, 0.0])
 
 
