@@ -40,7 +40,11 @@ CORE = (*REQUIRED, "timeouts", "next_observations")
 
 
 def read_d4rl(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """Every dataset of the file that is per-step, and why each other one was skipped."""
+    """Every dataset of the file that is per-step, and why each other one was skipped.
+
+    Hostile or malformed files are refused before anything is read into memory (one line,
+    naming the dataset): data stored outside the file (external storage, virtual datasets,
+    external links), sizes the file does not hold, and arrays of the wrong kind or shape."""
     import h5py
 
     path = Path(path)
@@ -50,37 +54,127 @@ def read_d4rl(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str,
         raise InvalidData(f"{path} is not an HDF5 file; pass a D4RL .hdf5 file")
     arrays: dict[str, np.ndarray] = {}
     skipped: dict[str, str] = {}
-    with h5py.File(path, "r") as f:
-        missing = [k for k in REQUIRED if not isinstance(f.get(k), h5py.Dataset)]
-        if missing:
-            raise InvalidData(
-                f"{path} is not a D4RL file: it has no {', '.join(missing)} "
-                f"(top-level keys: {', '.join(sorted(f.keys())) or 'none'})"
-            )
-        n = len(f["observations"])
-
-        def visit(name: str, obj: Any) -> None:
-            if not isinstance(obj, h5py.Dataset):
-                return
-            if name in CORE:
-                arrays[name] = obj[()]
-            elif not name.startswith("infos/"):
-                skipped[name] = "not a step array (only infos/* are kept)"
-            elif obj.shape[:1] != (n,):
-                skipped[name] = f"shape {obj.shape} is not per-step ({n} steps)"
-            elif obj.dtype.kind not in "biuf":
-                skipped[name] = f"dtype {obj.dtype} is not numeric"
-            else:
-                arrays[name] = obj[()]
-
-        f.visititems(visit)
+    try:
+        with h5py.File(path, "r") as f:
+            datasets = _datasets(f, path)
+            missing = [k for k in REQUIRED if k not in datasets]
+            if missing:
+                raise InvalidData(
+                    f"{path} is not a D4RL file: it has no {', '.join(missing)} "
+                    f"(top-level keys: {', '.join(sorted(f.keys())) or 'none'})")
+            n = datasets["observations"].shape[0] if datasets["observations"].shape else 0
+            wanted = {}
+            for name, dset in datasets.items():
+                why = _skip_reason(name, dset, n)
+                if why:
+                    skipped[name] = why
+                else:
+                    wanted[name] = dset
+            _check_sizes(path, wanted)
+            arrays = {name: dset[()] for name, dset in wanted.items()}
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as e:  # a damaged file
+        first = (str(e).splitlines() or [type(e).__name__])[0]
+        raise InvalidData(f"{path} cannot be read as HDF5: {first}") from None
     lengths = {k: len(arrays[k]) for k in CORE if k in arrays}
     if len(set(lengths.values())) > 1:
         listed = ", ".join(f"{k} {v}" for k, v in lengths.items())
         raise InvalidData(f"{path}: arrays have different lengths ({listed}); the file is corrupt")
     if n == 0:
         raise InvalidData(f"{path} has no steps; there is nothing to import")
+    for flag in ("terminals", "timeouts"):
+        if flag in arrays:
+            arrays[flag] = _flags(arrays[flag], flag, path)
     return arrays, skipped
+
+
+def _datasets(f: Any, path: Path) -> dict[str, Any]:
+    """Every dataset of the file by path, refusing links to other files, data stored outside
+    the file and virtual datasets (any of them could read another file into the store)."""
+    import h5py
+
+    out: dict[str, Any] = {}
+
+    def walk(group: Any, prefix: str) -> None:
+        for key in group:
+            name = f"{prefix}{key}"
+            link = group.get(key, getlink=True)
+            if isinstance(link, h5py.ExternalLink):
+                raise InvalidData(f"{path}: {name} links to another file ({link.filename}); "
+                                  "refused: a D4RL file holds its own data")
+            if isinstance(link, h5py.SoftLink):
+                continue  # an alias of a dataset visited under its own name
+            obj = group[key]
+            if isinstance(obj, h5py.Group):
+                walk(obj, name + "/")
+            elif isinstance(obj, h5py.Dataset):
+                if obj.external:
+                    raise InvalidData(f"{path}: {name} is stored in another file "
+                                      f"({obj.external[0][0]}); refused")
+                if obj.is_virtual:
+                    raise InvalidData(f"{path}: {name} is a virtual dataset (its data is in "
+                                      "other files); refused")
+                out[name] = obj
+
+    walk(f, "")
+    return out
+
+
+def _skip_reason(name: str, dset: Any, n: int) -> str | None:
+    """None for a dataset to import; else why it is left out. A core dataset of the wrong kind
+    or shape is refused instead."""
+    kind, shape = dset.dtype.kind, dset.shape
+    if name in CORE:
+        if kind not in "biuf":
+            raise InvalidData(f"{name} holds {dset.dtype} data; a D4RL {name} is numeric")
+        flat = name in ("rewards", "terminals", "timeouts")
+        if not shape or (flat and (len(shape) > 2 or len(shape) == 2 and shape[1] != 1)) or (
+                not flat and len(shape) != 2):  # lengths are compared once all are read
+            want = "(N,)" if flat else "(N, d)"
+            raise InvalidData(f"{name} has shape {shape}; a D4RL {name} is {want}")
+        return None
+    if not name.startswith("infos/"):
+        return "not a step array (only infos/* are kept)"
+    if shape[:1] != (n,):
+        return f"shape {shape} is not per-step ({n} steps)"
+    if kind not in "biuf":
+        return f"dtype {dset.dtype} is not numeric"
+    return None
+
+
+def _check_sizes(path: Path, datasets: dict[str, Any]) -> None:
+    """Refuse a dataset the file does not hold (declared larger than what is stored), and a
+    file whose arrays would not fit in memory, before any of it is read."""
+    total = 0
+    for name, dset in datasets.items():
+        nbytes = int(np.prod(dset.shape, dtype=np.int64)) * dset.dtype.itemsize
+        total += nbytes
+        stored = dset.id.get_storage_size()
+        if dset.chunks is None:
+            if nbytes and stored < nbytes:
+                raise InvalidData(f"{path}: {name} declares {dset.shape} ({nbytes:,} bytes) but "
+                                  f"the file stores {stored:,} bytes of it; refused")
+        else:
+            want = int(np.prod([-(-s // c) for s, c in zip(dset.shape, dset.chunks,
+                                                           strict=True)], dtype=np.int64))
+            have = dset.id.get_num_chunks()
+            if have < want:
+                raise InvalidData(f"{path}: {name} declares {dset.shape} but the file stores "
+                                  f"{have:,} of its {want:,} chunks; refused")
+    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    if total > 0.5 * memory:
+        raise InvalidData(f"{path}: its arrays need {total / 2**30:.1f} GiB, more than half of "
+                          f"this machine's {memory / 2**30:.1f} GiB; refused")
+
+
+def _flags(values: np.ndarray, name: str, path: Path) -> np.ndarray:
+    """``terminals``/``timeouts`` as bool: only bool or 0/1 integers are flags."""
+    if values.dtype.kind == "b":
+        return values
+    if values.dtype.kind in "iu" and np.isin(values, (0, 1)).all():
+        return values.astype(bool)
+    odd = values[~np.isin(values, (0, 1))][:1] if values.dtype.kind in "iuf" else values[:1]
+    raise InvalidData(f"{path}: {name} holds {values.dtype} values such as "
+                      f"{odd.tolist()}; a flag is bool or 0/1")
 
 
 def split_episodes(arrays: dict[str, np.ndarray]) -> tuple[list[Episode], dict[str, Any]]:
