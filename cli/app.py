@@ -280,9 +280,9 @@ def import_d4rl(file: Path, name: NameOpt = None, task: TaskOpt = None,
 
 @import_app.command("parquet")
 def import_parquet(folder: Path, name: NameOpt = None, task: TaskOpt = None,
-                   store: StoreOpt = None) -> None:
+                   allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
     """A folder written by `export parquet` (steps.parquet + episodes.parquet)."""
-    _created(_open(store).import_parquet(folder, task=task, name=name))
+    _created(_open(store).import_parquet(folder, task=task, name=name, allow_nan=allow_nan))
 
 
 @export_app.command("minari")
@@ -290,10 +290,12 @@ def export_minari(
     version: str,
     dataset_id: Annotated[str, typer.Option("--id", help="Minari id, e.g. mine/cheetah-v0.")],
     fmt: Annotated[str, typer.Option("--format", help="Minari backend: arrow or hdf5.")] = "arrow",
+    overwrite: Annotated[bool, typer.Option(
+        "--overwrite", help="Replace a Minari dataset of that id (else it is refused).")] = False,
     store: StoreOpt = None,
 ) -> None:
     """A Minari dataset that minari.load_dataset reads back bit-exactly."""
-    path = _open(store).export_minari(version, dataset_id, backend=fmt)
+    path = _open(store).export_minari(version, dataset_id, backend=fmt, overwrite=overwrite)
     console.print(f"exported {version} as {dataset_id} ({fmt}) at {path}")
 
 

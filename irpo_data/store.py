@@ -540,10 +540,10 @@ class Store:
         return import_d4rl(self, path, task=task, name=name, allow_nan=allow_nan)
 
     def import_parquet(self, folder: str | os.PathLike, task: str | None = None,
-                       name: str | None = None) -> Version:
+                       name: str | None = None, allow_nan: bool = False) -> Version:
         from irpo_data.interop.parquet import import_parquet
 
-        return import_parquet(self, folder, task=task, name=name)
+        return import_parquet(self, folder, task=task, name=name, allow_nan=allow_nan)
 
     def export_minari(self, version: str | Version, dataset_id: str, backend: str = "arrow",
                       path: str | os.PathLike | None = None, overwrite: bool = False) -> str:

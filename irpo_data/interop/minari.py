@@ -149,7 +149,8 @@ def _box_shapes(space: gym.Space, what: str) -> dict[str, tuple[int, ...]] | tup
     ):
         return {k: tuple(s.shape) for k, s in space.spaces.items()}
     raise SchemaMismatch(
-        f"{what} space {space} is not supported; irpo-data imports Box or Dict-of-Box spaces"
+        f"{what} space {type(space).__name__} is not supported; irpo-data imports Box or "
+        "Dict-of-Box spaces"
     )
 
 
@@ -246,20 +247,77 @@ def _episodes_minari_api(data: Path, n: int) -> Iterator[Episode]:
 
 
 def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episode]:
-    """Every episode of the Minari dataset in ``data``, in episode-id order."""
+    """Every episode of the Minari dataset in ``data``, in episode-id order. Metadata that
+    disagrees with the data (the episode count, the spaces' shapes) is refused, naming both."""
     meta = meta or read_metadata(data)
-    obs_space, act_space = _spaces(data, meta)
+    try:
+        obs_space, act_space = _spaces(data, meta)
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InvalidData(f"{data / METADATA}: its spaces do not deserialise "
+                          f"({type(e).__name__}: {str(e)[:200]})") from None
     obs_shape = _box_shapes(obs_space, "observation")
     act_shape = _box_shapes(act_space, "action")
     if isinstance(act_shape, dict):
         raise SchemaMismatch("a Dict action space is not supported; irpo-data imports Box actions")
-    n = int(meta.get("total_episodes", 0))
+    n = meta.get("total_episodes", 0)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+        raise InvalidData(f"{data / METADATA}: total_episodes is {n!r}, not a count")
     fmt = meta["data_format"]
+    present = _episodes_present(data, fmt)
+    if present is not None and present != n:
+        raise InvalidData(f"{data / METADATA} says total_episodes {n}, but the data holds "
+                          f"{present} episodes; refused")
+    try:
+        if fmt == "hdf5":
+            episodes = list(_episodes_hdf5(data, n, obs_shape))
+        elif fmt in ("arrow", "parquet"):
+            episodes = list(_episodes_arrow(data, n, obs_shape, act_shape, fmt))
+        else:
+            episodes = _episodes_other(data, n, fmt)
+    except (ValueError, KeyError, TypeError, OSError, pa.ArrowException) as e:
+        raise InvalidData(f"{data}: the episodes do not match the metadata "
+                          f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
+    for i, ep in enumerate(episodes):
+        _check_shapes(ep, i, obs_shape, act_shape)
+    return episodes
+
+
+def _episodes_present(data: Path, fmt: Any) -> int | None:
+    """How many episodes the backend's files hold (None for a backend read through Minari)."""
     if fmt == "hdf5":
-        return list(_episodes_hdf5(data, n, obs_shape))
+        import h5py
+
+        path = data / _HDF5_FILE
+        if not h5py.is_hdf5(path):
+            raise InvalidData(f"{path} is missing or not HDF5; the Minari dataset is incomplete")
+        with h5py.File(path, "r") as f:
+            return sum(1 for k in f if k.startswith("episode_"))
     if fmt in ("arrow", "parquet"):
-        return list(_episodes_arrow(data, n, obs_shape, act_shape, fmt))
-    return list(_episodes_minari_api(data, n))
+        return sum(1 for p in data.iterdir() if p.is_dir() and p.name.isdigit())
+    return None
+
+
+def _episodes_other(data: Path, n: int, fmt: Any) -> list[Episode]:
+    try:
+        return list(_episodes_minari_api(data, n))
+    except Exception as e:  # noqa: BLE001 - Minari raises anything for a format it lacks
+        raise InvalidData(f"{data / METADATA}: data_format {fmt!r} is not one Minari reads "
+                          f"here ({type(e).__name__}); known: hdf5, arrow") from None
+
+
+def _check_shapes(ep: Episode, i: int, obs_shape, act_shape: tuple[int, ...]) -> None:
+    obs = ep.obs if isinstance(ep.obs, dict) else {"": ep.obs}
+    want = obs_shape if isinstance(obs_shape, dict) else {"": obs_shape}
+    for key, shape in want.items():
+        got = tuple(np.asarray(obs[key]).shape[1:]) if key in obs else None
+        if got != tuple(shape):
+            label = f"observations[{key!r}]" if key else "observations"
+            raise InvalidData(f"episode {i}: {label} have shape {got} per step, but the "
+                              f"declared observation space has {tuple(shape)}; refused")
+    got = tuple(np.asarray(ep.action).shape[1:])
+    if got != tuple(act_shape):
+        raise InvalidData(f"episode {i}: actions have shape {got} per step, but the declared "
+                          f"action space has {tuple(act_shape)}; refused")
 
 
 # -- import --------------------------------------------------------------------------------------
@@ -383,7 +441,7 @@ def export_minari(
     if final.exists() and not overwrite:
         raise NameExists(
             f"Minari dataset {dataset_id!r} already exists at {final}; pick another id "
-            "(e.g. bump its -vN) or pass overwrite"
+            "(e.g. bump its -vN) or pass --overwrite"
         )
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.parent / f".tmp-irpo-{uuid.uuid4().hex[:12]}"

@@ -126,7 +126,22 @@ def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
             f"{folder} lacks columns {', '.join(need)}; it is not an irpo-data export"
         )
     raw = (steps.schema.metadata or {}).get(META_KEY)
-    meta = json.loads(raw) if raw else {}
+    try:
+        meta = json.loads(raw) if raw else {}
+    except (ValueError, UnicodeDecodeError):
+        raise InvalidData(f"{folder / STEPS}: its irpo_data metadata is not JSON; the file was "
+                          "edited after export") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("spec", {}), dict):
+        raise InvalidData(f"{folder / STEPS}: its irpo_data metadata is not an object with a "
+                          "spec; the file was edited after export")
+    if "spec" in meta:
+        declared = set(meta["spec"].get("extra", {}))
+        present = {c for c in steps.column_names if c not in _NOT_EXTRA}
+        if declared != present:
+            extra = sorted(present - declared) or sorted(declared - present)
+            raise InvalidData(f"{folder / STEPS}: step columns {', '.join(extra)} differ from "
+                              "those its metadata declares; re-export the version, or drop the "
+                              "irpo_data metadata to import every column as it is")
     if "spec" not in meta:
         schema = steps.schema
         meta["spec"] = {
@@ -148,8 +163,12 @@ def _obs(col: pa.ChunkedArray | pa.Array, spec: dict[str, Any]):
 
 def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: Path
                    ) -> list[Episode]:
-    index = steps.column("episode_index").to_numpy()
-    lengths = eps.column("length").to_numpy()
+    index = steps.column("episode_index").to_numpy(zero_copy_only=False)
+    lengths = eps.column("length").to_numpy(zero_copy_only=False)
+    if index.dtype.kind not in "iu" or lengths.dtype.kind not in "iu":
+        raise InvalidData(f"{where}: episode_index and length must be integer columns")
+    if (index < 0).any() or (lengths < 0).any():
+        raise InvalidData(f"{where}: a negative episode_index or length; re-export the version")
     counts = np.bincount(index, minlength=len(eps)) if len(index) else np.zeros(len(eps), int)
     if (np.diff(index) < 0).any() or len(counts) != len(eps) or (counts != lengths).any():
         raise InvalidData(

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from irpo_data.errors import InvalidData, IrpoError
 from irpo_data.interop.d4rl import import_d4rl
 from tests.factories import store_files
-from tests.irpo_data.interop_factories import make_d4rl_file
+from tests.irpo_data.interop_factories import make_d4rl_file, make_minari_dataset
 
 
 def _write(path, **datasets):
@@ -108,3 +108,118 @@ def test_a_corrupted_file_imports_or_is_refused_in_one_line(store, tmp_path, whe
     except IrpoError as e:
         assert "\n" not in str(e)
         assert store_files(store) == before
+
+
+# -- Minari ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def minari_home(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    return tmp_path
+
+
+def _edit_metadata(made, **changes):
+    import json
+
+    path = made.path / "data" / "metadata.json"
+    meta = json.loads(path.read_text())
+    meta.update(changes)
+    path.write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+@pytest.mark.parametrize("changes, message", [
+    ({"total_episodes": 1}, "says total_episodes 1, but the data holds 3 episodes"),
+    ({"total_episodes": "three"}, "total_episodes is 'three', not a count"),
+    ({"data_format": "zarr"}, "data_format 'zarr' is not one Minari reads"),
+])
+def test_minari_metadata_that_disagrees_is_refused(store, minari_home, backend, changes,
+                                                   message):
+    from irpo_data.interop.minari import import_minari
+
+    made = make_minari_dataset(minari_home, 3, backend=backend)
+    _edit_metadata(made, **changes)
+    before = store_files(store)
+    with pytest.raises(InvalidData, match=message):
+        import_minari(store, str(made.path))
+    assert store_files(store) == before
+
+
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+def test_a_declared_shape_that_is_not_the_data_is_refused(store, minari_home, backend):
+    import gymnasium as gym
+    from minari.serialization import serialize_space
+
+    from irpo_data.interop.minari import import_minari
+
+    made = make_minari_dataset(minari_home, 3, backend=backend, obs_dim=5)
+    space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    _edit_metadata(made, observation_space=serialize_space(space))
+    with pytest.raises(InvalidData, match=r"\(5,\).*declared observation space has \(3,\)"
+                       "|do not match the metadata"):
+        import_minari(store, str(made.path))
+
+
+def test_a_text_space_is_refused_in_a_short_line(store, minari_home):
+    import gymnasium as gym
+    from minari.serialization import serialize_space
+
+    from irpo_data.errors import SchemaMismatch
+    from irpo_data.interop.minari import import_minari
+
+    made = make_minari_dataset(minari_home, 2)
+    _edit_metadata(made, observation_space=serialize_space(gym.spaces.Text(10)))
+    with pytest.raises(SchemaMismatch) as e:
+        import_minari(store, str(made.path))
+    assert len(str(e.value)) < 200 and "Text" in str(e.value)
+
+
+# -- Parquet --------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def exported(store, tmp_path):
+    from irpo_data.interop.parquet import export_parquet
+    from tests.factories import reach_version
+
+    v = reach_version(store, [(1, 4), (2, 3)])
+    export_parquet(v, tmp_path / "out")
+    return tmp_path / "out"
+
+
+def _rewrite(path, change_table=None, metadata=None):
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    if change_table:
+        table = change_table(table)
+    if metadata is not None:
+        table = table.replace_schema_metadata(metadata)
+    pq.write_table(table, path)
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("negative", "negative episode_index"),
+    ("not_json", "metadata is not JSON"),
+    ("extra", "step columns bonus differ"),
+])
+def test_a_damaged_parquet_export_is_refused(store, exported, damage, message):
+    import pyarrow as pa
+
+    from irpo_data.interop.parquet import import_parquet
+
+    steps = exported / "steps.parquet"
+    if damage == "negative":
+        def neg(t):
+            i = t.schema.get_field_index("episode_index")
+            return t.set_column(i, "episode_index", pa.array([-1] * t.num_rows, pa.int64()))
+        _rewrite(steps, neg)
+    elif damage == "not_json":
+        _rewrite(steps, metadata={b"irpo_data": b"{not json"})
+    else:
+        _rewrite(steps, lambda t: t.append_column("bonus", pa.array([1.0] * t.num_rows)))
+    before = store_files(store)
+    with pytest.raises(InvalidData, match=message):
+        import_parquet(store, exported)
+    assert store_files(store) == before
