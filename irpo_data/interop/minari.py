@@ -45,6 +45,11 @@ if TYPE_CHECKING:
 
 METADATA = "metadata.json"
 BACKENDS = ("arrow", "hdf5")
+KEPT = ("dataset_id", "env_spec", "eval_env_spec", "observation_space", "action_space", "author",
+        "author_email", "code_permalink", "requirements", "ref_min_score", "ref_max_score",
+        "num_episodes_average_score", "algorithm_name", "description", "minari_version",
+        "jpeg_encoding")
+"""The metadata an import keeps (in the manifest) and an export writes back."""
 _HDF5_FILE = "main_data.hdf5"
 
 
@@ -350,6 +355,7 @@ def import_minari(
         "backend": meta["data_format"],
         "env_id": env_id,
         "checksum": dataset_checksum(data),
+        "minari": {k: meta[k] for k in KEPT if k in meta},  # written back by export_minari
     }
     if task is None:
         task = infer_task(env_id)
@@ -373,16 +379,107 @@ def _obs_space(spec: dict[str, Any]) -> gym.Space:
     return _box(spec)
 
 
-def _env_spec(version: Version):
-    """The task's env spec: Gymnasium's registered one, else a bare spec naming the id."""
+def _env_spec(card) -> Any:
+    """The task's env spec, complete (entry point, time limit) where the project defines the
+    env, so that ``recover_environment()`` makes it in a fresh process."""
     from gymnasium.envs.registration import EnvSpec
 
-    card = version.card
     if card is None or not card.env_id:
         return None
+    if card.entry_point:
+        return EnvSpec(id=card.env_id, entry_point=card.entry_point,
+                       max_episode_steps=card.max_episode_steps)
     if card.env_id in gym.registry:
         return gym.spec(card.env_id)
-    return EnvSpec(id=card.env_id, max_episode_steps=card.raw.get("max_episode_steps"))
+    return EnvSpec(id=card.env_id, max_episode_steps=card.max_episode_steps)
+
+
+def minari_source(version: Version) -> tuple[Version, dict[str, Any]] | None:
+    """The nearest version in ``version``'s lineage (itself first) imported from Minari, with
+    the metadata it kept; None when none was."""
+    store, seen, frontier = version.store, set(), [version.id]
+    while frontier:
+        vid = frontier.pop(0)
+        if vid in seen:
+            continue
+        seen.add(vid)
+        try:
+            v = store.get(vid)
+        except Exception:  # noqa: BLE001 - a parent gc'd or damaged: lineage stops there
+            continue
+        params = v.manifest["op"].get("params", {})
+        if v.manifest["op"].get("kind") == "import" and isinstance(params.get("minari"), dict):
+            return v, params["minari"]
+        frontier += v.parents
+    return None
+
+
+def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[Any, Any]:
+    """The source's spaces where their shapes are the version's, else the task env's (bounds
+    included), else Boxes of the stored shapes over (-inf, inf)."""
+    from minari.serialization import deserialize_space
+
+    def fits(obs: gym.Space, act: gym.Space) -> bool:
+        try:
+            return (_box_shapes(obs, "observation") == _stored_shapes(version.spec["obs"])
+                    and tuple(act.shape) == tuple(version.spec["action"]["shape"]))
+        except SchemaMismatch:
+            return False
+
+    if source and "observation_space" in source and "action_space" in source:
+        obs, act = (deserialize_space(source["observation_space"]),
+                    deserialize_space(source["action_space"]))
+        if fits(obs, act):
+            return obs, act
+    if spec is not None and spec.entry_point:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                env = gym.make(spec)
+            obs, act = env.observation_space, env.action_space
+            env.close()
+            if fits(obs, act) and _dtypes_match(obs, act, version.spec):
+                return obs, act
+        except Exception:  # noqa: BLE001 - no simulator here: the stored shapes will do
+            pass
+    return _obs_space(version.spec["obs"]), _box(version.spec["action"])
+
+
+def _stored_shapes(spec: dict[str, Any]):
+    if "fields" in spec:
+        return {k: tuple(s["shape"]) for k, s in spec["fields"].items()}
+    return tuple(spec["shape"])
+
+
+def _dtypes_match(obs: gym.Space, act: gym.Space, spec: dict[str, Any]) -> bool:
+    spaces = obs.spaces if isinstance(obs, gym.spaces.Dict) else {"": obs}
+    stored = spec["obs"]["fields"] if "fields" in spec["obs"] else {"": spec["obs"]}
+    return all(str(spaces[k].dtype) == stored[k]["dtype"] for k in stored) and str(
+        act.dtype) == spec["action"]["dtype"]
+
+
+def _metadata_out(version: Version, dataset_id: str, found, minari_version: str
+                  ) -> dict[str, Any]:
+    """What the export's metadata says: the source's authorship, requirements and reference
+    scores kept; for a derived version, which op made it from which ids."""
+    source_version, source = found if found else (None, {})
+    meta = {k: source[k] for k in ("author", "author_email", "code_permalink", "requirements",
+                                   "ref_min_score", "ref_max_score",
+                                   "num_episodes_average_score") if k in source}
+    for k in ("author", "author_email"):  # Minari's API takes sets; its JSON has lists
+        if k in meta:
+            meta[k] = set(meta[k]) if isinstance(meta[k], list | tuple) else {meta[k]}
+    op = version.manifest["op"]["kind"]
+    if source_version is not None and source_version.id == version.id:
+        meta |= {k: source[k] for k in ("algorithm_name", "description") if k in source}
+    else:
+        made = (f"irpo-data {op} of {', '.join(p[:12] for p in version.parents)}"
+                if version.parents else f"irpo-data {op}")
+        origin = (f"; from Minari {source.get('dataset_id')}: {source.get('description', '')}"
+                  if source else "")
+        meta |= {"algorithm_name": f"irpo-data {op}",
+                 "description": f"version {version.label} ({version.id}), {made}{origin}"}
+    return meta | {"dataset_id": dataset_id, "minari_version": minari_version}
 
 
 def _buffers(version: Version) -> Iterator[Any]:
@@ -424,6 +521,7 @@ def export_minari(
     are Boxes (or a Dict of Boxes) of the stored shapes and dtypes; the env spec is the task
     card's env id, if any. An existing dataset id is refused unless ``overwrite``.
     """
+    from gymnasium.envs.registration import EnvSpec
     from minari import __version__ as minari_version
     from minari.dataset.minari_dataset import parse_dataset_id
     from minari.dataset.minari_storage import MinariStorage
@@ -449,20 +547,23 @@ def export_minari(
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # Minari warns about every metadata field left out
+            found = minari_source(version)
+            source = found[1] if found else None
+            spec = (EnvSpec.from_json(source["env_spec"]) if source and source.get("env_spec")
+                    else _env_spec(version.card))
+            obs_space, act_space = _spaces_out(version, source, spec)
             storage = MinariStorage.new(
                 tmp / "data",
-                observation_space=_obs_space(version.spec["obs"]),
-                action_space=_box(version.spec["action"]),
-                env_spec=_env_spec(version),
+                observation_space=obs_space,
+                action_space=act_space,
+                env_spec=spec,
                 data_format=backend,
-                jpeg_encoding=False,
+                jpeg_encoding=bool(source.get("jpeg_encoding", False)) if source else False,
             )
-            storage.update_metadata({
-                "dataset_id": dataset_id,
-                "minari_version": minari_version,
-                "algorithm_name": f"irpo-data {version.manifest['op']['kind']}",
-                "description": f"irpo-data version {version.name or ''} ({version.id})",
-            })
+            extra = _metadata_out(version, dataset_id, found, minari_version)
+            if source and source.get("eval_env_spec"):
+                extra["eval_env_spec"] = source["eval_env_spec"]
+            storage.update_metadata(extra)
             storage.update_episodes(_buffers(version))
         _write_namespaces(root, dataset_id)
         if final.exists():
