@@ -146,7 +146,8 @@ def test_ppo_help_shows_every_default():
     out = runner.invoke(app, ["train", "ppo", "--help"])
     assert out.exit_code == 0
     text = " ".join(line.strip("│ ") for line in out.output.splitlines())
-    helps = {part.split()[0]: part for part in re.split(r"\s--(?=[a-z-]+\s+<)", text)[1:]}
+    helps = {part.split()[0].split(",")[0]: part
+             for part in re.split(r"\s--(?=[a-z,-]+\s+<)", text)[1:]}
     for flag in ("preset", "lambda", "steps", "value-warmup", "envs", "env-processes", "lr",
                  "checkpoint-every", "kl-reduction", "kl-schedule", "seed"):
         assert "default" in helps[flag], (flag, helps[flag])
