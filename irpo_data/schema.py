@@ -95,12 +95,16 @@ def column_to_numpy(col: pa.Array | pa.ChunkedArray, spec: dict[str, Any]) -> np
     return col.to_numpy(zero_copy_only=False)
 
 
-def _as_float(a: Any, what: str) -> np.ndarray:
+def _as_float(a: Any, what: str, keep_int: bool = False) -> np.ndarray:
+    """Float arrays as they are; integers kept with ``keep_int`` (Discrete actions, integer
+    rewards: an export gives back their dtype), else made float32; anything else refused."""
     a = np.asarray(a)
+    if a.dtype.kind in "iu" and keep_int:
+        return a
     if a.dtype.kind in "iub":
         a = a.astype(np.float32)
     if str(a.dtype) not in FLOAT_DTYPES:
-        raise InvalidData(f"{what} has dtype {a.dtype}; expected float32 or float64")
+        raise InvalidData(f"{what} has dtype {a.dtype}; expected float32, float64 or integers")
     return a
 
 
@@ -111,10 +115,14 @@ def normalise(ep: Episode, index: int) -> Episode:
         raise InvalidData(f"episode {index} has no steps")
 
     def col(a: Any, what: str, rows: int, kind: str = "float") -> np.ndarray:
-        a = _as_float(a, f"episode {index} {what}") if kind == "float" else np.asarray(a, bool)
+        keep_int = what in ("action", "reward")
+        a = (_as_float(a, f"episode {index} {what}", keep_int) if kind == "float"
+             else np.asarray(a, bool))
         if len(a) != rows:
             raise InvalidData(f"episode {index}: {what} has {len(a)} rows, expected {rows}")
-        return a.reshape(rows, 1) if a.ndim == 1 and what not in ("reward",) else a
+        # a 1-D float column is (T, 1); integer actions (T,) are one Discrete choice per step
+        flat = what == "reward" or (what == "action" and a.dtype.kind in "iu")
+        return a.reshape(rows, 1) if a.ndim == 1 and not flat else a
 
     obs = ({k: col(v, f"obs[{k!r}]", t + 1) for k, v in ep.obs.items()}
            if isinstance(ep.obs, dict) else col(ep.obs, "obs", t + 1))

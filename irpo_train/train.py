@@ -110,6 +110,9 @@ def train_bc_on(
     """BC (Eq. 6) on a pinned version; the card names the version by id. ``progress`` hears
     each epoch's log; else ``reporter.epochs`` shows them."""
     version = store.get(dataset)
+    if not str(version.spec["action"]["dtype"]).startswith("float"):
+        raise InvalidData(f"version {dataset} has {version.spec['action']['dtype']} (discrete) "
+                          "actions; the trainers here train continuous actions only")
     task = task or version.task
     if version.task != task:
         raise SchemaMismatch(f"version {dataset} is of task {version.task!r}, not {task!r}")

@@ -145,18 +145,57 @@ def _spaces(data: Path, meta: dict[str, Any]) -> tuple[gym.Space, gym.Space]:
     return storage.observation_space, storage.action_space
 
 
+def _leaves(space: gym.Space, what: str, parts: tuple = ()) -> list[tuple[tuple, gym.Space]]:
+    """The Box leaves of a (nested) Dict or Tuple space, each with its path of keys and tuple
+    indices; anything else is refused."""
+    if isinstance(space, gym.spaces.Box):
+        return [(parts, space)]
+    if isinstance(space, gym.spaces.Dict):
+        return [leaf for k, sub in space.spaces.items() for leaf in _leaves(sub, what,
+                                                                             (*parts, k))]
+    if isinstance(space, gym.spaces.Tuple):
+        return [leaf for i, sub in enumerate(space.spaces) for leaf in _leaves(sub, what,
+                                                                                (*parts, i))]
+    raise SchemaMismatch(
+        f"{what} space {type(space).__name__} is not supported; irpo-data imports Box "
+        "observations, or Dicts and Tuples of them"
+    )
+
+
+def flat_key(parts: tuple) -> str:
+    """``("n", "b")`` -> ``n/b``; ``("t", 0)`` -> ``t/0``: one column of a nested observation."""
+    return "/".join(str(p) for p in parts)
+
+
 def _box_shapes(space: gym.Space, what: str) -> dict[str, tuple[int, ...]] | tuple[int, ...]:
-    """Shapes of a Box, or of each Box of a flat Dict; anything else is refused."""
+    """Shapes of a Box, or of each Box leaf of a (nested) Dict or Tuple, by flat key."""
     if isinstance(space, gym.spaces.Box):
         return tuple(space.shape)
-    if isinstance(space, gym.spaces.Dict) and all(
-        isinstance(s, gym.spaces.Box) for s in space.spaces.values()
-    ):
-        return {k: tuple(s.shape) for k, s in space.spaces.items()}
-    raise SchemaMismatch(
-        f"{what} space {type(space).__name__} is not supported; irpo-data imports Box or "
-        "Dict-of-Box spaces"
-    )
+    return {flat_key(parts): tuple(leaf.shape) for parts, leaf in _leaves(space, what)}
+
+
+def _action_shape(space: gym.Space) -> tuple[int, ...]:
+    """A Box's shape; a Discrete is one integer per step, a MultiDiscrete k of them."""
+    if isinstance(space, gym.spaces.Box):
+        return tuple(space.shape)
+    if isinstance(space, gym.spaces.Discrete):
+        return ()
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return tuple(space.shape)
+    raise SchemaMismatch(f"action space {type(space).__name__} is not supported; irpo-data "
+                         "imports Box, Discrete and MultiDiscrete actions")
+
+
+def _hdf5_path(parts: tuple) -> str:
+    """Where Minari's hdf5 backend keeps a leaf: a Tuple's item i is ``_index_i``."""
+    return "/".join(f"_index_{p}" if isinstance(p, int) else p for p in parts)
+
+
+def _leaf_paths(space: gym.Space) -> dict[str, tuple]:
+    """Flat key -> path of each leaf of a Dict or Tuple observation space ({} for a Box)."""
+    if isinstance(space, gym.spaces.Box):
+        return {}
+    return {flat_key(parts): parts for parts, _ in _leaves(space, "observation")}
 
 
 # -- reading the backends ------------------------------------------------------------------------
@@ -174,7 +213,7 @@ def _h5_read(fid: Any, name: str) -> np.ndarray:
     return out
 
 
-def _episodes_hdf5(data: Path, n: int, obs_shape) -> Iterator[Episode]:
+def _episodes_hdf5(data: Path, n: int, obs_paths: dict[str, tuple]) -> Iterator[Episode]:
     import h5py
 
     path = data / _HDF5_FILE
@@ -185,8 +224,9 @@ def _episodes_hdf5(data: Path, n: int, obs_shape) -> Iterator[Episode]:
             g = f"episode_{i}"
             if g not in f:
                 raise InvalidData(f"{path} has no {g} but its metadata says {n} episodes")
-            obs = ({k: _h5_read(f.id, f"{g}/observations/{k}") for k in obs_shape}
-                   if isinstance(obs_shape, dict) else _h5_read(f.id, f"{g}/observations"))
+            obs = ({k: _h5_read(f.id, f"{g}/observations/{_hdf5_path(parts)}")
+                    for k, parts in obs_paths.items()}
+                   if obs_paths else _h5_read(f.id, f"{g}/observations"))
             try:
                 ok = _h5_read(f.id, f"{g}/infos/is_success")
             except KeyError:
@@ -218,11 +258,18 @@ def _read_arrow_folder(folder: Path, fmt: str) -> pa.Table:
     return pa.concat_tables(tables).combine_chunks()
 
 
-def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str) -> Iterator[Episode]:
+def _arrow_leaf(col: pa.Array, parts: tuple) -> pa.Array:
+    for p in parts:
+        col = col.field(str(p))
+    return col
+
+
+def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str,
+                    obs_paths: dict[str, tuple]) -> Iterator[Episode]:
     for i in range(n):
         table = _read_arrow_folder(data / str(i), fmt)
         obs_col = table.column("observations").chunk(0)
-        obs = ({k: _fixed(obs_col.field(k), s) for k, s in obs_shape.items()}
+        obs = ({k: _fixed(_arrow_leaf(obs_col, obs_paths[k]), s) for k, s in obs_shape.items()}
                if isinstance(obs_shape, dict) else _fixed(obs_col, obs_shape))
         t = table.num_rows - 1  # actions, rewards and flags carry one padding row at the end
 
@@ -234,7 +281,10 @@ def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str) -> Itera
             infos = table.column("infos").chunk(0)
             if "is_success" in [f.name for f in infos.type] and len(infos):
                 success = bool(infos.field("is_success")[-1].as_py())
-        yield Episode(obs=obs, action=_fixed(table.column("actions").chunk(0), act_shape)[:t],
+        actions = table.column("actions").chunk(0)
+        action = (_fixed(actions, act_shape) if pa.types.is_fixed_size_list(actions.type)
+                  else actions.to_numpy(zero_copy_only=False))[:t]
+        yield Episode(obs=obs, action=action,
                       reward=scalar("rewards"), terminated=scalar("terminations"),
                       truncated=scalar("truncations"), success=success)
 
@@ -261,9 +311,8 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
         raise InvalidData(f"{data / METADATA}: its spaces do not deserialise "
                           f"({type(e).__name__}: {str(e)[:200]})") from None
     obs_shape = _box_shapes(obs_space, "observation")
-    act_shape = _box_shapes(act_space, "action")
-    if isinstance(act_shape, dict):
-        raise SchemaMismatch("a Dict action space is not supported; irpo-data imports Box actions")
+    obs_paths = _leaf_paths(obs_space)
+    act_shape = _action_shape(act_space)
     n = meta.get("total_episodes", 0)
     if not isinstance(n, int) or isinstance(n, bool) or n < 0:
         raise InvalidData(f"{data / METADATA}: total_episodes is {n!r}, not a count")
@@ -274,9 +323,9 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
                           f"{present} episodes; refused")
     try:
         if fmt == "hdf5":
-            episodes = list(_episodes_hdf5(data, n, obs_shape))
+            episodes = list(_episodes_hdf5(data, n, obs_paths))
         elif fmt in ("arrow", "parquet"):
-            episodes = list(_episodes_arrow(data, n, obs_shape, act_shape, fmt))
+            episodes = list(_episodes_arrow(data, n, obs_shape, act_shape, fmt, obs_paths))
         else:
             episodes = _episodes_other(data, n, fmt)
     except (ValueError, KeyError, TypeError, OSError, pa.ArrowException) as e:
@@ -370,13 +419,38 @@ def import_minari(
 
 def _box(spec: dict[str, Any]) -> gym.spaces.Box:
     dtype = np.dtype(spec["dtype"])
+    if dtype.kind in "iu":
+        info = np.iinfo(dtype)
+        return gym.spaces.Box(info.min, info.max, shape=tuple(spec["shape"]), dtype=dtype)
     return gym.spaces.Box(-np.inf, np.inf, shape=tuple(spec["shape"]), dtype=dtype)
 
 
 def _obs_space(spec: dict[str, Any]) -> gym.Space:
-    if "fields" in spec:
-        return gym.spaces.Dict({k: _box(s) for k, s in spec["fields"].items()})
-    return _box(spec)
+    """Boxes of the stored shapes; a nested observation's ``a/b`` keys as nested Dicts."""
+    if "fields" not in spec:
+        return _box(spec)
+    tree: dict[str, Any] = {}
+    for key, leaf in spec["fields"].items():
+        *parents, last = key.split("/")
+        node = tree
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[last] = _box(leaf)
+
+    def build(node: dict[str, Any]) -> gym.spaces.Dict:
+        return gym.spaces.Dict({k: build(v) if isinstance(v, dict) else v
+                                for k, v in node.items()})
+
+    return build(tree)
+
+
+def _nest(space: gym.Space, flat: dict[str, np.ndarray], parts: tuple = ()) -> Any:
+    """A flat observation ({``a/b``: array}) shaped as ``space`` nests it (Dicts, Tuples)."""
+    if isinstance(space, gym.spaces.Dict):
+        return {k: _nest(sub, flat, (*parts, k)) for k, sub in space.spaces.items()}
+    if isinstance(space, gym.spaces.Tuple):
+        return tuple(_nest(sub, flat, (*parts, i)) for i, sub in enumerate(space.spaces))
+    return flat[flat_key(parts)]
 
 
 def _env_spec(card) -> Any:
@@ -422,7 +496,7 @@ def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[
     def fits(obs: gym.Space, act: gym.Space) -> bool:
         try:
             return (_box_shapes(obs, "observation") == _stored_shapes(version.spec["obs"])
-                    and tuple(act.shape) == tuple(version.spec["action"]["shape"]))
+                    and _action_shape(act) == tuple(version.spec["action"]["shape"]))
         except SchemaMismatch:
             return False
 
@@ -452,7 +526,8 @@ def _stored_shapes(spec: dict[str, Any]):
 
 
 def _dtypes_match(obs: gym.Space, act: gym.Space, spec: dict[str, Any]) -> bool:
-    spaces = obs.spaces if isinstance(obs, gym.spaces.Dict) else {"": obs}
+    spaces = ({flat_key(parts): leaf for parts, leaf in _leaves(obs, "observation")}
+              if not isinstance(obs, gym.spaces.Box) else {"": obs})
     stored = spec["obs"]["fields"] if "fields" in spec["obs"] else {"": spec["obs"]}
     return all(str(spaces[k].dtype) == stored[k]["dtype"] for k in stored) and str(
         act.dtype) == spec["action"]["dtype"]
@@ -482,12 +557,15 @@ def _metadata_out(version: Version, dataset_id: str, found, minari_version: str
     return meta | {"dataset_id": dataset_id, "minari_version": minari_version}
 
 
-def _buffers(version: Version) -> Iterator[Any]:
-    """One ``EpisodeBuffer`` per episode, from :meth:`Version.iter_episodes`."""
+def _buffers(version: Version, obs_space: gym.Space) -> Iterator[Any]:
+    """One ``EpisodeBuffer`` per episode, from :meth:`Version.iter_episodes`, its observation
+    nested as ``obs_space`` (Dicts and Tuples)."""
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
+    nested = not isinstance(obs_space, gym.spaces.Box)
     for ep in version.iter_episodes(columns=[]):
-        yield EpisodeBuffer(observations=ep.obs, actions=ep.action, rewards=ep.reward,
+        obs = _nest(obs_space, ep.obs) if nested else ep.obs
+        yield EpisodeBuffer(observations=obs, actions=ep.action, rewards=ep.reward,
                             terminations=ep.terminated, truncations=ep.truncated)
 
 
@@ -564,7 +642,7 @@ def export_minari(
             if source and source.get("eval_env_spec"):
                 extra["eval_env_spec"] = source["eval_env_spec"]
             storage.update_metadata(extra)
-            storage.update_episodes(_buffers(version))
+            storage.update_episodes(_buffers(version, obs_space))
         _write_namespaces(root, dataset_id)
         if final.exists():
             old = final.parent / f".tmp-irpo-old-{uuid.uuid4().hex[:12]}"

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import tempfile
-import warnings
 from pathlib import Path
 
-import gymnasium as gym
 import minari
 import numpy as np
 import pytest
@@ -14,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import irpo_data
-from irpo_data.errors import InvalidData, NameExists, SchemaMismatch
+from irpo_data.errors import InvalidData, NameExists
 from irpo_data.interop.minari import export_minari, import_minari
 from tests.factories import reach_cell_goal, reach_version
 from tests.irpo_data.interop_factories import make_minari_dataset
@@ -123,23 +121,6 @@ def test_not_a_minari_dataset(store, minari_root, tmp_path):
         with pytest.raises(InvalidData, match=r"is not a Minari dataset \(no data/metadata.json"):
             import_minari(store, str(what))
     assert store.refs() == {}
-
-
-def test_unsupported_spaces_are_refused(store, minari_root):
-    from minari.data_collector.episode_buffer import EpisodeBuffer
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        minari.create_dataset_from_buffers(
-            "test/discrete-v0",
-            [EpisodeBuffer(observations=np.zeros((3, 2), np.float32), actions=np.array([0, 1]),
-                           rewards=np.zeros(2), terminations=np.zeros(2, bool),
-                           truncations=np.array([False, True]))],
-            observation_space=gym.spaces.Box(-1, 1, (2,), np.float32),
-            action_space=gym.spaces.Discrete(2),
-        )
-    with pytest.raises(SchemaMismatch, match="Box"):
-        import_minari(store, "test/discrete-v0")
 
 
 def test_nan_is_refused_naming_episode_and_step_unless_allowed(store, minari_root):

@@ -105,3 +105,87 @@ def test_a_task_version_exports_an_env_that_a_fresh_process_recovers(store, mina
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "irpo/Reach-v0 (3,)" in out.stdout
+
+
+
+def _nested_dataset(dataset_id, backend, action_space):
+    import gymnasium as gym
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    box = lambda *shape: gym.spaces.Box(-2, 5, shape, np.float32)  # noqa: E731
+    space = gym.spaces.Dict({"a": box(2), "n": gym.spaces.Dict({"b": box(1)}),
+                             "t": gym.spaces.Tuple((box(3), box(1)))})
+    rng = np.random.default_rng(0)
+    episodes = []
+    for t in (3, 5):
+        obs = {"a": rng.uniform(-1, 1, (t + 1, 2)).astype(np.float32),
+               "n": {"b": rng.uniform(-1, 1, (t + 1, 1)).astype(np.float32)},
+               "t": (rng.uniform(-1, 1, (t + 1, 3)).astype(np.float32),
+                     rng.uniform(-1, 1, (t + 1, 1)).astype(np.float32))}
+        actions = np.stack([action_space.sample() for _ in range(t)])
+        episodes.append(EpisodeBuffer(observations=obs, actions=actions,
+                                      rewards=rng.integers(-3, 3, t),
+                                      terminations=np.zeros(t, bool),
+                                      truncations=np.arange(t) == t - 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return minari.create_dataset_from_buffers(
+            dataset_id, episodes, observation_space=space, action_space=action_space,
+            data_format=backend, algorithm_name="t", author="t", author_email="t@t",
+            code_permalink="t", description="nested")
+
+
+def _same_obs(a, b):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _same_obs(a[k], b[k])
+    elif isinstance(a, tuple):
+        assert isinstance(b, tuple) and len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _same_obs(x, y)
+    else:
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+@pytest.mark.parametrize("kind", ["discrete", "multidiscrete"])
+def test_nested_observations_and_discrete_actions_round_trip(store, minari_home, backend, kind):
+    import gymnasium as gym
+
+    action_space = gym.spaces.Discrete(4) if kind == "discrete" else \
+        gym.spaces.MultiDiscrete([3, 5])
+    source = _nested_dataset(f"nested/{kind}-v0", backend, action_space)
+    v = import_minari(store, f"nested/{kind}-v0")
+    assert set(v.spec["obs"]["fields"]) == {"a", "n/b", "t/0", "t/1"}
+    arrays = v.to_numpy(["obs", "action", "reward"])
+    assert arrays["action"].dtype == np.int64 and arrays["reward"].dtype.kind == "i"
+    assert arrays["obs.t/0"].shape == (8, 3)
+    rows = store.sql(f'SELECT count(*) AS n FROM "{v.name}".steps').column("n").to_pylist()
+    assert rows == [8]
+    boosted = store.boost(v, v, key="none", f="none")  # a derived version of the same episodes
+    for target in ("hdf5", "arrow"):
+        out = f"back/{kind}-{target}-v0"
+        export_minari(boosted, out, backend=target)
+        back = _load(out)
+        assert back.observation_space == source.observation_space
+        assert back.action_space == source.action_space
+        for ep_a, ep_b in zip(source.iterate_episodes(), back.iterate_episodes(), strict=True):
+            _same_obs(ep_a.observations, ep_b.observations)
+            np.testing.assert_array_equal(ep_a.actions, ep_b.actions)
+            assert ep_a.rewards.dtype == ep_b.rewards.dtype
+
+
+def test_trainers_refuse_discrete_actions_in_one_line(store, minari_home):
+    pytest.importorskip("torch")
+    import gymnasium as gym
+
+    from irpo_data.errors import InvalidData
+    from irpo_train.train import train_bc_on
+
+    _nested_dataset("nested/train-v0", "hdf5", gym.spaces.Discrete(4))
+    v = import_minari(store, "nested/train-v0")
+    with pytest.raises(InvalidData, match="continuous actions"):
+        train_bc_on(store, v.id)
