@@ -189,3 +189,58 @@ def test_trainers_refuse_discrete_actions_in_one_line(store, minari_home):
     v = import_minari(store, "nested/train-v0")
     with pytest.raises(InvalidData, match="continuous actions"):
         train_bc_on(store, v.id)
+
+
+def _check_integrity(dataset):
+    """What Minari's own test helpers check of a dataset: every episode's data against the
+    spaces and the totals in the metadata."""
+    total_steps = 0
+    episodes = list(dataset.iterate_episodes())
+    assert len(episodes) == dataset.total_episodes
+    for ep in episodes:
+        t = len(ep.actions)
+        total_steps += t
+        assert len(ep.rewards) == len(ep.terminations) == len(ep.truncations) == t
+        obs = ep.observations
+        first = {k: v[0] for k, v in obs.items()} if isinstance(obs, dict) else obs[0]
+        assert dataset.observation_space.contains(first), first
+        for a in ep.actions:
+            assert dataset.action_space.contains(a), a
+        assert bool(ep.terminations[-1]) or bool(ep.truncations[-1])
+    assert total_steps == dataset.total_steps
+
+
+def _versions(store, minari_home):
+    from irpo_data.interop.d4rl import import_d4rl
+    from tests.irpo_data.interop_factories import make_d4rl_file
+
+    made = _source(minari_home, "hdf5")
+    imported = import_minari(store, made.dataset_id)
+    again = import_minari(store, str(made.path), name="again")
+    reach = reach_version(store, [(1, 4), (2, 3), (9, 5)])  # as a rollout writes it
+    return {
+        "imported": imported,
+        "boosted": store.boost(imported, again, f="return", key="none"),
+        "rolled-out": reach,
+        "d4rl": import_d4rl(store, make_d4rl_file(minari_home, (5, 6, 4))),
+    }
+
+
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+def test_exports_pass_minaris_own_checks(store, minari_home, backend):
+    import minari
+
+    for kind, v in _versions(store, minari_home).items():
+        dataset_id = f"check/{kind}-{backend[0]}-v0"
+        export_minari(v, dataset_id, backend=backend)
+        dataset = _load(dataset_id)
+        _check_integrity(dataset)
+        if dataset.spec.env_spec is not None and kind != "rolled-out":
+            assert dataset.recover_environment() is not None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            both = minari.combine_datasets([dataset, _load(dataset_id)],
+                                           f"twice-{kind}-{backend[0]}-v0")
+        assert both.total_episodes == 2 * dataset.total_episodes
+        minari.delete_dataset(dataset_id)
+        assert dataset_id not in minari.list_local_datasets()
