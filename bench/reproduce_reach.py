@@ -47,8 +47,8 @@ TARGET = -25.0
 
 def _config(args) -> CycleConfig:
     return CycleConfig(task="reach", iterations=args.iterations, goals=args.goals,
-                       preset=args.preset, ppo_steps=args.ppo_steps, lambdas=[args.lam],
-                       ppo_lr=args.ppo_lr, value_warmup=args.value_warmup,
+                       preset=args.preset, total_timesteps=args.ppo_steps, kl_coef=[args.lam],
+                       learning_rate=args.ppo_lr, value_warmup_steps=args.value_warmup,
                        envs=args.envs, env_processes=args.env_processes, workers=args.workers,
                        select_every=args.select_every, log_std_floor=args.log_std_floor,
                        seed=args.seed)

@@ -293,14 +293,16 @@ def cycle(
     iterations: Annotated[int, _c("iterations", "--iterations")] = default(CYCLE, "iterations"),
     start: Annotated[str | None, _c("start", "--from")] = None,
     f: Annotated[str | None, _c("f", "--f", show_default=False)] = None,
-    lam: Annotated[str, _c("lambdas", "--lambda", note="Comma-separated; in nats per action "
+    lam: Annotated[str, _c("kl_coef", "--lambda", note="Comma-separated; in nats per action "
                            "dimension (the preset's KL reduction: mean).")
-                   ] = ",".join(str(x) for x in default(CYCLE, "lambdas")),
-    ppo_steps: Annotated[int, _c("ppo_steps", "--ppo-steps")] = default(CYCLE, "ppo_steps"),
+                   ] = ",".join(str(x) for x in default(CYCLE, "kl_coef")),
+    ppo_steps: Annotated[int, _c("total_timesteps", "--ppo-steps", "--steps")
+                         ] = default(CYCLE, "total_timesteps"),
     preset: Annotated[str | None, _c("preset", "--preset", show_default=False)] = None,
-    ppo_lr: Annotated[float | None, _c("ppo_lr", "--ppo-lr", show_default=False)] = None,
-    value_warmup: Annotated[int | None, _c("value_warmup", "--value-warmup")
-                            ] = default(CYCLE, "value_warmup"),
+    ppo_lr: Annotated[float | None, _c("learning_rate", "--ppo-lr", "--lr", show_default=False)
+                      ] = None,
+    value_warmup: Annotated[int | None, _c("value_warmup_steps", "--value-warmup")
+                            ] = default(CYCLE, "value_warmup_steps"),
     envs: Annotated[int | None, _c("envs", "--envs", show_default=False)] = None,
     env_processes: Annotated[int | None, _c("env_processes", "--env-processes",
                                             show_default=False)] = None,
@@ -336,10 +338,12 @@ def cycle(
         if task is None:
             raise InvalidData("--task is required (or --resume RUN)")
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
-                             lambdas=_parse_lambdas(lam), ppo_steps=ppo_steps, preset=preset,
+                             kl_coef=_parse_lambdas(lam), total_timesteps=ppo_steps,
+                             preset=preset,
                              envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, ppo_goals=ppo_goals,
-                             value_warmup=value_warmup, ppo_lr=ppo_lr, bc_epochs=bc_epochs,
+                             value_warmup_steps=value_warmup, learning_rate=ppo_lr,
+                             bc_epochs=bc_epochs,
                              select_every=select_every, select_goals=select_goals,
                              log_std_floor=log_std_floor, goals=goals,
                              workers=workers, seed=seed, device=device, executor=executor)
@@ -389,7 +393,7 @@ def quickstart(store: StoreOpt = None) -> None:
     config = quickstart_config()
     run_id = new_run(s, config)
     notice(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
-           f"goals {config.goals}, {config.ppo_steps} PPO steps each")
+           f"goals {config.goals}, {config.total_timesteps} PPO steps each")
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
     emit_rows(_report_rows(records), "table", title=f"report of {run_id}")

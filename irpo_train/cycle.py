@@ -30,6 +30,11 @@ from irpo_train.progress import Reporter
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
 
+RENAMED = {"lambdas": "kl_coef", "ppo_steps": "total_timesteps",
+           "value_warmup": "value_warmup_steps", "ppo_lr": "learning_rate"}
+"""A cycle's old field names -> today's (KLPPOConfig's and the cards')."""
+
+
 @dataclass
 class CycleConfig:
     """Arguments of a cycle. Budgets default to small values; the paper's are in the cards."""
@@ -42,16 +47,17 @@ class CycleConfig:
     """D_0: a version (name, id or prefix); None runs the task's demonstrator first."""
     f: str | None = None
     """Indicator of boost (default: the task card's)."""
-    lambdas: list[float] = field(default_factory=lambda: [0.1])
-    """λ_k per iteration; one value applies to all, else one per iteration."""
+    kl_coef: list[float] = field(default_factory=lambda: [0.1])
+    """λ_k (KLPPOConfig.kl_coef) per iteration; one value applies to all, else one per
+    iteration."""
     preset: str | None = None
     """The task card's PPO preset (``paper``, ``authors``; None: the card's default)."""
-    ppo_steps: int = 20_000
+    total_timesteps: int = 20_000
     """Env steps of each PPO run (``total_timesteps``; the warm-up is included only when the
     preset's warm-up is ``inside``)."""
-    value_warmup: int | None = 2_048
+    value_warmup_steps: int | None = 2_048
     """Value warm-up env steps of each PPO run (None: the preset's)."""
-    ppo_lr: float | None = None
+    learning_rate: float | None = None
     """PPO learning rate (None: the preset's)."""
     envs: int | None = None
     """Parallel PPO environments (None: the preset's)."""
@@ -85,6 +91,13 @@ class CycleConfig:
     executor: str = "local"
     """Where rollouts run: local processes or ray."""
 
+    @classmethod
+    def from_record(cls, values: dict[str, Any]) -> CycleConfig:
+        """A run file's config; runs written before the names were those of KLPPOConfig
+        (``lambdas``, ``ppo_steps``, ``value_warmup``, ``ppo_lr``) read the same."""
+        values = {RENAMED.get(k, k): v for k, v in values.items()}
+        return cls(**values)
+
     def select_keys(self) -> str:
         """``select_goals`` as PPO's selection takes it: ``cycle`` becomes the cycle's cells."""
         if self.select_goals != "cycle":
@@ -97,8 +110,9 @@ class CycleConfig:
 
     def ppo_overrides(self, k: int) -> dict[str, Any]:
         """This cycle's overrides of the preset's KL-PPO settings for iteration ``k``."""
-        return {"kl_coef": self.lam(k), "total_timesteps": self.ppo_steps,
-                "value_warmup_steps": self.value_warmup, "learning_rate": self.ppo_lr,
+        return {"kl_coef": self.lam(k), "total_timesteps": self.total_timesteps,
+                "value_warmup_steps": self.value_warmup_steps,
+                "learning_rate": self.learning_rate,
                 "n_envs": self.envs, "env_processes": self.env_processes,
                 "seed": self.seed + k, "checkpoint_every": self.checkpoint_every,
                 "log_std_floor": self.log_std_floor, "device": self.device}
@@ -110,15 +124,15 @@ class CycleConfig:
         return ppo_config(self.task, self.preset, **self.ppo_overrides(k))
 
     def lam(self, k: int) -> float:
-        return self.lambdas[0] if len(self.lambdas) == 1 else self.lambdas[k - 1]
+        return self.kl_coef[0] if len(self.kl_coef) == 1 else self.kl_coef[k - 1]
 
     def check(self) -> None:
         if self.iterations < 1:
             raise InvalidData(f"--iterations must be at least 1, got {self.iterations}")
-        if len(self.lambdas) not in (1, self.iterations):
+        if len(self.kl_coef) not in (1, self.iterations):
             raise InvalidData(f"give one λ or one per iteration ({self.iterations}), "
-                              f"got {len(self.lambdas)}")
-        if any(lam < 0 for lam in self.lambdas):
+                              f"got {len(self.kl_coef)}")
+        if any(lam < 0 for lam in self.kl_coef):
             raise InvalidData("λ must be >= 0")
         if self.ppo_goals not in ("cycle", "env"):
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
@@ -152,7 +166,8 @@ def quickstart_config() -> CycleConfig:
     initial value, and the noisy policy then never reaches a 1 cm goal in training); the lr is
     2e-5 (the README says what 1e-4 did)."""
     return CycleConfig(task="reach", iterations=3, goals="sample:200", preset="authors",
-                       ppo_steps=32_768, value_warmup=8_192, ppo_lr=2e-5, lambdas=[0.1],
+                       total_timesteps=32_768, value_warmup_steps=8_192, learning_rate=2e-5,
+                       kl_coef=[0.1],
                        bc_epochs=200, select_every=16_384, select_goals="cycle", workers=2)
 
 
@@ -231,7 +246,7 @@ def _resume_locked(store, run_id: str, notify: Notify | None,
     run = load_run(store, run_id)  # read again under the lock
     if run["status"] == "finished":
         raise InvalidData(f"run {run_id} is finished; start a new one with `irpo-data cycle`")
-    config = CycleConfig(**run["config"])
+    config = CycleConfig.from_record(run["config"])
     notify = notify or (lambda message: None)
     runner = _Runner(store, run, config, notify, progress or Reporter())
     runner.run()

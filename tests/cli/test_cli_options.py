@@ -20,7 +20,8 @@ def _command(*path: str):
 def test_cycle_defaults_are_the_configs():
     library = {f.name: f for f in dataclasses.fields(CycleConfig)}
     cli = {p.name: p.default for p in _command("cycle").params}
-    renamed = {"lam": "lambdas", "start": "start", "resume_run": None, "store": None}
+    renamed = {"lam": "kl_coef", "ppo_steps": "total_timesteps", "ppo_lr": "learning_rate",
+               "value_warmup": "value_warmup_steps", "resume_run": None, "store": None}
     checked = 0
     for name, value in cli.items():
         field = renamed.get(name, name)
@@ -28,7 +29,7 @@ def test_cycle_defaults_are_the_configs():
             continue
         f = library[field]
         want = f.default_factory() if f.default is dataclasses.MISSING else f.default
-        if field == "lambdas":
+        if field == "kl_coef":
             want = ",".join(str(x) for x in want)
         assert value == want, (name, value, want)
         checked += 1

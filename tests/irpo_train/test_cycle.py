@@ -21,8 +21,8 @@ GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))  # 11 goals
 
 
 def tiny(**overrides) -> CycleConfig:
-    values = dict(task="reach", iterations=2, goals=GOALS, ppo_steps=512, value_warmup=256,
-                  bc_epochs=30, lambdas=[0.1], preset="paper")
+    values = dict(task="reach", iterations=2, goals=GOALS, total_timesteps=512,
+                  value_warmup_steps=256, bc_epochs=30, kl_coef=[0.1], preset="paper")
     return CycleConfig(**(values | overrides))
 
 
@@ -143,7 +143,7 @@ KILLER = textwrap.dedent("""
 ])
 def test_resume_after_sigkill_in_each_step_kind(store, target, when):
     # PPO's learning rate is tiny, so pi1_star acts as pi1_0 and R1 is not empty.
-    run_id = new_run(store, tiny(iterations=1, ppo_lr=1e-12))
+    run_id = new_run(store, tiny(iterations=1, learning_rate=1e-12))
     proc = subprocess.run([sys.executable, "-c", KILLER, str(store.root), run_id, target, when],
                           cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
                           capture_output=True, text=True, timeout=300)
@@ -192,8 +192,8 @@ def test_a_single_goal_cycle_keeps_every_rollout_and_boosts_by_return(store):
     env.close()
     d0 = store.ingest(episodes, task="hopper", op="import")
     run = run_cycle(store, CycleConfig(task="hopper", iterations=1, start=d0.id,
-                                       goals="sample:2", ppo_steps=512, value_warmup=256,
-                                       bc_epochs=2))
+                                       goals="sample:2", total_timesteps=512,
+                                       value_warmup_steps=256, bc_epochs=2))
     steps = {s["kind"]: s for s in run["steps"]}
     assert steps["rollout"]["output"] is not None  # kept though Hopper reports no success
     d1 = store.get(steps["boost"]["output"])
@@ -225,8 +225,8 @@ def test_an_interrupted_ppo_step_resumes_from_its_checkpoint_and_ends_the_same(t
     the start of the step) and commits the very policy an uninterrupted run commits."""
     import irpo_data
 
-    config = dict(iterations=1, preset="authors", envs=2, env_processes=1, ppo_steps=2048,
-                  value_warmup=512, checkpoint_every=1024)
+    config = dict(iterations=1, preset="authors", envs=2, env_processes=1, total_timesteps=2048,
+                  value_warmup_steps=512, checkpoint_every=1024)
     whole_store = irpo_data.init_store(tmp_path / "whole")
     whole = run_cycle(whole_store, tiny(**config))
     cut_store = irpo_data.init_store(tmp_path / "cut")
@@ -271,3 +271,10 @@ def test_a_run_is_resumed_by_one_process_at_a_time(store):
         with pytest.raises(StoreLocked, match=f"run {run_id} is being run by another process"):
             resume(store, run_id)
     assert load_run(store, run_id)["steps"] == []  # nothing ran
+
+
+def test_a_run_file_with_the_old_names_still_resumes():
+    config = CycleConfig.from_record({"task": "reach", "lambdas": [0.2], "ppo_steps": 1024,
+                                      "value_warmup": 128, "ppo_lr": 3e-5})
+    assert (config.kl_coef, config.total_timesteps, config.value_warmup_steps,
+            config.learning_rate) == ([0.2], 1024, 128, 3e-5)
