@@ -23,7 +23,10 @@ class Episode:
     ``terminated``, ``truncated``: (T,). ``success``: the last step's ``info['is_success']`` where
     the producer has it, else None (the store then uses ``terminated[-1]``). ``goal``: the goal
     when it is not in the observation (a D4RL ``infos/goal``), else None. ``extra``: per-step
-    columns (T, ...) kept as they are (a D4RL file's other ``infos/*``).
+    columns (T, ...) kept as they are (a D4RL file's other ``infos/*``, a Minari dataset's
+    ``infos`` as ``infos_<key>``, the info after each step). ``info0``: the info of the reset
+    (step 0) for each ``infos_<key>`` column, where the source has it (Minari). ``meta``: the
+    episode's metadata as the source kept it (Minari: ``seed``, ``options``), JSON-able.
     """
 
     obs: Obs
@@ -34,6 +37,8 @@ class Episode:
     success: bool | None = None
     goal: np.ndarray | None = None
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    info0: dict[str, np.ndarray] | None = None
+    meta: dict | None = None
 
     @property
     def length(self) -> int:

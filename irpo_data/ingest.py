@@ -5,6 +5,7 @@ Metrics are computed here, once: length, return, success, smoothness, goal and g
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -138,4 +139,24 @@ def _episode_rows(
         if isinstance(eps[0].obs, dict)
         else np.stack([ep.obs[-1] for ep in eps])
     )
-    return table.append_column("final_obs", final)
+    table = table.append_column("final_obs", final)
+    if any(ep.info0 for ep in eps):
+        keys = sorted(eps[0].info0 or {})
+        if any(sorted(ep.info0 or {}) != keys for ep in eps):
+            raise InvalidData("episodes differ in the keys of their reset infos")
+        table = table.append_column("info0", obs_array(
+            {k: np.stack([np.asarray(ep.info0[k]).reshape(-1) for ep in eps]) for k in keys}))
+    if any(ep.meta for ep in eps):
+        table = table.append_column("episode_meta", pa.array(
+            [json.dumps(ep.meta, sort_keys=True, default=_jsonable) if ep.meta else None
+             for ep in eps], pa.string()))
+    return table
+
+
+def _jsonable(value):
+    """numpy values in episode metadata as plain JSON."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"episode metadata holds a {type(value).__name__}")

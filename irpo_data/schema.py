@@ -138,6 +138,8 @@ def normalise(ep: Episode, index: int) -> Episode:
         success=ep.success,
         goal=None if ep.goal is None else np.asarray(ep.goal, np.float64).reshape(-1),
         extra={k: np.asarray(v) for k, v in ep.extra.items()},
+        info0=None if ep.info0 is None else {k: np.asarray(v) for k, v in ep.info0.items()},
+        meta=ep.meta,
     )
 
 

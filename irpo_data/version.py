@@ -126,6 +126,26 @@ class Version:
             return {k: column_to_numpy(col.field(k), s) for k, s in spec["fields"].items()}
         return column_to_numpy(col, spec)
 
+    def info0(self) -> dict[str, np.ndarray] | None:
+        """The reset infos (step 0) of every episode, per ``infos_<key>`` column (N, *shape),
+        where the source had them (Minari); else None."""
+        eps = self.episodes()
+        if "info0" not in eps.column_names:
+            return None
+        col = eps.column("info0").combine_chunks()
+        return {f.name: column_to_numpy(col.field(f.name), self.spec["extra"][f.name])
+                for f in col.type}
+
+    def episode_meta(self) -> list[dict[str, Any] | None]:
+        """Each episode's metadata as its source kept it (Minari: seed, options), or None."""
+        import json
+
+        eps = self.episodes()
+        if "episode_meta" not in eps.column_names:
+            return [None] * eps.num_rows
+        return [None if m is None else json.loads(m) for m in eps.column("episode_meta")
+                .to_pylist()]
+
     def iter_episodes(self, columns: Sequence[str] | None = None) -> Iterator[Episode]:
         """Each episode in order as an :class:`Episode`: T + 1 observations (the final one
         included), T actions, rewards and flags, and its extra step columns. The arrays are
@@ -138,6 +158,7 @@ class Version:
         success = eps.column("success").to_numpy(zero_copy_only=False)
         goals = eps.column("goal").to_pylist()
         keys = list(self.spec["obs"].get("fields", {}))
+        info0, meta = self.info0(), self.episode_meta()
         ends = np.cumsum(lengths)
         for i, (end, n) in enumerate(zip(ends, lengths, strict=True)):
             s = slice(int(end - n), int(end))
@@ -152,6 +173,8 @@ class Version:
                 success=bool(success[i]),
                 goal=None if goals[i] is None else np.asarray(goals[i]),
                 extra={c: steps[c][s] for c in extra},
+                info0=None if info0 is None else {k: v[i] for k, v in info0.items()},
+                meta=meta[i],
             )
 
     def __len__(self) -> int:

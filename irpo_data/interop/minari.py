@@ -231,11 +231,59 @@ def _episodes_hdf5(data: Path, n: int, obs_paths: dict[str, tuple]) -> Iterator[
                 ok = _h5_read(f.id, f"{g}/infos/is_success")
             except KeyError:
                 ok = None
-            yield Episode(obs=obs, action=_h5_read(f.id, f"{g}/actions"),
-                          reward=_h5_read(f.id, f"{g}/rewards"),
-                          terminated=_h5_read(f.id, f"{g}/terminations"),
-                          truncated=_h5_read(f.id, f"{g}/truncations"),
-                          success=None if ok is None or not ok.size else bool(ok[-1]))
+            action = _h5_read(f.id, f"{g}/actions")
+            infos = _h5_infos(f[g]["infos"]) if "infos" in f[g] else {}
+            yield _with_infos(Episode(obs=obs, action=action,
+                                      reward=_h5_read(f.id, f"{g}/rewards"),
+                                      terminated=_h5_read(f.id, f"{g}/terminations"),
+                                      truncated=_h5_read(f.id, f"{g}/truncations"),
+                                      success=None if ok is None or not ok.size
+                                      else bool(ok[-1])), infos)
+
+
+def _h5_infos(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
+    """Every numeric or bool dataset under an episode's ``infos`` group, by ``a/b`` path."""
+    import h5py
+
+    out: dict[str, np.ndarray] = {}
+    for key, obj in group.items():
+        if isinstance(obj, h5py.Group):
+            out |= _h5_infos(obj, f"{prefix}{key}/")
+        elif obj.dtype.kind in "biuf" and obj.shape:
+            out[f"{prefix}{key}"] = obj[()]
+    return out
+
+
+def _arrow_infos(col: pa.Array, prefix: str = "") -> dict[str, np.ndarray]:
+    """Every numeric or bool leaf of an episode's ``infos`` struct column, by ``a/b`` path."""
+    out: dict[str, np.ndarray] = {}
+    for i, f in enumerate(col.type):
+        leaf = col.field(i)
+        if pa.types.is_struct(f.type):
+            out |= _arrow_infos(leaf, f"{prefix}{f.name}/")
+        elif pa.types.is_fixed_size_list(f.type) or pa.types.is_list(f.type):
+            values = leaf.flatten().to_numpy(zero_copy_only=False)
+            if values.dtype.kind in "biuf" and len(leaf):
+                out[f"{prefix}{f.name}"] = values.reshape(len(leaf), -1).squeeze(-1) if \
+                    values.size == len(leaf) else values.reshape(len(leaf), -1)
+        else:
+            values = leaf.to_numpy(zero_copy_only=False)
+            if values.dtype.kind in "biuf":
+                out[f"{prefix}{f.name}"] = values
+    return out
+
+
+def _with_infos(ep: Episode, infos: dict[str, np.ndarray]) -> Episode:
+    """Minari's infos as step columns ``infos_<key>`` (the info after each step) and, where
+    they have T + 1 rows, the reset's info as ``info0``."""
+    t = len(ep.action)
+    for key, values in infos.items():
+        if len(values) == t + 1:
+            ep.extra[f"infos_{key}"] = values[1:]
+            ep.info0 = (ep.info0 or {}) | {f"infos_{key}": values[0]}
+        elif len(values) == t:
+            ep.extra[f"infos_{key}"] = values
+    return ep
 
 
 def _fixed(col: pa.Array, shape: tuple[int, ...]) -> np.ndarray:
@@ -276,17 +324,19 @@ def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str,
         def scalar(name: str, t: int = t, table: pa.Table = table) -> np.ndarray:
             return table.column(name).chunk(0).to_numpy(zero_copy_only=False)[:t]
 
-        success = None
+        success, infos = None, {}
         if "infos" in table.column_names:
-            infos = table.column("infos").chunk(0)
-            if "is_success" in [f.name for f in infos.type] and len(infos):
-                success = bool(infos.field("is_success")[-1].as_py())
+            col = table.column("infos").chunk(0)
+            if "is_success" in [f.name for f in col.type] and len(col):
+                ok = col.field("is_success")[-1].as_py()
+                success = bool(ok[0] if isinstance(ok, list) else ok)
+            infos = _arrow_infos(col)
         actions = table.column("actions").chunk(0)
         action = (_fixed(actions, act_shape) if pa.types.is_fixed_size_list(actions.type)
                   else actions.to_numpy(zero_copy_only=False))[:t]
-        yield Episode(obs=obs, action=action,
-                      reward=scalar("rewards"), terminated=scalar("terminations"),
-                      truncated=scalar("truncations"), success=success)
+        yield _with_infos(Episode(obs=obs, action=action, reward=scalar("rewards"),
+                                  terminated=scalar("terminations"),
+                                  truncated=scalar("truncations"), success=success), infos)
 
 
 def _episodes_minari_api(data: Path, n: int) -> Iterator[Episode]:
@@ -333,7 +383,37 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
                           f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
     for i, ep in enumerate(episodes):
         _check_shapes(ep, i, obs_shape, act_shape)
+    for ep, meta in zip(episodes, _episode_metadata(data, len(episodes)), strict=True):
+        ep.meta = meta
     return episodes
+
+
+def _episode_metadata(data: Path, n: int) -> list[dict[str, Any] | None]:
+    """Each episode's seed and reset options as Minari recorded them (None where neither)."""
+    from minari.dataset.minari_storage import MinariStorage
+
+    try:
+        records = list(MinariStorage.read(data).get_episode_metadata(range(n)))
+    except Exception:  # noqa: BLE001 - a dataset without per-episode metadata
+        return [None] * n
+    out = []
+    for r in records:
+        kept = {k: r[k] for k in ("seed", "options") if r.get(k) is not None}
+        out.append(_plain(kept) or None)
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """numpy values as JSON ones (so that a manifest and an export can hold them)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 def _episodes_present(data: Path, fmt: Any) -> int | None:
@@ -557,16 +637,52 @@ def _metadata_out(version: Version, dataset_id: str, found, minari_version: str
     return meta | {"dataset_id": dataset_id, "minari_version": minari_version}
 
 
-def _buffers(version: Version, obs_space: gym.Space) -> Iterator[Any]:
-    """One ``EpisodeBuffer`` per episode, from :meth:`Version.iter_episodes`, its observation
-    nested as ``obs_space`` (Dicts and Tuples)."""
+def _buffers(version: Version, obs_space: gym.Space, backend: str) -> Iterator[Any]:
+    """One ``EpisodeBuffer`` per episode, from :meth:`Version.iter_episodes`: its observation
+    nested as ``obs_space`` (Dicts and Tuples), its ``infos_*`` columns (with the reset's info
+    where kept) as Minari infos, its seed and options."""
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     nested = not isinstance(obs_space, gym.spaces.Box)
-    for ep in version.iter_episodes(columns=[]):
+    info_columns = [c for c in version.spec["extra"] if c.startswith("infos_")]
+    for ep in version.iter_episodes(columns=info_columns):
         obs = _nest(obs_space, ep.obs) if nested else ep.obs
+        meta = ep.meta or {}
         yield EpisodeBuffer(observations=obs, actions=ep.action, rewards=ep.reward,
-                            terminations=ep.terminated, truncations=ep.truncated)
+                            terminations=ep.terminated, truncations=ep.truncated,
+                            infos=_infos_out(ep, info_columns, backend) or None,
+                            seed=meta.get("seed"), options=meta.get("options"))
+
+
+def _arrow_dropped(version: Version) -> list[str]:
+    """The ``infos_*`` columns an arrow export leaves out: those without a reset row (a D4RL
+    file's), which Minari's arrow backend cannot store beside T + 1 observations."""
+    kept = set(version.info0() or {})
+    return [c for c in version.spec["extra"] if c.startswith("infos_") and c not in kept]
+
+
+def _infos_out(ep: Episode, columns: list[str], backend: str) -> dict[str, Any]:
+    """``infos_a/b`` columns as Minari's infos dict, nested by ``/`` for hdf5. Minari's arrow
+    backend cannot read back a 1-D array or a nested dict, so there they are lists and flat
+    ``a/b`` keys."""
+    out: dict[str, Any] = {}
+    for column in columns:
+        values = ep.extra[column]
+        if ep.info0 is not None and column in ep.info0:
+            first = np.asarray(ep.info0[column]).reshape((1, *values.shape[1:]))
+            values = np.concatenate([first.astype(values.dtype), values])
+        elif backend == "arrow":
+            continue  # arrow keeps infos beside the T + 1 observations: see _arrow_dropped
+        key = column[len("infos_"):]
+        if backend == "arrow":
+            out[key] = values.tolist() if values.ndim == 1 else values
+            continue
+        *parents, last = key.split("/")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[last] = values
+    return out
 
 
 def _write_namespaces(root: Path, dataset_id: str) -> None:
@@ -639,10 +755,15 @@ def export_minari(
                 jpeg_encoding=bool(source.get("jpeg_encoding", False)) if source else False,
             )
             extra = _metadata_out(version, dataset_id, found, minari_version)
+            dropped = _arrow_dropped(version) if backend == "arrow" else []
+            if dropped:
+                extra["description"] += (f"; step columns {', '.join(dropped)} are not in this "
+                                         "arrow export (no reset row); the hdf5 backend keeps "
+                                         "them")
             if source and source.get("eval_env_spec"):
                 extra["eval_env_spec"] = source["eval_env_spec"]
             storage.update_metadata(extra)
-            storage.update_episodes(_buffers(version, obs_space))
+            storage.update_episodes(_buffers(version, obs_space, backend))
         _write_namespaces(root, dataset_id)
         if final.exists():
             old = final.parent / f".tmp-irpo-old-{uuid.uuid4().hex[:12]}"

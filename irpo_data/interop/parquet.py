@@ -185,6 +185,13 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
     goals = eps.column("goal").to_pylist() if "goal" in eps.column_names else [None] * len(eps)
     success = (eps.column("success").to_pylist() if "success" in eps.column_names
                else [None] * len(eps))
+    info0 = None
+    if "info0" in eps.column_names:
+        col = eps.column("info0").combine_chunks()
+        info0 = {f.name: column_to_numpy(col.field(f.name), spec["extra"][f.name])
+                 for f in col.type if f.name in spec.get("extra", {})}
+    metas = ([None if m is None else json.loads(m) for m in eps.column("episode_meta").to_pylist()]
+             if "episode_meta" in eps.column_names else [None] * len(eps))
     out = []
     ends = np.cumsum(lengths)
     for i, (end, n) in enumerate(zip(ends.tolist(), lengths.tolist(), strict=True)):
@@ -198,6 +205,8 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
             truncated=trunc[s], success=success[i],
             goal=None if goals[i] is None else np.asarray(goals[i], np.float64),
             extra={k: v[s] for k, v in extra.items()},
+            info0=None if info0 is None else {k: v[i] for k, v in info0.items()},
+            meta=metas[i],
         ))
     return out
 

@@ -244,3 +244,83 @@ def test_exports_pass_minaris_own_checks(store, minari_home, backend):
         assert both.total_episodes == 2 * dataset.total_episodes
         minari.delete_dataset(dataset_id)
         assert dataset_id not in minari.list_local_datasets()
+
+
+def _with_infos(dataset_id, backend):
+    import gymnasium as gym
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    rng = np.random.default_rng(1)
+    buffers = []
+    for i, t in enumerate((3, 4)):
+        infos = {"q": rng.normal(size=t + 1).tolist(),
+                 "v": rng.normal(size=(t + 1, 2)).astype(np.float32),
+                 "is_success": [False] * t + [bool(i)]}
+        if backend == "hdf5":
+            infos["nested"] = {"a": rng.normal(size=t + 1)}
+        buffers.append(EpisodeBuffer(
+            id=i, seed=40 + i, options={"goal": [i, 2]},
+            observations=rng.normal(size=(t + 1, 2)).astype(np.float32),
+            actions=rng.uniform(-1, 1, (t, 1)).astype(np.float32), rewards=np.zeros(t),
+            terminations=np.zeros(t, bool), truncations=np.arange(t) == t - 1, infos=infos))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return minari.create_dataset_from_buffers(
+            dataset_id, buffers, observation_space=gym.spaces.Box(-9, 9, (2,), np.float32),
+            action_space=gym.spaces.Box(-1, 1, (1,), np.float32), data_format=backend,
+            algorithm_name="t", author="t", author_email="t@t", code_permalink="t",
+            description="infos")
+
+
+def _same_infos(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], dict):
+            _same_infos(a[k], b[k])
+        else:
+            np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
+
+
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+def test_infos_seeds_and_options_round_trip(store, minari_home, backend):
+    source = _with_infos(f"infos/src-{backend[0]}-v0", backend)
+    v = import_minari(store, f"infos/src-{backend[0]}-v0")
+    assert "infos_q" in v.spec["extra"] and v.to_numpy(["infos_v"])["infos_v"].shape == (7, 2)
+    assert v.episode_meta() == [{"seed": 40, "options": {"goal": [0, 2]}},
+                                {"seed": 41, "options": {"goal": [1, 2]}}]
+    export_minari(v, f"infos/back-{backend[0]}-v0", backend=backend)
+    back = _load(f"infos/back-{backend[0]}-v0")
+    for ep_a, ep_b in zip(source.iterate_episodes(), back.iterate_episodes(), strict=True):
+        _same_infos(ep_a.infos, ep_b.infos)
+    meta_a = list(source.storage.get_episode_metadata([0, 1]))
+    meta_b = list(back.storage.get_episode_metadata([0, 1]))
+    for a, b in zip(meta_a, meta_b, strict=True):
+        assert a["seed"] == b["seed"]
+        np.testing.assert_array_equal(a["options"]["goal"], b["options"]["goal"])
+
+
+def test_d4rl_infos_reach_a_minari_export(store, minari_home):
+    from irpo_data.interop.d4rl import import_d4rl
+    from tests.irpo_data.interop_factories import make_d4rl_file
+
+    v = import_d4rl(store, make_d4rl_file(minari_home, (5, 6)))
+    assert "infos_qpos" in v.spec["extra"]
+    export_minari(v, "d4rl/back-v0", backend="hdf5")
+    ep = next(_load("d4rl/back-v0").iterate_episodes())
+    np.testing.assert_array_equal(ep.infos["qpos"], v.to_numpy(["infos_qpos"])["infos_qpos"][:5])
+    export_minari(v, "d4rl/arrow-v0", backend="arrow")
+    assert "infos_qpos are not in this arrow export" in _load("d4rl/arrow-v0").storage.metadata[
+        "description"]
+
+
+def test_a_parquet_round_trip_keeps_infos_and_episode_metadata(store, minari_home):
+    from irpo_data.interop.parquet import export_parquet, import_parquet
+
+    _with_infos("infos/pq-v0", "hdf5")
+    v = import_minari(store, "infos/pq-v0")
+    export_parquet(v, minari_home / "pq")
+    again = import_parquet(store, minari_home / "pq")
+    assert again.episode_meta() == v.episode_meta()
+    for k, values in v.info0().items():
+        np.testing.assert_array_equal(again.info0()[k], values)
