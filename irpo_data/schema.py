@@ -115,7 +115,7 @@ def normalise(ep: Episode, index: int) -> Episode:
         raise InvalidData(f"episode {index} has no steps")
 
     def col(a: Any, what: str, rows: int, kind: str = "float") -> np.ndarray:
-        keep_int = what in ("action", "reward")
+        keep_int = True  # an integer column (pixels, a Discrete action, a score) keeps its dtype
         a = (_as_float(a, f"episode {index} {what}", keep_int) if kind == "float"
              else np.asarray(a, bool))
         if len(a) != rows:
