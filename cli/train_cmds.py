@@ -32,7 +32,9 @@ StoreOpt = Annotated[str | None, typer.Option(
     "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",
     show_default=False)]
 NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
-GoalsOpt = Annotated[str, typer.Option("--goals", help="grid, sample:N or keys:a,b,…")]
+GoalsOpt = Annotated[str, typer.Option(
+    "--goals", help="grid, sample:N, keys:a,b,…, uncovered:VERSION (the cells VERSION has no "
+    "demo for) or worst:N:VERSION (its N covered cells of lowest f).")]
 WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processes.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seeds goal sampling and each episode.")]
 TrainSeedOpt = Annotated[int, typer.Option(
@@ -319,6 +321,8 @@ def cycle(
                                         show_default=False)] = None,
     goals: Annotated[str, _c("goals", "--goals", note="grid, sample:N or keys:a,b,…")
                      ] = default(CYCLE, "goals"),
+    rollout_goals: Annotated[str, _c("rollout_goals", "--rollout-goals")
+                             ] = default(CYCLE, "rollout_goals"),
     workers: Annotated[int, _c("workers", "--workers")] = default(CYCLE, "workers"),
     seed: Annotated[int, _c("seed", "--seed", note="(iteration k: seed + k)")
                     ] = default(CYCLE, "seed"),
@@ -346,6 +350,7 @@ def cycle(
                              bc_epochs=bc_epochs,
                              select_every=select_every, select_goals=select_goals,
                              log_std_floor=log_std_floor, goals=goals,
+                             rollout_goals=rollout_goals,
                              workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)
     else:

@@ -82,6 +82,10 @@ class CycleConfig:
     """BC epochs (default: the task card's)."""
     goals: str = "sample:256"
     """Goals of the demonstrator, the rollouts and the evaluations."""
+    rollout_goals: str = "cycle"
+    """Goals of each iteration's rollout D'_k: ``cycle`` (the cycle's goals), ``uncovered``
+    (the cells D_{k-1} has no demo for) or ``worst:N`` (its N covered cells of lowest f). With
+    either of the last two, π_k* is evaluated apart, on the cycle's goals."""
     workers: int = 1
     """Environment processes for rollouts."""
     seed: int = 0
@@ -138,6 +142,11 @@ class CycleConfig:
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
+        if self.rollout_goals not in ("cycle", "uncovered") and not (
+                self.rollout_goals.startswith("worst:")
+                and self.rollout_goals[6:].isdigit() and int(self.rollout_goals[6:]) >= 1):
+            raise InvalidData(f"--rollout-goals must be cycle, uncovered or worst:N (N >= 1), "
+                              f"not {self.rollout_goals!r}")
         from irpo_data.goals import load_task
         from irpo_data.indicators import indicator_sql
         from irpo_train.kl_ppo import check_log_std_floor
@@ -146,6 +155,9 @@ class CycleConfig:
         check_log_std_floor(self.log_std_floor)
         self.ppo_config(1)  # refuses bad PPO settings (a budget that is all warm-up, …)
         card = load_task(self.task)
+        if self.rollout_goals != "cycle" and card.grid is None:
+            raise InvalidData(f"--rollout-goals {self.rollout_goals} needs goal cells; task "
+                              f"{self.task!r} has a single goal")
         choose_goals(card, self.goals, self.seed)
         if self.select_every:
             choose_goals(card, self.select_keys(), self.seed)
@@ -309,9 +321,12 @@ class _Runner:
             self.step(k, "eval_bc", lambda k=k, p=bc: self.evaluate(p, f"eval_bc {k}"))
             rolled = self.step(k, "rollout", lambda k=k, p=ppo, d=dataset:
                                self.rollout(k, p, d))
-            self.step(k, "eval_ppo", lambda r=rolled: {"policy": r["policy"],
-                                                       "metrics": r["metrics"],
-                                                       "episodes_of": "rollout"})
+            if c.rollout_goals == "cycle":
+                self.step(k, "eval_ppo", lambda r=rolled: {"policy": r["policy"],
+                                                           "metrics": r["metrics"],
+                                                           "episodes_of": "rollout"})
+            else:
+                self.step(k, "eval_ppo", lambda k=k, p=ppo: self.evaluate(p, f"eval_ppo {k}"))
             rolled = rolled["output"]
             dataset = self.step(k, "boost", lambda k=k, d=dataset, r=rolled:
                                 self.boost(k, d, r))["output"]
@@ -382,13 +397,24 @@ class _Runner:
                                      step=step)
         return {"policy": policy, "metrics": result}
 
+    def rollout_goals(self, dataset: str) -> str:
+        """The goals of D'_k: the cycle's, or a goal set of D_{k-1} (:mod:`irpo_data.goalsets`)."""
+        c = self.config
+        if c.rollout_goals == "cycle":
+            return c.goals
+        if c.rollout_goals == "uncovered":
+            return f"uncovered:{dataset}"
+        return f"{c.rollout_goals}:{dataset}"  # worst:N
+
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
-        """D'_k and the evaluation of π_k*, from one deterministic pass over the goals."""
-        from irpo_train.rollout import ActorSpec, record_evaluated
+        """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass
+        over the goals."""
+        from irpo_train.rollout import ActorSpec, choose_goals, record_evaluated
 
         name = self.name(k, "rollout")
         found = self.existing_version(name)
         c = self.config
+        goals = self.rollout_goals(dataset)
         if found:  # committed, then killed before the run file was written: evaluate again
             return {"output": found, "name": name, "policy": policy,
                     "metrics": self.evaluate(policy, f"eval_ppo {k}")["metrics"]}
@@ -398,13 +424,16 @@ class _Runner:
         from irpo_data.goals import load_task
 
         keep = "successful" if load_task(c.task).grid is not None else "all"
-        with self.progress.rollout(f"rollout {k}", self.goal_count()) as bar:
+        total = len(choose_goals(load_task(c.task), goals, c.seed, self.store))
+        with self.progress.rollout(f"rollout {k}", total) as bar:
             version, stats, metrics = record_evaluated(
-                self.store, c.task, spec, c.goals, seed=c.seed, workers=c.workers, name=name,
+                self.store, c.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
                 like=self.store.get(dataset).spec)
-        self.store.record_eval(policy=rec.id, task=c.task, goals=c.goals, seed=c.seed,
-                               metrics=metrics, run=self.run_file["id"], step=f"eval_ppo {k}")
+        if goals == c.goals:  # else eval_ppo evaluates on the cycle's goals, apart
+            self.store.record_eval(policy=rec.id, task=c.task, goals=c.goals, seed=c.seed,
+                                   metrics=metrics, run=self.run_file["id"],
+                                   step=f"eval_ppo {k}")
         metrics |= {"policy": rec.id, "task": c.task}
         return {"output": version.id if version else None, "name": name, "policy": policy,
                 "tried": stats.tried, "succeeded": stats.succeeded, "metrics": metrics}

@@ -61,9 +61,19 @@ class RolloutResult:
     stats: RolloutStats = field(default_factory=RolloutStats)
 
 
-def choose_goals(card: TaskCard, goals: str, seed: int = 0) -> np.ndarray:
+def choose_goals(card: TaskCard, goals: str, seed: int = 0, store=None) -> np.ndarray:
     """``grid``: every cell in key order; ``sample:N``: N distinct cells drawn with ``seed``;
-    ``keys:a,b,c``: those cells. Returns goal keys."""
+    ``keys:a,b,c``: those cells; with a ``store``, ``uncovered:VERSION`` and
+    ``worst:N:VERSION`` (:mod:`irpo_data.goalsets`). Returns goal keys."""
+    from irpo_data.goalsets import goal_set_keys, is_goal_set
+
+    if is_goal_set(goals):
+        if store is None:
+            raise InvalidData(f"--goals {goals!r} names a version; it needs the store")
+        keys = goal_set_keys(store, card, goals)
+        if keys.size == 0:
+            raise InvalidData(f"--goals {goals!r} names no cell: there is nothing to roll out")
+        return keys
     if card.grid is None:
         if goals not in ("grid", "single") and not goals.startswith("sample:"):
             raise InvalidData(f"task {card.name!r} has a single goal; use --goals sample:N")
@@ -368,7 +378,7 @@ def record_evaluated(
     from irpo_train.evaluate import summarise
 
     card = load_task(task)
-    keys = choose_goals(card, goals, seed)
+    keys = choose_goals(card, goals, seed, store)
     result = rollout(task, spec, keys, seed=seed, keep="all" if evaluate else keep,
                      workers=workers, progress=progress, executor=executor)
     metrics = summarise(result.episodes, result.stats.tried) if evaluate else None

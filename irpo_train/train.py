@@ -291,7 +291,7 @@ def evaluate_policy(
     task = task or record.task
     if record.task != task:
         raise SchemaMismatch(f"policy {policy} was trained for task {record.task!r}, not {task!r}")
-    keys = choose_goals(load_task(task), goals, seed)
+    keys = choose_goals(load_task(task), goals, seed, store)
     spec = ActorSpec("policy", str(record.folder), f"policy:{record.id}")
     with _progress(reporter, progress, "eval", len(keys)) as bar:
         result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
@@ -308,7 +308,7 @@ def record_demos(store, task: str, demonstrator: str = "pid", goals: str = "grid
     workers, name, executor). Returns ``(version or None, stats)``."""
     from irpo_train.rollout import ActorSpec, choose_goals, record
 
-    total = len(choose_goals(load_task(task), goals, options.get("seed", 0)))
+    total = len(choose_goals(load_task(task), goals, options.get("seed", 0), store))
     spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
     with _progress(reporter, None, "rollout", total) as bar:
         return record(store, task, spec, goals, op="demos", progress=bar, **options)
@@ -324,7 +324,7 @@ def record_rollout(store, policy: str, task: str | None = None, goals: str = "gr
     task = task or rec.task
     if rec.task != task:
         raise SchemaMismatch(f"policy {rec.name} was trained for task {rec.task!r}, not {task!r}")
-    total = len(choose_goals(load_task(task), goals, options.get("seed", 0)))
+    total = len(choose_goals(load_task(task), goals, options.get("seed", 0), store))
     spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
     with _progress(reporter, None, "rollout", total) as bar:
         return record(store, task, spec, goals, parents=[rec.id], progress=bar, **options)

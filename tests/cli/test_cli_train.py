@@ -292,3 +292,11 @@ def test_progress_off_a_terminal_is_a_line_every_few_seconds(trained, monkeypatc
     lines = [x for x in out.stderr.splitlines() if x.startswith("eval: ")]
     assert lines and lines[-1].startswith("eval: 3/3 goals") and len(set(lines)) == len(lines)
     json.loads(out.stdout)
+
+
+def test_rollout_and_eval_aim_at_goal_sets(trained):
+    out = run(trained, "eval", "--policy", "pi1_0", "--goals", "worst:2:v1", "--format", "json")
+    assert out.exit_code == 0, out.output
+    assert json.loads(out.stdout)["tried"] == 2
+    bad = run(trained, "rollout", "--policy", "pi1_0", "--goals", "worst:0:v1")
+    one_error_line(bad, 6, "N >= 1")

@@ -278,3 +278,18 @@ def test_a_run_file_with_the_old_names_still_resumes():
                                       "value_warmup": 128, "ppo_lr": 3e-5})
     assert (config.kl_coef, config.total_timesteps, config.value_warmup_steps,
             config.learning_rate) == ([0.2], 1024, 128, 3e-5)
+
+
+def test_a_cycle_aims_its_rollouts_at_the_worst_cells(store):
+    run = run_cycle(store, tiny(iterations=1, rollout_goals="worst:2"))
+    steps = {s["kind"]: s for s in run["steps"]}
+    assert steps["eval_ppo"]["metrics"]["tried"] == 11  # evaluated apart, on the cycle's goals
+    rolled = steps["rollout"]
+    assert rolled["tried"] == 2  # the 2 covered cells of D_0 with the lowest f
+    evals = store.sql("SELECT step, goals FROM evals ORDER BY step").to_pylist()
+    assert {"step": "eval_ppo 1", "goals": GOALS} in evals
+
+
+def test_bad_rollout_goals_are_refused(store):
+    with pytest.raises(InvalidData, match="worst:N"):
+        new_run(store, tiny(rollout_goals="worst:0"))
