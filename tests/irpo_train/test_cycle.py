@@ -293,3 +293,24 @@ def test_a_cycle_aims_its_rollouts_at_the_worst_cells(store):
 def test_bad_rollout_goals_are_refused(store):
     with pytest.raises(InvalidData, match="worst:N"):
         new_run(store, tiny(rollout_goals="worst:0"))
+
+
+def test_a_tiny_attitude_cycle_runs_the_papers_lambda_schedule(store):
+    pytest.importorskip("jsbsim")
+    run = run_cycle(store, CycleConfig(task="attitude", iterations=3, kl_coef=[1e-3, 0.1, 0.1],
+                                       goals="sample:4", total_timesteps=4096,
+                                       value_warmup_steps=2048, bc_epochs=2))
+    assert run["status"] == "finished"
+    ppo = [s for s in run["steps"] if s["kind"] == "ppo"]
+    assert [s["lambda"] for s in ppo] == [1e-3, 0.1, 0.1]
+    by = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+    d0 = by[(0, "demos")]["output"]
+    pi1 = store.policies.get(by[(1, "bc")]["output"])
+    assert pi1.card["dataset"] == d0 and pi1.task == "attitude"
+    star = store.policies.get(by[(1, "ppo")]["output"])
+    assert star.card["init"] == pi1.id and star.card["reference"] == pi1.id
+    for k in (1, 2, 3):  # D_k is D_{k-1} boosted with D'_k, or D_{k-1} when D'_k is empty
+        boost = by[(k, "boost")]
+        assert boost["base"] == (d0 if k == 1 else by[(k - 1, "boost")]["output"])
+        if boost["new"] is not None:
+            assert store.get(boost["output"]).parents == [boost["base"], boost["new"]]
