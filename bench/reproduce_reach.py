@@ -46,12 +46,14 @@ TARGET = -25.0
 
 
 def _config(args) -> CycleConfig:
-    return CycleConfig(task="reach", iterations=args.iterations, goals=args.goals,
-                       preset=args.preset, total_timesteps=args.ppo_steps, kl_coef=[args.lam],
+    """The IRPO arm's cycle (``args.task``, default reach; ``args.lambdas``, default [--lam])."""
+    return CycleConfig(task=getattr(args, "task", "reach"), iterations=args.iterations,
+                       goals=args.goals, preset=args.preset, total_timesteps=args.ppo_steps,
+                       kl_coef=getattr(args, "lambdas", None) or [args.lam],
                        learning_rate=args.ppo_lr, value_warmup_steps=args.value_warmup,
                        envs=args.envs, env_processes=args.env_processes, workers=args.workers,
                        select_every=args.select_every, log_std_floor=args.log_std_floor,
-                       seed=args.seed)
+                       bc_epochs=getattr(args, "bc_epochs", None), seed=args.seed)
 
 
 def _fixed_steps(args) -> int:
@@ -90,13 +92,14 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
             bc = store.policies.get("fixed_bc").id  # a resumed fixed arm
         except IrpoError:
             spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-            d0, _ = record(store, "reach", spec, args.goals, seed=config.seed,
+            d0, _ = record(store, config.task, spec, args.goals, seed=config.seed,
                            workers=args.workers, op="demos")
-            bc = train_bc_on(store, d0.id, "reach", seed=config.seed + 1, name="fixed_bc").id
+            bc = train_bc_on(store, d0.id, config.task, seed=config.seed + 1,
+                             epochs=config.bc_epochs, name="fixed_bc").id
         print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
     ppo = config.ppo_config(1)
     folder = store.root / "checkpoints" / "fixed_kl"
-    fixed = train_ppo_from(store, bc, "reach", name="fixed_kl", preset=args.preset,
+    fixed = train_ppo_from(store, bc, config.task, name="fixed_kl", preset=args.preset,
                            kl_coef=args.lam, learning_rate=args.ppo_lr,
                            total_timesteps=_fixed_steps(args),
                            value_warmup_steps=ppo.value_warmup_steps, n_envs=ppo.n_envs,
@@ -104,7 +107,7 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
                            seed=config.seed + 1, log_std_floor=args.log_std_floor,
                            checkpoint_dir=folder, resume=(folder / "state.json").is_file(),
                            notify=lambda m: print(f"  fixed arm: {m}", flush=True))
-    metrics = evaluate_policy(store, fixed.id, "reach", args.goals, workers=args.workers)
+    metrics = evaluate_policy(store, fixed.id, config.task, args.goals, workers=args.workers)
     selection = fixed.card.get("selection") or {}
     return {"part": "fixed", "bc": bc, "policy": fixed.id, "metrics": metrics,
             "chosen_timesteps": selection.get("chosen_timesteps")}

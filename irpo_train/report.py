@@ -36,8 +36,9 @@ def _record(store, k: int, dataset: str, eval_bc, eval_ppo) -> dict[str, Any]:
     s = stats(store.get(dataset))
     out = {"iteration": k, "dataset": dataset, "demos": s["episodes"],
            "demo_length_mean": s["length_mean"], "demo_length_std": s["length_std"],
-           "smoothness_mean": s["smoothness_mean"], "goals_covered": s["goals_covered"],
-           "coverage": s["coverage"]}
+           "smoothness_mean": s["smoothness_mean"], "smoothness_std": s["smoothness_std"],
+           "goals_covered": s["goals_covered"], "coverage": s["coverage"],
+           "difficulty_counts": (s.get("difficulty_histogram") or {}).get("counts")}
     for label, step in (("bc", eval_bc), ("ppo", eval_ppo)):
         m = (step or {}).get("metrics", {})
         out[f"{label}_success"] = m.get("success_rate")

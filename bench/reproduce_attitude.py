@@ -1,0 +1,104 @@
+"""Reproduction on attitude, the paper's main task (slow; not in CI): Table 3's columns per IRPO
+iteration, and fixed-KL PPO at equal PPO steps.
+
+D_0 is the PID over ``--goals`` (a seeded sample of the 50,715-cell grid; the full grid takes
+about 10M env steps, more than this 2-core machine does in the time below). IRPO runs
+``--iterations`` of Algorithm 1 with the paper's λ schedule (``--lambdas``, Fig. 4d: 1e-3 first,
+then 1e-1) and ``--ppo-steps`` PPO steps each, the card's BC (Table 7) and PPO (Table 8) settings
+otherwise. The fixed-KL arm trains once from the same π_1^0, λ ``--lam``, for iterations ×
+ppo-steps. Per iteration it prints D_k's quantity, length and smoothness (mean ± std), coverage
+and difficulty histogram, and π_k^0's and π_k*'s success and return, beside the paper's Table 3
+and Table 4 rows (PID: 10,184 demos of 281.83 ± 149.48 steps, π success 0.38; after one
+iteration with f = −length: 24,924 demos of 124.64 ± 53.07 steps, π success 0.54).
+
+    python bench/reproduce_attitude.py --store attitude-store --json bench/results/attitude.json
+
+Resumable: run it again with the same ``--store`` after a stop and it continues (inside PPO
+steps too). The arms can run as two processes, one core each (``--part irpo`` / ``--part fixed``
+with ``--json``, then ``--compare``), as in ``bench/reproduce_reach.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from reproduce_reach import fixed_arm, irpo_arm  # bench/ is on sys.path when run as a script
+
+import irpo_data
+
+PAPER = {1: {"demos": 10184, "length": "281.83±149.48", "smooth": "2.11±2.21", "success": 0.38},
+         2: {"demos": 24924, "length": "124.64±53.07", "smooth": "7.42±6.38", "success": 0.54}}
+
+
+def compare(irpo: dict, fixed: dict | None, args) -> None:
+    print(f"\nattitude, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} PPO "
+          f"steps, λ {args.lambdas}, fixed-KL λ {args.lam}")
+    print("iter  demos  length (mean±std)  smooth (mean±std)  coverage  BC success/return  "
+          "PPO success/return   paper (demos, length, smooth, success)")
+    for r in irpo["records"]:
+        k = r["iteration"]
+        pol = ("" if k == 0 else f"  {r['bc_success']:.3f}/{r['bc_return']:8.1f}  "
+               f"{r['ppo_success']:.3f}/{r['ppo_return']:8.1f}")
+        paper = PAPER.get(k + 1, {})
+        print(f"{k:4d}  {r['demos']:5d}  {r['demo_length_mean']:7.2f}±{r['demo_length_std']:<7.2f}"
+              f"  {r["smoothness_mean"]:7.4f}±{r["smoothness_std"]:<7.4f}  "
+              f"{r['coverage']:.5f}{pol}   {paper}")
+        if r.get("difficulty_counts"):
+            print(f"      difficulty histogram of D_{k}: {r['difficulty_counts']}")
+    if fixed is not None:
+        m = fixed["metrics"]
+        print(f"fixed KL, same PPO steps: success {m['success_rate']:.3f}, return "
+              f"{m['return_mean']:.1f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--goals", default="sample:1000")
+    parser.add_argument("--ppo-steps", type=int, default=100_000)
+    parser.add_argument("--iterations", type=int, default=2)
+    parser.add_argument("--lambdas", default="1e-3,1e-1", help="λ_k per iteration")
+    parser.add_argument("--lam", type=float, default=1e-3, help="the fixed-KL arm's λ")
+    parser.add_argument("--ppo-lr", type=float, default=None)
+    parser.add_argument("--preset", default=None)
+    parser.add_argument("--value-warmup", type=int, default=None,
+                        help="default: a tenth of --ppo-steps")
+    parser.add_argument("--bc-epochs", type=int, default=None, help="default: Table 7's 300")
+    parser.add_argument("--select-every", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both")
+    parser.add_argument("--json", default=None)
+    parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"))
+    parser.add_argument("--store", required=True, help="the store (kept, for resuming)")
+    args = parser.parse_args()
+    args.task = "attitude"
+    args.lambdas = [float(x) for x in str(args.lambdas).split(",")]
+    args.value_warmup = args.value_warmup or args.ppo_steps // 10
+    args.envs = args.env_processes = args.log_std_floor = None
+    if args.compare:
+        irpo, fixed = (json.loads(Path(p).read_text()) for p in args.compare)
+        compare(irpo, fixed, argparse.Namespace(**irpo["args"]))
+        return
+    root = Path(args.store)
+    store = (irpo_data.open_store(root) if (root / "store.json").is_file()
+             else irpo_data.init_store(root))
+    started = time.perf_counter()
+    irpo = irpo_arm(store, args) if args.part in ("both", "irpo") else None
+    fixed = (fixed_arm(store, args, irpo["bc"] if irpo else None)
+             if args.part in ("both", "fixed") else None)
+    minutes = (time.perf_counter() - started) / 60
+    for arm in (irpo, fixed):
+        if arm is not None:
+            arm.update(args=vars(args), minutes=minutes)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"irpo": irpo, "fixed": fixed}, indent=2))
+    if irpo:
+        compare(irpo, fixed, args)
+    print(f"\n{args.part}: {minutes:.1f} min on this machine")
+
+
+if __name__ == "__main__":
+    main()
