@@ -44,7 +44,7 @@ def compare(irpo: dict, fixed: dict | None, args) -> None:
                f"{r['ppo_success']:.3f}/{r['ppo_return']:8.1f}")
         paper = PAPER.get(k + 1, {})
         print(f"{k:4d}  {r['demos']:5d}  {r['demo_length_mean']:7.2f}±{r['demo_length_std']:<7.2f}"
-              f"  {r["smoothness_mean"]:7.4f}±{r["smoothness_std"]:<7.4f}  "
+              f"  {r['smoothness_mean']:7.4f}±{r['smoothness_std']:<7.4f}  "
               f"{r['coverage']:.5f}{pol}   {paper}")
         if r.get("difficulty_counts"):
             print(f"      difficulty histogram of D_{k}: {r['difficulty_counts']}")
