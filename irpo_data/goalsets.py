@@ -1,6 +1,7 @@
 """Goal sets named by what a version's demos miss: the cells where rollouts help most.
 
-* ``uncovered:VERSION``: every cell of the task's grid that VERSION has no episode for;
+* ``uncovered:VERSION``: every cell of the task's grid that VERSION has no episode for
+  (``uncovered:N:VERSION``: N of them, drawn with the seed);
 * ``worst:N:VERSION``: the N covered cells whose demos score lowest by f (the cell's mean f,
   the task card's indicator unless ``f`` is given; ties by cell key).
 
@@ -31,10 +32,19 @@ def is_goal_set(goals: str) -> bool:
     return isinstance(goals, str) and goals.startswith(PREFIXES)
 
 
-def goal_set_keys(store: Store, card: TaskCard, goals: str, f: str | None = None) -> np.ndarray:
-    """The cell keys of ``uncovered:VERSION`` or ``worst:N:VERSION`` for task ``card``."""
+def goal_set_keys(store: Store, card: TaskCard, goals: str, f: str | None = None,
+                  seed: int = 0) -> np.ndarray:
+    """The cell keys of ``uncovered:[N:]VERSION`` or ``worst:N:VERSION`` for task ``card``."""
     if goals.startswith("uncovered:"):
-        return uncovered_keys(_version_of(store, card, goals[len("uncovered:"):]))
+        body = goals[len("uncovered:"):]
+        count, sep, ref = body.partition(":")
+        if not (sep and count.isdigit()):  # a version name or id never holds a ':'
+            return uncovered_keys(_version_of(store, card, body))
+        if int(count) < 1:
+            raise InvalidData(f"bad --goals {goals!r}; uncovered:N:VERSION takes N >= 1")
+        keys = uncovered_keys(_version_of(store, card, ref))
+        n = min(int(count), keys.size)
+        return np.sort(np.random.default_rng(seed).choice(keys, n, replace=False))
     body = goals[len("worst:"):]
     count, sep, ref = body.partition(":")
     try:

@@ -84,8 +84,9 @@ class CycleConfig:
     """Goals of the demonstrator, the rollouts and the evaluations."""
     rollout_goals: str = "cycle"
     """Goals of each iteration's rollout D'_k: ``cycle`` (the cycle's goals), ``uncovered``
-    (the cells D_{k-1} has no demo for) or ``worst:N`` (its N covered cells of lowest f). With
-    either of the last two, π_k* is evaluated apart, on the cycle's goals."""
+    (the cells D_{k-1} has no demo for; ``uncovered:N``: N of them), ``worst:N`` (its N covered
+    cells of lowest f), or any goals (``grid``, ``sample:N``, ``keys:…``). With any but
+    ``cycle``, π_k* is evaluated apart, on the cycle's goals."""
     workers: int = 1
     """Environment processes for rollouts."""
     seed: int = 0
@@ -142,11 +143,12 @@ class CycleConfig:
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
-        if self.rollout_goals not in ("cycle", "uncovered") and not (
-                self.rollout_goals.startswith("worst:")
-                and self.rollout_goals[6:].isdigit() and int(self.rollout_goals[6:]) >= 1):
-            raise InvalidData(f"--rollout-goals must be cycle, uncovered or worst:N (N >= 1), "
-                              f"not {self.rollout_goals!r}")
+        counted = {"worst:": 6, "uncovered:": 10}
+        prefix = next((p for p in counted if self.rollout_goals.startswith(p)), None)
+        if prefix and not (self.rollout_goals[counted[prefix]:].isdigit()
+                           and int(self.rollout_goals[counted[prefix]:]) >= 1):
+            raise InvalidData(f"--rollout-goals takes cycle, uncovered, uncovered:N, worst:N "
+                              f"(N >= 1) or goals, not {self.rollout_goals!r}")
         from irpo_data.goals import load_task
         from irpo_data.indicators import indicator_sql
         from irpo_train.kl_ppo import check_log_std_floor
@@ -155,6 +157,8 @@ class CycleConfig:
         check_log_std_floor(self.log_std_floor)
         self.ppo_config(1)  # refuses bad PPO settings (a budget that is all warm-up, …)
         card = load_task(self.task)
+        if self.rollout_goals not in ("cycle", "uncovered") and not prefix:
+            choose_goals(card, self.rollout_goals, self.seed)  # refuses bad goals now
         if self.rollout_goals != "cycle" and card.grid is None:
             raise InvalidData(f"--rollout-goals {self.rollout_goals} needs goal cells; task "
                               f"{self.task!r} has a single goal")
@@ -402,9 +406,9 @@ class _Runner:
         c = self.config
         if c.rollout_goals == "cycle":
             return c.goals
-        if c.rollout_goals == "uncovered":
-            return f"uncovered:{dataset}"
-        return f"{c.rollout_goals}:{dataset}"  # worst:N
+        if c.rollout_goals.startswith(("uncovered", "worst:")):
+            return f"{c.rollout_goals}:{dataset}"  # uncovered[:N], worst:N
+        return c.rollout_goals  # grid, sample:N, keys:…
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass

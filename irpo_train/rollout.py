@@ -70,7 +70,7 @@ def choose_goals(card: TaskCard, goals: str, seed: int = 0, store=None) -> np.nd
     if is_goal_set(goals):
         if store is None:
             raise InvalidData(f"--goals {goals!r} names a version; it needs the store")
-        keys = goal_set_keys(store, card, goals)
+        keys = goal_set_keys(store, card, goals, seed=seed)
         if keys.size == 0:
             raise InvalidData(f"--goals {goals!r} names no cell: there is nothing to roll out")
         return keys

@@ -56,3 +56,13 @@ def test_rollout_and_eval_take_goal_sets(store, demos):
     assert np.array_equal(keys, goal_set_keys(store, REACH, "worst:2:v1"))
     with pytest.raises(InvalidData, match="needs the store"):
         choose_goals(REACH, "uncovered:v1", 0)
+
+
+def test_uncovered_n_draws_n_of_the_uncovered_cells_with_the_seed(store, demos):
+    every = set(goal_set_keys(store, REACH, "uncovered:v1").tolist())
+    a = goal_set_keys(store, REACH, "uncovered:40:v1", seed=1)
+    assert len(a) == 40 and set(a.tolist()) <= every
+    assert np.array_equal(a, goal_set_keys(store, REACH, "uncovered:40:v1", seed=1))
+    assert not np.array_equal(a, goal_set_keys(store, REACH, "uncovered:40:v1", seed=2))
+    with pytest.raises(InvalidData, match="N >= 1"):
+        goal_set_keys(store, REACH, "uncovered:0:v1")

@@ -314,3 +314,10 @@ def test_a_tiny_attitude_cycle_runs_the_papers_lambda_schedule(store):
         assert boost["base"] == (d0 if k == 1 else by[(k - 1, "boost")]["output"])
         if boost["new"] is not None:
             assert store.get(boost["output"]).parents == [boost["base"], boost["new"]]
+
+
+@pytest.mark.parametrize("rollout_goals", ["uncovered:3", "sample:3"])
+def test_a_cycle_rolls_out_on_a_goal_set_or_goals_of_its_own(store, rollout_goals):
+    run = run_cycle(store, tiny(iterations=1, rollout_goals=rollout_goals))
+    steps = {s["kind"]: s for s in run["steps"]}
+    assert steps["rollout"]["tried"] == 3 and steps["eval_ppo"]["metrics"]["tried"] == 11
