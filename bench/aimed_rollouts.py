@@ -1,0 +1,89 @@
+"""Reach: do rollouts aimed at the cells the demos miss raise coverage and lower the demos'
+length faster than rollouts over the whole grid, at equal env steps? (paper §5.6; slow)
+
+The defaults are the quickstart's PPO settings (the authors' preset, lr 2e-5, BC 200 epochs).
+
+From one D_0 (the P controller on ``--demo-goals`` cells), two cycles of ``--iterations``
+run with the same settings but for where each D'_k is rolled out: ``grid`` rolls out on N cells
+drawn from the whole grid each iteration (``--rollout-goals sample:N``), ``aimed`` on N of the
+cells D_{k-1} does not cover (``uncovered:N``). Each arm's env steps are counted from its
+rollouts, and so are the coverage and mean demo length of each D_k. It prints the ratio of the
+coverage gained (aimed / grid) and of the length lost, per env step.
+
+    python bench/aimed_rollouts.py [--demo-goals sample:512] [--n 512] [--iterations 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import irpo_data
+from irpo_train.cycle import CycleConfig, run_cycle
+from irpo_train.report import report
+from irpo_train.rollout import ActorSpec, record
+
+
+def arm(store, d0: str, rollout_goals: str, args) -> dict:
+    config = CycleConfig(task="reach", iterations=args.iterations, start=d0, goals=args.eval_goals,
+                         rollout_goals=rollout_goals, total_timesteps=args.ppo_steps,
+                         value_warmup_steps=args.value_warmup, learning_rate=args.ppo_lr,
+                         bc_epochs=args.bc_epochs, preset=args.preset, workers=args.workers,
+                         seed=args.seed)
+    run = run_cycle(store, config)
+    steps = sum(store.get(s["output"]).manifest["steps"] for s in run["steps"]
+                if s["kind"] == "rollout" and s.get("output"))
+    tried = sum(s.get("tried", 0) for s in run["steps"] if s["kind"] == "rollout")
+    return {"rollout_goals": rollout_goals, "run": run["id"], "records": report(store, run["id"]),
+            "rollout_episodes": tried, "kept_steps": steps}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--demo-goals", default="sample:512")
+    parser.add_argument("--eval-goals", default="sample:128")
+    parser.add_argument("--n", type=int, default=512, help="rollout goals per iteration")
+    parser.add_argument("--iterations", type=int, default=2)
+    parser.add_argument("--ppo-steps", type=int, default=32_768)
+    parser.add_argument("--value-warmup", type=int, default=8_192)
+    parser.add_argument("--ppo-lr", type=float, default=2e-5)
+    parser.add_argument("--preset", default="authors")
+    parser.add_argument("--bc-epochs", type=int, default=200)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    store = irpo_data.init_store(Path(tempfile.mkdtemp(prefix="irpo-aimed-")) / "store")
+    started = time.perf_counter()
+    spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
+    d0, _ = record(store, "reach", spec, args.demo_goals, seed=args.seed, workers=args.workers,
+                   op="demos", name="D0")
+    arms = {"grid": arm(store, d0.id, f"sample:{args.n}", args),
+            "aimed": arm(store, d0.id, f"uncovered:{args.n}", args)}
+    print(f"\nReach, D_0 {len(d0)} demos on {args.demo_goals}, {args.iterations} iterations, "
+          f"{args.n} rollout goals each ({args.ppo_steps} PPO steps per iteration)")
+    print("arm    iter  demos  covered  length")
+    for name, a in arms.items():
+        for r in a["records"]:
+            print(f"{name:6s} {r['iteration']:4d}  {r['demos']:5d}  {r['goals_covered']:7d}  "
+                  f"{r['demo_length_mean']:6.2f}")
+    gain = {n: a["records"][-1]["goals_covered"] - a["records"][0]["goals_covered"]
+            for n, a in arms.items()}
+    drop = {n: a["records"][0]["demo_length_mean"] - a["records"][-1]["demo_length_mean"]
+            for n, a in arms.items()}
+    episodes = {n: a["rollout_episodes"] for n, a in arms.items()}
+    print(f"rollout episodes: grid {episodes['grid']}, aimed {episodes['aimed']} (equal by "
+          "construction)")
+    print(f"cells gained: grid {gain['grid']}, aimed {gain['aimed']}; ratio aimed/grid "
+          f"{gain['aimed'] / max(gain['grid'], 1):.2f}")
+    print(f"mean length lost: grid {drop['grid']:.2f}, aimed {drop['aimed']:.2f}")
+    print(f"{(time.perf_counter() - started) / 60:.1f} min")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"args": vars(args), **arms}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
