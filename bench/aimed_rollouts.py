@@ -59,8 +59,10 @@ def main() -> None:
     store = irpo_data.init_store(Path(tempfile.mkdtemp(prefix="irpo-aimed-")) / "store")
     started = time.perf_counter()
     spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-    d0, _ = record(store, "reach", spec, args.demo_goals, seed=args.seed, workers=args.workers,
-                   op="demos", name="D0")
+    # D_0's cells are drawn apart from the grid arm's (seed + 1000): that arm samples the grid
+    # anew each iteration with the cycle's seed + k
+    d0, _ = record(store, "reach", spec, args.demo_goals, seed=args.seed + 1000,
+                   workers=args.workers, op="demos", name="D0")
     arms = {"grid": arm(store, d0.id, f"sample:{args.n}", args),
             "aimed": arm(store, d0.id, f"uncovered:{args.n}", args)}
     print(f"\nReach, D_0 {len(d0)} demos on {args.demo_goals}, {args.iterations} iterations, "

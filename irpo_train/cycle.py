@@ -85,8 +85,8 @@ class CycleConfig:
     rollout_goals: str = "cycle"
     """Goals of each iteration's rollout D'_k: ``cycle`` (the cycle's goals), ``uncovered``
     (the cells D_{k-1} has no demo for; ``uncovered:N``: N of them), ``worst:N`` (its N covered
-    cells of lowest f), or any goals (``grid``, ``sample:N``, ``keys:…``). With any but
-    ``cycle``, π_k* is evaluated apart, on the cycle's goals."""
+    cells of lowest f), or any goals (``grid``, ``keys:…``, ``sample:N`` drawn anew each
+    iteration). With any but ``cycle``, π_k* is evaluated apart, on the cycle's goals."""
     workers: int = 1
     """Environment processes for rollouts."""
     seed: int = 0
@@ -401,14 +401,21 @@ class _Runner:
                                      step=step)
         return {"policy": policy, "metrics": result}
 
-    def rollout_goals(self, dataset: str) -> str:
-        """The goals of D'_k: the cycle's, or a goal set of D_{k-1} (:mod:`irpo_data.goalsets`)."""
+    def rollout_goals(self, k: int, dataset: str) -> str:
+        """The goals of D'_k: the cycle's, a goal set of D_{k-1} (:mod:`irpo_data.goalsets`),
+        or goals of their own (``sample:N`` drawn anew each iteration, with seed + k)."""
+        from irpo_data.goals import load_task
+        from irpo_train.rollout import choose_goals
+
         c = self.config
         if c.rollout_goals == "cycle":
             return c.goals
         if c.rollout_goals.startswith(("uncovered", "worst:")):
             return f"{c.rollout_goals}:{dataset}"  # uncovered[:N], worst:N
-        return c.rollout_goals  # grid, sample:N, keys:…
+        if c.rollout_goals.startswith("sample:"):
+            keys = choose_goals(load_task(c.task), c.rollout_goals, c.seed + k)
+            return "keys:" + ",".join(str(int(x)) for x in keys)
+        return c.rollout_goals  # grid, keys:…
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass
@@ -418,7 +425,7 @@ class _Runner:
         name = self.name(k, "rollout")
         found = self.existing_version(name)
         c = self.config
-        goals = self.rollout_goals(dataset)
+        goals = self.rollout_goals(k, dataset)
         if found:  # committed, then killed before the run file was written: evaluate again
             return {"output": found, "name": name, "policy": policy,
                     "metrics": self.evaluate(policy, f"eval_ppo {k}")["metrics"]}
