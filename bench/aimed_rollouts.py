@@ -1,14 +1,15 @@
 """Reach: do rollouts aimed at the cells the demos miss raise coverage and lower the demos'
-length faster than rollouts over the whole grid, at equal env steps? (paper §5.6; slow)
+length faster than rollouts over the whole grid, at equal rollouts? (paper §5.6; slow)
 
 The defaults are the quickstart's PPO settings (the authors' preset, lr 2e-5, BC 200 epochs).
 
 From one D_0 (the P controller on ``--demo-goals`` cells), two cycles of ``--iterations``
 run with the same settings but for where each D'_k is rolled out: ``grid`` rolls out on N cells
-drawn from the whole grid each iteration (``--rollout-goals sample:N``), ``aimed`` on N of the
-cells D_{k-1} does not cover (``uncovered:N``). Each arm's env steps are counted from its
-rollouts, and so are the coverage and mean demo length of each D_k. It prints the ratio of the
-coverage gained (aimed / grid) and of the length lost, per env step.
+drawn anew from the whole grid each iteration (``--rollout-goals sample:N``), ``aimed`` on N of
+the cells D_{k-1} does not cover (``uncovered:N``): the same number of rollout episodes (a Reach
+episode is at most 50 steps, so their env steps differ by at most that factor; the steps kept
+are printed). It prints each D_k's coverage and mean demo length, and the ratio of the cells
+gained (aimed / grid) and the length lost.
 
     python bench/aimed_rollouts.py [--demo-goals sample:512] [--n 512] [--iterations 2]
 """
