@@ -115,16 +115,21 @@ def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
         _atomic(out, lambda path: pq.write_table(table, path))
         wrote(out, table.num_rows)
     elif fmt is Format.table:
-        shown = table.slice(0, TABLE_ROWS).to_pylist()
-        target = console if out is None else Console(file=open(out, "w"), width=1_000_000,
-                                                     markup=False, highlight=False)
-        target.print(rows_table(shown, title))
+        rendered = rows_table(table.slice(0, TABLE_ROWS).to_pylist(), title)
+        if out is None:
+            console.print(rendered)
+        else:
+            def write(path: Path) -> None:
+                with open(path, "w", encoding="utf-8") as fh:
+                    Console(file=fh, width=1_000_000, markup=False,
+                            highlight=False).print(rendered)
+
+            _atomic(out, write)
         if table.num_rows > TABLE_ROWS:
             err_console.print(f"… {table.num_rows - TABLE_ROWS:,} more rows not shown; "
                               "--format csv, json or parquet (with --out FILE) gives them all")
         if out is not None:
-            target.file.close()
-            wrote(out, table.num_rows)
+            wrote(out, min(table.num_rows, TABLE_ROWS))
     else:
         _duckdb_write(table, fmt, out)
 

@@ -148,15 +148,19 @@ def _episode_rows(
             {k: np.stack([np.asarray(ep.info0[k]).reshape(-1) for ep in eps]) for k in keys}))
     if any(ep.meta for ep in eps):
         table = table.append_column("episode_meta", pa.array(
-            [json.dumps(ep.meta, sort_keys=True, default=_jsonable) if ep.meta else None
+            [json.dumps(plain(ep.meta), sort_keys=True) if ep.meta else None
              for ep in eps], pa.string()))
     return table
 
 
-def _jsonable(value):
-    """numpy values in episode metadata as plain JSON."""
+def plain(value: Any) -> Any:
+    """numpy values (arrays, scalars), in dicts and lists too, as plain JSON-able ones."""
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
-    raise TypeError(f"episode metadata holds a {type(value).__name__}")
+    return value

@@ -66,16 +66,12 @@ def _live(store: Store, hash_files: bool, report: VerifyReport | None = None) ->
     """Walk the refs, manifests and episodes tables. With ``hash_files`` (verify) every file is
     hashed and each problem goes to ``report``; without (gc), only what gc must be sure of."""
     live = _Live()
-    for table, prefix in ((store.version_refs, "refs"), (store.policies.refs_table,
-                                                          "refs/policies"),
-                          (store.run_refs, "refs/runs")):
+    named = {"version": live.versions, "policy": live.policies, "run": set()}
+    for kind, table in store.ref_tables():
         scan = table.scan()
+        prefix = _rel(store, table.folder)
         live.damage += [f"{prefix}/{name}: {why}" for name, why in scan.damaged.items()]
-        ids = set(scan.names.values())
-        if prefix == "refs":
-            live.versions.update(ids)
-        elif prefix == "refs/policies":
-            live.policies.update(ids)
+        named[kind].update(scan.names.values())
     for vid in sorted(live.versions):
         live.damage += _version(store, vid, live, hash_files, report)
     if report is not None:

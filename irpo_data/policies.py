@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 from irpo_data import fsutil
 from irpo_data.errors import AmbiguousPolicy, Corrupted, PolicyNotFound
 from irpo_data.manifest import PLAIN_FILE, code_version, is_id, now
-from irpo_data.refs import RefTable
+from irpo_data.refs import RefScan, RefTable
 from irpo_data.segments import corrupted
 
 if TYPE_CHECKING:
@@ -74,14 +74,16 @@ class PolicyRegistry:
         """Every good policy name -> policy id."""
         return self.refs_table.read()
 
-    def resolve(self, ref: str, refs: dict[str, str] | None = None) -> str:
+    def resolve(self, ref: str) -> str:
         """A policy name, full id or unique id prefix (≥ 4 characters) -> the policy id."""
         return self.refs_table.resolve(ref)
 
-    def get(self, ref: str, refs: dict[str, str] | None = None) -> PolicyRecord:
-        pid = self.resolve(ref)
-        refs = self.refs() if refs is None else refs
-        names = sorted(n for n, p in refs.items() if p == pid)
+    def get(self, ref: str, scan: RefScan | None = None) -> PolicyRecord:
+        """The policy ``ref`` names, with every name it has (``ref`` first if it is one);
+        ``scan`` is one read of the names, for callers that look up many."""
+        scan = self.refs_table.scan() if scan is None else scan
+        pid = self.refs_table.resolve(ref, scan)
+        names = sorted(n for n, p in scan.names.items() if p == pid)
         if ref in names:
             names = [ref] + [n for n in names if n != ref]
         return PolicyRecord(pid, self.read_card(pid, names), self.root / pid, tuple(names))
@@ -108,9 +110,9 @@ class PolicyRegistry:
         why = _card_damage(card, pid)
         return (None, why) if why else (card, None)
 
-    def list(self) -> list[PolicyRecord]:
-        refs = self.refs()  # read once for every record
-        records = [self.get(pid, refs) for pid in set(refs.values())]
+    def list(self, scan: RefScan | None = None) -> list[PolicyRecord]:
+        scan = self.refs_table.scan() if scan is None else scan  # read once for every record
+        records = [self.get(pid, scan) for pid in set(scan.names.values())]
         return sorted(records, key=lambda r: (r.card.get("created", ""), r.id))
 
     def staging(self) -> Path:
@@ -119,9 +121,6 @@ class PolicyRegistry:
         tmp = fsutil.tmp_path(self.root)
         tmp.mkdir()
         return tmp
-
-    def check_new_name(self, name: str) -> None:
-        self.refs_table.check_new(name)
 
     def commit(self, staged: Path, card: dict[str, Any], name: str) -> PolicyRecord:
         """Checksum the staged artifact, add the card, publish it as ``name``."""
@@ -160,8 +159,8 @@ class PolicyRegistry:
 
     def next_name(self, prefix: str) -> str:
         """``prefix`` if free, else ``prefix_2``, ``prefix_3`` …"""
-        taken = {n.lower() for n in self.refs_table.scan().names} | {
-            n.lower() for n in self.refs_table.scan().damaged}
+        scan = self.refs_table.scan()
+        taken = {n.lower() for n in (*scan.names, *scan.damaged)}
         if prefix.lower() not in taken:
             return prefix
         n = 2

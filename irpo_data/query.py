@@ -61,10 +61,8 @@ def connect(store: Store, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn | Non
         warn(f"{name} is left out of sql: {why}")
     con.register("versions", _versions_table(readable))
     con.register("lineage", _lineage_table(readable))
-    for name, table in (("policies", records.policies_table), ("evals", records.evals_table),
-                        ("runs", records.runs_table), ("names", records.names_table),
-                        ("sources", records.sources_table)):
-        con.register(name, table(store))
+    for name, table in records.provenance_tables(store).items():
+        con.register(name, table)
     lock_down(con, readable=[store.root / "segments", store.root / "versions"], limits=limits)
     return con, skipped
 

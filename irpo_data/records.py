@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from irpo_data import fsutil
 from irpo_data.manifest import code_version, is_id, now
-from irpo_data.refs import run_ids
+from irpo_data.refs import RefScan, merged_index, run_ids
 
 if TYPE_CHECKING:
     from irpo_data.store import Store
@@ -93,8 +93,18 @@ def _read(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def evals_table(store: Store) -> pa.Table:
-    index = store.name_index()
+def provenance_tables(store: Store) -> dict[str, pa.Table]:
+    """The ``policies``, ``evals``, ``runs``, ``names`` and ``sources`` tables of ``sql``, from
+    one read of the ref folders."""
+    versions, policies = store.version_refs.scan(), store.policies.refs_table.scan()
+    index = merged_index(versions, policies)
+    return {"policies": _policies_table(store, index, policies),
+            "evals": _evals_table(store, index), "runs": _runs_table(store),
+            "names": _names_table(versions, policies),
+            "sources": _sources_table(versions, policies)}
+
+
+def _evals_table(store: Store, index: dict[str, list[str]]) -> pa.Table:
     rows = [{"id": r["id"], "policy": r.get("policy"),
              "policy_name": (index.get(r.get("policy")) or [None])[0],
              "task": r.get("task"), "goals": r.get("goals"), "seed": r.get("seed"),
@@ -114,10 +124,9 @@ def _number(v: Any) -> float | None:
     return float(v) if isinstance(v, int | float) else None
 
 
-def policies_table(store: Store) -> pa.Table:
-    index = store.name_index()
+def _policies_table(store: Store, index: dict[str, list[str]], scan: RefScan) -> pa.Table:
     rows = []
-    for r in store.policies.list():
+    for r in store.policies.list(scan):
         c = r.card
         rows.append({"id": r.id, "name": r.name, "names": list(r.names), "task": r.task,
                      "algo": c.get("algo"), "dataset": c.get("dataset"),
@@ -135,7 +144,7 @@ def policies_table(store: Store) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=schema)
 
 
-def runs_table(store: Store) -> pa.Table:
+def _runs_table(store: Store) -> pa.Table:
     schema = pa.schema([("id", pa.string()), ("names", pa.list_(pa.string())),
                         ("status", pa.string()), ("task", pa.string()),
                         ("iterations", pa.int64()), ("steps_done", pa.int64()),
@@ -143,21 +152,20 @@ def runs_table(store: Store) -> pa.Table:
     return pa.Table.from_pylist(runs(store), schema=schema)
 
 
-def names_table(store: Store) -> pa.Table:
+def _names_table(versions: RefScan, policies: RefScan) -> pa.Table:
     """Every name of a version or a policy: (kind, name, id)."""
-    rows = [{"kind": "version", "name": n, "id": i} for n, i in store.refs().items()]
-    rows += [{"kind": "policy", "name": n, "id": i} for n, i in store.policies.refs().items()]
+    rows = [{"kind": "version", "name": n, "id": i} for n, i in versions.names.items()]
+    rows += [{"kind": "policy", "name": n, "id": i} for n, i in policies.names.items()]
     schema = pa.schema([("kind", pa.string()), ("name", pa.string()), ("id", pa.string())])
     return pa.Table.from_pylist(rows, schema=schema)
 
 
-def sources_table(store: Store) -> pa.Table:
+def _sources_table(versions: RefScan, policies: RefScan) -> pa.Table:
     """One row per named version or policy as episodes record their producer
     (``source = 'policy:<id>'``), with its first name: ``JOIN sources USING (source)`` names
     the producer of each episode."""
     rows = []
-    for kind, index in (("version", store.name_index(policies=False)),
-                        ("policy", store.policies.refs_table.scan().index())):
+    for kind, index in (("version", versions.index()), ("policy", policies.index())):
         rows += [{"source": f"{kind}:{i}", "source_name": names[0], "kind": kind, "id": i}
                  for i, names in index.items()]
     schema = pa.schema([("source", pa.string()), ("source_name", pa.string()),

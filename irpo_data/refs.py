@@ -55,6 +55,25 @@ class RefScan:
         return out
 
 
+def merged_index(*scans: RefScan) -> dict[str, list[str]]:
+    """id -> its names over several ref tables (versions and policies name in their own
+    folders, so one name may be both), in display order."""
+    out: dict[str, list[str]] = {}
+    for scan in scans:
+        for target, names in scan.index().items():
+            out.setdefault(target, []).extend(names)
+    for names in out.values():
+        names.sort(key=display_order)
+    return out
+
+
+def known(scan: RefScan) -> str:
+    """The good names of ``scan`` for an error line: in display order, the first few."""
+    names = sorted(scan.names, key=display_order)
+    more = f" … ({len(names)} in all)" if len(names) > _LISTED else ""
+    return ", ".join(names[:_LISTED]) + more if names else "none yet"
+
+
 def display_order(name: str) -> tuple:
     m = AUTO_NAME.fullmatch(name)
     return (0, int(m.group(1)), "") if m else (1, 0, name)
@@ -131,11 +150,8 @@ class RefTable:
                 index = scan.index()
                 listed = ", ".join(f"{h[:12]} ({', '.join(index[h])})" for h in hits)
                 raise self.ambiguous(f"{self.kind} prefix {ref!r} is ambiguous: {listed}")
-        known = sorted(scan.names, key=display_order)
-        shown = ", ".join(known[:_LISTED]) + (f" … ({len(known)} in all)"
-                                               if len(known) > _LISTED else "")
         raise self.not_found(f"no {self.kind} {_printable(ref)} in {self.where}; known names: "
-                             f"{shown or 'none yet'}")
+                             f"{known(scan)}")
 
     # -- writing --------------------------------------------------------------------------------
 

@@ -87,11 +87,9 @@ class FileChecks:
         stamp = _stamp(st)
         if not full and self._trusted(path, stamp, sha):
             return None
-        if known_only and not self._known(path, sha):
-            return self.outside(path)
-        real = os.path.realpath(path)
-        if not real.startswith(self._real_root + os.sep):
-            return f"resolves outside the store ({real})"
+        why = self.outside(path)
+        if why is not None or (known_only and not self._known(path, sha)):
+            return why
         try:
             actual = fsutil.sha256_file(Path(path))
         except OSError as e:

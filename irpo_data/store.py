@@ -51,7 +51,7 @@ from irpo_data.errors import (
 )
 from irpo_data.goals import TaskCard, load_task
 from irpo_data.manifest import FORMAT, ManifestDamaged, build, grid_meta, is_id, read_manifest
-from irpo_data.refs import RefTable, display_order, is_run_id
+from irpo_data.refs import RefScan, RefTable, is_run_id, known, merged_index
 from irpo_data.segments import FileChecks, Segments, corrupted
 from irpo_data.version import Version
 
@@ -151,49 +151,56 @@ class Store:
         """Every named id -> its names in display order (v-names first), versions and (with
         ``policies``) policies, from one read of the ref folders. (Versions and policies name in
         their own folders, so one name may be both.)"""
-        index = self.version_refs.scan().index()
+        scans = [self.version_refs.scan()]
         if policies:
-            for pid, names in self.policies.refs_table.scan().index().items():
-                index.setdefault(pid, []).extend(names)
-        for names in index.values():
-            names.sort(key=display_order)
-        return index
+            scans.append(self.policies.refs_table.scan())
+        return merged_index(*scans)
 
     def resolve(self, ref: str | Version) -> str:
         """A name, a full id, an unambiguous id prefix (≥ 4 characters) or a :class:`Version`
         -> the version id."""
         if isinstance(ref, Version):
             return ref.id
+        return self.version_refs.resolve(self._as_ref(ref))
+
+    @staticmethod
+    def _as_ref(ref: object) -> str:
         if not isinstance(ref, str):
             raise InvalidData(f"a version is named by a string or a Version, not {type(ref)}")
-        return self.version_refs.resolve(ref)
+        return ref
 
     def resolve_run(self, ref: str) -> str:
         """A run id (``run-N``) or a run's tag -> the run id."""
         return self.run_refs.resolve(ref)
+
+    def ref_tables(self) -> tuple[tuple[str, RefTable], ...]:
+        """The store's ref tables in lookup order: versions, policies, runs."""
+        return (("version", self.version_refs), ("policy", self.policies.refs_table),
+                ("run", self.run_refs))
 
     def find(self, ref: str | Version) -> tuple[str, str]:
         """What ``ref`` names, as (kind, id): a version first, else a policy, else a run (a name
         may be both a version's and a policy's; the version wins)."""
         if isinstance(ref, Version):
             return "version", ref.id
-        errors = []
-        for kind, resolve in (("version", self.resolve), ("policy", self.policies.resolve),
-                              ("run", self.resolve_run)):
+        scans = []
+        for kind, table in self.ref_tables():
+            scan = table.scan()
             try:
-                return kind, resolve(ref)
+                return kind, table.resolve(ref, scan)
             except NotFound as e:
                 if isinstance(e, Ambiguous):
                     raise
-                errors.append(e)
-        known = [f"{kind}: {str(e).split('known names: ', 1)[-1]}"
-                 for kind, e in zip(("versions", "policies", "runs"), errors, strict=True)]
-        raise NotFound(f"no version, policy or run {ref!r} in {self.root}; known "
-                       + "; ".join(known))
+                scans.append(scan)
+        listed = "; ".join(f"{kind}: {known(scan)}" for kind, scan
+                           in zip(("versions", "policies", "runs"), scans, strict=True))
+        raise NotFound(f"no version, policy or run {ref!r} in {self.root}; known {listed}")
 
     def get(self, ref: str | Version) -> Version:
-        vid = self.resolve(ref)
-        return self._load(vid, self.names_of(vid))
+        scan = self.version_refs.scan()  # read once: for the id and for its names
+        vid = ref.id if isinstance(ref, Version) else self.version_refs.resolve(
+            self._as_ref(ref), scan)
+        return self._load(vid, scan.index().get(vid, []))
 
     def _load(self, vid: str, names: list[str]) -> Version:
         path = self.root / "versions" / vid / "manifest.json"
@@ -358,9 +365,9 @@ class Store:
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
             with fsutil.file_lock(self.root / "lock"):
                 reused = self._publish(tmp, vid, core)
-                names = self.names_of(vid)
-                if name is not None or not names:
-                    self._name(name, vid)
+                scan = self.version_refs.scan()
+                if name is not None or vid not in scan.index():
+                    self._name(name, vid, scan)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -390,9 +397,9 @@ class Store:
         fsutil.publish(tmp, final)
         return False
 
-    def _name(self, name: str | None, vid: str) -> None:
-        """Under the naming lock (held by the caller): ``name``, else the next v-name."""
-        scan = self.version_refs.scan()
+    def _name(self, name: str | None, vid: str, scan: RefScan) -> None:
+        """Under the naming lock (held by the caller, who read ``scan`` under it): ``name``,
+        else the next v-name."""
         if name is None:
             name = self.version_refs.next_auto_name(scan)
             self.version_refs.check_new(name, scan, auto=True)
@@ -411,16 +418,13 @@ class Store:
         """Name whatever ``ref`` names (:meth:`find`): a version, a policy or a run; returns
         (kind, id)."""
         kind, target = self.find(ref)
-        table = {"version": self.version_refs, "policy": self.policies.refs_table,
-                 "run": self.run_refs}[kind]
-        table.create(name, target)
+        dict(self.ref_tables())[kind].create(name, target)
         return kind, target
 
     def untag(self, name: str) -> tuple[str, str]:
         """Remove the tag ``name`` (a version's, else a policy's, else a run's): never a v-name,
         never a version's or policy's last name. Returns (kind, the id it named)."""
-        for kind, table in (("version", self.version_refs), ("policy", self.policies.refs_table),
-                            ("run", self.run_refs)):
+        for kind, table in self.ref_tables():
             scan = table.scan()
             if name in scan.names or name in scan.damaged:
                 return kind, table.remove(name, last_name_matters=kind != "run")

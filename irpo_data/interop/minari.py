@@ -38,6 +38,7 @@ from irpo_data.episode import Episode
 from irpo_data.errors import InvalidData, NameExists, SchemaMismatch
 from irpo_data.fsutil import sha256_file
 from irpo_data.goals import list_tasks, load_task
+from irpo_data.ingest import plain
 
 if TYPE_CHECKING:
     from irpo_data.store import Store
@@ -399,21 +400,8 @@ def _episode_metadata(data: Path, n: int) -> list[dict[str, Any] | None]:
     out = []
     for r in records:
         kept = {k: r[k] for k in ("seed", "options") if r.get(k) is not None}
-        out.append(_plain(kept) or None)
+        out.append(plain(kept) or None)
     return out
-
-
-def _plain(value: Any) -> Any:
-    """numpy values as JSON ones (so that a manifest and an export can hold them)."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 def _episodes_present(data: Path, fmt: Any) -> int | None:
