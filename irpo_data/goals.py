@@ -28,7 +28,7 @@ CARD_KEYS: dict[str, type | tuple[type, ...]] = {
     "name": str, "env_id": str, "description": str, "goal_field": str, "default_f": str,
     "default_key": str, "max_episode_steps": int, "entry_point": str, "demonstrator": str,
     "demonstrators": dict, "policy_net": list, "grid": list, "difficulty": dict, "bc": dict,
-    "ppo": dict,
+    "ppo": dict, "success": dict, "relabel": dict, "play": str,
 }
 REQUIRED_KEYS = ("name", "env_id")
 AXIS_KEYS = {"name": str, "start": (int, float), "step": (int, float), "count": int}
@@ -226,9 +226,14 @@ def _check_card(raw: dict[str, Any], path: Path, name: str) -> None:
             isinstance(diff[k], list) and len(diff[k]) == len(raw.get("grid", []))
             for k in ("x0", "alpha"))):
         raise bad("difficulty needs x0 and alpha, one value per grid axis")
-    for label, target in {**raw.get("demonstrators", {}),
-                          **({"entry_point": raw["entry_point"]} if "entry_point" in raw
-                             else {})}.items():
+    from irpo_data.rules import parse_relabel, parse_success
+
+    if "success" in raw:
+        parse_success(raw["success"], name)
+    if "relabel" in raw:
+        parse_relabel(raw["relabel"], name)
+    targets = {k: raw[k] for k in ("entry_point", "play") if k in raw}
+    for label, target in {**raw.get("demonstrators", {}), **targets}.items():
         if not isinstance(target, str) or not re.fullmatch(r"[\w.]+:\w+", target):
             raise bad(f"{label} must be 'module:Class', not {target!r}")
 

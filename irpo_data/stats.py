@@ -43,6 +43,11 @@ def stats(version: Version) -> dict[str, Any]:
         "goal_cells": card.grid.size if card is not None and card.grid is not None else None,
     }
     out["coverage"] = (out["goals_covered"] / out["goal_cells"]) if out["goal_cells"] else None
+    op = version.manifest["op"]
+    if op.get("kind") == "relabel":  # play data turned into demos: how much play gave how many
+        params = op.get("params", {})
+        out["play_hours"] = params.get("play_hours")
+        out["demos_per_hour_of_play"] = params.get("demos_per_hour")
     hist = difficulty_histogram(version)
     if hist is not None:
         out["difficulty_histogram"] = hist

@@ -475,6 +475,14 @@ class Store:
 
         return boost(self, base, new, f=f, key=key, name=name)
 
+    def relabel(self, play: str | Version, task: str | None = None, name: str | None = None,
+                progress=None):
+        """Play data into goal demonstrations (:mod:`irpo_data.relabel`): ``(version or None,
+        report)``."""
+        from irpo_data.relabel import relabel
+
+        return relabel(self, play, task=task, name=name, progress=progress)
+
     def record_eval(self, *, policy: str, task: str, goals: str, seed: int,
                     metrics: dict[str, Any], run: str | None = None,
                     step: str | None = None) -> dict[str, Any]:

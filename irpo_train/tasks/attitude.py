@@ -41,6 +41,7 @@ from gymnasium import spaces
 
 from irpo_data.errors import InvalidData
 from irpo_data.goals import load_task
+from irpo_data.rules import reward_from_errors, success_rule, velocity_angle
 from irpo_train.tasks.jsbsim_f16 import F16, FDM_HZ, FDMError, FlightState, wrap_deg
 
 AGENT_HZ = 10
@@ -48,10 +49,12 @@ FDM_STEPS = FDM_HZ // AGENT_HZ
 START_ALTITUDE = 5000.0
 START_SPEED = 200.0
 
-SUCCESS_WINDOW = 10
+SUCCESS_RULE = success_rule(load_task("attitude"))
+"""The card's ``[success]`` (:mod:`irpo_data.rules`), which ``irpo-data relabel`` reads too."""
+SUCCESS_WINDOW = SUCCESS_RULE.window
 """Agent steps averaged for success: one second."""
-SUCCESS_SPEED_ERROR = 10.0
-SUCCESS_ANGLE = 3.0
+SUCCESS_SPEED_ERROR = SUCCESS_RULE.speed_tolerance
+SUCCESS_ANGLE = SUCCESS_RULE.angle_tolerance
 
 CRASH_ALTITUDE = 10.0
 """Metres above sea level (the terrain's height) below which the aircraft has crashed."""
@@ -74,27 +77,6 @@ def velocity_direction(mu: np.ndarray, chi: np.ndarray) -> np.ndarray:
     ``chi`` (deg): ``(cos μ cos χ, cos μ sin χ, -sin μ)``."""
     mu, chi = np.radians(mu), np.radians(chi)
     return np.stack([np.cos(mu) * np.cos(chi), np.cos(mu) * np.sin(chi), -np.sin(mu)], -1)
-
-
-def velocity_angle(mu: np.ndarray, chi: np.ndarray, mu_g: np.ndarray, chi_g: np.ndarray
-                   ) -> np.ndarray:
-    """Angle in degrees between the directions (μ, χ) and (μ_g, χ_g):
-    ``atan2(|d × d_g|, d · d_g)``, accurate near 0 where ``arccos`` is not."""
-    (n, e, d), (n_g, e_g, d_g) = _directions(mu, chi), _directions(mu_g, chi_g)
-    cross = np.sqrt((e * d_g - d * e_g) ** 2 + (d * n_g - n * d_g) ** 2
-                    + (n * e_g - e * n_g) ** 2)
-    return np.degrees(np.arctan2(cross, n * n_g + e * e_g + d * d_g))
-
-
-def _directions(mu: np.ndarray, chi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    mu, chi = np.radians(mu), np.radians(chi)
-    return np.cos(mu) * np.cos(chi), np.cos(mu) * np.sin(chi), -np.sin(mu)
-
-
-def reward_from_errors(angle: np.ndarray, speed_error: np.ndarray) -> np.ndarray:
-    """``-0.5 (angle/180)^0.5 - 0.5 min(|Δv|/100, 1)^0.5`` of angles (deg) and speed errors."""
-    return (-0.5 * np.sqrt(np.asarray(angle) / 180.0)
-            - 0.5 * np.sqrt(np.minimum(np.abs(speed_error) / 100.0, 1.0)))
 
 
 def attitude_reward(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
