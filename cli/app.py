@@ -332,24 +332,24 @@ def boost(
 @app.command()
 def relabel(
     play: Annotated[str, typer.Argument(help="The play version: name, id or prefix.",
-                                        show_default=False)],
+                                        metavar="PLAY", show_default=False)],
     task: Annotated[str | None, typer.Option(
         "--task", help="The task whose success rule judges the segments (default: PLAY's).",
         show_default=False)] = None,
     name: NameOpt = None,
     store: StoreOpt = None,
 ) -> None:
-    """Play data -> goal demonstrations: a segment from a start state (the card's [relabel]) to
-    the first step whose success window satisfies a grid cell becomes that cell's demo.
+    """Play data -> goal demonstrations: a segment from a start state (the card's relabel
+    section) to the first step whose success window satisfies a grid cell is that cell's demo.
 
     One demo per cell (the shortest); segments are turned to the task's start heading; each
     demo's source is relabel:<PLAY id>. Needs no simulator: only PLAY's achieved goals.
     """
-    from irpo_cli.output import bar
+    from irpo_cli.output import lazy_bar
 
     s = _open(store)
     source = s.get(play)
-    with bar("relabel", len(source), "play episodes") as b:
+    with lazy_bar("relabel", len(source), "play episodes") as b:
         v, report = s.relabel(source, task=task, name=name,
                               progress=lambda done, _total: b.update(done))
     err_console.print(f"{report.play_episodes} play episodes, {report.play_hours:.2f} h "

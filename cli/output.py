@@ -295,6 +295,32 @@ def open_bar(label: str, total: int | None, unit: str):
     return (_RichBar if err_console.is_terminal else _LineBar)(label, total, unit)
 
 
+class _LazyBar:
+    """A bar opened at its first update, so that input refused before any work shows none."""
+
+    def __init__(self, label: str, total: int | None, unit: str):
+        self.args, self.bar = (label, total, unit), None
+
+    def update(self, completed: int, info: str = "") -> None:
+        if self.bar is None:
+            self.bar = open_bar(*self.args)
+        self.bar.update(completed, info)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@contextmanager
+def lazy_bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
+    """:func:`bar`, shown from its first update on."""
+    b = _LazyBar(label, total, unit)
+    try:
+        yield b
+    finally:
+        b.close()
+
+
 @contextmanager
 def bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
     b = open_bar(label, total, unit)

@@ -23,6 +23,7 @@ from irpo_cli.output import (
     emit_rows,
     err_console,
     format_option,
+    lazy_bar,
     notice,
     open_bar,
     short,
@@ -32,9 +33,9 @@ StoreOpt = Annotated[str | None, typer.Option(
     "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",
     show_default=False)]
 NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
-GoalsOpt = Annotated[str, typer.Option(
-    "--goals", help="grid, sample:N, keys:a,b,…, uncovered:VERSION (the cells VERSION has no "
-    "demo for) or worst:N:VERSION (its N covered cells of lowest f).")]
+GOALS_HELP = ("grid, sample:N, keys:a,b,…, uncovered:VERSION (the cells VERSION has no demo "
+              "for) or worst:N:VERSION (its N covered cells of lowest f).")
+GoalsOpt = Annotated[str, typer.Option("--goals", help=GOALS_HELP)]
 WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processes.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seeds goal sampling and each episode.")]
 TrainSeedOpt = Annotated[int, typer.Option(
@@ -62,6 +63,13 @@ def rollout_progress(total: int, label: str = "rollout"):
                      f"succeeded {stats.succeeded}, {stats.steps_per_second:,.0f} steps/s")
 
         yield update
+
+
+@contextmanager
+def play_progress(total: int):
+    """A bar of flights done on stderr, with steps/s."""
+    with lazy_bar("play", total, "flights") as b:
+        yield lambda stats: b.update(stats.tried, f"{stats.steps_per_second:,.0f} steps/s")
 
 
 def _report(version, stats) -> None:
@@ -93,20 +101,67 @@ def demos(
 
 
 def rollout(
-    policy: Annotated[str, typer.Option("--policy", help="A stored policy: name, id or prefix.")],
+    policy: Annotated[str | None, typer.Option(
+        "--policy", help="A stored policy: name, id or prefix (with --actor policy).",
+        show_default=False)] = None,
+    actor: Annotated[str, typer.Option(
+        "--actor", help="policy (a stored policy over goals) or play (the task's free flight, "
+        "aimed at no goal: a stand-in for human play data, for `relabel`).")] = "policy",
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
-    goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
+    goals: Annotated[str | None, typer.Option(
+        "--goals", help="With --actor policy: " + GOALS_HELP + " (default: grid)",
+        show_default=False)] = None,
+    keep: Annotated[str | None, typer.Option(
+        "--keep", help="With --actor policy: successful (as the paper's D_E) or all "
+        "(default: successful).", show_default=False)] = None,
+    episodes: Annotated[int | None, typer.Option(
+        "--episodes", help="With --actor play: the number of flights.", show_default=False)] = None,
+    seconds: Annotated[float | None, typer.Option(
+        "--seconds", help="With --actor play: each flight's length in simulated seconds "
+        "(shorter where it crashes).", show_default=False)] = None,
+    workers: WorkersOpt = 1,
     seed: SeedOpt = 0, executor: ExecutorOpt = "local", name: NameOpt = None,
     store: StoreOpt = None,
 ) -> None:
-    """Roll out a stored policy over goals -> a new version (D'_k), lineage to the policy."""
-    from irpo_train.train import record_rollout
+    """Roll out a stored policy over goals -> a new version (D'_k), lineage to the policy; or,
+    with --actor play, record free flights of the task's play actor (relabel turns them into
+    demonstrations)."""
+    from irpo_data.errors import InvalidData
+    from irpo_train.train import record_play, record_rollout
 
-    version, stats = record_rollout(_open(store), policy, task, goals, reporter=_Bars(),
-                                    seed=seed, keep=keep, workers=workers, name=name,
-                                    executor=executor)
+    if actor == "play":
+        extra = [f for f, v in (("--policy", policy), ("--goals", goals), ("--keep", keep))
+                 if v is not None] + (["--executor"] if executor != "local" else [])
+        if extra:
+            raise InvalidData(f"{', '.join(extra)} {'does' if len(extra) == 1 else 'do'} not "
+                              "apply to --actor play")
+        if task is None or episodes is None or seconds is None:
+            raise InvalidData("--actor play needs --task, --episodes and --seconds")
+        version, stats = record_play(_open(store), task, episodes, seconds, reporter=_Bars(),
+                                     seed=seed, workers=workers, name=name)
+        _report_play(version, stats)
+        return
+    if actor != "policy":
+        raise InvalidData(f"--actor must be policy or play, not {actor!r}")
+    if policy is None or episodes is not None or seconds is not None:
+        raise InvalidData("--actor policy needs --policy, and takes no --episodes or --seconds")
+    version, stats = record_rollout(_open(store), policy, task, goals or "grid",
+                                    reporter=_Bars(), seed=seed, keep=keep or "successful",
+                                    workers=workers, name=name, executor=executor)
     _report(version, stats)
+
+
+def _report_play(version, stats) -> None:
+    notice(f"flew {stats.tried} flight{'s' * (stats.tried != 1)}, {stats.steps} steps"
+           + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
+           + f"; {stats.steps_per_second:,.0f} steps/s")
+    if version is None:
+        console.print("no flight kept: nothing written")
+    else:
+        console.print(f"{version.name} {version.id}  ({len(version)} "
+                      f"flight{'s' * (len(version) != 1)}, "
+                      f"{version.manifest['steps']} steps)")
 
 
 train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_help=True)
@@ -269,7 +324,7 @@ class _Bars:
     every few seconds elsewhere."""
 
     def rollout(self, label: str, total: int):
-        return rollout_progress(total, label)
+        return play_progress(total) if label == "play" else rollout_progress(total, label)
 
     @contextmanager
     def epochs(self, label: str, total: int):

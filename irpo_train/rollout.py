@@ -325,6 +325,77 @@ def rollout(
     return RolloutResult([e for _, e in kept], [k for k, _ in kept], total)
 
 
+def play_class(task: str):
+    """The task's play actor class (the card's ``play``), or one line saying it has none."""
+    import importlib
+
+    card = load_task(task)
+    if not card.raw.get("play"):
+        raise InvalidData(f"task {task!r} has no play actor (play = 'module:Class' in its card)")
+    module, _, attr = card.raw["play"].partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _play_worker(args) -> tuple[int, Episode | None]:
+    task, index, seed, steps = args
+    cls = play_class(task)
+    actor, env = cls(seed=seed + index), cls.make_env()
+    try:
+        goal = np.asarray(cls.start_goal, np.float32)
+        return index, run_episode(env, actor, goal, seed + index, max_steps=steps)
+    finally:
+        env.close()
+
+
+def play(task: str, episodes: int, seconds: float, *, seed: int = 0, workers: int = 1,
+         progress: Progress | None = None) -> RolloutResult:
+    """``episodes`` free flights of the task's play actor, ``seconds`` each (fewer where the
+    flight ends: a crash or an extreme state), seeded ``seed + i``; in episode order."""
+    if episodes < 1 or not seconds > 0 or not math.isfinite(seconds):
+        raise InvalidData(f"play needs --episodes >= 1 and --seconds > 0, not {episodes} and "
+                          f"{seconds}")
+    if workers < 1:
+        raise InvalidData("--workers must be at least 1")
+    cls = play_class(task)
+    steps = max(1, round(seconds / cls.step_seconds))
+    jobs = [(task, i, seed, steps) for i in range(episodes)]
+    total, kept = RolloutStats(), []
+    start = time.perf_counter()
+    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    try:
+        results = pool.map(_play_worker, jobs) if pool else map(_play_worker, jobs)
+        for index, ep in results:
+            total.tried += 1
+            if ep is None:
+                total.diverged += 1
+            else:
+                total.steps += ep.length
+                kept.append((index, ep))
+            total.seconds = time.perf_counter() - start
+            if progress is not None:
+                progress(total)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return RolloutResult([e for _, e in kept], [i for i, _ in kept], total)
+
+
+def record_play(store, task: str, episodes: int, seconds: float, *, seed: int = 0,
+                workers: int = 1, name: str | None = None, progress: Progress | None = None):
+    """Record free flights of the task's play actor as a new version (``source`` =
+    ``play:<actor>``), for ``irpo-data relabel``. Returns ``(version or None, stats)``."""
+    store.check_new_name(name)
+    result = play(task, episodes, seconds, seed=seed, workers=workers, progress=progress)
+    if not result.episodes:
+        return None, result.stats
+    label = f"play:{load_task(task).raw['play'].rpartition(':')[2]}"
+    params = {"actor": "play", "actor_ref": label, "episodes": episodes, "seconds": seconds,
+              "seed": seed, "tried": result.stats.tried, "diverged": result.stats.diverged}
+    version = store.ingest(result.episodes, task=task, op="play", params=params,
+                           source=label, name=name)
+    return version, result.stats
+
+
 def _cast_like(ep: Episode, spec: dict[str, Any]) -> Episode:
     """``ep`` with its observations, actions and rewards in the dtypes of step schema ``spec``."""
     def cast(a: np.ndarray, field: dict[str, Any]) -> np.ndarray:

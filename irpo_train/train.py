@@ -330,6 +330,17 @@ def record_rollout(store, policy: str, task: str | None = None, goals: str = "gr
         return record(store, task, spec, goals, parents=[rec.id], progress=bar, **options)
 
 
+def record_play(store, task: str, episodes: int, seconds: float, *,
+                reporter: Reporter | None = None, **options: Any):
+    """Free flights of the task's play actor -> a new version, for ``relabel``. ``options``:
+    :func:`irpo_train.rollout.record_play`'s (seed, workers, name). Returns ``(version or None,
+    stats)``."""
+    from irpo_train.rollout import record_play as record
+
+    with _progress(reporter, None, "play", episodes) as bar:
+        return record(store, task, episodes, seconds, progress=bar, **options)
+
+
 def _progress(reporter: Reporter | None, progress: Callable | None, label: str, total: int):
     """``progress`` as it is, else the reporter's bar of ``total`` goals, else nothing."""
     import contextlib

@@ -120,11 +120,13 @@ class AttitudeEnv(gym.Env):
 
     metadata: dict[str, Any] = {"render_modes": [], "render_fps": AGENT_HZ}
 
-    def __init__(self, start_altitude: float = START_ALTITUDE, start_speed: float = START_SPEED
-                 ) -> None:
+    def __init__(self, start_altitude: float = START_ALTITUDE, start_speed: float = START_SPEED,
+                 free_flight: bool = False) -> None:
         """``start_altitude`` (m) and ``start_speed`` (m/s) of the trimmed start: the task's are
-        5000 m and 200 m/s; other values are for tests and experiments."""
+        5000 m and 200 m/s; other values are for tests and experiments. ``free_flight``: never
+        end on success (play data: only a crash or an extreme state ends the flight)."""
         self.start_altitude, self.start_speed = float(start_altitude), float(start_speed)
+        self.free_flight = bool(free_flight)
         self.card = load_task("attitude")
         obs_low, obs_high = scale_observation(_RAW_LOW), scale_observation(_RAW_HIGH)
         goal = spaces.Box(GOAL_LOW.astype(np.float32), GOAL_HIGH.astype(np.float32),
@@ -180,7 +182,7 @@ class AttitudeEnv(gym.Env):
             termination = "crash"
         elif termination is None and extreme_state(s):
             termination = "extreme_state"
-        elif termination is None and self._success():
+        elif termination is None and not self.free_flight and self._success():
             termination = "success"
         info = {"is_success": termination == "success", "termination": termination,
                 "speed_error": speed_error, "angle": angle}
@@ -309,3 +311,83 @@ class AttitudePID:
         action = np.array([aileron, elevator, 0.0, 2.0 * throttle - 1.0])
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
+
+
+@dataclass(frozen=True)
+class PlayScript:
+    """How :class:`AttitudePlay` wanders: command durations (s), ranges and the stick noise."""
+
+    hold: tuple[float, float] = (6.0, 30.0)     # a command is held this long, uniform, s
+    cruise_probability: float = 0.35            # the next command is a return to cruise
+    speed: tuple[float, float] = (130.0, 290.0)  # m/s
+    climb: tuple[float, float] = (-35.0, 35.0)   # flight-path angle, deg
+    turn: tuple[float, float] = (-150.0, 150.0)  # change of track from the current one, deg
+    altitude_band: tuple[float, float] = (4200.0, 5800.0)  # outside it, climb back toward 5000 m
+    stick_noise: float = 0.02                   # std of the noise on the three sticks
+    noise_time: float = 0.5                     # its correlation time, s
+
+
+class AttitudePlay:
+    """A stand-in for human play data (paper §5.6, App. G.3.1): free flight that is aimed at no
+    goal of the task. The PID (:class:`AttitudePID`) is flown through a random sequence of
+    velocity-vector commands, each held for a random time; a share of them are returns to cruise
+    (200 m/s, level, on the current track), as a pilot settles between manoeuvres; climbs and
+    dives are chosen to keep the aircraft within ``altitude_band``. Stick noise (an
+    Ornstein–Uhlenbeck process on aileron, elevator and rudder) stands for a hand on the stick.
+
+    Seeded: ``AttitudePlay(seed)`` flies the same commands and noise every time. Record its
+    flights with ``irpo-data rollout --actor play --episodes N --seconds S`` and turn them into
+    demonstrations with ``irpo-data relabel``."""
+
+    step_seconds = 1.0 / AGENT_HZ
+    start_goal = (START_SPEED, 0.0, 0.0)
+    """The goal the env is reset to: the start state itself (play is aimed at no goal)."""
+
+    def __init__(self, seed: int = 0, script: PlayScript | None = None) -> None:
+        self.script = script or PlayScript()
+        self.seed = seed
+        self.pid = AttitudePID()
+        self.reset()
+
+    @staticmethod
+    def make_env() -> AttitudeEnv:
+        """The env it flies in: the task's, without the success ending or the time limit."""
+        return AttitudeEnv(free_flight=True)
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+        self.pid.reset()
+        self.command: np.ndarray | None = None
+        self.steps_left = 0
+        self.noise = np.zeros(3)
+        self.commands: list[tuple[float, ...]] = []
+
+    def _next_command(self, v: float, mu: float, chi: float, h: float) -> np.ndarray:
+        sc, rng = self.script, self.rng
+        if rng.random() < sc.cruise_probability:
+            command = np.array([START_SPEED, 0.0, chi])
+        else:
+            climb = rng.uniform(*sc.climb)
+            if h < sc.altitude_band[0]:
+                climb = abs(climb)
+            elif h > sc.altitude_band[1]:
+                climb = -abs(climb)
+            command = np.array([rng.uniform(*sc.speed), climb,
+                                wrap_deg(chi + rng.uniform(*sc.turn))])
+        self.steps_left = int(rng.uniform(*sc.hold) * AGENT_HZ)
+        self.commands.append(tuple(float(x) for x in command))
+        return command
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The action in [-1, 1]^4 (float32) toward the current command, with stick noise."""
+        _, _, _, v, mu, chi, _, h = unscale_observation(obs["observation"])
+        if self.command is None or self.steps_left <= 0:
+            self.command = self._next_command(v, mu, chi, h)
+        self.steps_left -= 1
+        action = self.pid({**obs, "desired_goal": self.command.astype(np.float32)})
+        sc, dt = self.script, 1.0 / AGENT_HZ
+        self.noise += (-self.noise * dt / sc.noise_time
+                       + sc.stick_noise * np.sqrt(2 * dt / sc.noise_time)
+                       * self.rng.standard_normal(3))
+        action[:3] += self.noise.astype(np.float32)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,51 @@
+"""The scripted play actor (a stand-in for human play) and its recordings."""
+
+import numpy as np
+import pytest
+
+from irpo_data.errors import InvalidData
+from irpo_train.rollout import play, record_play
+from irpo_train.tasks.attitude import AGENT_HZ, AttitudePlay, PlayScript
+from tests.factories import store_files
+
+
+def test_play_flies_the_seconds_asked_for_and_is_seeded():
+    a = play("attitude", 2, 12.0, seed=3)
+    b = play("attitude", 2, 12.0, seed=3)
+    assert [e.length for e in a.episodes] == [12 * AGENT_HZ] * 2
+    for x, y in zip(a.episodes, b.episodes, strict=True):
+        np.testing.assert_array_equal(x.action, y.action)
+    assert not np.array_equal(a.episodes[0].action, a.episodes[1].action)  # seed + i
+    assert all(not e.success and not e.terminated.any() for e in a.episodes)
+
+
+def test_play_commands_change_and_stay_in_range():
+    actor = AttitudePlay(seed=0, script=PlayScript(hold=(1.0, 2.0)))
+    env = actor.make_env()
+    obs, _ = env.reset(seed=0, options={"goal": actor.start_goal})
+    for _ in range(200):
+        obs, *_ = env.step(actor(obs))
+    assert len(actor.commands) >= 100 / AGENT_HZ
+    v, mu, _ = np.array(actor.commands).T
+    assert ((v == 200) | ((v >= 130) & (v <= 290))).all() and (np.abs(mu) <= 35).all()
+
+
+def test_a_recording_has_lineage_free_source_and_no_goal(store):
+    v, stats = record_play(store, "attitude", 2, 5.0, name="play")
+    assert len(v) == 2 and stats.steps == 100 and v.parents == []
+    assert store.sql("SELECT DISTINCT source FROM play.episodes").column(0).to_pylist() == [
+        "play:AttitudePlay"]
+
+
+@pytest.mark.parametrize("episodes, seconds", [(0, 10.0), (-1, 10.0), (2, 0.0), (2, -5.0),
+                                               (2, float("nan")), (2, float("inf"))])
+def test_play_refuses_no_episodes_or_no_seconds(store, episodes, seconds):
+    before = store_files(store)
+    with pytest.raises(InvalidData, match="--episodes >= 1 and --seconds > 0"):
+        record_play(store, "attitude", episodes, seconds)
+    assert store_files(store) == before
+
+
+def test_a_task_without_a_play_actor_is_refused(store):
+    with pytest.raises(InvalidData, match="no play actor"):
+        record_play(store, "reach", 1, 1.0)
