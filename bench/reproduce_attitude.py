@@ -13,6 +13,16 @@ iteration with f = −length: 24,924 demos of 124.64 ± 53.07 steps, π success 
 
     python bench/reproduce_attitude.py --store attitude-store --json bench/results/attitude.json
 
+``--demos play`` is Table 4's run on play data: D_0 is ``--play-episodes`` free flights of
+``--play-seconds`` each by the scripted play actor (the PID through random commands with stick
+noise, a stand-in for the paper's 18 human flights of about 2.5 h), relabelled into goal
+demonstrations (``irpo-data relabel``); the cycle then runs as above (the IRPO arm only). Its
+Table 4 columns print next to the paper's and, with ``--pid-json``, next to the same run from
+PID demonstrations::
+
+    python bench/reproduce_attitude.py --store play-store --demos play --part irpo \
+        --json bench/results/attitude_play.json --pid-json bench/results/attitude.json
+
 Resumable: run it again with the same ``--store`` after a stop and it continues (inside PPO
 steps too). The arms can run as two processes, one core each (``--part irpo`` / ``--part fixed``
 with ``--json``, then ``--compare``), as in ``bench/reproduce_reach.py``.
@@ -29,6 +39,9 @@ from reproduce_reach import fixed_arm, irpo_arm  # bench/ is on sys.path when ru
 
 import irpo_data
 
+TABLE4 = {"play": {1: (613, "143.71±23.91", "0.29±0.02"), 2: (21014, "133.96±51.57", "0.36±0.03")},
+          "pid": {1: (10184, "281.83±149.48", "0.38±0.02"), 2: (24924, "124.64±53.07",
+                                                                "0.54±0.01")}}
 PAPER = {1: {"demos": 10184, "length": "281.83±149.48", "smooth": "2.11±2.21", "success": 0.38},
          2: {"demos": 24924, "length": "124.64±53.07", "smooth": "7.42±6.38", "success": 0.54}}
 
@@ -54,6 +67,45 @@ def compare(irpo: dict, fixed: dict | None, args) -> None:
               f"{m['return_mean']:.1f}")
 
 
+def play_demos(store, args) -> dict:
+    """D_0 from play: record the free flights (version ``play``) and relabel them
+    (``play_demos``); a resumed run finds both by name."""
+    from irpo_train.rollout import record_play
+
+    try:
+        flights = store.get("play")
+    except irpo_data.errors.NotFound:
+        flights, _ = record_play(store, "attitude", args.play_episodes, args.play_seconds,
+                                 seed=args.seed, workers=args.workers, name="play")
+    try:
+        demos = store.get("play_demos")
+    except irpo_data.errors.NotFound:
+        demos, _ = store.relabel(flights, name="play_demos")
+    params = demos.manifest["op"]["params"]
+    print(f"  play: {len(flights)} flights, {params['play_hours']:.2f} h -> {len(demos)} demos "
+          f"({params['demos_per_hour']:.0f} per hour of play)", flush=True)
+    return {"flights": len(flights), "play_hours": params["play_hours"],
+            "play_steps": params["play_steps"], "starts": params["starts"],
+            "segments": params["segments"], "demos": len(demos),
+            "demos_per_hour": params["demos_per_hour"], "version": demos.id}
+
+
+def table4(play: dict | None, pid: dict | None) -> None:
+    """Table 4's columns per iteration: demos, length, policy success; play, then PID."""
+    print("\nTable 4 (demos in iteration k are D_{k-1}; success is π_k*'s)")
+    print("source  iter  demos  length (mean±std)  BC success  PPO success   paper (demos, "
+          "length, success)")
+    for source, arm in (("play", play), ("pid", pid)):
+        if arm is None:
+            continue
+        recs = {r["iteration"]: r for r in arm["records"]}
+        for k in sorted(x for x in recs if x >= 1):
+            d, r = recs[k - 1], recs[k]
+            print(f"{source:6s}  {k:4d}  {d['demos']:5d}  {d['demo_length_mean']:7.2f}±"
+                  f"{d['demo_length_std']:<7.2f}    {r['bc_success']:.3f}      "
+                  f"{r['ppo_success']:.3f}      {TABLE4[source].get(k, '')}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--goals", default="sample:1000")
@@ -73,6 +125,12 @@ def main() -> None:
     parser.add_argument("--json", default=None)
     parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"))
     parser.add_argument("--store", required=True, help="the store (kept, for resuming)")
+    parser.add_argument("--demos", choices=("pid", "play"), default="pid",
+                        help="D_0: the PID over --goals, or relabelled play (Table 4)")
+    parser.add_argument("--play-episodes", type=int, default=18)
+    parser.add_argument("--play-seconds", type=float, default=500.0)
+    parser.add_argument("--pid-json", default=None,
+                        help="with --demos play: the PID run at the same settings, for Table 4")
     args = parser.parse_args()
     args.task = "attitude"
     args.lambdas = [float(x) for x in str(args.lambdas).split(",")]
@@ -86,7 +144,13 @@ def main() -> None:
     store = (irpo_data.open_store(root) if (root / "store.json").is_file()
              else irpo_data.init_store(root))
     started = time.perf_counter()
+    played = None
+    if args.demos == "play":
+        played = play_demos(store, args)
+        args.start = played["version"]
     irpo = irpo_arm(store, args) if args.part in ("both", "irpo") else None
+    if irpo is not None and played is not None:
+        irpo["play"] = played
     fixed = (fixed_arm(store, args, irpo["bc"] if irpo else None)
              if args.part in ("both", "fixed") else None)
     minutes = (time.perf_counter() - started) / 60
@@ -97,6 +161,11 @@ def main() -> None:
         Path(args.json).write_text(json.dumps({"irpo": irpo, "fixed": fixed}, indent=2))
     if irpo:
         compare(irpo, fixed, args)
+        pid = json.loads(Path(args.pid_json).read_text())["irpo"] if args.pid_json else None
+        if played is None:
+            table4(None, irpo)
+        else:
+            table4(irpo, pid)
     print(f"\n{args.part}: {minutes:.1f} min on this machine")
 
 

@@ -46,9 +46,11 @@ TARGET = -25.0
 
 
 def _config(args) -> CycleConfig:
-    """The IRPO arm's cycle (``args.task``, default reach; ``args.lambdas``, default [--lam])."""
+    """The IRPO arm's cycle (``args.task``, default reach; ``args.lambdas``, default [--lam];
+    ``args.start``, D_0 when it is not the demonstrator's)."""
     return CycleConfig(task=getattr(args, "task", "reach"), iterations=args.iterations,
-                       goals=args.goals, preset=args.preset, total_timesteps=args.ppo_steps,
+                       goals=args.goals, start=getattr(args, "start", None),
+                       preset=args.preset, total_timesteps=args.ppo_steps,
                        kl_coef=getattr(args, "lambdas", None) or [args.lam],
                        learning_rate=args.ppo_lr, value_warmup_steps=args.value_warmup,
                        envs=args.envs, env_processes=args.env_processes, workers=args.workers,
