@@ -1,17 +1,17 @@
 """Reach: do rollouts aimed at the cells the demos miss raise coverage and lower the demos'
-length faster than rollouts over the whole grid, at equal rollouts? (paper §5.6; slow)
+length faster than rollouts over the whole grid, at equal env steps? (paper §5.6; slow)
 
 The defaults are the quickstart's PPO settings (the authors' preset, lr 2e-5, BC 200 epochs).
 
 From one D_0 (the P controller on ``--demo-goals`` cells), two cycles of ``--iterations``
-run with the same settings but for where each D'_k is rolled out: ``grid`` rolls out on N cells
-drawn anew from the whole grid each iteration (``--rollout-goals sample:N``), ``aimed`` on N of
-the cells D_{k-1} does not cover (``uncovered:N``): the same number of rollout episodes (a Reach
-episode is at most 50 steps, so their env steps differ by at most that factor; the steps kept
-are printed). It prints each D_k's coverage and mean demo length, and the ratio of the cells
-gained (aimed / grid) and the length lost.
+run with the same settings but for where each D'_k is rolled out, each with the same env-step
+budget per rollout (``--rollout-steps``, the cycle's ``rollout_steps``): ``grid`` tries cells of
+the whole grid in a shuffled order until the budget is spent (``--rollout-goals grid``),
+``aimed`` the cells D_{k-1} does not cover (``uncovered``). PPO's steps are the same too. It
+prints each D_k's coverage and mean demo length, the env steps each arm's rollouts took, and the
+ratio of the cells gained (aimed / grid) and the length lost.
 
-    python bench/aimed_rollouts.py [--demo-goals sample:512] [--n 512] [--iterations 2]
+    python bench/aimed_rollouts.py [--demo-goals sample:512] [--rollout-steps 16384]
 """
 
 from __future__ import annotations
@@ -30,23 +30,24 @@ from irpo_train.rollout import ActorSpec, record
 
 def arm(store, d0: str, rollout_goals: str, args) -> dict:
     config = CycleConfig(task="reach", iterations=args.iterations, start=d0, goals=args.eval_goals,
-                         rollout_goals=rollout_goals, total_timesteps=args.ppo_steps,
+                         rollout_goals=rollout_goals, rollout_steps=args.rollout_steps,
+                         total_timesteps=args.ppo_steps,
                          value_warmup_steps=args.value_warmup, learning_rate=args.ppo_lr,
                          bc_epochs=args.bc_epochs, preset=args.preset, workers=args.workers,
                          seed=args.seed)
     run = run_cycle(store, config)
-    steps = sum(store.get(s["output"]).manifest["steps"] for s in run["steps"]
-                if s["kind"] == "rollout" and s.get("output"))
-    tried = sum(s.get("tried", 0) for s in run["steps"] if s["kind"] == "rollout")
+    rollouts = [s for s in run["steps"] if s["kind"] == "rollout"]
     return {"rollout_goals": rollout_goals, "run": run["id"], "records": report(store, run["id"]),
-            "rollout_episodes": tried, "kept_steps": steps}
+            "rollout_episodes": sum(s["tried"] for s in rollouts),
+            "rollout_env_steps": sum(s["env_steps"] for s in rollouts)}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--demo-goals", default="sample:512")
     parser.add_argument("--eval-goals", default="sample:128")
-    parser.add_argument("--n", type=int, default=512, help="rollout goals per iteration")
+    parser.add_argument("--rollout-steps", type=int, default=16_384,
+                        help="env steps of each iteration's rollout, both arms")
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--ppo-steps", type=int, default=32_768)
     parser.add_argument("--value-warmup", type=int, default=8_192)
@@ -64,10 +65,11 @@ def main() -> None:
     # anew each iteration with the cycle's seed + k
     d0, _ = record(store, "reach", spec, args.demo_goals, seed=args.seed + 1000,
                    workers=args.workers, op="demos", name="D0")
-    arms = {"grid": arm(store, d0.id, f"sample:{args.n}", args),
-            "aimed": arm(store, d0.id, f"uncovered:{args.n}", args)}
+    arms = {"grid": arm(store, d0.id, "grid", args),
+            "aimed": arm(store, d0.id, "uncovered", args)}
     print(f"\nReach, D_0 {len(d0)} demos on {args.demo_goals}, {args.iterations} iterations, "
-          f"{args.n} rollout goals each ({args.ppo_steps} PPO steps per iteration)")
+          f"rollouts of {args.rollout_steps} env steps each ({args.ppo_steps} PPO steps per "
+          "iteration)")
     print("arm    iter  demos  covered  length")
     for name, a in arms.items():
         for r in a["records"]:
@@ -77,9 +79,9 @@ def main() -> None:
             for n, a in arms.items()}
     drop = {n: a["records"][0]["demo_length_mean"] - a["records"][-1]["demo_length_mean"]
             for n, a in arms.items()}
-    episodes = {n: a["rollout_episodes"] for n, a in arms.items()}
-    print(f"rollout episodes: grid {episodes['grid']}, aimed {episodes['aimed']} (equal by "
-          "construction)")
+    for n, a in arms.items():
+        print(f"{n} rollouts: {a['rollout_env_steps']} env steps, {a['rollout_episodes']} "
+              "episodes")
     print(f"cells gained: grid {gain['grid']}, aimed {gain['aimed']}; ratio aimed/grid "
           f"{gain['aimed'] / max(gain['grid'], 1):.2f}")
     print(f"mean length lost: grid {drop['grid']:.2f}, aimed {drop['aimed']:.2f}")

@@ -378,6 +378,8 @@ def cycle(
                      ] = default(CYCLE, "goals"),
     rollout_goals: Annotated[str, _c("rollout_goals", "--rollout-goals")
                              ] = default(CYCLE, "rollout_goals"),
+    rollout_steps: Annotated[int | None, _c("rollout_steps", "--rollout-steps",
+                                            show_default=False)] = None,
     workers: Annotated[int, _c("workers", "--workers")] = default(CYCLE, "workers"),
     seed: Annotated[int, _c("seed", "--seed", note="(iteration k: seed + k)")
                     ] = default(CYCLE, "seed"),
@@ -405,7 +407,7 @@ def cycle(
                              bc_epochs=bc_epochs,
                              select_every=select_every, select_goals=select_goals,
                              log_std_floor=log_std_floor, goals=goals,
-                             rollout_goals=rollout_goals,
+                             rollout_goals=rollout_goals, rollout_steps=rollout_steps,
                              workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)
     else:

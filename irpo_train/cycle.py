@@ -87,6 +87,10 @@ class CycleConfig:
     (the cells D_{k-1} has no demo for; ``uncovered:N``: N of them), ``worst:N`` (its N covered
     cells of lowest f), or any goals (``grid``, ``keys:…``, ``sample:N`` drawn anew each
     iteration). With any but ``cycle``, π_k* is evaluated apart, on the cycle's goals."""
+    rollout_steps: int | None = None
+    """Env-step budget of each rollout D'_k: its goals are tried in an order shuffled with the
+    cycle's seed until this many env steps are spent (the last episode may cross it); π_k* is then
+    evaluated apart, on the cycle's goals. None: every rollout goal is tried."""
     workers: int = 1
     """Environment processes for rollouts."""
     seed: int = 0
@@ -143,6 +147,8 @@ class CycleConfig:
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
+        if self.rollout_steps is not None and self.rollout_steps < 1:
+            raise InvalidData(f"--rollout-steps must be at least 1, got {self.rollout_steps}")
         counted = {"worst:": 6, "uncovered:": 10}
         prefix = next((p for p in counted if self.rollout_goals.startswith(p)), None)
         if prefix and not (self.rollout_goals[counted[prefix]:].isdigit()
@@ -325,7 +331,7 @@ class _Runner:
             self.step(k, "eval_bc", lambda k=k, p=bc: self.evaluate(p, f"eval_bc {k}"))
             rolled = self.step(k, "rollout", lambda k=k, p=ppo, d=dataset:
                                self.rollout(k, p, d))
-            if c.rollout_goals == "cycle":
+            if c.rollout_goals == "cycle" and c.rollout_steps is None:
                 self.step(k, "eval_ppo", lambda r=rolled: {"policy": r["policy"],
                                                            "metrics": r["metrics"],
                                                            "episodes_of": "rollout"})
@@ -440,14 +446,15 @@ class _Runner:
             version, stats, metrics = record_evaluated(
                 self.store, c.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
-                like=self.store.get(dataset).spec)
-        if goals == c.goals:  # else eval_ppo evaluates on the cycle's goals, apart
+                like=self.store.get(dataset).spec, max_steps=c.rollout_steps)
+        if goals == c.goals and c.rollout_steps is None:  # else eval_ppo evaluates apart
             self.store.record_eval(policy=rec.id, task=c.task, goals=c.goals, seed=c.seed,
                                    metrics=metrics, run=self.run_file["id"],
                                    step=f"eval_ppo {k}")
         metrics |= {"policy": rec.id, "task": c.task}
         return {"output": version.id if version else None, "name": name, "policy": policy,
-                "tried": stats.tried, "succeeded": stats.succeeded, "metrics": metrics}
+                "tried": stats.tried, "succeeded": stats.succeeded, "env_steps": stats.steps,
+                "metrics": metrics}
 
     def boost(self, k: int, dataset: str, rolled: str | None) -> dict[str, Any]:
         name = self.name(k, "boost")

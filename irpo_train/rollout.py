@@ -257,7 +257,8 @@ EXECUTORS = ("local", "ray")
 
 
 def _execute(jobs: list, workers: int, executor: str):
-    """Yield each chunk's result, in order."""
+    """Yield each chunk's result, in order. A consumer may stop early (an env-step budget):
+    the chunks not yet started are then cancelled."""
     if executor == "ray":
         try:
             import ray
@@ -267,8 +268,12 @@ def _execute(jobs: list, workers: int, executor: str):
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         remote = ray.remote(_chunk_worker)
         refs = [remote.remote(job) for job in jobs]
-        for ref in refs:
-            yield ray.get(ref)
+        try:
+            for ref in refs:
+                yield ray.get(ref)
+        finally:
+            for ref in refs:
+                ray.cancel(ref)
     elif workers == 1:
         try:
             for job in jobs:
@@ -277,7 +282,29 @@ def _execute(jobs: list, workers: int, executor: str):
             _close_actors()
     else:
         with ProcessPoolExecutor(workers) as pool:
-            yield from pool.map(_chunk_worker, jobs)
+            queue = [pool.submit(_chunk_worker, job) for job in jobs[: 2 * workers]]
+            rest = iter(jobs[2 * workers :])
+            try:
+                while queue:
+                    result = queue.pop(0).result()
+                    job = next(rest, None)
+                    if job is not None:
+                        queue.append(pool.submit(_chunk_worker, job))
+                    yield result
+            finally:
+                for future in queue:
+                    future.cancel()
+
+
+def budget_prefix(lengths: list[int], max_steps: int) -> int:
+    """How many episodes, in order, a budget of ``max_steps`` env steps pays for: episodes run
+    while fewer than ``max_steps`` steps are spent (the last may cross the budget)."""
+    spent = 0
+    for i, n in enumerate(lengths):
+        if spent >= max_steps:
+            return i
+        spent += n
+    return len(lengths)
 
 
 def rollout(
@@ -291,8 +318,12 @@ def rollout(
     progress: Progress | None = None,
     chunk: int = 16,
     executor: str = "local",
+    max_steps: int | None = None,
 ) -> RolloutResult:
     """Run ``spec`` on every goal; keep the successful episodes (``keep="all"``: every one).
+
+    ``max_steps``: an env-step budget. Goals are rolled out in the order given while fewer than
+    ``max_steps`` steps are spent (the last episode may cross it); later goals are not tried.
 
     Goals split into chunks; ``executor="local"`` runs them in this process (one worker) or a
     process pool, ``"ray"`` as Ray tasks (a local Ray, or the cluster ``RAY_ADDRESS`` names).
@@ -303,9 +334,11 @@ def rollout(
         raise InvalidData(f"--keep must be successful or all, not {keep!r}")
     if workers < 1:
         raise InvalidData("--workers must be at least 1")
+    if max_steps is not None and max_steps < 1:
+        raise InvalidData(f"a rollout step budget must be at least 1, not {max_steps}")
     keys = [int(k) for k in goal_keys]
     chunks = [keys[i:i + chunk] for i in range(0, len(keys), chunk)]
-    jobs = [(task, spec, c, seed, keep) for c in chunks]
+    jobs = [(task, spec, c, seed, keep if max_steps is None else "all") for c in chunks]
     total = RolloutStats()
     kept: list[tuple[int, Episode]] = []
     start = time.perf_counter()
@@ -320,8 +353,16 @@ def rollout(
 
     for result in _execute(jobs, workers, executor):
         absorb(result)
+        if max_steps is not None and total.steps >= max_steps:
+            break
     order = {k: i for i, k in enumerate(keys)}
     kept.sort(key=lambda pair: order[pair[0]])
+    if max_steps is not None:
+        kept = kept[: budget_prefix([e.length for _, e in kept], max_steps)]
+        total.tried, total.steps = len(kept), sum(e.length for _, e in kept)
+        total.succeeded = sum(bool(e.success) for _, e in kept)
+        if keep == "successful":
+            kept = [(k, e) for k, e in kept if e.success]
     return RolloutResult([e for _, e in kept], [k for k, _ in kept], total)
 
 
@@ -436,6 +477,7 @@ def record_evaluated(
     executor: str = "local",
     like: dict[str, Any] | None = None,
     evaluate: bool = True,
+    max_steps: int | None = None,
 ):
     """Roll out ``spec`` on the goals, commit the kept episodes as a new version, and (with
     ``evaluate``) summarise every episode (``irpo_train.evaluate.summarise``: success rate,
@@ -445,13 +487,18 @@ def record_evaluated(
     the result can be boosted into that version (a D4RL import keeps float32 observations where
     a MuJoCo environment gives float64).
 
+    ``max_steps``: an env-step budget; the goals are then tried in an order shuffled with
+    ``seed`` until it is spent (:func:`rollout`), and the metrics cover the goals tried.
+
     Returns ``(version or None, stats, metrics or None)``."""
     from irpo_train.evaluate import summarise
 
     card = load_task(task)
     keys = choose_goals(card, goals, seed, store)
+    if max_steps is not None:
+        keys = np.random.default_rng(seed).permutation(keys)
     result = rollout(task, spec, keys, seed=seed, keep="all" if evaluate else keep,
-                     workers=workers, progress=progress, executor=executor)
+                     workers=workers, progress=progress, executor=executor, max_steps=max_steps)
     metrics = summarise(result.episodes, result.stats.tried) if evaluate else None
     if keep == "successful":
         pairs = [(k, e) for k, e in zip(result.goal_keys, result.episodes, strict=True)
@@ -463,7 +510,9 @@ def record_evaluated(
         result.episodes = [_cast_like(ep, like) for ep in result.episodes]
     params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals, "seed": seed,
               "keep": keep, "tried": result.stats.tried, "succeeded": result.stats.succeeded,
-              "diverged": result.stats.diverged}
+              "diverged": result.stats.diverged, "env_steps": result.stats.steps}
+    if max_steps is not None:
+        params["max_steps"] = max_steps
     version = store.ingest(result.episodes, task=task, op=op, params=params,
                            parents=parents or [], source=spec.label, name=name)
     return version, result.stats, metrics

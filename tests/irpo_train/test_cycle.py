@@ -321,3 +321,33 @@ def test_a_cycle_rolls_out_on_a_goal_set_or_goals_of_its_own(store, rollout_goal
     run = run_cycle(store, tiny(iterations=1, rollout_goals=rollout_goals))
     steps = {s["kind"]: s for s in run["steps"]}
     assert steps["rollout"]["tried"] == 3 and steps["eval_ppo"]["metrics"]["tried"] == 11
+
+
+def test_a_cycle_spends_a_step_budget_on_each_rollout(store):
+    run = run_cycle(store, tiny(iterations=1, rollout_goals="uncovered", rollout_steps=60))
+    steps = {s["kind"]: s for s in run["steps"]}
+    rolled = steps["rollout"]
+    assert 1 <= rolled["tried"] <= 60  # a Reach episode is 1..50 steps
+    assert steps["eval_ppo"]["metrics"]["tried"] == 11  # evaluated apart, on the cycle's goals
+    if rolled["output"]:
+        params = store.get(rolled["output"]).manifest["op"]["params"]
+        assert params["max_steps"] == 60 and params["env_steps"] >= 60
+    with pytest.raises(InvalidData, match="--rollout-steps"):
+        new_run(store, tiny(rollout_steps=0))
+
+
+def test_a_tiny_attitude_cycle_from_relabelled_play(store):
+    """Table 4's loop: play -> relabel -> D_0 of the cycle; lineage runs back to the play."""
+    pytest.importorskip("jsbsim")
+    from irpo_train.rollout import record_play
+
+    flights, _ = record_play(store, "attitude", 1, 60.0, name="play")
+    demos, _ = store.relabel(flights, name="play_demos")
+    run = run_cycle(store, CycleConfig(task="attitude", iterations=1, start="play_demos",
+                                       kl_coef=[1e-3], goals="sample:4", total_timesteps=4096,
+                                       value_warmup_steps=2048, bc_epochs=2))
+    by = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+    assert (0, "demos") not in by
+    pi1 = store.policies.get(by[(1, "bc")]["output"])
+    assert pi1.card["dataset"] == demos.id and demos.parents == [flights.id]
+    assert by[(1, "boost")]["base"] == demos.id

@@ -132,3 +132,45 @@ def test_a_policy_whose_spaces_do_not_fit_the_task():
             check_fits(policy, env, "reach")
     finally:
         env.close()
+
+
+def test_budget_prefix_pays_while_steps_remain():
+    from irpo_train.rollout import budget_prefix
+
+    assert budget_prefix([10, 10, 10], 25) == 3  # 20 < 25: the third runs and crosses it
+    assert budget_prefix([10, 10, 10], 20) == 2
+    assert budget_prefix([10, 10, 10], 1) == 1
+    assert budget_prefix([10, 10], 1000) == 2
+    assert budget_prefix([], 5) == 0
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_step_budget_tries_a_prefix_of_the_goals(workers):
+    """The goals tried are the first ones in the order given, as many as the budget pays for,
+    and each episode is the one an unbudgeted rollout gives."""
+    keys = list(range(0, 4096, 97))[:40]
+    full = rollout("reach", PID, keys, keep="all", chunk=4)
+    lengths = [e.length for e in full.episodes]
+    budget = sum(lengths[:9]) + 1  # pays for ten episodes
+    cut = rollout("reach", PID, keys, keep="all", chunk=4, max_steps=budget, workers=workers)
+    assert cut.goal_keys == keys[:10]
+    assert cut.stats.tried == 10 and cut.stats.steps == sum(lengths[:10])
+    for a, b in zip(cut.episodes, full.episodes, strict=False):
+        np.testing.assert_array_equal(a.action, b.action)
+    kept = rollout("reach", PID, keys, chunk=4, max_steps=budget)
+    assert kept.goal_keys == [k for k, e in zip(keys[:10], full.episodes, strict=False)
+                              if e.success]
+
+
+def test_a_budgeted_recording_shuffles_its_goals_and_says_what_it_spent(store):
+    from irpo_train.rollout import record_evaluated
+
+    v, stats, metrics = record_evaluated(store, "reach", PID, "sample:64", seed=5,
+                                         max_steps=300)
+    params = v.manifest["op"]["params"]
+    assert params["max_steps"] == 300 and params["env_steps"] == stats.steps >= 300
+    assert stats.tried < 64 and metrics["episodes"] == stats.tried
+    keys = store.sql(f"SELECT goal_key FROM \"{v.name}\".episodes").column(0).to_pylist()
+    assert keys != sorted(keys) or len(keys) < 3  # tried in a shuffled order
+    with pytest.raises(InvalidData, match="at least 1"):
+        record_evaluated(store, "reach", PID, "sample:8", max_steps=0)
