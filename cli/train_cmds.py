@@ -72,14 +72,21 @@ def play_progress(total: int):
         yield lambda stats: b.update(stats.tried, f"{stats.steps_per_second:,.0f} steps/s")
 
 
-def _report(version, stats) -> None:
-    notice(f"tried {stats.tried} goals, {stats.succeeded} succeeded"
-           + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
+def _count(n: int, unit: str) -> str:
+    return f"{n} {unit}{'s' * (n != 1)}"
+
+
+def _report(version, stats, play: bool = False) -> None:
+    """What a rollout (or, with ``play``, a play recording) tried and wrote."""
+    head = (f"flew {_count(stats.tried, 'flight')}, {stats.steps} steps" if play
+            else f"tried {stats.tried} goals, {stats.succeeded} succeeded")
+    notice(head + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
            + f"; {stats.steps_per_second:,.0f} steps/s")
+    unit = "flight" if play else "episode"
     if version is None:
-        console.print("no episode kept: nothing written")
+        console.print(f"no {unit} kept: nothing written")
     else:
-        console.print(f"{version.name} {version.id}  ({len(version)} episodes, "
+        console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
                       f"{version.manifest['steps']} steps)")
 
 
@@ -140,7 +147,7 @@ def rollout(
             raise InvalidData("--actor play needs --task, --episodes and --seconds")
         version, stats = record_play(_open(store), task, episodes, seconds, reporter=_Bars(),
                                      seed=seed, workers=workers, name=name)
-        _report_play(version, stats)
+        _report(version, stats, play=True)
         return
     if actor != "policy":
         raise InvalidData(f"--actor must be policy or play, not {actor!r}")
@@ -150,18 +157,6 @@ def rollout(
                                     reporter=_Bars(), seed=seed, keep=keep or "successful",
                                     workers=workers, name=name, executor=executor)
     _report(version, stats)
-
-
-def _report_play(version, stats) -> None:
-    notice(f"flew {stats.tried} flight{'s' * (stats.tried != 1)}, {stats.steps} steps"
-           + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
-           + f"; {stats.steps_per_second:,.0f} steps/s")
-    if version is None:
-        console.print("no flight kept: nothing written")
-    else:
-        console.print(f"{version.name} {version.id}  ({len(version)} "
-                      f"flight{'s' * (len(version) != 1)}, "
-                      f"{version.manifest['steps']} steps)")
 
 
 train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_help=True)
