@@ -197,8 +197,10 @@ def demonstration(play: Episode, seg: Segment, card: TaskCard, success: SuccessR
                          "heading_turn": round(seg.turn, 6)})
 
 
-def check_play(version: Version, card: TaskCard, success: SuccessRule) -> None:
-    """Refuse a version whose steps lack the achieved and desired goal fields."""
+def check_play(version: Version, card: TaskCard, success: SuccessRule,
+               rule: RelabelRule) -> None:
+    """Refuse a version whose steps lack the achieved and desired goal fields, or the fields
+    and indices that the start rule and the turned angles read."""
     fields = version.spec["obs"].get("fields", {})
     for name in (success.achieved_field, card.goal_field):
         if name not in fields:
@@ -209,6 +211,14 @@ def check_play(version: Version, card: TaskCard, success: SuccessRule) -> None:
             raise SchemaMismatch(f"obs.{name} of {version.label} has shape "
                                  f"{tuple(fields[name]['shape'])}, the grid has "
                                  f"{len(card.grid.axes)} axes")
+    for name, index in [(b.field, b.index) for b in rule.start] + [(a.field, a.index)
+                                                                    for a in rule.turned]:
+        shape = tuple(fields[name]["shape"]) if name in fields else None
+        if shape is None or (index is None) != (shape == ()) or (
+                index is not None and (len(shape) != 1 or not 0 <= index < shape[0])):
+            at = "" if index is None else f"[{index}]"
+            raise SchemaMismatch(f"the steps of {version.label} have no obs.{name}{at}, which "
+                                 f"the task's start rule reads (shape {shape})")
 
 
 def relabel(store: Store, play: str | Version, task: str | None = None,
@@ -227,7 +237,7 @@ def relabel(store: Store, play: str | Version, task: str | None = None,
     rule = relabel_rule(card)
     if card.grid is None or len(card.grid.axes) != 3:
         raise InvalidData(f"task {task!r} has no (v, mu, chi) goal grid to relabel onto")
-    check_play(version, card, success)
+    check_play(version, card, success, rule)
     store.check_new_name(name)
     report = RelabelReport(play=version.id)
     segments: list[Segment] = []

@@ -366,6 +366,10 @@ def rollout(
     return RolloutResult([e for _, e in kept], [k for k, _ in kept], total)
 
 
+MAX_PLAY_EPISODES = 100_000
+MAX_PLAY_SECONDS = 86_400
+
+
 def play_class(task: str):
     """The task's play actor class (the card's ``play``), or one line saying it has none."""
     import importlib
@@ -395,6 +399,9 @@ def play(task: str, episodes: int, seconds: float, *, seed: int = 0, workers: in
     if episodes < 1 or not seconds > 0 or not math.isfinite(seconds):
         raise InvalidData(f"play needs --episodes >= 1 and --seconds > 0, not {episodes} and "
                           f"{seconds}")
+    if episodes > MAX_PLAY_EPISODES or seconds > MAX_PLAY_SECONDS:
+        raise InvalidData(f"play takes at most {MAX_PLAY_EPISODES:,} flights of at most "
+                          f"{MAX_PLAY_SECONDS:,} s (a day) each, not {episodes:,} of {seconds:,} s")
     if workers < 1:
         raise InvalidData("--workers must be at least 1")
     cls = play_class(task)

@@ -114,8 +114,10 @@ def unscale_observation(obs: np.ndarray) -> np.ndarray:
 class AttitudeEnv(gym.Env):
     """The F-16 velocity-vector task; see the module docstring for spaces, reward and ends.
 
-    ``reset(options={"goal": (v_g, mu_g, chi_g)})`` flies to that goal; without options the goal
-    is a grid cell of ``datasets/attitude.toml`` drawn from the env's seeded generator.
+    ``reset(options={"goal": (v_g, mu_g, chi_g)})`` flies to that goal (``"heading": deg``
+    starts on another heading than north, for experiments: ``relabel`` relies on the dynamics
+    not depending on it); without options the goal is a grid cell of
+    ``datasets/attitude.toml`` drawn from the env's seeded generator.
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "render_fps": AGENT_HZ}
@@ -155,7 +157,8 @@ class AttitudeEnv(gym.Env):
             grid = self.card.grid
             goal = grid.centers(np.array([self.np_random.integers(grid.size)]))[0]
         self.goal = goal
-        self._state = self.f16.reset(h=self.start_altitude, v=self.start_speed, psi=0.0)
+        heading = float((options or {}).get("heading", 0.0))
+        self._state = self.f16.reset(h=self.start_altitude, v=self.start_speed, psi=heading)
         self._window.clear()
         difficulty = self.card.difficulty(goal)
         info = {"is_success": False, "termination": None,

@@ -172,3 +172,36 @@ def test_a_flight_that_never_starts_writes_nothing(store):
     version, report = store.relabel(v)
     assert version is None and report.starts == 0
     assert store_files(store) == before
+
+
+def test_a_start_rule_field_the_steps_lack_is_refused(store):
+    ep = play_episode(FLIGHT)
+    ep.obs["observation"] = ep.obs["observation"][:, :5]  # no roll rate, no altitude
+    v = store.ingest([ep], task="attitude", op="play", source="play:test")
+    before = store_files(store)
+    with pytest.raises(SchemaMismatch, match=r"obs.observation\[6\]"):
+        store.relabel(v)
+    assert store_files(store) == before
+
+
+def test_relabel_needs_neither_torch_nor_a_simulator(tmp_path):
+    """The data layer alone, with torch, JSBSim, Gymnasium and irpo_train unimportable."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import sys
+        for m in ("torch", "jsbsim", "gymnasium", "irpo_train", "stable_baselines3"):
+            sys.modules[m] = None
+        import irpo_data
+        from tests.irpo_data.test_relabel import FLIGHT, play_episode
+        store = irpo_data.init_store({str(tmp_path / "s")!r})
+        v = store.ingest([play_episode(FLIGHT)], task="attitude", op="play", source="play:t")
+        out, report = store.relabel(v)
+        print(len(out), report.starts)
+    """)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["5", "2"]

@@ -49,3 +49,9 @@ def test_play_refuses_no_episodes_or_no_seconds(store, episodes, seconds):
 def test_a_task_without_a_play_actor_is_refused(store):
     with pytest.raises(InvalidData, match="no play actor"):
         record_play(store, "reach", 1, 1.0)
+
+
+@pytest.mark.parametrize("episodes, seconds", [(10**9, 10.0), (1, 1e12)])
+def test_play_refuses_absurd_sizes_before_flying(store, episodes, seconds):
+    with pytest.raises(InvalidData, match="at most"):
+        record_play(store, "attitude", episodes, seconds)

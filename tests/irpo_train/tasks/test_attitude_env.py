@@ -152,3 +152,26 @@ def test_pid_on_the_benchmark_sample(fly) -> None:
     success, length, termination = fly("attitude", grid.centers(keys))
     assert int(success.sum()) == 147 and int(length[success].sum()) == 24366
     assert termination.count("crash") == 14 and termination.count("extreme_state") == 0
+
+
+def test_the_dynamics_do_not_depend_on_the_heading():
+    """What relabel's turn to north relies on: the PID's flight toward (250, 10, 45) from north
+    is its flight toward (250, 10, 135) from east, turned by 90 degrees."""
+    from irpo_data.rules import wrap_degrees
+    from irpo_train.tasks.attitude import AttitudeEnv, AttitudePID
+
+    def fly(heading: float, goal) -> np.ndarray:
+        env, pid = AttitudeEnv(), AttitudePID()
+        obs, _ = env.reset(seed=0, options={"goal": goal, "heading": heading})
+        out = []
+        for _ in range(150):
+            obs, _, terminated, _, _ = env.step(pid(obs))
+            out.append(obs["achieved_goal"].astype(float))
+            if terminated:
+                break
+        return np.array(out)
+
+    north, east = fly(0.0, (250, 10, 45)), fly(90.0, (250, 10, 135))
+    east[:, 2] = wrap_degrees(east[:, 2] - 90)
+    assert len(north) == len(east) < 150
+    np.testing.assert_allclose(north, east, atol=0.05)
