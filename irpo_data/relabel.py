@@ -148,8 +148,13 @@ def first_reaches(achieved: np.ndarray, success: SuccessRule, grid: GoalGrid,
 
 
 def find_segments(obs: dict[str, np.ndarray], episode: int, card: TaskCard,
-                  success: SuccessRule, rule: RelabelRule) -> tuple[int, list[Segment]]:
-    """Every (start, cell) segment of one play episode: (number of starts, segments)."""
+                  success: SuccessRule, rule: RelabelRule, crashed: bool = False
+                  ) -> tuple[int, list[Segment]]:
+    """Every (start, cell) segment of one play episode: (number of starts, segments). With
+    ``crashed`` (its last step terminated: a crash or an extreme state) no segment ends on that
+    step, where the env would have ended the episode for that reason, not with success."""
+    if crashed:
+        obs = {k: v[:-1] for k, v in obs.items()}
     achieved = np.asarray(obs[success.achieved_field], np.float64)
     max_length = card.max_episode_steps or len(achieved)
     starts = start_steps(obs, rule, success.window)
@@ -243,7 +248,8 @@ def relabel(store: Store, play: str | Version, task: str | None = None,
     segments: list[Segment] = []
     plays = list(version.iter_episodes(columns=[]))
     for i, ep in enumerate(plays):
-        starts, found = find_segments(ep.obs, i, card, success, rule)
+        starts, found = find_segments(ep.obs, i, card, success, rule,
+                                      crashed=bool(ep.terminated[-1]))
         report.starts += starts
         report.play_steps += ep.length
         segments += found

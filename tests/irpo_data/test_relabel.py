@@ -205,3 +205,14 @@ def test_relabel_needs_neither_torch_nor_a_simulator(tmp_path):
                           timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["5", "2"]
+
+
+def test_no_segment_ends_on_the_step_a_flight_crashed(store):
+    """The window that first holds cell A ends on the flight's last step; that step terminated
+    (a crash), so the env would not have called it a success."""
+    ep = play_episode([START_30] * 5 + [A] * 10)
+    v, _ = store.relabel(store.ingest([ep], task="attitude", op="play", source="play:test"))
+    assert len(v) == 1  # A, reached on the last step
+    ep.terminated[-1] = True
+    crashed = store.ingest([ep], task="attitude", op="play", source="play:test")
+    assert store.relabel(crashed)[0] is None
