@@ -40,7 +40,7 @@ from irpo_data.goals import GoalGrid, TaskCard, load_task
 from irpo_data.rules import (
     RelabelRule,
     SuccessRule,
-    _directions,
+    direction_components,
     relabel_rule,
     success_rule,
     velocity_angle,
@@ -119,15 +119,16 @@ def first_reaches(achieved: np.ndarray, success: SuccessRule, grid: GoalGrid,
     # the last direction can be reached, and only speeds within tol of the window's mean
     mu_axis, chi_axis = grid.axes[1], grid.axes[2]
     mus, chis = np.meshgrid(mu_axis.values, chi_axis.values, indexing="ij")
-    n_g, e_g, d_g = (c.ravel() for c in _directions(mus, chis))
-    n, e, d = _directions(last[:, 1], last[:, 2])
+    n_g, e_g, d_g = (c.ravel() for c in direction_components(mus, chis))
+    n, e, d = direction_components(last[:, 1], last[:, 2])
     cos = np.clip(np.outer(n, n_g) + np.outer(e, e_g) + np.outer(d, d_g), -1.0, 1.0)
-    near = np.degrees(np.arccos(cos)) < success.angle_tolerance + spread[:, None] + 1e-6
+    near = np.degrees(np.arccos(cos)) < success.angle_tolerance + spread[:, None] + 1e-3
     k_idx, dir_idx = np.nonzero(near)
     v_axis = grid.axes[0]
     mean_v = windows[k_idx, :, 0].mean(1)
     reached: dict[int, int] = {}
-    for dv in (-1, 0, 1):
+    span = int(np.ceil(success.speed_tolerance / v_axis.step))
+    for dv in range(-span, span + 1):
         v_idx = np.rint((mean_v - v_axis.start) / v_axis.step).astype(np.int64) + dv
         valid = (v_idx >= 0) & (v_idx < v_axis.count)
         k, di, vi = k_idx[valid], dir_idx[valid], v_idx[valid]

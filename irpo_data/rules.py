@@ -35,13 +35,16 @@ def velocity_angle(mu: np.ndarray, chi: np.ndarray, mu_g: np.ndarray, chi_g: np.
     """Angle in degrees between the directions (μ, χ) and (μ_g, χ_g) (flight-path angle and
     azimuth, deg): ``atan2(|d × d_g|, d · d_g)`` with ``d = (cos μ cos χ, cos μ sin χ, -sin μ)``,
     accurate near 0 where ``arccos`` is not."""
-    (n, e, d), (n_g, e_g, d_g) = _directions(mu, chi), _directions(mu_g, chi_g)
+    (n, e, d), (n_g, e_g, d_g) = direction_components(mu, chi), direction_components(mu_g, chi_g)
     cross = np.sqrt((e * d_g - d * e_g) ** 2 + (d * n_g - n * d_g) ** 2
                     + (n * e_g - e * n_g) ** 2)
     return np.degrees(np.arctan2(cross, n * n_g + e * e_g + d * d_g))
 
 
-def _directions(mu: np.ndarray, chi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def direction_components(mu: np.ndarray, chi: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(north, east, down) components of unit vectors at flight-path angles ``mu`` and
+    azimuths ``chi`` (deg)."""
     mu, chi = np.radians(mu), np.radians(chi)
     return np.cos(mu) * np.cos(chi), np.cos(mu) * np.sin(chi), -np.sin(mu)
 
