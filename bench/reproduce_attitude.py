@@ -123,6 +123,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--bc", default=None, help="with --part fixed: π_1^0 (a policy id in "
+                        "--store, as the IRPO arm's run trained it), else trained anew")
     parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"))
     parser.add_argument("--store", required=True, help="the store (kept, for resuming)")
     parser.add_argument("--demos", choices=("pid", "play"), default="pid",
@@ -151,7 +153,7 @@ def main() -> None:
     irpo = irpo_arm(store, args) if args.part in ("both", "irpo") else None
     if irpo is not None and played is not None:
         irpo["play"] = played
-    fixed = (fixed_arm(store, args, irpo["bc"] if irpo else None)
+    fixed = (fixed_arm(store, args, irpo["bc"] if irpo else args.bc)
              if args.part in ("both", "fixed") else None)
     minutes = (time.perf_counter() - started) / 60
     for arm in (irpo, fixed):
