@@ -31,6 +31,7 @@ import json
 import shutil
 import tempfile
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import irpo_data
@@ -71,13 +72,23 @@ def _fixed_steps(args) -> int:
     return steps
 
 
+def _same_config(run: dict, config: CycleConfig) -> bool:
+    """Whether ``run`` ran ``config``: every value it gives (a None is filled in by the run)."""
+    recorded = asdict(CycleConfig.from_record(run["config"]))
+    return all(recorded[k] == v for k, v in asdict(config).items() if v is not None)
+
+
 def irpo_arm(store, args) -> dict:
     """Algorithm 1 as the cycle runs it; the report's records, one per iteration."""
     runs = sorted((store.root / "runs").glob("run-*.json"))
     notify = lambda m: print(f"  {m}", flush=True)  # noqa: E731
-    if runs and load_run(store, runs[-1].stem)["status"] != "finished":
+    last = load_run(store, runs[-1].stem) if runs else None
+    if last is not None and last["status"] != "finished":
         print(f"  resuming {runs[-1].stem}", flush=True)
         run = resume(store, runs[-1].stem, notify=notify)
+    elif last is not None and _same_config(last, _config(args)):
+        print(f"  {last['id']} is this arm's run, finished", flush=True)  # report it again
+        run = last
     else:
         run = run_cycle(store, _config(args), notify=notify)
     bc = next(s for s in run["steps"] if s["kind"] == "bc" and s["iteration"] == 1)
