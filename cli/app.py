@@ -334,8 +334,8 @@ def relabel(
     play: Annotated[str, typer.Argument(help="The play version: name, id or prefix.",
                                         metavar="PLAY", show_default=False)],
     task: Annotated[str | None, typer.Option(
-        "--task", help="The task whose success rule judges the segments (default: PLAY's).",
-        show_default=False)] = None,
+        "--task", help="PLAY's task, whose success rule judges the segments; another task is "
+        "refused. (default: PLAY's)", show_default=False)] = None,
     name: NameOpt = None,
     store: StoreOpt = None,
 ) -> None:
@@ -343,7 +343,7 @@ def relabel(
     section) to the first step whose success window satisfies a grid cell is that cell's demo.
 
     One demo per cell (the shortest); segments are turned to the task's start heading; each
-    demo's source is relabel:<PLAY id>. Needs no simulator: only PLAY's achieved goals.
+    demo's source is relabel:<PLAY id>. Needs no simulator: only PLAY's stored observations.
     """
     from irpo_cli.output import lazy_bar
 

@@ -15,7 +15,8 @@ card), as the environment would judge an episode aimed at that cell:
   the ``window`` states after actions ``t - window + 1 .. t`` satisfy g, no earlier end from ``s``
   does, the window lies inside the segment (``t - s + 1 >= window``) and the length is at most
   the task's ``max_episode_steps``. This is the environment's own rule: its episode toward g would
-  end with success at ``t``.
+  end with success at ``t`` (up to the rounding of the stored float32 states, which the env
+  judges in float64).
 - **Overlap.** Segments may share steps: one flight through several cells gives a demonstration
   of each, and segments from different starts may overlap. For one cell the shortest segment of
   all starts is kept (the earliest of equals), so the result holds one demonstration per cell, as
@@ -224,7 +225,7 @@ def check_play(version: Version, card: TaskCard, success: SuccessRule,
                 index is not None and (len(shape) != 1 or not 0 <= index < shape[0])):
             at = "" if index is None else f"[{index}]"
             raise SchemaMismatch(f"the steps of {version.label} have no obs.{name}{at}, which "
-                                 f"the task's start rule reads (shape {shape})")
+                                 f"the task's [relabel] rule reads (shape {shape})")
 
 
 def relabel(store: Store, play: str | Version, task: str | None = None,

@@ -88,8 +88,8 @@ class CycleConfig:
     cells of lowest f), or any goals (``grid``, ``keys:…``, ``sample:N`` drawn anew each
     iteration). With any but ``cycle``, π_k* is evaluated apart, on the cycle's goals."""
     rollout_steps: int | None = None
-    """Env-step budget of each rollout D'_k: its goals are tried in an order shuffled with the
-    cycle's seed until this many env steps are spent (the last episode may cross it); π_k* is then
+    """Env-step budget of each rollout D'_k: its goals are tried in an order shuffled with
+    seed + k until this many env steps are spent (the last episode may cross it); π_k* is then
     evaluated apart, on the cycle's goals. None: every rollout goal is tried."""
     workers: int = 1
     """Environment processes for rollouts."""
@@ -446,7 +446,8 @@ class _Runner:
             version, stats, metrics = record_evaluated(
                 self.store, c.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
-                like=self.store.get(dataset).spec, max_steps=c.rollout_steps)
+                like=self.store.get(dataset).spec, max_steps=c.rollout_steps,
+                order_seed=c.seed + k)
         if goals == c.goals and c.rollout_steps is None:  # else eval_ppo evaluates apart
             self.store.record_eval(policy=rec.id, task=c.task, goals=c.goals, seed=c.seed,
                                    metrics=metrics, run=self.run_file["id"],

@@ -245,10 +245,12 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
         stats.tried += 1
         if ep is None:
             stats.diverged += 1
+            if keep == "budget":  # the budget's prefix counts it as tried
+                out.append((key, None))
             continue
         stats.steps += ep.length
         stats.succeeded += bool(ep.success)
-        if keep == "all" or ep.success:
+        if keep in ("all", "budget") or ep.success:
             out.append((key, ep))
     return out, stats
 
@@ -322,8 +324,10 @@ def rollout(
 ) -> RolloutResult:
     """Run ``spec`` on every goal; keep the successful episodes (``keep="all"``: every one).
 
-    ``max_steps``: an env-step budget. Goals are rolled out in the order given while fewer than
-    ``max_steps`` steps are spent (the last episode may cross it); later goals are not tried.
+    ``max_steps``: an env-step budget. The goals tried are the first ones in the order given,
+    while fewer than ``max_steps`` steps are spent (the last episode may cross it; a diverged
+    one counts as tried, with no steps). No chunk starts once the budget is spent; the rest of
+    the chunk that spent it, and chunks already running in other workers, are discarded.
 
     Goals split into chunks; ``executor="local"`` runs them in this process (one worker) or a
     process pool, ``"ray"`` as Ray tasks (a local Ray, or the cluster ``RAY_ADDRESS`` names).
@@ -338,7 +342,7 @@ def rollout(
         raise InvalidData(f"a rollout step budget must be at least 1, not {max_steps}")
     keys = [int(k) for k in goal_keys]
     chunks = [keys[i:i + chunk] for i in range(0, len(keys), chunk)]
-    jobs = [(task, spec, c, seed, keep if max_steps is None else "all") for c in chunks]
+    jobs = [(task, spec, c, seed, keep if max_steps is None else "budget") for c in chunks]
     total = RolloutStats()
     kept: list[tuple[int, Episode]] = []
     start = time.perf_counter()
@@ -358,8 +362,10 @@ def rollout(
     order = {k: i for i, k in enumerate(keys)}
     kept.sort(key=lambda pair: order[pair[0]])
     if max_steps is not None:
-        kept = kept[: budget_prefix([e.length for _, e in kept], max_steps)]
-        total.tried, total.steps = len(kept), sum(e.length for _, e in kept)
+        tried = kept[: budget_prefix([0 if e is None else e.length for _, e in kept], max_steps)]
+        kept = [(k, e) for k, e in tried if e is not None]
+        total.tried, total.diverged = len(tried), len(tried) - len(kept)
+        total.steps = sum(e.length for _, e in kept)
         total.succeeded = sum(bool(e.success) for _, e in kept)
         if keep == "successful":
             kept = [(k, e) for k, e in kept if e.success]
@@ -485,6 +491,7 @@ def record_evaluated(
     like: dict[str, Any] | None = None,
     evaluate: bool = True,
     max_steps: int | None = None,
+    order_seed: int | None = None,
 ):
     """Roll out ``spec`` on the goals, commit the kept episodes as a new version, and (with
     ``evaluate``) summarise every episode (``irpo_train.evaluate.summarise``: success rate,
@@ -495,7 +502,8 @@ def record_evaluated(
     a MuJoCo environment gives float64).
 
     ``max_steps``: an env-step budget; the goals are then tried in an order shuffled with
-    ``seed`` until it is spent (:func:`rollout`), and the metrics cover the goals tried.
+    ``order_seed`` (default ``seed``) until it is spent (:func:`rollout`), and the metrics cover
+    the goals tried.
 
     Returns ``(version or None, stats, metrics or None)``."""
     from irpo_train.evaluate import summarise
@@ -503,7 +511,7 @@ def record_evaluated(
     card = load_task(task)
     keys = choose_goals(card, goals, seed, store)
     if max_steps is not None:
-        keys = np.random.default_rng(seed).permutation(keys)
+        keys = np.random.default_rng(seed if order_seed is None else order_seed).permutation(keys)
     result = rollout(task, spec, keys, seed=seed, keep="all" if evaluate else keep,
                      workers=workers, progress=progress, executor=executor, max_steps=max_steps)
     metrics = summarise(result.episodes, result.stats.tried) if evaluate else None

@@ -334,8 +334,9 @@ class AttitudePlay:
     """A stand-in for human play data (paper §5.6, App. G.3.1): free flight that is aimed at no
     goal of the task. The PID (:class:`AttitudePID`) is flown through a random sequence of
     velocity-vector commands, each held for a random time; a share of them are returns to cruise
-    (200 m/s, level, on the current track), as a pilot settles between manoeuvres; climbs and
-    dives are chosen to keep the aircraft within ``altitude_band``. Stick noise (an
+    (200 m/s, level, on the current track), as a pilot settles between manoeuvres; a command
+    chosen outside ``altitude_band`` climbs or dives back toward it (the altitude is only looked
+    at when a command is chosen, so a long dive can still leave the band, or crash). Stick noise (an
     Ornstein–Uhlenbeck process on aileron, elevator and rudder) stands for a hand on the stick.
 
     Seeded: ``AttitudePlay(seed)`` flies the same commands and noise every time. Record its

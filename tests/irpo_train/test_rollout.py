@@ -174,3 +174,23 @@ def test_a_budgeted_recording_shuffles_its_goals_and_says_what_it_spent(store):
     assert keys != sorted(keys) or len(keys) < 3  # tried in a shuffled order
     with pytest.raises(InvalidData, match="at least 1"):
         record_evaluated(store, "reach", PID, "sample:8", max_steps=0)
+
+
+def test_a_diverged_goal_inside_the_budget_counts_as_tried(monkeypatch):
+    import irpo_train.rollout as ro
+
+    keys = list(range(0, 4096, 97))[:12]
+    real = ro.run_goals
+
+    def diverge_third(env, actor, card, chunk, seed):
+        for key, ep in real(env, actor, card, chunk, seed):
+            yield key, (None if key == keys[2] else ep)
+
+    full = rollout("reach", PID, keys, keep="all", chunk=4)
+    monkeypatch.setattr(ro, "run_goals", diverge_third)
+    lengths = [e.length for e in full.episodes]
+    budget = lengths[0] + lengths[1] + lengths[3] + 1  # the diverged third spends nothing
+    cut = rollout("reach", PID, keys, keep="all", chunk=4, max_steps=budget)
+    assert cut.goal_keys == [keys[0], keys[1], keys[3], keys[4]]
+    assert (cut.stats.tried, cut.stats.diverged) == (5, 1)
+    assert cut.stats.steps == budget - 1 + lengths[4]
