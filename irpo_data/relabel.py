@@ -17,6 +17,11 @@ card), as the environment would judge an episode aimed at that cell:
   the task's ``max_episode_steps``. This is the environment's own rule: its episode toward g would
   end with success at ``t`` (up to the rounding of the stored float32 states, which the env
   judges in float64).
+- **Holds.** With ``hold_steps`` > 0 (the card's ``[relabel]``), a start demonstrates only the
+  cells of its first hold: the first end at which a cell stays satisfied ``hold_steps`` more
+  steps, and the cells whose own holds begin within that many steps of it. Play passes through
+  many cells on the way to the attitude it was aiming at; those passes are not demonstrations
+  of them (their actions aim elsewhere).
 - **Overlap.** Segments may share steps: one flight through several cells gives a demonstration
   of each, and segments from different starts may overlap. For one cell the shortest segment of
   all starts is kept (the earliest of equals), so the result holds one demonstration per cell, as
@@ -102,13 +107,13 @@ def turn_heading(achieved: np.ndarray, axis: int, turn: float) -> np.ndarray:
     return out
 
 
-def first_reaches(achieved: np.ndarray, success: SuccessRule, grid: GoalGrid,
-                  max_length: int) -> dict[int, int]:
-    """Cell -> the first end ``t`` (action index from 0) at which the states after actions
-    ``t - W + 1 .. t`` satisfy it, for states ``achieved`` (L + 1, 3) of one segment (state 0 the
-    start; W the rule's window, ends ``W - 1 <= t < min(L, max_length)``)."""
+def satisfied_windows(achieved: np.ndarray, success: SuccessRule, grid: GoalGrid,
+                      last_end: int) -> dict[int, list[int]]:
+    """Cell -> every end ``t`` (action index from 0, ascending) at which the states after
+    actions ``t - W + 1 .. t`` satisfy it, for states ``achieved`` (L + 1, 3) of one segment
+    (state 0 the start; W the rule's window; ``W - 1 <= t < min(L, last_end)``)."""
     w = success.window
-    ends = np.arange(w - 1, min(len(achieved) - 1, max_length))
+    ends = np.arange(w - 1, min(len(achieved) - 1, last_end))
     if ends.size == 0:
         return {}
     states = achieved[1:]
@@ -127,7 +132,7 @@ def first_reaches(achieved: np.ndarray, success: SuccessRule, grid: GoalGrid,
     k_idx, dir_idx = np.nonzero(near)
     v_axis = grid.axes[0]
     mean_v = windows[k_idx, :, 0].mean(1)
-    reached: dict[int, int] = {}
+    hits: dict[int, list[int]] = {}
     span = int(np.ceil(success.speed_tolerance / v_axis.step))
     for dv in range(-span, span + 1):
         v_idx = np.rint((mean_v - v_axis.start) / v_axis.step).astype(np.int64) + dv
@@ -144,9 +149,39 @@ def first_reaches(achieved: np.ndarray, success: SuccessRule, grid: GoalGrid,
         hit = (speed < success.speed_tolerance) & (angle < success.angle_tolerance)
         keys = np.ravel_multi_index((vi[hit], mi[hit], ci[hit]), grid.shape)
         for key, t in zip(keys.tolist(), ends[k[hit]].tolist(), strict=True):
-            if t < reached.get(key, max_length):
-                reached[key] = t
-    return reached
+            hits.setdefault(key, []).append(t)
+    return {key: sorted(ts) for key, ts in hits.items()}
+
+
+def first_hold(ends: list[int], hold: int) -> int | None:
+    """The first ``t`` of ascending ``ends`` such that ``t, t + 1, …, t + hold`` all are."""
+    run_start, previous = None, None
+    for t in ends:
+        if previous is None or t != previous + 1:
+            run_start = t
+        if t - run_start >= hold:
+            return run_start
+        previous = t
+    return None
+
+
+def reaches(achieved: np.ndarray, success: SuccessRule, grid: GoalGrid, max_length: int,
+            hold: int = 0) -> dict[int, int]:
+    """Cell -> the end ``t`` of its demonstration from this start: its first reach, which must
+    come before ``max_length``. With ``hold`` > 0 only the cells held at the first hold count:
+    the first window end at which some cell stays satisfied ``hold`` more steps (play passes
+    through other cells on its way there, not aiming at them), and every cell whose own hold
+    begins within ``hold`` steps of it."""
+    hits = satisfied_windows(achieved, success, grid, max_length + hold)
+    first = {k: ts[0] for k, ts in hits.items() if ts[0] < max_length}
+    if hold <= 0:
+        return first
+    held = {k: first_hold(hits[k], hold) for k in first}
+    held = {k: t for k, t in held.items() if t is not None}
+    if not held:
+        return {}
+    t_star = min(held.values())
+    return {k: first[k] for k, t in held.items() if t <= t_star + hold}
 
 
 def find_segments(obs: dict[str, np.ndarray], episode: int, card: TaskCard,
@@ -163,8 +198,9 @@ def find_segments(obs: dict[str, np.ndarray], episode: int, card: TaskCard,
     out = []
     for s in starts.tolist():
         turn = float(wrap_degrees(rule.start_heading - achieved[s, rule.heading_axis]))
-        piece = turn_heading(achieved[s : s + max_length + 1], rule.heading_axis, turn)
-        for key, t in first_reaches(piece, success, card.grid, max_length).items():
+        piece = turn_heading(achieved[s : s + max_length + rule.hold_steps + 1],
+                             rule.heading_axis, turn)
+        for key, t in reaches(piece, success, card.grid, max_length, rule.hold_steps).items():
             out.append(Segment(episode, s, s + t, key, turn))
     return len(starts), out
 

@@ -125,6 +125,9 @@ class RelabelRule:
     turned: tuple[TurnedAngle, ...]
     """Stored angles (besides the goal fields' heading axis) that turn with it."""
     step_seconds: float
+    hold_steps: int = 0
+    """> 0: a start demonstrates only the cells held at its first hold
+    (:mod:`irpo_data.relabel`)."""
 
 
 def success_rule(card: Any) -> SuccessRule:
@@ -171,8 +174,11 @@ def parse_relabel(raw: Any, task: str) -> RelabelRule:
         return InvalidData(f"task card {task}.toml: [relabel] {what}")
 
     keys = {"start", "heading_axis", "start_heading", "turned", "step_seconds"}
-    if not isinstance(raw, dict) or set(raw) != keys:
-        raise bad(f"needs exactly {', '.join(sorted(keys))}")
+    if not isinstance(raw, dict) or not keys <= set(raw) or set(raw) - keys - {"hold_steps"}:
+        raise bad(f"needs exactly {', '.join(sorted(keys))} (and may have hold_steps)")
+    hold = raw.get("hold_steps", 0)
+    if not isinstance(hold, int) or isinstance(hold, bool) or hold < 0:
+        raise bad(f"hold_steps must be an integer >= 0, not {hold!r}")
     starts = []
     for i, b in enumerate(raw["start"] if isinstance(raw["start"], list) else [None]):
         if not isinstance(b, dict) or not {"field", "low", "high"} <= set(b) \
@@ -195,7 +201,7 @@ def parse_relabel(raw: Any, task: str) -> RelabelRule:
             or not _number(raw["step_seconds"]) or raw["step_seconds"] <= 0:
         raise bad("heading_axis must be an integer, start_heading and step_seconds (> 0) numbers")
     return RelabelRule(tuple(starts), raw["heading_axis"], float(raw["start_heading"]),
-                       tuple(turned), float(raw["step_seconds"]))
+                       tuple(turned), float(raw["step_seconds"]), hold)
 
 
 def _number(x: Any) -> bool:

@@ -216,3 +216,31 @@ def test_no_segment_ends_on_the_step_a_flight_crashed(store):
     ep.terminated[-1] = True
     crashed = store.ingest([ep], task="attitude", op="play", source="play:test")
     assert store.relabel(crashed)[0] is None
+
+
+def test_first_hold_is_the_first_run_long_enough():
+    from irpo_data.relabel import first_hold
+
+    assert first_hold([3, 4, 5, 9, 10, 11, 12], 3) == 9
+    assert first_hold([3, 4, 5, 6], 3) == 3
+    assert first_hold([3, 5, 7], 0) == 3
+    assert first_hold([3, 4, 6, 7], 2) is None
+
+
+def test_with_holds_a_start_demonstrates_only_its_first_held_cells():
+    """The flight holds A for 30 states, passing through P = (230, 10, 75) for 12 states on the
+    way; from the first start (heading 30), P is reached first but held for fewer than 11
+    windows (it holds while a window has at most 4 A states), so with
+    a hold of 10 only A (turned: (250, 10, 45)) is demonstrated, ending at its first reach."""
+    import dataclasses
+
+    from irpo_data.relabel import find_segments
+
+    passing = (230, 10, 75)
+    ep = play_episode([START_30] * 5 + [passing] * 12 + [A] * 30)
+    rule = relabel_rule(ATTITUDE)
+    every = {s.goal_key: s.length for s in find_segments(ep.obs, 0, ATTITUDE, RULE, rule)[1]}
+    held = find_segments(ep.obs, 0, ATTITUDE, RULE, dataclasses.replace(rule, hold_steps=10))
+    assert set(every) == {cell((230, 10, 45)), cell((250, 10, 45))}
+    assert {s.goal_key: s.length for s in held[1]} == {cell((250, 10, 45)):
+                                                      every[cell((250, 10, 45))]}
