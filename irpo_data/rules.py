@@ -132,20 +132,21 @@ class RelabelRule:
 
 def success_rule(card: Any) -> SuccessRule:
     """The card's ``[success]`` rule, or one line saying that the task has none."""
-    raw = card.raw.get("success")
-    if raw is None:
-        raise InvalidData(f"task {card.name!r} has no success rule ([success] in its card): "
-                          "relabel needs one to tell which goals a segment reaches")
-    return parse_success(raw, card.name)
+    return parse_success(_section(card, "success", "no success rule ([success] in its card): "
+                                  "relabel needs one to tell which goals a segment reaches"),
+                         card.name)
 
 
 def relabel_rule(card: Any) -> RelabelRule:
     """The card's ``[relabel]`` section, or one line saying that the task has none."""
-    raw = card.raw.get("relabel")
-    if raw is None:
-        raise InvalidData(f"task {card.name!r} states no start rule for segments ([relabel] in "
-                          "its card)")
-    return parse_relabel(raw, card.name)
+    return parse_relabel(_section(card, "relabel", "no start rule for segments ([relabel] in its "
+                                  "card)"), card.name)
+
+
+def _section(card: Any, key: str, missing: str) -> Any:
+    if card.raw.get(key) is None:
+        raise InvalidData(f"task {card.name!r} has {missing}")
+    return card.raw[key]
 
 
 def parse_success(raw: Any, task: str) -> SuccessRule:
