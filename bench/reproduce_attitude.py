@@ -139,8 +139,10 @@ def main() -> None:
     args.value_warmup = args.value_warmup or args.ppo_steps // 10
     args.envs = args.env_processes = args.log_std_floor = None
     if args.compare:
-        irpo, fixed = (json.loads(Path(p).read_text()) for p in args.compare)
+        irpo, fixed = (json.loads(Path(p).read_text())[arm]  # each file: {"irpo":…, "fixed":…}
+                       for p, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
         compare(irpo, fixed, argparse.Namespace(**irpo["args"]))
+        table4(None, irpo)
         return
     root = Path(args.store)
     store = (irpo_data.open_store(root) if (root / "store.json").is_file()
