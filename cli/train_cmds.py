@@ -66,9 +66,9 @@ def rollout_progress(total: int, label: str = "rollout"):
 
 
 @contextmanager
-def play_progress(total: int):
+def play_progress(total: int, label: str = "play"):
     """A bar of flights done on stderr, with steps/s."""
-    with lazy_bar("play", total, "flights") as b:
+    with lazy_bar(label, total, "flights") as b:
         yield lambda stats: b.update(stats.tried, f"{stats.steps_per_second:,.0f} steps/s")
 
 
@@ -319,7 +319,10 @@ class _Bars:
     every few seconds elsewhere."""
 
     def rollout(self, label: str, total: int):
-        return play_progress(total) if label == "play" else rollout_progress(total, label)
+        return rollout_progress(total, label)
+
+    def play(self, label: str, total: int):
+        return play_progress(total, label)
 
     @contextmanager
     def epochs(self, label: str, total: int):

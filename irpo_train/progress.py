@@ -25,6 +25,12 @@ class Reporter:
         (or None), over ``total`` goals."""
         return contextlib.nullcontext(None)
 
+    def play(self, label: str, total: int):
+        """A context manager yielding a callback for the
+        :class:`~irpo_train.rollout.RolloutStats` of play recordings (or None), over ``total``
+        flights."""
+        return contextlib.nullcontext(None)
+
     def epochs(self, label: str, total: int):
         """A context manager yielding a callback for BC's epoch logs (or None)."""
         return contextlib.nullcontext(None)

@@ -258,9 +258,10 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
 EXECUTORS = ("local", "ray")
 
 
-def _execute(jobs: list, workers: int, executor: str):
-    """Yield each chunk's result, in order. A consumer may stop early (an env-step budget):
-    the chunks not yet started are then cancelled."""
+def _execute(jobs: list, workers: int, executor: str, worker: Callable | None = None):
+    """Yield ``worker(job)`` (default :func:`_chunk_worker`) of each job, in order. A consumer
+    may stop early (an env-step budget): the jobs not yet started are then cancelled."""
+    worker = worker or _chunk_worker
     if executor == "ray":
         try:
             import ray
@@ -268,7 +269,7 @@ def _execute(jobs: list, workers: int, executor: str):
             raise InvalidData("--executor ray needs Ray: pip install 'irpo-data[ray]'") from None
         if not ray.is_initialized():
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(_chunk_worker)
+        remote = ray.remote(worker)
         refs = [remote.remote(job) for job in jobs]
         try:
             for ref in refs:
@@ -279,19 +280,19 @@ def _execute(jobs: list, workers: int, executor: str):
     elif workers == 1:
         try:
             for job in jobs:
-                yield _chunk_worker(job)
+                yield worker(job)
         finally:
             _close_actors()
     else:
         with ProcessPoolExecutor(workers) as pool:
-            queue = [pool.submit(_chunk_worker, job) for job in jobs[: 2 * workers]]
+            queue = [pool.submit(worker, job) for job in jobs[: 2 * workers]]
             rest = iter(jobs[2 * workers :])
             try:
                 while queue:
                     result = queue.pop(0).result()
                     job = next(rest, None)
                     if job is not None:
-                        queue.append(pool.submit(_chunk_worker, job))
+                        queue.append(pool.submit(worker, job))
                     yield result
             finally:
                 for future in queue:
@@ -415,22 +416,16 @@ def play(task: str, episodes: int, seconds: float, *, seed: int = 0, workers: in
     jobs = [(task, i, seed, steps) for i in range(episodes)]
     total, kept = RolloutStats(), []
     start = time.perf_counter()
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
-    try:
-        results = pool.map(_play_worker, jobs) if pool else map(_play_worker, jobs)
-        for index, ep in results:
-            total.tried += 1
-            if ep is None:
-                total.diverged += 1
-            else:
-                total.steps += ep.length
-                kept.append((index, ep))
-            total.seconds = time.perf_counter() - start
-            if progress is not None:
-                progress(total)
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+    for index, ep in _execute(jobs, workers, "local", _play_worker):
+        total.tried += 1
+        if ep is None:
+            total.diverged += 1
+        else:
+            total.steps += ep.length
+            kept.append((index, ep))
+        total.seconds = time.perf_counter() - start
+        if progress is not None:
+            progress(total)
     return RolloutResult([e for _, e in kept], [i for i, _ in kept], total)
 
 
@@ -442,7 +437,7 @@ def record_play(store, task: str, episodes: int, seconds: float, *, seed: int = 
     result = play(task, episodes, seconds, seed=seed, workers=workers, progress=progress)
     if not result.episodes:
         return None, result.stats
-    label = f"play:{load_task(task).raw['play'].rpartition(':')[2]}"
+    label = f"play:{play_class(task).__name__}"
     params = {"actor": "play", "actor_ref": label, "episodes": episodes, "seconds": seconds,
               "seed": seed, "tried": result.stats.tried, "diverged": result.stats.diverged}
     version = store.ingest(result.episodes, task=task, op="play", params=params,

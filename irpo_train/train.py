@@ -335,9 +335,12 @@ def record_play(store, task: str, episodes: int, seconds: float, *,
     """Free flights of the task's play actor -> a new version, for ``relabel``. ``options``:
     :func:`irpo_train.rollout.record_play`'s (seed, workers, name). Returns ``(version or None,
     stats)``."""
+    import contextlib
+
     from irpo_train.rollout import record_play as record
 
-    with _progress(reporter, None, "play", episodes) as bar:
+    bars = contextlib.nullcontext(None) if reporter is None else reporter.play("play", episodes)
+    with bars as bar:
         return record(store, task, episodes, seconds, progress=bar, **options)
 
 
