@@ -41,7 +41,8 @@ class BCConfig:
     batch_size: int = 256
     """Minibatch size (state-action pairs per gradient step)."""
     epochs: int = 10
-    """Passes over the training split."""
+    """Passes over the training split. 0 trains nothing: the policy keeps its initial weights
+    (with the data's observation normaliser), a start for PPO from scratch."""
     lr: float = 1e-3
     """Adam learning rate."""
     net_arch: list[int] = field(default_factory=lambda: [256, 256])
@@ -66,7 +67,7 @@ class BCConfig:
             "l2_weight must be >= 0": self.l2_weight >= 0,
             "ent_weight must be >= 0": self.ent_weight >= 0,
             "batch_size must be >= 1": self.batch_size >= 1,
-            "epochs must be >= 1": self.epochs >= 1,
+            "epochs must be >= 0": self.epochs >= 0,
             "lr must be > 0": self.lr > 0,
             "val_fraction must be in [0, 1)": 0 <= self.val_fraction < 1,
             "net_arch must be a list of positive ints": all(

@@ -47,6 +47,8 @@ KL_REDUCTIONS: tuple[str, ...] = ("mean", "sum")
 WarmupMode = Literal["separate", "inside"]
 WARMUP_MODES: tuple[str, ...] = ("separate", "inside")
 KL_SCHEDULES: tuple[str, ...] = ("fixed", "annealed", "ema")
+ValueInit = Literal["fresh", "copy"]
+VALUE_INITS: tuple[str, ...] = ("fresh", "copy")
 LRSchedule = Literal["linear", "constant"]
 LR_SCHEDULES: tuple[str, ...] = ("linear", "constant")
 
@@ -138,6 +140,15 @@ def learn_timesteps(ppo_timesteps: int, value_warmup_steps: int, rollout_steps: 
     return int(ppo_timesteps)
 
 
+VALUE_PREFIXES: tuple[str, ...] = ("mlp_extractor.value_net.", "value_net.")
+"""The parameters of V(s) in an SB3 ``ActorCriticPolicy`` (separate actor and critic networks)."""
+
+
+def is_value_param(name: str) -> bool:
+    """Whether the state-dict entry ``name`` belongs to the value function V(s) only."""
+    return name.startswith(VALUE_PREFIXES)
+
+
 def _frozen_copy(policy: ActorCriticPolicy) -> ActorCriticPolicy:
     """A new policy with the same constructor arguments and weights, eval mode, no gradients.
 
@@ -171,6 +182,11 @@ class KLPPO(PPO):
         the budget and trains V(s) alone (log σ frozen too).
     :param log_std_floor: None, or the least median of π's log σ parameters at the start: below
         it, every one is raised by the difference (:func:`raise_log_std`). π_ref keeps the BC σ.
+    :param value_init: ``fresh`` (default): V(s) starts from SB3's initialisation. ``copy``:
+        V(s) is the BC policy's value head. BC never trains that head, and its L2 term (Table 7,
+        on every parameter) drives it to ~1e-35: a copied V(s) is then a constant that cannot
+        learn the state (every gradient of its weights is a product of near-zero weights), so
+        the value warm-up fits one number and the explained variance stays 0.
     :param ppo_kwargs: passed to :class:`stable_baselines3.PPO` unchanged.
     """
 
@@ -187,8 +203,12 @@ class KLPPO(PPO):
         value_warmup_steps: int = 0,
         warmup_mode: WarmupMode = "inside",
         log_std_floor: float | None = None,
+        value_init: ValueInit = "fresh",
         **ppo_kwargs: Any,
     ) -> None:
+        if value_init not in VALUE_INITS:
+            raise InvalidData(f"unknown value_init {value_init!r}; one of {', '.join(VALUE_INITS)}")
+        self.value_init = value_init
         _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps, kl_reduction,
                        warmup_mode)
         check_log_std_floor(log_std_floor)
@@ -281,7 +301,10 @@ class KLPPO(PPO):
         )
         if act_space.shape != self.action_space.shape or not same_bounds:
             raise InvalidData(f"the BC policy acts in {act_space}, the env in {self.action_space}")
+        fresh = {k: v.clone() for k, v in self.policy.state_dict().items() if is_value_param(k)}
         self.policy.load_state_dict(init_policy.state_dict())
+        if self.value_init == "fresh":  # V(s) as SB3 initialises it, not BC's untrained head
+            self.policy.load_state_dict(fresh, strict=False)
         self.ref_policy = _frozen_copy(self.policy)
 
     def _excluded_save_params(self) -> list[str]:
@@ -419,14 +442,16 @@ class KLPPO(PPO):
             tau = 1 - self.ema_alpha
             polyak_update(self.policy.parameters(), self.ref_policy.parameters(), tau)
 
+        buffer = self.rollout_buffer
+        explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
         self._append_curve(
             phase,
             kl_to_ref=float(np.mean(kl_to_refs)) if kl_to_refs else None,
             kl_coef=kl_coef,
             approx_kl=float(np.mean(approx_kl_divs)),
+            entropy=-float(np.mean(entropy_losses)) if entropy_losses else None,
+            explained_variance=float(explained_var),
         )
-        buffer = self.rollout_buffer
-        explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
         record = self.logger.record
         if pg_losses:  # empty only if target_kl stopped the first minibatch
             record("train/entropy_loss", np.mean(entropy_losses))
@@ -476,13 +501,12 @@ class KLPPO(PPO):
                 self.policy.optimizer.step()
                 value_losses.append(value_loss.item())
         self.warmup_steps_done += self.rollout_buffer.buffer_size * self.rollout_buffer.n_envs
-        self._append_curve("value_warmup", value_loss=float(np.mean(value_losses)))
         buffer = self.rollout_buffer
+        explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
+        self._append_curve("value_warmup", value_loss=float(np.mean(value_losses)),
+                           explained_variance=float(explained_var))
         self.logger.record("train/value_warmup_loss", np.mean(value_losses))
-        self.logger.record(
-            "train/explained_variance",
-            explained_variance(buffer.values.flatten(), buffer.returns.flatten()),
-        )
+        self.logger.record("train/explained_variance", explained_var)
         self.logger.record("train/value_warmup_steps", self.warmup_steps_done)
 
 
@@ -534,6 +558,13 @@ class KLPPOConfig:
     """GAE λ (not the KL λ)."""
     ent_coef: float = 1e-4
     """Entropy bonus coefficient."""
+    value_init: ValueInit = "fresh"
+    """``fresh``: V(s) starts from SB3's initialisation; ``copy``: from the BC policy's value
+    head, which BC's L2 term leaves at ~0, a dead critic (:class:`KLPPO`)."""
+    train_max_episode_steps: int | None = None
+    """None: training episodes end where the task's do (its ``max_episode_steps``). A number:
+    training episodes are truncated there instead (the authors' Reach RL script: 100, with BC and
+    evaluation at 50); evaluations and selection keep the task's limit."""
     log_std_floor: float | None = None
     """None: π starts with the BC policy's σ (the paper). A number: PPO first raises π's log σ
     parameters so their median is at least this (:func:`raise_log_std`); π_ref keeps BC's σ."""
@@ -581,6 +612,10 @@ class KLPPOConfig:
             "gae_lambda must be in [0, 1]": 0 <= self.gae_lambda <= 1,
             "clip_range must be > 0": self.clip_range > 0,
             "num_threads must be >= 1": self.num_threads >= 1,
+            f"value_init must be one of {', '.join(VALUE_INITS)}":
+                self.value_init in VALUE_INITS,
+            "train_max_episode_steps must be None or >= 1":
+                self.train_max_episode_steps is None or self.train_max_episode_steps >= 1,
         }
         for message, ok in checks.items():
             if not ok:
@@ -615,6 +650,7 @@ def make_kl_ppo(
         value_warmup_steps=config.value_warmup_steps,
         warmup_mode=config.warmup_mode,
         log_std_floor=config.log_std_floor,
+        value_init=config.value_init,
         **ppo_kwargs(config),
     )
 

@@ -13,6 +13,8 @@ import copy
 import math
 from typing import Any
 
+import numpy as np
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from irpo_data.errors import InvalidData
@@ -44,6 +46,7 @@ class BestCheckpoint(BaseCallback):
         self.best_timesteps: int | None = None
         self._next = 0
         self._env = None
+        self._probe: np.ndarray | None = None
 
     def _score(self) -> None:
         from irpo_train.evaluate import summarise
@@ -59,8 +62,13 @@ class BestCheckpoint(BaseCallback):
         summary = summarise(kept, len(episodes))
         ret = summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
         score = (ret, summary["success_rate"] or 0.0)
+        if self._probe is None:  # the states π^0's episodes visit, the same at every point
+            self._probe = probe_states(kept)
         point = {"timesteps": int(self.model.num_timesteps), "return_mean": score[0],
-                 "success_rate": summary["success_rate"]}
+                 "success_rate": summary["success_rate"],
+                 "length_mean": _finite(summary["length_mean"]),
+                 **policy_statistics(self.model, self._probe),
+                 **_last_update(self.model)}
         self.history.append(point)
         self.logger.record("select/return_mean", score[0])
         if self.best is None or score > self.best:
@@ -106,3 +114,71 @@ class BestCheckpoint(BaseCallback):
         return {"rule": "best mean return of deterministic episodes", "every": self.every,
                 "goals": int(len(self.keys)), "chosen_timesteps": self.best_timesteps,
                 "curve": self.history}
+
+
+CURVE_FIELDS: tuple[str, ...] = (
+    "timesteps", "return_mean", "success_rate", "length_mean", "sigma_median", "mu_abs_mean",
+    "kl_to_ref", "kl_to_ref_per_dim", "kl_coef", "entropy", "explained_variance")
+"""What every point of a selection curve holds (``None`` where a value does not exist yet,
+such as the explained variance before the first update)."""
+
+PROBE_STATES = 4096
+"""At most this many states (evenly spaced over the first scoring's episodes) are the probe."""
+
+
+def probe_states(episodes) -> np.ndarray:
+    """The flat observations the episodes visited (their final ones excluded), at most
+    :data:`PROBE_STATES` of them, evenly spaced: the states σ, |μ| and the KL are measured on."""
+    from irpo_train.spaces import flatten_obs
+
+    rows = [flatten_obs(ep.obs) if isinstance(ep.obs, dict) else np.asarray(ep.obs)
+            for ep in episodes]
+    states = np.concatenate([r[:-1] for r in rows if len(r) > 1]) if rows else np.zeros((0, 0))
+    if len(states) > PROBE_STATES:
+        states = states[np.linspace(0, len(states) - 1, PROBE_STATES).astype(int)]
+    return states.astype(np.float32, copy=False)
+
+
+def policy_statistics(model, states: np.ndarray) -> dict[str, Any]:
+    """π's action distribution on ``states``::
+
+        sigma_median      median over states and action dimensions of σ_π(s)
+        mu_abs_mean       mean over states and dimensions of |μ_π(s)| (before clipping)
+        kl_to_ref         KL(π_ref(·|s) ‖ π(·|s)) per dimension, averaged over states and dims
+        kl_to_ref_per_dim the same, one value per action dimension
+        kl_coef           λ in effect now
+        entropy           mean entropy of π(·|s) (nats, summed over dimensions)
+    """
+    from irpo_train.kl_ppo import gaussian_kl
+
+    if not len(states):
+        return {k: None for k in ("sigma_median", "mu_abs_mean", "kl_to_ref",
+                                  "kl_to_ref_per_dim", "kl_coef", "entropy")}
+    policy = model.policy
+    with th.no_grad():
+        obs = th.as_tensor(states, device=policy.device)
+        pi = policy.get_distribution(obs)
+        dist = pi.distribution
+        ref = model.ref_policy.get_distribution(obs).distribution
+        per_dim = th.stack([gaussian_kl(_dim(ref, i), _dim(dist, i), "sum")
+                            for i in range(dist.loc.shape[-1])], dim=-1).mean(dim=0)
+        entropy = dist.entropy().sum(dim=-1).mean()
+    return {"sigma_median": float(dist.scale.median()), "mu_abs_mean": float(dist.loc.abs().mean()),
+            "kl_to_ref": float(per_dim.mean()), "kl_to_ref_per_dim": per_dim.tolist(),
+            "kl_coef": float(model.current_kl_coef()), "entropy": float(entropy)}
+
+
+def _dim(dist, i: int):
+    from torch.distributions import Normal
+
+    return Normal(dist.loc[..., i:i + 1], dist.scale[..., i:i + 1])
+
+
+def _last_update(model) -> dict[str, Any]:
+    """The explained variance of V(s) on the last rollout (None before the first update)."""
+    curve = getattr(model, "kl_history", None) or []
+    return {"explained_variance": curve[-1].get("explained_variance") if curve else None}
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None

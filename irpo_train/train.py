@@ -209,7 +209,7 @@ def train_ppo_from(
     goals = _goal_set(task, train_goals, config.seed or 0)
     env = make_training_env(task, config.n_envs, config.env_processes,
                             normalize_reward=config.normalize_reward, gamma=config.gamma,
-                            goals=goals)
+                            goals=goals, max_episode_steps=config.train_max_episode_steps)
     try:
         model = make_kl_ppo(env, init_policy, config)
         learn_steps = model.learn_timesteps(config.total_timesteps)  # refuses a warm-up-only run

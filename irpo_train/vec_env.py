@@ -54,13 +54,16 @@ class GoalSet(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def task_env(task: str, goals: np.ndarray | None = None) -> gym.Env:
+def task_env(task: str, goals: np.ndarray | None = None,
+             max_episode_steps: int | None = None) -> gym.Env:
     """The task's env with flat observations, in a ``Monitor``; with ``goals``, episodes
-    draw their goal from them (:class:`GoalSet`)."""
+    draw their goal from them (:class:`GoalSet`); ``max_episode_steps`` replaces the task's
+    episode limit (None: keep it)."""
     from irpo_train.spaces import check_sorted
     from irpo_train.tasks import make_env
 
-    env = make_env(task)
+    env = make_env(task) if max_episode_steps is None else \
+        make_env(task, max_episode_steps=int(max_episode_steps))
     if goals is not None:
         env = GoalSet(env, goals)
     if isinstance(env.observation_space, gym.spaces.Dict):
@@ -71,13 +74,16 @@ def task_env(task: str, goals: np.ndarray | None = None) -> gym.Env:
 
 def make_training_env(task: str, n_envs: int = 1, processes: int = 1, *,
                       normalize_reward: bool = False, gamma: float = 0.99,
-                      goals: np.ndarray | None = None) -> VecEnv:
+                      goals: np.ndarray | None = None,
+                      max_episode_steps: int | None = None) -> VecEnv:
     """``n_envs`` envs of ``task`` over ``processes`` processes, rewards optionally normalised,
-    goals optionally drawn from ``goals`` (:class:`GoalSet`)."""
+    goals optionally drawn from ``goals`` (:class:`GoalSet`), episodes truncated at
+    ``max_episode_steps`` (None: the task's own limit)."""
     if not 1 <= processes <= n_envs:
         raise InvalidData(f"env processes must be between 1 and the number of envs ({n_envs}), "
                           f"got {processes}")
-    fns = [functools.partial(task_env, task, goals) for _ in range(n_envs)]
+    fns = [functools.partial(task_env, task, goals, max_episode_steps)
+           for _ in range(n_envs)]
     venv: VecEnv = DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)
     if normalize_reward:
         venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
