@@ -23,7 +23,7 @@ reported again; an interrupted one continues from its PPO checkpoint::
 
     python bench/reach_controls.py --store /tmp/controls --control kl --control lambda0 \\
         --out bench/results
-    irpo-data --store /tmp/controls plot curves ctl_kl_300k ctl_kl_copyV_300k --out c.png
+    irpo-data plot curves ctl_kl_300k ctl_kl_copyV_300k --store /tmp/controls --out c.png
 """
 
 from __future__ import annotations

@@ -58,7 +58,8 @@ app = typer.Typer(
 )
 import_app = typer.Typer(help="Import demonstrations as a new version.", no_args_is_help=True)
 export_app = typer.Typer(help="Export a version for other tools.", no_args_is_help=True)
-plot_app = typer.Typer(help="PNG plots of a version's goals.", no_args_is_help=True)
+plot_app = typer.Typer(help="PNG plots of a version's goals and of PPO learning curves.",
+                       no_args_is_help=True)
 app.add_typer(import_app, name="import")
 app.add_typer(export_app, name="export")
 app.add_typer(plot_app, name="plot")
@@ -419,6 +420,18 @@ def plot_difficulty(versions: list[str],
                     store: StoreOpt = None) -> None:
     """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a)."""
     err_console.print(f"wrote {_open(store).plot_difficulty(versions, out)}")
+
+
+@plot_app.command("curves")
+def plot_curves(policies: Annotated[list[str], typer.Argument(
+                    help="PPO policies (names, ids or id prefixes) drawn side by side.")],
+                out: Annotated[Path, typer.Option("--out")] = Path("curves.png"),
+                store: StoreOpt = None) -> None:
+    """PPO learning curves: success, return, length, σ, |μ|, KL to π_ref, λ, entropy and the
+    explained variance of V(s) at every scored checkpoint (train ppo --select-every N)."""
+    from irpo_data.plots import plot_policy_curves
+
+    err_console.print(f"wrote {plot_policy_curves(_open(store), policies, out)}")
 
 
 def main() -> None:

@@ -1,4 +1,5 @@
-"""PNG plots of a version's goals (matplotlib, Agg; imported only when a plot is asked for)."""
+"""PNG plots of a version's goals and of policies' learning curves (matplotlib, Agg; imported
+only when a plot is asked for)."""
 
 from __future__ import annotations
 
@@ -82,12 +83,80 @@ def plot_difficulty(versions: list[Version], out: str | Path, bins: int = 10) ->
     return _save(fig, out)
 
 
-def _save(fig, out: str | Path) -> Path:
+CURVE_PANELS: tuple[tuple[str, str], ...] = (
+    ("success_rate", "success rate"), ("return_mean", "mean return"),
+    ("length_mean", "mean episode length (steps)"), ("sigma_median", "median σ of π"),
+    ("mu_abs_mean", "mean |μ| of π"), ("kl_to_ref", "KL(π_ref ‖ π) per dimension (nats)"),
+    ("kl_coef", "λ in effect"), ("entropy", "entropy of π (nats)"),
+    ("explained_variance", "explained variance of V(s)"))
+"""The learning-curve quantities ``plot curves`` draws, one panel each (checkpoint scores of
+deterministic episodes; σ, |μ|, KL and entropy on a fixed set of probe states)."""
+
+
+def learning_curve(label: str, card: dict) -> list[dict]:
+    """The checkpoint points of a PPO policy's card (``selection.curve``); refuses, in one line,
+    a policy that has none (BC, or PPO trained without checkpoint selection)."""
+    selection = card.get("selection") or {}
+    curve = selection.get("curve") if isinstance(selection, dict) else None
+    if not isinstance(curve, list) or not curve or not all(isinstance(p, dict) for p in curve):
+        why = ("a BC policy" if card.get("algo") == "bc" else
+               "trained without checkpoint selection (train ppo --select-every N records one)")
+        raise InvalidData(f"policy {label} has no learning curve: {why}")
+    return curve
+
+
+def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Path) -> Path:
+    """One panel per quantity of :data:`CURVE_PANELS`, env steps on x, one line per policy
+    (``curves``: label → (points, the env step that selection chose, marked with a dot))."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 3, figsize=(15, 11), squeeze=False)
+    for ax, (field_name, title) in zip(axes.flat, CURVE_PANELS, strict=True):
+        for label, (points, chosen) in curves.items():
+            xy = [(p.get("timesteps"), p.get(field_name)) for p in points]
+            xy = [(x, y) for x, y in xy if _number(x) and _number(y)]
+            if not xy:
+                continue
+            xs, ys = zip(*xy, strict=True)
+            (line,) = ax.plot(xs, ys, marker=".", label=label)
+            if chosen in xs:
+                ax.plot([chosen], [ys[xs.index(chosen)]], "o", ms=9, mfc="none",
+                        color=line.get_color())
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+        ax.grid(alpha=0.3)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4))
+    fig.suptitle("PPO learning curves (circle: the checkpoint selection kept)")
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    return _save(fig, out, layout=False)
+
+
+def _number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value)
+
+
+def _save(fig, out: str | Path, layout: bool = True) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    if layout:
+        fig.tight_layout()
     fig.savefig(out, dpi=110)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
     return out
+
+
+def plot_policy_curves(store, policies: list[str], out: str | Path) -> Path:
+    """``plot curves``: the learning curves of stored PPO policies (names, ids or prefixes)
+    side by side (:func:`plot_curves`); a policy without a curve is refused before drawing."""
+    target = store.refuse_inside(out, "plot")
+    curves: dict[str, tuple[list[dict], int | None]] = {}
+    for ref in policies:
+        record = store.policies.get(ref)
+        label = record.name or record.id[:12]
+        points = learning_curve(label, record.card)
+        curves[label] = (points, (record.card.get("selection") or {}).get("chosen_timesteps"))
+    return plot_curves(curves, target)

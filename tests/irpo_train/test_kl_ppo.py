@@ -426,3 +426,40 @@ def test_separate_warmup_has_its_own_lr_schedule():
     model.learn(model.learn_timesteps(config.total_timesteps))
     # warm-up: 2 rollouts over 512 steps (lr 1e-3·(1 − t/512)); PPO: 4 over 1024 steps
     assert rates == pytest.approx([5e-4, 0.0, 7.5e-4, 5e-4, 2.5e-4, 0.0])
+
+
+def test_value_function_starts_fresh_unless_copied_from_the_bc_head():
+    """BC's L2 term leaves the never-trained value head at ~0 (a constant critic); PPO starts
+    V(s) from SB3's initialisation by default, and copies the head only when told."""
+    import gymnasium as gym
+    import numpy as np
+
+    from irpo_train.bc import BCConfig, train_bc
+    from irpo_train.kl_ppo import KLPPOConfig, is_value_param, make_kl_ppo
+
+    env = gym.make("Pendulum-v1")
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(4096, 3)).astype(np.float32)
+    bc, _ = train_bc(obs, np.clip(obs[:, :1], -2, 2), env.observation_space, env.action_space,
+                     BCConfig(epochs=10, batch_size=64, lr=1e-2, net_arch=[16, 16],
+                              use_sde=False))
+    head = {k: v for k, v in bc.state_dict().items() if is_value_param(k) and k.endswith("weight")}
+    assert max(float(v.abs().max()) for v in head.values()) < 1e-6  # dead after BC
+    fresh = make_kl_ppo(env, bc, KLPPOConfig(use_sde=False, n_steps=64, batch_size=32))
+    copied = make_kl_ppo(env, bc, KLPPOConfig(use_sde=False, n_steps=64, batch_size=32,
+                                              value_init="copy"))
+    for name, value in fresh.policy.state_dict().items():
+        same = bool((value == bc.state_dict()[name]).all())
+        assert same != is_value_param(name) or not name.endswith("weight"), name
+        assert bool((copied.policy.state_dict()[name] == bc.state_dict()[name]).all()), name
+    env.close()
+
+
+def test_training_episodes_can_be_longer_than_the_task_s():
+    from irpo_train.vec_env import make_training_env
+
+    venv = make_training_env("reach", 1, max_episode_steps=100)
+    assert venv.envs[0].spec.max_episode_steps == 100  # the Monitor's env spec
+    venv.close()
+    with pytest.raises(InvalidData, match="train_max_episode_steps"):
+        KLPPOConfig(train_max_episode_steps=0)

@@ -49,3 +49,63 @@ def test_without_selection_the_card_says_so(bc_policy):
 def test_selection_needs_a_positive_interval():
     with pytest.raises(InvalidData, match="every >= 1"):
         BestCheckpoint("reach", 0)
+
+
+def test_every_curve_point_has_the_record_and_agrees_with_a_direct_evaluation(bc_policy):
+    import numpy as np
+
+    from irpo_train.policy_io import load_policy
+    from irpo_train.selection import CURVE_FIELDS, policy_statistics, probe_states
+
+    store, bc = bc_policy
+    star = train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1536,
+                          value_warmup_steps=256, learning_rate=1e-3, select_every=512,
+                          select_goals=SCORED)
+    selection = star.card["selection"]
+    for point in selection["curve"]:
+        assert set(CURVE_FIELDS) <= set(point)
+        assert len(point["kl_to_ref_per_dim"]) == 3
+        assert np.isclose(np.mean(point["kl_to_ref_per_dim"]), point["kl_to_ref"])
+        assert point["kl_coef"] == 0.1 and point["sigma_median"] > 0
+    first, chosen = selection["curve"][0], next(
+        p for p in selection["curve"] if p["timesteps"] == selection["chosen_timesteps"])
+    again = evaluate_policy(store, star.id, "reach", SCORED)
+    assert (again["return_mean"], again["success_rate"], again["length_mean"]) == (
+        chosen["return_mean"], chosen["success_rate"], chosen["length_mean"])
+    # σ, |μ| and the KL on the probe states (π^0's episodes on the scored goals) of the kept
+    # weights, measured again outside the run
+    from irpo_data.goals import load_task
+    from irpo_train.rollout import PolicyActor, choose_goals, run_goals
+    from irpo_train.tasks import make_env
+
+    start = load_policy(store.policies.get(bc).folder)
+    card, env = load_task("reach"), make_env("reach")
+    keys = choose_goals(card, SCORED, 0)
+    probe = probe_states([ep for _, ep in run_goals(env, PolicyActor(start), card, keys, 0)])
+    env.close()
+    kept = load_policy(star.folder)
+
+    class Model:  # what policy_statistics reads of a KLPPO
+        policy, ref_policy = kept, start
+
+        @staticmethod
+        def current_kl_coef():
+            return 0.1
+
+    stats = policy_statistics(Model, probe)
+    for key in ("sigma_median", "mu_abs_mean", "kl_to_ref", "entropy"):
+        assert np.isclose(stats[key], chosen[key], rtol=1e-4, atol=1e-6), key
+    assert first["kl_to_ref"] == pytest.approx(0.0, abs=1e-6)  # π^0 itself, after warm-up
+
+
+def test_plot_curves_refuses_a_policy_without_a_curve(bc_policy, tmp_path):
+    from irpo_data.plots import plot_policy_curves
+
+    store, bc = bc_policy
+    with pytest.raises(InvalidData, match="has no learning curve: a BC policy"):
+        plot_policy_curves(store, [bc], tmp_path / "c.png")
+    train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=512,
+                   value_warmup_steps=256, name="no_curve")
+    with pytest.raises(InvalidData, match="no_curve has no learning curve: trained without"):
+        plot_policy_curves(store, ["no_curve"], tmp_path / "c.png")
+    assert not (tmp_path / "c.png").exists()
