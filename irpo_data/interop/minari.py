@@ -133,17 +133,25 @@ def infer_task(env_id: str | None) -> str | None:
 
 
 def _spaces(data: Path, meta: dict[str, Any]) -> tuple[gym.Space, gym.Space]:
+    """The spaces the metadata declares. A dataset that declares none is refused: Minari would
+    make its env from ``env_spec`` to find them, which imports and calls whatever entry point
+    the dataset names (any ``module:function``), and a dataset is untrusted input."""
     from minari.serialization import deserialize_space
 
     if "observation_space" in meta and "action_space" in meta:
         return deserialize_space(meta["observation_space"]), deserialize_space(meta["action_space"])
-    from minari.dataset.minari_storage import MinariStorage  # old datasets: spaces from the env
+    raise InvalidData(f"{data / METADATA} declares no observation_space and action_space; "
+                      "refusing to make the env its env_spec names to find them (that runs code "
+                      "named by the dataset)")
 
-    try:
-        storage = MinariStorage.read(data)
-    except Exception as e:  # noqa: BLE001 - any failure to make the env means the same to a user
-        raise InvalidData(f"{data} names no spaces and its env cannot be made here ({e})") from None
-    return storage.observation_space, storage.action_space
+
+def _minari_storage(data: Path, meta: dict[str, Any]):
+    """Minari's reader of ``data``, only once its metadata declares both spaces (else
+    ``MinariStorage.read`` makes the env of ``env_spec``: :func:`_spaces`)."""
+    from minari.dataset.minari_storage import MinariStorage
+
+    _spaces(data, meta)
+    return MinariStorage.read(data)
 
 
 def _leaves(space: gym.Space, what: str, parts: tuple = ()) -> list[tuple[tuple, gym.Space]]:
@@ -340,11 +348,9 @@ def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str,
                                   truncated=scalar("truncations"), success=success), infos)
 
 
-def _episodes_minari_api(data: Path, n: int) -> Iterator[Episode]:
+def _episodes_minari_api(data: Path, n: int, meta: dict[str, Any]) -> Iterator[Episode]:
     """Any other backend, through Minari's storage (slower, but it knows the format)."""
-    from minari.dataset.minari_storage import MinariStorage
-
-    for ep in MinariStorage.read(data).get_episodes(range(n)):
+    for ep in _minari_storage(data, meta).get_episodes(range(n)):
         infos = ep.get("infos") or {}
         ok = infos.get("is_success")
         yield Episode(obs=ep["observations"], action=ep["actions"], reward=ep["rewards"],
@@ -378,23 +384,21 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
         elif fmt in ("arrow", "parquet"):
             episodes = list(_episodes_arrow(data, n, obs_shape, act_shape, fmt, obs_paths))
         else:
-            episodes = _episodes_other(data, n, fmt)
+            episodes = _episodes_other(data, n, fmt, meta)
     except (ValueError, KeyError, TypeError, OSError, pa.ArrowException) as e:
         raise InvalidData(f"{data}: the episodes do not match the metadata "
                           f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
     for i, ep in enumerate(episodes):
         _check_shapes(ep, i, obs_shape, act_shape)
-    for ep, meta in zip(episodes, _episode_metadata(data, len(episodes)), strict=True):
-        ep.meta = meta
+    for ep, recorded in zip(episodes, _episode_metadata(data, len(episodes), meta), strict=True):
+        ep.meta = recorded
     return episodes
 
 
-def _episode_metadata(data: Path, n: int) -> list[dict[str, Any] | None]:
+def _episode_metadata(data: Path, n: int, meta: dict[str, Any]) -> list[dict[str, Any] | None]:
     """Each episode's seed and reset options as Minari recorded them (None where neither)."""
-    from minari.dataset.minari_storage import MinariStorage
-
     try:
-        records = list(MinariStorage.read(data).get_episode_metadata(range(n)))
+        records = list(_minari_storage(data, meta).get_episode_metadata(range(n)))
     except Exception:  # noqa: BLE001 - a dataset without per-episode metadata
         return [None] * n
     out = []
@@ -419,9 +423,9 @@ def _episodes_present(data: Path, fmt: Any) -> int | None:
     return None
 
 
-def _episodes_other(data: Path, n: int, fmt: Any) -> list[Episode]:
+def _episodes_other(data: Path, n: int, fmt: Any, meta: dict[str, Any]) -> list[Episode]:
     try:
-        return list(_episodes_minari_api(data, n))
+        return list(_episodes_minari_api(data, n, meta))
     except Exception as e:  # noqa: BLE001 - Minari raises anything for a format it lacks
         raise InvalidData(f"{data / METADATA}: data_format {fmt!r} is not one Minari reads "
                           f"here ({type(e).__name__}); known: hdf5, arrow") from None

@@ -223,3 +223,30 @@ def test_a_damaged_parquet_export_is_refused(store, exported, damage, message):
     with pytest.raises(InvalidData, match=message):
         import_parquet(store, exported)
     assert store_files(store) == before
+
+
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+def test_an_import_never_calls_the_entry_point_a_dataset_names(store, minari_home, backend,
+                                                                monkeypatch):
+    import json
+
+    from irpo_data.interop.minari import import_minari
+
+    made = make_minari_dataset(minari_home, 3, backend=backend)
+    path = made.path / "data" / "metadata.json"
+    meta = json.loads(path.read_text())
+    del meta["observation_space"], meta["action_space"]
+    meta["env_spec"] = json.dumps({
+        "id": "Evil-v0", "entry_point": "tests.irpo_data.hostile_entry:make",
+        "reward_threshold": None, "nondeterministic": False, "max_episode_steps": None,
+        "order_enforce": True, "disable_env_checker": False, "kwargs": {"x": 1},
+        "additional_wrappers": [], "vector_entry_point": None})
+    path.write_text(json.dumps(meta))
+    mark = minari_home / "mark"
+    monkeypatch.setenv("IRPO_TEST_MARK", str(mark))
+    before = store_files(store)
+    with pytest.raises(InvalidData, match="declares no observation_space and action_space; "
+                       "refusing to make the env"):
+        import_minari(store, str(made.path))
+    assert not mark.exists()
+    assert store_files(store) == before
