@@ -17,12 +17,13 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from irpo_data import fsutil
-from irpo_data.errors import AmbiguousPolicy, Corrupted, PolicyNotFound
+from irpo_data.errors import AmbiguousPolicy, Corrupted, IntegrityError, PolicyNotFound
 from irpo_data.manifest import PLAIN_FILE, code_version, is_id, now
 from irpo_data.refs import RefScan, RefTable
 from irpo_data.segments import corrupted
@@ -180,3 +181,32 @@ def _card_damage(card: Any, pid: str) -> str | None:
     if card.get("id") != pid or policy_id(card) != pid:
         return "its content does not hash to its id"
     return None
+
+
+def check_policy_files(folder: str | Path) -> None:
+    """Refuse (:class:`IntegrityError`, one line) a policy folder whose files are not the ones
+    its card pins: the card must hash to the folder's name (the policy id) and every file it
+    lists must be a plain file of that sha256. Every load of a stored policy calls this, so
+    weights copied in from another policy are never used under this policy's id."""
+    folder = Path(folder)
+    label = f"policies/{folder.name[:12]}…"
+    try:
+        card = json.loads((folder / "card.json").read_bytes())
+    except FileNotFoundError:
+        raise IntegrityError(f"{label}: card.json is missing; refused") from None
+    except (OSError, ValueError, UnicodeDecodeError):
+        raise IntegrityError(f"{label}/card.json is not JSON; refused") from None
+    why = _card_damage(card, folder.name)
+    if why is not None:
+        raise IntegrityError(f"{label}/card.json: {why}; refused")
+    for name, sha in sorted(card["files"].items()):
+        path = folder / name
+        try:
+            st = os.lstat(path)
+        except OSError:
+            raise IntegrityError(f"{label}/{name} is missing; refused") from None
+        if not stat.S_ISREG(st.st_mode):
+            raise IntegrityError(f"{label}/{name} is not a plain file; refused")
+        if fsutil.sha256_file(path) != sha:
+            raise IntegrityError(f"{label}/{name} does not match the sha256 its card pins: the "
+                                 "file is corrupt or was swapped; refused")

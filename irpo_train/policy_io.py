@@ -260,8 +260,14 @@ def _first_line(e: BaseException) -> str:
 
 
 def load_policy(folder: str | Path, device: str = "cpu") -> ActorCriticPolicy:
-    """Rebuild the policy saved in ``folder``, in eval mode. Checks the weights' sha256 first."""
+    """Rebuild the policy saved in ``folder``, in eval mode. A stored policy (a folder with a
+    card) has every file checked against its card first
+    (:func:`irpo_data.policies.check_policy_files`); then the weights' sha256 is checked."""
+    from irpo_data.policies import check_policy_files
+
     folder = Path(folder)
+    if (folder / "card.json").exists() or os.path.islink(folder / "card.json"):
+        check_policy_files(folder)
     record = read_policy_record(folder)
     path = folder / WEIGHTS_FILE
     try:

@@ -170,6 +170,26 @@ def test_a_corrupt_policy_file(trained, tmp_path):
         shutil.copytree(copy, record.folder)
 
 
+def test_another_policy_s_files_swapped_in_are_refused(trained, tmp_path):
+    import shutil
+
+    bc, star = trained.policies.get("pi1_0"), trained.policies.get("pi1_star")
+    copy = tmp_path / "backup"
+    shutil.copytree(bc.folder, copy)
+    for name in ("weights.pt", "policy.json"):
+        shutil.copy(star.folder / name, bc.folder / name)
+    try:
+        for args in (("eval", "--policy", "pi1_0", "--goals", "keys:1"),
+                     ("rollout", "--policy", "pi1_0", "--goals", "keys:1"),
+                     ("train", "ppo", "--init", "pi1_0", "--steps", "512",
+                      "--value-warmup", "256")):
+            one_error_line(run(trained, *args), 10, ".json does not match the sha256 its "
+                           "card pins: the file is corrupt or was swapped")
+    finally:
+        shutil.rmtree(bc.folder)
+        shutil.copytree(copy, bc.folder)
+
+
 def test_verify_recomputes_a_policy_id_from_its_card(trained):
     record = trained.policies.get("pi1_star")
     card_path = record.folder / "card.json"
