@@ -13,11 +13,11 @@ terminal a bar, elsewhere one line every :data:`LINE_EVERY_S` seconds (``IRPO_PR
 
 from __future__ import annotations
 
-import errno
 import json
 import math
 import os
 import shutil
+import stat
 import sys
 import tempfile
 import time
@@ -184,7 +184,9 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
     options = "FORMAT csv, HEADER true" if fmt is Format.csv else "FORMAT json, ARRAY true"
     con = duckdb.connect(":memory:")
     try:
-        con.register("result", table)
+        con.register("source", table)
+        select = _json_safe_select(table) if fmt is Format.json else "SELECT * FROM source"
+        con.execute(f"CREATE VIEW result AS {select}")
 
         def write(path: Path) -> None:
             quoted = "'" + str(path).replace("'", "''") + "'"
@@ -207,6 +209,24 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
         con.close()
 
 
+def _json_safe_select(table: pa.Table) -> str:
+    """SELECT of every column with NaN and ±inf as null (JSON has no such numbers), in float
+    columns and in lists of floats."""
+    parts = []
+    for field in table.schema:
+        name = '"' + field.name.replace('"', '""') + '"'
+        kind = field.type
+        if pa.types.is_floating(kind):
+            parts.append(f"CASE WHEN isfinite({name}) THEN {name} END AS {name}")
+        elif (pa.types.is_list(kind) or pa.types.is_large_list(kind)
+              or pa.types.is_fixed_size_list(kind)) and pa.types.is_floating(kind.value_type):
+            parts.append(f"list_transform({name}, lambda x: CASE WHEN isfinite(x) THEN x END) "
+                         f"AS {name}")
+        else:
+            parts.append(name)
+    return f"SELECT {', '.join(parts) or '*'} FROM source"
+
+
 def _text_out(text: str, out: Path | None) -> None:
     if out is None:
         sys.stdout.write(text)
@@ -216,18 +236,44 @@ def _text_out(text: str, out: Path | None) -> None:
 
 
 def _atomic(out: Path, write) -> None:
-    """``write(tmp)`` next to ``out``, then renamed onto it: never a half-written file."""
-    out = Path(out)
-    if not out.parent.is_dir():
-        raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(out.parent))
-    if out.is_dir():
-        raise IsADirectoryError(errno.EISDIR, "Is a directory", str(out))
+    """``write(tmp)`` next to ``out``, then renamed onto it: never a half-written file.
+
+    ``out`` is a regular file or nothing yet: a device, FIFO, socket or folder there is refused
+    (a rename would replace it). A symlink is written through: its target is replaced, the link
+    stays. A failed write (a full disk, no permission) is one line, with the temporary removed."""
+    from irpo_data.errors import InvalidData
+
+    out = output_target(Path(out))
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
         write(tmp)
         os.replace(tmp, out)
+    except OSError as e:
+        raise InvalidData(f"could not write {out}: {e.strerror or e}") from None
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def output_target(out: Path) -> Path:
+    """The regular file that ``--out`` names (a symlink's target), or one clear error."""
+    from irpo_data.errors import InvalidData
+
+    target = Path(os.path.realpath(out)) if out.is_symlink() else out
+    if not target.parent.is_dir():
+        raise InvalidData(f"cannot write {out}: the folder {target.parent} does not exist")
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        return target
+    except OSError as e:
+        raise InvalidData(f"cannot write {out}: {e.strerror}") from None
+    if not stat.S_ISREG(mode):
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else
+                "a socket" if stat.S_ISSOCK(mode) else "a device" if
+                stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
+        raise InvalidData(f"refusing to write {out}: it is {kind}, and --out writes (and "
+                          "replaces) regular files only")
+    return target
 
 
 def wrote(path: Path, rows: int) -> None:

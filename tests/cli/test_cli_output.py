@@ -117,3 +117,48 @@ def test_show_is_one_json_object(store):
 def test_notices_go_to_stderr(store, tmp_path):
     result = run(store, "sql", "SELECT 1 AS a", "--format", "csv", "--out", str(tmp_path / "a"))
     assert result.stdout == "" and "wrote 1 row to" in result.stderr
+
+
+def test_json_output_has_null_for_nan_and_the_infinities(store):
+    out = run(store, "sql", "SELECT 'nan'::DOUBLE AS a, '-inf'::FLOAT AS b, "
+              "[1.5, 'inf'::DOUBLE] AS c, 2 AS d", "--format", "json")
+    assert out.exit_code == 0, out.output
+    assert json.loads(out.stdout) == [{"a": None, "b": None, "c": [1.5, None], "d": 2}]
+
+
+@pytest.mark.parametrize("fmt", ["csv", "json", "table", "parquet"])
+def test_out_onto_a_fifo_or_a_folder_is_refused(store, tmp_path, fmt):
+    import os
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for target, kind in ((fifo, "a FIFO"), (tmp_path, "a folder")):
+        out = run(store, "sql", "SELECT 1 AS x", "--format", fmt, "--out", str(target))
+        assert out.exit_code == 6, out.output
+        assert f"it is {kind}, and --out writes (and replaces) regular files only" in out.output
+    assert fifo.is_fifo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe"]  # no temporary left
+
+
+def test_out_through_a_symlink_writes_its_target_and_keeps_the_link(store, tmp_path):
+    target, link = tmp_path / "target.csv", tmp_path / "link.csv"
+    target.write_text("old\n")
+    link.symlink_to(target)
+    out = run(store, "sql", "SELECT 7 AS x", "--format", "csv", "--out", str(link))
+    assert out.exit_code == 0, out.output
+    assert link.is_symlink() and target.read_text() == "x\n7\n"
+
+
+def test_a_full_disk_during_a_write_is_one_line_and_leaves_no_temporary(tmp_path):
+    import errno
+
+    from irpo_cli.output import _atomic
+    from irpo_data.errors import InvalidData
+
+    def write(path):
+        path.write_text("partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(InvalidData, match="could not write .*x.csv: No space left on device"):
+        _atomic(tmp_path / "x.csv", write)
+    assert list(tmp_path.iterdir()) == []
