@@ -267,14 +267,20 @@ class KLPPO(PPO):
     def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int
                                            ) -> None:
         """Progress of the current phase, 1 → 0: the lr, clip range and ``annealed`` λ schedules
-        run over the warm-up and then again over PPO when the warm-up is ``separate``."""
+        run over the warm-up and then again over PPO when the warm-up is ``separate``.
+
+        SB3 calls this after a rollout, before the update that uses it; progress is taken at
+        the rollout's start, so update j of n runs at ``1 − (j − 1)/n`` of the schedule: the
+        first at the full lr, the last at lr/n. (Taken at the rollout's end, as SB3 does, the
+        last update of every phase runs at lr 0, and a one-update budget trains nothing.)"""
         start, end = 0, max(self._run_end, total_timesteps)
         if self.warmup_mode == "separate" and self.value_warmup_steps:
             if self.warming_up():
                 end = self.warmup_timesteps()
             else:
                 start = self.warmup_timesteps()
-        self._current_progress_remaining = 1.0 - (num_timesteps - start) / max(end - start, 1)
+        began = max(start, num_timesteps - self.rollout_steps)
+        self._current_progress_remaining = 1.0 - (began - start) / max(end - start, 1)
 
     def restart_episodes(self, seed: int) -> None:
         """End every env's episode and start new ones from ``seed`` (env i: seed + i)."""

@@ -369,7 +369,10 @@ def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
     from irpo_train.policy_io import policy_kwargs, policy_spec
 
     init = pendulum_policy(use_sde)
-    config = small_config(kl_coef=0.0, use_sde=use_sde, total_timesteps=768, learning_rate=1e-3)
+    # V(s) copied and a constant lr: the two places where KLPPO departs from SB3 on purpose
+    # (a fresh V(s); the linear schedule read at each rollout's start) are set to SB3's way
+    config = small_config(kl_coef=0.0, use_sde=use_sde, total_timesteps=768, learning_rate=1e-3,
+                          value_init="copy", lr_schedule="constant")
     ours = quiet(make_kl_ppo(gym.make("Pendulum-v1"), init, config))
     ours.learn(config.total_timesteps)
     theirs = PPO("MlpPolicy", gym.make("Pendulum-v1"),
@@ -424,8 +427,9 @@ def test_separate_warmup_has_its_own_lr_schedule():
 
     model.train = train_and_record
     model.learn(model.learn_timesteps(config.total_timesteps))
-    # warm-up: 2 rollouts over 512 steps (lr 1e-3·(1 − t/512)); PPO: 4 over 1024 steps
-    assert rates == pytest.approx([5e-4, 0.0, 7.5e-4, 5e-4, 2.5e-4, 0.0])
+    # warm-up: 2 rollouts over 512 steps (lr 1e-3·(1 − t/512), t at each rollout's start);
+    # PPO: 4 over 1024 steps; no update at lr 0
+    assert rates == pytest.approx([1e-3, 5e-4, 1e-3, 7.5e-4, 5e-4, 2.5e-4])
 
 
 def test_value_function_starts_fresh_unless_copied_from_the_bc_head():
@@ -463,3 +467,19 @@ def test_training_episodes_can_be_longer_than_the_task_s():
     venv.close()
     with pytest.raises(InvalidData, match="train_max_episode_steps"):
         KLPPOConfig(train_max_episode_steps=0)
+
+
+def test_a_one_update_budget_moves_the_actor_with_a_linear_lr():
+    """The linear schedule is read at each rollout's start: no update runs at lr 0."""
+    env = gym.make("Pendulum-v1")
+    config = KLPPOConfig(use_sde=False, n_steps=64, batch_size=32, total_timesteps=64,
+                         value_warmup_steps=64, warmup_mode="separate", lr_schedule="linear")
+    model = make_kl_ppo(env, build_policy(new_spec(env.observation_space, env.action_space,
+                                                   net_arch=[8, 8], use_sde=False)), config)
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    model.learn(model.learn_timesteps(config.total_timesteps))
+    after = model.policy.state_dict()
+    assert any(not th.equal(before[k], after[k]) for k in after if k.startswith("action_net"))
+    assert [p["phase"] for p in model.kl_history] == ["value_warmup", "ppo"]
+    assert model.kl_history[-1]["approx_kl"] > 0
+    env.close()
