@@ -184,7 +184,8 @@ FloorOpt = Annotated[float | None, typer.Option(
     "BC's σ. Default: BC's σ, as the paper.")]
 SelectOpt = Annotated[int, typer.Option(
     "--select-every", help="Keep PPO's best checkpoint, scored every N env steps on "
-    "128 sampled goals (the authors' EvalCallback); 0 keeps the last.")]
+    "--select-goals (the authors' EvalCallback), π^0 the first candidate, so the policy is "
+    "never worse than π^0 there; 0 keeps the last.")]
 PresetOpt = Annotated[str | None, typer.Option(
     "--preset", help="The task card's PPO preset: paper (Table 8: 1 env, minibatch 64, warm-up "
     "inside the budget) or authors (their code: 8 envs, minibatch 256, reward normalisation, "
@@ -219,7 +220,11 @@ def train_ppo(
         "--train-goals", help="Cells whose centres PPO's training episodes take as goals "
         "(grid, sample:N or keys:…). (default: the env's own goal distribution)",
         show_default=False)] = None,
-    select_every: SelectOpt = 0, log_std_floor: FloorOpt = None,
+    select_every: SelectOpt = 8192,
+    select_goals: Annotated[str | None, typer.Option(
+        "--select-goals", help="Goals that score the checkpoints (grid, sample:N or keys:…). "
+        "(default: --train-goals, else sample:128)", show_default=False)] = None,
+    log_std_floor: FloorOpt = None,
     checkpoint_every: CkptOpt = None,
     resume: Annotated[bool, typer.Option(
         "--resume", help="Continue this run (same --init and settings) from its last "
@@ -236,7 +241,9 @@ def train_ppo(
                              kl_schedule=kl_schedule, value_warmup_steps=warmup,
                              learning_rate=lr, n_envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, seed=seed,
-                             select_every=select_every, log_std_floor=log_std_floor,
+                             select_every=select_every,
+                             select_goals=select_goals or train_goals or "sample:128",
+                             log_std_floor=log_std_floor,
                              resume=resume, notify=lambda m: err_console.print(m),
                              train_goals=train_goals,
                              callback=_ppo_bar())

@@ -69,10 +69,11 @@ class CycleConfig:
     checkpoint_every: int | None = None
     """Env steps between a PPO run's checkpoints (None: the preset's; 0: none): an interrupted
     run resumes inside its PPO step."""
-    select_every: int = 0
+    select_every: int = 8192
     """> 0: π_k* is PPO's best checkpoint, scored every this many env steps on
-    ``select_goals`` (as the authors' EvalCallback); 0: π_k* is the last."""
-    select_goals: str = "sample:128"
+    ``select_goals`` (as the authors' EvalCallback, every 8192 steps), π_k^0 the first
+    candidate, so π_k* is never worse than π_k^0 on those goals; 0: π_k* is the last."""
+    select_goals: str = "cycle"
     """Goals that score the checkpoints; ``cycle``: the cycle's own goals (the cells PPO trains
     on when ``ppo_goals`` is ``cycle``, and that the cycle evaluates)."""
     log_std_floor: float | None = None
@@ -114,7 +115,10 @@ class CycleConfig:
         from irpo_data.goals import load_task
         from irpo_train.rollout import choose_goals
 
-        keys = choose_goals(load_task(self.task), self.goals, self.seed)
+        card = load_task(self.task)
+        if card.grid is None:  # one goal: its episodes, as many as the cycle's
+            return self.goals
+        keys = choose_goals(card, self.goals, self.seed)
         return "keys:" + ",".join(str(int(k)) for k in keys)
 
     def ppo_overrides(self, k: int) -> dict[str, Any]:

@@ -101,19 +101,31 @@ class BestCheckpoint(BaseCallback):
         """What a PPO checkpoint keeps of the selection: (JSON values, tensors)."""
         values = {"history": self.history, "best": list(self.best) if self.best else None,
                   "best_timesteps": self.best_timesteps, "next": self._next}
-        return values, {"best_state": self.best_state} if self.best_state is not None else {}
+        tensors: dict[str, Any] = {}
+        if self.best_state is not None:
+            tensors["best_state"] = self.best_state
+        if self._probe is not None:  # the curve's probe states, the same after a resume
+            tensors["probe"] = th.from_numpy(np.ascontiguousarray(self._probe))
+        return values, tensors
 
     def restore_state(self, values: dict[str, Any], tensors: dict[str, Any]) -> None:
         self.history = list(values["history"])
         self.best = tuple(values["best"]) if values["best"] is not None else None
         self.best_timesteps, self._next = values["best_timesteps"], values["next"]
         self.best_state = tensors.get("best_state")
+        probe = tensors.get("probe")
+        self._probe = None if probe is None else probe.numpy().astype(np.float32, copy=False)
+
+    def kept_start(self) -> bool:
+        """Whether the kept checkpoint is the first candidate, π^0 (no update scored above it)."""
+        return bool(self.history) and self.best_timesteps == self.history[0]["timesteps"]
 
     def card(self) -> dict[str, Any]:
-        """What the policy card records: the rule, the curve and the step chosen."""
+        """What the policy card records: the rule, the curve, the step chosen and whether that
+        is π^0's."""
         return {"rule": "best mean return of deterministic episodes", "every": self.every,
                 "goals": int(len(self.keys)), "chosen_timesteps": self.best_timesteps,
-                "curve": self.history}
+                "kept_start": self.kept_start(), "curve": self.history}
 
 
 CURVE_FIELDS: tuple[str, ...] = (

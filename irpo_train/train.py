@@ -234,6 +234,9 @@ def train_ppo_from(
         normalizer = normalizer_state(model.env)
     finally:
         env.close()
+    if selector is not None and selector.kept_start():
+        notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on the "
+               f"{len(selector.keys)} selection goals: the policy keeps π^0's actor")
     card = {
         "algo": "kl_ppo", "task": task, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id, "preset": config.preset,
