@@ -10,11 +10,13 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
+import json
 import os
 import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from irpo_data.errors import StoreLocked
 
@@ -119,3 +121,31 @@ def _holders(fd: int) -> str:
             if fields[4].isdigit() and int(fields[4]) not in (0, os.getpid()):
                 pids.append(fields[4])
     return f" (pid {', '.join(dict.fromkeys(pids))})" if pids else ""
+
+
+JSON_MAX_BYTES = 64 << 20
+"""The largest JSON record the store reads (manifests, cards, runs, evals, checkpoint state)."""
+JSON_MAX_DEPTH = 64
+"""The deepest nesting of objects and arrays a JSON record may have."""
+
+
+def parse_json(data: bytes | str, max_bytes: int = JSON_MAX_BYTES,
+               max_depth: int = JSON_MAX_DEPTH) -> Any:
+    """``json.loads`` of an untrusted record, bounded: a record over ``max_bytes`` or nested
+    deeper than ``max_depth`` raises ``ValueError`` (as malformed JSON does), never a
+    ``RecursionError`` or an unbounded allocation."""
+    if len(data) > max_bytes:
+        raise ValueError(f"a JSON record of {len(data):,} bytes (more than {max_bytes:,})")
+    try:
+        value = json.loads(data)
+    except RecursionError:
+        raise ValueError("JSON nested too deeply") from None
+    stack = [(value, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict | list):
+            if depth > max_depth:
+                raise ValueError(f"JSON nested deeper than {max_depth} levels")
+            stack.extend((child, depth + 1) for child in
+                         (node.values() if isinstance(node, dict) else node))
+    return value

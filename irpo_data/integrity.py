@@ -12,7 +12,6 @@ folders. It never follows, renames or deletes a symlink: it reports them.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -147,6 +146,9 @@ def verify(store: Store) -> VerifyReport:
         _check_cache(store, seg, report)
     report.problems += [f"{rel}: a symlink; the store holds plain files and never follows one"
                         for rel in _symlinks(store)]
+    from irpo_data.records import damaged_records
+
+    report.problems += [f"{rel}: {why}" for rel, why in damaged_records(store)]
     report.leftovers = [_rel(store, p) for p in _unreferenced(store, live, drop_cache=False)]
     return report
 
@@ -158,7 +160,7 @@ def _check_cache(store: Store, seg: str, report: VerifyReport) -> None:
         return
     hint = "a derived copy: the next read rebuilds it (or `irpo-data gc --drop-cache`)"
     try:
-        record = json.loads(side.read_bytes())
+        record = fsutil.parse_json(side.read_bytes())
         own, source = record["sha256"], record["segment"]
     except (OSError, ValueError, KeyError, TypeError):
         _note(report, _rel(store, side), "unreadable", hint)

@@ -16,6 +16,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from irpo_data import fsutil
+
 FORMAT = 1
 VOLATILE = ("id", "created", "code_version")
 HEX_ID = re.compile(r"[0-9a-f]{64}")
@@ -73,7 +75,7 @@ def read_manifest(path: Path, vid: str) -> dict[str, Any]:
     """The manifest at ``path`` of version ``vid``, checked (:func:`check_manifest`); raises
     :class:`ManifestDamaged` (or ``OSError`` when it cannot be read at all)."""
     try:
-        manifest = json.loads(path.read_bytes())
+        manifest = fsutil.parse_json(path.read_bytes())
     except (ValueError, UnicodeDecodeError):
         raise ManifestDamaged("not JSON") from None
     check_manifest(manifest, vid)

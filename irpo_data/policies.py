@@ -103,7 +103,7 @@ class PolicyRegistry:
         if why is not None:
             return None, why
         try:
-            card = json.loads(path.read_bytes())
+            card = fsutil.parse_json(path.read_bytes())
         except FileNotFoundError:
             return None, "missing"
         except (OSError, ValueError, UnicodeDecodeError):
@@ -191,7 +191,7 @@ def check_policy_files(folder: str | Path) -> None:
     folder = Path(folder)
     label = f"policies/{folder.name[:12]}…"
     try:
-        card = json.loads((folder / "card.json").read_bytes())
+        card = fsutil.parse_json((folder / "card.json").read_bytes())
     except FileNotFoundError:
         raise IntegrityError(f"{label}: card.json is missing; refused") from None
     except (OSError, ValueError, UnicodeDecodeError):

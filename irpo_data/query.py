@@ -61,7 +61,7 @@ def connect(store: Store, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn | Non
         warn(f"{name} is left out of sql: {why}")
     con.register("versions", _versions_table(readable))
     con.register("lineage", _lineage_table(readable))
-    for name, table in records.provenance_tables(store).items():
+    for name, table in records.provenance_tables(store, warn).items():
         con.register(name, table)
     lock_down(con, readable=[store.root / "segments", store.root / "versions"], limits=limits)
     return con, skipped

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import pyarrow as pa
 
 from irpo_data import fsutil
-from irpo_data.manifest import code_version, is_id, now
+from irpo_data.manifest import code_version, now
 from irpo_data.refs import RefScan, merged_index, run_ids
 
 if TYPE_CHECKING:
@@ -46,13 +46,103 @@ def record_eval(store: Store, *, policy: str, task: str, goals: str, seed: int,
     return record
 
 
-def evals(store: Store) -> list[dict[str, Any]]:
-    """Every evaluation record, oldest first (an unreadable file is skipped; verify names it)."""
+INT64 = (-(2**63), 2**63 - 1)
+RUN_STATUSES = ("running", "finished", "failed")
+
+
+def eval_problem(record: Any, stem: str) -> str | None:
+    """Why ``record`` (read from ``evals/<stem>.json``) is not an evaluation record, or None.
+
+    Every field has its type, the seed fits an int64, the metrics are numbers or null, and the
+    id is the sha256 of the content (:func:`record_eval`)."""
+    if not isinstance(record, dict):
+        return "not a JSON object"
+    strings = ("policy", "task", "goals", "created")
+    if any(not isinstance(record.get(k), str) for k in strings):
+        return f"one of {', '.join(strings)} is not a string"
+    if any(record.get(k) is not None and not isinstance(record.get(k), str)
+           for k in ("run", "step")):
+        return "run or step is neither a string nor null"
+    seed = record.get("seed")
+    if not _int(seed) or not INT64[0] <= seed <= INT64[1]:
+        return f"its seed {str(seed)[:40]!r} is not a 64-bit integer"
+    metrics = record.get("metrics")
+    if not isinstance(metrics, dict) or not all(
+            v is None or isinstance(v, int | float) and not isinstance(v, bool)
+            or isinstance(v, str) for v in metrics.values()):
+        return "its metrics are not an object of numbers"
+    core = {k: record.get(k) for k in ("policy", "task", "goals", "seed", "metrics", "run",
+                                        "step")}
+    digest = hashlib.sha256(json.dumps(core, sort_keys=True, default=str).encode()).hexdigest()
+    if record.get("id") != stem or digest != stem:
+        return "its content does not hash to its id"
+    return None
+
+
+def run_problem(run: Any, stem: str) -> str | None:
+    """Why ``run`` (read from ``runs/<stem>.json``) is not a cycle's run record, or None: its id,
+    a known status, a config object with a task name and a positive iteration count, and a list
+    of step objects, each with an iteration, a kind and an output."""
+    if not isinstance(run, dict):
+        return "not a JSON object"
+    if run.get("id") != stem:
+        return "its id is not its file name"
+    if run.get("status") not in RUN_STATUSES:
+        return f"its status {str(run.get('status'))[:40]!r} is not one of " + \
+            ", ".join(RUN_STATUSES)
+    config = run.get("config")
+    if not isinstance(config, dict) or not isinstance(config.get("task"), str):
+        return "its config is not an object naming a task"
+    iterations = config.get("iterations")
+    if not _int(iterations) or not 1 <= iterations <= 10_000:
+        return f"its config's iterations {str(iterations)[:40]!r} is not a count from 1"
+    steps = run.get("steps", [])
+    if not isinstance(steps, list) or not all(
+            isinstance(st, dict) and _int(st.get("iteration")) and isinstance(st.get("kind"), str)
+            for st in steps):
+        return "its steps are not a list of step objects"
+    return None
+
+
+def _int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def damaged_records(store: Store) -> list[tuple[str, str]]:
+    """``(evals/… or runs/…, why)`` for every eval and run record that does not parse as one;
+    ``verify`` reports them, the tables of ``sql`` leave them out."""
     out = []
+    for folder, check in (("evals", eval_problem), ("runs", run_problem)):
+        for path in sorted((store.root / folder).glob("*.json")):
+            why = _problem(path, check)
+            if why is not None:
+                out.append((f"{folder}/{path.name}", why))
+    return out
+
+
+def _problem(path: Path, check) -> str | None:
+    try:
+        record = fsutil.parse_json(path.read_bytes())
+    except OSError as e:
+        return f"unreadable ({e.strerror})"
+    except (ValueError, UnicodeDecodeError) as e:
+        return f"not JSON ({str(e).splitlines()[0][:80]})"
+    return check(record, path.stem)
+
+
+def evals(store: Store, warn=None) -> list[dict[str, Any]]:
+    """Every good evaluation record, oldest first; a damaged one is left out (``verify`` names
+    it), and ``warn`` hears how many were."""
+    out, left_out = [], 0
     for path in sorted((store.root / "evals").glob("*.json")):
         record = _read(path)
-        if record is not None and is_id(record.get("id")) and record["id"] == path.stem:
+        if record is not None and eval_problem(record, path.stem) is None:
             out.append(record)
+        else:
+            left_out += 1
+    if left_out and warn is not None:
+        warn(f"{left_out} damaged evaluation record{'s' if left_out != 1 else ''} left out "
+             "(irpo-data verify names them)")
     return sorted(out, key=lambda r: (r.get("created", ""), r["id"]))
 
 
@@ -63,8 +153,10 @@ def runs(store: Store) -> list[dict[str, Any]]:
     tags = store.run_refs.scan().index()
     for run_id in run_ids(store.root / "runs"):
         run = _read(store.root / "runs" / f"{run_id}.json") or {}
+        if run_problem(run, run_id) is not None:  # listed, as damaged, with nothing read of it
+            run = {}
         config = run.get("config") or {}
-        status = run.get("status", "damaged") if run.get("id") == run_id else "damaged"
+        status = run.get("status", "damaged")
         out.append({
             "id": run_id, "names": tags.get(run_id, []), "status": status,
             "task": config.get("task"),
@@ -79,39 +171,39 @@ def runs(store: Store) -> list[dict[str, Any]]:
 def read_run(store: Store, run_id: str) -> dict[str, Any]:
     from irpo_data.errors import Corrupted
 
-    run = _read(store.root / "runs" / f"{run_id}.json")
-    if run is None or run.get("id") != run_id:
-        raise Corrupted(f"runs/{run_id}.json is damaged; it cannot be read or resumed")
-    return run
+    why = _problem(store.root / "runs" / f"{run_id}.json", run_problem)
+    if why is not None:
+        raise Corrupted(f"runs/{run_id}.json is damaged ({why}); it cannot be read or resumed")
+    return _read(store.root / "runs" / f"{run_id}.json")
 
 
 def _read(path: Path) -> dict[str, Any] | None:
     try:
-        data = json.loads(path.read_bytes())
-    except (OSError, ValueError):
+        data = fsutil.parse_json(path.read_bytes())
+    except (OSError, ValueError, UnicodeDecodeError):
         return None
     return data if isinstance(data, dict) else None
 
 
-def provenance_tables(store: Store) -> dict[str, pa.Table]:
+def provenance_tables(store: Store, warn=None) -> dict[str, pa.Table]:
     """The ``policies``, ``evals``, ``runs``, ``names`` and ``sources`` tables of ``sql``, from
-    one read of the ref folders."""
+    one read of the ref folders; damaged records are left out and ``warn`` hears how many."""
     versions, policies = store.version_refs.scan(), store.policies.refs_table.scan()
     index = merged_index(versions, policies)
     return {"policies": _policies_table(store, index, policies),
-            "evals": _evals_table(store, index), "runs": _runs_table(store),
+            "evals": _evals_table(store, index, warn), "runs": _runs_table(store),
             "names": _names_table(versions, policies),
             "sources": _sources_table(versions, policies)}
 
 
-def _evals_table(store: Store, index: dict[str, list[str]]) -> pa.Table:
+def _evals_table(store: Store, index: dict[str, list[str]], warn=None) -> pa.Table:
     rows = [{"id": r["id"], "policy": r.get("policy"),
              "policy_name": (index.get(r.get("policy")) or [None])[0],
              "task": r.get("task"), "goals": r.get("goals"), "seed": r.get("seed"),
              "run": r.get("run"), "step": r.get("step"), "created": r.get("created"),
              **{m: _number(r.get("metrics", {}).get(m)) for m in METRICS},
              "metrics": json.dumps(r.get("metrics", {}), sort_keys=True, default=str)}
-            for r in evals(store)]
+            for r in evals(store, warn)]
     schema = pa.schema([("id", pa.string()), ("policy", pa.string()),
                         ("policy_name", pa.string()), ("task", pa.string()),
                         ("goals", pa.string()), ("seed", pa.int64()), ("run", pa.string()),

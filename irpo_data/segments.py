@@ -132,7 +132,7 @@ class FileChecks:
 
     def _load_stamp(self, path: Path) -> tuple[Stamp, str, int] | None:
         try:
-            raw = json.loads(self._stamp_path(path).read_bytes())
+            raw = fsutil.parse_json(self._stamp_path(path).read_bytes())
             known = (tuple(int(x) for x in raw["stamp"]), str(raw["sha256"]), int(raw["checked"]))
         except (OSError, ValueError, KeyError, TypeError):
             return None
@@ -219,7 +219,7 @@ class Segments:
     def _good_cache(self, sha: str) -> Path | None:
         path = self.cache_path(sha)
         try:
-            side = json.loads(path.with_name(path.name + ".json").read_bytes())
+            side = fsutil.parse_json(path.with_name(path.name + ".json").read_bytes())
         except (OSError, ValueError):
             return None
         if not isinstance(side, dict) or side.get("segment") != sha or not is_id(

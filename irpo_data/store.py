@@ -91,7 +91,7 @@ def open_store(path: str | os.PathLike | None = None) -> Store:
             f"{root} is not an irpo-data store (no store.json); run `irpo-data init --store {root}`"
         )
     try:
-        fmt = json.loads(meta.read_text()).get("format")
+        fmt = fsutil.parse_json(meta.read_text()).get("format")
     except (ValueError, AttributeError, UnicodeDecodeError):
         raise StoreNotFound(f"{meta} is unreadable; this folder is not a usable store") from None
     if fmt != FORMAT:
@@ -246,7 +246,8 @@ class Store:
         users = []
         for vid, names in index.items():
             try:
-                manifest = json.loads((self.root / "versions" / vid / "manifest.json").read_bytes())
+                path = self.root / "versions" / vid / "manifest.json"
+                manifest = fsutil.parse_json(path.read_bytes())
                 if segment in manifest.get("segments", ()):
                     users.append(names[0])
             except (OSError, ValueError, AttributeError, TypeError):

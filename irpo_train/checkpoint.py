@@ -153,7 +153,7 @@ def restore(model, folder: Path, extras: dict[str, Resumable]) -> int:
     from irpo_train.vec_env import restore_normalizer
 
     try:
-        values = json.loads((folder / STATE_FILE).read_text())
+        values = fsutil.parse_json((folder / STATE_FILE).read_text())
     except (OSError, ValueError) as e:
         raise IntegrityError(f"checkpoint {folder} is unreadable: {e}") from None
     if not isinstance(values, dict) or values.get("format") != FORMAT:

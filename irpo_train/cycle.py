@@ -233,12 +233,20 @@ def load_run(store, run_id: str) -> dict[str, Any]:
     path = store.root / "runs" / f"{check_run_id(run_id, known)}.json"
     if not path.is_file() or path.is_symlink():
         raise RunNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
+    from irpo_data.records import run_problem
+
     try:
-        run = json.loads(path.read_bytes())
-    except (OSError, ValueError):
+        run = fsutil.parse_json(path.read_bytes())
+    except (OSError, ValueError, UnicodeDecodeError):
         run = None
-    if not isinstance(run, dict) or run.get("id") != run_id:
-        raise InvalidData(f"runs/{run_id}.json is damaged; it cannot be resumed")
+    why = "not JSON" if run is None else run_problem(run, run_id)
+    if why is None:
+        try:  # every key known, every value of its type
+            CycleConfig.from_record(run["config"]).check()
+        except (TypeError, ValueError, KeyError, AttributeError, InvalidData) as e:
+            why = f"its config does not load ({str(e).splitlines()[0][:120] if str(e) else e})"
+    if why is not None:
+        raise InvalidData(f"runs/{run_id}.json is damaged ({why}); it cannot be read or resumed")
     return run
 
 

@@ -37,6 +37,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 
+from irpo_data import fsutil
 from irpo_data.errors import IntegrityError, InvalidData
 
 FORMAT = "irpo-policy/1"
@@ -239,7 +240,7 @@ def read_policy_record(folder: str | Path) -> dict[str, Any]:
     """The parsed ``policy.json`` of an artifact (spec, meta, weights checksum)."""
     path = Path(folder) / META_FILE
     try:
-        record = json.loads(path.read_text())
+        record = fsutil.parse_json(path.read_text())
     except FileNotFoundError:
         raise IntegrityError(f"{folder} is not a policy artifact: {META_FILE} is missing") from None
     except (OSError, ValueError) as e:

@@ -34,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 import pyarrow as pa
 
+from irpo_data import fsutil
 from irpo_data.episode import Episode
 from irpo_data.errors import InvalidData, NameExists, SchemaMismatch
 from irpo_data.fsutil import sha256_file
@@ -86,7 +87,7 @@ def resolve_dataset(dataset: str | os.PathLike) -> tuple[Path, str]:
 
 def read_metadata(data: Path) -> dict[str, Any]:
     try:
-        meta = json.loads((data / METADATA).read_text())
+        meta = fsutil.parse_json((data / METADATA).read_text())
     except (OSError, ValueError) as e:
         raise InvalidData(
             f"{data / METADATA} is not readable JSON ({e}); is it a Minari dataset?"
