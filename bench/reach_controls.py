@@ -14,6 +14,8 @@ seed, and differs from ``kl`` (the preset as it is) in one setting:
     ep100        training episodes truncated at 100 steps (evaluation and selection stay at 50)
     nosde        a state-independent σ (π_1^0 trained with use_sde = False as well)
     sigma        π's σ raised at the start to a median of --sigma (π_ref keeps BC's σ)
+    lam001       λ = 0.01
+    lam003       λ = 0.03
 
 Each control scores its checkpoints every ``--select-every`` env steps on ``--select-goals``,
 which records the learning curve (success, return, length, median σ, mean |μ|, KL to π_ref per
@@ -56,6 +58,8 @@ CONTROLS: dict[str, dict] = {
     "ep100": {"train_max_episode_steps": 100},
     "nosde": {"use_sde": False, "init": "nosde"},
     "sigma": {"sigma": True},
+    "lam001": {"kl_coef": 0.01},
+    "lam003": {"kl_coef": 0.03},
 }
 
 
@@ -138,6 +142,17 @@ def _start_metrics(store, policy: str, goals: str, out: Path) -> dict:
     return metrics
 
 
+def _commit() -> str | None:
+    """The commit this script runs from (None outside a git checkout)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--control", action="append", choices=sorted(CONTROLS), required=True)
@@ -162,7 +177,8 @@ def main() -> None:
             result = json.loads(out.read_text())
         else:
             print(f"{name}: training", flush=True)
-            result = run_control(store, name, args, inits) | {"args": vars(args)}
+            result = run_control(store, name, args, inits) | {"args": vars(args),
+                                                               "commit": _commit()}
             out.write_text(json.dumps(result, indent=1))
         s, f = result["start"], result["final"]
         print(f"{name:12s} π^0 {s['success_rate']:.3f}/{s['return_mean']:7.2f}  →  "
