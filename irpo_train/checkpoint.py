@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle
 import random
 import shutil
 from collections import deque
@@ -79,11 +80,21 @@ class Checkpointer:
         model.restart_episodes(episode_seed(model.seed, self.index))
         save(model, self.folder, self.index, self.extras)
 
-    def resume(self, model) -> bool:
-        """Restore ``model`` and the extras from the folder; False when there is none."""
+    def resume(self, model, learn_timesteps: int | None = None) -> bool:
+        """Restore ``model`` and the extras from the folder; False when there is none. The
+        checkpoint's counters must be those of a checkpoint this run takes: a multiple of the
+        rollout, at its index's step, and within ``learn_timesteps``; else one line."""
         if not (self.folder / STATE_FILE).is_file():
             return False
         self.index = restore(model, self.folder, self.extras)
+        steps, rollout = model.num_timesteps, model.n_steps * model.n_envs
+        beyond = learn_timesteps is not None and steps >= learn_timesteps
+        if (steps % rollout or self.index != steps // self.every or steps <= 0 or beyond
+                or not 0 <= model.warmup_steps_done <= steps):
+            total = "" if learn_timesteps is None else f", {learn_timesteps:,} in all"
+            raise IntegrityError(f"checkpoint {self.folder} claims {steps:,} env steps at index "
+                                 f"{self.index}, which this run (checkpoints every "
+                                 f"{self.every:,} steps{total}) never takes; refused")
         model.env.seed(episode_seed(model.seed, self.index))
         model._last_obs = None  # learn() resets the envs with that seed
         return True
@@ -149,9 +160,8 @@ def _python_rng() -> list:
 
 
 def restore(model, folder: Path, extras: dict[str, Resumable]) -> int:
-    """Load the checkpoint into ``model`` (built as for a fresh run); returns its index."""
-    from irpo_train.vec_env import restore_normalizer
-
+    """Load the checkpoint into ``model`` (built as for a fresh run); returns its index. Any
+    part that is missing, of the wrong type or shape is one line (:class:`IntegrityError`)."""
     try:
         values = fsutil.parse_json((folder / STATE_FILE).read_text())
     except (OSError, ValueError) as e:
@@ -162,7 +172,27 @@ def restore(model, folder: Path, extras: dict[str, Resumable]) -> int:
         else None
     if digest != values.get("tensors_sha256"):
         raise IntegrityError(f"checkpoint {folder}: {TENSORS_FILE} is missing or damaged")
-    tensors = th.load(folder / TENSORS_FILE, weights_only=True)
+    try:
+        tensors = th.load(folder / TENSORS_FILE, weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError):
+        raise IntegrityError(f"checkpoint {folder}: {TENSORS_FILE} holds more than tensors or "
+                             "does not load; refused") from None
+    try:
+        return _restore(model, values, tensors, extras)
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as e:
+        why = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+        raise IntegrityError(f"checkpoint {folder} does not fit this run ({why}); refused "
+                             "(remove it to start the run afresh)") from None
+
+
+def _restore(model, values: dict[str, Any], tensors: dict[str, Any],
+             extras: dict[str, Resumable]) -> int:
+    from irpo_train.vec_env import restore_normalizer
+
+    counters = ("num_timesteps", "n_updates", "episode_num", "warmup_steps_done", "index")
+    if not all(isinstance(values.get(k), int) and not isinstance(values.get(k), bool)
+               and values[k] >= 0 for k in counters):
+        raise ValueError("a counter is missing or not a count")
     model.policy.load_state_dict(tensors["policy"])
     model.ref_policy.load_state_dict(tensors["ref_policy"])
     model.policy.optimizer.load_state_dict(tensors["optimizer"])
@@ -177,7 +207,7 @@ def restore(model, folder: Path, extras: dict[str, Resumable]) -> int:
     restore_normalizer(model.env, values["normalizer"])
     for name, extra in extras.items():
         if name not in values["extras"]:
-            raise InvalidData(f"checkpoint {folder} has no state for {name!r}")
+            raise ValueError(f"no state for {name!r}")
         extra.restore_state(values["extras"][name], tensors["extras"][name])
     th.set_rng_state(tensors["torch_rng"])
     _set_numpy_rng(values["numpy_rng"], tensors["numpy_rng_keys"])

@@ -221,7 +221,7 @@ def train_ppo_from(
             extras = {"selection": selector} if selector else {}
             checkpointer = Checkpointer(folder, config.checkpoint_every, extras)
             model.after_update = checkpointer
-            if resume and checkpointer.resume(model):
+            if resume and checkpointer.resume(model, learn_steps):
                 notify(f"resumed from the checkpoint at {model.num_timesteps:,} env steps")
             elif resume:
                 raise InvalidData("no checkpoint of this PPO run to resume (same --init, task "

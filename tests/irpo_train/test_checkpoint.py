@@ -95,3 +95,65 @@ def test_a_damaged_checkpoint_is_refused(tmp_path):
 def test_episode_seeds_differ_by_checkpoint_and_run():
     seeds = {episode_seed(s, i) for s in (0, 1) for i in range(50)}
     assert len(seeds) == 100
+
+
+def _interrupted(tmp_path):
+    model, _ = build(tmp_path / "ck")
+    with pytest.raises(KeyboardInterrupt):
+        learn(model, Interrupt(at=1300))  # the checkpoint at 1024 is on disk
+    return tmp_path / "ck"
+
+
+def _rewrite_state(folder, **changes):
+    import json
+
+    from irpo_train.checkpoint import STATE_FILE
+
+    values = json.loads((folder / STATE_FILE).read_text())
+    for key, value in changes.items():
+        if value is None:
+            values.pop(key)
+        else:
+            values[key] = value
+    (folder / STATE_FILE).write_text(json.dumps(values))
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"num_timesteps": 10**12}, "claims 1,000,000,000,000 env steps"),
+    ({"num_timesteps": 1000}, "claims 1,000 env steps"),
+    ({"n_updates": "many"}, "a counter is missing or not a count"),
+    ({"python_rng": [3, "x", None]}, "does not fit this run"),
+    ({"kl_history": None}, "does not fit this run"),
+    ({"normalizer": {"ret_mean": 1}}, "does not fit this run"),
+])
+def test_a_checkpoint_with_forged_or_missing_state_is_one_line(tmp_path, changes, message):
+    folder = _interrupted(tmp_path)
+    _rewrite_state(folder, **changes)
+    fresh, checkpointer = build(folder)
+    with pytest.raises(IntegrityError, match=message):
+        checkpointer.resume(fresh, fresh.learn_timesteps(CONFIG.total_timesteps))
+
+
+def test_a_checkpoint_of_other_shapes_or_not_only_tensors_is_one_line(tmp_path):
+    import json
+    import pickle
+
+    from irpo_data import fsutil
+    from irpo_train.checkpoint import STATE_FILE
+
+    folder = _interrupted(tmp_path)
+    tensors = th.load(folder / TENSORS_FILE, weights_only=True)
+    tensors["policy"]["action_net.weight"] = th.zeros(7, 7)
+    th.save(tensors, folder / TENSORS_FILE)
+    values = json.loads((folder / STATE_FILE).read_text())
+    values["tensors_sha256"] = fsutil.sha256_file(folder / TENSORS_FILE)
+    (folder / STATE_FILE).write_text(json.dumps(values))
+    fresh, checkpointer = build(folder)
+    with pytest.raises(IntegrityError, match="does not fit this run"):
+        checkpointer.resume(fresh)
+
+    (folder / TENSORS_FILE).write_bytes(pickle.dumps({"policy": object}))
+    values["tensors_sha256"] = fsutil.sha256_file(folder / TENSORS_FILE)
+    (folder / STATE_FILE).write_text(json.dumps(values))
+    with pytest.raises(IntegrityError, match="holds more than tensors or does not load"):
+        checkpointer.resume(fresh)
