@@ -613,6 +613,9 @@ class KLPPOConfig:
                 self.lr_schedule in LR_SCHEDULES,
             "n_steps must be >= 2": self.n_steps >= 2,
             "batch_size must be >= 2": self.batch_size >= 2,
+            f"batch_size ({self.batch_size}) must not exceed a rollout (n_steps {self.n_steps} × "
+            f"n_envs {self.n_envs} = {self.n_steps * self.n_envs}): every epoch would train on "
+            "one truncated minibatch": self.batch_size <= self.n_steps * self.n_envs,
             "n_epochs must be >= 1": self.n_epochs >= 1,
             "gamma must be in (0, 1]": 0 < self.gamma <= 1,
             "gae_lambda must be in [0, 1]": 0 <= self.gae_lambda <= 1,

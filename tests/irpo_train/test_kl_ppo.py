@@ -483,3 +483,19 @@ def test_a_one_update_budget_moves_the_actor_with_a_linear_lr():
     assert [p["phase"] for p in model.kl_history] == ["value_warmup", "ppo"]
     assert model.kl_history[-1]["approx_kl"] > 0
     env.close()
+
+
+def test_a_minibatch_larger_than_the_rollout_is_refused_naming_both():
+    with pytest.raises(InvalidData, match=r"batch_size \(4096\) must not exceed a rollout "
+                       r"\(n_steps 2048 × n_envs 1 = 2048\)"):
+        KLPPOConfig(batch_size=4096, n_steps=2048, n_envs=1)
+
+
+def test_every_card_preset_holds_a_minibatch_per_rollout():
+    from irpo_data.goals import list_tasks
+    from irpo_train.train import ppo_config, ppo_presets
+
+    for task in list_tasks():
+        for preset in ppo_presets(task):
+            config = ppo_config(task, preset)
+            assert config.batch_size <= config.n_steps * config.n_envs, (task, preset)
