@@ -169,19 +169,41 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
         raise InvalidData(f"{where}: episode_index and length must be integer columns")
     if (index < 0).any() or (lengths < 0).any():
         raise InvalidData(f"{where}: a negative episode_index or length; re-export the version")
+    if len(index) and int(index.max()) >= len(eps):  # before bincount allocates max + 1 counts
+        raise InvalidData(f"{where}: steps.parquet's episode_index reaches {int(index.max())}, "
+                          f"but episodes.parquet has {len(eps)} episodes; re-export the version")
+    _check_columns(steps, eps, where)
     counts = np.bincount(index, minlength=len(eps)) if len(index) else np.zeros(len(eps), int)
     if (np.diff(index) < 0).any() or len(counts) != len(eps) or (counts != lengths).any():
         raise InvalidData(
             f"{where}: steps.parquet's episode_index does not match episodes.parquet's lengths "
             "(steps must be in episode order); re-export the version"
         )
-    obs = _obs(steps.column("obs"), spec["obs"])
-    final = _obs(eps.column("final_obs"), spec["obs"])
-    action = column_to_numpy(steps.column("action"), spec["action"])
-    reward = column_to_numpy(steps.column("reward"), {"shape": []})
-    term = column_to_numpy(steps.column("terminated"), {"shape": []})
-    trunc = column_to_numpy(steps.column("truncated"), {"shape": []})
-    extra = {k: column_to_numpy(steps.column(k), s) for k, s in spec.get("extra", {}).items()}
+    def convert(table_name: str, column: str, make):
+        try:
+            return make()
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError,
+                pa.ArrowException) as e:
+            why = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+            raise InvalidData(f"{where}: {table_name}'s column {column} does not hold what its "
+                              f"metadata declares ({why})") from None
+
+    obs = convert("steps", "obs", lambda: _obs(steps.column("obs"), spec["obs"]))
+    final = convert("episodes", "final_obs", lambda: _obs(eps.column("final_obs"), spec["obs"]))
+    action = convert("steps", "action",
+                     lambda: column_to_numpy(steps.column("action"), spec["action"]))
+    reward = convert("steps", "reward",
+                     lambda: column_to_numpy(steps.column("reward"), {"shape": []}))
+    term = steps.column("terminated").to_numpy(zero_copy_only=False).astype(bool)
+    trunc = steps.column("truncated").to_numpy(zero_copy_only=False).astype(bool)
+    extra = {k: convert("steps", k, lambda k=k, s=s: column_to_numpy(steps.column(k), s))
+             for k, s in spec.get("extra", {}).items()}
+    for part, shape in (("obs", None), ("action", spec["action"].get("shape"))):
+        arrays = obs if part == "obs" else {"": action}
+        if shape is not None and any(a.shape[1:] != tuple(shape) for a in arrays.values()):
+            raise InvalidData(f"{where}: steps's column {part} has shape "
+                              f"{next(iter(arrays.values())).shape[1:]}, its metadata declares "
+                              f"{tuple(shape)}")
     goals = eps.column("goal").to_pylist() if "goal" in eps.column_names else [None] * len(eps)
     success = (eps.column("success").to_pylist() if "success" in eps.column_names
                else [None] * len(eps))
@@ -190,7 +212,8 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
         col = eps.column("info0").combine_chunks()
         info0 = {f.name: column_to_numpy(col.field(f.name), spec["extra"][f.name])
                  for f in col.type if f.name in spec.get("extra", {})}
-    metas = ([None if m is None else json.loads(m) for m in eps.column("episode_meta").to_pylist()]
+    metas = ([_episode_meta(m, i, where) for i, m in
+              enumerate(eps.column("episode_meta").to_pylist())]
              if "episode_meta" in eps.column_names else [None] * len(eps))
     out = []
     ends = np.cumsum(lengths)
@@ -209,6 +232,58 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
             meta=metas[i],
         ))
     return out
+
+
+def _check_columns(steps: pa.Table, eps: pa.Table, where: Path) -> None:
+    """Nulls and kinds, column by column, before anything is converted: no null in a column an
+    episode needs (nor inside a list of one), and flags that are booleans (or 0/1 integers),
+    never coerced from strings or nulls."""
+    needed = [("steps", steps, c) for c in ("obs", "action", "reward", "terminated", "truncated")]
+    needed += [("episodes", eps, c) for c in ("length", "final_obs")]
+    for table_name, table, column in needed:
+        if _nulls(table.column(column)):
+            raise InvalidData(f"{where}: {table_name}'s column {column} has null entries; an "
+                              "episode's steps must be whole")
+    for column in ("terminated", "truncated"):
+        kind = steps.schema.field(column).type
+        if pa.types.is_boolean(kind):
+            continue
+        values = steps.column(column).to_numpy(zero_copy_only=False)
+        if not pa.types.is_integer(kind) or not np.isin(values, (0, 1)).all():
+            raise InvalidData(f"{where}: steps's column {column} is {kind}, not booleans (or 0/1 "
+                              "integers); refused rather than guessed")
+
+
+def _nulls(column: pa.ChunkedArray) -> bool:
+    """Whether ``column`` has a null, at its top level or inside its lists and structs."""
+    import pyarrow.compute as pc
+
+    for chunk in column.chunks:
+        if chunk.null_count:
+            return True
+        kind = chunk.type
+        if pa.types.is_struct(kind):
+            if any(_nulls(pa.chunked_array([chunk.field(i)])) for i in range(kind.num_fields)):
+                return True
+        elif pa.types.is_list(kind) or pa.types.is_large_list(kind) or \
+                pa.types.is_fixed_size_list(kind):
+            if _nulls(pa.chunked_array([pc.list_flatten(chunk)])):
+                return True
+    return False
+
+
+def _episode_meta(raw: Any, i: int, where: Path) -> dict[str, Any] | None:
+    """Episode ``i``'s ``episode_meta``: null, or a JSON object (bounded like every record)."""
+    if raw is None:
+        return None
+    try:
+        value = fsutil.parse_json(raw)
+    except (ValueError, TypeError, UnicodeDecodeError):
+        raise InvalidData(f"{where}: episode {i}'s episode_meta is not JSON") from None
+    if not isinstance(value, dict):
+        raise InvalidData(f"{where}: episode {i}'s episode_meta is a JSON "
+                          f"{type(value).__name__}, not an object")
+    return value
 
 
 def import_parquet(

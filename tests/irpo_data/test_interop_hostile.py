@@ -250,3 +250,61 @@ def test_an_import_never_calls_the_entry_point_a_dataset_names(store, minari_hom
         import_minari(store, str(made.path))
     assert not mark.exists()
     assert store_files(store) == before
+
+
+def _replace(table, column, values):
+    return table.set_column(table.schema.get_field_index(column), column, values)
+
+
+@pytest.mark.parametrize("where, change, message", [
+    ("steps", lambda t, pa: _replace(t, "episode_index", pa.array(
+        [2**40] * t.num_rows, pa.int64())), "episode_index reaches 1099511627776"),
+    ("steps", lambda t, pa: _replace(t, "terminated", pa.array(
+        [None] + [False] * (t.num_rows - 1), pa.bool_())), "terminated has null entries"),
+    ("steps", lambda t, pa: _replace(t, "terminated", pa.array(
+        ["false"] * t.num_rows)), "terminated is string, not booleans"),
+    ("steps", lambda t, pa: _replace(t, "truncated", pa.array(
+        [2] * t.num_rows, pa.int64())), "truncated is int64, not booleans"),
+    ("steps", lambda t, pa: _replace(t, "reward", pa.array(
+        [None] * t.num_rows, pa.float32())), "reward has null entries"),
+    ("episodes", lambda t, pa: t.append_column("episode_meta", pa.array(
+        ["[1, 2]"] * t.num_rows)), "episode_meta is a JSON list, not an object"),
+    ("episodes", lambda t, pa: t.append_column("episode_meta", pa.array(
+        ["{nope"] * t.num_rows)), "episode_meta is not JSON"),
+])
+def test_malformed_parquet_columns_are_refused_before_allocating(store, exported, where,
+                                                                 change, message):
+    import pyarrow as pa
+
+    from irpo_data.interop.parquet import import_parquet
+
+    path = exported / f"{where}.parquet"
+    import pyarrow.parquet as pq
+
+    meta = pq.read_schema(path).metadata
+    _rewrite(path, lambda t: change(t, pa), metadata=meta)
+    before = store_files(store)
+    with pytest.raises(InvalidData, match=message):
+        import_parquet(store, exported)
+    assert store_files(store) == before
+
+
+def test_a_null_inside_an_observation_list_is_refused(store, exported):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from irpo_data.interop.parquet import import_parquet
+
+    path = exported / "steps.parquet"
+    table = pq.read_table(path)
+    obs = table.column("obs").combine_chunks()
+    inner = obs.field(0)
+    values = inner.flatten().to_pylist()
+    values[0] = None
+    damaged = pa.FixedSizeListArray.from_arrays(pa.array(values, inner.type.value_type),
+                                                inner.type.list_size)
+    arrays = [damaged if i == 0 else obs.field(i) for i in range(obs.type.num_fields)]
+    new_obs = pa.StructArray.from_arrays(arrays, fields=list(obs.type))
+    _rewrite(path, lambda t: _replace(t, "obs", new_obs), metadata=table.schema.metadata)
+    with pytest.raises(InvalidData, match="column obs has null entries"):
+        import_parquet(store, exported)
