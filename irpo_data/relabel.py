@@ -240,6 +240,10 @@ def demonstration(play: Episode, seg: Segment, card: TaskCard, success: SuccessR
                          "heading_turn": round(seg.turn, 6)})
 
 
+GOAL_DATA_OPS: tuple[str, ...] = ("demos", "rollout", "boost", "relabel")
+"""Operations whose versions are goal demonstrations already, which relabel refuses."""
+
+
 def check_play(version: Version, card: TaskCard, success: SuccessRule,
                rule: RelabelRule) -> None:
     """Refuse a version whose steps lack the achieved and desired goal fields, or the fields
@@ -275,6 +279,11 @@ def relabel(store: Store, play: str | Version, task: str | None = None,
     if version.task != task:
         raise SchemaMismatch(f"{version.label} is a version of task {version.task!r}, "
                              f"not {task!r}")
+    op = (version.manifest.get("op") or {}).get("kind")
+    if op in GOAL_DATA_OPS:
+        raise InvalidData(f"{version.label} is goal demonstrations (made by {op}), not play "
+                          "data; relabel cuts free play (rollout --actor play, or imported "
+                          "play) into demonstrations")
     card = load_task(task)
     success = success_rule(card)
     rule = relabel_rule(card)
@@ -306,6 +315,8 @@ def relabel(store: Store, play: str | Version, task: str | None = None,
     if not kept:
         return None, report
     episodes = [demonstration(plays[s.episode], s, card, success, rule) for s in kept]
+    # the values come from a version already in the store, NaN accepted there or absent
     out = store.ingest(episodes, task=task, op="relabel", params=report.params,
-                       parents=[version.id], source=f"relabel:{version.id}", name=name)
+                       parents=[version.id], source=f"relabel:{version.id}", name=name,
+                       allow_nan=True)
     return out, report

@@ -244,3 +244,12 @@ def test_with_holds_a_start_demonstrates_only_its_first_held_cells():
     assert set(every) == {cell((230, 10, 45)), cell((250, 10, 45))}
     assert {s.goal_key: s.length for s in held[1]} == {cell((250, 10, 45)):
                                                       every[cell((250, 10, 45))]}
+
+
+@pytest.mark.parametrize("op", ["demos", "rollout", "boost", "relabel"])
+def test_relabel_refuses_goal_demonstrations(store, op):
+    from irpo_data.relabel import relabel
+
+    v = store.ingest([play_episode(FLIGHT)], task="attitude", op=op, source="test")
+    with pytest.raises(InvalidData, match=f"is goal demonstrations \\(made by {op}\\), not play"):
+        relabel(store, v.id)
