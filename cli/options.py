@@ -90,9 +90,13 @@ def option(of: tuple[str, str], name: str, *flags: str, note: str = "",
 def preset_note(name: str, task: str = "reach") -> str:
     """``(default: the preset's; reach authors: 8, paper: 1)``: the card's preset values of
     KLPPOConfig field ``name``, else the dataclass's default."""
+    from irpo_data.errors import IrpoError
     from irpo_data.goals import load_task
 
-    raw = load_task(task).raw.get("ppo", {})
+    try:  # help text only: a card folder without this task (IRPO_TASKS) must not stop the CLI
+        raw = load_task(task).raw.get("ppo", {})
+    except IrpoError:
+        return ""
     base = fields_of(*PPO)[name].default
     values = [f"{preset}: {_shown(table.get(name, base))}" for preset, table in raw.items()
               if isinstance(table, dict)]

@@ -292,7 +292,9 @@ class _LineBar:
 
     def __init__(self, label: str, total: int | None, unit: str):
         self.label, self.total, self.unit = label, total, unit
-        self.every = float(os.environ.get("IRPO_PROGRESS_EVERY", LINE_EVERY_S))
+        from irpo_data.fsutil import env_seconds
+
+        self.every = env_seconds("IRPO_PROGRESS_EVERY", LINE_EVERY_S)
         self.start = self.last = time.monotonic()
         self.done, self.info, self.printed = 0, "", None
 

@@ -37,11 +37,15 @@ GOALS_HELP = ("grid, sample:N, keys:a,b,…, uncovered:VERSION (the cells VERSIO
               "for) or worst:N:VERSION (its N covered cells of lowest f).")
 GoalsOpt = Annotated[str, typer.Option("--goals", help=GOALS_HELP)]
 WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processes.")]
-SeedOpt = Annotated[int, typer.Option("--seed", help="Seeds goal sampling and each episode.")]
+SEED_MAX = 2**31 - 1  # episode k is seeded seed + k; every seed a 32-bit one
+SeedOpt = Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX,
+                                      help="Seeds goal sampling and each episode.")]
 TrainSeedOpt = Annotated[int, typer.Option(
-    "--seed", help="Seeds the trainer (network initialisation, shuffling, PPO's episodes).")]
+    "--seed", min=0, max=SEED_MAX,
+    help="Seeds the trainer (network initialisation, shuffling, PPO's episodes).")]
 CycleSeedOpt = Annotated[int, typer.Option(
-    "--seed", help="Seeds goal sampling, episodes and the trainers (iteration k: seed + k).")]
+    "--seed", min=0, max=SEED_MAX,
+    help="Seeds goal sampling, episodes and the trainers (iteration k: seed + k).")]
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
 FormatOpt = format_option(*ALL)
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
@@ -273,9 +277,13 @@ def eval_(
 ) -> None:
     """Deterministic rollouts: success rate, return and length (mean ± std), kept in the store
     as an evaluation record (`sql "SELECT * FROM evals"`)."""
+    from irpo_cli.output import output_target
     from irpo_train.train import evaluate_policy
 
-    result = evaluate_policy(_open(store), policy, task, goals, seed=seed, workers=workers,
+    s = _open(store)
+    if out is not None:  # refused before the episodes, not after them
+        output_target(s.refuse_inside(out, "evaluation"))
+    result = evaluate_policy(s, policy, task, goals, seed=seed, workers=workers,
                              reporter=_Bars())
     emit_record(result, fmt, out, title=f"eval of {policy}")
 

@@ -71,7 +71,7 @@ def file_lock(path: Path, *, shared: bool = False, timeout: float | None = None)
     """An flock on ``path``; :class:`StoreLocked` after ``timeout`` seconds (``IRPO_LOCK_TIMEOUT``,
     default 60) saying which process holds it."""
     if timeout is None:
-        timeout = float(os.environ.get("IRPO_LOCK_TIMEOUT", "60"))
+        timeout = env_seconds("IRPO_LOCK_TIMEOUT", 60.0)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     mode = (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB
     deadline = time.monotonic() + timeout
@@ -148,4 +148,23 @@ def parse_json(data: bytes | str, max_bytes: int = JSON_MAX_BYTES,
                 raise ValueError(f"JSON nested deeper than {max_depth} levels")
             stack.extend((child, depth + 1) for child in
                          (node.values() if isinstance(node, dict) else node))
+    return value
+
+
+def env_seconds(name: str, default: float) -> float:
+    """A number of seconds from the environment variable ``name`` (``default`` when unset);
+    anything but a finite number >= 0 is one clear error naming the variable."""
+    import math
+
+    from irpo_data.errors import InvalidData
+
+    raw = os.environ.get(name)
+    if raw is None or raw == "":
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0:
+        raise InvalidData(f"{name}={raw[:40]!r} is not a number of seconds >= 0")
     return value

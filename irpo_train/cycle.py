@@ -140,6 +140,8 @@ class CycleConfig:
         return self.kl_coef[0] if len(self.kl_coef) == 1 else self.kl_coef[k - 1]
 
     def check(self) -> None:
+        if not isinstance(self.seed, int) or not 0 <= self.seed <= 2**31 - 1:
+            raise InvalidData(f"--seed must be between 0 and {2**31 - 1}, got {self.seed}")
         if self.iterations < 1:
             raise InvalidData(f"--iterations must be at least 1, got {self.iterations}")
         if len(self.kl_coef) not in (1, self.iterations):

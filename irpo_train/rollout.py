@@ -9,6 +9,7 @@ A demonstrator that diverges (a non-finite observation) has its episode dropped 
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -202,6 +203,17 @@ def _goals_of(card: TaskCard, keys: np.ndarray) -> list[np.ndarray | None]:
     return list(card.grid.centers(keys).astype(np.float32))
 
 
+MAX_WORKERS = 4 * (os.cpu_count() or 1)
+"""The most rollout worker processes a command may start."""
+
+
+def check_workers(workers: int) -> None:
+    """Refuse a worker count outside 1 … :data:`MAX_WORKERS`, before any process starts."""
+    if not 1 <= workers <= MAX_WORKERS:
+        raise InvalidData(f"--workers must be between 1 and {MAX_WORKERS} (4 per CPU core), "
+                          f"got {workers}")
+
+
 def run_goals(env, actor, card: TaskCard, keys, seed: int
               ) -> Iterator[tuple[int, Episode | None]]:
     """Each key's episode (None if it diverged), reset to its cell's centre with seed
@@ -337,8 +349,8 @@ def rollout(
         raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")
     if keep not in ("successful", "all"):
         raise InvalidData(f"--keep must be successful or all, not {keep!r}")
-    if workers < 1:
-        raise InvalidData("--workers must be at least 1")
+    check_workers(workers)
+    workers = min(workers, max(1, len(goal_keys)))  # never more processes than goals
     if max_steps is not None and max_steps < 1:
         raise InvalidData(f"a rollout step budget must be at least 1, not {max_steps}")
     keys = [int(k) for k in goal_keys]
@@ -409,8 +421,8 @@ def play(task: str, episodes: int, seconds: float, *, seed: int = 0, workers: in
     if episodes > MAX_PLAY_EPISODES or seconds > MAX_PLAY_SECONDS:
         raise InvalidData(f"play takes at most {MAX_PLAY_EPISODES:,} flights of at most "
                           f"{MAX_PLAY_SECONDS:,} s (a day) each, not {episodes:,} of {seconds:,} s")
-    if workers < 1:
-        raise InvalidData("--workers must be at least 1")
+    check_workers(workers)
+    workers = min(workers, episodes)  # never more processes than flights
     cls = play_class(task)
     steps = max(1, round(seconds / cls.step_seconds))
     jobs = [(task, i, seed, steps) for i in range(episodes)]
@@ -503,6 +515,7 @@ def record_evaluated(
     Returns ``(version or None, stats, metrics or None)``."""
     from irpo_train.evaluate import summarise
 
+    store.check_new_name(name)  # a taken name is refused before the rollout, not after it
     card = load_task(task)
     keys = choose_goals(card, goals, seed, store)
     if max_steps is not None:

@@ -117,6 +117,8 @@ def train_bc_on(
     if version.task != task:
         raise SchemaMismatch(f"version {dataset} is of task {version.task!r}, not {task!r}")
     config = bc_config(task, **overrides)
+    if name is not None:  # refused before training, not at the commit after it
+        store.policies.refs_table.check_new(name)
     if progress is None and reporter is not None:
         with reporter.epochs("BC", config.epochs) as bar:
             return _train_bc(store, version, task, config, name, bar)
@@ -199,6 +201,8 @@ def train_ppo_from(
     if record.task != task:
         raise SchemaMismatch(f"policy {init} was trained for task {record.task!r}, not {task!r}")
     config = ppo_config(task, preset, **overrides)  # refuses bad values before any work
+    if name is not None:
+        store.policies.refs_table.check_new(name)
     notify = notify or (lambda message: None)
     init_policy = load_policy(record.folder, device=config.device)
     selector = None
@@ -288,13 +292,14 @@ def evaluate_policy(
     in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from).
     ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
     from irpo_train.evaluate import summarise
-    from irpo_train.rollout import ActorSpec, choose_goals, rollout
+    from irpo_train.rollout import ActorSpec, check_workers, choose_goals, rollout
 
     record = store.policies.get(policy)
     task = task or record.task
     if record.task != task:
         raise SchemaMismatch(f"policy {policy} was trained for task {record.task!r}, not {task!r}")
     keys = choose_goals(load_task(task), goals, seed, store)
+    check_workers(workers)
     spec = ActorSpec("policy", str(record.folder), f"policy:{record.id}")
     with _progress(reporter, progress, "eval", len(keys)) as bar:
         result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
@@ -312,6 +317,7 @@ def record_demos(store, task: str, demonstrator: str = "pid", goals: str = "grid
     from irpo_train.rollout import ActorSpec, choose_goals, record
 
     total = len(choose_goals(load_task(task), goals, options.get("seed", 0), store))
+    _check_before_work(store, options)
     spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
     with _progress(reporter, None, "rollout", total) as bar:
         return record(store, task, spec, goals, op="demos", progress=bar, **options)
@@ -328,6 +334,7 @@ def record_rollout(store, policy: str, task: str | None = None, goals: str = "gr
     if rec.task != task:
         raise SchemaMismatch(f"policy {rec.name} was trained for task {rec.task!r}, not {task!r}")
     total = len(choose_goals(load_task(task), goals, options.get("seed", 0), store))
+    _check_before_work(store, options)
     spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
     with _progress(reporter, None, "rollout", total) as bar:
         return record(store, task, spec, goals, parents=[rec.id], progress=bar, **options)
@@ -345,6 +352,14 @@ def record_play(store, task: str, episodes: int, seconds: float, *,
     bars = contextlib.nullcontext(None) if reporter is None else reporter.play("play", episodes)
     with bars as bar:
         return record(store, task, episodes, seconds, progress=bar, **options)
+
+
+def _check_before_work(store, options: dict[str, Any]) -> None:
+    """A recording's name and worker count, refused before its progress bar and its episodes."""
+    from irpo_train.rollout import check_workers
+
+    store.check_new_name(options.get("name"))
+    check_workers(options.get("workers", 1))
 
 
 def _progress(reporter: Reporter | None, progress: Callable | None, label: str, total: int):

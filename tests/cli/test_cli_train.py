@@ -320,3 +320,26 @@ def test_rollout_and_eval_aim_at_goal_sets(trained):
     assert json.loads(out.stdout)["tried"] == 2
     bad = run(trained, "rollout", "--policy", "pi1_0", "--goals", "worst:0:v1")
     one_error_line(bad, 6, "N >= 1")
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (("rollout", "--policy", "pi1_0", "--goals", "keys:1", "--name", "v1"), 6,
+     "v-names are given automatically"),
+    (("train", "bc", "--dataset", "v1", "--name", "pi1_0"), 4, "already names"),
+    (("train", "ppo", "--init", "pi1_0", "--steps", "512", "--value-warmup", "256",
+      "--name", "pi1_0"), 4, "already names"),
+    (("eval", "--policy", "pi1_0", "--goals", "keys:1", "--out", "/missing/x.csv"), 6,
+     "the folder /missing does not exist"),
+    (("eval", "--policy", "pi1_0", "--goals", "keys:1", "--workers", "100000"), 6,
+     "--workers must be between 1 and"),
+])
+def test_a_command_refuses_its_settings_before_it_works(trained, args, code, message):
+    out = run(trained, *args)
+    one_error_line(out, code, message)
+    assert "0/1 goals" not in out.output and "BC" not in out.output  # no work was started
+
+
+@pytest.mark.parametrize("seed", ["-1", "9223372036854775808"])
+def test_a_seed_out_of_range_is_refused(trained, seed):
+    out = run(trained, "eval", "--policy", "pi1_0", "--goals", "keys:1", "--seed", seed)
+    assert out.exit_code == 2 and "Invalid value for '--seed'" in out.output
