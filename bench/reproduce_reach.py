@@ -156,7 +156,7 @@ def compare(irpo: dict, fixed: dict, args) -> None:
     print(f"D_k better than D_(k-1) at every k (no longer, no fewer cells): {better}")
     print(f"IRPO's policy at least as good as fixed KL (return): "
           f"{last['ppo_return'] >= fm['return_mean']}")
-    print(f"both arms at return >= {TARGET} (the issue's target): "
+    print(f"both arms at return >= {TARGET} (the target): "
           f"{min(last['ppo_return'], fm['return_mean']) >= TARGET}")
     print(f"the authors' final Reach policy: {AUTHORS['reached']} of 4096 goals at mean length "
           f"{AUTHORS['length']}; IRPO here: {last['ppo_success'] * 4096:.0f} at "
