@@ -42,7 +42,7 @@ from irpo_train.rollout import ActorSpec, record
 from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
 
 PAPER = {"bc": -42.68, "fixed": -10.39, "irpo": -5.32, "demos": 2621, "length": 43.03}
-AUTHORS = {"reached": 3971, "length": 5.93}  # their iteration-3 policy (DESIGN §6)
+AUTHORS = {"reached": 3971, "length": 5.93}  # their iteration-3 policy (docs/reproductions.md)
 TARGET = -25.0
 
 

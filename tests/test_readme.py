@@ -20,7 +20,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TRAINING = re.compile(r"irpo-data (demos|train|eval|rollout|cycle|runs|report|quickstart)\b")
+TRAINING = re.compile(r"irpo-data (demos|train|eval|rollout|cycle|runs|report|quickstart"
+                      r"|plot curves)\b")
 SKIPPED = ("pip install", "minari download", "python -m pytest")
 
 

@@ -4,7 +4,7 @@
 the ``jsbsim`` wheel, runs the FDM at 120 Hz, starts it trimmed in straight and level flight, sets
 the four normalised commands and reads the state in SI units and degrees.
 
-Facts this module relies on (jsbsim 1.3.3, measured; DESIGN.md §5):
+Facts this module relies on (jsbsim 1.3.3, measured on this project's machines):
 
 - Trim recipe: ``ic/h-sl-ft``, ``ic/vt-fps``, ``ic/psi-true-deg``, ``ic/gamma-deg`` = 0,
   ``propulsion/set-running`` = -1, ``gear/gear-cmd-norm`` = 0, ``run_ic()``, then

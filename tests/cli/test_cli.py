@@ -1,4 +1,4 @@
-"""The CLI contract of DESIGN §4: forms, exit codes, one-line errors, store untouched."""
+"""The CLI contract (docs/design.md): forms, exit codes, one-line errors, store untouched."""
 
 from __future__ import annotations
 
