@@ -8,6 +8,7 @@ from __future__ import annotations
 import shlex
 import sys
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -269,7 +270,9 @@ def _ppo_bar(label: str = "PPO"):
 
 
 def eval_(
-    policy: Annotated[str, typer.Option("--policy", help="A stored policy: name, id or prefix.")],
+    policy: Annotated[str, typer.Option("--policy", help="A stored policy (name, id or prefix), "
+                                        "or the path of a policy folder copied out of a store "
+                                        "(evaluated without a store; nothing recorded).")],
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: GoalsOpt = "grid", workers: WorkersOpt = 1, seed: SeedOpt = 0,
@@ -278,8 +281,15 @@ def eval_(
     """Deterministic rollouts: success rate, return and length (mean ± std), kept in the store
     as an evaluation record (`sql "SELECT * FROM evals"`)."""
     from irpo_cli.output import output_target
-    from irpo_train.train import evaluate_policy
+    from irpo_train.train import evaluate_policy, evaluate_policy_folder
 
+    if "/" in policy or Path(policy).is_dir():  # a policy folder outside the store
+        if out is not None:
+            output_target(Path(out))
+        result = evaluate_policy_folder(policy, goals, task=task, seed=seed, workers=workers,
+                                        reporter=_Bars())
+        emit_record(result, fmt, out, title=f"eval of {policy}")
+        return
     s = _open(store)
     if out is not None:  # refused before the episodes, not after them
         output_target(s.refuse_inside(out, "evaluation"))

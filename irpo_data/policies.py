@@ -196,7 +196,10 @@ def check_policy_files(folder: str | Path) -> None:
         raise IntegrityError(f"{label}: card.json is missing; refused") from None
     except (OSError, ValueError, UnicodeDecodeError):
         raise IntegrityError(f"{label}/card.json is not JSON; refused") from None
-    why = _card_damage(card, folder.name)
+    # in a store the folder is named by the id; a policy copied out keeps its card's own id
+    pid = folder.name if is_id(folder.name) else (card.get("id") if isinstance(card, dict)
+                                                  else None)
+    why = _card_damage(card, str(pid))
     if why is not None:
         raise IntegrityError(f"{label}/card.json: {why}; refused")
     for name, sha in sorted(card["files"].items()):

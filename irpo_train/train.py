@@ -309,6 +309,35 @@ def evaluate_policy(
     return metrics | {"policy": record.id, "task": task}
 
 
+def evaluate_policy_folder(folder, goals: str = "grid", *, task: str | None = None,
+                           seed: int = 0, workers: int = 1,
+                           reporter: Reporter | None = None) -> dict[str, Any]:
+    """:func:`evaluate_policy` of a policy folder outside any store (a stored policy's folder
+    copied out: ``weights.pt``, ``policy.json``, ``card.json``), every file checked against its
+    card first. Nothing is recorded."""
+    from pathlib import Path
+
+    from irpo_data.policies import check_policy_files
+    from irpo_train.evaluate import summarise
+    from irpo_train.rollout import ActorSpec, check_workers, choose_goals, rollout
+
+    folder = Path(folder)
+    check_policy_files(folder)
+    import json
+
+    card = json.loads((folder / "card.json").read_text())
+    task = task or card.get("task")
+    if card.get("task") != task:
+        raise SchemaMismatch(f"policy {folder} was trained for task {card.get('task')!r}, "
+                             f"not {task!r}")
+    keys = choose_goals(load_task(task), goals, seed)
+    check_workers(workers)
+    spec = ActorSpec("policy", str(folder), f"policy:{card['id']}")
+    with _progress(reporter, None, "eval", len(keys)) as bar:
+        result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
+    return summarise(result.episodes, result.stats.tried) | {"policy": card["id"], "task": task}
+
+
 def record_demos(store, task: str, demonstrator: str = "pid", goals: str = "grid", *,
                  reporter: Reporter | None = None, **options: Any):
     """Run the task's imperfect demonstrator over ``goals`` -> a new version (D_E), or None when

@@ -343,3 +343,23 @@ def test_a_command_refuses_its_settings_before_it_works(trained, args, code, mes
 def test_a_seed_out_of_range_is_refused(trained, seed):
     out = run(trained, "eval", "--policy", "pi1_0", "--goals", "keys:1", "--seed", seed)
     assert out.exit_code == 2 and "Invalid value for '--seed'" in out.output
+
+
+def test_a_policy_folder_copied_out_evaluates_without_the_store(trained, tmp_path):
+    import shutil
+
+    star = trained.policies.get("pi1_star")
+    folder = tmp_path / "pi1_star"
+    shutil.copytree(star.folder, folder)
+    out = runner.invoke(app, ["eval", "--policy", str(folder), "--goals", "keys:1,2",
+                              "--format", "json"])
+    assert out.exit_code == 0, out.output
+    assert json.loads(out.stdout)["policy"] == star.id
+    inside = run(trained, "eval", "--policy", "pi1_star", "--goals", "keys:1,2", "--format",
+                 "json")
+    keys = ("success_rate", "return_mean", "length_mean")
+    assert {k: json.loads(out.stdout)[k] for k in keys} == {
+        k: json.loads(inside.stdout)[k] for k in keys}
+    (folder / "weights.pt").write_bytes((folder / "weights.pt").read_bytes()[:-8])
+    one_error_line(runner.invoke(app, ["eval", "--policy", str(folder), "--goals", "keys:1"]),
+                   10, "does not match the sha256 its card pins")
