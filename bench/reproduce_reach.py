@@ -164,6 +164,17 @@ def compare(irpo: dict, fixed: dict, args) -> None:
           f"{fm['success_rate'] * 4096:.0f} at {fm['length_mean']:.2f} (on the goals above)")
 
 
+def keep_policy(store, arm: dict, json_path: Path) -> Path:
+    """Copy the arm's final π* (weights, policy.json and card, no pickle) beside its JSON, as
+    ``<json stem>_policy/``: ``irpo-data eval --policy <that folder> --goals grid`` checks the
+    figures without the training (every file is checked against the card first)."""
+    ref = arm["records"][-1]["ppo_policy"] if arm["part"] == "irpo" else arm["policy"]
+    target = json_path.with_name(json_path.stem + "_policy")
+    shutil.rmtree(target, ignore_errors=True)
+    shutil.copytree(store.policies.get(ref).folder, target)
+    return target
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--goals", default="grid")
@@ -210,6 +221,7 @@ def main() -> None:
                 arm.update(args=vars(args), minutes=minutes)
         if args.json:
             Path(args.json).write_text(json.dumps(irpo or fixed, indent=2))
+            keep_policy(store, irpo or fixed, Path(args.json))
         if irpo and fixed:
             compare(irpo, fixed, args)
     finally:

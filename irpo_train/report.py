@@ -27,8 +27,11 @@ def report(store, run_id: str) -> list[dict[str, Any]]:
         boost = steps.get((k, "boost"))
         if boost is None:
             break
-        records.append(_record(store, k, boost["output"], steps.get((k, "eval_bc")),
-                               steps.get((k, "eval_ppo"))))
+        record = _record(store, k, boost["output"], steps.get((k, "eval_bc")),
+                         steps.get((k, "eval_ppo")))
+        record["bc_policy"] = (steps.get((k, "bc")) or {}).get("output")
+        record["ppo_policy"] = (steps.get((k, "ppo")) or {}).get("output")
+        records.append(record)
     return records
 
 
