@@ -18,7 +18,8 @@ DIFFICULTY_BINS = 10
 
 
 def stats(version: Version) -> dict[str, Any]:
-    """Quantity, length/return/smoothness mean ± std, success rate, goal coverage and, where the
+    """Quantity, length/return/smoothness mean ± std, success rate, goal coverage (cells with any
+    demo: ``goals_covered``; cells with a successful one: ``goals_succeeded``) and, where the
     task defines it, a histogram of goal difficulty (paper Eq. 11)."""
     eps = version.episodes()
     length = eps.column("length").to_numpy().astype(np.float64)
@@ -40,9 +41,12 @@ def stats(version: Version) -> dict[str, Any]:
         "smoothness_std": float(smooth.std()),
         "success_rate": float(np.mean(eps.column("success").to_numpy(zero_copy_only=False))),
         "goals_covered": int(np.unique(keys).size),
+        "goals_succeeded": _cells_with_success(eps),
         "goal_cells": card.grid.size if card is not None and card.grid is not None else None,
     }
     out["coverage"] = (out["goals_covered"] / out["goal_cells"]) if out["goal_cells"] else None
+    out["coverage_successful"] = (out["goals_succeeded"] / out["goal_cells"]
+                                  if out["goal_cells"] else None)
     op = version.manifest["op"]
     if op.get("kind") == "relabel":  # play data turned into demos: how much play gave how many
         params = op.get("params", {})
@@ -52,6 +56,15 @@ def stats(version: Version) -> dict[str, Any]:
     if hist is not None:
         out["difficulty_histogram"] = hist
     return out
+
+
+def _cells_with_success(eps) -> int:
+    """Cells with at least one successful demo (``goals_covered`` counts any demo)."""
+    keys = eps.column("goal_key").to_numpy(zero_copy_only=False)
+    ok = eps.column("success").to_numpy(zero_copy_only=False).astype(bool)
+    known = np.array([k is not None for k in keys], dtype=bool) if keys.dtype == object else \
+        ~np.isnan(keys.astype(float)) if keys.dtype.kind == "f" else np.ones(len(keys), bool)
+    return int(np.unique(keys[ok & known]).size)
 
 
 def difficulty_histogram(version: Version, bins: int = DIFFICULTY_BINS) -> dict[str, list] | None:

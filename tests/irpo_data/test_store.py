@@ -241,3 +241,16 @@ def test_reserved_and_unreadable(store):
     (store.root / "store.json").write_text("[1]")
     with pytest.raises(StoreNotFound, match="unreadable"):
         irpo_data.open_store(store.root)
+
+
+def test_stats_count_cells_with_a_successful_demo_apart_from_cells_with_any(store):
+    from tests.factories import goal_episode, reach_cell_goal
+
+    eps = [goal_episode(reach_cell_goal(1), 5, success=True),
+           goal_episode(reach_cell_goal(2), 9, seed=1, success=False),
+           goal_episode(reach_cell_goal(2), 7, seed=2, success=True),
+           goal_episode(reach_cell_goal(3), 50, seed=3, success=False)]
+    v = store.ingest(eps, task="reach", op="test", source="test")
+    s = store.stats(v)
+    assert (s["goals_covered"], s["goals_succeeded"]) == (3, 2)
+    assert s["coverage_successful"] == 2 / 4096
