@@ -60,6 +60,23 @@ import_app = typer.Typer(help="Import demonstrations as a new version.", no_args
 export_app = typer.Typer(help="Export a version for other tools.", no_args_is_help=True)
 plot_app = typer.Typer(help="PNG plots of a version's goals and of PPO learning curves.",
                        no_args_is_help=True)
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from irpo_data.manifest import code_version
+
+        typer.echo(f"irpo-data {code_version()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(version: Annotated[bool, typer.Option(
+        "--version", callback=_print_version, is_eager=True,
+        help="Print the version and exit.")] = False) -> None:
+    """Versioned demonstration datasets for the IRPO loop (Gong et al., ICML 2024)."""
+
+
 app.add_typer(import_app, name="import")
 app.add_typer(export_app, name="export")
 app.add_typer(plot_app, name="plot")

@@ -69,3 +69,14 @@ def test_every_option_of_every_command_says_what_it_does():
                if getattr(p, "opts", None) and p.opts[0].startswith("--") and not p.help
                and p.opts[0] != "--help"]
     assert missing == []
+
+
+def test_version_prints_the_package_version():
+    from importlib.metadata import version
+
+    from typer.testing import CliRunner
+
+    from irpo_cli.app import app
+
+    out = CliRunner().invoke(app, ["--version"])
+    assert out.exit_code == 0 and out.output.strip() == f"irpo-data {version('irpo-data')}"
