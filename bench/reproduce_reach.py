@@ -55,7 +55,8 @@ def _config(args) -> CycleConfig:
                        kl_coef=getattr(args, "lambdas", None) or [args.lam],
                        learning_rate=args.ppo_lr, value_warmup_steps=args.value_warmup,
                        envs=args.envs, env_processes=args.env_processes, workers=args.workers,
-                       select_every=args.select_every, log_std_floor=args.log_std_floor,
+                       select_every=args.select_every, select_goals="sample:128",
+                       log_std_floor=args.log_std_floor,
                        bc_epochs=getattr(args, "bc_epochs", None), seed=args.seed)
 
 

@@ -22,6 +22,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
+
 from irpo_data import fsutil
 from irpo_data.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
 from irpo_data.refs import check_run_id, next_run_id, run_ids
@@ -109,7 +111,8 @@ class CycleConfig:
         return cls(**values)
 
     def select_keys(self) -> str:
-        """``select_goals`` as PPO's selection takes it: ``cycle`` becomes the cycle's cells."""
+        """``select_goals`` as PPO's selection takes it: ``cycle`` becomes the cycle's cells, at
+        most :data:`SELECT_GOALS_MAX` of them (a sample seeded by the cycle's seed)."""
         if self.select_goals != "cycle":
             return self.select_goals
         from irpo_data.goals import load_task
@@ -118,7 +121,10 @@ class CycleConfig:
         card = load_task(self.task)
         if card.grid is None:  # one goal: its episodes, as many as the cycle's
             return self.goals
-        keys = choose_goals(card, self.goals, self.seed)
+        keys = np.asarray(choose_goals(card, self.goals, self.seed))
+        if len(keys) > SELECT_GOALS_MAX:  # a seeded sample of them: scoring stays cheap
+            keys = np.sort(np.random.default_rng(self.seed).choice(keys, SELECT_GOALS_MAX,
+                                                                   replace=False))
         return "keys:" + ",".join(str(int(k)) for k in keys)
 
     def ppo_overrides(self, k: int) -> dict[str, Any]:
@@ -184,6 +190,9 @@ class CycleConfig:
 
 
 Notify = Callable[[str], None]
+
+SELECT_GOALS_MAX = 128
+"""The most cells of the cycle's own that checkpoint selection scores (the rest: a sample)."""
 
 
 def quickstart_config() -> CycleConfig:
