@@ -137,7 +137,7 @@ def test_bad_inputs_raise_invalid_data(mutate, message):
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"l2_weight": -1.0}, {"batch_size": 0}, {"val_fraction": 1.0}, {"epochs": 0}]
+    "kwargs", [{"l2_weight": -1.0}, {"batch_size": 0}, {"val_fraction": 1.0}, {"epochs": -1}]
 )
 def test_bad_config_raises_invalid_data(kwargs):
     with pytest.raises(InvalidData, match="BCConfig"):
@@ -154,3 +154,17 @@ def test_same_data_and_seed_give_bit_identical_weights():
     a, b, c = first.state_dict(), second.state_dict(), other.state_dict()
     assert all(th.equal(a[k], b[k]) for k in a)
     assert not all(th.equal(a[k], c[k]) for k in a)
+
+
+def test_zero_epochs_keep_the_initial_weights_with_the_data_s_normaliser():
+    """BC for 0 epochs: a start for PPO from scratch, observations still standardised."""
+    import torch as th
+
+    obs, actions = linear_demos(50)
+    config = BCConfig(epochs=0, net_arch=[8], val_fraction=0.0)
+    policy, result = train_bc(obs, actions, OBS, ACT, config)
+    th.manual_seed(config.seed)
+    again, _ = train_bc(obs, actions, OBS, ACT, BCConfig(epochs=0, net_arch=[8],
+                                                          val_fraction=0.0))
+    a, b = policy.state_dict(), again.state_dict()
+    assert all(th.equal(a[k], b[k]) for k in a) and result.history == []

@@ -298,7 +298,7 @@ def test_bad_rollout_goals_are_refused(store):
 def test_a_tiny_attitude_cycle_runs_the_papers_lambda_schedule(store):
     pytest.importorskip("jsbsim")
     run = run_cycle(store, CycleConfig(task="attitude", iterations=3, kl_coef=[1e-3, 0.1, 0.1],
-                                       goals="sample:4", total_timesteps=4096,
+                                       goals="sample:4", total_timesteps=8192,
                                        value_warmup_steps=2048, bc_epochs=2))
     assert run["status"] == "finished"
     ppo = [s for s in run["steps"] if s["kind"] == "ppo"]
@@ -344,7 +344,7 @@ def test_a_tiny_attitude_cycle_from_relabelled_play(store):
     flights, _ = record_play(store, "attitude", 1, 60.0, name="play")
     demos, _ = store.relabel(flights, name="play_demos")
     run = run_cycle(store, CycleConfig(task="attitude", iterations=1, start="play_demos",
-                                       kl_coef=[1e-3], goals="sample:4", total_timesteps=4096,
+                                       kl_coef=[1e-3], goals="sample:4", total_timesteps=8192,
                                        value_warmup_steps=2048, bc_epochs=2))
     by = {(s["iteration"], s["kind"]): s for s in run["steps"]}
     assert (0, "demos") not in by
