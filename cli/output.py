@@ -17,7 +17,6 @@ import json
 import math
 import os
 import shutil
-import stat
 import sys
 import tempfile
 import time
@@ -256,24 +255,9 @@ def _atomic(out: Path, write) -> None:
 
 def output_target(out: Path) -> Path:
     """The regular file that ``--out`` names (a symlink's target), or one clear error."""
-    from irpo_data.errors import InvalidData
+    from irpo_data.fsutil import regular_output
 
-    target = Path(os.path.realpath(out)) if out.is_symlink() else out
-    if not target.parent.is_dir():
-        raise InvalidData(f"cannot write {out}: the folder {target.parent} does not exist")
-    try:
-        mode = os.stat(target).st_mode
-    except FileNotFoundError:
-        return target
-    except OSError as e:
-        raise InvalidData(f"cannot write {out}: {e.strerror}") from None
-    if not stat.S_ISREG(mode):
-        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else
-                "a socket" if stat.S_ISSOCK(mode) else "a device" if
-                stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
-        raise InvalidData(f"refusing to write {out}: it is {kind}, and --out writes (and "
-                          "replaces) regular files only")
-    return target
+    return regular_output(Path(out))
 
 
 def wrote(path: Path, rows: int) -> None:

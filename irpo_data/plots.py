@@ -3,6 +3,7 @@ only when a plot is asked for)."""
 
 from __future__ import annotations
 
+import os
 from itertools import combinations
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -138,14 +139,28 @@ def _number(value) -> bool:
 
 
 def _save(fig, out: str | Path, layout: bool = True) -> Path:
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if layout:
-        fig.tight_layout()
-    fig.savefig(out, dpi=110)
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    from irpo_data.fsutil import regular_output
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        target = regular_output(out)
+    except InvalidData:
+        plt.close(fig)
+        raise
+    if layout:
+        fig.tight_layout()
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}.png")
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, target)
+    except OSError as e:
+        raise InvalidData(f"could not write {out}: {e.strerror or e}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
     return out
 
 
