@@ -129,7 +129,7 @@ def test_training_errors(trained, args, code, message):
 
 def test_the_ppo_card_records_the_preset_and_what_lambda_means(trained):
     card = trained.policies.get("pi1_star").card
-    assert card["preset"] == "authors" == card["hyperparameters"]["preset"]
+    assert card["preset"] == "tuned" == card["hyperparameters"]["preset"]
     hp = card["hyperparameters"]
     assert (hp["n_envs"], hp["env_processes"], hp["batch_size"]) == (8, 2, 256)
     assert hp["normalize_reward"] and hp["warmup_mode"] == "separate"
