@@ -191,7 +191,7 @@ class CycleConfig:
 
 Notify = Callable[[str], None]
 
-SELECT_GOALS_MAX = 128
+SELECT_GOALS_MAX = 256
 """The most cells of the cycle's own that checkpoint selection scores (the rest: a sample)."""
 
 
