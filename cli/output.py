@@ -111,10 +111,12 @@ def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
 
             raise InvalidData("--format parquet needs --out FILE (Parquet is not written to a "
                               "terminal)")
+        table = _as_text(table, _parquet_cannot_hold, "Parquet cannot hold")
         _atomic(out, lambda path: pq.write_table(table, path))
         wrote(out, table.num_rows)
     elif fmt is Format.table:
-        rendered = rows_table(table.slice(0, TABLE_ROWS).to_pylist(), title)
+        shown = _as_text(table.slice(0, TABLE_ROWS), _python_cannot_show, None)
+        rendered = rows_table(shown.to_pylist(), title)
         if out is None:
             console.print(rendered)
         else:
@@ -181,6 +183,14 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
     import duckdb
 
     options = "FORMAT csv, HEADER true" if fmt is Format.csv else "FORMAT json, ARRAY true"
+    if table.num_columns == 0:  # DuckDB registers no table without columns
+        empty = "" if fmt is Format.csv else "[]\n"
+        if out is not None:
+            _atomic(out, lambda path: path.write_text(empty))
+            wrote(out, 0)
+        else:
+            sys.stdout.write(empty)
+        return
     con = duckdb.connect(":memory:")
     try:
         con.register("source", table)
@@ -189,10 +199,7 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
 
         def write(path: Path) -> None:
             quoted = "'" + str(path).replace("'", "''") + "'"
-            if table.num_columns == 0:
-                path.write_text("" if fmt is Format.csv else "[]\n")
-            else:
-                con.execute(f"COPY result TO {quoted} ({options})")
+            con.execute(f"COPY result TO {quoted} ({options})")
 
         if out is not None:
             _atomic(out, write)
@@ -204,6 +211,38 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
             with open(path, encoding="utf-8") as fh:
                 shutil.copyfileobj(fh, sys.stdout, 1 << 20)
             sys.stdout.flush()
+    finally:
+        con.close()
+
+
+def _parquet_cannot_hold(kind: pa.DataType) -> bool:
+    return (pa.types.is_interval(kind) or pa.types.is_union(kind)
+            or pa.types.is_dictionary(kind) and pa.types.is_union(kind.value_type))
+
+
+def _python_cannot_show(kind: pa.DataType) -> bool:
+    """Types whose values Python may not hold (DuckDB's infinite dates and timestamps)."""
+    return (pa.types.is_temporal(kind) or pa.types.is_interval(kind) or pa.types.is_union(kind)
+            or pa.types.is_decimal(kind))
+
+
+def _as_text(table: pa.Table, cannot, what: str | None) -> pa.Table:
+    """``table`` with every column whose type ``cannot`` hold written as DuckDB's text of it;
+    with ``what``, a note on stderr names each such column."""
+    import duckdb
+
+    columns = [f.name for f in table.schema if cannot(f.type)]
+    if not columns or not table.num_columns:
+        return table
+    if what:
+        notice(f"note: {what} {', '.join(columns)}; written as text")
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("source", table)
+        parts = [(f'CAST("{f.name.replace(chr(34), chr(34) * 2)}" AS VARCHAR)' if f.name in columns
+                  else f'"{f.name.replace(chr(34), chr(34) * 2)}"')
+                 + f' AS "{f.name.replace(chr(34), chr(34) * 2)}"' for f in table.schema]
+        return con.sql(f"SELECT {', '.join(parts)} FROM source").to_arrow_table()
     finally:
         con.close()
 

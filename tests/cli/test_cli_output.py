@@ -162,3 +162,27 @@ def test_a_full_disk_during_a_write_is_one_line_and_leaves_no_temporary(tmp_path
     with pytest.raises(InvalidData, match="could not write .*x.csv: No space left on device"):
         _atomic(tmp_path / "x.csv", write)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_duckdb_type_shows_as_a_table_and_parquet_says_what_it_writes_as_text(
+        store, tmp_path):
+    out = run(store, "sql", "SELECT 'infinity'::DATE AS d, '-infinity'::TIMESTAMP AS t, "
+              "INTERVAL 2 HOUR AS i, union_value(k := 1) AS u")
+    assert out.exit_code == 0, out.output
+    assert "infinity" in out.stdout and "02:00:00" in out.stdout
+    target = tmp_path / "x.parquet"
+    out = run(store, "sql", "SELECT INTERVAL 1 DAY AS i, union_value(k := 1) AS u, 2 AS n",
+              "--format", "parquet", "--out", str(target))
+    assert out.exit_code == 0, out.output
+    assert "Parquet cannot hold i, u; written as text" in out.output
+    assert pq.read_table(target).to_pylist() == [{"i": "1 day", "u": "1", "n": 2}]
+
+
+@pytest.mark.parametrize("fmt, text", [("json", "[]"), ("csv", "")])
+def test_an_empty_listing_in_json_or_csv(tmp_path, fmt, text):
+    import irpo_data
+
+    empty = irpo_data.init_store(tmp_path / "empty")
+    out = run(empty, "policies", "--format", fmt)
+    assert out.exit_code == 0, out.output
+    assert out.stdout.strip() == text
