@@ -310,10 +310,14 @@ def export_minari(
     fmt: Annotated[str, typer.Option("--format", help="Minari backend: arrow or hdf5.")] = "arrow",
     overwrite: Annotated[bool, typer.Option(
         "--overwrite", help="Replace a Minari dataset of that id (else it is refused).")] = False,
+    drop_extra: Annotated[bool, typer.Option(
+        "--drop-extra", help="Export without the step columns a Minari dataset cannot hold "
+        "(else such a version is refused, naming them).")] = False,
     store: StoreOpt = None,
 ) -> None:
     """A Minari dataset that minari.load_dataset reads back bit-exactly."""
-    path = _open(store).export_minari(version, dataset_id, backend=fmt, overwrite=overwrite)
+    path = _open(store).export_minari(version, dataset_id, backend=fmt, overwrite=overwrite,
+                                      drop_extra=drop_extra)
     console.print(f"exported {version} as {dataset_id} ({fmt}) at {path}")
 
 

@@ -559,12 +559,13 @@ class Store:
         return import_parquet(self, folder, task=task, name=name, allow_nan=allow_nan)
 
     def export_minari(self, version: str | Version, dataset_id: str, backend: str = "arrow",
-                      path: str | os.PathLike | None = None, overwrite: bool = False) -> str:
+                      path: str | os.PathLike | None = None, overwrite: bool = False,
+                      drop_extra: bool = False) -> str:
         from irpo_data.interop.minari import export_minari, minari_root
 
         self.refuse_inside(path if path is not None else minari_root(), "Minari dataset")
         return export_minari(self.get(version), dataset_id, backend=backend, path=path,
-                             overwrite=overwrite)
+                             overwrite=overwrite, drop_extra=drop_extra)
 
     def export_parquet(self, version: str | Version, folder: str | os.PathLike) -> list[Path]:
         from irpo_data.interop.parquet import export_parquet

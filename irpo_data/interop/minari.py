@@ -578,11 +578,11 @@ def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[
                     deserialize_space(source["action_space"]))
         if fits(obs, act):
             return obs, act
-    if spec is not None and spec.entry_point:
+    if spec is not None and _registered(spec):  # never an entry point a dataset names
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                env = gym.make(spec)
+                env = gym.make(spec.id)
             obs, act = env.observation_space, env.action_space
             env.close()
             if fits(obs, act) and _dtypes_match(obs, act, version.spec):
@@ -590,6 +590,14 @@ def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[
         except Exception:  # noqa: BLE001 - no simulator here: the stored shapes will do
             pass
     return _obs_space(version.spec["obs"]), _box(version.spec["action"])
+
+
+def _registered(spec) -> bool:
+    """Whether ``spec`` is an env this process registered itself (Gymnasium's own or a task
+    card's), with that registration's entry point: a stored spec naming anything else is data
+    from a dataset, and its entry point is never imported or called."""
+    known = gym.registry.get(spec.id)
+    return known is not None and known.entry_point == spec.entry_point
 
 
 def _stored_shapes(spec: dict[str, Any]):
@@ -700,13 +708,16 @@ def export_minari(
     backend: str = "arrow",
     path: str | os.PathLike | None = None,
     overwrite: bool = False,
+    drop_extra: bool = False,
 ) -> str:
     """Write ``version`` as the Minari dataset ``dataset_id`` and return its folder.
 
     ``path`` is the datasets root to write under (default: Minari's, ``MINARI_DATASETS_PATH``
     or ``~/.minari/datasets``), so ``minari.load_dataset(dataset_id)`` finds it there. Spaces
     are Boxes (or a Dict of Boxes) of the stored shapes and dtypes; the env spec is the task
-    card's env id, if any. An existing dataset id is refused unless ``overwrite``.
+    card's env id, if any. An existing dataset id is refused unless ``overwrite``. Step columns
+    other than ``infos_*`` have no place in a Minari dataset: they are refused, naming them,
+    unless ``drop_extra`` (then the description says which were left out).
     """
     from gymnasium.envs.registration import EnvSpec
     from minari import __version__ as minari_version
@@ -721,6 +732,11 @@ def export_minari(
         raise InvalidData(
             f"invalid Minari dataset id {dataset_id!r}; use (namespace/)name-vN, e.g. irpo/reach-v0"
         ) from None
+    unplaced = [c for c in version.spec["extra"] if not c.startswith("infos_")]
+    if unplaced and not drop_extra:
+        raise InvalidData(f"{version.label} has step columns {', '.join(unplaced)}, which a "
+                          "Minari dataset cannot hold; pass --drop-extra to export without them "
+                          "(or export parquet, which keeps them)")
     root = Path(path) if path is not None else minari_root()
     final = root / dataset_id
     if final.exists() and not overwrite:
@@ -753,6 +769,9 @@ def export_minari(
                 extra["description"] += (f"; step columns {', '.join(dropped)} are not in this "
                                          "arrow export (no reset row); the hdf5 backend keeps "
                                          "them")
+            if unplaced:
+                extra["description"] += (f"; step columns {', '.join(unplaced)} are not in this "
+                                         "export (a Minari dataset cannot hold them)")
             if source and source.get("eval_env_spec"):
                 extra["eval_env_spec"] = source["eval_env_spec"]
             storage.update_metadata(extra)

@@ -324,3 +324,39 @@ def test_a_parquet_round_trip_keeps_infos_and_episode_metadata(store, minari_hom
     assert again.episode_meta() == v.episode_meta()
     for k, values in v.info0().items():
         np.testing.assert_array_equal(again.info0()[k], values)
+
+
+def test_step_columns_minari_cannot_hold_are_refused_or_dropped_by_name(store, minari_home):
+    from irpo_data.errors import InvalidData
+    from tests.factories import flat_episode
+
+    ep = flat_episode(5)
+    ep.extra["bonus"] = np.arange(5, dtype=np.float32)
+    v = store.ingest([ep], task=None, op="test", source="test")
+    with pytest.raises(InvalidData, match="step columns bonus, which a Minari dataset cannot "
+                       "hold; pass --drop-extra"):
+        export_minari(v, "extra/refused-v0")
+    assert not (minari_home / "minari" / "extra").exists() or not any(
+        (minari_home / "minari" / "extra").iterdir())
+    export_minari(v, "extra/dropped-v0", drop_extra=True)
+    assert "step columns bonus are not in this export" in _load(
+        "extra/dropped-v0").storage.metadata["description"]
+
+
+def test_an_export_never_makes_an_env_a_stored_spec_names(store, monkeypatch, tmp_path):
+    """A stored env spec (dataset metadata) whose entry point is not the registered one is
+    data: the export takes the stored shapes and never imports or calls it."""
+    from gymnasium.envs.registration import EnvSpec
+
+    from irpo_data.interop.minari import _registered, _spaces_out
+
+    v = reach_version(store, [(1, 4)])
+    mark = tmp_path / "mark"
+    monkeypatch.setenv("IRPO_TEST_MARK", str(mark))
+    evil = EnvSpec(id="Evil-v9", entry_point="tests.irpo_data.hostile_entry:make")
+    shadow = EnvSpec(id="irpo/Reach-v0", entry_point="tests.irpo_data.hostile_entry:make")
+    assert not _registered(evil) and not _registered(shadow)
+    for spec in (evil, shadow):
+        obs, act = _spaces_out(v, None, spec)
+        assert act.shape == (4,)
+    assert not mark.exists()
