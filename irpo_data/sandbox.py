@@ -84,11 +84,31 @@ def run_sandboxed(con: duckdb.DuckDBPyConnection, sql: str,
                   limits: QueryLimits = DEFAULT_LIMITS):  # -> pyarrow.Table
     check_query(sql)
     try:
-        return run_bounded(con, lambda: con.sql(sql).to_arrow_table(), limits)
+        table = run_bounded(con, lambda: con.sql(sql).to_arrow_table(), limits)
     except duckdb.PermissionException as e:
         raise SqlRefused(f"refused by the sandbox: {_first_line(e)}") from None
     except duckdb.Error as e:
         raise SqlRefused(f"SQL error: {_first_line(e)}") from None
+    # the result is what the command then holds and writes: it is bounded by the same limit
+    limit = memory_bytes(limits.memory_limit)
+    if limit is not None and table.nbytes > limit:
+        raise QueryLimitExceeded(f"the query's result holds {table.nbytes / 1e6:,.0f} MB, more "
+                                 f"than its memory limit of {limits.memory_limit} (raise "
+                                 "--memory-limit, or select fewer rows or columns)")
+    return table
+
+
+def memory_bytes(text: str) -> int | None:
+    """``2GB``, ``512 MiB``, ``100MB`` … in bytes (None when DuckDB's own words, such as a
+    percentage, give no number of bytes)."""
+    import re
+
+    m = re.fullmatch(r"\s*([0-9.]+)\s*([KMGT]?I?B|B)?\s*", str(text).upper())
+    if not m:
+        return None
+    units = {"B": 1, "KB": 1e3, "MB": 1e6, "GB": 1e9, "TB": 1e12,
+             "KIB": 2**10, "MIB": 2**20, "GIB": 2**30, "TIB": 2**40}
+    return int(float(m.group(1)) * units.get(m.group(2) or "B", 1))
 
 
 def run_bounded(con: duckdb.DuckDBPyConnection, work: Callable[[], T],

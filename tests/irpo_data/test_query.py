@@ -188,3 +188,15 @@ def test_ctrl_c_stops_a_running_query_at_once(store):
     assert time.monotonic() - sent < 2.5
     assert proc.returncode == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_the_memory_limit_bounds_the_result_the_command_holds(store):
+    from irpo_data.errors import QueryLimitExceeded
+    from irpo_data.sandbox import QueryLimits, memory_bytes
+
+    assert memory_bytes("100MB") == 100_000_000 and memory_bytes("1 GiB") == 2**30
+    assert memory_bytes("80%") is None
+    with pytest.raises(QueryLimitExceeded, match="result holds .* more than its memory limit"):
+        store.sql("SELECT range AS x, repeat('a', 100) AS s FROM range(1000000)",
+                  QueryLimits(memory_limit="50MB"))
+    assert store.sql("SELECT 1 AS x", QueryLimits(memory_limit="50MB")).num_rows == 1
