@@ -310,7 +310,7 @@ def policies(fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = Non
              "dataset_name": (index.get(r.card.get("dataset")) or [None])[0],
              "reference": cut(r.card.get("reference")),
              "created": r.card.get("created", "")[:19]}
-            for r in s.policies.list()]
+            for r in s.policies.list(warn=lambda line: err_console.print(f"warning: {line}"))]
     emit_rows(rows, fmt, out)
 
 

@@ -111,9 +111,19 @@ class PolicyRegistry:
         why = _card_damage(card, pid)
         return (None, why) if why else (card, None)
 
-    def list(self, scan: RefScan | None = None) -> list[PolicyRecord]:
+    def list(self, scan: RefScan | None = None, warn=None) -> list[PolicyRecord]:
+        """Every named policy whose card is whole, oldest first; a damaged one is left out
+        (``verify`` names it) and ``warn`` hears how many were."""
         scan = self.refs_table.scan() if scan is None else scan  # read once for every record
-        records = [self.get(pid, scan) for pid in set(scan.names.values())]
+        records, damaged = [], 0
+        for pid in set(scan.names.values()):
+            try:
+                records.append(self.get(pid, scan))
+            except Corrupted:
+                damaged += 1
+        if damaged and warn is not None:
+            warn(f"{damaged} damaged polic{'ies' if damaged != 1 else 'y'} left out "
+                 "(irpo-data verify names them)")
         return sorted(records, key=lambda r: (r.card.get("created", ""), r.id))
 
     def staging(self) -> Path:

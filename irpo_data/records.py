@@ -190,7 +190,7 @@ def provenance_tables(store: Store, warn=None) -> dict[str, pa.Table]:
     one read of the ref folders; damaged records are left out and ``warn`` hears how many."""
     versions, policies = store.version_refs.scan(), store.policies.refs_table.scan()
     index = merged_index(versions, policies)
-    return {"policies": _policies_table(store, index, policies),
+    return {"policies": _policies_table(store, index, policies, warn),
             "evals": _evals_table(store, index, warn), "runs": _runs_table(store),
             "names": _names_table(versions, policies),
             "sources": _sources_table(versions, policies)}
@@ -216,9 +216,10 @@ def _number(v: Any) -> float | None:
     return float(v) if isinstance(v, int | float) else None
 
 
-def _policies_table(store: Store, index: dict[str, list[str]], scan: RefScan) -> pa.Table:
+def _policies_table(store: Store, index: dict[str, list[str]], scan: RefScan,
+                    warn=None) -> pa.Table:
     rows = []
-    for r in store.policies.list(scan):
+    for r in store.policies.list(scan, warn):
         c = r.card
         rows.append({"id": r.id, "name": r.name, "names": list(r.names), "task": r.task,
                      "algo": c.get("algo"), "dataset": c.get("dataset"),

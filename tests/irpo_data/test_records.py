@@ -1,5 +1,5 @@
-"""Records are parsed, not trusted: a damaged eval, run or manifest is named by verify and left
-out of sql, runs and list, and never raises a traceback there."""
+"""Records are parsed, not trusted: a damaged eval, run, manifest or policy card is named by
+verify and left out of sql, runs, list and policies, and never raises a traceback there."""
 
 from __future__ import annotations
 
@@ -33,8 +33,13 @@ def pristine(tmp_path_factory):
                                metrics={"success_rate": 0.5, "return_mean": -4.0})
     (store.root / "runs").mkdir(exist_ok=True)
     (store.root / "runs" / "run-1.json").write_text(json.dumps(RUN))
+    staged = store.policies.staging()
+    (staged / "weights.pt").write_bytes(b"tensors")
+    policy = store.policies.commit(staged, {"algo": "bc", "task": "reach", "dataset": damaged.id},
+                                   "pol")
     files = {"eval": f"evals/{record['id']}.json", "run": "runs/run-1.json",
-             "manifest": f"versions/{damaged.id}/manifest.json"}
+             "manifest": f"versions/{damaged.id}/manifest.json",
+             "card": f"policies/{policy.id}/card.json"}
     return store.root, files
 
 
@@ -51,7 +56,7 @@ def _damage(path, how, data):
         record = json.loads(text)
         key = data.draw(st.sampled_from(sorted(set(record) & {
             "id", "seed", "policy", "metrics", "goals", "status", "config", "steps",
-            "parents", "op", "task", "segments"})))
+            "parents", "op", "task", "segments", "files", "algo", "dataset"})))
         value = data.draw(JSON_VALUES.filter(lambda v: type(v) is not type(record[key])))
         record[key] = value
         path.write_text(json.dumps(record))
@@ -59,7 +64,7 @@ def _damage(path, how, data):
 
 @settings(max_examples=40, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(data=st.data(), kind=st.sampled_from(["eval", "run", "manifest"]),
+@given(data=st.data(), kind=st.sampled_from(["eval", "run", "manifest", "card"]),
        how=st.sampled_from(["truncate", "nest", "bytes", "retype"]))
 def test_a_damaged_record_is_named_and_the_rest_still_answers(pristine, tmp_path_factory, data,
                                                               kind, how):
@@ -79,6 +84,9 @@ def test_a_damaged_record_is_named_and_the_rest_still_answers(pristine, tmp_path
     listed = {v.name for v in store.list_versions()}
     assert listed == ({"kept"} if kind == "manifest" else {"kept", "target"})
     assert len(store.evals()) == (0 if kind == "eval" else 1)
+    assert len(store.policies.list(warn=heard.append)) == (0 if kind == "card" else 1)
+    if kind in ("eval", "card"):
+        assert any("damaged" in line and "left out" in line for line in heard), heard
 
 
 def test_an_eval_record_is_checked_against_its_id():
