@@ -592,6 +592,48 @@ def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[
     return _obs_space(version.spec["obs"]), _box(version.spec["action"])
 
 
+def _export_bytes(version: Version) -> int:
+    """A generous estimate of the bytes an export writes: every stored value of every step and
+    final observation at 8 bytes (HDF5 and Arrow store them uncompressed), doubled."""
+    spec = version.spec
+    width = sum(int(np.prod(f["shape"])) for f in spec["obs"].get("fields", {}).values()) \
+        if "fields" in spec["obs"] else int(np.prod(spec["obs"]["shape"]))
+    width += int(np.prod(spec["action"]["shape"])) + 3
+    width += sum(int(np.prod(e.get("shape", []))) for e in spec.get("extra", {}).values())
+    rows = int(version.manifest.get("steps", 0)) + int(version.manifest.get("episodes", 0))
+    return 2 * 8 * width * rows + (1 << 20)
+
+
+def _check_space(version: Version, root: Path) -> None:
+    """Refuse, in one line and before writing, an export the disk under ``root`` cannot hold
+    (h5py ends the process on a full disk instead of raising)."""
+    need, free = _export_bytes(version), shutil.disk_usage(root).free
+    if need > free:
+        raise InvalidData(f"exporting {version.label} needs about {need / 1e6:,.0f} MB and "
+                          f"{root} has {free / 1e6:,.0f} MB free; nothing was written")
+
+
+def _remove_stale_exports(root: Path) -> None:
+    """Remove the temporary folders of exports whose process is gone (killed, or ended by a
+    full disk), so that a Minari root is left as Minari knows it."""
+    for tmp in root.glob(".tmp-irpo-*"):
+        parts = tmp.name.split("-")
+        pid = int(parts[2]) if len(parts) > 3 and parts[2].isdigit() else None
+        if pid is not None and pid != os.getpid() and not _alive(pid) and tmp.is_dir() \
+                and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def _registered(spec) -> bool:
     """Whether ``spec`` is an env this process registered itself (Gymnasium's own or a task
     card's), with that registration's entry point: a stored spec naming anything else is data
@@ -745,7 +787,9 @@ def export_minari(
             "(e.g. bump its -vN) or pass --overwrite"
         )
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.parent / f".tmp-irpo-{uuid.uuid4().hex[:12]}"
+    _remove_stale_exports(final.parent)
+    _check_space(version, final.parent)
+    tmp = final.parent / f".tmp-irpo-{os.getpid()}-{uuid.uuid4().hex[:12]}"
     tmp.mkdir()
     try:
         with warnings.catch_warnings():

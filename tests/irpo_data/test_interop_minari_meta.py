@@ -360,3 +360,28 @@ def test_an_export_never_makes_an_env_a_stored_spec_names(store, monkeypatch, tm
         obs, act = _spaces_out(v, None, spec)
         assert act.shape == (4,)
     assert not mark.exists()
+
+
+def test_an_export_the_disk_cannot_hold_is_refused_before_writing(store, minari_home,
+                                                                   monkeypatch):
+    import collections
+
+    from irpo_data.errors import InvalidData
+    from irpo_data.interop import minari as interop
+
+    v = reach_version(store, [(1, 4), (2, 5)])
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(interop.shutil, "disk_usage", lambda path: usage(10, 10, 0))
+    with pytest.raises(InvalidData, match="needs about .* MB free; nothing was written"):
+        export_minari(v, "full/disk-v0", backend="hdf5")
+    root = minari_home / "minari"
+    assert not root.exists() or not [p for p in root.rglob("*") if p.name != "full"]
+
+
+def test_an_export_removes_the_temporaries_of_dead_exports(store, minari_home):
+    root = minari_home / "minari" / "left"
+    stale = root / ".tmp-irpo-999999999-0123456789ab"
+    (stale / "data").mkdir(parents=True)
+    v = reach_version(store, [(1, 4)])
+    export_minari(v, "left/over-v0")
+    assert not stale.exists() and (root / "over-v0").is_dir()
