@@ -108,15 +108,38 @@ def _int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+def checkpoint_problem(state: Any, folder: Path) -> str | None:
+    """Why ``state`` (a PPO checkpoint's ``state.json``) is not one, or None: an object of the
+    checkpoint format whose counters are counts and whose tensor file has the sha256 it pins.
+    (The trainer checks the rest against its run before it resumes.)"""
+    if not isinstance(state, dict) or not str(state.get("format", "")).startswith(
+            "irpo-ppo-checkpoint/"):
+        return "not a PPO checkpoint's state"
+    if not all(_int(state.get(k)) and state[k] >= 0
+               for k in ("num_timesteps", "n_updates", "index", "warmup_steps_done")):
+        return "a counter is missing or not a count"
+    tensors = folder / "tensors.pt"
+    if not tensors.is_file() or tensors.is_symlink() or \
+            fsutil.sha256_file(tensors) != state.get("tensors_sha256"):
+        return "tensors.pt is missing or not the file its state pins"
+    return None
+
+
 def damaged_records(store: Store) -> list[tuple[str, str]]:
-    """``(evals/… or runs/…, why)`` for every eval and run record that does not parse as one;
-    ``verify`` reports them, the tables of ``sql`` leave them out."""
+    """``(path, why)`` for every eval, run and PPO checkpoint record that does not parse as
+    one; ``verify`` reports them, the tables of ``sql`` leave them out."""
     out = []
     for folder, check in (("evals", eval_problem), ("runs", run_problem)):
         for path in sorted((store.root / folder).glob("*.json")):
             why = _problem(path, check)
             if why is not None:
                 out.append((f"{folder}/{path.name}", why))
+    states = [*(store.root / "checkpoints").glob("*/state.json"),
+              *(store.root / "runs").glob("*.ckpt/*/state.json")]
+    for path in sorted(states):
+        why = _problem(path, lambda state, stem, p=path: checkpoint_problem(state, p.parent))
+        if why is not None:
+            out.append((str(path.relative_to(store.root)), why))
     return out
 
 

@@ -37,7 +37,15 @@ def pristine(tmp_path_factory):
     (staged / "weights.pt").write_bytes(b"tensors")
     policy = store.policies.commit(staged, {"algo": "bc", "task": "reach", "dataset": damaged.id},
                                    "pol")
+    ckpt = store.root / "checkpoints" / "ppo-0123456789abcdef"
+    ckpt.mkdir(parents=True)
+    (ckpt / "tensors.pt").write_bytes(b"tensors")
+    (ckpt / "state.json").write_text(json.dumps({
+        "format": "irpo-ppo-checkpoint/1", "index": 1, "num_timesteps": 2048, "n_updates": 5,
+        "episode_num": 3, "warmup_steps_done": 0, "kl_history": [],
+        "tensors_sha256": fsutil.sha256_file(ckpt / "tensors.pt")}))
     files = {"eval": f"evals/{record['id']}.json", "run": "runs/run-1.json",
+             "checkpoint": "checkpoints/ppo-0123456789abcdef/state.json",
              "manifest": f"versions/{damaged.id}/manifest.json",
              "card": f"policies/{policy.id}/card.json"}
     return store.root, files
@@ -56,7 +64,8 @@ def _damage(path, how, data):
         record = json.loads(text)
         key = data.draw(st.sampled_from(sorted(set(record) & {
             "id", "seed", "policy", "metrics", "goals", "status", "config", "steps",
-            "parents", "op", "task", "segments", "files", "algo", "dataset"})))
+            "parents", "op", "task", "segments", "files", "algo", "dataset", "format",
+            "num_timesteps", "index", "tensors_sha256"})))
         value = data.draw(JSON_VALUES.filter(lambda v: type(v) is not type(record[key])))
         record[key] = value
         path.write_text(json.dumps(record))
@@ -64,7 +73,8 @@ def _damage(path, how, data):
 
 @settings(max_examples=40, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(data=st.data(), kind=st.sampled_from(["eval", "run", "manifest", "card"]),
+@given(data=st.data(),
+       kind=st.sampled_from(["eval", "run", "manifest", "card", "checkpoint"]),
        how=st.sampled_from(["truncate", "nest", "bytes", "retype"]))
 def test_a_damaged_record_is_named_and_the_rest_still_answers(pristine, tmp_path_factory, data,
                                                               kind, how):
@@ -74,6 +84,7 @@ def test_a_damaged_record_is_named_and_the_rest_still_answers(pristine, tmp_path
     _damage(copy / files[kind], how, data)
     store = irpo_data.open_store(copy)
     report = store.verify()
+    assert report.ok is False
     assert any(p.startswith(files[kind]) or files[kind].split("/")[1][:12] in p
                for p in report.problems), (kind, how, report.problems)
     heard: list[str] = []
