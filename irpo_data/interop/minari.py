@@ -85,6 +85,17 @@ def resolve_dataset(dataset: str | os.PathLike) -> tuple[Path, str]:
     )
 
 
+def _refuse_links(data: Path) -> None:
+    """Refuse a dataset folder holding a symlink (or being one): a linked file is another
+    dataset's episode or any file of the system, read and hashed as this dataset's; HDF5
+    external links are refused for the same reason."""
+    links = [p for p in [data, *data.rglob("*")] if p.is_symlink()]
+    if links:
+        shown = ", ".join(str(p.relative_to(data.parent)) for p in links[:3])
+        raise InvalidData(f"{data} holds symlinks ({shown}{', …' if len(links) > 3 else ''}); "
+                          "a dataset is read from its own files only: copy the files in")
+
+
 def read_metadata(data: Path) -> dict[str, Any]:
     try:
         meta = fsutil.parse_json((data / METADATA).read_text())
@@ -465,6 +476,7 @@ def import_minari(
     the dataset has it.
     """
     data, label = resolve_dataset(dataset)
+    _refuse_links(data)
     meta = read_metadata(data)
     episodes = read_episodes(data, meta)
     if not episodes:

@@ -308,3 +308,20 @@ def test_a_null_inside_an_observation_list_is_refused(store, exported):
     _rewrite(path, lambda t: _replace(t, "obs", new_obs), metadata=table.schema.metadata)
     with pytest.raises(InvalidData, match="column obs has null entries"):
         import_parquet(store, exported)
+
+
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+def test_a_symlink_inside_a_minari_dataset_is_refused(store, minari_home, backend, tmp_path):
+    from irpo_data.interop.minari import import_minari
+
+    made = make_minari_dataset(minari_home, 3, backend=backend)
+    data = made.path / "data"
+    victim = next(p for p in sorted(data.rglob("*")) if p.is_file() and p.name != "metadata.json")
+    outside = tmp_path / "elsewhere.bin"
+    outside.write_bytes(victim.read_bytes())
+    victim.unlink()
+    victim.symlink_to(outside)
+    before = store_files(store)
+    with pytest.raises(InvalidData, match="holds symlinks .*a dataset is read from its own files"):
+        import_minari(store, str(made.path))
+    assert store_files(store) == before
