@@ -195,3 +195,25 @@ def regular_output(out: Path) -> Path:
         raise InvalidData(f"refusing to write {out}: it is {kind}, and --out writes (and "
                           "replaces) regular files only")
     return target
+
+
+def remove_dead_temporaries(folder: Path) -> None:
+    """Remove the files and folders :func:`tmp_path` made in ``folder`` for processes that are
+    gone (killed mid-write): what is left there is then only what was published."""
+    import shutil
+
+    for tmp in Path(folder).glob(f"{TMP_PREFIX}*"):
+        pid = tmp.name[len(TMP_PREFIX):].split("-", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid() or tmp.is_symlink():
+            continue
+        try:
+            os.kill(int(pid), 0)
+            continue  # its writer is still running
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        if tmp.is_dir():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)

@@ -79,6 +79,8 @@ def export_parquet(version: Version, folder: str | os.PathLike) -> list[Path]:
     """Write ``version`` as ``steps.parquet`` and ``episodes.parquet`` in ``folder`` (new or
     empty; a non-empty one is refused). Returns the two paths."""
     folder = Path(folder)
+    if folder.is_dir() and not folder.is_symlink():
+        fsutil.remove_dead_temporaries(folder)  # an export killed mid-write left them
     if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
         raise NameExists(f"{folder} exists and is not an empty folder; pick a new or empty one")
     tables = ((STEPS, _steps_in_order(version)), (EPISODES, _episodes_out(version)))

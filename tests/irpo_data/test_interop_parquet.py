@@ -95,3 +95,16 @@ def test_refusals(store, tmp_path):
     pq.write_table(pa.table({"a": [1]}), tmp_path / "full" / "episodes.parquet")
     with pytest.raises(InvalidData, match="lacks columns"):
         import_parquet(store, tmp_path / "full")
+
+
+def test_a_killed_export_s_temporary_does_not_block_the_next(store, tmp_path):
+    from irpo_data.fsutil import TMP_PREFIX
+    from irpo_data.interop.parquet import export_parquet
+    from tests.factories import reach_version
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / f"{TMP_PREFIX}999999999-0123456789ab.parquet").write_bytes(b"half a file")
+    v = reach_version(store, [(1, 4)])
+    paths = export_parquet(v, out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in paths)
