@@ -44,6 +44,11 @@ class _Group(TyperGroup):
             click.echo("interrupted; committed versions are unchanged (`irpo-data gc` tidies)",
                        err=True)
             ctx.exit(130)
+        except BrokenPipeError:  # the reader of stdout left (… | head): not an error
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            ctx.exit(0)
         except OSError as e:  # a path the user named: missing folder, no permission, …
             click.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
             ctx.exit(1)
@@ -459,6 +464,11 @@ def main() -> None:
     """Entry point (library errors are mapped in :class:`_Group`)."""
     try:
         app()
+    except BrokenPipeError:  # `irpo-data show v1 | head -1`: stop quietly, as cat does
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(0)
     except KeyboardInterrupt:
         sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
         sys.exit(130)

@@ -37,6 +37,16 @@ LINE_EVERY_S = 5.0  # IRPO_PROGRESS_EVERY overrides it
 
 console = Console(markup=False, highlight=False, emoji=False,
                   width=None if sys.stdout.isatty() else 1_000_000)
+
+
+def _reader_left() -> None:
+    """stdout's reader went away (``… | head``): stop quietly with success, as ``cat`` does,
+    instead of rich's silent exit 1."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    raise SystemExit(0)
+
+
+console.on_broken_pipe = _reader_left  # type: ignore[method-assign]
 err_console = Console(stderr=True, markup=False, highlight=False, emoji=False, soft_wrap=True)
 
 

@@ -186,3 +186,18 @@ def test_an_empty_listing_in_json_or_csv(tmp_path, fmt, text):
     out = run(empty, "policies", "--format", fmt)
     assert out.exit_code == 0, out.output
     assert out.stdout.strip() == text
+
+
+@pytest.mark.parametrize("args", [("show", "v1"), ("sql", "SELECT * FROM range(200000)",
+                                                   "--format", "csv")])
+def test_a_reader_that_leaves_early_is_not_an_error(store, args):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "irpo_cli.app", *args, "--store", str(store.root)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.readline()
+    proc.stdout.close()  # as `| head -1` does
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err.decode()
+    assert b"Traceback" not in err
