@@ -109,3 +109,19 @@ def test_plot_curves_refuses_a_policy_without_a_curve(bc_policy, tmp_path):
     with pytest.raises(InvalidData, match="no_curve has no learning curve: trained without"):
         plot_policy_curves(store, ["no_curve"], tmp_path / "c.png")
     assert not (tmp_path / "c.png").exists()
+
+
+def test_selection_never_returns_a_policy_scored_below_pi0_and_says_when_it_kept_it(bc_policy):
+    store, bc = bc_policy
+    heard: list[str] = []
+    star = train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1536,
+                          value_warmup_steps=256, learning_rate=0.05, lr_schedule="constant",
+                          select_every=512, select_goals=SCORED, notify=heard.append)
+    selection = star.card["selection"]
+    start = selection["curve"][0]
+    kept = next(p for p in selection["curve"] if p["timesteps"] == selection["chosen_timesteps"])
+    assert (kept["return_mean"], kept["success_rate"]) >= (start["return_mean"],
+                                                            start["success_rate"])
+    assert selection["kept_start"] == (kept is start)
+    assert selection["kept_start"]  # lr 0.05 wrecks every update: π^0 is kept
+    assert any("no checkpoint scored above π^0" in m for m in heard) == selection["kept_start"]
