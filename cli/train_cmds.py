@@ -90,6 +90,10 @@ def _report(version, stats, play: bool = False) -> None:
     unit = "flight" if play else "episode"
     if version is None:
         console.print(f"no {unit} kept: nothing written")
+    elif version.reused:
+        console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
+                      f"{version.manifest['steps']} steps): already in the store as "
+                      f"{', '.join(version.names)}; nothing new written")
     else:
         console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
                       f"{version.manifest['steps']} steps)")

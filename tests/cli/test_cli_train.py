@@ -363,3 +363,13 @@ def test_a_policy_folder_copied_out_evaluates_without_the_store(trained, tmp_pat
     (folder / "weights.pt").write_bytes((folder / "weights.pt").read_bytes()[:-8])
     one_error_line(runner.invoke(app, ["eval", "--policy", str(folder), "--goals", "keys:1"]),
                    10, "does not match the sha256 its card pins")
+
+
+def test_a_rollout_of_content_already_in_the_store_says_so(trained):
+    first = run(trained, "demos", "--task", "reach", "--goals", "keys:1000,1001")
+    assert first.exit_code == 0, first.output
+    again = run(trained, "demos", "--task", "reach", "--goals", "keys:1000,1001",
+                "--name", "same_demos")
+    assert again.exit_code == 0, again.output
+    assert "already in the store as" in again.output and "same_demos" in again.output
+    assert "nothing new written" in again.output
