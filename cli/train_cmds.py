@@ -351,6 +351,9 @@ class _Bars:
     def rollout(self, label: str, total: int):
         return rollout_progress(total, label)
 
+    def notice(self, line: str) -> None:
+        notice(line)
+
     def play(self, label: str, total: int):
         return play_progress(total, label)
 

@@ -39,6 +39,9 @@ class Reporter:
         """An SB3 callback for a PPO run, or None."""
         return None
 
+    def notice(self, line: str) -> None:
+        """A line for the user (the CLI's: on stderr); this default drops it."""
+
 
 class ProgressCallback(BaseCallback):
     """Steps done of the run, with the latest ``train/kl_to_ref`` when the logger has one.

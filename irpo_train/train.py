@@ -304,8 +304,15 @@ def evaluate_policy(
     with _progress(reporter, progress, "eval", len(keys)) as bar:
         result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
     metrics = summarise(result.episodes, result.stats.tried)
-    store.record_eval(policy=record.id, task=task, goals=goals, seed=seed, metrics=metrics,
-                      run=run, step=step)
+    try:
+        store.record_eval(policy=record.id, task=task, goals=goals, seed=seed, metrics=metrics,
+                          run=run, step=step)
+    except OSError as e:  # a read-only store: the metrics are still the caller's
+        if reporter is not None:
+            reporter.notice(f"warning: the evaluation was not kept in the store "
+                            f"({e.strerror or e})")
+        elif run is not None:  # a cycle cannot go on without its records
+            raise
     return metrics | {"policy": record.id, "task": task}
 
 

@@ -373,3 +373,19 @@ def test_a_rollout_of_content_already_in_the_store_says_so(trained):
     assert again.exit_code == 0, again.output
     assert "already in the store as" in again.output and "same_demos" in again.output
     assert "nothing new written" in again.output
+
+
+def test_eval_on_a_read_only_store_prints_its_metrics_and_warns(trained, monkeypatch):
+    import errno
+
+    import irpo_data.store
+
+    def read_only(self, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(irpo_data.store.Store, "record_eval", read_only)
+    out = run(trained, "eval", "--policy", "pi1_0", "--goals", "keys:1", "--format", "json")
+    assert out.exit_code == 0, out.output
+    assert json.loads(out.stdout)["tried"] == 1
+    assert "warning: the evaluation was not kept in the store (Read-only file system)" in (
+        out.output)
