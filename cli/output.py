@@ -249,9 +249,9 @@ def _as_text(table: pa.Table, cannot, what: str | None) -> pa.Table:
     con = duckdb.connect(":memory:")
     try:
         con.register("source", table)
-        parts = [(f'CAST("{f.name.replace(chr(34), chr(34) * 2)}" AS VARCHAR)' if f.name in columns
-                  else f'"{f.name.replace(chr(34), chr(34) * 2)}"')
-                 + f' AS "{f.name.replace(chr(34), chr(34) * 2)}"' for f in table.schema]
+        names = {f.name: '"' + f.name.replace('"', '""') + '"' for f in table.schema}
+        parts = [f"CAST({q} AS VARCHAR) AS {q}" if name in columns else q
+                 for name, q in names.items()]
         return con.sql(f"SELECT {', '.join(parts)} FROM source").to_arrow_table()
     finally:
         con.close()
