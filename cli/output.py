@@ -249,9 +249,9 @@ def _as_text(table: pa.Table, cannot, what: str | None) -> pa.Table:
     con = duckdb.connect(":memory:")
     try:
         con.register("source", table)
-        names = {f.name: '"' + f.name.replace('"', '""') + '"' for f in table.schema}
+        quoted = [(f.name, '"' + f.name.replace('"', '""') + '"') for f in table.schema]
         parts = [f"CAST({q} AS VARCHAR) AS {q}" if name in columns else q
-                 for name, q in names.items()]
+                 for name, q in quoted]
         return con.sql(f"SELECT {', '.join(parts)} FROM source").to_arrow_table()
     finally:
         con.close()
