@@ -30,7 +30,7 @@ def test_every_relative_link_and_named_doc_exists():
             if not re.match(r"[a-z]+://", target) and not (doc.parent / target).exists():
                 missing.append(f"{doc.name}: {target}")
         for named in re.findall(r"`((?:docs|bench|tests|datasets|irpo_data|irpo_train|cli)/"
-                                r"[\w./-]+\.(?:md|py|toml|json|txt))`", text):
+                                r"[\w./-]+\.(?:md|py|toml|json|txt|png))`", text):
             if not (ROOT / named).exists():
                 missing.append(f"{doc.name}: {named}")
     assert not missing, missing
