@@ -233,7 +233,8 @@ def train_ppo(
     select_every: SelectOpt = 8192,
     select_goals: Annotated[str | None, typer.Option(
         "--select-goals", help="Goals that score the checkpoints (grid, sample:N or keys:…). "
-        "(default: --train-goals, else sample:128)", show_default=False)] = None,
+        "(default: --train-goals, else sample:32, twice the authors' 16)",
+        show_default=False)] = None,
     log_std_floor: FloorOpt = None,
     checkpoint_every: CkptOpt = None,
     resume: Annotated[bool, typer.Option(
@@ -252,7 +253,7 @@ def train_ppo(
                              learning_rate=lr, n_envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, seed=seed,
                              select_every=select_every,
-                             select_goals=select_goals or train_goals or "sample:128",
+                             select_goals=select_goals or train_goals or "sample:32",
                              log_std_floor=log_std_floor,
                              resume=resume, notify=lambda m: err_console.print(m),
                              train_goals=train_goals,
