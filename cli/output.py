@@ -249,12 +249,16 @@ def _as_text(table: pa.Table, cannot, what: str | None) -> pa.Table:
     con = duckdb.connect(":memory:")
     try:
         con.register("source", table)
-        quoted = [(f.name, '"' + f.name.replace('"', '""') + '"') for f in table.schema]
-        parts = [f"CAST({q} AS VARCHAR) AS {q}" if name in columns else q
-                 for name, q in quoted]
+        parts = [f"CAST({_quoted(f.name)} AS VARCHAR) AS {_quoted(f.name)}"
+                 if f.name in columns else _quoted(f.name) for f in table.schema]
         return con.sql(f"SELECT {', '.join(parts)} FROM source").to_arrow_table()
     finally:
         con.close()
+
+
+def _quoted(name: str) -> str:
+    """A column name as a DuckDB identifier."""
+    return '"' + name.replace('"', '""') + '"'
 
 
 def _json_safe_select(table: pa.Table) -> str:
@@ -262,8 +266,7 @@ def _json_safe_select(table: pa.Table) -> str:
     columns and in lists of floats."""
     parts = []
     for field in table.schema:
-        name = '"' + field.name.replace('"', '""') + '"'
-        kind = field.type
+        name, kind = _quoted(field.name), field.type
         if pa.types.is_floating(kind):
             parts.append(f"CASE WHEN isfinite({name}) THEN {name} END AS {name}")
         elif (pa.types.is_list(kind) or pa.types.is_large_list(kind)
@@ -303,7 +306,8 @@ def _atomic(out: Path, write) -> None:
 
 
 def output_target(out: Path) -> Path:
-    """The regular file that ``--out`` names (a symlink's target), or one clear error."""
+    """The regular file that ``--out`` names (a symlink's target), or one clear error
+    (:func:`irpo_data.fsutil.regular_output`, which plots use too)."""
     from irpo_data.fsutil import regular_output
 
     return regular_output(Path(out))

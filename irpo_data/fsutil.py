@@ -197,13 +197,14 @@ def regular_output(out: Path) -> Path:
     return target
 
 
-def remove_dead_temporaries(folder: Path) -> None:
-    """Remove the files and folders :func:`tmp_path` made in ``folder`` for processes that are
-    gone (killed mid-write): what is left there is then only what was published."""
+def remove_dead_temporaries(folder: Path, prefix: str = TMP_PREFIX) -> None:
+    """Remove the files and folders named ``<prefix><pid>-…`` (as :func:`tmp_path` names them)
+    in ``folder`` whose process is gone (killed mid-write): what is left there is then only
+    what was published."""
     import shutil
 
-    for tmp in Path(folder).glob(f"{TMP_PREFIX}*"):
-        pid = tmp.name[len(TMP_PREFIX):].split("-", 1)[0]
+    for tmp in Path(folder).glob(f"{prefix}*"):
+        pid = tmp.name[len(prefix):].split("-", 1)[0]
         if not pid.isdigit() or int(pid) == os.getpid() or tmp.is_symlink():
             continue
         try:

@@ -604,6 +604,10 @@ def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[
     return _obs_space(version.spec["obs"]), _box(version.spec["action"])
 
 
+EXPORT_TMP = ".tmp-irpo-"
+"""The prefix of an export's temporary folder in a Minari root (then its pid)."""
+
+
 def _export_bytes(version: Version) -> int:
     """A generous estimate of the bytes an export writes: every stored value of every step and
     final observation at 8 bytes (HDF5 and Arrow store them uncompressed), doubled."""
@@ -623,27 +627,6 @@ def _check_space(version: Version, root: Path) -> None:
     if need > free:
         raise InvalidData(f"exporting {version.label} needs about {need / 1e6:,.0f} MB and "
                           f"{root} has {free / 1e6:,.0f} MB free; nothing was written")
-
-
-def _remove_stale_exports(root: Path) -> None:
-    """Remove the temporary folders of exports whose process is gone (killed, or ended by a
-    full disk), so that a Minari root is left as Minari knows it."""
-    for tmp in root.glob(".tmp-irpo-*"):
-        parts = tmp.name.split("-")
-        pid = int(parts[2]) if len(parts) > 3 and parts[2].isdigit() else None
-        if pid is not None and pid != os.getpid() and not _alive(pid) and tmp.is_dir() \
-                and not tmp.is_symlink():
-            shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _registered(spec) -> bool:
@@ -799,9 +782,9 @@ def export_minari(
             "(e.g. bump its -vN) or pass --overwrite"
         )
     final.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale_exports(final.parent)
+    fsutil.remove_dead_temporaries(final.parent, EXPORT_TMP)  # of exports killed mid-write
     _check_space(version, final.parent)
-    tmp = final.parent / f".tmp-irpo-{os.getpid()}-{uuid.uuid4().hex[:12]}"
+    tmp = final.parent / f"{EXPORT_TMP}{os.getpid()}-{uuid.uuid4().hex[:12]}"
     tmp.mkdir()
     try:
         with warnings.catch_warnings():
