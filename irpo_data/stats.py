@@ -59,12 +59,12 @@ def stats(version: Version) -> dict[str, Any]:
 
 
 def _cells_with_success(eps) -> int:
-    """Cells with at least one successful demo (``goals_covered`` counts any demo)."""
-    keys = eps.column("goal_key").to_numpy(zero_copy_only=False)
-    ok = eps.column("success").to_numpy(zero_copy_only=False).astype(bool)
-    known = np.array([k is not None for k in keys], dtype=bool) if keys.dtype == object else \
-        ~np.isnan(keys.astype(float)) if keys.dtype.kind == "f" else np.ones(len(keys), bool)
-    return int(np.unique(keys[ok & known]).size)
+    """Cells with at least one successful demo (``goals_covered`` counts any demo): the goal
+    keys of the successful episodes, counted as ``goals_covered`` counts all of them."""
+    import pyarrow.compute as pc
+
+    keys = eps.filter(pc.fill_null(eps.column("success"), False)).column("goal_key")
+    return int(np.unique(keys.drop_null().to_numpy()).size)
 
 
 def difficulty_histogram(version: Version, bins: int = DIFFICULTY_BINS) -> dict[str, list] | None:
