@@ -291,19 +291,12 @@ def evaluate_policy(
     """Success rate, return and length (mean ± std) of deterministic rollouts over goals, kept
     in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from).
     ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
-    from irpo_train.evaluate import summarise
-    from irpo_train.rollout import ActorSpec, check_workers, choose_goals, rollout
-
     record = store.policies.get(policy)
     task = task or record.task
     if record.task != task:
         raise SchemaMismatch(f"policy {policy} was trained for task {record.task!r}, not {task!r}")
-    keys = choose_goals(load_task(task), goals, seed, store)
-    check_workers(workers)
-    spec = ActorSpec("policy", str(record.folder), f"policy:{record.id}")
-    with _progress(reporter, progress, "eval", len(keys)) as bar:
-        result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
-    metrics = summarise(result.episodes, result.stats.tried)
+    metrics = _deterministic_metrics(task, record.folder, record.id, goals, seed, workers,
+                                     reporter, progress, store)
     try:
         store.record_eval(policy=record.id, task=task, goals=goals, seed=seed, metrics=metrics,
                           run=run, step=step)
@@ -322,27 +315,36 @@ def evaluate_policy_folder(folder, goals: str = "grid", *, task: str | None = No
     """:func:`evaluate_policy` of a policy folder outside any store (a stored policy's folder
     copied out: ``weights.pt``, ``policy.json``, ``card.json``), every file checked against its
     card first. Nothing is recorded."""
+    import json
     from pathlib import Path
 
     from irpo_data.policies import check_policy_files
-    from irpo_train.evaluate import summarise
-    from irpo_train.rollout import ActorSpec, check_workers, choose_goals, rollout
 
     folder = Path(folder)
     check_policy_files(folder)
-    import json
-
     card = json.loads((folder / "card.json").read_text())
     task = task or card.get("task")
     if card.get("task") != task:
         raise SchemaMismatch(f"policy {folder} was trained for task {card.get('task')!r}, "
                              f"not {task!r}")
-    keys = choose_goals(load_task(task), goals, seed)
+    metrics = _deterministic_metrics(task, folder, card["id"], goals, seed, workers, reporter)
+    return metrics | {"policy": card["id"], "task": task}
+
+
+def _deterministic_metrics(task: str, folder, policy_id: str, goals: str, seed: int,
+                           workers: int, reporter: Reporter | None,
+                           progress: Callable | None = None, store=None) -> dict[str, Any]:
+    """:func:`irpo_train.evaluate.summarise` of the policy in ``folder`` on ``goals``, one
+    deterministic episode per goal (the one body of both evaluations above)."""
+    from irpo_train.evaluate import summarise
+    from irpo_train.rollout import ActorSpec, check_workers, choose_goals, rollout
+
+    keys = choose_goals(load_task(task), goals, seed, store)
     check_workers(workers)
-    spec = ActorSpec("policy", str(folder), f"policy:{card['id']}")
-    with _progress(reporter, None, "eval", len(keys)) as bar:
+    spec = ActorSpec("policy", str(folder), f"policy:{policy_id}")
+    with _progress(reporter, progress, "eval", len(keys)) as bar:
         result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
-    return summarise(result.episodes, result.stats.tried) | {"policy": card["id"], "task": task}
+    return summarise(result.episodes, result.stats.tried)
 
 
 def record_demos(store, task: str, demonstrator: str = "pid", goals: str = "grid", *,
