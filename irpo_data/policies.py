@@ -199,7 +199,7 @@ def check_policy_files(folder: str | Path) -> None:
     lists must be a plain file of that sha256. Every load of a stored policy calls this, so
     weights copied in from another policy are never used under this policy's id."""
     folder = Path(folder)
-    label = f"policies/{folder.name[:12]}…"
+    label = f"policies/{folder.name[:12]}…" if is_id(folder.name) else str(folder)
     try:
         card = fsutil.parse_json((folder / "card.json").read_bytes())
     except FileNotFoundError:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from irpo_data.errors import InvalidData, SchemaMismatch
+from irpo_data.errors import InvalidData, PolicyNotFound, SchemaMismatch
 from irpo_data.goals import load_task
 from irpo_data.policies import PolicyRecord
 from irpo_train.progress import Reporter
@@ -321,6 +321,8 @@ def evaluate_policy_folder(folder, goals: str = "grid", *, task: str | None = No
     from irpo_data.policies import check_policy_files
 
     folder = Path(folder)
+    if not folder.is_dir():
+        raise PolicyNotFound(f"no policy folder {folder}")
     check_policy_files(folder)
     card = json.loads((folder / "card.json").read_text())
     task = task or card.get("task")

@@ -360,6 +360,8 @@ def test_a_policy_folder_copied_out_evaluates_without_the_store(trained, tmp_pat
     keys = ("success_rate", "return_mean", "length_mean")
     assert {k: json.loads(out.stdout)[k] for k in keys} == {
         k: json.loads(inside.stdout)[k] for k in keys}
+    one_error_line(runner.invoke(app, ["eval", "--policy", str(tmp_path / "nope"), "--goals",
+                                       "keys:1"]), 3, f"no policy folder {tmp_path / 'nope'}")
     (folder / "weights.pt").write_bytes((folder / "weights.pt").read_bytes()[:-8])
     one_error_line(runner.invoke(app, ["eval", "--policy", str(folder), "--goals", "keys:1"]),
                    10, "does not match the sha256 its card pins")
