@@ -33,7 +33,7 @@ from _timing import best_of  # bench/ is on sys.path when run as a script
 
 import irpo_data
 from irpo_data import Episode
-from irpo_data.goals import load_task
+from irpo_data.task.card import load_task
 
 BASE_EPISODES, BASE_LENGTH = 10_184, 282
 NEW_EPISODES, NEW_LENGTH = 24_924, 125

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from irpo_data.goals import load_task
+from irpo_data.task.card import load_task
 from irpo_train.tasks import make_demonstrator, make_env
 
 PAPER_REACH = (2621, 43.03)

@@ -11,9 +11,9 @@ exports it as a Minari hdf5 dataset (Minari's arrow writer is O(N^2) in episodes
 * copy:   ``numpy.copy`` of the same obs and action arrays (memory speed),
 
 each the best of ``--repeat`` runs, and prints the ratios (targets: minari/ours >= 20,
-copy/ours >= 0.5). Every read is verified (:mod:`irpo_data.segments`): a warm one checks stamps;
-it also prints what a read costs in a new process (stamps read from disk) and the very first read
-(the segment hashed, its Arrow copy made and hashed), as multiples of a warm read.
+copy/ours >= 0.5). Every read is verified (:mod:`irpo_data.core.segments`): a warm one checks
+stamps; it also prints what a read costs in a new process (stamps read from disk) and the very
+first read (the segment hashed, its Arrow copy made and hashed), as multiples of a warm read.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from _timing import best_of  # bench/ is on sys.path when run as a script
 
 import irpo_data
 from irpo_data import Episode
+from irpo_data.core.segments import forget_checks
 from irpo_data.interop.minari import export_minari
-from irpo_data.segments import forget_checks
 
 
 def synthetic_episodes(steps: int, length: int, seed: int = 0) -> list[Episode]:
@@ -62,7 +62,7 @@ def load_minari(dataset_id: str) -> dict[str, np.ndarray]:
 
 def diagnose(store: irpo_data.Store, v: irpo_data.Version, repeat: int) -> None:
     """to_numpy's stages, each as a fraction of one whole to_numpy call."""
-    from irpo_data.schema import column_to_numpy
+    from irpo_data.core.schema import column_to_numpy
 
     seg = v.episodes().column("segment")[0].as_py()
     table = store.segment_table(seg)

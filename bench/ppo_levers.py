@@ -43,7 +43,7 @@ def _parse_variant(text: str, args) -> tuple[str, dict]:
 def _base_policy(store, args) -> str:
     try:
         return store.policies.get("levers_bc").id
-    except irpo_data.errors.IrpoError:
+    except irpo_data.base.errors.IrpoError:
         pass
     spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
     d0, _ = record(store, "reach", spec, args.demo_goals, seed=args.seed, workers=args.workers,

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 import irpo_data
-from irpo_data.errors import IrpoError
+from irpo_data.base.errors import IrpoError
 from irpo_train.rollout import ActorSpec, record
 from irpo_train.train import (
     evaluate_policy,

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import irpo_data
-from irpo_data.stats import stats
+from irpo_data.ops.stats import stats
 from irpo_train.rollout import ActorSpec, record
 from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
 
@@ -32,7 +32,7 @@ def _demos_and_bc(root: Path, args):
         store = irpo_data.open_store(root)
         try:
             return store, store.get("D_E"), store.policies.get("bc_D_E")
-        except irpo_data.errors.IrpoError:
+        except irpo_data.base.errors.IrpoError:
             pass
     else:
         store = irpo_data.init_store(root)

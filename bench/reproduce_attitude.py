@@ -74,12 +74,12 @@ def play_demos(store, args) -> dict:
 
     try:
         flights = store.get("play")
-    except irpo_data.errors.NotFound:
+    except irpo_data.base.errors.NotFound:
         flights, _ = record_play(store, "attitude", args.play_episodes, args.play_seconds,
                                  seed=args.seed, workers=args.workers, name="play")
     try:
         demos = store.get("play_demos")
-    except irpo_data.errors.NotFound:
+    except irpo_data.base.errors.NotFound:
         demos, _ = store.relabel(flights, name="play_demos")
     params = demos.manifest["op"]["params"]
     print(f"  play: {len(flights)} flights, {params['play_hours']:.2f} h -> {len(demos)} demos "

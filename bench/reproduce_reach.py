@@ -35,10 +35,11 @@ from dataclasses import asdict
 from pathlib import Path
 
 import irpo_data
-from irpo_data.errors import IrpoError
+from irpo_data.base.errors import IrpoError
 from irpo_train.cycle import CycleConfig, load_run, resume, run_cycle
 from irpo_train.report import report
 from irpo_train.rollout import ActorSpec, record
+from irpo_train.task import Task
 from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
 
 PAPER = {"bc": -42.68, "fixed": -10.39, "irpo": -5.32, "demos": 2621, "length": 43.03}
@@ -65,7 +66,8 @@ def _fixed_steps(args) -> int:
     included when the preset's warm-up is separate (so both arms step the envs as often)."""
     from irpo_train.kl_ppo import warmup_timesteps
 
-    config = _config(args).ppo_config(1)
+    config = _config(args)
+    config = config.ppo_config(1, Task.of(config.task))
     steps = args.ppo_steps * args.iterations
     if config.warmup_mode == "separate":  # IRPO warms up K times, the fixed arm once
         rollout = config.n_steps * config.n_envs
@@ -111,7 +113,7 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
             bc = train_bc_on(store, d0.id, config.task, seed=config.seed + 1,
                              epochs=config.bc_epochs, name="fixed_bc").id
         print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
-    ppo = config.ppo_config(1)
+    ppo = config.ppo_config(1, Task.of(config.task))
     folder = store.root / "checkpoints" / "fixed_kl"
     fixed = train_ppo_from(store, bc, config.task, name="fixed_kl", preset=args.preset,
                            kl_coef=args.lam, learning_rate=args.ppo_lr,

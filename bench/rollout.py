@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 import irpo_data
-from irpo_data.goals import load_task
-from irpo_train.rollout import ActorSpec, choose_goals, record
+from irpo_data.task.card import load_task
+from irpo_train.rollout import ActorSpec, record
+from irpo_train.task import choose_goals
 from irpo_train.tasks import make_demonstrator, make_env
 
 

@@ -1,8 +1,8 @@
 """The ``irpo-data`` command line. Each command parses, calls one library function, renders.
 
-Library errors (:class:`irpo_data.errors.IrpoError`) become one line on stderr and a non-zero exit
-in :class:`_Group`, the one place that does it. Data commands never import torch: the trainer
-commands import ``irpo_train`` inside their bodies.
+Library errors (:class:`irpo_data.base.errors.IrpoError`) become one line on stderr and a
+non-zero exit in :class:`_Group`, the one place that does it. Data commands never import torch:
+the trainer commands import ``irpo_train`` inside their bodies.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from irpo_cli.output import (
     format_option,
     short,
 )
-from irpo_data.errors import IrpoError
+from irpo_data.base.errors import IrpoError
 
 
 class _Group(TyperGroup):
@@ -69,7 +69,7 @@ plot_app = typer.Typer(help="PNG plots of a version's goals and of PPO learning 
 
 def _print_version(value: bool) -> None:
     if value:
-        from irpo_data.manifest import code_version
+        from irpo_data.core.manifest import code_version
 
         typer.echo(f"irpo-data {code_version()}")
         raise typer.Exit()
@@ -404,7 +404,7 @@ def sql(
 
     A query past --timeout or --memory-limit is stopped with one line; Ctrl-C stops it at once.
     """
-    from irpo_data.sandbox import QueryLimits
+    from irpo_data.base.sandbox import QueryLimits
 
     limits = QueryLimits(timeout_s=timeout, memory_limit=memory_limit)
     s = _open(store)
@@ -455,7 +455,7 @@ def plot_curves(policies: Annotated[list[str], typer.Argument(
                 store: StoreOpt = None) -> None:
     """PPO learning curves: success, return, length, σ, |μ|, KL to π_ref, λ, entropy and the
     explained variance of V(s) at every scored checkpoint (train ppo --select-every N)."""
-    from irpo_data.plots import plot_policy_curves
+    from irpo_data.views.plots import plot_policy_curves
 
     err_console.print(f"wrote {plot_policy_curves(_open(store), policies, out)}")
 

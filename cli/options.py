@@ -90,8 +90,8 @@ def option(of: tuple[str, str], name: str, *flags: str, note: str = "",
 def preset_note(name: str, task: str = "reach") -> str:
     """``(default: the preset's; reach authors: 8, paper: 1)``: the card's preset values of
     KLPPOConfig field ``name``, else the dataclass's default."""
-    from irpo_data.errors import IrpoError
-    from irpo_data.goals import load_task
+    from irpo_data.base.errors import IrpoError
+    from irpo_data.task.card import load_task
 
     try:  # help text only: a card folder without this task (IRPO_TASKS) must not stop the CLI
         raw = load_task(task).raw.get("ppo", {})

@@ -117,7 +117,7 @@ def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
         import pyarrow.parquet as pq
 
         if out is None:
-            from irpo_data.errors import InvalidData
+            from irpo_data.base.errors import InvalidData
 
             raise InvalidData("--format parquet needs --out FILE (Parquet is not written to a "
                               "terminal)")
@@ -292,7 +292,7 @@ def _atomic(out: Path, write) -> None:
     ``out`` is a regular file or nothing yet: a device, FIFO, socket or folder there is refused
     (a rename would replace it). A symlink is written through: its target is replaced, the link
     stays. A failed write (a full disk, no permission) is one line, with the temporary removed."""
-    from irpo_data.errors import InvalidData
+    from irpo_data.base.errors import InvalidData
 
     out = output_target(Path(out))
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
@@ -307,8 +307,8 @@ def _atomic(out: Path, write) -> None:
 
 def output_target(out: Path) -> Path:
     """The regular file that ``--out`` names (a symlink's target), or one clear error
-    (:func:`irpo_data.fsutil.regular_output`, which plots use too)."""
-    from irpo_data.fsutil import regular_output
+    (:func:`irpo_data.base.fsutil.regular_output`, which plots use too)."""
+    from irpo_data.base.fsutil import regular_output
 
     return regular_output(Path(out))
 
@@ -329,7 +329,7 @@ class _LineBar:
 
     def __init__(self, label: str, total: int | None, unit: str):
         self.label, self.total, self.unit = label, total, unit
-        from irpo_data.fsutil import env_seconds
+        from irpo_data.base.fsutil import env_seconds
 
         self.every = env_seconds("IRPO_PROGRESS_EVERY", LINE_EVERY_S)
         self.start = self.last = time.monotonic()

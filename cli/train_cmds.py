@@ -143,7 +143,7 @@ def rollout(
     """Roll out a stored policy over goals -> a new version (D'_k), lineage to the policy; or,
     with --actor play, record free flights of the task's play actor (relabel turns them into
     demonstrations)."""
-    from irpo_data.errors import InvalidData
+    from irpo_data.base.errors import InvalidData
     from irpo_train.train import record_play, record_rollout
 
     if actor == "play":
@@ -320,7 +320,7 @@ def policies(fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = Non
 
 
 def _parse_lambdas(text: str) -> list[float]:
-    from irpo_data.errors import InvalidData
+    from irpo_data.base.errors import InvalidData
 
     try:
         return [float(x) for x in text.split(",") if x.strip()]
@@ -423,7 +423,7 @@ def cycle(
     store: StoreOpt = None,
 ) -> None:
     """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
-    from irpo_data.errors import InvalidData
+    from irpo_data.base.errors import InvalidData
     from irpo_train.cycle import CycleConfig, new_run, resume
 
     s = _open(store)

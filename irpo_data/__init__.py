@@ -6,9 +6,9 @@
 >>> arrays = v.to_numpy(["obs", "action"])
 """
 
-from irpo_data.episode import Episode
-from irpo_data.errors import IrpoError
+from irpo_data.base.errors import IrpoError
+from irpo_data.core.episode import Episode
+from irpo_data.core.version import Version
 from irpo_data.store import Store, init_store, open_store
-from irpo_data.version import Version
 
 __all__ = ["Episode", "IrpoError", "Store", "Version", "init_store", "open_store"]

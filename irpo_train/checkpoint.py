@@ -31,8 +31,8 @@ from typing import Any, Protocol
 import numpy as np
 import torch as th
 
-from irpo_data import fsutil
-from irpo_data.errors import IntegrityError, InvalidData
+from irpo_data.base import fsutil
+from irpo_data.base.errors import IntegrityError, InvalidData
 
 STATE_FILE = "state.json"
 TENSORS_FILE = "tensors.pt"

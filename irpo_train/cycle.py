@@ -24,10 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from irpo_data import fsutil
-from irpo_data.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
-from irpo_data.refs import check_run_id, next_run_id, run_ids
+from irpo_data.base import fsutil
+from irpo_data.base.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
+from irpo_data.core.refs import check_run_id, next_run_id, run_ids
 from irpo_train.progress import Reporter
+from irpo_train.task import Task
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
@@ -110,18 +111,14 @@ class CycleConfig:
         values = {RENAMED.get(k, k): v for k, v in values.items()}
         return cls(**values)
 
-    def select_keys(self) -> str:
+    def select_keys(self, task: Task) -> str:
         """``select_goals`` as PPO's selection takes it: ``cycle`` becomes the cycle's cells, at
         most :data:`SELECT_GOALS_MAX` of them (a sample seeded by the cycle's seed)."""
         if self.select_goals != "cycle":
             return self.select_goals
-        from irpo_data.goals import load_task
-        from irpo_train.rollout import choose_goals
-
-        card = load_task(self.task)
-        if card.grid is None:  # one goal: its episodes, as many as the cycle's
+        if task.grid is None:  # one goal: its episodes, as many as the cycle's
             return self.goals
-        keys = np.asarray(choose_goals(card, self.goals, self.seed))
+        keys = np.asarray(task.goal_keys(self.goals, self.seed))
         if len(keys) > SELECT_GOALS_MAX:  # a seeded sample of them: scoring stays cheap
             keys = np.sort(np.random.default_rng(self.seed).choice(keys, SELECT_GOALS_MAX,
                                                                    replace=False))
@@ -136,16 +133,15 @@ class CycleConfig:
                 "seed": self.seed + k, "checkpoint_every": self.checkpoint_every,
                 "log_std_floor": self.log_std_floor, "device": self.device}
 
-    def ppo_config(self, k: int):
+    def ppo_config(self, k: int, task: Task):
         """The KL-PPO settings of iteration ``k``: the preset with this cycle's overrides."""
-        from irpo_train.train import ppo_config
-
-        return ppo_config(self.task, self.preset, **self.ppo_overrides(k))
+        return task.ppo_config(self.preset, **self.ppo_overrides(k))
 
     def lam(self, k: int) -> float:
         return self.kl_coef[0] if len(self.kl_coef) == 1 else self.kl_coef[k - 1]
 
-    def check(self) -> None:
+    def check(self) -> Task:
+        """Refuse bad settings before any work; returns the cycle's task."""
         if not isinstance(self.seed, int) or not 0 <= self.seed <= 2**31 - 1:
             raise InvalidData(f"--seed must be between 0 and {2**31 - 1}, got {self.seed}")
         if self.iterations < 1:
@@ -167,26 +163,26 @@ class CycleConfig:
                            and int(self.rollout_goals[counted[prefix]:]) >= 1):
             raise InvalidData(f"--rollout-goals takes cycle, uncovered, uncovered:N, worst:N "
                               f"(N >= 1) or goals, not {self.rollout_goals!r}")
-        from irpo_data.goals import load_task
-        from irpo_data.indicators import indicator_sql
+        from irpo_data.task.indicators import indicator_sql
         from irpo_train.kl_ppo import check_log_std_floor
-        from irpo_train.rollout import EXECUTORS, choose_goals
+        from irpo_train.rollout import EXECUTORS
 
         check_log_std_floor(self.log_std_floor)
-        self.ppo_config(1)  # refuses bad PPO settings (a budget that is all warm-up, …)
-        card = load_task(self.task)
+        task = Task.of(self.task)
+        self.ppo_config(1, task)  # refuses bad PPO settings (a budget that is all warm-up, …)
         if self.rollout_goals not in ("cycle", "uncovered") and not prefix:
-            choose_goals(card, self.rollout_goals, self.seed)  # refuses bad goals now
-        if self.rollout_goals != "cycle" and card.grid is None:
+            task.goal_keys(self.rollout_goals, self.seed)  # refuses bad goals now
+        if self.rollout_goals != "cycle" and task.grid is None:
             raise InvalidData(f"--rollout-goals {self.rollout_goals} needs goal cells; task "
                               f"{self.task!r} has a single goal")
-        choose_goals(card, self.goals, self.seed)
+        task.goal_keys(self.goals, self.seed)
         if self.select_every:
-            choose_goals(card, self.select_keys(), self.seed)
+            task.goal_keys(self.select_keys(task), self.seed)
         if self.f is not None:
             indicator_sql(self.f)
         if self.executor not in EXECUTORS:
             raise InvalidData(f"unknown executor {self.executor!r}; use {' or '.join(EXECUTORS)}")
+        return task
 
 
 Notify = Callable[[str], None]
@@ -210,18 +206,17 @@ def quickstart_config() -> CycleConfig:
 
 def new_run(store, config: CycleConfig) -> str:
     """Create ``runs/run-N.json`` for ``config``; returns the run id."""
-    from irpo_data.goals import load_task
-    from irpo_data.manifest import now
+    from irpo_data.core.manifest import now
 
-    config.check()
-    card = load_task(config.task)
+    task = config.check()
+    store.check_writable()
     if config.start is None:
         from irpo_train.tasks import DEMONSTRATORS
 
         if config.task not in DEMONSTRATORS:
             raise InvalidData(f"task {config.task!r} has no demonstrator: pass --from VERSION "
                               "(its D_E, imported from D4RL or Minari)")
-    config.f = config.f or card.default_f
+    config.f = config.f or task.card.default_f
     if config.start is not None:
         v = store.get(config.start)
         if v.task != config.task:
@@ -244,7 +239,7 @@ def load_run(store, run_id: str) -> dict[str, Any]:
     path = store.root / "runs" / f"{check_run_id(run_id, known)}.json"
     if not path.is_file() or path.is_symlink():
         raise RunNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
-    from irpo_data.records import run_problem
+    from irpo_data.core.records import run_problem
 
     try:
         run = fsutil.parse_json(path.read_bytes())
@@ -272,7 +267,7 @@ def resume(store, run_id: str, notify: Notify | None = None,
 
     One process at a time: a second ``resume`` of the same run is refused in one line naming
     the process that holds it (two would each redo the unfinished step)."""
-    from irpo_data.errors import StoreLocked
+    from irpo_data.base.errors import StoreLocked
 
     load_run(store, run_id)  # an unknown run is named before any lock file is made
     path = store.root / "runs" / f"{run_id}.lock"
@@ -308,6 +303,7 @@ def run_cycle(store, config: CycleConfig, notify: Notify | None = None,
 class _Runner:
     def __init__(self, store, run, config: CycleConfig, notify: Notify, progress: Reporter):
         self.store, self.run_file, self.config = store, run, config
+        self.task = Task.of(config.task)  # resolved once, passed to every step
         self.notify, self.progress = notify, progress
         self.done = {(s["iteration"], s["kind"]): s for s in run["steps"]}
 
@@ -328,10 +324,7 @@ class _Runner:
         return record
 
     def goal_count(self) -> int:
-        from irpo_data.goals import load_task
-        from irpo_train.rollout import choose_goals
-
-        return len(choose_goals(load_task(self.config.task), self.config.goals, self.config.seed))
+        return len(self.task.goal_keys(self.config.goals, self.config.seed))
 
     def existing_version(self, name: str) -> str | None:
         try:
@@ -376,7 +369,7 @@ class _Runner:
         c = self.config
         spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
         with self.progress.rollout("demos", self.goal_count()) as bar:
-            version, stats = record(self.store, c.task, spec, c.goals, seed=c.seed,
+            version, stats = record(self.store, self.task, spec, c.goals, seed=c.seed,
                                     workers=c.workers, name=name, op="demos", progress=bar,
                                     executor=c.executor)
         if version is None:
@@ -390,7 +383,7 @@ class _Runner:
         name = self.name(k, "bc")
         found = self.existing_policy(name)
         if found is None:
-            found = train_bc_on(self.store, dataset, self.config.task, name=name,
+            found = train_bc_on(self.store, dataset, self.task, name=name,
                                 epochs=self.config.bc_epochs, seed=self.config.seed + k,
                                 device=self.config.device, reporter=self.progress).id
         return {"output": found, "name": name, "dataset": dataset}
@@ -404,9 +397,9 @@ class _Runner:
         if found is None:
             callback = self.progress.ppo(f"PPO {k}")
             folder = self.store.root / "runs" / f"{self.run_file['id']}.ckpt" / f"ppo-{k}"
-            found = train_ppo_from(self.store, init, c.task, name=name, preset=c.preset,
-                                   train_goals=self.train_goals(),
-                                   select_every=c.select_every, select_goals=c.select_keys(),
+            found = train_ppo_from(self.store, init, self.task, name=name, preset=c.preset,
+                                   train_goals=self.train_goals(), select_every=c.select_every,
+                                   select_goals=c.select_keys(self.task),
                                    callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
                                    notify=self.notify, **c.ppo_overrides(k)).id
@@ -415,9 +408,7 @@ class _Runner:
     def train_goals(self) -> str | None:
         """PPO's training goals: the cycle's cells, unless ``ppo_goals`` is ``env`` or the task
         has one goal."""
-        from irpo_data.goals import load_task
-
-        grid = load_task(self.config.task).grid
+        grid = self.task.grid
         return self.config.goals if self.config.ppo_goals == "cycle" and grid else None
 
     def evaluate(self, policy: str, step: str) -> dict[str, Any]:
@@ -425,31 +416,28 @@ class _Runner:
 
         c = self.config
         with self.progress.rollout("eval", self.goal_count()) as bar:
-            result = evaluate_policy(self.store, policy, c.task, c.goals, seed=c.seed,
+            result = evaluate_policy(self.store, policy, self.task, c.goals, seed=c.seed,
                                      workers=c.workers, progress=bar, run=self.run_file["id"],
                                      step=step)
         return {"policy": policy, "metrics": result}
 
     def rollout_goals(self, k: int, dataset: str) -> str:
-        """The goals of D'_k: the cycle's, a goal set of D_{k-1} (:mod:`irpo_data.goalsets`),
+        """The goals of D'_k: the cycle's, a goal set of D_{k-1} (:mod:`irpo_data.ops.goalsets`),
         or goals of their own (``sample:N`` drawn anew each iteration, with seed + k)."""
-        from irpo_data.goals import load_task
-        from irpo_train.rollout import choose_goals
-
         c = self.config
         if c.rollout_goals == "cycle":
             return c.goals
         if c.rollout_goals.startswith(("uncovered", "worst:")):
             return f"{c.rollout_goals}:{dataset}"  # uncovered[:N], worst:N
         if c.rollout_goals.startswith("sample:"):
-            keys = choose_goals(load_task(c.task), c.rollout_goals, c.seed + k)
+            keys = self.task.goal_keys(c.rollout_goals, c.seed + k)
             return "keys:" + ",".join(str(int(x)) for x in keys)
         return c.rollout_goals  # grid, keys:…
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass
         over the goals."""
-        from irpo_train.rollout import ActorSpec, choose_goals, record_evaluated
+        from irpo_train.rollout import ActorSpec, record_evaluated
 
         name = self.name(k, "rollout")
         found = self.existing_version(name)
@@ -461,13 +449,11 @@ class _Runner:
         rec = self.store.policies.get(policy)
         spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
         # single-goal tasks report no success: their D'_k is every episode, boosted by return
-        from irpo_data.goals import load_task
-
-        keep = "successful" if load_task(c.task).grid is not None else "all"
-        total = len(choose_goals(load_task(c.task), goals, c.seed, self.store))
+        keep = "successful" if self.task.grid is not None else "all"
+        total = len(self.task.goal_keys(goals, c.seed, self.store))
         with self.progress.rollout(f"rollout {k}", total) as bar:
             version, stats, metrics = record_evaluated(
-                self.store, c.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
+                self.store, self.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
                 like=self.store.get(dataset).spec, max_steps=c.rollout_steps,
                 order_seed=c.seed + k)

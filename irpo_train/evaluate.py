@@ -17,32 +17,12 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 
-from irpo_data import Episode
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
+from irpo_train.metrics import summarise
 from irpo_train.rollout import PolicyActor, run_episode
 from irpo_train.spaces import check_sorted
 
 Policy = BasePolicy | Callable[[Any], np.ndarray]
-
-
-def summarise(episodes: Sequence[Episode], tried: int | None = None) -> dict[str, Any]:
-    """``success_rate`` (over ``tried`` episodes, default all; None if no episode reports
-    ``is_success``), ``return_mean``/``return_std``, ``length_mean``/``length_std``,
-    ``episodes``."""
-    tried = len(episodes) if tried is None else tried
-    returns = [float(np.sum(e.reward, dtype=np.float64)) for e in episodes]
-    lengths = [e.length for e in episodes]
-    reported = [bool(e.success) for e in episodes if e.success is not None]
-    nan = float("nan")
-    return {
-        "success_rate": float(np.sum(reported)) / tried if reported and tried else None,
-        "return_mean": float(np.mean(returns)) if returns else nan,
-        "return_std": float(np.std(returns)) if returns else nan,
-        "length_mean": float(np.mean(lengths)) if lengths else nan,
-        "length_std": float(np.std(lengths)) if lengths else nan,
-        "episodes": len(episodes),
-        "tried": tried,
-    }
 
 
 def evaluate(

@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.distributions import Normal
 from torch.nn import functional as F
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.policy_io import policy_kwargs, policy_spec
 from irpo_train.spaces import check_sorted
 

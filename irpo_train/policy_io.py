@@ -12,7 +12,7 @@ Layout of an artifact folder (the store keeps one under ``policies/<id>/``)::
 
 ``policy.json`` is written last, so a folder without it is not an artifact. Loading checks the
 sha256 of ``weights.pt`` before reading it: a truncated or altered file raises
-:class:`~irpo_data.errors.IntegrityError`.
+:class:`~irpo_data.base.errors.IntegrityError`.
 
 The ``spec`` is also how the trainers build policies (:func:`new_spec`, :func:`build_policy`), so a
 policy that BC trains, PPO fine-tunes and this module reloads is the same class with the same
@@ -37,8 +37,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 
-from irpo_data import fsutil
-from irpo_data.errors import IntegrityError, InvalidData
+from irpo_data.base import fsutil
+from irpo_data.base.errors import IntegrityError, InvalidData
 
 FORMAT = "irpo-policy/1"
 WEIGHTS_FILE = "weights.pt"
@@ -263,8 +263,8 @@ def _first_line(e: BaseException) -> str:
 def load_policy(folder: str | Path, device: str = "cpu") -> ActorCriticPolicy:
     """Rebuild the policy saved in ``folder``, in eval mode. A stored policy (a folder with a
     card) has every file checked against its card first
-    (:func:`irpo_data.policies.check_policy_files`); then the weights' sha256 is checked."""
-    from irpo_data.policies import check_policy_files
+    (:func:`irpo_data.core.policies.check_policy_files`); then the weights' sha256 is checked."""
+    from irpo_data.core.policies import check_policy_files
 
     folder = Path(folder)
     if (folder / "card.json").exists() or os.path.islink(folder / "card.json"):

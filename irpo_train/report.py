@@ -1,7 +1,7 @@
 """A cycle's report: per iteration the paper's columns, as records and PNG plots.
 
 Demonstrations (quantity, length mean ± std, smoothness, coverage of the grid) come from
-:func:`irpo_data.stats.stats` of the versions the run names; policy figures from its eval steps.
+:func:`irpo_data.ops.stats.stats` of the versions the run names; policy figures from its eval steps.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from irpo_data.stats import stats
+from irpo_data.ops.stats import stats
 from irpo_train.cycle import load_run
 
 

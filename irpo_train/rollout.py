@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 
 from irpo_data import Episode
-from irpo_data.errors import InvalidData, SchemaMismatch
-from irpo_data.goals import TaskCard, load_task
+from irpo_data.base.errors import InvalidData, SchemaMismatch
+from irpo_data.task.card import TaskCard
+from irpo_train.task import Task
 
 Progress = Callable[["RolloutStats"], None]
 
@@ -62,43 +63,6 @@ class RolloutResult:
     stats: RolloutStats = field(default_factory=RolloutStats)
 
 
-def choose_goals(card: TaskCard, goals: str, seed: int = 0, store=None) -> np.ndarray:
-    """``grid``: every cell in key order; ``sample:N``: N distinct cells drawn with ``seed``;
-    ``keys:a,b,c``: those cells; with a ``store``, ``uncovered:VERSION`` and
-    ``worst:N:VERSION`` (:mod:`irpo_data.goalsets`). Returns goal keys."""
-    from irpo_data.goalsets import goal_set_keys, is_goal_set
-
-    if is_goal_set(goals):
-        if store is None:
-            raise InvalidData(f"--goals {goals!r} names a version; it needs the store")
-        keys = goal_set_keys(store, card, goals, seed=seed)
-        if keys.size == 0:
-            raise InvalidData(f"--goals {goals!r} names no cell: there is nothing to roll out")
-        return keys
-    if card.grid is None:
-        if goals not in ("grid", "single") and not goals.startswith("sample:"):
-            raise InvalidData(f"task {card.name!r} has a single goal; use --goals sample:N")
-        n = _count(goals) if goals.startswith("sample:") else 1
-        return np.arange(n, dtype=np.int64)
-    size = card.grid.size
-    if goals == "grid":
-        return np.arange(size, dtype=np.int64)
-    if goals.startswith("sample:"):
-        n = _count(goals)
-        if not 0 < n <= size:
-            raise InvalidData(f"sample size {n} is outside 1..{size} (the grid's cells)")
-        return np.sort(np.random.default_rng(seed).choice(size, n, replace=False))
-    if goals.startswith("keys:"):
-        try:
-            keys = np.array([int(k) for k in goals[5:].split(",") if k], dtype=np.int64)
-        except ValueError:
-            raise InvalidData(f"bad --goals {goals!r}; keys:a,b,… takes cell numbers") from None
-        if keys.size == 0 or keys.min() < 0 or keys.max() >= size:
-            raise InvalidData(f"goal keys must be in 0..{size - 1}")
-        return keys
-    raise InvalidData(f"bad --goals {goals!r}; use grid, sample:N or keys:a,b,…")
-
-
 class PolicyActor:
     """obs -> action of an SB3 policy, fed the project's flat observation layout
     (:mod:`irpo_train.spaces`); ``reset()`` draws new gSDE noise for stochastic actions."""
@@ -119,26 +83,17 @@ class PolicyActor:
         return action
 
 
-def _count(goals: str) -> int:
-    try:
-        return int(goals.split(":", 1)[1])
-    except ValueError:
-        raise InvalidData(f"bad --goals {goals!r}; sample:N takes a number") from None
-
-
-def make_actor(task: str, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
+def make_actor(task: Task, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
     """obs -> action for a demonstrator or a stored policy."""
     if spec.kind == "demonstrator":
-        from irpo_train.tasks import make_demonstrator
-
-        return make_demonstrator(task, spec.ref)
+        return task.demonstrator(spec.ref)
     import torch
 
     from irpo_train.policy_io import load_policy
 
     torch.set_num_threads(1)  # two threads make small MLPs slower on this machine
     policy = load_policy(spec.ref)
-    check_fits(policy, env, task)
+    check_fits(policy, env, task.name)
     return PolicyActor(policy, spec.deterministic)
 
 
@@ -228,17 +183,15 @@ _ACTORS: dict[tuple[str, ActorSpec], tuple[Any, Callable[[Any], np.ndarray]]] = 
 worker builds them once (PyBullet's start-up alone costs as much as dozens of steps)."""
 
 
-def _env_and_actor(task: str, spec: ActorSpec):
-    if (task, spec) not in _ACTORS:
-        from irpo_train.tasks import make_env
-
-        env = make_env(task)
+def _env_and_actor(task: Task, spec: ActorSpec):
+    if (task.name, spec) not in _ACTORS:
+        env = task.make_env()
         try:
-            _ACTORS[(task, spec)] = (env, make_actor(task, spec, env))
+            _ACTORS[(task.name, spec)] = (env, make_actor(task, spec, env))
         except BaseException:
             env.close()
             raise
-    return _ACTORS[(task, spec)]
+    return _ACTORS[(task.name, spec)]
 
 
 def _close_actors() -> None:
@@ -251,9 +204,8 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
     """Run one chunk of goals with this process's environment and actor."""
     task, spec, keys, seed, keep = args
     env, actor = _env_and_actor(task, spec)
-    card = load_task(task)
     stats, out = RolloutStats(), []
-    for key, ep in run_goals(env, actor, card, keys, seed):
+    for key, ep in run_goals(env, actor, task.card, keys, seed):
         stats.tried += 1
         if ep is None:
             stats.diverged += 1
@@ -283,12 +235,17 @@ def _execute(jobs: list, workers: int, executor: str, worker: Callable | None = 
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         remote = ray.remote(worker)
         refs = [remote.remote(job) for job in jobs]
+        got = 0
         try:
             for ref in refs:
                 yield ray.get(ref)
-        finally:
-            for ref in refs:
-                ray.cancel(ref)
+                got += 1
+        finally:  # cancel only what has not finished: Ray aborts on cancelling a done task
+            rest = refs[got:]
+            if rest:
+                _, pending = ray.wait(rest, num_returns=len(rest), timeout=0)
+                for ref in pending:
+                    ray.cancel(ref)
     elif workers == 1:
         try:
             for job in jobs:
@@ -323,7 +280,7 @@ def budget_prefix(lengths: list[int], max_steps: int) -> int:
 
 
 def rollout(
-    task: str,
+    task: Task | str,
     spec: ActorSpec,
     goal_keys: np.ndarray,
     *,
@@ -349,6 +306,7 @@ def rollout(
         raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")
     if keep not in ("successful", "all"):
         raise InvalidData(f"--keep must be successful or all, not {keep!r}")
+    task = Task.of(task)
     check_workers(workers)
     workers = min(workers, max(1, len(goal_keys)))  # never more processes than goals
     if max_steps is not None and max_steps < 1:
@@ -389,20 +347,9 @@ MAX_PLAY_EPISODES = 100_000
 MAX_PLAY_SECONDS = 86_400
 
 
-def play_class(task: str):
-    """The task's play actor class (the card's ``play``), or one line saying it has none."""
-    import importlib
-
-    card = load_task(task)
-    if not card.raw.get("play"):
-        raise InvalidData(f"task {task!r} has no play actor (play = 'module:Class' in its card)")
-    module, _, attr = card.raw["play"].partition(":")
-    return getattr(importlib.import_module(module), attr)
-
-
 def _play_worker(args) -> tuple[int, Episode | None]:
     task, index, seed, steps = args
-    cls = play_class(task)
+    cls = task.play_class()
     actor, env = cls(seed=seed + index), cls.make_env()
     try:
         goal = np.asarray(cls.start_goal, np.float32)
@@ -411,7 +358,7 @@ def _play_worker(args) -> tuple[int, Episode | None]:
         env.close()
 
 
-def play(task: str, episodes: int, seconds: float, *, seed: int = 0, workers: int = 1,
+def play(task: Task | str, episodes: int, seconds: float, *, seed: int = 0, workers: int = 1,
          progress: Progress | None = None) -> RolloutResult:
     """``episodes`` free flights of the task's play actor, ``seconds`` each (fewer where the
     flight ends: a crash or an extreme state), seeded ``seed + i``; in episode order."""
@@ -421,9 +368,10 @@ def play(task: str, episodes: int, seconds: float, *, seed: int = 0, workers: in
     if episodes > MAX_PLAY_EPISODES or seconds > MAX_PLAY_SECONDS:
         raise InvalidData(f"play takes at most {MAX_PLAY_EPISODES:,} flights of at most "
                           f"{MAX_PLAY_SECONDS:,} s (a day) each, not {episodes:,} of {seconds:,} s")
+    task = Task.of(task)
     check_workers(workers)
     workers = min(workers, episodes)  # never more processes than flights
-    cls = play_class(task)
+    cls = task.play_class()
     steps = max(1, round(seconds / cls.step_seconds))
     jobs = [(task, i, seed, steps) for i in range(episodes)]
     total, kept = RolloutStats(), []
@@ -441,18 +389,19 @@ def play(task: str, episodes: int, seconds: float, *, seed: int = 0, workers: in
     return RolloutResult([e for _, e in kept], [i for i, _ in kept], total)
 
 
-def record_play(store, task: str, episodes: int, seconds: float, *, seed: int = 0,
+def record_play(store, task: Task | str, episodes: int, seconds: float, *, seed: int = 0,
                 workers: int = 1, name: str | None = None, progress: Progress | None = None):
     """Record free flights of the task's play actor as a new version (``source`` =
     ``play:<actor>``), for ``irpo-data relabel``. Returns ``(version or None, stats)``."""
     store.check_new_name(name)
+    task = Task.of(task)
     result = play(task, episodes, seconds, seed=seed, workers=workers, progress=progress)
     if not result.episodes:
         return None, result.stats
-    label = f"play:{play_class(task).__name__}"
+    label = f"play:{task.play_class().__name__}"
     params = {"actor": "play", "actor_ref": label, "episodes": episodes, "seconds": seconds,
               "seed": seed, "tried": result.stats.tried, "diverged": result.stats.diverged}
-    version = store.ingest(result.episodes, task=task, op="play", params=params,
+    version = store.ingest(result.episodes, task=task.name, op="play", params=params,
                            source=label, name=name)
     return version, result.stats
 
@@ -470,7 +419,7 @@ def _cast_like(ep: Episode, spec: dict[str, Any]) -> Episode:
                    truncated=ep.truncated, success=ep.success, goal=ep.goal, extra=ep.extra)
 
 
-def record(store, task: str, spec: ActorSpec, goals: str = "grid", **options: Any):
+def record(store, task: Task | str, spec: ActorSpec, goals: str = "grid", **options: Any):
     """Roll out and commit the kept episodes as a new version (``source`` = the actor).
 
     ``options`` are :func:`record_evaluated`'s (``seed``, ``keep``, ``workers``, ``name``,
@@ -483,7 +432,7 @@ def record(store, task: str, spec: ActorSpec, goals: str = "grid", **options: An
 
 def record_evaluated(
     store,
-    task: str,
+    task: Task | str,
     spec: ActorSpec,
     goals: str = "grid",
     *,
@@ -501,7 +450,7 @@ def record_evaluated(
     order_seed: int | None = None,
 ):
     """Roll out ``spec`` on the goals, commit the kept episodes as a new version, and (with
-    ``evaluate``) summarise every episode (``irpo_train.evaluate.summarise``: success rate,
+    ``evaluate``) summarise every episode (``irpo_train.metrics.summarise``: success rate,
     return and length): the cycle's D'_k and its evaluation of π_k* are one pass.
 
     ``like``: a version's step schema (``Version.spec``) whose dtypes the episodes take, so that
@@ -513,11 +462,11 @@ def record_evaluated(
     the goals tried.
 
     Returns ``(version or None, stats, metrics or None)``."""
-    from irpo_train.evaluate import summarise
+    from irpo_train.metrics import summarise
 
     store.check_new_name(name)  # a taken name is refused before the rollout, not after it
-    card = load_task(task)
-    keys = choose_goals(card, goals, seed, store)
+    task = Task.of(task)
+    keys = task.goal_keys(goals, seed, store)
     if max_steps is not None:
         keys = np.random.default_rng(seed if order_seed is None else order_seed).permutation(keys)
     result = rollout(task, spec, keys, seed=seed, keep="all" if evaluate else keep,
@@ -536,6 +485,6 @@ def record_evaluated(
               "diverged": result.stats.diverged, "env_steps": result.stats.steps}
     if max_steps is not None:
         params["max_steps"] = max_steps
-    version = store.ingest(result.episodes, task=task, op=op, params=params,
+    version = store.ingest(result.episodes, task=task.name, op=op, params=params,
                            parents=parents or [], source=spec.label, name=name)
     return version, result.stats, metrics

@@ -17,7 +17,8 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
+from irpo_train.task import Task
 
 
 class BestCheckpoint(BaseCallback):
@@ -30,16 +31,13 @@ class BestCheckpoint(BaseCallback):
     :param seed: seeds the goal sample and each episode.
     """
 
-    def __init__(self, task: str, every: int, goals: str = "sample:128", seed: int = 0) -> None:
+    def __init__(self, task: Task | str, every: int, goals: str = "sample:128",
+                 seed: int = 0) -> None:
         super().__init__()
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
-        from irpo_data.goals import load_task
-        from irpo_train.rollout import choose_goals
-
-        self.task_card = load_task(task)
-        self.task, self.every, self.seed = task, int(every), int(seed)
-        self.keys = choose_goals(self.task_card, goals, seed)
+        self.task, self.every, self.seed = Task.of(task), int(every), int(seed)
+        self.keys = self.task.goal_keys(goals, seed)
         self.history: list[dict[str, Any]] = []
         self.best: tuple[float, float] | None = None
         self.best_state: dict | None = None
@@ -49,14 +47,13 @@ class BestCheckpoint(BaseCallback):
         self._probe: np.ndarray | None = None
 
     def _score(self) -> None:
-        from irpo_train.evaluate import summarise
+        from irpo_train.metrics import summarise
         from irpo_train.rollout import PolicyActor, run_goals
-        from irpo_train.tasks import make_env
 
         if self._env is None:
-            self._env = make_env(self.task)
+            self._env = self.task.make_env()
         actor = PolicyActor(self.model.policy, deterministic=True)  # predict(): eval mode
-        runs = run_goals(self._env, actor, self.task_card, self.keys, self.seed)
+        runs = run_goals(self._env, actor, self.task.card, self.keys, self.seed)
         episodes = [ep for _, ep in runs]
         kept = [ep for ep in episodes if ep is not None]
         summary = summarise(kept, len(episodes))

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 import numpy as np
 from gymnasium import spaces
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 
 
 def flatten_obs(obs: Mapping[str, np.ndarray]) -> np.ndarray:

@@ -14,73 +14,25 @@ from typing import Any
 
 import numpy as np
 
-from irpo_data.errors import InvalidData, PolicyNotFound, SchemaMismatch
-from irpo_data.goals import load_task
-from irpo_data.policies import PolicyRecord
+from irpo_data.base.errors import InvalidData, PolicyNotFound
+from irpo_data.core.policies import PolicyRecord
 from irpo_train.progress import Reporter
+from irpo_train.task import Task
 
 
-def _spaces(task: str):
-    import gymnasium as gym
-
-    from irpo_train.tasks import make_env
-
-    env = make_env(task)
-    try:
-        return env.observation_space, env.action_space, gym.spaces.flatdim(env.observation_space)
-    finally:
-        env.close()
+def bc_config(task: Task | str, **overrides: Any):
+    """The task card's Table 7 values, with ``overrides`` (:meth:`Task.bc_config`)."""
+    return Task.of(task).bc_config(**overrides)
 
 
-def bc_config(task: str, **overrides: Any):
-    """The task card's Table 7 values, with ``overrides`` (None values ignored)."""
-    from irpo_train.bc import BCConfig
-
-    raw = load_task(task).raw
-    names = {f.name for f in dataclasses.fields(BCConfig)}
-    values = dict(raw.get("bc", {}))
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise InvalidData(f"task card {task!r}, [bc]: unknown key {unknown[0]!r}; known: "
-                          f"{', '.join(sorted(names))}")
-    values["net_arch"] = list(raw.get("policy_net", [256, 256]))
-    values["use_sde"] = bool(raw.get("ppo", {}).get("use_sde", True))
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    return BCConfig(**values)
+def ppo_presets(task: Task | str) -> list[str]:
+    """The PPO presets of the task card (:meth:`Task.ppo_presets`)."""
+    return Task.of(task).ppo_presets()
 
 
-def ppo_presets(task: str) -> list[str]:
-    """The PPO presets of the task card (``[ppo.<name>]`` tables)."""
-    raw = load_task(task).raw.get("ppo", {})
-    return [k for k, v in raw.items() if isinstance(v, dict)]
-
-
-def ppo_config(task: str, preset: str | None = None, **overrides: Any):
-    """The task card's PPO preset (``[ppo.<preset>]``; None: the card's ``[ppo] preset``), with
-    ``overrides`` (None values ignored). A key the config does not have is refused, naming it."""
-    from irpo_train.kl_ppo import KLPPOConfig
-
-    raw = load_task(task).raw.get("ppo", {})
-    presets = ppo_presets(task)
-    stray = sorted(k for k in raw if k not in ("preset", "use_sde") and k not in presets)
-    if stray:
-        raise InvalidData(f"task card {task!r}, [ppo]: unknown key {stray[0]!r}; known: preset, "
-                          "use_sde and one table per preset")
-    preset = preset or raw.get("preset") or (presets[0] if presets else None)
-    if preset is not None and preset not in presets:
-        raise InvalidData(f"task {task!r} has no PPO preset {preset!r}; its presets: "
-                          f"{', '.join(presets) or 'none'}")
-    values = dict(raw.get(preset, {})) if preset else {}
-    names = {f.name for f in dataclasses.fields(KLPPOConfig)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise InvalidData(f"task card {task!r}, [ppo.{preset}]: unknown key "
-                          f"{unknown[0]!r}; known: {', '.join(sorted(names))}")
-    if "use_sde" in raw:
-        values["use_sde"] = bool(raw["use_sde"])
-    values["preset"] = preset
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    return KLPPOConfig(**values)
+def ppo_config(task: Task | str, preset: str | None = None, **overrides: Any):
+    """The task card's PPO preset with ``overrides`` (:meth:`Task.ppo_config`)."""
+    return Task.of(task).ppo_config(preset, **overrides)
 
 
 def _next_bc_name(store) -> str:
@@ -100,7 +52,7 @@ def _ppo_name(store, init: PolicyRecord) -> str:
 def train_bc_on(
     store,
     dataset: str,
-    task: str | None = None,
+    task: Task | str | None = None,
     *,
     name: str | None = None,
     progress: Callable | None = None,
@@ -113,11 +65,10 @@ def train_bc_on(
     if not str(version.spec["action"]["dtype"]).startswith("float"):
         raise InvalidData(f"version {dataset} has {version.spec['action']['dtype']} (discrete) "
                           "actions; the trainers here train continuous actions only")
-    task = task or version.task
-    if version.task != task:
-        raise SchemaMismatch(f"version {dataset} is of task {version.task!r}, not {task!r}")
-    config = bc_config(task, **overrides)
-    if name is not None:  # refused before training, not at the commit after it
+    task = Task.of_record(task, version.task, f"version {dataset} is of")
+    config = task.bc_config(**overrides)
+    store.check_writable()  # refused before training, not at the commit after it
+    if name is not None:
         store.policies.refs_table.check_new(name)
     if progress is None and reporter is not None:
         with reporter.epochs("BC", config.epochs) as bar:
@@ -125,12 +76,12 @@ def train_bc_on(
     return _train_bc(store, version, task, config, name, progress)
 
 
-def _train_bc(store, version, task: str, config, name: str | None, progress) -> PolicyRecord:
+def _train_bc(store, version, task: Task, config, name: str | None, progress) -> PolicyRecord:
     from irpo_train.bc import train_bc
     from irpo_train.policy_io import save_policy
     from irpo_train.spaces import flatten_obs
 
-    obs_space, act_space, _ = _spaces(task)
+    obs_space, act_space, _ = task.spaces()
     arrays = version.to_numpy(["obs", "action"])
     obs_keys = [k for k in arrays if k.startswith("obs")]
     if obs_keys == ["obs"]:
@@ -139,7 +90,7 @@ def _train_bc(store, version, task: str, config, name: str | None, progress) -> 
         obs = flatten_obs({k[4:]: arrays[k] for k in obs_keys})
     policy, result = train_bc(obs, arrays["action"], obs_space, act_space, config, progress)
     card = {
-        "algo": "bc", "task": task, "dataset": version.id, "init": None, "reference": None,
+        "algo": "bc", "task": task.name, "dataset": version.id, "init": None, "reference": None,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
         "metrics": {"best_epoch": result.best_epoch, "best_val_nll": result.best_val_nll,
                     "n_train": result.n_train, "n_val": result.n_val},
@@ -147,18 +98,18 @@ def _train_bc(store, version, task: str, config, name: str | None, progress) -> 
     }
     with store.writing():
         staged = store.policies.staging()
-        save_policy(policy, staged, meta={"task": task, "dataset": version.id})
+        save_policy(policy, staged, meta={"task": task.name, "dataset": version.id})
         return store.policies.commit(staged, card, name or _next_bc_name(store))
 
 
-def ppo_checkpoint_dir(store, init_id: str, task: str, config, select_every: int,
+def ppo_checkpoint_dir(store, init_id: str, task: Task, config, select_every: int,
                        select_goals: str, train_goals: str | None = None):
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings)."""
     from irpo_train.checkpoint import config_key
 
     settings = {k: v for k, v in dataclasses.asdict(config).items()
                 if k not in ("device", "verbose", "num_threads", "checkpoint_every")}
-    key = config_key({"init": init_id, "task": task, "config": settings,
+    key = config_key({"init": init_id, "task": task.name, "config": settings,
                       "select_every": select_every, "select_goals": select_goals,
                       "train_goals": train_goals})
     return store.root / "checkpoints" / f"ppo-{key}"
@@ -167,7 +118,7 @@ def ppo_checkpoint_dir(store, init_id: str, task: str, config, select_every: int
 def train_ppo_from(
     store,
     init: str,
-    task: str | None = None,
+    task: Task | str | None = None,
     *,
     name: str | None = None,
     callback=None,
@@ -197,10 +148,9 @@ def train_ppo_from(
     from irpo_train.vec_env import make_training_env, normalizer_state
 
     record = store.policies.get(init)
-    task = task or record.task
-    if record.task != task:
-        raise SchemaMismatch(f"policy {init} was trained for task {record.task!r}, not {task!r}")
-    config = ppo_config(task, preset, **overrides)  # refuses bad values before any work
+    task = Task.of_record(task, record.task, f"policy {init} was trained for")
+    config = task.ppo_config(preset, **overrides)  # refuses bad values before any work
+    store.check_writable()
     if name is not None:
         store.policies.refs_table.check_new(name)
     notify = notify or (lambda message: None)
@@ -210,7 +160,7 @@ def train_ppo_from(
         from irpo_train.selection import BestCheckpoint
 
         selector = BestCheckpoint(task, select_every, select_goals, seed=config.seed or 0)
-    goals = _goal_set(task, train_goals, config.seed or 0)
+    goals = task.goal_centres(train_goals, config.seed or 0)
     env = make_training_env(task, config.n_envs, config.env_processes,
                             normalize_reward=config.normalize_reward, gamma=config.gamma,
                             goals=goals, max_episode_steps=config.train_max_episode_steps)
@@ -242,7 +192,7 @@ def train_ppo_from(
         notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on the "
                f"{len(selector.keys)} selection goals: the policy keeps π^0's actor")
     card = {
-        "algo": "kl_ppo", "task": task, "dataset": record.card.get("dataset"),
+        "algo": "kl_ppo", "task": task.name, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id, "preset": config.preset,
         "train_goals": train_goals,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
@@ -257,24 +207,12 @@ def train_ppo_from(
     }
     with store.writing():
         staged = store.policies.staging()
-        save_policy(model.policy, staged, meta={"task": task, "init": record.id,
+        save_policy(model.policy, staged, meta={"task": task.name, "init": record.id,
                                                 "reward_normalization": normalizer})
         committed = store.policies.commit(staged, card, name or _ppo_name(store, record))
     if checkpointer is not None:
         checkpointer.discard()
     return committed
-
-
-def _goal_set(task: str, goals: str | None, seed: int):
-    """The centres of the cells ``goals`` names, or None (the env draws its own goals)."""
-    if goals is None:
-        return None
-    from irpo_train.rollout import choose_goals
-
-    card = load_task(task)
-    if card.grid is None:
-        raise InvalidData(f"task {task!r} has one goal: it takes no training goals")
-    return card.grid.centers(choose_goals(card, goals, seed)).astype("float32")
 
 
 def _lambda_meaning(reduction: str) -> str:
@@ -284,7 +222,7 @@ def _lambda_meaning(reduction: str) -> str:
 
 
 def evaluate_policy(
-    store, policy: str, task: str | None = None, goals: str = "grid", *, seed: int = 0,
+    store, policy: str, task: Task | str | None = None, goals: str = "grid", *, seed: int = 0,
     workers: int = 1, progress: Callable | None = None, run: str | None = None,
     step: str | None = None, reporter: Reporter | None = None,
 ) -> dict[str, Any]:
@@ -292,13 +230,11 @@ def evaluate_policy(
     in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from).
     ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
     record = store.policies.get(policy)
-    task = task or record.task
-    if record.task != task:
-        raise SchemaMismatch(f"policy {policy} was trained for task {record.task!r}, not {task!r}")
+    task = Task.of_record(task, record.task, f"policy {policy} was trained for")
     metrics = _deterministic_metrics(task, record.folder, record.id, goals, seed, workers,
                                      reporter, progress, store)
     try:
-        store.record_eval(policy=record.id, task=task, goals=goals, seed=seed, metrics=metrics,
+        store.record_eval(policy=record.id, task=task.name, goals=goals, seed=seed, metrics=metrics,
                           run=run, step=step)
     except OSError as e:  # a read-only store: the metrics are still the caller's
         if reporter is not None:
@@ -306,10 +242,10 @@ def evaluate_policy(
                             f"({e.strerror or e})")
         elif run is not None:  # a cycle cannot go on without its records
             raise
-    return metrics | {"policy": record.id, "task": task}
+    return metrics | {"policy": record.id, "task": task.name}
 
 
-def evaluate_policy_folder(folder, goals: str = "grid", *, task: str | None = None,
+def evaluate_policy_folder(folder, goals: str = "grid", *, task: Task | str | None = None,
                            seed: int = 0, workers: int = 1,
                            reporter: Reporter | None = None) -> dict[str, Any]:
     """:func:`evaluate_policy` of a policy folder outside any store (a stored policy's folder
@@ -318,30 +254,27 @@ def evaluate_policy_folder(folder, goals: str = "grid", *, task: str | None = No
     import json
     from pathlib import Path
 
-    from irpo_data.policies import check_policy_files
+    from irpo_data.core.policies import check_policy_files
 
     folder = Path(folder)
     if not folder.is_dir():
         raise PolicyNotFound(f"no policy folder {folder}")
     check_policy_files(folder)
     card = json.loads((folder / "card.json").read_text())
-    task = task or card.get("task")
-    if card.get("task") != task:
-        raise SchemaMismatch(f"policy {folder} was trained for task {card.get('task')!r}, "
-                             f"not {task!r}")
+    task = Task.of_record(task, card.get("task"), f"policy {folder} was trained for")
     metrics = _deterministic_metrics(task, folder, card["id"], goals, seed, workers, reporter)
-    return metrics | {"policy": card["id"], "task": task}
+    return metrics | {"policy": card["id"], "task": task.name}
 
 
-def _deterministic_metrics(task: str, folder, policy_id: str, goals: str, seed: int,
+def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed: int,
                            workers: int, reporter: Reporter | None,
                            progress: Callable | None = None, store=None) -> dict[str, Any]:
-    """:func:`irpo_train.evaluate.summarise` of the policy in ``folder`` on ``goals``, one
+    """:func:`irpo_train.metrics.summarise` of the policy in ``folder`` on ``goals``, one
     deterministic episode per goal (the one body of both evaluations above)."""
-    from irpo_train.evaluate import summarise
-    from irpo_train.rollout import ActorSpec, check_workers, choose_goals, rollout
+    from irpo_train.metrics import summarise
+    from irpo_train.rollout import ActorSpec, check_workers, rollout
 
-    keys = choose_goals(load_task(task), goals, seed, store)
+    keys = task.goal_keys(goals, seed, store)
     check_workers(workers)
     spec = ActorSpec("policy", str(folder), f"policy:{policy_id}")
     with _progress(reporter, progress, "eval", len(keys)) as bar:
@@ -349,38 +282,37 @@ def _deterministic_metrics(task: str, folder, policy_id: str, goals: str, seed: 
     return summarise(result.episodes, result.stats.tried)
 
 
-def record_demos(store, task: str, demonstrator: str = "pid", goals: str = "grid", *,
+def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str = "grid", *,
                  reporter: Reporter | None = None, **options: Any):
     """Run the task's imperfect demonstrator over ``goals`` -> a new version (D_E), or None when
     no episode is kept. ``options``: :func:`irpo_train.rollout.record_evaluated`'s (seed, keep,
     workers, name, executor). Returns ``(version or None, stats)``."""
-    from irpo_train.rollout import ActorSpec, choose_goals, record
+    from irpo_train.rollout import ActorSpec, record
 
-    total = len(choose_goals(load_task(task), goals, options.get("seed", 0), store))
+    task = Task.of(task)
+    total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
     with _progress(reporter, None, "rollout", total) as bar:
         return record(store, task, spec, goals, op="demos", progress=bar, **options)
 
 
-def record_rollout(store, policy: str, task: str | None = None, goals: str = "grid", *,
+def record_rollout(store, policy: str, task: Task | str | None = None, goals: str = "grid", *,
                    reporter: Reporter | None = None, **options: Any):
     """Roll out a stored policy over ``goals`` -> a new version (D'_k) with lineage to the
     policy. Returns ``(version or None, stats)``."""
-    from irpo_train.rollout import ActorSpec, choose_goals, record
+    from irpo_train.rollout import ActorSpec, record
 
     rec = store.policies.get(policy)
-    task = task or rec.task
-    if rec.task != task:
-        raise SchemaMismatch(f"policy {rec.name} was trained for task {rec.task!r}, not {task!r}")
-    total = len(choose_goals(load_task(task), goals, options.get("seed", 0), store))
+    task = Task.of_record(task, rec.task, f"policy {rec.name} was trained for")
+    total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
     with _progress(reporter, None, "rollout", total) as bar:
         return record(store, task, spec, goals, parents=[rec.id], progress=bar, **options)
 
 
-def record_play(store, task: str, episodes: int, seconds: float, *,
+def record_play(store, task: Task | str, episodes: int, seconds: float, *,
                 reporter: Reporter | None = None, **options: Any):
     """Free flights of the task's play actor -> a new version, for ``relabel``. ``options``:
     :func:`irpo_train.rollout.record_play`'s (seed, workers, name). Returns ``(version or None,
@@ -398,6 +330,7 @@ def _check_before_work(store, options: dict[str, Any]) -> None:
     """A recording's name and worker count, refused before its progress bar and its episodes."""
     from irpo_train.rollout import check_workers
 
+    store.check_writable()
     store.check_new_name(options.get("name"))
     check_workers(options.get("workers", 1))
 

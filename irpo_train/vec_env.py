@@ -27,7 +27,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, unwrap_vec_normalize
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
+from irpo_train.task import Task
 
 
 class GoalSet(gym.Wrapper):
@@ -54,16 +55,15 @@ class GoalSet(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def task_env(task: str, goals: np.ndarray | None = None,
+def task_env(task: Task | str, goals: np.ndarray | None = None,
              max_episode_steps: int | None = None) -> gym.Env:
     """The task's env with flat observations, in a ``Monitor``; with ``goals``, episodes
     draw their goal from them (:class:`GoalSet`); ``max_episode_steps`` replaces the task's
     episode limit (None: keep it)."""
     from irpo_train.spaces import check_sorted
-    from irpo_train.tasks import make_env
-
-    env = make_env(task) if max_episode_steps is None else \
-        make_env(task, max_episode_steps=int(max_episode_steps))
+    task = Task.of(task)
+    env = task.make_env() if max_episode_steps is None else \
+        task.make_env(max_episode_steps=int(max_episode_steps))
     if goals is not None:
         env = GoalSet(env, goals)
     if isinstance(env.observation_space, gym.spaces.Dict):
@@ -72,7 +72,7 @@ def task_env(task: str, goals: np.ndarray | None = None,
     return Monitor(env)
 
 
-def make_training_env(task: str, n_envs: int = 1, processes: int = 1, *,
+def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
                       normalize_reward: bool = False, gamma: float = 0.99,
                       goals: np.ndarray | None = None,
                       max_episode_steps: int | None = None) -> VecEnv:

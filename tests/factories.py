@@ -8,7 +8,7 @@ import numpy as np
 
 import irpo_data
 from irpo_data import Episode
-from irpo_data.goals import load_task
+from irpo_data.task.card import load_task
 
 
 def goal_episode(

@@ -48,7 +48,7 @@ def stand_ins(folder: Path, env: dict[str, str]) -> None:
     """The local datasets the README's commands name, written by minari and h5py."""
     sys.path.insert(0, str(ROOT))
     from tests.factories import reach_cell_goal
-    from tests.irpo_data.interop_factories import make_d4rl_file, make_minari_dataset
+    from tests.irpo_data.interop.interop_factories import make_d4rl_file, make_minari_dataset
 
     os.environ["MINARI_DATASETS_PATH"] = env["MINARI_DATASETS_PATH"]
     for name, seed in (("reach-demos", 0), ("reach-more", 1)):

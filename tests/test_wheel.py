@@ -25,7 +25,7 @@ def test_the_wheel_installs_and_runs_demos_from_its_own_cards(tmp_path):
                     str(wheel)], check=True, capture_output=True)
     work = tmp_path / "elsewhere"
     work.mkdir()
-    where = subprocess.run([str(python), "-c", "from irpo_data.goals import cards_dir, "
+    where = subprocess.run([str(python), "-c", "from irpo_data.task.card import cards_dir, "
                             "list_tasks; print(cards_dir()); print(list_tasks())"],
                            cwd=work, capture_output=True, text=True, check=True).stdout
     assert str(venv) in where.splitlines()[0] and "reach" in where

@@ -27,13 +27,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from irpo_data.episode import Episode
-from irpo_data.errors import InvalidData
-from irpo_data.fsutil import sha256_file
+from irpo_data.base import fsutil
+from irpo_data.base.errors import InvalidData
+from irpo_data.base.fsutil import sha256_file
+from irpo_data.core.episode import Episode
 
 if TYPE_CHECKING:
-    from irpo_data.store import Store
-    from irpo_data.version import Version
+    from irpo_data.core.store import StoreCore
+    from irpo_data.core.version import Version
 
 REQUIRED = ("observations", "actions", "rewards", "terminals")
 CORE = (*REQUIRED, "timeouts", "next_observations")
@@ -236,7 +237,7 @@ def _column_name(key: str) -> str:
 
 
 def import_d4rl(
-    store: Store,
+    store: StoreCore,
     path: str | os.PathLike,
     task: str | None = None,
     name: str | None = None,
@@ -244,6 +245,7 @@ def import_d4rl(
 ) -> Version:
     """Import a D4RL HDF5 file as one new version (see the module docstring for the layout)."""
     path = Path(path)
+    fsutil.refuse_links(path)
     arrays, skipped = read_d4rl(path)
     episodes, notes = split_episodes(arrays)
     params = {

@@ -34,16 +34,16 @@ import gymnasium as gym
 import numpy as np
 import pyarrow as pa
 
-from irpo_data import fsutil
-from irpo_data.episode import Episode
-from irpo_data.errors import InvalidData, NameExists, SchemaMismatch
-from irpo_data.fsutil import sha256_file
-from irpo_data.goals import list_tasks, load_task
-from irpo_data.ingest import plain
+from irpo_data.base import fsutil
+from irpo_data.base.errors import InvalidData, NameExists, SchemaMismatch
+from irpo_data.base.fsutil import sha256_file
+from irpo_data.core.episode import Episode
+from irpo_data.core.ingest import plain
+from irpo_data.task.card import list_tasks, load_task
 
 if TYPE_CHECKING:
-    from irpo_data.store import Store
-    from irpo_data.version import Version
+    from irpo_data.core.store import StoreCore
+    from irpo_data.core.version import Version
 
 METADATA = "metadata.json"
 BACKENDS = ("arrow", "hdf5")
@@ -83,17 +83,6 @@ def resolve_dataset(dataset: str | os.PathLike) -> tuple[Path, str]:
         f"{dataset} is not a Minari dataset (no data/metadata.json; {where}); pass a dataset "
         "folder or the id of a downloaded one (irpo-data never downloads: `minari download ID`)"
     )
-
-
-def _refuse_links(data: Path) -> None:
-    """Refuse a dataset folder holding a symlink (or being one): a linked file is another
-    dataset's episode or any file of the system, read and hashed as this dataset's; HDF5
-    external links are refused for the same reason."""
-    links = [p for p in [data, *data.rglob("*")] if p.is_symlink()]
-    if links:
-        shown = ", ".join(str(p.relative_to(data.parent)) for p in links[:3])
-        raise InvalidData(f"{data} holds symlinks ({shown}{', …' if len(links) > 3 else ''}); "
-                          "a dataset is read from its own files only: copy the files in")
 
 
 def read_metadata(data: Path) -> dict[str, Any]:
@@ -462,7 +451,7 @@ def _check_shapes(ep: Episode, i: int, obs_shape, act_shape: tuple[int, ...]) ->
 
 
 def import_minari(
-    store: Store,
+    store: StoreCore,
     dataset: str,
     task: str | None = None,
     name: str | None = None,
@@ -476,7 +465,7 @@ def import_minari(
     the dataset has it.
     """
     data, label = resolve_dataset(dataset)
-    _refuse_links(data)
+    fsutil.refuse_links(data)
     meta = read_metadata(data)
     episodes = read_episodes(data, meta)
     if not episodes:

@@ -27,15 +27,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from irpo_data import fsutil
-from irpo_data.episode import Episode
-from irpo_data.errors import InvalidData, NameExists
-from irpo_data.goals import list_tasks
-from irpo_data.schema import column_to_numpy
+from irpo_data.base import fsutil
+from irpo_data.base.errors import InvalidData, NameExists
+from irpo_data.core.episode import Episode
+from irpo_data.core.schema import column_to_numpy
+from irpo_data.task.card import list_tasks
 
 if TYPE_CHECKING:
-    from irpo_data.store import Store
-    from irpo_data.version import Version
+    from irpo_data.core.store import StoreCore
+    from irpo_data.core.version import Version
 
 STEPS = "steps.parquet"
 EPISODES = "episodes.parquet"
@@ -289,7 +289,7 @@ def _episode_meta(raw: Any, i: int, where: Path) -> dict[str, Any] | None:
 
 
 def import_parquet(
-    store: Store,
+    store: StoreCore,
     folder: str | os.PathLike,
     task: str | None = None,
     name: str | None = None,
@@ -299,6 +299,7 @@ def import_parquet(
 
     ``task`` defaults to the exported version's task, where this store knows that card."""
     folder = Path(folder)
+    fsutil.refuse_links(folder)
     steps, eps, meta = _read(folder)
     if task is None and meta.get("task") in list_tasks():
         task = meta["task"]

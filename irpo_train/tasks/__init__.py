@@ -19,8 +19,8 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from irpo_data.errors import UnknownTask
-from irpo_data.goals import TaskCard, list_tasks, load_task
+from irpo_data.base.errors import UnknownTask
+from irpo_data.task.card import TaskCard, list_tasks, load_task
 
 
 class Demonstrator(Protocol):

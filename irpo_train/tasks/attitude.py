@@ -39,9 +39,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from irpo_data.errors import InvalidData
-from irpo_data.goals import load_task
-from irpo_data.rules import reward_from_errors, success_rule, velocity_angle
+from irpo_data.base.errors import InvalidData
+from irpo_data.task.card import load_task
+from irpo_data.task.rules import reward_from_errors, success_rule, velocity_angle
 from irpo_train.tasks.jsbsim_f16 import F16, FDM_HZ, FDMError, FlightState, wrap_deg
 
 AGENT_HZ = 10
@@ -50,7 +50,7 @@ START_ALTITUDE = 5000.0
 START_SPEED = 200.0
 
 SUCCESS_RULE = success_rule(load_task("attitude"))
-"""The card's ``[success]`` (:mod:`irpo_data.rules`), which ``irpo-data relabel`` reads too."""
+"""The card's ``[success]`` (:mod:`irpo_data.task.rules`), which ``irpo-data relabel`` reads too."""
 SUCCESS_WINDOW = SUCCESS_RULE.window
 """Agent steps averaged for success: one second."""
 SUCCESS_SPEED_ERROR = SUCCESS_RULE.speed_tolerance

@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.tasks.quiet import native_output_silenced
 
 with native_output_silenced():  # PyBullet prints its build time on import

@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from irpo_cli.app import app
 from tests.cli.test_cli import snapshot
-from tests.irpo_data.interop_factories import make_d4rl_file, make_minari_dataset
+from tests.irpo_data.interop.interop_factories import make_d4rl_file, make_minari_dataset
 
 runner = CliRunner()
 
@@ -104,7 +104,7 @@ def test_minari_bad_input(store, tmp_path, minari_home):
 
 
 def test_goal_keyed_minari_import(store, tmp_path, minari_home):
-    from irpo_data.goals import load_task
+    from irpo_data.task.card import load_task
 
     centres = load_task("reach").grid.centers([10, 20, 30])
     made = make_minari_dataset(tmp_path, 3, dict_obs=True, goal_of=lambda i: centres[i])

@@ -153,7 +153,7 @@ def test_a_full_disk_during_a_write_is_one_line_and_leaves_no_temporary(tmp_path
     import errno
 
     from irpo_cli.output import _atomic
-    from irpo_data.errors import InvalidData
+    from irpo_data.base.errors import InvalidData
 
     def write(path):
         path.write_text("partial")

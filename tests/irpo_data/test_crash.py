@@ -77,7 +77,7 @@ def test_a_lock_held_too_long_names_the_process_holding_it(store, monkeypatch):
 
     import pytest
 
-    from irpo_data.errors import StoreLocked
+    from irpo_data.base.errors import StoreLocked
 
     monkeypatch.setenv("IRPO_LOCK_TIMEOUT", "0.2")
     hold = ("import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import irpo_data
-from irpo_data.errors import IrpoError
+from irpo_data.base.errors import IrpoError
 from tests.factories import reach_version
 
 CELLS = st.lists(st.tuples(st.integers(0, 5), st.integers(1, 6)), min_size=1, max_size=4)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import irpo_data
-from irpo_data.errors import (
+from irpo_data.base.errors import (
     AmbiguousVersion,
     InvalidData,
     NameExists,
@@ -115,7 +115,7 @@ def test_metrics_computed_at_ingest(store):
     assert row["length"] == 6 and row["return"] == -6.0 and row["success"] is True
     assert row["goal_key"] == 5
     np.testing.assert_allclose(row["goal"], reach_cell_goal(5), atol=1e-6)
-    from irpo_data.indicators import smoothness
+    from irpo_data.task.indicators import smoothness
 
     assert row["smoothness"] == pytest.approx(smoothness(ep.action))
 
@@ -129,7 +129,7 @@ def test_success_falls_back_to_terminated(store):
 
 
 def test_smoothness_formula_by_hand():
-    from irpo_data.indicators import smoothness
+    from irpo_data.task.indicators import smoothness
 
     a = np.array([[1.0], [-1.0], [1.0], [-1.0]])
     # FFT = [0, 0, 4, 0]; amps = 2/4 * |FFT|[0:2] = [0, 0]; Sm = 0

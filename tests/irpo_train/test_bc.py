@@ -9,7 +9,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.bc import BCConfig, bc_loss, train_bc
 from irpo_train.policy_io import ObsNormalizer, build_policy, new_spec
 from irpo_train.spaces import flatten_obs

@@ -11,7 +11,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from irpo_data.errors import IntegrityError
+from irpo_data.base.errors import IntegrityError
 from irpo_train.checkpoint import TENSORS_FILE, Checkpointer, episode_seed
 from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
 from irpo_train.policy_io import build_policy, new_spec
@@ -138,7 +138,7 @@ def test_a_checkpoint_of_other_shapes_or_not_only_tensors_is_one_line(tmp_path):
     import json
     import pickle
 
-    from irpo_data import fsutil
+    from irpo_data.base import fsutil
     from irpo_train.checkpoint import STATE_FILE
 
     folder = _interrupted(tmp_path)

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from irpo_data.errors import InvalidData, RunNotFound, SchemaMismatch
-from irpo_data.stats import stats
+from irpo_data.base.errors import InvalidData, RunNotFound, SchemaMismatch
+from irpo_data.ops.stats import stats
 from irpo_train.cycle import CycleConfig, load_run, new_run, resume, run_cycle
 from irpo_train.progress import Reporter
 from irpo_train.report import plot_report, report
@@ -51,7 +51,7 @@ def test_the_cycle_leaves_linked_lineage(finished):
     pi2 = store.policies.get(steps[(2, "bc")]["output"])
     assert pi2.card["dataset"] == d1
     assert run["status"] == "finished"
-    from irpo_data.lineage import log
+    from irpo_data.ops.lineage import log
 
     ids = {e["id"] for e in log(store, steps[(2, "boost")]["output"])}
     assert {d0, d1} <= ids
@@ -112,7 +112,7 @@ def test_bad_configs(store):
 KILLER = textwrap.dedent("""
     import os, signal, sys
     import irpo_data
-    from irpo_data.policies import PolicyRegistry
+    from irpo_data.core.policies import PolicyRegistry
     from irpo_data.store import Store
     from irpo_train.cycle import resume
 
@@ -263,8 +263,8 @@ def test_the_quickstart_shows_both_halves_working(tmp_path):
 
 def test_a_run_is_resumed_by_one_process_at_a_time(store):
     """Two resumes of one run would both redo its unfinished step: the second is refused."""
-    from irpo_data import fsutil
-    from irpo_data.errors import StoreLocked
+    from irpo_data.base import fsutil
+    from irpo_data.base.errors import StoreLocked
 
     run_id = new_run(store, tiny(iterations=1))
     with fsutil.file_lock(store.root / "runs" / f"{run_id}.lock"):

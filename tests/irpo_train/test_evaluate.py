@@ -8,7 +8,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.evaluate import evaluate
 from irpo_train.policy_io import build_policy, new_spec
 

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.logger import configure
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.kl_ppo import (
     KLPPO,
     KLPPOConfig,
@@ -492,7 +492,7 @@ def test_a_minibatch_larger_than_the_rollout_is_refused_naming_both():
 
 
 def test_every_card_preset_holds_a_minibatch_per_rollout():
-    from irpo_data.goals import list_tasks
+    from irpo_data.task.card import list_tasks
     from irpo_train.train import ppo_config, ppo_presets
 
     for task in list_tasks():

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.rollout import play, record_play
 from irpo_train.tasks.attitude import AGENT_HZ, AttitudePlay, PlayScript
 from tests.factories import store_files

@@ -13,7 +13,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
-from irpo_data.errors import IntegrityError, InvalidData
+from irpo_data.base.errors import IntegrityError, InvalidData
 from irpo_train.bc import BCConfig, train_bc
 from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
 from irpo_train.policy_io import (

@@ -6,9 +6,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from irpo_data.errors import InvalidData
-from irpo_data.goals import load_task
-from irpo_train.rollout import ActorSpec, choose_goals, record, rollout, run_episode
+from irpo_data.base.errors import InvalidData
+from irpo_data.task.card import load_task
+from irpo_train.rollout import ActorSpec, record, rollout, run_episode
+from irpo_train.task import choose_goals
 from tests.factories import store_files
 
 PID = ActorSpec("demonstrator", "pid", "demonstrator:pid")
@@ -97,7 +98,7 @@ def test_a_diverging_episode_is_dropped():
 
 
 def test_unknown_task_lists_the_known_ones():
-    from irpo_data.errors import UnknownTask
+    from irpo_data.base.errors import UnknownTask
     from irpo_train.tasks import make_env
 
     with pytest.raises(UnknownTask, match="known tasks: .*reach"):
@@ -118,7 +119,7 @@ def test_ray_executor_gives_the_same_episodes():
 
 
 def test_a_policy_whose_spaces_do_not_fit_the_task():
-    from irpo_data.errors import SchemaMismatch
+    from irpo_data.base.errors import SchemaMismatch
     from irpo_train.policy_io import build_policy, new_spec
     from irpo_train.rollout import check_fits
     from irpo_train.tasks import make_env

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 import irpo_data
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.rollout import ActorSpec, record
 from irpo_train.selection import BestCheckpoint
 from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
@@ -74,8 +74,9 @@ def test_every_curve_point_has_the_record_and_agrees_with_a_direct_evaluation(bc
         chosen["return_mean"], chosen["success_rate"], chosen["length_mean"])
     # σ, |μ| and the KL on the probe states (π^0's episodes on the scored goals) of the kept
     # weights, measured again outside the run
-    from irpo_data.goals import load_task
-    from irpo_train.rollout import PolicyActor, choose_goals, run_goals
+    from irpo_data.task.card import load_task
+    from irpo_train.rollout import PolicyActor, run_goals
+    from irpo_train.task import choose_goals
     from irpo_train.tasks import make_env
 
     start = load_policy(store.policies.get(bc).folder)
@@ -99,7 +100,7 @@ def test_every_curve_point_has_the_record_and_agrees_with_a_direct_evaluation(bc
 
 
 def test_plot_curves_refuses_a_policy_without_a_curve(bc_policy, tmp_path):
-    from irpo_data.plots import plot_policy_curves
+    from irpo_data.views.plots import plot_policy_curves
 
     store, bc = bc_policy
     with pytest.raises(InvalidData, match="has no learning curve: a BC policy"):

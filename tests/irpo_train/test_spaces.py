@@ -11,7 +11,7 @@ from gymnasium.wrappers import FlattenObservation
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.spaces import check_sorted, flatten_obs
 
 KEYS = ["observation", "desired_goal", "achieved_goal", "extra"]

@@ -14,7 +14,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from irpo_data.errors import InvalidData
+from irpo_data.base.errors import InvalidData
 from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
 from irpo_train.policy_io import build_policy, new_spec
 from irpo_train.vec_env import (
@@ -112,7 +112,7 @@ def test_bad_process_counts_are_refused():
 
 
 def test_training_goals_come_from_the_goal_set_and_follow_the_seed():
-    from irpo_data.goals import load_task
+    from irpo_data.task.card import load_task
     from irpo_train.vec_env import task_env
 
     centres = load_task("reach").grid.centers(np.array([5, 700, 4000])).astype(np.float32)
@@ -129,8 +129,8 @@ def test_training_goals_come_from_the_goal_set_and_follow_the_seed():
 
 def test_training_goals_are_refused_for_a_single_goal_task(tmp_path):
     import irpo_data
-    from irpo_train.train import _goal_set
+    from irpo_train.task import Task
 
     irpo_data.init_store(tmp_path / "s")
     with pytest.raises(InvalidData, match="one goal"):
-        _goal_set("hopper", "sample:4", 0)
+        Task.of("hopper").goal_centres("sample:4", 0)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from irpo_data.errors import InvalidData
-from irpo_data.goals import load_task
+from irpo_data.base.errors import InvalidData
+from irpo_data.task.card import load_task
 from irpo_train.tasks import make_env
 from irpo_train.tasks.attitude import (
     ROLL_RATE_LIMIT,
@@ -157,7 +157,7 @@ def test_pid_on_the_benchmark_sample(fly) -> None:
 def test_the_dynamics_do_not_depend_on_the_heading():
     """What relabel's turn to north relies on: the PID's flight toward (250, 10, 45) from north
     is its flight toward (250, 10, 135) from east, turned by 90 degrees."""
-    from irpo_data.rules import wrap_degrees
+    from irpo_data.task.rules import wrap_degrees
     from irpo_train.tasks.attitude import AttitudeEnv, AttitudePID
 
     def fly(heading: float, goal) -> np.ndarray:

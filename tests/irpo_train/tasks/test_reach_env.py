@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from irpo_data.errors import InvalidData
-from irpo_data.goals import load_task
+from irpo_data.base.errors import InvalidData
+from irpo_data.task.card import load_task
 from irpo_train.tasks import make_demonstrator, make_env
 from irpo_train.tasks.reach import ReachEnv, ReachP
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import irpo_train.tasks as tasks
-from irpo_data.errors import UnknownTask
-from irpo_data.goals import list_tasks, load_task
+from irpo_data.base.errors import UnknownTask
+from irpo_data.task.card import list_tasks, load_task
 
 
 def test_import_registers_both_envs() -> None:

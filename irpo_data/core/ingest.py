@@ -1,0 +1,166 @@
+"""Incoming episodes -> one segment table of steps and the episodes table that points at it.
+
+Metrics are computed here, once: length, return, success, smoothness, goal and goal_key.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from irpo_data.base.errors import InvalidData
+from irpo_data.core.episode import Episode
+from irpo_data.core.schema import (
+    EPISODE_FIELDS,
+    check_finite,
+    check_same_spec,
+    episode_uid,
+    fixed_list,
+    normalise,
+    obs_array,
+)
+from irpo_data.task.card import TaskCard
+from irpo_data.task.indicators import smoothness
+
+
+@dataclass
+class Prepared:
+    """What :meth:`Store.ingest` writes: the steps, the episode rows (``segment`` still empty)
+    and the step schema for the manifest."""
+
+    steps: pa.Table
+    episodes: pa.Table
+    spec: dict[str, Any]
+
+
+def prepare(
+    episodes: Sequence[Episode],
+    task: TaskCard | None,
+    source: str,
+    allow_nan: bool = False,
+) -> Prepared:
+    """Validate every episode, then lay them out as Arrow tables. Nothing is written here."""
+    if len(episodes) == 0:
+        raise InvalidData("empty dataset: there are no episodes to import")
+    eps = [normalise(ep, i) for i, ep in enumerate(episodes)]
+    spec = check_same_spec(eps)
+    if not allow_nan:
+        for i, ep in enumerate(eps):
+            check_finite(ep, i)
+    goals = _goals(eps, task)
+    goal_key = None
+    if task is not None and task.grid is not None and goals is not None:
+        task.grid.check(goals, what="goal of episode")
+        goal_key = task.grid.goal_key(goals)
+    uids = [episode_uid(ep) for ep in eps]
+    steps = _steps_table(eps, uids)
+    rows = _episode_rows(eps, uids, goals, goal_key, source)
+    return Prepared(steps, rows, spec)
+
+
+def _goals(eps: list[Episode], task: TaskCard | None) -> np.ndarray | None:
+    """The goal of each episode: ``Episode.goal``, else the task's goal field at step 0."""
+    field = task.goal_field if task is not None else None
+    out = []
+    for i, ep in enumerate(eps):
+        if ep.goal is not None:
+            out.append(ep.goal)
+        elif field and isinstance(ep.obs, dict) and field in ep.obs:
+            out.append(np.asarray(ep.obs[field][0], np.float64).reshape(-1))
+        elif field and task is not None and task.grid is not None:
+            raise InvalidData(
+                f"episode {i} has no goal: task {task.name!r} reads it from obs[{field!r}], "
+                "which the data does not have"
+            )
+        else:
+            return None
+    return np.stack(out)
+
+
+def _steps_table(eps: list[Episode], uids: list[str]) -> pa.Table:
+    lengths = np.array([ep.length for ep in eps])
+
+    def cat(get) -> np.ndarray:
+        return np.concatenate([get(ep) for ep in eps])
+
+    if isinstance(eps[0].obs, dict):
+        obs = {k: cat(lambda ep, k=k: ep.obs[k][:-1]) for k in eps[0].obs}
+    else:
+        obs = cat(lambda ep: ep.obs[:-1])
+    cols: dict[str, pa.Array] = {
+        "episode_uid": pa.DictionaryArray.from_arrays(
+            pa.array(np.repeat(np.arange(len(eps), dtype=np.int32), lengths)), pa.array(uids)
+        ),  # dictionary-encoded: one string per episode, not per step
+        "t": pa.array(np.concatenate([np.arange(n, dtype=np.int32) for n in lengths])),
+        "obs": obs_array(obs),
+        "action": fixed_list(cat(lambda ep: ep.action)),
+        "reward": pa.array(cat(lambda ep: ep.reward)),
+        "terminated": pa.array(cat(lambda ep: ep.terminated)),
+        "truncated": pa.array(cat(lambda ep: ep.truncated)),
+    }
+    for k in eps[0].extra:
+        a = cat(lambda ep, k=k: ep.extra[k])
+        cols[k] = fixed_list(a) if a.ndim > 1 else pa.array(a)
+    return pa.table(cols)
+
+
+def _episode_rows(
+    eps: list[Episode],
+    uids: list[str],
+    goals: np.ndarray | None,
+    goal_key: np.ndarray | None,
+    source: str,
+) -> pa.Table:
+    lengths = np.array([ep.length for ep in eps], dtype=np.int64)
+    n = len(eps)
+    success = [bool(ep.terminated[-1]) if ep.success is None else bool(ep.success) for ep in eps]
+    cols = {
+        "episode_uid": uids,
+        "segment": [""] * n,
+        "row_start": np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
+        "length": lengths,
+        "goal": [None] * n if goals is None else list(goals),
+        "goal_key": [None] * n if goal_key is None else goal_key,
+        "return": np.array([float(np.sum(ep.reward, dtype=np.float64)) for ep in eps]),
+        "success": success,
+        "smoothness": np.array([smoothness(ep.action) for ep in eps]),
+        "source": [source] * n,
+    }
+    table = pa.table(
+        {f.name: pa.array(cols[f.name], type=f.type) for f in EPISODE_FIELDS}
+    )
+    final = obs_array(
+        {k: np.stack([ep.obs[k][-1] for ep in eps]) for k in eps[0].obs}
+        if isinstance(eps[0].obs, dict)
+        else np.stack([ep.obs[-1] for ep in eps])
+    )
+    table = table.append_column("final_obs", final)
+    if any(ep.info0 for ep in eps):
+        keys = sorted(eps[0].info0 or {})
+        if any(sorted(ep.info0 or {}) != keys for ep in eps):
+            raise InvalidData("episodes differ in the keys of their reset infos")
+        table = table.append_column("info0", obs_array(
+            {k: np.stack([np.asarray(ep.info0[k]).reshape(-1) for ep in eps]) for k in keys}))
+    if any(ep.meta for ep in eps):
+        table = table.append_column("episode_meta", pa.array(
+            [json.dumps(plain(ep.meta), sort_keys=True) if ep.meta else None
+             for ep in eps], pa.string()))
+    return table
+
+
+def plain(value: Any) -> Any:
+    """numpy values (arrays, scalars), in dicts and lists too, as plain JSON-able ones."""
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

@@ -1,0 +1,129 @@
+"""Demo-quality figures of a version (paper Tables 3 and 4) and cell-by-cell diffs."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import duckdb
+import numpy as np
+
+from irpo_data.base.errors import SchemaMismatch
+from irpo_data.base.sandbox import lock_down, run_bounded
+from irpo_data.task.indicators import f_input, indicator_sql
+
+if TYPE_CHECKING:
+    from irpo_data.core.version import Version
+
+DIFFICULTY_BINS = 10
+
+
+def stats(version: Version) -> dict[str, Any]:
+    """Quantity, length/return/smoothness mean ± std, success rate, goal coverage (cells with any
+    demo: ``goals_covered``; cells with a successful one: ``goals_succeeded``) and, where the
+    task defines it, a histogram of goal difficulty (paper Eq. 11)."""
+    eps = version.episodes()
+    length = eps.column("length").to_numpy().astype(np.float64)
+    ret = eps.column("return").to_numpy()
+    smooth = eps.column("smoothness").to_numpy()
+    keys = eps.column("goal_key").drop_null().to_numpy()
+    card = version.card
+    out: dict[str, Any] = {
+        "version": version.id,
+        "name": version.name,
+        "task": version.task,
+        "episodes": int(eps.num_rows),
+        "steps": int(length.sum()),
+        "length_mean": float(length.mean()),
+        "length_std": float(length.std()),
+        "return_mean": float(ret.mean()),
+        "return_std": float(ret.std()),
+        "smoothness_mean": float(smooth.mean()),
+        "smoothness_std": float(smooth.std()),
+        "success_rate": float(np.mean(eps.column("success").to_numpy(zero_copy_only=False))),
+        "goals_covered": int(np.unique(keys).size),
+        "goals_succeeded": _cells_with_success(eps),
+        "goal_cells": card.grid.size if card is not None and card.grid is not None else None,
+    }
+    out["coverage"] = (out["goals_covered"] / out["goal_cells"]) if out["goal_cells"] else None
+    out["coverage_successful"] = (out["goals_succeeded"] / out["goal_cells"]
+                                  if out["goal_cells"] else None)
+    op = version.manifest["op"]
+    if op.get("kind") == "relabel":  # play data turned into demos: how much play gave how many
+        params = op.get("params", {})
+        out["play_hours"] = params.get("play_hours")
+        out["demos_per_hour_of_play"] = params.get("demos_per_hour")
+    hist = difficulty_histogram(version)
+    if hist is not None:
+        out["difficulty_histogram"] = hist
+    return out
+
+
+def _cells_with_success(eps) -> int:
+    """Cells with at least one successful demo (``goals_covered`` counts any demo): the goal
+    keys of the successful episodes, counted as ``goals_covered`` counts all of them."""
+    import pyarrow.compute as pc
+
+    keys = eps.filter(pc.fill_null(eps.column("success"), False)).column("goal_key")
+    return int(np.unique(keys.drop_null().to_numpy()).size)
+
+
+def difficulty_histogram(version: Version, bins: int = DIFFICULTY_BINS) -> dict[str, list] | None:
+    """Counts of the version's goals per difficulty bin, with the grid's own counts beside them
+    (the paper's Fig. 3a "all goals"); bin edges over the grid's range of difficulty."""
+    card = version.card
+    if card is None or card.grid is None or card.difficulty_x0 is None:
+        return None
+    keys = version.episodes().column("goal_key").drop_null().to_numpy()
+    if keys.size == 0:
+        return None
+    all_d = card.difficulty(card.grid.centers())
+    edges = np.linspace(all_d.min(), all_d.max(), bins + 1)
+    mine = card.difficulty(card.grid.centers(keys))
+    return {
+        "edges": edges.tolist(),
+        "counts": np.histogram(mine, edges)[0].tolist(),
+        "all_goals": np.histogram(all_d, edges)[0].tolist(),
+    }
+
+
+DIFF_SQL = """
+WITH a AS (SELECT goal_key, list(episode_uid ORDER BY episode_uid) AS uids, avg({f}) AS f
+           FROM {a} GROUP BY goal_key),
+     b AS (SELECT goal_key, list(episode_uid ORDER BY episode_uid) AS uids, avg({f}) AS f
+           FROM {b} GROUP BY goal_key)
+SELECT
+    count(*) FILTER (WHERE a.goal_key IS NULL)                        AS added,
+    count(*) FILTER (WHERE b.goal_key IS NULL)                        AS removed,
+    count(*) FILTER (WHERE a.goal_key IS NOT NULL AND b.goal_key IS NOT NULL
+                     AND a.uids <> b.uids)                            AS replaced,
+    count(*) FILTER (WHERE a.uids = b.uids)                           AS kept,
+    avg(a.f) FILTER (WHERE a.goal_key IS NOT NULL AND b.goal_key IS NOT NULL) AS f_before,
+    avg(b.f) FILTER (WHERE a.goal_key IS NOT NULL AND b.goal_key IS NOT NULL) AS f_after
+FROM a FULL OUTER JOIN b ON a.goal_key IS NOT DISTINCT FROM b.goal_key
+"""
+
+
+def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
+    """Compare two versions cell by cell: cells added (only in b), removed (only in a), replaced
+    (in both, other episodes), kept (the same episodes); the mean of f over the shared cells
+    before and after, and over each whole version."""
+    if a.task != b.task or a.manifest.get("grid") != b.manifest.get("grid"):
+        raise SchemaMismatch(f"{a.label} is of task {a.task!r} and {b.label} of {b.task!r}: "
+                             "their goal cells cannot be compared")
+    card = b.card
+    f = f or (card.default_f if card else "neg_length")
+    f_sql = indicator_sql(f)
+    con = duckdb.connect(":memory:")
+    con.register("a_episodes", a.episodes().drop_columns(["final_obs"]))
+    con.register("b_episodes", b.episodes().drop_columns(["final_obs"]))
+    lock_down(con, readable=[])
+    query = DIFF_SQL.format(f=f_sql, a=f_input("a_episodes"), b=f_input("b_episodes"))
+    row = run_bounded(con, lambda: con.execute(query).fetchone(), what=f"indicator {f!r}")
+    names = ("added", "removed", "replaced", "kept", "f_shared_before", "f_shared_after")
+    out: dict[str, Any] = {"a": a.id, "b": b.id, "f": f, **dict(zip(names, row, strict=True))}
+    for side in ("a", "b"):
+        out[f"f_mean_{side}"] = con.execute(
+            f"SELECT avg({f_sql}) FROM {f_input(side + '_episodes')}").fetchone()[0]
+        out[f"episodes_{side}"] = con.execute(f"SELECT count(*) FROM {side}_episodes").fetchone()[0]
+    con.close()
+    return out

@@ -1,0 +1,245 @@
+"""Task cards and goal grids.
+
+A task card (``datasets/<task>.toml``) names the environment, the goal field of the observation,
+the goal grid, the default indicator f and the trainers' hyperparameters. The grid is what boost
+keys on: a goal g is snapped to the cell whose centre is nearest on every axis, and the cell's
+``goal_key`` is its row-major index over the axes (paper App. F, Table 5).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tomllib
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from irpo_data.base.errors import InvalidData, UnknownTask
+
+TASK_NAME = re.compile(r"[a-z][a-z0-9_\-]{0,63}")
+# The card's own keys; [bc] and [ppo] belong to the trainers, which check theirs when they read
+# them (irpo_train.train.bc_config, ppo_config).
+CARD_KEYS: dict[str, type | tuple[type, ...]] = {
+    "name": str, "env_id": str, "description": str, "goal_field": str, "default_f": str,
+    "default_key": str, "max_episode_steps": int, "entry_point": str, "demonstrator": str,
+    "demonstrators": dict, "policy_net": list, "grid": list, "difficulty": dict, "bc": dict,
+    "ppo": dict, "success": dict, "relabel": dict, "play": str,
+}
+REQUIRED_KEYS = ("name", "env_id")
+AXIS_KEYS = {"name": str, "start": (int, float), "step": (int, float), "count": int}
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One goal dimension: the cell centres are ``start + i * step`` for ``i < count``."""
+
+    name: str
+    start: float
+    step: float
+    count: int
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.start + self.step * np.arange(self.count)
+
+    @property
+    def low(self) -> float:
+        """The lower edge of the first cell."""
+        return self.start - self.step / 2
+
+    @property
+    def high(self) -> float:
+        """The upper edge of the last cell."""
+        return self.start + self.step * (self.count - 0.5)
+
+
+@dataclass(frozen=True)
+class GoalGrid:
+    axes: tuple[Axis, ...]
+
+    @property
+    def size(self) -> int:
+        """Number of cells (4096 for reach, 50715 for attitude)."""
+        return int(np.prod([a.count for a in self.axes]))
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(a.count for a in self.axes)
+
+    def cell_index(self, goals: np.ndarray) -> np.ndarray:
+        """Per-axis cell indices (N, d) of goals (N, d), clipped to the grid."""
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, len(self.axes))
+        starts = np.array([a.start for a in self.axes])
+        steps = np.array([a.step for a in self.axes])
+        counts = np.array([a.count for a in self.axes])
+        return np.clip(np.rint((goals - starts) / steps), 0, counts - 1).astype(np.int64)
+
+    def goal_key(self, goals: np.ndarray) -> np.ndarray:
+        """The row-major cell index of each goal, after :meth:`check` has accepted them."""
+        return np.ravel_multi_index(self.cell_index(goals).T, self.shape).astype(np.int64)
+
+    def centers(self, keys: np.ndarray | None = None) -> np.ndarray:
+        """Cell centres (N, d) of ``keys`` (all cells in key order when None)."""
+        keys = np.arange(self.size) if keys is None else np.asarray(keys, dtype=np.int64)
+        idx = np.unravel_index(keys, self.shape)
+        return np.stack([a.start + a.step * i for a, i in zip(self.axes, idx, strict=True)], 1)
+
+    def check(self, goals: np.ndarray, what: str = "goal") -> None:
+        """Refuse goals outside the grid's cells, saying which goal, axis and by how much."""
+        goals = np.asarray(goals, dtype=np.float64)
+        if goals.ndim != 2 or goals.shape[1] != len(self.axes):
+            raise InvalidData(
+                f"{what}s have shape {goals.shape}, the grid has {len(self.axes)} axes "
+                f"({', '.join(a.name for a in self.axes)})"
+            )
+        if not np.isfinite(goals).all():
+            row = int(np.flatnonzero(~np.isfinite(goals).all(1))[0])
+            raise InvalidData(f"{what} {row} is not finite: {goals[row].tolist()}")
+        tol = 1e-6
+        for j, axis in enumerate(self.axes):
+            below = axis.low - tol - goals[:, j]
+            above = goals[:, j] - axis.high - tol
+            for gap, side in ((below, "below"), (above, "above")):
+                bad = np.flatnonzero(gap > 0)
+                if bad.size:
+                    i = int(bad[np.argmax(gap[bad])])
+                    raise InvalidData(
+                        f"{what} {i} is off the grid: {axis.name}={goals[i, j]:.6g} is "
+                        f"{gap[i] + tol:.4g} {side} the grid's range "
+                        f"[{axis.low:.6g}, {axis.high:.6g}] ({bad.size} {what}s off the grid)"
+                    )
+
+
+@dataclass(frozen=True)
+class TaskCard:
+    """What the data layer needs of a task; ``raw`` keeps the whole card for the trainers."""
+
+    name: str
+    env_id: str
+    goal_field: str | None
+    default_f: str
+    default_key: str
+    grid: GoalGrid | None
+    difficulty_x0: tuple[float, ...] | None = None
+    difficulty_alpha: tuple[float, ...] | None = None
+    entry_point: str | None = None
+    """``module:Class`` of the env when the project defines it (else Gymnasium's ``env_id``)."""
+    max_episode_steps: int | None = None
+    demonstrators: dict[str, str] = field(default_factory=dict)
+    """Demonstrator name -> ``module:Class`` (the MuJoCo tasks' D_E is imported data)."""
+    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def difficulty(self, goals: np.ndarray) -> np.ndarray | None:
+        """Goal difficulty, paper Eq. 11:
+        ``d(g) = prod_i alpha_i + (1 - alpha_i) * |g_i - x0_i| / (max_i - min_i)``.
+        None when the card defines no difficulty."""
+        if self.difficulty_x0 is None or self.grid is None:
+            return None
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, len(self.grid.axes))
+        x0 = np.array(self.difficulty_x0)
+        alpha = np.array(self.difficulty_alpha)
+        span = np.array([a.step * (a.count - 1) for a in self.grid.axes])
+        return np.prod(alpha + (1 - alpha) * np.abs(goals - x0) / span, axis=1)
+
+
+def cards_dir() -> Path:
+    """``IRPO_TASKS`` when set, else the cards shipped in the package (``datasets/`` of the
+    repository, installed as :mod:`irpo_data.cards`)."""
+    if os.environ.get("IRPO_TASKS"):
+        return Path(os.environ["IRPO_TASKS"])
+    try:
+        return Path(str(resources.files("irpo_data.cards")))
+    except ModuleNotFoundError:  # a bare checkout on sys.path, not installed
+        return Path(__file__).resolve().parent.parent / "datasets"
+
+
+def list_tasks() -> list[str]:
+    return sorted(p.stem for p in cards_dir().glob("*.toml") if TASK_NAME.fullmatch(p.stem))
+
+
+def load_task(name: str) -> TaskCard:
+    """The task card ``name`` (a name the package or ``IRPO_TASKS`` lists, never a path);
+    :class:`UnknownTask` lists the known ones, :class:`InvalidData` names a bad key."""
+    if not isinstance(name, str) or not TASK_NAME.fullmatch(name) or name not in list_tasks():
+        known = ", ".join(list_tasks()) or "none"
+        raise UnknownTask(f"unknown task {name!r}; known tasks: {known}")
+    return _load_task(str(cards_dir()), name)
+
+
+@cache
+def _load_task(folder: str, name: str) -> TaskCard:
+    path = Path(folder) / f"{name}.toml"
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise InvalidData(f"task card {path} does not parse: {e}") from None
+    _check_card(raw, path, name)
+    axes = tuple(Axis(a["name"], float(a["start"]), float(a["step"]), int(a["count"]))
+                 for a in raw.get("grid", []))
+    diff = raw.get("difficulty")
+    demonstrators = dict(raw.get("demonstrators", {}))
+    return TaskCard(
+        name=raw["name"],
+        env_id=raw["env_id"],
+        goal_field=raw.get("goal_field"),
+        default_f=raw.get("default_f", "neg_length"),
+        default_key=raw.get("default_key", "goal" if axes else "none"),
+        grid=GoalGrid(axes) if axes else None,
+        difficulty_x0=tuple(diff["x0"]) if diff else None,
+        difficulty_alpha=tuple(diff["alpha"]) if diff else None,
+        entry_point=raw.get("entry_point"),
+        max_episode_steps=raw.get("max_episode_steps"),
+        demonstrators=demonstrators,
+        raw=raw,
+    )
+
+
+def _check_card(raw: dict[str, Any], path: Path, name: str) -> None:
+    """Refuse an unknown key, a key of the wrong type, a missing one, naming it and the card."""
+    def bad(what: str) -> InvalidData:
+        return InvalidData(f"task card {path.name}: {what}")
+
+    for key, value in raw.items():
+        if key not in CARD_KEYS:
+            raise bad(f"unknown key {key!r}; known: {', '.join(sorted(CARD_KEYS))}")
+        if not isinstance(value, CARD_KEYS[key]) or isinstance(value, bool):
+            raise bad(f"{key!r} must be {_kind(CARD_KEYS[key])}, not {value!r}")
+    for key in REQUIRED_KEYS:
+        if key not in raw:
+            raise bad(f"{key!r} is missing")
+    if raw["name"] != name:
+        raise bad(f"name {raw['name']!r} differs from its file name {name!r}")
+    for i, axis in enumerate(raw.get("grid", [])):
+        if not isinstance(axis, dict) or set(axis) != set(AXIS_KEYS) or not all(
+                isinstance(axis[k], t) and not isinstance(axis[k], bool)
+                for k, t in AXIS_KEYS.items()):
+            raise bad(f"grid axis {i} must have exactly name, start, step and count")
+        if axis["count"] < 1 or axis["step"] <= 0:
+            raise bad(f"grid axis {axis['name']!r} needs count >= 1 and step > 0")
+    diff = raw.get("difficulty")
+    if diff is not None and (set(diff) != {"x0", "alpha"} or not all(
+            isinstance(diff[k], list) and len(diff[k]) == len(raw.get("grid", []))
+            for k in ("x0", "alpha"))):
+        raise bad("difficulty needs x0 and alpha, one value per grid axis")
+    from irpo_data.task.rules import parse_relabel, parse_success
+
+    if "success" in raw:
+        parse_success(raw["success"], name)
+    if "relabel" in raw:
+        parse_relabel(raw["relabel"], name)
+    targets = {k: raw[k] for k in ("entry_point", "play") if k in raw}
+    for label, target in {**raw.get("demonstrators", {}), **targets}.items():
+        if not isinstance(target, str) or not re.fullmatch(r"[\w.]+:\w+", target):
+            raise bad(f"{label} must be 'module:Class', not {target!r}")
+
+
+def _kind(t: type | tuple[type, ...]) -> str:
+    names = {str: "a string", int: "an integer", float: "a number", dict: "a table",
+             list: "a list"}
+    types = t if isinstance(t, tuple) else (t,)
+    return " or ".join(names.get(x, x.__name__) for x in types)

@@ -1,0 +1,177 @@
+"""PNG plots of a version's goals and of policies' learning curves (matplotlib, Agg; imported
+only when a plot is asked for)."""
+
+from __future__ import annotations
+
+import os
+from itertools import combinations
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from irpo_data.base.errors import InvalidData
+
+if TYPE_CHECKING:
+    from irpo_data.core.version import Version
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_coverage(version: Version, out: str | Path) -> Path:
+    """Covered cells over the grid, shaded by mean demo length (paper Fig. 10): one panel per
+    pair of goal axes, each pixel the mean length over the cells behind it; blank = uncovered."""
+    card = version.card
+    if card is None or card.grid is None:
+        raise InvalidData(f"version {version.label} has no goal grid to plot")
+    grid = card.grid
+    eps = version.episodes()
+    keys = eps.column("goal_key").to_numpy()
+    lengths = eps.column("length").to_numpy().astype(np.float64)
+    idx = np.stack(np.unravel_index(keys, grid.shape), axis=1)
+    plt = _pyplot()
+    pairs = list(combinations(range(len(grid.axes)), 2))
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5 * len(pairs), 4.2), squeeze=False)
+    for ax, (i, j) in zip(axes[0], pairs, strict=True):
+        total = np.zeros((grid.shape[i], grid.shape[j]))
+        count = np.zeros_like(total)
+        np.add.at(total, (idx[:, i], idx[:, j]), lengths)
+        np.add.at(count, (idx[:, i], idx[:, j]), 1)
+        with np.errstate(invalid="ignore"):
+            mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        a_i, a_j = grid.axes[i], grid.axes[j]
+        extent = (a_j.low, a_j.high, a_i.low, a_i.high)
+        im = ax.imshow(mean, origin="lower", extent=extent, aspect="auto", cmap="viridis_r")
+        ax.set_xlabel(a_j.name)
+        ax.set_ylabel(a_i.name)
+        fig.colorbar(im, ax=ax, label="mean demo length")
+    covered = int(np.unique(keys).size)
+    fig.suptitle(f"{version.label}: {covered} of {grid.size} cells covered")
+    return _save(fig, out)
+
+
+def plot_difficulty(versions: list[Version], out: str | Path, bins: int = 10) -> Path:
+    """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a/3b), with
+    the whole grid's histogram ("all goals") for reference."""
+    from irpo_data.ops.stats import difficulty_histogram
+
+    hists = [difficulty_histogram(v, bins) for v in versions]
+    if any(h is None for h in hists):
+        raise InvalidData(f"task {versions[0].task!r} defines no goal difficulty "
+                          "(or a version has no goals)")
+    edges = np.array(hists[0]["edges"])
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    width = (edges[1] - edges[0]) / (len(versions) + 1)
+    for n, (v, h) in enumerate(zip(versions, hists, strict=True)):
+        ax.bar(edges[:-1] + (n + 0.5) * width, h["counts"], width=width, align="edge",
+               label=v.label)
+    ax.set_xlabel("goal difficulty (Eq. 11)")
+    ax.set_ylabel("goals in the version")
+    grid_ax = ax.twinx()  # the grid's own counts are orders of magnitude larger
+    grid_ax.stairs(hists[0]["all_goals"], edges, color="gray", label="all goals (right axis)")
+    grid_ax.set_ylabel("cells of the grid")
+    lines = ax.get_legend_handles_labels()
+    grid_lines = grid_ax.get_legend_handles_labels()
+    ax.legend(lines[0] + grid_lines[0], lines[1] + grid_lines[1])
+    return _save(fig, out)
+
+
+CURVE_PANELS: tuple[tuple[str, str], ...] = (
+    ("success_rate", "success rate"), ("return_mean", "mean return"),
+    ("length_mean", "mean episode length (steps)"), ("sigma_median", "median σ of π"),
+    ("mu_abs_mean", "mean |μ| of π"), ("kl_to_ref", "KL(π_ref ‖ π) per dimension (nats)"),
+    ("kl_coef", "λ in effect"), ("entropy", "entropy of π (nats)"),
+    ("explained_variance", "explained variance of V(s)"))
+"""The learning-curve quantities ``plot curves`` draws, one panel each (checkpoint scores of
+deterministic episodes; σ, |μ|, KL and entropy on a fixed set of probe states)."""
+
+
+def learning_curve(label: str, card: dict) -> list[dict]:
+    """The checkpoint points of a PPO policy's card (``selection.curve``); refuses, in one line,
+    a policy that has none (BC, or PPO trained without checkpoint selection)."""
+    selection = card.get("selection") or {}
+    curve = selection.get("curve") if isinstance(selection, dict) else None
+    if not isinstance(curve, list) or not curve or not all(isinstance(p, dict) for p in curve):
+        why = ("a BC policy" if card.get("algo") == "bc" else
+               "trained without checkpoint selection (train ppo --select-every N records one)")
+        raise InvalidData(f"policy {label} has no learning curve: {why}")
+    return curve
+
+
+def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Path) -> Path:
+    """One panel per quantity of :data:`CURVE_PANELS`, env steps on x, one line per policy
+    (``curves``: label → (points, the env step that selection chose, marked with a dot))."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 3, figsize=(15, 11), squeeze=False)
+    for ax, (field_name, title) in zip(axes.flat, CURVE_PANELS, strict=True):
+        for label, (points, chosen) in curves.items():
+            xy = [(p.get("timesteps"), p.get(field_name)) for p in points]
+            xy = [(x, y) for x, y in xy if _number(x) and _number(y)]
+            if not xy:
+                continue
+            xs, ys = zip(*xy, strict=True)
+            (line,) = ax.plot(xs, ys, marker=".", label=label)
+            if chosen in xs:
+                ax.plot([chosen], [ys[xs.index(chosen)]], "o", ms=9, mfc="none",
+                        color=line.get_color())
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+        ax.grid(alpha=0.3)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4))
+    fig.suptitle("PPO learning curves (circle: the checkpoint selection kept)")
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    return _save(fig, out, layout=False)
+
+
+def _number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value)
+
+
+def _save(fig, out: str | Path, layout: bool = True) -> Path:
+    import matplotlib.pyplot as plt
+
+    from irpo_data.base.fsutil import regular_output
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        target = regular_output(out)
+    except InvalidData:
+        plt.close(fig)
+        raise
+    if layout:
+        fig.tight_layout()
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}.png")
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, target)
+    except OSError as e:
+        raise InvalidData(f"could not write {out}: {e.strerror or e}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
+    return out
+
+
+def plot_policy_curves(store, policies: list[str], out: str | Path) -> Path:
+    """``plot curves``: the learning curves of stored PPO policies (names, ids or prefixes)
+    side by side (:func:`plot_curves`); a policy without a curve is refused before drawing."""
+    target = store.refuse_inside(out, "plot")
+    curves: dict[str, tuple[list[dict], int | None]] = {}
+    for ref in policies:
+        record = store.policies.get(ref)
+        label = record.name or record.id[:12]
+        points = learning_curve(label, record.card)
+        curves[label] = (points, (record.card.get("selection") or {}).get("chosen_timesteps"))
+    return plot_curves(curves, target)

@@ -1,0 +1,181 @@
+"""SQL over the store: a DuckDB connection with one schema per version name.
+
+``v3.episodes`` and ``v3.steps`` for every name (quote names that are not identifiers:
+``"my-run".episodes``), plus ``versions`` (one row per version), ``lineage`` (child, parent,
+op), ``policies``, ``evals`` (every evaluation), ``runs``, ``names`` (kind, name, id) and
+``sources`` (an episode's ``source`` with its producer's name). Queries run in the sandbox of
+:mod:`irpo_data.base.sandbox`.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import duckdb
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from irpo_data.base.errors import Corrupted, SqlRefused
+from irpo_data.base.sandbox import DEFAULT_LIMITS, QueryLimits, lock_down, run_sandboxed
+from irpo_data.core import records
+from irpo_data.core.refs import RESERVED
+
+if TYPE_CHECKING:
+    from irpo_data.core.store import StoreCore
+    from irpo_data.core.version import Version
+
+
+Warn = Callable[[str], None]
+
+
+def connect(store: StoreCore, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn | None = None
+            ) -> tuple[duckdb.DuckDBPyConnection, dict[str, str]]:
+    """A sandboxed connection with a schema per name of every readable version, whose files are
+    checked against their checksums first; it reads the store and nothing else. Returns it with
+    the names left out (a damaged version, a name DuckDB cannot take) and why, each also told
+    to ``warn``."""
+    warn = warn or _warn
+    con = duckdb.connect(":memory:")
+    versions, broken = store.scan_versions()
+    skipped = {n: b.problem for b in broken for n in b.names}
+    skipped.update({n: f"refs/{n} is damaged ({why})"
+                    for n, why in store.version_refs.scan().damaged.items()})
+    readable = []
+    for v in versions:
+        try:
+            v.check_files()
+        except Corrupted as e:
+            skipped.update({n: str(e) for n in v.names})
+            continue
+        readable.append(v)
+        for name in v.names:
+            why = _schema_clash(con, name)
+            if why:
+                skipped[name] = why
+            else:
+                _create_views(con, store, v, name)
+    for name, why in skipped.items():
+        warn(f"{name} is left out of sql: {why}")
+    con.register("versions", _versions_table(readable))
+    con.register("lineage", _lineage_table(readable))
+    for name, table in records.provenance_tables(store, warn).items():
+        con.register(name, table)
+    lock_down(con, readable=[store.root / "segments", store.root / "versions"], limits=limits)
+    return con, skipped
+
+
+def run_sql(store: StoreCore, query: str, limits: QueryLimits = DEFAULT_LIMITS,
+            warn: Warn | None = None) -> pa.Table:
+    """``query`` (one SELECT) on the store's views, within ``limits`` (time and memory). A query
+    that needs a version left out (damaged) fails naming it."""
+    con, skipped = connect(store, limits, warn)
+    try:
+        return run_sandboxed(con, query, limits)
+    except SqlRefused as e:
+        for name, why in skipped.items():
+            if f"{name}.".lower() in query.lower() or f'"{name}"'.lower() in query.lower():
+                raise Corrupted(f"{name} cannot be queried: {why}") from None
+        raise SqlRefused(str(e) + _quoting_hint(query, store.refs())) from None
+    finally:
+        con.close()
+
+
+def _quoting_hint(query: str, names: dict[str, str]) -> str:
+    """A hint for a name used unquoted that SQL reads as arithmetic (``run-1-D0.episodes``)."""
+    for name in sorted(names, key=len, reverse=True):
+        if any(c in name for c in "-.") and f"{name}." in query and f'"{name}".' not in query:
+            return f'; names with "-" or "." are quoted in SQL: "{name}".episodes'
+    return ""
+
+
+def _warn(line: str) -> None:
+    warnings.warn(line, stacklevel=3)
+
+
+def _schema_clash(con: duckdb.DuckDBPyConnection, name: str) -> str | None:
+    """Why ``name`` cannot be a schema here (a reserved name, or one that differs only in case
+    from a schema made already: DuckDB's names are case-insensitive), else None."""
+    if name.lower() in RESERVED:
+        return "a name DuckDB reserves; `irpo-data untag` it and tag the version anew"
+    taken = con.execute("SELECT schema_name FROM information_schema.schemata").fetchall()
+    other = next((s for (s,) in taken if s.lower() == name.lower()), None)
+    if other is not None:
+        return f"differs only in case from the name {other!r}; `irpo-data untag` one of them"
+    return None
+
+
+def _quote(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+def _path(p) -> str:
+    return "'" + str(p.resolve()).replace("'", "''") + "'"
+
+
+def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, name: str) -> None:
+    schema = _quote(name)
+    con.execute(f"CREATE SCHEMA {schema}")
+    con.execute(
+        f"CREATE VIEW {schema}.episodes AS SELECT * FROM read_parquet("
+        f"{_path(v.folder / 'episodes.parquet')})"
+    )
+    paths = [store.segment_path(s) for s in v.manifest["segments"]]
+    files = "[" + ", ".join(_path(p) for p in paths) + "]"
+    if _tiles_its_segments(v, paths):  # every row of its segments, once: no join needed
+        con.execute(f"CREATE VIEW {schema}.steps AS SELECT * FROM read_parquet({files})")
+        return
+    seg_dir = str((store.root / "segments").resolve()).replace("'", "''")
+    con.execute(
+        f"""CREATE VIEW {schema}.steps AS
+        SELECT s.* EXCLUDE (filename, file_row_number)
+        FROM read_parquet({files}, filename = true, file_row_number = true) s
+        JOIN (SELECT '{seg_dir}/' || segment || '.parquet' AS filename, row_start, length
+              FROM {schema}.episodes) e
+          ON s.filename = e.filename
+         AND s.file_row_number >= e.row_start
+         AND s.file_row_number < e.row_start + e.length"""
+    )
+
+
+def _tiles_its_segments(v: Version, paths) -> bool:
+    """The version's episodes cover each row of its segments exactly once."""
+    eps = v.episodes().select(["segment", "row_start"])
+    starts = set(zip(eps.column("segment").to_pylist(), eps.column("row_start").to_pylist(),
+                     strict=True))
+    rows = sum(pq.ParquetFile(p).metadata.num_rows for p in paths)
+    return len(starts) == eps.num_rows and rows == v.manifest["steps"]
+
+
+def _versions_table(versions: list[Version]) -> pa.Table:
+    rows = [
+        {
+            "id": v.id,
+            "name": v.name,
+            "names": v.names,
+            "task": v.task,
+            "op": v.manifest["op"]["kind"],
+            "params": json.dumps(v.manifest["op"]["params"], sort_keys=True),
+            "parents": v.parents,
+            "episodes": v.manifest["episodes"],
+            "steps": v.manifest["steps"],
+            "created": v.manifest.get("created"),
+        }
+        for v in versions
+    ]
+    schema = pa.schema([
+        ("id", pa.string()), ("name", pa.string()), ("names", pa.list_(pa.string())),
+        ("task", pa.string()), ("op", pa.string()), ("params", pa.string()),
+        ("parents", pa.list_(pa.string())), ("episodes", pa.int64()), ("steps", pa.int64()),
+        ("created", pa.string()),
+    ])
+    return pa.Table.from_pylist(rows, schema=schema)
+
+
+def _lineage_table(versions: list[Version]) -> pa.Table:
+    rows = [{"child": v.id, "parent": p, "op": v.manifest["op"]["kind"]}
+            for v in versions for p in v.parents]
+    schema = pa.schema([("child", pa.string()), ("parent", pa.string()), ("op", pa.string())])
+    return pa.Table.from_pylist(rows, schema=schema)

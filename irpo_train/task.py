@@ -1,0 +1,211 @@
+"""One task, resolved once per command and passed down: its card and what a run builds from it.
+
+A command names its task once (``--task reach``, or the task its version or policy records);
+:meth:`Task.of` turns that name into a :class:`Task`, and the cycle, BC, PPO, checkpoint
+selection, rollouts and evaluation take the object: its goal grid, its success rule (the card's),
+its BC and PPO settings (``[bc]``, ``[ppo.<preset>]``), its environment and its demonstrators.
+Functions that accept a name as well (``Task | str``) resolve it once, at their entry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from irpo_data.base.errors import InvalidData, SchemaMismatch
+from irpo_data.task.card import GoalGrid, TaskCard, load_task
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from irpo_train.bc import BCConfig
+    from irpo_train.kl_ppo import KLPPOConfig
+    from irpo_train.tasks import Demonstrator
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """A task card and the objects built from it."""
+
+    card: TaskCard
+
+    @classmethod
+    def of(cls, task: Task | str) -> Task:
+        """``task`` itself, or the task of that name (:func:`irpo_data.task.card.load_task`:
+        an unknown name is one line listing the known ones)."""
+        return task if isinstance(task, Task) else cls(load_task(task))
+
+    @classmethod
+    def of_record(cls, task: Task | str | None, recorded: str | None, what: str) -> Task:
+        """The task a command runs on: ``task`` if given, else the one a version or a policy
+        records; a ``task`` other than the recorded one is refused (``what``: "version v1 is
+        of", "policy pi1_0 was trained for")."""
+        resolved = cls.of(task if task is not None else recorded)
+        if recorded != resolved.name:
+            raise SchemaMismatch(f"{what} task {recorded!r}, not {resolved.name!r}")
+        return resolved
+
+    def __repr__(self) -> str:
+        return f"Task({self.name!r})"
+
+    def __reduce__(self):  # to a worker process: the name (its card is read there once)
+        return (Task.of, (self.name,))
+
+    @property
+    def name(self) -> str:
+        return self.card.name
+
+    @property
+    def grid(self) -> GoalGrid | None:
+        """The goal cells (None: a single-goal task)."""
+        return self.card.grid
+
+    @property
+    def raw(self) -> dict[str, Any]:
+        return self.card.raw
+
+    # -- environments and actors ---------------------------------------------------------------
+
+    def make_env(self, **kwargs: Any) -> gym.Env:
+        """The task's Gymnasium env (:func:`irpo_train.tasks.make_env`)."""
+        from irpo_train.tasks import make_env
+
+        return make_env(self.name, **kwargs)
+
+    def demonstrator(self, name: str = "pid") -> Demonstrator:
+        """A fresh demonstrator ``name`` of the task
+        (:func:`irpo_train.tasks.make_demonstrator`)."""
+        from irpo_train.tasks import make_demonstrator
+
+        return make_demonstrator(self.name, name)
+
+    def play_class(self) -> type:
+        """The task's play actor class (the card's ``play``), or one line saying it has none."""
+        if not self.raw.get("play"):
+            raise InvalidData(f"task {self.name!r} has no play actor (play = 'module:Class' in "
+                              "its card)")
+        module, _, attr = self.raw["play"].partition(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def spaces(self):
+        """(observation space, action space, flat observation size) of the task's env."""
+        import gymnasium as gym
+
+        env = self.make_env()
+        try:
+            return env.observation_space, env.action_space, gym.spaces.flatdim(
+                env.observation_space)
+        finally:
+            env.close()
+
+    # -- goals ---------------------------------------------------------------------------------
+
+    def goal_keys(self, goals: str, seed: int = 0, store=None) -> np.ndarray:
+        """The cells ``goals`` names (:func:`choose_goals`)."""
+        return choose_goals(self.card, goals, seed, store)
+
+    def goal_centres(self, goals: str | None, seed: int) -> np.ndarray | None:
+        """The centres of the cells ``goals`` names (float32), or None (the env draws its own
+        goals)."""
+        if goals is None:
+            return None
+        if self.grid is None:
+            raise InvalidData(f"task {self.name!r} has one goal: it takes no training goals")
+        return self.grid.centers(self.goal_keys(goals, seed)).astype("float32")
+
+    # -- trainer settings ----------------------------------------------------------------------
+
+    def bc_config(self, **overrides: Any) -> BCConfig:
+        """The card's Table 7 values (``[bc]``), with ``overrides`` (None values ignored)."""
+        from irpo_train.bc import BCConfig
+
+        names = {f.name for f in dataclasses.fields(BCConfig)}
+        values = dict(self.raw.get("bc", {}))
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise InvalidData(f"task card {self.name!r}, [bc]: unknown key {unknown[0]!r}; "
+                              f"known: {', '.join(sorted(names))}")
+        values["net_arch"] = list(self.raw.get("policy_net", [256, 256]))
+        values["use_sde"] = bool(self.raw.get("ppo", {}).get("use_sde", True))
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return BCConfig(**values)
+
+    def ppo_presets(self) -> list[str]:
+        """The PPO presets of the card (``[ppo.<name>]`` tables)."""
+        return [k for k, v in self.raw.get("ppo", {}).items() if isinstance(v, dict)]
+
+    def ppo_config(self, preset: str | None = None, **overrides: Any) -> KLPPOConfig:
+        """The card's PPO preset (``[ppo.<preset>]``; None: the card's ``[ppo] preset``), with
+        ``overrides`` (None values ignored). A key the config does not have is refused, naming
+        it."""
+        from irpo_train.kl_ppo import KLPPOConfig
+
+        raw = self.raw.get("ppo", {})
+        presets = self.ppo_presets()
+        stray = sorted(k for k in raw if k not in ("preset", "use_sde") and k not in presets)
+        if stray:
+            raise InvalidData(f"task card {self.name!r}, [ppo]: unknown key {stray[0]!r}; "
+                              "known: preset, use_sde and one table per preset")
+        preset = preset or raw.get("preset") or (presets[0] if presets else None)
+        if preset is not None and preset not in presets:
+            raise InvalidData(f"task {self.name!r} has no PPO preset {preset!r}; its presets: "
+                              f"{', '.join(presets) or 'none'}")
+        values = dict(raw.get(preset, {})) if preset else {}
+        names = {f.name for f in dataclasses.fields(KLPPOConfig)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise InvalidData(f"task card {self.name!r}, [ppo.{preset}]: unknown key "
+                              f"{unknown[0]!r}; known: {', '.join(sorted(names))}")
+        if "use_sde" in raw:
+            values["use_sde"] = bool(raw["use_sde"])
+        values["preset"] = preset
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return KLPPOConfig(**values)
+
+
+def choose_goals(card: TaskCard, goals: str, seed: int = 0, store=None) -> np.ndarray:
+    """``grid``: every cell in key order; ``sample:N``: N distinct cells drawn with ``seed``;
+    ``keys:a,b,c``: those cells; with a ``store``, ``uncovered:VERSION`` and
+    ``worst:N:VERSION`` (:mod:`irpo_data.ops.goalsets`). Returns goal keys."""
+    from irpo_data.ops.goalsets import goal_set_keys, is_goal_set
+
+    if is_goal_set(goals):
+        if store is None:
+            raise InvalidData(f"--goals {goals!r} names a version; it needs the store")
+        keys = goal_set_keys(store, card, goals, seed=seed)
+        if keys.size == 0:
+            raise InvalidData(f"--goals {goals!r} names no cell: there is nothing to roll out")
+        return keys
+    if card.grid is None:
+        if goals not in ("grid", "single") and not goals.startswith("sample:"):
+            raise InvalidData(f"task {card.name!r} has a single goal; use --goals sample:N")
+        n = _count(goals) if goals.startswith("sample:") else 1
+        return np.arange(n, dtype=np.int64)
+    size = card.grid.size
+    if goals == "grid":
+        return np.arange(size, dtype=np.int64)
+    if goals.startswith("sample:"):
+        n = _count(goals)
+        if not 0 < n <= size:
+            raise InvalidData(f"sample size {n} is outside 1..{size} (the grid's cells)")
+        return np.sort(np.random.default_rng(seed).choice(size, n, replace=False))
+    if goals.startswith("keys:"):
+        try:
+            keys = np.array([int(k) for k in goals[5:].split(",") if k], dtype=np.int64)
+        except ValueError:
+            raise InvalidData(f"bad --goals {goals!r}; keys:a,b,… takes cell numbers") from None
+        if keys.size == 0 or keys.min() < 0 or keys.max() >= size:
+            raise InvalidData(f"goal keys must be in 0..{size - 1}")
+        return keys
+    raise InvalidData(f"bad --goals {goals!r}; use grid, sample:N or keys:a,b,…")
+
+
+def _count(goals: str) -> int:
+    try:
+        return int(goals.split(":", 1)[1])
+    except ValueError:
+        raise InvalidData(f"bad --goals {goals!r}; sample:N takes a number") from None

@@ -1,0 +1,76 @@
+"""Task cards: shipped in the package, typed and strict, named only by the names listed."""
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from irpo_data.base.errors import InvalidData, UnknownTask
+from irpo_data.task.card import _load_task, cards_dir, list_tasks, load_task
+
+
+@pytest.fixture
+def cards(tmp_path, monkeypatch):
+    """A copy of the shipped cards in IRPO_TASKS, to edit."""
+    folder = tmp_path / "cards"
+    shutil.copytree(cards_dir(), folder, ignore=shutil.ignore_patterns("__*"))
+    monkeypatch.setenv("IRPO_TASKS", str(folder))
+    _load_task.cache_clear()
+    yield folder
+    _load_task.cache_clear()
+
+
+def test_the_shipped_cards_load_and_define_their_tasks():
+    assert list_tasks() == ["attitude", "halfcheetah", "hopper", "reach"]
+    reach = load_task("reach")
+    assert reach.entry_point == "irpo_train.tasks.reach:ReachEnv"
+    assert reach.max_episode_steps == 50 and reach.demonstrators == {
+        "pid": "irpo_train.tasks.reach:ReachP"}
+    assert load_task("hopper").entry_point is None
+
+
+@pytest.mark.parametrize("name", ["../../etc/x", "reach/../reach", "/tmp/reach", "Reach", "",
+                                  "reach.toml"])
+def test_a_task_is_a_listed_name_never_a_path(name):
+    with pytest.raises(UnknownTask, match="known tasks: attitude, halfcheetah, hopper, reach"):
+        load_task(name)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("default_f = ", "defualt_f = "), "unknown key 'defualt_f'"),
+    (('name = "reach"', 'name = "other"'), "differs from its file name"),
+    (("max_episode_steps = 50", "max_episode_steps = \"50\""), "must be an integer"),
+    (("count = 16", "count = 0"), "count >= 1"),
+    (("count = 16", "cnt = 16"), "exactly name, start, step and count"),
+    (('env_id = "irpo/Reach-v0"', ""), "'env_id' is missing"),
+    (('pid = "irpo_train.tasks.reach:ReachP"', 'pid = "../x"'), "must be 'module:Class'"),
+    (("[[grid]]", "[[grid]\n"), "does not parse"),
+])
+def test_a_malformed_card_is_refused_naming_the_key(cards, edit, message):
+    path = cards / "reach.toml"
+    path.write_text(path.read_text().replace(*edit, 1))
+    with pytest.raises(InvalidData, match=message.replace("(", r"\(")):
+        load_task("reach")
+
+
+def test_a_misspelt_trainer_key_is_refused(cards):
+    pytest.importorskip("torch")
+    from irpo_train.train import bc_config, ppo_config
+
+    path = cards / "reach.toml"
+    text = path.read_text()
+    path.write_text(text.replace("[bc]", "[bc]\nepoch = 99", 1))
+    with pytest.raises(InvalidData, match=r"\[bc\]: unknown key 'epoch'"):
+        bc_config("reach")
+    path.write_text(text.replace("[ppo]", "[ppo]\npresets = 'paper'", 1))
+    _load_task.cache_clear()
+    with pytest.raises(InvalidData, match=r"\[ppo\]: unknown key 'presets'"):
+        ppo_config("reach")
+
+
+def test_the_cards_are_package_data():
+    from importlib import resources
+
+    shipped = Path(str(resources.files("irpo_data.cards")))
+    assert sorted(p.name for p in shipped.glob("*.toml")) == [
+        "attitude.toml", "halfcheetah.toml", "hopper.toml", "reach.toml"]
