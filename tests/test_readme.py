@@ -104,6 +104,17 @@ def test_the_readme_data_blocks_run_as_written(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_whole_readme_runs_as_written(tmp_path):
+def test_the_whole_readme_runs_as_written_and_every_ppo_example_keeps_its_start(tmp_path):
     ran = run_readme(tmp_path, training=True)
     assert any(c.startswith("irpo-data cycle") for c in ran)
+    import irpo_data
+    from irpo_train.train import evaluate_policy
+
+    store = irpo_data.open_store(tmp_path / "work" / "irpo-store")
+    trained = [r for r in store.policies.list() if r.card["algo"] == "kl_ppo"]
+    assert len(trained) >= 5  # train ppo, the cycles' π_k*
+    for record in trained:  # each π* against its own π^0, on the goals it trained on
+        goals = record.card.get("train_goals") or "sample:32"
+        start = evaluate_policy(store, record.card["init"], goals=goals)
+        end = evaluate_policy(store, record.id, goals=goals)
+        assert end["success_rate"] >= start["success_rate"] - 0.03, (record.name, start, end)

@@ -311,7 +311,9 @@ def relabel(store: StoreCore, play: str | Version, task: str | None = None,
                      "play_steps": report.play_steps, "play_hours": report.play_hours,
                      "starts": report.starts, "segments": report.segments,
                      "demos_per_hour": report.demos_per_hour,
-                     "rule": card.raw["success"], "start_rule": card.raw["relabel"]["start"]}
+                     "rule": card.raw["success"], "start_rule": card.raw["relabel"]["start"],
+                     "relabel_rule": {k: v for k, v in card.raw["relabel"].items()
+                                      if k != "start"}}  # hold_steps, heading, turned angles
     if not kept:
         return None, report
     episodes = [demonstration(plays[s.episode], s, card, success, rule) for s in kept]

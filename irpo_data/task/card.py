@@ -155,7 +155,7 @@ def cards_dir() -> Path:
     try:
         return Path(str(resources.files("irpo_data.cards")))
     except ModuleNotFoundError:  # a bare checkout on sys.path, not installed
-        return Path(__file__).resolve().parent.parent / "datasets"
+        return Path(__file__).resolve().parents[2] / "datasets"
 
 
 def list_tasks() -> list[str]:

@@ -318,9 +318,11 @@ class AttitudePID:
 
 @dataclass(frozen=True)
 class PlayScript:
-    """How :class:`AttitudePlay` wanders: command durations (s), ranges and the stick noise."""
+    """How :class:`AttitudePlay` flies: what it commands, how long it holds a command once it has
+    reached it (s), how long it tries to reach one, and the stick noise."""
 
-    hold: tuple[float, float] = (6.0, 30.0)     # a command is held this long, uniform, s
+    hold: tuple[float, float] = (3.0, 20.0)     # a reached command is held this long, uniform, s
+    approach_timeout: float = 45.0              # a command not reached within this is given up, s
     cruise_probability: float = 0.35            # the next command is a return to cruise
     speed: tuple[float, float] = (130.0, 290.0)  # m/s
     climb: tuple[float, float] = (-35.0, 35.0)   # flight-path angle, deg
@@ -330,14 +332,42 @@ class PlayScript:
     noise_time: float = 0.5                     # its correlation time, s
 
 
+@dataclass
+class Hold:
+    """One command of a flight: chosen at ``chosen`` (agent step), reached at ``reached`` (the
+    card's success rule first held: the 1-s means of the speed error and of the angle to the
+    commanded velocity vector within tolerance), then held for ``hold_steps`` steps within that
+    rule, released at ``released``; a command not reached in time has ``reached`` None."""
+
+    command: tuple[float, float, float]
+    chosen: int
+    hold_steps: int
+    reached: int | None = None
+    released: int | None = None
+    held: int = 0
+    """Steps since it was reached."""
+    out: int = 0
+    """Steps in a row outside the rule since it was reached."""
+    lost: bool = False
+    """Released before its time: out of the rule for longer than :data:`LOST_HOLD_STEPS`, or
+    leaving the altitude band."""
+
+
+LOST_HOLD_STEPS = 2 * AGENT_HZ
+"""Steps in a row outside the success rule after which a held command counts as lost."""
+
+
 class AttitudePlay:
     """A stand-in for human play data (paper §5.6, App. G.3.1): free flight that is aimed at no
-    goal of the task. The PID (:class:`AttitudePID`) is flown through a random sequence of
-    velocity-vector commands, each held for a random time; a share of them are returns to cruise
-    (200 m/s, level, on the current track), as a pilot settles between manoeuvres; a command
-    chosen outside ``altitude_band`` climbs or dives back toward it (the altitude is only looked
-    at when a command is chosen, so a long dive can still leave the band, or crash). Stick noise (an
+    goal of the task, flown as a pilot flies. The PID (:class:`AttitudePID`) is given a
+    velocity-vector command, flies to it, holds it for a drawn time once there (the card's
+    success rule first met: seconds of holding, not of trying), then takes the next command: a
+    share of them a return to cruise (200 m/s, level, on the current track), the rest a new
+    speed, climb and turn. A command not reached within ``approach_timeout`` is given up. A
+    command chosen outside ``altitude_band`` climbs or dives back toward it. Stick noise (an
     Ornstein–Uhlenbeck process on aileron, elevator and rudder) stands for a hand on the stick.
+    ``holds`` lists every command with when it was reached and released (:class:`Hold`); a hold
+    out of the rule for over two seconds, or leaving the band, is cut short.
 
     Seeded: ``AttitudePlay(seed)`` flies the same commands and noise every time. Record its
     flights with ``irpo-data rollout --actor play --episodes N --seconds S`` and turn them into
@@ -362,9 +392,14 @@ class AttitudePlay:
         self.rng = np.random.default_rng(self.seed)
         self.pid.reset()
         self.command: np.ndarray | None = None
-        self.steps_left = 0
         self.noise = np.zeros(3)
-        self.commands: list[tuple[float, ...]] = []
+        self.holds: list[Hold] = []
+        self.step = 0
+        self._window: deque = deque(maxlen=SUCCESS_WINDOW)
+
+    @property
+    def commands(self) -> list[tuple[float, ...]]:
+        return [h.command for h in self.holds]
 
     def _next_command(self, v: float, mu: float, chi: float, h: float) -> np.ndarray:
         sc, rng = self.script, self.rng
@@ -378,16 +413,49 @@ class AttitudePlay:
                 climb = -abs(climb)
             command = np.array([rng.uniform(*sc.speed), climb,
                                 wrap_deg(chi + rng.uniform(*sc.turn))])
-        self.steps_left = int(rng.uniform(*sc.hold) * AGENT_HZ)
-        self.commands.append(tuple(float(x) for x in command))
+        hold_steps = max(1, round(rng.uniform(*sc.hold) * AGENT_HZ))
+        self.holds.append(Hold(tuple(float(x) for x in command), self.step, hold_steps))
+        self._window.clear()
         return command
+
+    def _within_rule(self, v: float, mu: float, chi: float) -> bool:
+        """The card's success rule on the last second, toward the current command."""
+        command = self.command
+        angle = float(velocity_angle(mu, chi, command[1], command[2]))
+        self._window.append((abs(v - command[0]), angle))
+        if len(self._window) < SUCCESS_WINDOW:
+            return False
+        dv, da = np.mean(self._window, axis=0)
+        return bool(dv < SUCCESS_SPEED_ERROR and da < SUCCESS_ANGLE)
+
+    def _advance(self, v: float, mu: float, chi: float, h: float) -> None:
+        """Reach, hold or give up the current command; take the next one when it is done."""
+        if self.command is not None:
+            hold, sc = self.holds[-1], self.script
+            within = self._within_rule(v, mu, chi)
+            if hold.reached is None and within:
+                hold.reached = self.step
+            if hold.reached is not None:
+                hold.held += 1
+                hold.out = 0 if within else hold.out + 1
+                done = hold.held >= hold.hold_steps
+                if hold.out > LOST_HOLD_STEPS:  # lost it: a pilot takes the next command
+                    done, hold.lost = True, True
+            else:
+                done = (self.step - hold.chosen) >= sc.approach_timeout * AGENT_HZ
+            low, high = sc.altitude_band
+            if (h < low and self.command[1] < 0) or (h > high and self.command[1] > 0):
+                done, hold.lost = True, hold.reached is not None  # back toward the band
+            if done:
+                hold.released = self.step
+        if self.command is None or self.holds[-1].released is not None:
+            self.command = self._next_command(v, mu, chi, h)
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The action in [-1, 1]^4 (float32) toward the current command, with stick noise."""
         _, _, _, v, mu, chi, _, h = unscale_observation(obs["observation"])
-        if self.command is None or self.steps_left <= 0:
-            self.command = self._next_command(v, mu, chi, h)
-        self.steps_left -= 1
+        self._advance(*(float(x) for x in obs["achieved_goal"]), h)  # (v, μ, χ), as the env's
+        self.step += 1
         action = self.pid({**obs, "desired_goal": self.command.astype(np.float32)})
         sc, dt = self.script, 1.0 / AGENT_HZ
         self.noise += (-self.noise * dt / sc.noise_time

@@ -253,3 +253,22 @@ def test_relabel_refuses_goal_demonstrations(store, op):
     v = store.ingest([play_episode(FLIGHT)], task="attitude", op=op, source="test")
     with pytest.raises(InvalidData, match=f"is goal demonstrations \\(made by {op}\\), not play"):
         relabel(store, v.id)
+
+
+def test_two_relabels_whose_rules_differ_are_two_versions(store, play, tmp_path, monkeypatch):
+    import shutil
+
+    from irpo_data.task.card import cards_dir
+
+    first, _ = store.relabel(play, name="held0")
+    cards = tmp_path / "cards"
+    shutil.copytree(cards_dir(), cards)
+    text = (cards / "attitude.toml").read_text()
+    assert "hold_steps = 0 " in text
+    (cards / "attitude.toml").write_text(text.replace("hold_steps = 0 ", "hold_steps = 1 "))
+    monkeypatch.setenv("IRPO_TASKS", str(cards))
+    second, _ = store.relabel(play, name="held1")
+    rules = [v.manifest["op"]["params"]["relabel_rule"] for v in (first, second)]
+    assert [r["hold_steps"] for r in rules] == [0, 1]
+    assert {"heading_axis", "start_heading", "step_seconds"} <= set(rules[0])
+    assert first.id != second.id
