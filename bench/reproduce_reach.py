@@ -56,7 +56,8 @@ def _config(args) -> CycleConfig:
                        kl_coef=getattr(args, "lambdas", None) or [args.lam],
                        learning_rate=args.ppo_lr, value_warmup_steps=args.value_warmup,
                        envs=args.envs, env_processes=args.env_processes, workers=args.workers,
-                       select_every=args.select_every, select_goals="sample:128",
+                       select_every=args.select_every,
+                       select_goals=getattr(args, "select_goals", "sample:128"),
                        log_std_floor=args.log_std_floor,
                        bc_epochs=getattr(args, "bc_epochs", None), seed=args.seed)
 
@@ -113,9 +114,12 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
             bc = train_bc_on(store, d0.id, config.task, seed=config.seed + 1,
                              epochs=config.bc_epochs, name="fixed_bc").id
         print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
-    ppo = config.ppo_config(1, Task.of(config.task))
+    task = Task.of(config.task)
+    ppo = config.ppo_config(1, task)
     folder = store.root / "checkpoints" / "fixed_kl"
-    fixed = train_ppo_from(store, bc, config.task, name="fixed_kl", preset=args.preset,
+    fixed = train_ppo_from(store, bc, task, name="fixed_kl", preset=args.preset,
+                           train_goals=getattr(args, "fixed_train_goals", None),
+                           select_goals=config.select_keys(task),
                            kl_coef=args.lam, learning_rate=args.ppo_lr,
                            total_timesteps=_fixed_steps(args),
                            value_warmup_steps=ppo.value_warmup_steps, n_envs=ppo.n_envs,
