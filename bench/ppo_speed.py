@@ -4,14 +4,18 @@ Both runs train the same BC-shaped policy (a fresh 256×256 tanh net with gSDE) 
 KL-PPO settings but the number of envs and processes: rollouts of 256 steps per env, minibatch
 256, 5 epochs, no warm-up, so each run spends its time as a real PPO run does (stepping, policy
 forward passes, updates). Printed: steps per second of each layout and their ratio to one env,
-measured in the same run.
+measured in the same run, and against the bare envs: ``--bare P`` processes side by side,
+each stepping its share of the envs with random actions and nothing else (no policy, no buffer,
+no pipes), the most that P cores step Reach. The target: training at ≥ 0.8× the bare rate of as
+many processes.
 
-    python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x1 8x2]
+    python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x1 8x2] [--bare 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import time
 
 import torch as th
@@ -39,11 +43,52 @@ def steps_per_second(n_envs: int, processes: int, steps: int) -> float:
     return steps / seconds
 
 
+def _bare_worker(args) -> int:
+    """Step ``n_envs`` envs of Reach ``steps`` times in all with random actions; returns the
+    steps taken (after a reset each, outside the timing that the caller does)."""
+    n_envs, steps, seed, start = args
+    from irpo_train.vec_env import task_env
+
+    envs = [task_env("reach") for _ in range(n_envs)]
+    for i, env in enumerate(envs):
+        env.reset(seed=seed + i)
+        env.action_space.seed(seed + i)
+    start.wait()  # every process starts stepping at once
+    done = 0
+    while done < steps:
+        for env in envs:
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset()
+            done += 1
+    for env in envs:
+        env.close()
+    return done
+
+
+def bare_steps_per_second(n_envs: int, processes: int, steps: int) -> float:
+    """Env steps per second of ``processes`` bare processes side by side (wall clock)."""
+    ctx = mp.get_context("fork")
+    with ctx.Manager() as manager:
+        start = manager.Barrier(processes + 1)
+        with ctx.Pool(processes) as pool:
+            share = [(n_envs // processes, steps // processes, 100 * i, start)
+                     for i in range(processes)]
+            result = pool.map_async(_bare_worker, share)
+            start.wait()
+            began = time.perf_counter()
+            done = sum(result.get())
+            seconds = time.perf_counter() - began
+    return done / seconds
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=16_384)
     parser.add_argument("--layouts", nargs="+", default=["1x1", "8x1", "8x2"],
                         help="ENVSxPROCESSES")
+    parser.add_argument("--bare", type=int, default=2,
+                        help="processes of the bare-env baseline (0: none)")
     args = parser.parse_args()
     rates = {}
     for layout in args.layouts:
@@ -56,6 +101,12 @@ def main() -> None:
         n_envs, processes = layout.split("x")
         print(f"  {n_envs} env(s) on {processes} process(es): {rate:7.0f} steps/s   "
               f"{rate / base:.2f}x one env")
+    if args.bare:
+        bare = bare_steps_per_second(8, args.bare, args.steps)
+        print(f"  bare: 8 envs on {args.bare} process(es), random actions: {bare:7.0f} steps/s")
+        for layout, rate in rates.items():
+            if int(layout.split("x")[1]) == args.bare:
+                print(f"  training {layout} / bare: {rate / bare:.2f}x (target >= 0.8x)")
 
 
 if __name__ == "__main__":
