@@ -356,6 +356,43 @@ def boost(
                   f"added {p['added']}")
 
 
+@app.command(name="filter")
+def filter_(
+    version: Annotated[str, typer.Argument(help="The version: name, id or prefix.",
+                                           metavar="VERSION", show_default=False)],
+    where: Annotated[str, typer.Option(
+        "--where", help="A predicate over the episodes, as in sql: \"success AND length < 40\", "
+        "\"goal_key IN (1, 2)\", '\"return\" > -30'.", show_default=False)],
+    order_by: Annotated[str | None, typer.Option(
+        "--order-by", help="Order of the kept episodes, as in sql: \"length DESC\" "
+        "(default: VERSION's own).", show_default=False)] = None,
+    limit: Annotated[int | None, typer.Option(
+        "--limit", min=1, help="Keep at most this many (the first, in that order).",
+        show_default=False)] = None,
+    timeout: Annotated[float, typer.Option(
+        "--timeout", help="Seconds before the predicate is stopped.")] = 60.0,
+    memory_limit: Annotated[str, typer.Option(
+        "--memory-limit", help="DuckDB's memory for the predicate.")] = "2GB",
+    name: NameOpt = None,
+    store: StoreOpt = None,
+) -> None:
+    """A subset as a version: the episodes of VERSION for which --where holds (σ_P), over the
+    same segments (no steps copied), with the predicate in its lineage.
+
+    The predicate reads VERSION's episodes table only (columns as in `sql "SELECT * FROM
+    v1.episodes"`), in the query sandbox and within --timeout and --memory-limit. A filter
+    that keeps nothing, or keeps every episode in order, is refused.
+    """
+    from irpo_data.base.sandbox import QueryLimits
+
+    limits = QueryLimits(timeout_s=timeout, memory_limit=memory_limit)
+    v = _open(store).filter(version, where, order_by=order_by, limit=limit, name=name,
+                            limits=limits)
+    _created(v)
+    p = v.manifest["op"]["params"]
+    console.print(f"kept {p['kept']} of {p['of']} episodes")
+
+
 @app.command()
 def relabel(
     play: Annotated[str, typer.Argument(help="The play version: name, id or prefix.",

@@ -74,6 +74,17 @@ class Store(StoreCore):
 
         return boost(self, base, new, f=f, key=key, name=name)
 
+    def filter(self, version: str | Version, where: str, *, order_by: str | None = None,
+               limit: int | None = None, name: str | None = None,
+               limits: QueryLimits | None = None) -> Version:
+        """The episodes of ``version`` for which ``where`` holds, as a new version over the same
+        segments (:mod:`irpo_data.ops.filter`)."""
+        from irpo_data.base.sandbox import DEFAULT_LIMITS
+        from irpo_data.ops.filter import filter_version
+
+        return filter_version(self, version, where, order_by=order_by, limit=limit, name=name,
+                              limits=limits or DEFAULT_LIMITS)
+
     def relabel(self, play: str | Version, task: str | None = None, name: str | None = None,
                 progress=None):
         """Play data into goal demonstrations (:mod:`irpo_data.ops.relabel`): ``(version or None,

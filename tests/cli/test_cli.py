@@ -191,3 +191,16 @@ def test_sql_limits_are_one_line(store, args, message):
     lines = [x for x in out.output.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
     assert snapshot(store) == before
+
+
+def test_filter_makes_a_subset_version_and_refuses_an_empty_one(boosted):
+    out = run(boosted, "filter", "v1", "--where", "length < 36", "--order-by", "length DESC",
+              "--name", "short")
+    assert out.exit_code == 0, out.output
+    assert out.output.startswith("short ") and "kept 3 of 4 episodes" in out.output
+    lengths = boosted.sql("SELECT length FROM short.episodes").column(0).to_pylist()
+    assert lengths == [35, 30, 20]  # v1: 40, 30, 35, 20; kept and ordered
+    before = snapshot(boosted)
+    out = run(boosted, "filter", "v1", "--where", "length > 100")
+    assert out.exit_code == 6 and out.output.strip().startswith("error: no episode of v1 matches")
+    assert snapshot(boosted) == before
