@@ -465,9 +465,21 @@ def diff(a: str, b: str,
          f: Annotated[str | None, typer.Option(
              "--f", help="Indicator whose mean is compared: neg_length, return, neg_smoothness, "
              "none or 'sql: <expr>'. (default: the task card's)", show_default=False)] = None,
+         cells: Annotated[bool, typer.Option(
+             "--cells", help="List every cell: its change, episodes and mean f on both sides.")
+             ] = False,
          fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None) -> None:
-    """Compare two versions cell by cell: added, removed, replaced, kept; mean f before/after."""
-    emit_record(_open(store).diff(a, b, f=f), fmt, out, title=f"{a} -> {b}")
+    """Compare two versions in cells and in episodes: cells added, removed, replaced, kept;
+    episodes added, removed, kept; mean f before/after.
+
+    A cell is a goal cell of the task's grid (a task without one has one cell); a cell is
+    replaced when both versions have it with other episodes. Episodes are matched by
+    episode_uid. --cells lists the cells."""
+    s = _open(store)
+    if cells:
+        emit_table(s.diff_cells(a, b, f=f), fmt, out)
+    else:
+        emit_record(s.diff(a, b, f=f), fmt, out, title=f"{a} -> {b}")
 
 
 @plot_app.command("coverage")

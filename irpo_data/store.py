@@ -129,6 +129,12 @@ class Store(StoreCore):
 
         return diff(self.get(a), self.get(b), f=f)
 
+    def diff_cells(self, a: str | Version, b: str | Version, f: str | None = None) -> pa.Table:
+        """:meth:`diff` cell by cell: each cell's change, episodes and mean f on both sides."""
+        from irpo_data.ops.stats import diff_cells
+
+        return diff_cells(self.get(a), self.get(b), f=f)
+
     def log(self, version: str | Version) -> list[dict[str, Any]]:
         """The lineage of a version back to its imports (:mod:`lineage`)."""
         return self.log_of(self.resolve(version))

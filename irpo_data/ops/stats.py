@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 import duckdb
 import numpy as np
+import pyarrow as pa
 
 from irpo_data.base.errors import SchemaMismatch
 from irpo_data.base.sandbox import lock_down, run_bounded
@@ -86,44 +87,88 @@ def difficulty_histogram(version: Version, bins: int = DIFFICULTY_BINS) -> dict[
     }
 
 
-DIFF_SQL = """
-WITH a AS (SELECT goal_key, list(episode_uid ORDER BY episode_uid) AS uids, avg({f}) AS f
+DIFF_CELLS_SQL = """
+WITH a AS (SELECT goal_key, list(episode_uid ORDER BY episode_uid) AS uids, count(*) AS n,
+                  avg({f}) AS f
            FROM {a} GROUP BY goal_key),
-     b AS (SELECT goal_key, list(episode_uid ORDER BY episode_uid) AS uids, avg({f}) AS f
+     b AS (SELECT goal_key, list(episode_uid ORDER BY episode_uid) AS uids, count(*) AS n,
+                  avg({f}) AS f
            FROM {b} GROUP BY goal_key)
-SELECT
-    count(*) FILTER (WHERE a.goal_key IS NULL)                        AS added,
-    count(*) FILTER (WHERE b.goal_key IS NULL)                        AS removed,
-    count(*) FILTER (WHERE a.goal_key IS NOT NULL AND b.goal_key IS NOT NULL
-                     AND a.uids <> b.uids)                            AS replaced,
-    count(*) FILTER (WHERE a.uids = b.uids)                           AS kept,
-    avg(a.f) FILTER (WHERE a.goal_key IS NOT NULL AND b.goal_key IS NOT NULL) AS f_before,
-    avg(b.f) FILTER (WHERE a.goal_key IS NOT NULL AND b.goal_key IS NOT NULL) AS f_after
+SELECT coalesce(a.goal_key, b.goal_key) AS goal_key,
+       CASE WHEN a.n IS NULL THEN 'added' WHEN b.n IS NULL THEN 'removed'
+            WHEN a.uids = b.uids THEN 'kept' ELSE 'replaced' END AS change,
+       coalesce(a.n, 0) AS episodes_a, coalesce(b.n, 0) AS episodes_b, a.f AS f_a, b.f AS f_b
 FROM a FULL OUTER JOIN b ON a.goal_key IS NOT DISTINCT FROM b.goal_key
+ORDER BY goal_key NULLS FIRST
+"""
+
+DIFF_EPISODES_SQL = """
+SELECT (SELECT count(DISTINCT episode_uid) FROM b_episodes
+        WHERE episode_uid NOT IN (SELECT episode_uid FROM a_episodes)) AS added,
+       (SELECT count(DISTINCT episode_uid) FROM a_episodes
+        WHERE episode_uid NOT IN (SELECT episode_uid FROM b_episodes)) AS removed,
+       (SELECT count(DISTINCT episode_uid) FROM a_episodes
+        WHERE episode_uid IN (SELECT episode_uid FROM b_episodes)) AS kept
 """
 
 
+def diff_cells(a: Version, b: Version, f: str | None = None) -> pa.Table:
+    """One row per goal cell of either version (one cell, ``goal_key`` null, for a task
+    without a grid): ``change`` (added: only in b, removed: only in a, kept: the same episodes,
+    replaced: other episodes), the episodes of each side there and the mean of f over them."""
+    con, f = _diff_connection(a, b, f)
+    try:
+        query = DIFF_CELLS_SQL.format(f=indicator_sql(f), a=f_input("a_episodes"),
+                                      b=f_input("b_episodes"))
+        return run_bounded(con, lambda: con.sql(query).to_arrow_table(),
+                           what=f"indicator {f!r}")
+    finally:
+        con.close()
+
+
 def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
-    """Compare two versions cell by cell: cells added (only in b), removed (only in a), replaced
-    (in both, other episodes), kept (the same episodes); the mean of f over the shared cells
-    before and after, and over each whole version."""
+    """Compare two versions, in cells and in episodes, each count named by its unit: cells
+    added (only in b), removed (only in a), replaced (in both, other episodes) and kept (the
+    same episodes); episodes added (in b only), removed (in a only) and kept (in both, by
+    ``episode_uid``); the mean of f over the shared cells before and after, and over each whole
+    version. :func:`diff_cells` lists the cells."""
+    cells = diff_cells(a, b, f).to_pylist()
+    con, f = _diff_connection(a, b, f)
+    try:
+        added, removed, kept = con.execute(DIFF_EPISODES_SQL).fetchone()
+        f_sql = indicator_sql(f)
+        means = {side: con.execute(f"SELECT avg({f_sql}), count(*) FROM "
+                                   f"{f_input(side + '_episodes')}").fetchone()
+                 for side in ("a", "b")}
+    finally:
+        con.close()
+    shared = [c for c in cells if c["change"] in ("kept", "replaced")]
+    out: dict[str, Any] = {"a": a.id, "b": b.id, "f": f}
+    for change in ("added", "removed", "replaced", "kept"):
+        out[f"cells_{change}"] = sum(c["change"] == change for c in cells)
+    out |= {"episodes_added": added, "episodes_removed": removed, "episodes_kept": kept,
+            "f_shared_before": _mean([c["f_a"] for c in shared]),
+            "f_shared_after": _mean([c["f_b"] for c in shared])}
+    for side in ("a", "b"):
+        out[f"f_mean_{side}"], out[f"episodes_{side}"] = means[side]
+    return out
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def _diff_connection(a: Version, b: Version, f: str | None):
+    """A locked-down connection with both episodes tables, and the f to compare (default: the
+    task card's); versions of other tasks or grids are refused."""
     if a.task != b.task or a.manifest.get("grid") != b.manifest.get("grid"):
         raise SchemaMismatch(f"{a.label} is of task {a.task!r} and {b.label} of {b.task!r}: "
                              "their goal cells cannot be compared")
     card = b.card
     f = f or (card.default_f if card else "neg_length")
-    f_sql = indicator_sql(f)
+    indicator_sql(f)  # an unknown f is refused before any work
     con = duckdb.connect(":memory:")
     con.register("a_episodes", a.episodes().drop_columns(["final_obs"]))
     con.register("b_episodes", b.episodes().drop_columns(["final_obs"]))
     lock_down(con, readable=[])
-    query = DIFF_SQL.format(f=f_sql, a=f_input("a_episodes"), b=f_input("b_episodes"))
-    row = run_bounded(con, lambda: con.execute(query).fetchone(), what=f"indicator {f!r}")
-    names = ("added", "removed", "replaced", "kept", "f_shared_before", "f_shared_after")
-    out: dict[str, Any] = {"a": a.id, "b": b.id, "f": f, **dict(zip(names, row, strict=True))}
-    for side in ("a", "b"):
-        out[f"f_mean_{side}"] = con.execute(
-            f"SELECT avg({f_sql}) FROM {f_input(side + '_episodes')}").fetchone()[0]
-        out[f"episodes_{side}"] = con.execute(f"SELECT count(*) FROM {side}_episodes").fetchone()[0]
-    con.close()
-    return out
+    return con, f

@@ -109,7 +109,7 @@ def test_stats_json_keys(boosted):
 def test_diff_and_plots(boosted, tmp_path):
     assert run(boosted, "boost", "v1", "v2").exit_code == 0
     out = run(boosted, "diff", "v1", "v3", "--format", "json")
-    assert json.loads(out.output)["replaced"] == 2
+    assert json.loads(out.output)["cells_replaced"] == 2
     png = tmp_path / "c.png"
     assert run(boosted, "plot", "coverage", "v3", "--out", str(png)).exit_code == 0
     assert png.read_bytes()[:4] == b"\x89PNG"

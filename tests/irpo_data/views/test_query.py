@@ -78,7 +78,8 @@ def test_stats_against_hand_computation(two_versions):
 def test_diff_cell_by_cell(two_versions):
     s = two_versions
     d = diff(s.get("v1"), s.get("v3"))
-    assert (d["added"], d["removed"], d["replaced"], d["kept"]) == (1, 0, 2, 1)
+    assert (d["cells_added"], d["cells_removed"], d["cells_replaced"], d["cells_kept"]) == (
+        1, 0, 2, 1)
     # shared cells 1, 2, 3: before mean f per cell (-40, -32.5, -20), after (-39, -27.5, -20)
     assert d["f_shared_before"] == pytest.approx(np.mean([-40, -32.5, -20]))
     assert d["f_shared_after"] == pytest.approx(np.mean([-39, -27.5, -20]))
@@ -213,3 +214,37 @@ def test_a_pivot_runs_with_its_columns_named_and_is_refused_in_one_line_without(
                   "SELECT * FROM (PIVOT v1.episodes ON goal_key USING count(*))"):
         with pytest.raises(SqlRefused, match=r"PIVOT without an IN list .* ON col IN \('a', 'b'\)"):
             s.sql(query)
+
+
+def test_diff_counts_episodes_apart_from_cells(two_versions):
+    s = two_versions
+    d = s.diff("v1", "v3")
+    # v1: cell 1: 40; cell 2: 30, 35; cell 3: 20. v3 (test_diff_cell_by_cell's f means) holds
+    # 30 and 20 of v1 and v2's 39 (cell 1), 25 (cell 2) and 9 (cell 5, new): 2 kept, 2 removed
+    # (40, 35), 3 added
+    assert (d["episodes_kept"], d["episodes_removed"], d["episodes_added"]) == (2, 2, 3)
+    assert (d["episodes_a"], d["episodes_b"]) == (4, 5)
+    cells = s.diff_cells("v1", "v3").to_pylist()
+    assert [(c["goal_key"], c["change"], c["episodes_a"], c["episodes_b"]) for c in cells] == [
+        (1, "replaced", 1, 1), (2, "replaced", 2, 2), (3, "kept", 1, 1), (5, "added", 0, 1)]
+    assert cells[1]["f_a"] == pytest.approx(-32.5) and cells[1]["f_b"] == pytest.approx(-27.5)
+    assert cells[3]["f_a"] is None
+
+
+def test_diff_of_single_goal_data_is_one_cell_and_counts_its_episodes(store):
+    from tests.factories import flat_episode
+
+    a = store.ingest([flat_episode(10 + i, seed=i) for i in range(6)], task="halfcheetah",
+                     op="import")
+    b = store.ingest([flat_episode(20 + i, seed=50 + i) for i in range(3)], task="halfcheetah",
+                     op="import")
+    boosted = store.boost(a, b, f="return", key="none")
+    counts = boosted.manifest["op"]["params"]  # the boost's own count, in episodes
+    d = store.diff(a, boosted, f="return")
+    assert (d["cells_added"], d["cells_removed"]) == (0, 0)
+    assert d["cells_replaced"] + d["cells_kept"] == 1  # one cell: the whole set
+    assert d["episodes_kept"] == counts["kept"]
+    assert d["episodes_removed"] == d["episodes_added"] == counts["replaced"] + counts["added"]
+    assert d["episodes_a"] == 6 and d["episodes_b"] == len(boosted)
+    (cell,) = store.diff_cells(a, boosted, f="return").to_pylist()
+    assert cell["goal_key"] is None and (cell["episodes_a"], cell["episodes_b"]) == (6, 6)
