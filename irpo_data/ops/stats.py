@@ -19,9 +19,10 @@ DIFFICULTY_BINS = 10
 
 
 def stats(version: Version) -> dict[str, Any]:
-    """Quantity, length/return/smoothness mean ± std, success rate, goal coverage (cells with any
-    demo: ``goals_covered``; cells with a successful one: ``goals_succeeded``) and, where the
-    task defines it, a histogram of goal difficulty (paper Eq. 11)."""
+    """Quantity, length/return/smoothness mean ± std, success rate (None where the task does not
+    define success), goal coverage (cells with any demo: ``goals_covered``, ``coverage``; cells
+    with a successful one: ``goals_succeeded``, ``coverage_successful``) and, where the task
+    defines it, a histogram of goal difficulty (paper Eq. 11)."""
     eps = version.episodes()
     length = eps.column("length").to_numpy().astype(np.float64)
     ret = eps.column("return").to_numpy()
@@ -40,7 +41,8 @@ def stats(version: Version) -> dict[str, Any]:
         "return_std": float(ret.std()),
         "smoothness_mean": float(smooth.mean()),
         "smoothness_std": float(smooth.std()),
-        "success_rate": float(np.mean(eps.column("success").to_numpy(zero_copy_only=False))),
+        "success_rate": (float(np.mean(eps.column("success").to_numpy(zero_copy_only=False)))
+                         if _success_defined(card) else None),
         "goals_covered": int(np.unique(keys).size),
         "goals_succeeded": _cells_with_success(eps),
         "goal_cells": card.grid.size if card is not None and card.grid is not None else None,
@@ -57,6 +59,12 @@ def stats(version: Version) -> dict[str, Any]:
     if hist is not None:
         out["difficulty_histogram"] = hist
     return out
+
+
+def _success_defined(card) -> bool:
+    """Whether the task says what success is (goal cells, or a ``[success]`` rule): where it
+    does not (the MuJoCo tasks), the stored False means "undefined" and no rate is given."""
+    return card is not None and (card.grid is not None or "success" in card.raw)
 
 
 def _cells_with_success(eps) -> int:

@@ -248,3 +248,15 @@ def test_diff_of_single_goal_data_is_one_cell_and_counts_its_episodes(store):
     assert d["episodes_a"] == 6 and d["episodes_b"] == len(boosted)
     (cell,) = store.diff_cells(a, boosted, f="return").to_pylist()
     assert cell["goal_key"] is None and (cell["episodes_a"], cell["episodes_b"]) == (6, 6)
+
+
+def test_a_success_rate_is_given_only_where_the_task_defines_success(store):
+    from tests.factories import flat_episode
+
+    cheetah = store.ingest([flat_episode(5), flat_episode(6, seed=1)], task="halfcheetah",
+                           op="import")
+    reach = reach_version(store, [(1, 4), (2, 5)])
+    assert store.stats(cheetah)["success_rate"] is None
+    assert store.stats(reach)["success_rate"] == 1.0
+    got = store.stats(reach)
+    assert (got["goals_covered"], got["goals_succeeded"]) == (2, 2)
