@@ -16,6 +16,7 @@ import click
 import typer
 from typer.core import TyperGroup
 
+from irpo_cli.options import CardOpt
 from irpo_cli.output import (
     ALL,
     Format,
@@ -285,14 +286,14 @@ def gc(
 
 
 @import_app.command("minari")
-def import_minari(dataset: str, name: NameOpt = None, task: TaskOpt = None,
+def import_minari(dataset: str, name: NameOpt = None, card: CardOpt = None, task: TaskOpt = None,
                   allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
     """A local Minari dataset, by id (ns/name-vN) or by path (either backend)."""
     _created(_open(store).import_minari(dataset, task=task, name=name, allow_nan=allow_nan))
 
 
 @import_app.command("d4rl")
-def import_d4rl(file: Path, name: NameOpt = None, task: TaskOpt = None,
+def import_d4rl(file: Path, name: NameOpt = None, card: CardOpt = None, task: TaskOpt = None,
                 allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
     """A D4RL flat-array HDF5 file (observations, actions, rewards, terminals, timeouts)."""
     v = _open(store).import_d4rl(file, task=task, name=name, allow_nan=allow_nan)
@@ -302,7 +303,7 @@ def import_d4rl(file: Path, name: NameOpt = None, task: TaskOpt = None,
 
 
 @import_app.command("parquet")
-def import_parquet(folder: Path, name: NameOpt = None, task: TaskOpt = None,
+def import_parquet(folder: Path, name: NameOpt = None, card: CardOpt = None, task: TaskOpt = None,
                    allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
     """A folder written by `export parquet` (steps.parquet + episodes.parquet)."""
     _created(_open(store).import_parquet(folder, task=task, name=name, allow_nan=allow_nan))
@@ -397,6 +398,7 @@ def filter_(
 def relabel(
     play: Annotated[str, typer.Argument(help="The play version: name, id or prefix.",
                                         metavar="PLAY", show_default=False)],
+    card: CardOpt = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="PLAY's task, whose success rule judges the segments; another task is "
         "refused. (default: PLAY's)", show_default=False)] = None,
@@ -524,9 +526,10 @@ def main() -> None:
 
 
 def _register_training_commands() -> None:
-    from irpo_cli.train_cmds import register
+    from irpo_cli import card_cmds, train_cmds
 
-    register(app)
+    train_cmds.register(app)
+    card_cmds.register(app)
 
 
 _register_training_commands()

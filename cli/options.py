@@ -13,11 +13,28 @@ import importlib.util
 import re
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 
 MISSING = object()
+
+
+def use_card(path: Path | None) -> Path | None:
+    """``--card PATH``: the task card in that file is known to this command (checked like a
+    built-in card; one line naming the field when it is not)."""
+    if path is not None:
+        from irpo_data.task.card import use_card_file
+
+        use_card_file(path)
+    return path
+
+
+CardOpt = Annotated[Path | None, typer.Option(
+    "--card", help="A task card file (TOML) for a task of your own: --task and the versions "
+    "and policies of that task then use it (`irpo-data card add` keeps it in the store).",
+    callback=use_card, show_default=False)]
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from irpo_cli.options import CYCLE, PPO, default, option, ppo_option
+from irpo_cli.options import CYCLE, PPO, CardOpt, default, option, ppo_option
 from irpo_cli.output import (
     ALL,
     Format,
@@ -100,7 +100,9 @@ def _report(version, stats, play: bool = False) -> None:
 
 
 def demos(
-    task: Annotated[str, typer.Option("--task", help="reach or attitude.")],
+    task: Annotated[str, typer.Option("--task", help="reach or attitude, or a task of a "
+                                       "--card or of the store's cards.")],
+    card: CardOpt = None,
     demonstrator: Annotated[str, typer.Option(
         "--demonstrator", help="The task's demonstrator (reach, attitude: pid).")] = "pid",
     goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
@@ -123,6 +125,7 @@ def rollout(
     actor: Annotated[str, typer.Option(
         "--actor", help="policy (a stored policy over goals) or play (the task's free flight, "
         "aimed at no goal: a stand-in for human play data, for `relabel`).")] = "policy",
+    card: CardOpt = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: Annotated[str | None, typer.Option(
@@ -174,6 +177,7 @@ train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_he
 @train_app.command("bc")
 def train_bc(
     dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
+    card: CardOpt = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Override Table 7.")] = None,
@@ -218,6 +222,7 @@ CkptOpt = Annotated[int | None, ppo_option(
 def train_ppo(
     init: Annotated[str, typer.Option("--init", help="The BC policy to start from (π_ref): "
                                       "name, id or prefix.")],
+    card: CardOpt = None,
     task: Annotated[str | None, typer.Option("--task", help="Task (default: the policy's).",
                                              show_default=False)] = None,
     preset: PresetOpt = None, lam: LambdaOpt = None, kl_reduction: ReductionOpt = None,
@@ -279,6 +284,7 @@ def eval_(
     policy: Annotated[str, typer.Option("--policy", help="A stored policy (name, id or prefix), "
                                         "or the path of a policy folder copied out of a store "
                                         "(evaluated without a store; nothing recorded).")],
+    card: CardOpt = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: GoalsOpt = "grid", workers: WorkersOpt = 1, seed: SeedOpt = 0,
@@ -377,6 +383,7 @@ def _c(name: str, *flags: str, note: str = "", show_default: bool = True):
 
 
 def cycle(
+    card: CardOpt = None,
     task: Annotated[str | None, _c("task", "--task", note="Required unless --resume.",
                                    show_default=False)] = None,
     iterations: Annotated[int, _c("iterations", "--iterations")] = default(CYCLE, "iterations"),

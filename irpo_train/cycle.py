@@ -211,9 +211,7 @@ def new_run(store, config: CycleConfig) -> str:
     task = config.check()
     store.check_writable()
     if config.start is None:
-        from irpo_train.tasks import DEMONSTRATORS
-
-        if config.task not in DEMONSTRATORS:
+        if not task.card.demonstrators:
             raise InvalidData(f"task {config.task!r} has no demonstrator: pass --from VERSION "
                               "(its D_E, imported from D4RL or Minari)")
     config.f = config.f or task.card.default_f

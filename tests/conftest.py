@@ -1,9 +1,20 @@
 import pytest
 
 import irpo_data
+from irpo_data.task import card
 
 
 @pytest.fixture
 def store(tmp_path):
     """A fresh, empty store per test."""
     return irpo_data.init_store(tmp_path / "store")
+
+
+@pytest.fixture(autouse=True)
+def cards_of_this_test_only(monkeypatch):
+    """Task cards added during a test (a --card file, a store's cards, one derived on import)
+    are known to that test only, as they are to one process."""
+    monkeypatch.setattr(card, "_ADDED", {})
+    card._entry_point_cards.cache_clear()
+    yield
+    card._entry_point_cards.cache_clear()

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from irpo_data.core.store import StoreCore
 
 FOLDERS = ("segments", "versions", "refs", "refs/policies", "refs/runs", "cache", "cache/checked",
-           "policies", "runs", "evals")
+           "policies", "runs", "evals", "cards")
 
 
 @dataclass

@@ -57,7 +57,7 @@ from irpo_data.core.policies import PolicyRegistry
 from irpo_data.core.refs import RefScan, RefTable, is_run_id, known, merged_index
 from irpo_data.core.segments import FileChecks, Segments, corrupted
 from irpo_data.core.version import Version
-from irpo_data.task.card import TaskCard, load_task
+from irpo_data.task.card import TaskCard, add_card, card_text, load_task, read_card, use_cards_in
 
 DEFAULT_STORE = "irpo-store"
 
@@ -132,6 +132,8 @@ class StoreCore:
             lambda rid: os.path.isfile(self.root / "runs" / f"{rid}.json"),
             lock=self.root / "lock", where=str(self.root), not_found=RunNotFound,
             ambiguous=Ambiguous, id_rule=is_run_id)
+
+        use_cards_in(self.root / "cards")  # the cards kept with this store's versions
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.root)!r})"
@@ -267,6 +269,31 @@ class StoreCore:
             raise InvalidData(f"refusing to write the {what} {target} inside the store {self.root};"
                               " pick a path outside it")
         return target
+
+    # -- task cards kept in the store ---------------------------------------------------------
+
+    def add_card(self, path: str | os.PathLike) -> TaskCard:
+        """Keep the task card at ``path`` in the store (``cards/<name>.toml``), checked like a
+        built-in card, so that every command on this store knows its task; a card of that name
+        with other content (built-in, or kept before) is refused."""
+        card = read_card(path)
+        self._keep_card(card, Path(path).read_bytes())
+        return card
+
+    def keep_card(self, card: TaskCard) -> TaskCard:
+        """Keep a card made here (:func:`irpo_data.task.card.derived_card`) in the store."""
+        self._keep_card(card, card_text(card).encode())
+        return load_task(card.name)
+
+    def _keep_card(self, card: TaskCard, text: bytes) -> None:
+        card = add_card(card, f"store {self.root}")  # refuses a clash before writing
+        folder = self.root / "cards"
+        target = folder / f"{card.name}.toml"
+        with fsutil.file_lock(self.root / "lock"):
+            if target.is_file() and read_card(target, card.name).raw == card.raw:
+                return
+            folder.mkdir(exist_ok=True)
+            fsutil.write_atomic(target, text)
 
     # -- writing ----------------------------------------------------------------------------
 

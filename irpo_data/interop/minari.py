@@ -39,7 +39,7 @@ from irpo_data.base.errors import InvalidData, NameExists, SchemaMismatch
 from irpo_data.base.fsutil import sha256_file
 from irpo_data.core.episode import Episode
 from irpo_data.core.ingest import plain
-from irpo_data.task.card import list_tasks, load_task
+from irpo_data.task.card import add_card, derived_card, list_tasks, load_task
 
 if TYPE_CHECKING:
     from irpo_data.core.store import StoreCore
@@ -483,9 +483,15 @@ def import_minari(
     if task is None:
         task = infer_task(env_id)
         params["task_inferred"] = task is not None
+        if task is None and env_id:  # an env no card names: a card of its own, kept in the store
+            derived = add_card(derived_card(env_id), f"store {store.root}")
+            task, params["task_derived"] = derived.name, True
     source_id = meta.get("dataset_id") or label
-    return store.ingest(episodes, task=task, op="import", params=params,
-                        source=f"import:{source_id}", name=name, allow_nan=allow_nan)
+    version = store.ingest(episodes, task=task, op="import", params=params,
+                           source=f"import:{source_id}", name=name, allow_nan=allow_nan)
+    if params.get("task_derived"):
+        store.keep_card(load_task(task))  # written once the version is
+    return version
 
 
 # -- export --------------------------------------------------------------------------------------

@@ -158,31 +158,143 @@ def cards_dir() -> Path:
         return Path(__file__).resolve().parents[2] / "datasets"
 
 
+CARD_GROUP = "irpo_data.cards"
+"""The entry-point group through which an installed package offers task cards: each entry is
+``<task name> = "<package>:<file>.toml"``, a card file shipped inside that package."""
+
+_ADDED: dict[str, tuple[str, TaskCard]] = {}
+"""Cards this process was given beyond the built-in ones: task name -> (where from, card)."""
+
+
 def list_tasks() -> list[str]:
-    return sorted(p.stem for p in cards_dir().glob("*.toml") if TASK_NAME.fullmatch(p.stem))
+    """Every task name a card is known for: built-in, added (a file, a store) or offered by an
+    installed package."""
+    builtin = {p.stem for p in cards_dir().glob("*.toml") if TASK_NAME.fullmatch(p.stem)}
+    return sorted(builtin | set(_ADDED) | set(_entry_point_cards()))
 
 
 def load_task(name: str) -> TaskCard:
-    """The task card ``name`` (a name the package or ``IRPO_TASKS`` lists, never a path);
+    """The task card ``name`` (a name that :func:`list_tasks` lists, never a path): an added
+    card, else a built-in one (the package's or ``IRPO_TASKS``), else an installed package's;
     :class:`UnknownTask` lists the known ones, :class:`InvalidData` names a bad key."""
-    if not isinstance(name, str) or not TASK_NAME.fullmatch(name) or name not in list_tasks():
-        known = ", ".join(list_tasks()) or "none"
-        raise UnknownTask(f"unknown task {name!r}; known tasks: {known}")
-    return _load_task(str(cards_dir()), name)
+    if isinstance(name, str) and name in _ADDED:
+        return _ADDED[name][1]
+    if isinstance(name, str) and TASK_NAME.fullmatch(name):
+        folder = cards_dir()
+        if (folder / f"{name}.toml").is_file():
+            return _load_task(str(folder), name)
+        offered = _entry_point_cards().get(name)
+        if offered is not None:
+            return read_card(offered, name)
+    known = ", ".join(list_tasks()) or "none"
+    raise UnknownTask(f"unknown task {name!r}; known tasks: {known}")
 
 
-@cache
-def _load_task(folder: str, name: str) -> TaskCard:
-    path = Path(folder) / f"{name}.toml"
+def card_source(name: str) -> str:
+    """Where the card ``name`` comes from: ``built-in``, ``file …``, ``store …`` or
+    ``package …``."""
+    if name in _ADDED:
+        return _ADDED[name][0]
+    if (cards_dir() / f"{name}.toml").is_file():
+        return "built-in"
+    return f"package {_entry_point_cards()[name]}" if name in _entry_point_cards() else "unknown"
+
+
+def read_card(path: str | os.PathLike, name: str | None = None) -> TaskCard:
+    """A card from a TOML file, checked by the same rules as the built-in ones (its ``name``
+    is the task's name; ``name`` given: the two must agree)."""
+    path = Path(path)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise InvalidData(f"task card {path} does not parse: {e}") from None
-    _check_card(raw, path, name)
+    own = raw.get("name")
+    if not isinstance(own, str) or not TASK_NAME.fullmatch(own):
+        raise InvalidData(f"task card {path.name}: 'name' must be a task name (a lowercase "
+                          f"letter, then letters, digits, '_' or '-'), not {own!r}")
+    _check_card(raw, path, name or own)
+    return _card_of(raw)
+
+
+def add_card(card: TaskCard, where: str) -> TaskCard:
+    """Make ``card`` known to this process (``where``: what to call its source). A card whose
+    name a different card already has (a built-in one, or one added before) is refused."""
+    known = card.name in list_tasks()
+    if known:
+        other = load_task(card.name)
+        if other.raw != card.raw:
+            raise InvalidData(f"task card {card.name!r} from {where} differs from the "
+                              f"{card_source(card.name)} card of that name; rename it")
+        if card.name not in _ADDED:
+            return other
+    _ADDED.setdefault(card.name, (where, card))
+    return card
+
+
+def use_card_file(path: str | os.PathLike) -> TaskCard:
+    """:func:`read_card` of ``path``, added for this process (``--card PATH``)."""
+    return add_card(read_card(path), f"file {path}")
+
+
+def use_cards_in(folder: Path) -> None:
+    """Add every card of a store's ``cards/`` folder (``irpo-data card add``)."""
+    if folder.is_dir():
+        for path in sorted(folder.glob("*.toml")):
+            add_card(read_card(path, path.stem), f"store {folder.parent}")
+
+
+def derived_card(env_id: str) -> TaskCard:
+    """A card for a Gymnasium id that no card names: one cell (no grid), f = return, the whole
+    set as one cell; its name is the id in lower case (``Pendulum-v1`` -> ``pendulum-v1``)."""
+    name = re.sub(r"[^a-z0-9_\-]+", "-", env_id.lower()).strip("-")[:64] or "env"
+    if not name[0].isalpha():
+        name = "env-" + name[:59]
+    return _card_of({"name": name, "env_id": env_id, "default_f": "return",
+                     "default_key": "none",
+                     "description": f"derived from the dataset's env spec {env_id}"})
+
+
+def card_text(card: TaskCard) -> str:
+    """The TOML of a card of plain keys (what :func:`derived_card` makes)."""
+    lines = []
+    for key, value in card.raw.items():
+        if not isinstance(value, str | int | float) or isinstance(value, bool):
+            raise InvalidData(f"task card {card.name!r}: {key!r} cannot be written back")
+        lines.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: str | int | float) -> str:
+    import json
+
+    return json.dumps(value) if isinstance(value, str) else repr(value)
+
+
+@cache
+def _entry_point_cards() -> dict[str, Path]:
+    """Task name -> card file, of the installed packages' ``irpo_data.cards`` entry points."""
+    from importlib.metadata import entry_points
+
+    out = {}
+    for ep in entry_points(group=CARD_GROUP):
+        package, _, file = ep.value.partition(":")
+        if TASK_NAME.fullmatch(ep.name) and file.endswith(".toml"):
+            try:
+                out[ep.name] = Path(str(resources.files(package) / file))
+            except (ModuleNotFoundError, TypeError):
+                continue
+    return out
+
+
+@cache
+def _load_task(folder: str, name: str) -> TaskCard:
+    return read_card(Path(folder) / f"{name}.toml", name)
+
+
+def _card_of(raw: dict[str, Any]) -> TaskCard:
     axes = tuple(Axis(a["name"], float(a["start"]), float(a["step"]), int(a["count"]))
                  for a in raw.get("grid", []))
     diff = raw.get("difficulty")
-    demonstrators = dict(raw.get("demonstrators", {}))
     return TaskCard(
         name=raw["name"],
         env_id=raw["env_id"],
@@ -194,7 +306,7 @@ def _load_task(folder: str, name: str) -> TaskCard:
         difficulty_alpha=tuple(diff["alpha"]) if diff else None,
         entry_point=raw.get("entry_point"),
         max_episode_steps=raw.get("max_episode_steps"),
-        demonstrators=demonstrators,
+        demonstrators=dict(raw.get("demonstrators", {})),
         raw=raw,
     )
 

@@ -57,31 +57,38 @@ def _register() -> None:
 _register()
 
 
-def _unknown(task: str) -> UnknownTask:
-    if task in list_tasks():
-        return UnknownTask(f"task {task!r} has a task card but no environment here; tasks with "
-                           f"one: {', '.join(sorted(TASK_ENVS))}")
-    return UnknownTask(f"unknown task {task!r}; known tasks: {', '.join(list_tasks()) or 'none'}")
+def _card(task: str) -> TaskCard:
+    """The task's card (built-in, added or installed: :func:`irpo_data.task.card.load_task`),
+    its env registered on first use when the card defines it (``entry_point``)."""
+    card = load_task(task)
+    if card.entry_point and card.env_id not in gym.registry:
+        gym.register(card.env_id, entry_point=card.entry_point,
+                     max_episode_steps=card.max_episode_steps)
+    return card
 
 
 def make_env(task: str, **kwargs: Any) -> gym.Env:
-    """``gym.make`` of the task's env id (``TASK_ENVS``), keyword arguments passed on."""
-    if task not in TASK_ENVS:
-        raise _unknown(task)
-    return gym.make(TASK_ENVS[task], **kwargs)
+    """``gym.make`` of the task card's env id, keyword arguments passed on. A card of an env
+    that Gymnasium does not know (not installed here) is one line naming the id."""
+    card = _card(task)
+    if card.env_id not in gym.registry:
+        raise UnknownTask(f"task {task!r} names the env {card.env_id!r}, which Gymnasium does "
+                          "not know here (not installed, or its card has no entry_point)")
+    if card.max_episode_steps and "max_episode_steps" not in kwargs and not card.entry_point:
+        kwargs["max_episode_steps"] = card.max_episode_steps
+    return gym.make(card.env_id, **kwargs)
 
 
 def make_demonstrator(task: str, name: str = "pid") -> Demonstrator:
-    """A fresh demonstrator ``name`` of ``task`` (``DEMONSTRATORS``)."""
-    if task not in DEMONSTRATORS:
-        if task in TASK_ENVS:
-            raise UnknownTask(f"task {task!r} has no built-in demonstrator (its demonstrations are "
-                              f"imported data); tasks with one: {', '.join(sorted(DEMONSTRATORS))}")
-        raise _unknown(task)
-    if name not in DEMONSTRATORS[task]:
+    """A fresh demonstrator ``name`` of ``task`` (its card's ``[demonstrators]``)."""
+    card = _card(task)
+    if not card.demonstrators:
+        raise UnknownTask(f"task {task!r} has no built-in demonstrator (its demonstrations are "
+                          f"imported data); tasks with one: {', '.join(sorted(DEMONSTRATORS))}")
+    if name not in card.demonstrators:
         raise UnknownTask(f"unknown demonstrator {name!r} for task {task!r}; known: "
-                          f"{', '.join(sorted(DEMONSTRATORS[task]))}")
-    module, _, attr = DEMONSTRATORS[task][name].partition(":")
+                          f"{', '.join(sorted(card.demonstrators))}")
+    module, _, attr = card.demonstrators[name].partition(":")
     return getattr(importlib.import_module(module), attr)()
 
 

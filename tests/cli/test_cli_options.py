@@ -21,7 +21,8 @@ def test_cycle_defaults_are_the_configs():
     library = {f.name: f for f in dataclasses.fields(CycleConfig)}
     cli = {p.name: p.default for p in _command("cycle").params}
     renamed = {"lam": "kl_coef", "ppo_steps": "total_timesteps", "ppo_lr": "learning_rate",
-               "value_warmup": "value_warmup_steps", "resume_run": None, "store": None}
+               "value_warmup": "value_warmup_steps", "resume_run": None, "store": None,
+               "card": None}
     checked = 0
     for name, value in cli.items():
         field = renamed.get(name, name)

@@ -1,0 +1,59 @@
+"""Task cards of your own: ``card add`` keeps one in the store, ``cards`` lists every known one.
+
+A card comes from the package (the built-in tasks), from a file (``--card PATH`` on any command
+that takes ``--task``), from the store (``card add``, then known to every command on that
+store), or from an installed package (the ``irpo_data.cards`` entry-point group).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from irpo_cli.output import ALL, OutOpt, console, emit_rows, format_option
+
+card_app = typer.Typer(help="Task cards of your own, kept in the store.", no_args_is_help=True)
+StoreOpt = Annotated[Path | None, typer.Option(
+    "--store", help="Store folder (else $IRPO_STORE, else ./irpo-store).", show_default=False)]
+
+
+@card_app.command("add")
+def card_add(path: Annotated[Path, typer.Argument(help="The card: a TOML file.",
+                                                  metavar="PATH", show_default=False)],
+             store: StoreOpt = None) -> None:
+    """Keep the task card at PATH in the store (cards/<name>.toml): every command on this store
+    then knows its task. Checked like a built-in card (one line naming the field that is
+    wrong); a card of that name with other content is refused."""
+    from irpo_data import open_store
+
+    card = open_store(store).add_card(path)
+    cells = card.grid.size if card.grid is not None else 1
+    console.print(f"{card.name}: env {card.env_id}, {cells} goal cell(s), f = {card.default_f}")
+
+
+FormatOpt = format_option(*ALL)
+
+
+def cards(store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
+    """Every task card known here: name, source (built-in, store, file, package), env id, goal
+    cells and default f."""
+    from irpo_data import open_store
+    from irpo_data.store import resolve_store_path
+    from irpo_data.task.card import card_source, list_tasks, load_task
+
+    if store is not None or (resolve_store_path() / "store.json").is_file():
+        open_store(store)  # its cards join the list
+    rows = []
+    for name in list_tasks():
+        card = load_task(name)
+        rows.append({"name": name, "source": card_source(name), "env_id": card.env_id,
+                     "cells": card.grid.size if card.grid is not None else 1,
+                     "default_f": card.default_f})
+    emit_rows(rows, fmt, out)
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(card_app, name="card")
+    app.command()(cards)
