@@ -327,6 +327,32 @@ def export_minari(
     console.print(f"exported {version} as {dataset_id} ({fmt}) at {path}")
 
 
+@export_app.command("policy")
+def export_policy(
+    policy: Annotated[str, typer.Argument(help="The policy: name, id or prefix.",
+                                          metavar="POLICY", show_default=False)],
+    out: Annotated[Path, typer.Argument(help="OUT.zip (Stable-Baselines3), or a folder with "
+                                        "--weights-only.", metavar="OUT", show_default=False)],
+    weights_only: Annotated[bool, typer.Option(
+        "--weights-only", help="A folder of the policy's own files (weights, recipe, card; no "
+        "pickle), which `eval --policy FOLDER` reads.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace OUT.")] = False,
+    card: CardOpt = None,
+    store: StoreOpt = None,
+) -> None:
+    """A policy for other tools: a zip that Stable-Baselines3 loads with PPO.load (its predict
+    takes FlattenObservation's vector of the env's observation), with the card beside it as
+    OUT.zip.card.json; or, with --weights-only, the policy's own files."""
+    from irpo_train.export import export_sb3, export_weights, load_policy
+
+    s = _open(store)
+    loaded = load_policy(policy, s)
+    target = s.refuse_inside(out, "export")
+    path = (export_weights if weights_only else export_sb3)(loaded, target, overwrite=overwrite)
+    console.print(f"wrote {path} (policy {loaded.card['id'][:12]}, task {loaded.task}, env "
+                  f"{loaded.env_id})")
+
+
 @export_app.command("parquet")
 def export_parquet(version: str, folder: Path, store: StoreOpt = None) -> None:
     """steps.parquet and episodes.parquet, readable by pandas, DuckDB and Spark."""

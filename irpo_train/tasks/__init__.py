@@ -57,7 +57,7 @@ def _register() -> None:
 _register()
 
 
-def _card(task: str) -> TaskCard:
+def registered_card(task: str) -> TaskCard:
     """The task's card (built-in, added or installed: :func:`irpo_data.task.card.load_task`),
     its env registered on first use when the card defines it (``entry_point``)."""
     card = load_task(task)
@@ -70,7 +70,7 @@ def _card(task: str) -> TaskCard:
 def make_env(task: str, **kwargs: Any) -> gym.Env:
     """``gym.make`` of the task card's env id, keyword arguments passed on. A card of an env
     that Gymnasium does not know (not installed here) is one line naming the id."""
-    card = _card(task)
+    card = registered_card(task)
     if card.env_id not in gym.registry:
         raise UnknownTask(f"task {task!r} names the env {card.env_id!r}, which Gymnasium does "
                           "not know here (not installed, or its card has no entry_point)")
@@ -81,7 +81,7 @@ def make_env(task: str, **kwargs: Any) -> gym.Env:
 
 def make_demonstrator(task: str, name: str = "pid") -> Demonstrator:
     """A fresh demonstrator ``name`` of ``task`` (its card's ``[demonstrators]``)."""
-    card = _card(task)
+    card = registered_card(task)
     if not card.demonstrators:
         raise UnknownTask(f"task {task!r} has no built-in demonstrator (its demonstrations are "
                           f"imported data); tasks with one: {', '.join(sorted(DEMONSTRATORS))}")

@@ -413,3 +413,59 @@ def test_a_taken_name_is_refused_in_under_2_s_before_any_env_is_made(trained, mo
     finally:
         assert run(trained, "untag", "play").exit_code == 0
     assert made == []
+
+
+def test_a_policy_exported_for_sb3_reproduces_its_evaluation_in_a_fresh_process(trained,
+                                                                                 tmp_path):
+    import subprocess
+    import sys
+    import textwrap
+
+    from irpo_train import load_policy
+
+    keys = "3,50,700,2000"
+    out = run(trained, "eval", "--policy", "pi1_star", "--goals", f"keys:{keys}", "--seed", "5",
+              "--format", "json")
+    stored = json.loads(out.stdout)
+    assert run(trained, "export", "policy", "pi1_star", str(tmp_path / "pi.zip")).exit_code == 0
+    card = json.loads((tmp_path / "pi.zip.card.json").read_text())
+    assert card["id"] == stored["policy"]
+    code = textwrap.dedent(f"""
+        import json
+        import gymnasium as gym
+        import numpy as np
+        from gymnasium.wrappers import FlattenObservation
+        from stable_baselines3 import PPO
+        import irpo_train.tasks  # registers irpo/Reach-v0
+        from irpo_data.task.card import load_task
+
+        model = PPO.load({str(tmp_path / "pi.zip")!r}, device="cpu")
+        keys = [{keys}]
+        centres = load_task("reach").grid.centers(np.array(keys))
+        env = FlattenObservation(gym.make("irpo/Reach-v0"))
+        successes, returns = [], []
+        for key, goal in zip(keys, centres):
+            obs, _ = env.reset(seed=5 + key, options={{"goal": goal.astype(np.float32)}})
+            total, done = 0.0, False
+            while not done:
+                obs, reward, terminated, truncated, info = env.step(
+                    model.predict(obs, deterministic=True)[0])
+                total += reward
+                done = terminated or truncated
+            successes.append(bool(info["is_success"]))
+            returns.append(total)
+        print(json.dumps({{"success_rate": float(np.mean(successes)),
+                          "return_mean": float(np.mean(returns))}}))
+    """)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    fresh = json.loads(done.stdout.strip().splitlines()[-1])
+    assert fresh["success_rate"] == stored["success_rate"]
+    assert fresh["return_mean"] == pytest.approx(stored["return_mean"], abs=1e-6)
+    loaded = load_policy("pi1_star", store=trained)  # acts on the env's own observations
+    env = loaded.make_env()
+    obs, _ = env.reset(seed=0)
+    action, _ = loaded.predict(obs)
+    assert loaded.env_id == "irpo/Reach-v0" and env.action_space.contains(action)
+    env.close()
