@@ -29,7 +29,7 @@ from irpo_cli.output import (
     format_option,
     short,
 )
-from irpo_data.base.errors import IrpoError
+from irpo_data.base.errors import InvalidData, IrpoError
 
 
 class _Group(TyperGroup):
@@ -167,12 +167,30 @@ def _label(index: dict[str, list[str]], node_id: str) -> str:
 @app.command()
 def show(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
                                             metavar="NAME")],
-         store: StoreOpt = None, fmt: format_option(Format.table, Format.json) = "table"
-         ) -> None:
+         curve: Annotated[bool, typer.Option(
+             "--curve", help="A policy's learning curve as a table, one row per checkpoint "
+             "scored (env steps, return, success, length, σ, KL, …; BC: one row per epoch).")
+             ] = False,
+         store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
     """A version's manifest and stats, a policy's card, or a run's record (in that order of
     lookup: a name may be both a version's and a policy's)."""
     s = _open(store)
     kind, target = s.find(ref)
+    if curve:
+        if kind != "policy":
+            raise InvalidData(f"--curve shows a policy's learning curve; {ref!r} is a {kind}")
+        card = s.policies.get(target).card
+        points = (card.get("selection") or {}).get("curve") or card.get("curve") or []
+        if not points:
+            raise InvalidData(f"policy {ref} has no learning curve in its card")
+        first = [k for k in ("timesteps", "epoch") if k in points[0]]  # cards sort their keys
+        points = [{k: p.get(k) for k in first + [k for k in p if k not in first]}
+                  for p in points]
+        emit_rows(points, fmt, out, title=f"policy {ref}: curve")
+        return
+    if fmt not in ("table", "json") or out is not None:
+        raise InvalidData("show writes a table or JSON to the terminal; --out and the other "
+                          "formats are for --curve")
     if kind == "version":
         v = s.get(target)
         record = {"kind": kind, "names": v.names, "manifest": v.manifest, "stats": s.stats(v)}

@@ -245,6 +245,10 @@ def train_ppo(
     resume: Annotated[bool, typer.Option(
         "--resume", help="Continue this run (same --init and settings) from its last "
         "checkpoint.")] = False,
+    log: Annotated[str | None, typer.Option(
+        "--log", help="Write Stable-Baselines3's training log into the policy's folder: csv, "
+        "json or tensorboard (tensorboard needs the tensorboard package), or several: csv,json.",
+        show_default=False)] = None,
     seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
@@ -258,10 +262,11 @@ def train_ppo(
                              learning_rate=lr, n_envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, seed=seed,
                              select_every=select_every,
-                             select_goals=select_goals or train_goals or "sample:32",
+                             select_goals=select_goals or train_goals or _select_default(
+                                 s, init, task),
                              log_std_floor=log_std_floor,
                              resume=resume, notify=lambda m: err_console.print(m),
-                             train_goals=train_goals,
+                             train_goals=train_goals, log=log,
                              callback=_ppo_bar())
     except KeyboardInterrupt:
         again = " ".join(["irpo-data", *(shlex.quote(a) for a in sys.argv[1:] if a != "--resume")])
@@ -500,6 +505,14 @@ def quickstart(store: StoreOpt = None) -> None:
     emit_rows(_report_rows(records), "table", title=f"report of {run_id}")
     for p in plot_report(s, run_id, records, s.root / "reports" / run_id):
         notice(f"wrote {p}")
+
+
+def _select_default(store, init: str, task: str | None) -> str:
+    """``sample:32`` (twice the authors' 16), or every cell of a grid that has fewer."""
+    from irpo_train.task import Task
+
+    grid = Task.of(task or store.policies.get(init).task).grid
+    return "grid" if grid is not None and grid.size <= 32 else "sample:32"
 
 
 def register(app: typer.Typer) -> None:

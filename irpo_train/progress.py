@@ -43,8 +43,14 @@ class Reporter:
         """A line for the user (the CLI's: on stderr); this default drops it."""
 
 
+WATCHED = (("select/return_mean", "return", "{:.2f}"), ("select/success_rate", "success", "{:.2f}"),
+           ("train/kl_to_ref", "kl_to_ref", "{:.4f}"))
+"""What the bar shows beside the steps: the latest checkpoint's score and KL to π_ref."""
+
+
 class ProgressCallback(BaseCallback):
-    """Steps done of the run, with the latest ``train/kl_to_ref`` when the logger has one.
+    """Steps done of the run, with the latest checkpoint's return and success (checkpoint
+    selection records them) and the latest ``train/kl_to_ref``, once the logger has them.
 
     ``open_bar(total)`` makes the bar when training starts (the CLI's: a rich bar on a
     terminal, a line every few seconds elsewhere)."""
@@ -53,15 +59,23 @@ class ProgressCallback(BaseCallback):
         super().__init__()
         self.open_bar, self.every = open_bar, every
         self._bar: Bar | None = None
+        self._seen: dict[str, float] = {}
 
     def _on_training_start(self) -> None:
         self._bar = self.open_bar(self.locals.get("total_timesteps"))
 
     def _on_step(self) -> bool:
         if self._bar is not None and self.num_timesteps % self.every == 0:
-            kl = self.logger.name_to_value.get("train/kl_to_ref")
-            self._bar.update(self.num_timesteps, "" if kl is None else f"kl_to_ref {kl:.4f}")
+            self._bar.update(self.num_timesteps, self.info())
         return True
+
+    def info(self) -> str:
+        """``return -12.31 success 0.97 kl_to_ref 0.0123``: what the logger has had so far (it
+        forgets its values at each dump; the bar keeps the latest)."""
+        logged = self.logger.name_to_value
+        self._seen.update({key: logged[key] for key, _, _ in WATCHED if key in logged})
+        return " ".join(f"{label} {fmt.format(self._seen[key])}" for key, label, fmt in WATCHED
+                        if key in self._seen)
 
     def _on_training_end(self) -> None:
         if self._bar is not None:

@@ -68,6 +68,7 @@ class BestCheckpoint(BaseCallback):
                  **_last_update(self.model)}
         self.history.append(point)
         self.logger.record("select/return_mean", score[0])
+        self.logger.record("select/success_rate", score[1])
         if self.best is None or score > self.best:
             self.best, self.best_timesteps = score, point["timesteps"]
             self.best_state = copy.deepcopy(self.model.policy.state_dict())

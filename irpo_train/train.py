@@ -129,6 +129,7 @@ def train_ppo_from(
     checkpoint_dir=None,
     resume: bool = False,
     notify: Callable[[str], None] | None = None,
+    log: str | None = None,
     **overrides: Any,
 ) -> PolicyRecord:
     """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen.
@@ -141,7 +142,8 @@ def train_ppo_from(
     With ``checkpoint_every`` > 0 the run saves its state in ``checkpoint_dir`` (default: a
     folder under ``<store>/checkpoints/`` named by the run's inputs); ``resume`` continues from
     it, else a checkpoint left there is discarded. The checkpoint is removed once the policy is
-    committed."""
+    committed. ``log`` (``csv``, ``json``, ``tensorboard``, or several, comma-separated): SB3's
+    training log, written into the policy's folder (``progress.csv``, …)."""
     from irpo_train.checkpoint import Checkpointer
     from irpo_train.kl_ppo import make_kl_ppo
     from irpo_train.policy_io import load_policy, save_policy
@@ -150,6 +152,7 @@ def train_ppo_from(
     record = store.policies.get(init)
     task = Task.of_record(task, record.task, f"policy {init} was trained for")
     config = task.ppo_config(preset, **overrides)  # refuses bad values before any work
+    log_formats = log_formats_of(log)
     store.check_writable()
     if name is not None:
         store.policies.refs_table.check_new(name)
@@ -164,8 +167,13 @@ def train_ppo_from(
     env = make_training_env(task, config.n_envs, config.env_processes,
                             normalize_reward=config.normalize_reward, gamma=config.gamma,
                             goals=goals, max_episode_steps=config.train_max_episode_steps)
+    log_dir = _training_log(log_formats)
     try:
         model = make_kl_ppo(env, init_policy, config)
+        if log_dir is not None:
+            from stable_baselines3.common.logger import configure
+
+            model.set_logger(configure(str(log_dir), log_formats))
         learn_steps = model.learn_timesteps(config.total_timesteps)  # refuses a warm-up-only run
         checkpointer = None
         if config.checkpoint_every:
@@ -209,10 +217,52 @@ def train_ppo_from(
         staged = store.policies.staging()
         save_policy(model.policy, staged, meta={"task": task.name, "init": record.id,
                                                 "reward_normalization": normalizer})
+        _keep_training_log(log_dir, staged)
         committed = store.policies.commit(staged, card, name or _ppo_name(store, record))
     if checkpointer is not None:
         checkpointer.discard()
     return committed
+
+
+LOG_FORMATS = ("csv", "json", "tensorboard")
+
+
+def log_formats_of(log: str | None) -> list[str]:
+    """``--log csv,json`` as SB3's logger formats; an unknown one, or tensorboard without its
+    package, is refused before any work."""
+    if log is None:
+        return []
+    formats = [f.strip() for f in str(log).split(",") if f.strip()]
+    bad = [f for f in formats if f not in LOG_FORMATS]
+    if bad or not formats:
+        raise InvalidData(f"--log takes {', '.join(LOG_FORMATS)} (or several, comma-separated), "
+                          f"not {log!r}")
+    if "tensorboard" in formats:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise InvalidData("--log tensorboard needs the tensorboard package: pip install "
+                              "tensorboard") from None
+    return formats
+
+
+def _training_log(formats: list[str]):
+    import tempfile
+    from pathlib import Path
+
+    return Path(tempfile.mkdtemp(prefix="irpo-ppo-log-")) if formats else None
+
+
+def _keep_training_log(log_dir, staged) -> None:
+    """The log's files into the policy's folder (checksummed in its card like the weights)."""
+    import shutil
+
+    if log_dir is None:
+        return
+    for path in sorted(log_dir.rglob("*")):
+        if path.is_file():
+            shutil.copyfile(path, staged / path.name)
+    shutil.rmtree(log_dir, ignore_errors=True)
 
 
 def _lambda_meaning(reduction: str) -> str:

@@ -469,3 +469,39 @@ def test_a_policy_exported_for_sb3_reproduces_its_evaluation_in_a_fresh_process(
     action, _ = loaded.predict(obs)
     assert loaded.env_id == "irpo/Reach-v0" and env.action_space.contains(action)
     env.close()
+
+
+def test_training_can_be_watched_its_log_kept_and_its_curve_shown(trained, monkeypatch):
+    from irpo_train.progress import ProgressCallback
+    from irpo_train.train import train_ppo_from
+
+    shown: list[str] = []
+
+    class Bar:
+        def update(self, completed: int, info: str = "") -> None:
+            shown.append(info)
+
+        def close(self) -> None:
+            pass
+
+    rec = train_ppo_from(trained, "pi1_0", name="watched", total_timesteps=1024,
+                         value_warmup_steps=256, select_every=256, select_goals="keys:1,2",
+                         log="csv", callback=ProgressCallback(lambda total: Bar()))
+    assert any(i.startswith("return ") and " success " in i and "kl_to_ref" in i for i in shown)
+    header = (rec.folder / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"select/return_mean", "select/success_rate", "train/kl_to_ref"} <= set(header)
+    assert "progress.csv" in rec.card["files"]  # checksummed like the weights
+    out = run(trained, "show", "watched", "--curve", "--format", "csv")
+    rows = out.stdout.strip().splitlines()
+    assert rows[0].startswith("timesteps,") and len(rows) - 1 == len(
+        rec.card["selection"]["curve"])
+    import importlib.util
+
+    refused = [("xml", "--log takes csv, json, tensorboard")]
+    if importlib.util.find_spec("tensorboard") is None:
+        refused.append(("tensorboard", "needs the tensorboard package"))
+    for bad, message in refused:
+        out = run(trained, "train", "ppo", "--init", "pi1_0", "--steps", "512",
+                  "--value-warmup", "256", "--log", bad)
+        one_error_line(out, 6, message)
+    one_error_line(run(trained, "show", "v1", "--curve"), 6, "'v1' is a version")
