@@ -19,6 +19,7 @@ from typer.core import TyperGroup
 from irpo_cli.options import CardOpt
 from irpo_cli.output import (
     ALL,
+    CreatedFormatOpt,
     Format,
     OutOpt,
     console,
@@ -28,6 +29,7 @@ from irpo_cli.output import (
     err_console,
     format_option,
     short,
+    version_record,
 )
 from irpo_data.base.errors import InvalidData, IrpoError
 
@@ -110,8 +112,12 @@ def _open(store: Path | None):
     return open_store(store)
 
 
-def _created(version) -> None:
-    """The new version's name and id; for content already in the store, the names it has."""
+def _created(version, fmt: str = "table", **extra) -> None:
+    """The new version's name and id; for content already in the store, the names it has; or,
+    with ``fmt`` json, its record (``extra`` added)."""
+    if fmt == "json":
+        emit_record(version_record(version, **extra), "json")
+        return
     size = f"({len(version)} episodes, {version.manifest['steps']} steps)"
     if version.reused:
         console.print(f"{version.name} {version.id}  {size}: already in the store as "
@@ -305,26 +311,31 @@ def gc(
 
 @import_app.command("minari")
 def import_minari(dataset: str, name: NameOpt = None, card: CardOpt = None, task: TaskOpt = None,
-                  allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
+                  allow_nan: AllowNanOpt = False, fmt: CreatedFormatOpt = "table",
+                  store: StoreOpt = None) -> None:
     """A local Minari dataset, by id (ns/name-vN) or by path (either backend)."""
-    _created(_open(store).import_minari(dataset, task=task, name=name, allow_nan=allow_nan))
+    _created(_open(store).import_minari(dataset, task=task, name=name, allow_nan=allow_nan),
+             fmt)
 
 
 @import_app.command("d4rl")
 def import_d4rl(file: Path, name: NameOpt = None, card: CardOpt = None, task: TaskOpt = None,
-                allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
+                allow_nan: AllowNanOpt = False, fmt: CreatedFormatOpt = "table",
+                store: StoreOpt = None) -> None:
     """A D4RL flat-array HDF5 file (observations, actions, rewards, terminals, timeouts)."""
     v = _open(store).import_d4rl(file, task=task, name=name, allow_nan=allow_nan)
-    _created(v)
+    _created(v, fmt)
     for dataset, why in v.manifest["op"]["params"].get("skipped", {}).items():
         err_console.print(f"not imported: {dataset} ({why})")
 
 
 @import_app.command("parquet")
 def import_parquet(folder: Path, name: NameOpt = None, card: CardOpt = None, task: TaskOpt = None,
-                   allow_nan: AllowNanOpt = False, store: StoreOpt = None) -> None:
+                   allow_nan: AllowNanOpt = False, fmt: CreatedFormatOpt = "table",
+                   store: StoreOpt = None) -> None:
     """A folder written by `export parquet` (steps.parquet + episodes.parquet)."""
-    _created(_open(store).import_parquet(folder, task=task, name=name, allow_nan=allow_nan))
+    _created(_open(store).import_parquet(folder, task=task, name=name, allow_nan=allow_nan),
+             fmt)
 
 
 @export_app.command("minari")
@@ -391,14 +402,16 @@ def boost(
     key: Annotated[str | None, typer.Option(
         "--key", help="goal: per goal cell; none: the whole set as one cell.")] = None,
     name: NameOpt = None,
+    fmt: CreatedFormatOpt = "table",
     store: StoreOpt = None,
 ) -> None:
     """BASE ↑_f NEW: per goal cell keep the best trajectories by f (paper §4.2); no steps copied."""
     v = _open(store).boost(base, new, f=f, key=key, name=name)
     p = v.manifest["op"]["params"]
-    _created(v)
-    console.print(f"f={p['f']} key={p['key']}: kept {p['kept']}, replaced {p['replaced']}, "
-                  f"added {p['added']}")
+    _created(v, fmt)
+    if fmt == "table":
+        console.print(f"f={p['f']} key={p['key']}: kept {p['kept']}, replaced "
+                      f"{p['replaced']}, added {p['added']}")
 
 
 @app.command(name="filter")
@@ -419,6 +432,7 @@ def filter_(
     memory_limit: Annotated[str, typer.Option(
         "--memory-limit", help="DuckDB's memory for the predicate.")] = "2GB",
     name: NameOpt = None,
+    fmt: CreatedFormatOpt = "table",
     store: StoreOpt = None,
 ) -> None:
     """A subset as a version: the episodes of VERSION for which --where holds (σ_P), over the
@@ -433,9 +447,10 @@ def filter_(
     limits = QueryLimits(timeout_s=timeout, memory_limit=memory_limit)
     v = _open(store).filter(version, where, order_by=order_by, limit=limit, name=name,
                             limits=limits)
-    _created(v)
+    _created(v, fmt)
     p = v.manifest["op"]["params"]
-    console.print(f"kept {p['kept']} of {p['of']} episodes")
+    if fmt == "table":
+        console.print(f"kept {p['kept']} of {p['of']} episodes")
 
 
 @app.command()
@@ -447,6 +462,7 @@ def relabel(
         "--task", help="PLAY's task, whose success rule judges the segments; another task is "
         "refused. (default: PLAY's)", show_default=False)] = None,
     name: NameOpt = None,
+    fmt: CreatedFormatOpt = "table",
     store: StoreOpt = None,
 ) -> None:
     """Play data -> goal demonstrations: a segment from a start state (the card's relabel
@@ -466,10 +482,13 @@ def relabel(
                       f"({report.play_steps} steps): {report.starts} starts, "
                       f"{report.segments} segments, {report.demos} cells "
                       f"({report.demos_per_hour:.1f} demos per hour of play)")
-    if v is None:
+    if v is None and fmt == "json":
+        emit_record({"kind": "version", "id": None, "written": False,
+                     "reason": "no segment reaches a goal cell"}, "json")
+    elif v is None:
         console.print("no segment reaches a goal cell: nothing written")
     else:
-        _created(v)
+        _created(v, fmt)
 
 
 @app.command()
@@ -483,9 +502,14 @@ def sql(
         "--memory-limit", help="DuckDB's memory for the query (nothing spills to disk).")] = "2GB",
     store: StoreOpt = None,
 ) -> None:
-    """Read-only SQL: each version is a schema (v3.episodes, v3.steps); plus versions, lineage.
+    """Read-only SQL: each version name is a schema with its episodes and steps
+    (v3.episodes, v3.steps); and the store's tables: versions, lineage (parent -> child),
+    names (every name of every version and policy), sources (a source such as policy:ID with
+    the name of what it names),
+    policies (their cards), evals (every evaluation kept) and runs (the cycles).
 
-    A query past --timeout or --memory-limit is stopped with one line; Ctrl-C stops it at once.
+    One SELECT; it reads the store and nothing else. A query past --timeout or --memory-limit
+    is stopped with one line; Ctrl-C stops it at once.
     """
     from irpo_data.base.sandbox import QueryLimits
 

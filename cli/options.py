@@ -104,15 +104,26 @@ def option(of: tuple[str, str], name: str, *flags: str, note: str = "",
     return typer.Option(*flags, help=text, show_default=show_default)
 
 
+@cache
+def _card_ppo(task: str) -> dict[str, Any]:
+    """The ``[ppo]`` table of a card's TOML as it is, read once (help text only: checking the
+    card would load numpy at start-up); {} where the card folder (IRPO_TASKS) lacks it."""
+    import tomllib
+
+    from irpo_data.task.card import cards_dir
+
+    try:
+        raw = tomllib.loads((cards_dir() / f"{task}.toml").read_text()).get("ppo", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return raw if isinstance(raw, dict) else {}
+
+
 def preset_note(name: str, task: str = "reach") -> str:
     """``(default: the preset's; reach authors: 8, paper: 1)``: the card's preset values of
     KLPPOConfig field ``name``, else the dataclass's default."""
-    from irpo_data.base.errors import IrpoError
-    from irpo_data.task.card import load_task
-
-    try:  # help text only: a card folder without this task (IRPO_TASKS) must not stop the CLI
-        raw = load_task(task).raw.get("ppo", {})
-    except IrpoError:
+    raw = _card_ppo(task)
+    if not raw:
         return ""
     base = fields_of(*PPO)[name].default
     values = [f"{preset}: {_shown(table.get(name, base))}" for preset, table in raw.items()

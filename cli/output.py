@@ -24,13 +24,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import pyarrow as pa
 import typer
 from rich.console import Console
 from rich.table import Table
 from rich.text import Text
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 TABLE_ROWS = 50
 LINE_EVERY_S = 5.0  # IRPO_PROGRESS_EVERY overrides it
@@ -184,6 +186,8 @@ def _finite(v: Any) -> Any:
 
 
 def _from_rows(rows: list[dict[str, Any]]) -> pa.Table:
+    import pyarrow as pa
+
     if not rows:
         return pa.table({})
     return pa.Table.from_pylist(rows)
@@ -226,12 +230,16 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
 
 
 def _parquet_cannot_hold(kind: pa.DataType) -> bool:
+    import pyarrow as pa
+
     return (pa.types.is_interval(kind) or pa.types.is_union(kind)
             or pa.types.is_dictionary(kind) and pa.types.is_union(kind.value_type))
 
 
 def _python_cannot_show(kind: pa.DataType) -> bool:
     """Types whose values Python may not hold (DuckDB's infinite dates and timestamps)."""
+    import pyarrow as pa
+
     return (pa.types.is_temporal(kind) or pa.types.is_interval(kind) or pa.types.is_union(kind)
             or pa.types.is_decimal(kind))
 
@@ -264,6 +272,8 @@ def _quoted(name: str) -> str:
 def _json_safe_select(table: pa.Table) -> str:
     """SELECT of every column with NaN and ±inf as null (JSON has no such numbers), in float
     columns and in lists of floats."""
+    import pyarrow as pa
+
     parts = []
     for field in table.schema:
         name, kind = _quoted(field.name), field.type
@@ -413,3 +423,23 @@ def bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
         yield b
     finally:
         b.close()
+
+
+CreatedFormatOpt = format_option(Format.table, Format.json)
+"""``--format`` of a command that creates a version or a policy: a line, or its JSON record."""
+
+
+def version_record(version, **extra: Any) -> dict[str, Any]:
+    """What a command that made (or found) a version prints with ``--format json``."""
+    return {"kind": "version", "name": version.name, "id": version.id, "names": version.names,
+            "task": version.task, "episodes": len(version), "steps": version.manifest["steps"],
+            "op": version.manifest["op"]["kind"], "params": version.manifest["op"]["params"],
+            "parents": version.parents, "reused": bool(version.reused), **extra}
+
+
+def policy_record(rec, **extra: Any) -> dict[str, Any]:
+    """What a command that trained a policy prints with ``--format json``."""
+    card = rec.card
+    return {"kind": "policy", "name": rec.name, "id": rec.id, "names": list(rec.names),
+            "task": card.get("task"), "algo": card.get("algo"), "dataset": card.get("dataset"),
+            "init": card.get("init"), "metrics": card.get("metrics"), **extra}

@@ -16,6 +16,7 @@ import typer
 from irpo_cli.options import CYCLE, PPO, CardOpt, default, option, ppo_option
 from irpo_cli.output import (
     ALL,
+    CreatedFormatOpt,
     Format,
     OutOpt,
     bar,
@@ -27,7 +28,9 @@ from irpo_cli.output import (
     lazy_bar,
     notice,
     open_bar,
+    policy_record,
     short,
+    version_record,
 )
 
 StoreOpt = Annotated[str | None, typer.Option(
@@ -36,7 +39,9 @@ StoreOpt = Annotated[str | None, typer.Option(
 NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
 GOALS_HELP = ("grid, sample:N, keys:a,b,…, uncovered:VERSION (the cells VERSION has no demo "
               "for) or worst:N:VERSION (its N covered cells of lowest f).")
-GoalsOpt = Annotated[str, typer.Option("--goals", help=GOALS_HELP)]
+GoalsOpt = Annotated[str | None, typer.Option(
+    "--goals", help=GOALS_HELP + " (default: grid; a task of one cell: sample:10, ten "
+    "episodes of its goal)", show_default=False)]
 WorkersOpt = Annotated[int, typer.Option("--workers", help="Environment processes.")]
 SEED_MAX = 2**31 - 1  # episode k is seeded seed + k; every seed a 32-bit one
 SeedOpt = Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX,
@@ -81,14 +86,20 @@ def _count(n: int, unit: str) -> str:
     return f"{n} {unit}{'s' * (n != 1)}"
 
 
-def _report(version, stats, play: bool = False) -> None:
-    """What a rollout (or, with ``play``, a play recording) tried and wrote."""
+def _report(version, stats, play: bool = False, fmt: str = "table") -> None:
+    """What a rollout (or, with ``play``, a play recording) tried and wrote: a line, or (``fmt``
+    json) the version's record with the rollout's counts."""
     head = (f"flew {_count(stats.tried, 'flight')}, {stats.steps} steps" if play
             else f"tried {stats.tried} goals, {stats.succeeded} succeeded")
     notice(head + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
            + f"; {stats.steps_per_second:,.0f} steps/s")
     unit = "flight" if play else "episode"
-    if version is None:
+    if fmt == "json":
+        counts = {"tried": stats.tried, "succeeded": stats.succeeded,
+                  "diverged": stats.diverged, "env_steps": stats.steps}
+        emit_record(version_record(version, **counts) if version is not None else
+                    {"kind": "version", "id": None, "written": False, **counts}, "json")
+    elif version is None:
         console.print(f"no {unit} kept: nothing written")
     elif version.reused:
         console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
@@ -105,9 +116,9 @@ def demos(
     card: CardOpt = None,
     demonstrator: Annotated[str, typer.Option(
         "--demonstrator", help="The task's demonstrator (reach, attitude: pid).")] = "pid",
-    goals: GoalsOpt = "grid", keep: KeepOpt = "successful", workers: WorkersOpt = 1,
+    goals: GoalsOpt = None, keep: KeepOpt = "successful", workers: WorkersOpt = 1,
     seed: SeedOpt = 0, executor: ExecutorOpt = "local", name: NameOpt = None,
-    store: StoreOpt = None,
+    fmt: CreatedFormatOpt = "table", store: StoreOpt = None,
 ) -> None:
     """Run the task's imperfect demonstrator over goals of the grid -> a new version (D_E)."""
     from irpo_train.train import record_demos
@@ -115,7 +126,7 @@ def demos(
     version, stats = record_demos(_open(store), task, demonstrator, goals, reporter=_Bars(),
                                   seed=seed, keep=keep, workers=workers, name=name,
                                   executor=executor)
-    _report(version, stats)
+    _report(version, stats, fmt=fmt)
 
 
 def rollout(
@@ -141,7 +152,7 @@ def rollout(
         "(shorter where it crashes).", show_default=False)] = None,
     workers: WorkersOpt = 1,
     seed: SeedOpt = 0, executor: ExecutorOpt = "local", name: NameOpt = None,
-    store: StoreOpt = None,
+    fmt: CreatedFormatOpt = "table", store: StoreOpt = None,
 ) -> None:
     """Roll out a stored policy over goals -> a new version (D'_k), lineage to the policy; or,
     with --actor play, record free flights of the task's play actor (relabel turns them into
@@ -159,16 +170,16 @@ def rollout(
             raise InvalidData("--actor play needs --task, --episodes and --seconds")
         version, stats = record_play(_open(store), task, episodes, seconds, reporter=_Bars(),
                                      seed=seed, workers=workers, name=name)
-        _report(version, stats, play=True)
+        _report(version, stats, play=True, fmt=fmt)
         return
     if actor != "policy":
         raise InvalidData(f"--actor must be policy or play, not {actor!r}")
     if policy is None or episodes is not None or seconds is not None:
         raise InvalidData("--actor policy needs --policy, and takes no --episodes or --seconds")
-    version, stats = record_rollout(_open(store), policy, task, goals or "grid",
+    version, stats = record_rollout(_open(store), policy, task, goals,
                                     reporter=_Bars(), seed=seed, keep=keep or "successful",
                                     workers=workers, name=name, executor=executor)
-    _report(version, stats)
+    _report(version, stats, fmt=fmt)
 
 
 train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_help=True)
@@ -181,14 +192,18 @@ def train_bc(
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Override Table 7.")] = None,
-    seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+    seed: TrainSeedOpt = 0, name: NameOpt = None, fmt: CreatedFormatOpt = "table",
+    store: StoreOpt = None,
 ) -> None:
     """Behaviour cloning (Eq. 6) with the task card's Table 7 values -> a policy (pi1_0, …)."""
     from irpo_train.train import train_bc_on
 
     rec = train_bc_on(_open(store), dataset, task, name=name, reporter=_Bars(), epochs=epochs,
                       seed=seed)
-    console.print(f"{rec.name} {rec.id}  (BC on {short(rec.card['dataset'])})")
+    if fmt == "json":
+        emit_record(policy_record(rec), "json")
+    else:
+        console.print(f"{rec.name} {rec.id}  (BC on {short(rec.card['dataset'])})")
 
 
 FloorOpt = Annotated[float | None, typer.Option(
@@ -249,7 +264,8 @@ def train_ppo(
         "--log", help="Write Stable-Baselines3's training log into the policy's folder: csv, "
         "json or tensorboard (tensorboard needs the tensorboard package), or several: csv,json.",
         show_default=False)] = None,
-    seed: TrainSeedOpt = 0, name: NameOpt = None, store: StoreOpt = None,
+    seed: TrainSeedOpt = 0, name: NameOpt = None, fmt: CreatedFormatOpt = "table",
+    store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
     from irpo_train.train import train_ppo_from
@@ -274,6 +290,9 @@ def train_ppo(
                          "--resume\n")
         raise SystemExit(130) from None
     card = rec.card
+    if fmt == "json":
+        emit_record(policy_record(rec), "json")
+        return
     console.print(f"{rec.name} {rec.id}  (KL-PPO from {card['init'][:12]}, preset "
                   f"{card.get('preset')}, λ={card['lambda']['value']} "
                   f"({card['lambda']['reduction']} over action dims))")
@@ -292,7 +311,7 @@ def eval_(
     card: CardOpt = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
-    goals: GoalsOpt = "grid", workers: WorkersOpt = 1, seed: SeedOpt = 0,
+    goals: GoalsOpt = None, workers: WorkersOpt = 1, seed: SeedOpt = 0,
     fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
     """Deterministic rollouts: success rate, return and length (mean ± std), kept in the store

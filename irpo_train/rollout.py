@@ -419,7 +419,8 @@ def _cast_like(ep: Episode, spec: dict[str, Any]) -> Episode:
                    truncated=ep.truncated, success=ep.success, goal=ep.goal, extra=ep.extra)
 
 
-def record(store, task: Task | str, spec: ActorSpec, goals: str = "grid", **options: Any):
+def record(store, task: Task | str, spec: ActorSpec, goals: str | None = None,
+           **options: Any):
     """Roll out and commit the kept episodes as a new version (``source`` = the actor).
 
     ``options`` are :func:`record_evaluated`'s (``seed``, ``keep``, ``workers``, ``name``,
@@ -434,7 +435,7 @@ def record_evaluated(
     store,
     task: Task | str,
     spec: ActorSpec,
-    goals: str = "grid",
+    goals: str | None = None,
     *,
     seed: int = 0,
     keep: str = "successful",
@@ -466,6 +467,7 @@ def record_evaluated(
 
     store.check_new_name(name)  # a taken name is refused before the rollout, not after it
     task = Task.of(task)
+    goals = goals or task.default_goals
     keys = task.goal_keys(goals, seed, store)
     if max_steps is not None:
         keys = np.random.default_rng(seed if order_seed is None else order_seed).permutation(keys)

@@ -27,6 +27,10 @@ if TYPE_CHECKING:
     from irpo_train.tasks import Demonstrator
 
 
+SINGLE_GOAL_EPISODES = 10
+"""Episodes of a single-goal task's one goal that a rollout or evaluation runs by default."""
+
+
 @dataclass(frozen=True, eq=False)
 class Task:
     """A task card and the objects built from it."""
@@ -67,6 +71,12 @@ class Task:
     @property
     def raw(self) -> dict[str, Any]:
         return self.card.raw
+
+    @property
+    def default_goals(self) -> str:
+        """What a rollout or an evaluation runs when told no goals: every cell of the grid; for
+        a task of one cell, :data:`SINGLE_GOAL_EPISODES` episodes of its goal (seeds apart)."""
+        return "grid" if self.grid is not None else f"sample:{SINGLE_GOAL_EPISODES}"
 
     # -- environments and actors ---------------------------------------------------------------
 

@@ -272,7 +272,8 @@ def _lambda_meaning(reduction: str) -> str:
 
 
 def evaluate_policy(
-    store, policy: str, task: Task | str | None = None, goals: str = "grid", *, seed: int = 0,
+    store, policy: str, task: Task | str | None = None, goals: str | None = None, *,
+    seed: int = 0,
     workers: int = 1, progress: Callable | None = None, run: str | None = None,
     step: str | None = None, reporter: Reporter | None = None,
 ) -> dict[str, Any]:
@@ -281,6 +282,7 @@ def evaluate_policy(
     ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
     record = store.policies.get(policy)
     task = Task.of_record(task, record.task, f"policy {policy} was trained for")
+    goals = goals or task.default_goals
     metrics = _deterministic_metrics(task, record.folder, record.id, goals, seed, workers,
                                      reporter, progress, store)
     try:
@@ -295,7 +297,7 @@ def evaluate_policy(
     return metrics | {"policy": record.id, "task": task.name}
 
 
-def evaluate_policy_folder(folder, goals: str = "grid", *, task: Task | str | None = None,
+def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str | None = None,
                            seed: int = 0, workers: int = 1,
                            reporter: Reporter | None = None) -> dict[str, Any]:
     """:func:`evaluate_policy` of a policy folder outside any store (a stored policy's folder
@@ -312,6 +314,7 @@ def evaluate_policy_folder(folder, goals: str = "grid", *, task: Task | str | No
     check_policy_files(folder)
     card = json.loads((folder / "card.json").read_text())
     task = Task.of_record(task, card.get("task"), f"policy {folder} was trained for")
+    goals = goals or task.default_goals
     metrics = _deterministic_metrics(task, folder, card["id"], goals, seed, workers, reporter)
     return metrics | {"policy": card["id"], "task": task.name}
 
@@ -332,7 +335,7 @@ def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed:
     return summarise(result.episodes, result.stats.tried)
 
 
-def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str = "grid", *,
+def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str | None = None, *,
                  reporter: Reporter | None = None, **options: Any):
     """Run the task's imperfect demonstrator over ``goals`` -> a new version (D_E), or None when
     no episode is kept. ``options``: :func:`irpo_train.rollout.record_evaluated`'s (seed, keep,
@@ -340,6 +343,7 @@ def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str 
     from irpo_train.rollout import ActorSpec, record
 
     task = Task.of(task)
+    goals = goals or task.default_goals
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
@@ -347,7 +351,8 @@ def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str 
         return record(store, task, spec, goals, op="demos", progress=bar, **options)
 
 
-def record_rollout(store, policy: str, task: Task | str | None = None, goals: str = "grid", *,
+def record_rollout(store, policy: str, task: Task | str | None = None, goals: str | None = None,
+                   *,
                    reporter: Reporter | None = None, **options: Any):
     """Roll out a stored policy over ``goals`` -> a new version (D'_k) with lineage to the
     policy. Returns ``(version or None, stats)``."""
@@ -355,6 +360,7 @@ def record_rollout(store, policy: str, task: Task | str | None = None, goals: st
 
     rec = store.policies.get(policy)
     task = Task.of_record(task, rec.task, f"policy {rec.name} was trained for")
+    goals = goals or task.default_goals
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")

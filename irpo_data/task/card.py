@@ -8,6 +8,7 @@ keys on: a goal g is snapped to the cell whose centre is nearest on every axis, 
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tomllib
@@ -15,11 +16,12 @@ from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from irpo_data.base.errors import InvalidData, UnknownTask
+
+if TYPE_CHECKING:
+    import numpy as np
 
 TASK_NAME = re.compile(r"[a-z][a-z0-9_\-]{0,63}")
 # The card's own keys; [bc] and [ppo] belong to the trainers, which check theirs when they read
@@ -45,6 +47,8 @@ class Axis:
 
     @property
     def values(self) -> np.ndarray:
+        import numpy as np
+
         return self.start + self.step * np.arange(self.count)
 
     @property
@@ -65,7 +69,7 @@ class GoalGrid:
     @property
     def size(self) -> int:
         """Number of cells (4096 for reach, 50715 for attitude)."""
-        return int(np.prod([a.count for a in self.axes]))
+        return math.prod(a.count for a in self.axes)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -73,6 +77,8 @@ class GoalGrid:
 
     def cell_index(self, goals: np.ndarray) -> np.ndarray:
         """Per-axis cell indices (N, d) of goals (N, d), clipped to the grid."""
+        import numpy as np
+
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, len(self.axes))
         starts = np.array([a.start for a in self.axes])
         steps = np.array([a.step for a in self.axes])
@@ -81,16 +87,22 @@ class GoalGrid:
 
     def goal_key(self, goals: np.ndarray) -> np.ndarray:
         """The row-major cell index of each goal, after :meth:`check` has accepted them."""
+        import numpy as np
+
         return np.ravel_multi_index(self.cell_index(goals).T, self.shape).astype(np.int64)
 
     def centers(self, keys: np.ndarray | None = None) -> np.ndarray:
         """Cell centres (N, d) of ``keys`` (all cells in key order when None)."""
+        import numpy as np
+
         keys = np.arange(self.size) if keys is None else np.asarray(keys, dtype=np.int64)
         idx = np.unravel_index(keys, self.shape)
         return np.stack([a.start + a.step * i for a, i in zip(self.axes, idx, strict=True)], 1)
 
     def check(self, goals: np.ndarray, what: str = "goal") -> None:
         """Refuse goals outside the grid's cells, saying which goal, axis and by how much."""
+        import numpy as np
+
         goals = np.asarray(goals, dtype=np.float64)
         if goals.ndim != 2 or goals.shape[1] != len(self.axes):
             raise InvalidData(
@@ -138,6 +150,8 @@ class TaskCard:
         """Goal difficulty, paper Eq. 11:
         ``d(g) = prod_i alpha_i + (1 - alpha_i) * |g_i - x0_i| / (max_i - min_i)``.
         None when the card defines no difficulty."""
+        import numpy as np
+
         if self.difficulty_x0 is None or self.grid is None:
             return None
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, len(self.grid.axes))

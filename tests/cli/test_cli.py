@@ -204,3 +204,27 @@ def test_filter_makes_a_subset_version_and_refuses_an_empty_one(boosted):
     out = run(boosted, "filter", "v1", "--where", "length > 100")
     assert out.exit_code == 6 and out.output.strip().startswith("error: no episode of v1 matches")
     assert snapshot(boosted) == before
+
+
+def test_commands_that_create_print_a_json_record(boosted):
+    out = run(boosted, "boost", "v1", "v2", "--name", "b", "--format", "json")
+    assert out.exit_code == 0, out.output
+    record = json.loads(out.stdout)
+    v = boosted.get("b")
+    assert record == {"kind": "version", "name": "b", "id": v.id, "names": ["b"],
+                      "task": "reach", "episodes": len(v), "steps": v.manifest["steps"],
+                      "op": "boost", "params": v.manifest["op"]["params"],
+                      "parents": v.parents, "reused": False}
+    out = run(boosted, "filter", "v1", "--where", "length < 36", "--format", "json")
+    assert json.loads(out.stdout)["params"]["kept"] == 3
+    again = json.loads(run(boosted, "boost", "v1", "v2", "--format", "json").stdout)
+    assert again["id"] == v.id and again["reused"] is True
+
+
+def test_sql_help_names_every_table_a_query_can_read(boosted):
+    tables = {r["table_name"] for r in boosted.sql(
+        "SELECT DISTINCT table_name FROM information_schema.tables").to_pylist()}
+    assert {"episodes", "steps", "versions", "evals", "policies", "runs"} <= tables
+    text = " ".join(runner.invoke(app, ["sql", "--help"]).output.split())
+    for table in tables:
+        assert table in text, table

@@ -137,3 +137,17 @@ def test_a_card_whose_name_a_built_in_card_has_is_refused(store, tmp_path):
     clash.write_text(POINT.read_text().replace('name = "point"', 'name = "reach"'))
     out = runner.invoke(app, ["card", "add", str(clash), "--store", str(store.root)])
     assert out.exit_code == 6 and "differs from the built-in card of that name" in out.output
+
+
+def test_a_single_goal_task_evaluates_ten_episodes_by_default(store, minari_home):
+    from tests.irpo_data.interop.interop_factories import make_minari_dataset
+
+    made = make_minari_dataset(minari_home, 3, obs_dim=3, action_dim=1, seed=2,
+                               env_id="Pendulum-v1", dataset_id="test/pendulum-v0",
+                               success=False)
+    run(store, "import", "minari", str(made.path))
+    run(store, "train", "bc", "--dataset", "v1", "--epochs", "1", "--format", "json")
+    got = json.loads(run(store, "eval", "--policy", "pi1_0", "--format", "json").stdout)
+    assert got["episodes"] == 10 and got["success_rate"] is None
+    kept = store.sql("SELECT goals FROM evals").column(0).to_pylist()
+    assert kept == ["sample:10"]
