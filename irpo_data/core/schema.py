@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from irpo_data.base.errors import InvalidData, SchemaMismatch
 from irpo_data.core.episode import Episode
@@ -91,6 +92,15 @@ def column_to_numpy(col: pa.Array | pa.ChunkedArray, spec: dict[str, Any]) -> np
         col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
     if pa.types.is_fixed_size_list(col.type):
         flat = col.flatten().to_numpy(zero_copy_only=False)  # flatten() honours the offset
+        return flat.reshape((len(col), *spec["shape"]))
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        # what DuckDB and pandas write for an array column: lists, each of the same length
+        width = int(np.prod(spec["shape"])) if spec["shape"] else 1
+        lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False)
+        if col.null_count or (lengths != width).any():
+            raise InvalidData(f"a list column holds lists of {sorted(set(lengths.tolist()))[:5]} "
+                              f"values (or nulls) where every row has {width}")
+        flat = col.flatten().to_numpy(zero_copy_only=False)
         return flat.reshape((len(col), *spec["shape"]))
     return col.to_numpy(zero_copy_only=False)
 

@@ -100,14 +100,28 @@ def export_parquet(version: Version, folder: str | os.PathLike) -> list[Path]:
 # -- import --------------------------------------------------------------------------------------
 
 
-def _infer_spec(field_type: pa.DataType) -> dict[str, Any]:
-    """Shape and dtype of a column written by someone else (no irpo_data metadata)."""
-    if pa.types.is_struct(field_type):
-        return {"fields": {f.name: _infer_spec(f.type) for f in field_type}}
-    if pa.types.is_fixed_size_list(field_type):
-        return {"shape": [field_type.list_size],
-                "dtype": str(np.dtype(field_type.value_type.to_pandas_dtype()))}
-    return {"shape": [], "dtype": str(np.dtype(field_type.to_pandas_dtype()))}
+def _infer_spec(column: pa.ChunkedArray | pa.Array) -> dict[str, Any]:
+    """Shape and dtype of a column written by someone else (no irpo_data metadata): a struct's
+    fields, a fixed-size list's size, or the common length of a list column (what DuckDB and
+    pandas write for arrays; lists of other lengths are refused, naming them)."""
+    import pyarrow.compute as pc
+
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks()
+    kind = column.type
+    if pa.types.is_struct(kind):
+        return {"fields": {f.name: _infer_spec(column.field(f.name)) for f in kind}}
+    if pa.types.is_fixed_size_list(kind):
+        return {"shape": [kind.list_size],
+                "dtype": str(np.dtype(kind.value_type.to_pandas_dtype()))}
+    if pa.types.is_list(kind) or pa.types.is_large_list(kind):
+        lengths = set(pc.list_value_length(column).drop_null().to_pylist())
+        if len(lengths) > 1:
+            raise InvalidData(f"a list column holds lists of lengths {sorted(lengths)[:5]}; "
+                              "an array column has one length")
+        return {"shape": [lengths.pop() if lengths else 0],
+                "dtype": str(np.dtype(kind.value_type.to_pandas_dtype()))}
+    return {"shape": [], "dtype": str(np.dtype(kind.to_pandas_dtype()))}
 
 
 def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
@@ -145,11 +159,10 @@ def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
                               "those its metadata declares; re-export the version, or drop the "
                               "irpo_data metadata to import every column as it is")
     if "spec" not in meta:
-        schema = steps.schema
         meta["spec"] = {
-            "obs": _infer_spec(schema.field("obs").type),
-            "action": _infer_spec(schema.field("action").type),
-            "extra": {c: _infer_spec(schema.field(c).type) for c in steps.column_names
+            "obs": _infer_spec(steps.column("obs")),
+            "action": _infer_spec(steps.column("action")),
+            "extra": {c: _infer_spec(steps.column(c)) for c in steps.column_names
                       if c not in _NOT_EXTRA},
         }
     return steps, eps, meta

@@ -11,7 +11,7 @@ import pytest
 from irpo_data.base.errors import InvalidData, NameExists
 from irpo_data.interop.d4rl import import_d4rl
 from irpo_data.interop.parquet import export_parquet, import_parquet
-from tests.factories import flat_episode, reach_version
+from tests.factories import flat_episode, reach_version, store_files
 from tests.irpo_data.interop.interop_factories import make_d4rl_file
 
 
@@ -108,3 +108,50 @@ def test_a_killed_export_s_temporary_does_not_block_the_next(store, tmp_path):
     v = reach_version(store, [(1, 4)])
     paths = export_parquet(v, out)
     assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in paths)
+
+
+@pytest.mark.parametrize("writer", ["duckdb", "lists"])
+def test_an_export_rewritten_by_duckdb_or_with_plain_lists_imports_the_same_arrays(
+        store, tmp_path, writer):
+    """DuckDB's COPY drops the metadata and writes array columns as lists; pandas (through
+    pyarrow) writes lists too: the import infers the shapes from the data."""
+    v = reach_version(store, [(1, 5), (2, 6), (3, 4)])
+    export_parquet(v, tmp_path / "out")
+    again = tmp_path / "again"
+    again.mkdir()
+    for name in ("steps.parquet", "episodes.parquet"):
+        if writer == "duckdb":
+            src, dst = tmp_path / "out" / name, again / name
+            duckdb.sql(f"COPY (SELECT * FROM read_parquet('{src}')) TO '{dst}' (FORMAT parquet)")
+        else:
+            table = pq.read_table(tmp_path / "out" / name)
+            plain = pa.schema([f.with_type(_as_lists(f.type)) for f in table.schema])
+            pq.write_table(table.cast(plain).replace_schema_metadata(None), again / name)
+    w = import_parquet(store, again, task="reach")
+    assert len(w) == len(v)
+    a, b = v.to_numpy(["obs", "action", "reward"]), w.to_numpy(["obs", "action", "reward"])
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+        assert a[key].dtype == b[key].dtype
+
+
+def _as_lists(kind):
+    if pa.types.is_fixed_size_list(kind):
+        return pa.list_(kind.value_type)
+    if pa.types.is_struct(kind):
+        return pa.struct([f.with_type(_as_lists(f.type)) for f in kind])
+    return kind
+
+
+def test_a_list_column_of_ragged_lists_is_refused(store, tmp_path):
+    export_parquet(reach_version(store, [(1, 5)]), tmp_path / "out")
+    table = pq.read_table(tmp_path / "out" / "steps.parquet")
+    actions = table.column("action").to_pylist()
+    actions[2] = actions[2][:-1]
+    ragged = table.set_column(table.schema.get_field_index("action"), "action",
+                              pa.array(actions, pa.list_(pa.float32())))
+    pq.write_table(ragged.replace_schema_metadata(None), tmp_path / "out" / "steps.parquet")
+    before = store_files(store)
+    with pytest.raises(InvalidData, match="lists of lengths"):
+        import_parquet(store, tmp_path / "out", task="reach")
+    assert store_files(store) == before
