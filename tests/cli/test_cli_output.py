@@ -110,8 +110,8 @@ def test_long_tables_say_how_many_rows_are_not_shown(store):
 def test_show_is_one_json_object(store):
     data = json.loads(run(store, "show", "v3", "--format", "json").stdout)
     assert data["manifest"]["id"] == store.get("v3").id and data["stats"]["episodes"] >= 1
-    result = run(store, "show", "v3", "--format", "csv")
-    assert result.exit_code == 2  # show lists table and json only
+    result = run(store, "show", "v3", "--format", "csv")  # csv is for a policy's --curve
+    assert result.exit_code == 6 and "the other formats are for --curve" in result.output
 
 
 def test_notices_go_to_stderr(store, tmp_path):
