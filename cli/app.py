@@ -256,10 +256,13 @@ def _summary(params: dict) -> str:
 @app.command()
 def tag(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
                                            metavar="TARGET")],
-        name: str, store: StoreOpt = None) -> None:
+        name: str, fmt: CreatedFormatOpt = "table", store: StoreOpt = None) -> None:
     """Give a version, a policy or a run another name. Names are never moved."""
     kind, target = _open(store).tag_any(ref, name)
-    console.print(f"{name} -> {kind} {target}")
+    if fmt == "json":
+        emit_record({"kind": "name", "name": name, "names": kind, "id": target}, "json")
+    else:
+        console.print(f"{name} -> {kind} {target}")
 
 
 @app.command()

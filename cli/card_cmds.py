@@ -12,7 +12,15 @@ from typing import Annotated
 
 import typer
 
-from irpo_cli.output import ALL, OutOpt, console, emit_rows, format_option
+from irpo_cli.output import (
+    ALL,
+    CreatedFormatOpt,
+    OutOpt,
+    console,
+    emit_record,
+    emit_rows,
+    format_option,
+)
 
 card_app = typer.Typer(help="Task cards of your own, kept in the store.", no_args_is_help=True)
 StoreOpt = Annotated[Path | None, typer.Option(
@@ -22,7 +30,7 @@ StoreOpt = Annotated[Path | None, typer.Option(
 @card_app.command("add")
 def card_add(path: Annotated[Path, typer.Argument(help="The card: a TOML file.",
                                                   metavar="PATH", show_default=False)],
-             store: StoreOpt = None) -> None:
+             fmt: CreatedFormatOpt = "table", store: StoreOpt = None) -> None:
     """Keep the task card at PATH in the store (cards/<name>.toml): every command on this store
     then knows its task. Checked like a built-in card (one line naming the field that is
     wrong); a card of that name with other content is refused."""
@@ -30,7 +38,12 @@ def card_add(path: Annotated[Path, typer.Argument(help="The card: a TOML file.",
 
     card = open_store(store).add_card(path)
     cells = card.grid.size if card.grid is not None else 1
-    console.print(f"{card.name}: env {card.env_id}, {cells} goal cell(s), f = {card.default_f}")
+    if fmt == "json":
+        emit_record({"kind": "card", "name": card.name, "env_id": card.env_id, "cells": cells,
+                     "default_f": card.default_f}, "json")
+    else:
+        console.print(f"{card.name}: env {card.env_id}, {cells} goal cell(s), "
+                      f"f = {card.default_f}")
 
 
 FormatOpt = format_option(*ALL)

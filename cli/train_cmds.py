@@ -451,6 +451,7 @@ def cycle(
     resume_run: Annotated[str | None, typer.Option(
         "--resume", help="Continue RUN (run-N or a run's tag) where it stopped, inside a PPO "
         "step too; the other options are the run's own.", show_default=False)] = None,
+    fmt: CreatedFormatOpt = "table",
     store: StoreOpt = None,
 ) -> None:
     """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
@@ -482,7 +483,13 @@ def cycle(
         sys.stderr.write(f"interrupted; continue with: irpo-data cycle --resume {run_id}"
                          + (f" --store {shlex.quote(str(s.root))}" if store else "") + "\n")
         raise SystemExit(130) from None
-    console.print(f"run {run_id} finished; `irpo-data report {run_id}`")
+    if fmt == "json":
+        run = s.run(run_id)
+        emit_record({"kind": "run", "id": run_id, "status": run.get("status"),
+                     "steps": len(run.get("steps", [])), "report": f"irpo-data report {run_id}"},
+                    "json")
+    else:
+        console.print(f"run {run_id} finished; `irpo-data report {run_id}`")
 
 
 def report(

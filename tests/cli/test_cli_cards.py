@@ -151,3 +151,16 @@ def test_a_single_goal_task_evaluates_ten_episodes_by_default(store, minari_home
     assert got["episodes"] == 10 and got["success_rate"] is None
     kept = store.sql("SELECT goals FROM evals").column(0).to_pylist()
     assert kept == ["sample:10"]
+
+
+def test_card_add_and_tag_print_a_json_record(store):
+    out = run(store, "card", "add", str(POINT), "--format", "json")
+    assert json.loads(out.stdout) == {"kind": "card", "name": "point",
+                                      "env_id": "test/Point-v0", "cells": 27,
+                                      "default_f": "neg_length"}
+    from tests.factories import reach_version
+
+    v = reach_version(store, [(1, 4)])
+    out = run(store, "tag", "v1", "first", "--format", "json")
+    assert json.loads(out.stdout) == {"kind": "name", "name": "first", "names": "version",
+                                      "id": v.id}
