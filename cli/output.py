@@ -247,11 +247,10 @@ def _python_cannot_show(kind: pa.DataType) -> bool:
 def _as_text(table: pa.Table, cannot, what: str | None) -> pa.Table:
     """``table`` with every column whose type ``cannot`` hold written as DuckDB's text of it;
     with ``what``, a note on stderr names each such column."""
-    import duckdb
-
     columns = [f.name for f in table.schema if cannot(f.type)]
     if not columns or not table.num_columns:
         return table
+    import duckdb
     if what:
         notice(f"note: {what} {', '.join(columns)}; written as text")
     con = duckdb.connect(":memory:")
