@@ -7,8 +7,8 @@ about 10M env steps, more than this 2-core machine does in the time below). IRPO
 then 1e-1) and ``--ppo-steps`` PPO steps each, the card's BC (Table 7) and PPO (Table 8) settings
 otherwise. The fixed-KL arm trains once from the same π_1^0, λ ``--lam``, for iterations ×
 ppo-steps. Both arms train on the run's cells and keep their best checkpoint, scored every
-``--select-every`` steps on (at most 256 of) those cells, π^0 the first candidate. Per iteration
-it prints D_k's quantity, length and smoothness (mean ± std), coverage and difficulty
+``--select-every`` steps on ``--select-cells`` of those cells, π^0 the first candidate. Per
+iteration it prints D_k's quantity, length and smoothness (mean ± std), coverage and difficulty
 histogram, and π_k^0's and π_k*'s success and return, beside the paper's Table 3
 and Table 4 rows (PID: 10,184 demos of 281.83 ± 149.48 steps, π success 0.38; after one
 iteration with f = −length: 24,924 demos of 124.64 ± 53.07 steps, π success 0.54).
@@ -108,6 +108,20 @@ def table4(play: dict | None, pid: dict | None) -> None:
                   f"{r['ppo_success']:.3f}      {TABLE4[source].get(k, '')}")
 
 
+def _select_keys(args) -> str:
+    """``--select-cells`` of the run's cells (a seeded sample), as ``keys:…``: the goals both
+    arms score their checkpoints on."""
+    import numpy as np
+
+    from irpo_train.task import Task
+
+    keys = Task.of("attitude").goal_keys(args.goals, args.seed)
+    if len(keys) > args.select_cells:
+        keys = np.sort(np.random.default_rng(args.seed).choice(keys, args.select_cells,
+                                                               replace=False))
+    return "keys:" + ",".join(str(int(k)) for k in keys)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--goals", default="sample:1000")
@@ -121,6 +135,8 @@ def main() -> None:
                         help="default: a tenth of --ppo-steps")
     parser.add_argument("--bc-epochs", type=int, default=None, help="default: Table 7's 300")
     parser.add_argument("--select-every", type=int, default=25_000)
+    parser.add_argument("--select-cells", type=int, default=64,
+                        help="how many of the run's cells score the checkpoints")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both")
@@ -140,8 +156,8 @@ def main() -> None:
     args.lambdas = [float(x) for x in str(args.lambdas).split(",")]
     args.value_warmup = args.value_warmup or args.ppo_steps // 10
     args.envs = args.env_processes = args.log_std_floor = None
-    # both arms train on the run's cells and keep the best checkpoint on (at most 256 of) them
-    args.select_goals, args.fixed_train_goals = "cycle", args.goals
+    # both arms train on the run's cells and keep the best checkpoint on --select-cells of them
+    args.select_goals, args.fixed_train_goals = _select_keys(args), args.goals
     if args.compare:
         irpo, fixed = (json.loads(Path(p).read_text())[arm]  # each file: {"irpo":…, "fixed":…}
                        for p, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
