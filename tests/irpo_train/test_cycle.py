@@ -295,6 +295,7 @@ def test_bad_rollout_goals_are_refused(store):
         new_run(store, tiny(rollout_goals="worst:0"))
 
 
+@pytest.mark.slow  # a minute: three attitude iterations (the play cycle below runs one in CI)
 def test_a_tiny_attitude_cycle_runs_the_papers_lambda_schedule(store):
     pytest.importorskip("jsbsim")
     run = run_cycle(store, CycleConfig(task="attitude", iterations=3, kl_coef=[1e-3, 0.1, 0.1],

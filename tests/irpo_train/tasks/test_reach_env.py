@@ -117,6 +117,7 @@ def test_demonstrator_is_eq9() -> None:
     np.testing.assert_allclose(pilot(obs), [0.15, -0.3, 1.0], rtol=1e-6)
 
 
+@pytest.mark.slow  # half a minute of PyBullet; the demonstrator's smaller checks run in CI
 def test_demonstrator_on_a_fixed_sample(fly) -> None:
     """256 cells drawn with seed 0: exact counts, as measured once."""
     grid = load_task("reach").grid
