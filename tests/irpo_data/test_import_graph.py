@@ -5,7 +5,8 @@ irpo_data is built in rooms, each on the ones below it::
 
     store.py, __init__.py   the front door: Store = the core + one method per operation
     views/                  what users read: SQL over the store, plots
-    ops/, interop/          operations on the core (boost, relabel, stats, lineage, goal sets),
+    ops/, interop/          operations on the core (boost, filter, relabel, stats, lineage, goal
+                            sets),
                             imports and exports (Minari, D4RL, Parquet)
     core/                   the storage core: segments, refs, manifests, versions, policies,
                             records, integrity, StoreCore
