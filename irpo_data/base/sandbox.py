@@ -66,6 +66,11 @@ def check_expression(expr: str) -> None:
     check_query(f"SELECT ({expr}) AS f FROM episodes")
 
 
+def sql_path(path: str | Path) -> str:
+    """A file's resolved path as a DuckDB string literal (``'…'``, quotes doubled)."""
+    return "'" + str(Path(path).resolve()).replace("'", "''") + "'"
+
+
 def lock_down(con: duckdb.DuckDBPyConnection, readable: Iterable[Path],
               limits: QueryLimits = DEFAULT_LIMITS) -> None:
     """Allow reads under ``readable`` only, bound memory, then lock the configuration."""

@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from irpo_data.base.errors import InvalidData, SchemaMismatch
-from irpo_data.base.sandbox import lock_down, run_bounded
+from irpo_data.base.sandbox import lock_down, run_bounded, sql_path
 from irpo_data.core.schema import compare_specs
 from irpo_data.task.indicators import f_input, indicator_sql
 
@@ -109,7 +109,7 @@ def choose(base: pa.Table | Path, new: pa.Table | Path, f: str = "neg_length",
     for name, source in (("base_episodes", base), ("new_episodes", new)):
         if isinstance(source, Path):
             con.execute(f"CREATE VIEW {name} AS SELECT * EXCLUDE (file_row_number), "
-                        f"file_row_number AS ord FROM read_parquet({_quoted(source)}, "
+                        f"file_row_number AS ord FROM read_parquet({sql_path(source)}, "
                         "file_row_number = true)")
             readable.append(source.parent)
         else:
@@ -157,10 +157,6 @@ def check_compatible(b: Version, n: Version, key: str) -> None:
                     f"{label} has episodes without a goal cell (task {v.task!r} has no grid); "
                     "use --key none"
                 )
-
-
-def _quoted(path: Path) -> str:
-    return "'" + str(path.resolve()).replace("'", "''") + "'"
 
 
 def _with_order(table: pa.Table) -> pa.Table:

@@ -17,7 +17,14 @@ import duckdb
 import numpy as np
 
 from irpo_data.base.errors import InvalidData, SqlRefused
-from irpo_data.base.sandbox import DEFAULT_LIMITS, QueryLimits, check_query, lock_down, run_bounded
+from irpo_data.base.sandbox import (
+    DEFAULT_LIMITS,
+    QueryLimits,
+    check_query,
+    lock_down,
+    run_bounded,
+    sql_path,
+)
 
 if TYPE_CHECKING:
     from irpo_data.core.store import StoreCore
@@ -53,9 +60,8 @@ def matching_rows(v: Version, where: str, *, order_by: str | None = None,
     path = v.episodes_file()  # checked against its checksum
     con = duckdb.connect(":memory:")
     try:
-        quoted = "'" + str(path.resolve()).replace("'", "''") + "'"
         con.execute("CREATE VIEW episodes AS SELECT * EXCLUDE (file_row_number), "
-                    f"file_row_number AS __row FROM read_parquet({quoted}, "
+                    f"file_row_number AS __row FROM read_parquet({sql_path(path)}, "
                     "file_row_number = true)")
         lock_down(con, readable=[path.parent], limits=limits)
         try:

@@ -126,12 +126,15 @@ def diff_cells(a: Version, b: Version, f: str | None = None) -> pa.Table:
     replaced: other episodes), the episodes of each side there and the mean of f over them."""
     con, f = _diff_connection(a, b, f)
     try:
-        query = DIFF_CELLS_SQL.format(f=indicator_sql(f), a=f_input("a_episodes"),
-                                      b=f_input("b_episodes"))
-        return run_bounded(con, lambda: con.sql(query).to_arrow_table(),
-                           what=f"indicator {f!r}")
+        return _cells(con, f)
     finally:
         con.close()
+
+
+def _cells(con: duckdb.DuckDBPyConnection, f: str) -> pa.Table:
+    query = DIFF_CELLS_SQL.format(f=indicator_sql(f), a=f_input("a_episodes"),
+                                  b=f_input("b_episodes"))
+    return run_bounded(con, lambda: con.sql(query).to_arrow_table(), what=f"indicator {f!r}")
 
 
 def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
@@ -140,9 +143,9 @@ def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
     same episodes); episodes added (in b only), removed (in a only) and kept (in both, by
     ``episode_uid``); the mean of f over the shared cells before and after, and over each whole
     version. :func:`diff_cells` lists the cells."""
-    cells = diff_cells(a, b, f).to_pylist()
-    con, f = _diff_connection(a, b, f)
+    con, f = _diff_connection(a, b, f)  # both episodes tables read once, for every figure
     try:
+        cells = _cells(con, f).to_pylist()
         added, removed, kept = con.execute(DIFF_EPISODES_SQL).fetchone()
         f_sql = indicator_sql(f)
         means = {side: con.execute(f"SELECT avg({f_sql}), count(*) FROM "

@@ -19,7 +19,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from irpo_data.base.errors import Corrupted, SqlRefused
-from irpo_data.base.sandbox import DEFAULT_LIMITS, QueryLimits, lock_down, run_sandboxed
+from irpo_data.base.sandbox import (
+    DEFAULT_LIMITS,
+    QueryLimits,
+    lock_down,
+    run_sandboxed,
+    sql_path,
+)
 from irpo_data.core import records
 from irpo_data.core.refs import RESERVED
 
@@ -111,19 +117,15 @@ def _quote(name: str) -> str:
     return '"' + name.replace('"', '""') + '"'
 
 
-def _path(p) -> str:
-    return "'" + str(p.resolve()).replace("'", "''") + "'"
-
-
 def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, name: str) -> None:
     schema = _quote(name)
     con.execute(f"CREATE SCHEMA {schema}")
     con.execute(
         f"CREATE VIEW {schema}.episodes AS SELECT * FROM read_parquet("
-        f"{_path(v.folder / 'episodes.parquet')})"
+        f"{sql_path(v.folder / 'episodes.parquet')})"
     )
     paths = [store.segment_path(s) for s in v.manifest["segments"]]
-    files = "[" + ", ".join(_path(p) for p in paths) + "]"
+    files = "[" + ", ".join(sql_path(p) for p in paths) + "]"
     if _tiles_its_segments(v, paths):  # every row of its segments, once: no join needed
         con.execute(f"CREATE VIEW {schema}.steps AS SELECT * FROM read_parquet({files})")
         return
