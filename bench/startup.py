@@ -5,6 +5,9 @@
 
 Targets: ``irpo-data --help`` and ``irpo-data list`` <= 0.7x, ``irpo-data sql "select 1"`` <= 1.0x.
 The store is a fresh one in a temporary folder with one small version (what ``list`` lists).
+Both tools run with their bytecode cached, as installed packages do: with
+``PYTHONDONTWRITEBYTECODE`` set, an editable install recompiles this project's modules at every
+start while Minari's come precompiled from pip, which measures the compiler, not the tool.
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ TARGETS = {"--help": 0.7, "list": 0.7, "sql": 1.0}
 
 
 def best_of(argv: list[str], repeat: int, env: dict[str, str]) -> float:
+    """The best of ``repeat`` timed runs, after one untimed run that writes the bytecode caches
+    (an installed package has them; a source tree gets them on its first run)."""
+    subprocess.run(argv, env=env, capture_output=True, check=True)
     times = []
     for _ in range(repeat):
         start = time.perf_counter()
@@ -44,6 +50,7 @@ def main() -> None:
     root = Path(tempfile.mkdtemp(prefix="irpo-startup-"))
     env = {**os.environ, "IRPO_STORE": str(root / "store"),
            "MINARI_DATASETS_PATH": str(root / "minari")}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # else only this project's modules are compiled
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import irpo_data
     from tests.factories import reach_version

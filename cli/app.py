@@ -12,7 +12,6 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
-import click
 import typer
 from typer.core import TyperGroup
 
@@ -35,16 +34,37 @@ from irpo_data.base.errors import InvalidData, IrpoError
 
 
 class _Group(TyperGroup):
-    """Turns every library error into one line on stderr and its exit code: the one place."""
+    """Turns every library error into one line on stderr and its exit code: the one place.
 
-    def invoke(self, ctx: click.Context):
+    The training and card commands are added on first need (a lookup of one of them, ``--help``,
+    an unknown name): building their options reads the trainers' config classes from source,
+    which data commands such as ``list`` need not pay for at start-up."""
+
+    _more_loaded = False
+
+    def _load_more(self) -> None:
+        if not self._more_loaded:
+            self._more_loaded = True
+            for name, command in _more_commands().items():
+                self.commands.setdefault(name, command)
+
+    def list_commands(self, ctx: typer.Context) -> list[str]:
+        self._load_more()
+        return super().list_commands(ctx)
+
+    def get_command(self, ctx: typer.Context, cmd_name: str):
+        if cmd_name not in self.commands:
+            self._load_more()
+        return super().get_command(ctx, cmd_name)
+
+    def invoke(self, ctx: typer.Context):
         try:
             return super().invoke(ctx)
         except IrpoError as e:
-            click.echo(f"error: {e}", err=True)
+            typer.echo(f"error: {e}", err=True)
             ctx.exit(e.exit_code)
         except KeyboardInterrupt:  # typer would exit 130 without a word
-            click.echo("interrupted; committed versions are unchanged (`irpo-data gc` tidies)",
+            typer.echo("interrupted; committed versions are unchanged (`irpo-data gc` tidies)",
                        err=True)
             ctx.exit(130)
         except BrokenPipeError:  # the reader of stdout left (… | head): not an error
@@ -53,7 +73,7 @@ class _Group(TyperGroup):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             ctx.exit(0)
         except OSError as e:  # a path the user named: missing folder, no permission, …
-            click.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
+            typer.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
             ctx.exit(1)
 
 
@@ -596,14 +616,14 @@ def main() -> None:
         sys.exit(130)
 
 
-def _register_training_commands() -> None:
+def _more_commands() -> dict:
+    """The training and card commands, as click commands (:class:`_Group` adds them lazily)."""
     from irpo_cli import card_cmds, train_cmds
 
-    train_cmds.register(app)
-    card_cmds.register(app)
-
-
-_register_training_commands()
+    more = typer.Typer()
+    train_cmds.register(more)
+    card_cmds.register(more)
+    return typer.main.get_group(more).commands
 
 if __name__ == "__main__":
     main()

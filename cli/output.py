@@ -128,27 +128,36 @@ def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
         wrote(out, table.num_rows)
     elif fmt is Format.table:
         shown = _as_text(table.slice(0, TABLE_ROWS), _python_cannot_show, None)
-        rendered = rows_table(shown.to_pylist(), title)
-        if out is None:
-            console.print(rendered)
-        else:
-            def write(path: Path) -> None:
-                with open(path, "w", encoding="utf-8") as fh:
-                    Console(file=fh, width=1_000_000, markup=False,
-                            highlight=False).print(rendered)
-
-            _atomic(out, write)
-        if table.num_rows > TABLE_ROWS:
-            err_console.print(f"… {table.num_rows - TABLE_ROWS:,} more rows not shown; "
-                              "--format csv, json or parquet (with --out FILE) gives them all")
-        if out is not None:
-            wrote(out, min(table.num_rows, TABLE_ROWS))
+        _print_shown(rows_table(shown.to_pylist(), title), table.num_rows, out)
     else:
         _duckdb_write(table, fmt, out)
 
 
+def _print_shown(rendered: Table, total: int, out: Path | None) -> None:
+    """A rendered table of the first :data:`TABLE_ROWS` of ``total`` rows, to stdout or ``out``,
+    with a note of the rows left out."""
+    if out is None:
+        console.print(rendered)
+    else:
+        def write(path: Path) -> None:
+            with open(path, "w", encoding="utf-8") as fh:
+                Console(file=fh, width=1_000_000, markup=False, highlight=False).print(rendered)
+
+        _atomic(out, write)
+    if total > TABLE_ROWS:
+        err_console.print(f"… {total - TABLE_ROWS:,} more rows not shown; "
+                          "--format csv, json or parquet (with --out FILE) gives them all")
+    if out is not None:
+        wrote(out, min(total, TABLE_ROWS))
+
+
 def emit_rows(rows: list[dict[str, Any]], fmt: str, out: Path | None = None,
               title: str | None = None) -> None:
+    """Python rows in ``fmt``; a table is drawn from them directly (no Arrow, so ``list`` and
+    ``show`` start without loading pyarrow)."""
+    if Format(fmt) is Format.table:
+        _print_shown(rows_table(rows[:TABLE_ROWS], title), len(rows), out)
+        return
     emit_table(_from_rows(rows), fmt, out, title)
 
 

@@ -17,8 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import pyarrow as pa
-
+from irpo_data.base.lazy import LazyModule
 from irpo_data.core.store import (
     DEFAULT_STORE,
     BrokenVersion,
@@ -28,6 +27,8 @@ from irpo_data.core.store import (
     resolve_store_path,
 )
 from irpo_data.core.version import Version
+
+pa = LazyModule("pyarrow")
 
 if TYPE_CHECKING:
     from irpo_data.base.sandbox import QueryLimits

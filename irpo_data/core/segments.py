@@ -25,13 +25,14 @@ import stat
 from collections.abc import Callable
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.ipc as ipc
-import pyarrow.parquet as pq
-
 from irpo_data.base import fsutil
 from irpo_data.base.errors import Corrupted
+from irpo_data.base.lazy import LazyModule
 from irpo_data.core.manifest import is_id
+
+pa = LazyModule("pyarrow")
+ipc = LazyModule("pyarrow.ipc")
+pq = LazyModule("pyarrow.parquet")
 
 Stamp = tuple[int, int, int, int, int]
 # The last good stamp of each file this process checked: (stamp, sha256, checked_ns).

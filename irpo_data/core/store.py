@@ -33,11 +33,7 @@ import shutil
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.parquet as pq
+from typing import TYPE_CHECKING, Any
 
 from irpo_data.base import fsutil
 from irpo_data.base.errors import (
@@ -51,13 +47,20 @@ from irpo_data.base.errors import (
     StoreNotFound,
     VersionNotFound,
 )
-from irpo_data.core.episode import Episode
+from irpo_data.base.lazy import LazyModule
 from irpo_data.core.manifest import FORMAT, ManifestDamaged, build, grid_meta, is_id, read_manifest
 from irpo_data.core.policies import PolicyRegistry
 from irpo_data.core.refs import RefScan, RefTable, is_run_id, known, merged_index
 from irpo_data.core.segments import FileChecks, Segments, corrupted
 from irpo_data.core.version import Version
 from irpo_data.task.card import TaskCard, add_card, card_text, load_task, read_card, use_cards_in
+
+if TYPE_CHECKING:
+    from irpo_data.core.episode import Episode
+
+pa = LazyModule("pyarrow")
+pc = LazyModule("pyarrow.compute")
+pq = LazyModule("pyarrow.parquet")
 
 DEFAULT_STORE = "irpo-store"
 

@@ -6,18 +6,22 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Protocol
-
-import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.parquet as pq
+from typing import TYPE_CHECKING, Any, Protocol
 
 from irpo_data.base.errors import InvalidData
-from irpo_data.core.episode import Episode
-from irpo_data.core.schema import column_to_numpy
+from irpo_data.base.lazy import LazyModule
 from irpo_data.core.segments import FileChecks, Segments, corrupted
 from irpo_data.task.card import TaskCard, load_task
+
+if TYPE_CHECKING:
+    from irpo_data.core.episode import Episode
+
+episode = LazyModule("irpo_data.core.episode")  # these two load numpy and pyarrow
+schema = LazyModule("irpo_data.core.schema")
+np = LazyModule("numpy")
+pa = LazyModule("pyarrow")
+pc = LazyModule("pyarrow.compute")
+pq = LazyModule("pyarrow.parquet")
 
 
 class VersionSource(Protocol):
@@ -124,7 +128,7 @@ class Version:
     @cached_property
     def _episodes(self) -> pa.Table:
         path = self.episodes_file()
-        table = pq.read_table(path)
+        table = pq.ParquetFile(path).read()  # read_table would load pyarrow.dataset (~0.1 s)
         named = set(pc.unique(table.column("segment")).to_pylist())
         if not named <= set(self.manifest["segments"]):
             raise corrupted(self.store.checks.rel(path), "it names segments its manifest does not",
@@ -137,8 +141,8 @@ class Version:
         col = self.episodes().column("final_obs").combine_chunks()
         spec = self.spec["obs"]
         if "fields" in spec:
-            return {k: column_to_numpy(col.field(k), s) for k, s in spec["fields"].items()}
-        return column_to_numpy(col, spec)
+            return {k: schema.column_to_numpy(col.field(k), s) for k, s in spec["fields"].items()}
+        return schema.column_to_numpy(col, spec)
 
     def info0(self) -> dict[str, np.ndarray] | None:
         """The reset infos (step 0) of every episode, per ``infos_<key>`` column (N, *shape),
@@ -147,7 +151,7 @@ class Version:
         if "info0" not in eps.column_names:
             return None
         col = eps.column("info0").combine_chunks()
-        return {f.name: column_to_numpy(col.field(f.name), self.spec["extra"][f.name])
+        return {f.name: schema.column_to_numpy(col.field(f.name), self.spec["extra"][f.name])
                 for f in col.type}
 
     def episode_meta(self) -> list[dict[str, Any] | None]:
@@ -181,7 +185,7 @@ class Version:
                        for k in keys}
             else:
                 obs = np.concatenate([steps["obs"][s], final[i : i + 1]])
-            yield Episode(
+            yield episode.Episode(
                 obs=obs, action=steps["action"][s], reward=steps["reward"][s],
                 terminated=steps["terminated"][s], truncated=steps["truncated"][s],
                 success=bool(success[i]),
@@ -253,7 +257,7 @@ def _column(table: pa.Table, col: str, spec: dict[str, Any]) -> np.ndarray:
         arr = (obs.chunk(0) if obs.num_chunks == 1 else obs.combine_chunks()).field(col[4:])
     else:
         arr = table.column(col)
-    return column_to_numpy(arr, spec)
+    return schema.column_to_numpy(arr, spec)
 
 
 def _runs(src: np.ndarray, dst: np.ndarray, lengths: np.ndarray) -> np.ndarray:

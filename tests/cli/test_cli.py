@@ -179,6 +179,24 @@ def test_data_commands_do_not_import_torch(boosted):
     assert out.stdout.strip() == "False"
 
 
+@pytest.mark.parametrize("argv", [["list"], ["--help"]])
+def test_listing_starts_without_arrow_or_the_trainers_options(boosted, argv):
+    """``list`` and ``--help`` load neither pyarrow nor numpy; ``list`` not even the training
+    commands (building their options reads the trainers' sources)."""
+    code = (
+        "import sys\nfrom irpo_cli.app import main\n"
+        f"sys.argv = ['irpo-data', *{argv!r}, *(['--store', {str(boosted.root)!r}] "
+        f"if {argv!r} != ['--help'] else [])]\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "print(sorted(m for m in ('pyarrow', 'numpy', 'irpo_cli.train_cmds') "
+        "if m in sys.modules), file=sys.stderr)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    loaded = out.stderr.strip().splitlines()[-1]
+    assert loaded == ("['irpo_cli.train_cmds']" if argv == ["--help"] else "[]"), out.stderr
+
+
 @pytest.mark.parametrize("args, message", [
     (("--timeout", "0.5"), "time limit of 0.5 s (--timeout)"),
     (("--memory-limit", "nonsense"), "--memory-limit takes a size"),
