@@ -18,10 +18,12 @@ from typer.core import TyperGroup
 from irpo_cli.options import CardOpt
 from irpo_cli.output import (
     ALL,
+    TABLE_ROWS,
     CreatedFormatOpt,
     Format,
     OutOpt,
     console,
+    emit_preview,
     emit_record,
     emit_rows,
     emit_table,
@@ -540,8 +542,13 @@ def sql(
     s = _open(store)
     if out is not None:
         s.refuse_inside(out, "query result")
-    emit_table(s.sql(query, limits, warn=lambda line: err_console.print(f"warning: {line}")),
-               fmt, out)
+    def warn(line: str) -> None:
+        err_console.print(f"warning: {line}")
+
+    if Format(fmt) is Format.table:  # the first rows only, with no Arrow (a faster start)
+        emit_preview(s.sql_preview(query, TABLE_ROWS, limits, warn=warn), out)
+    else:
+        emit_table(s.sql(query, limits, warn=warn), fmt, out)
 
 
 @app.command()

@@ -34,6 +34,8 @@ from rich.text import Text
 if TYPE_CHECKING:
     import pyarrow as pa
 
+    from irpo_data.base.sandbox import Preview
+
 TABLE_ROWS = 50
 LINE_EVERY_S = 5.0  # IRPO_PROGRESS_EVERY overrides it
 
@@ -159,6 +161,19 @@ def emit_rows(rows: list[dict[str, Any]], fmt: str, out: Path | None = None,
         _print_shown(rows_table(rows[:TABLE_ROWS], title), len(rows), out)
         return
     emit_table(_from_rows(rows), fmt, out, title)
+
+
+def emit_preview(preview: Preview, out: Path | None = None) -> None:
+    """A query's first rows as a table (the rows left out counted on stderr)."""
+    table = rows_table(preview.rows) if preview.rows else _header_only(preview.columns)
+    _print_shown(table, preview.total, out)
+
+
+def _header_only(columns: list[str]) -> Table:
+    table = Table()
+    for c in columns:
+        table.add_column(Text(printable(c)), overflow="fold")
+    return table
 
 
 def emit_record(record: dict[str, Any], fmt: str, out: Path | None = None,

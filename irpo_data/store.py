@@ -31,7 +31,7 @@ from irpo_data.core.version import Version
 pa = LazyModule("pyarrow")
 
 if TYPE_CHECKING:
-    from irpo_data.base.sandbox import QueryLimits
+    from irpo_data.base.sandbox import Preview, QueryLimits
     from irpo_data.core.integrity import GcResult, VerifyReport
 
 __all__ = ["DEFAULT_STORE", "BrokenVersion", "Store", "init_store", "open_store",
@@ -68,6 +68,15 @@ class Store(StoreCore):
         from irpo_data.views.sql import run_sql
 
         return run_sql(self, query, limits or DEFAULT_LIMITS, warn=warn)
+
+    def sql_preview(self, query: str, rows: int = 50, limits: QueryLimits | None = None,
+                    warn=None) -> Preview:
+        """As :meth:`sql`, but only the first ``rows`` rows, as Python values, and the number
+        of rows in all: what a terminal shows, without loading pyarrow."""
+        from irpo_data.base.sandbox import DEFAULT_LIMITS
+        from irpo_data.views.sql import preview_sql
+
+        return preview_sql(self, query, rows, limits or DEFAULT_LIMITS, warn=warn)
 
     def boost(self, base: str | Version, new: str | Version, f: str | None = None,
               key: str | None = None, name: str | None = None) -> Version:

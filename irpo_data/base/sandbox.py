@@ -106,6 +106,52 @@ def run_sandboxed(con: duckdb.DuckDBPyConnection, sql: str,
     return table
 
 
+@dataclass(frozen=True)
+class Preview:
+    """The first rows of a query's result as Python values, and how many rows it has in all."""
+
+    columns: list[str]
+    rows: list[dict[str, object]]
+    total: int
+
+
+PREVIEW_TABLE = "irpo_result"
+# types whose values Python may not hold (DuckDB's infinite dates, its unions): shown as text
+_AS_TEXT = ("DATE", "TIME", "TIMESTAMP", "INTERVAL", "UNION", "DECIMAL")
+
+
+def run_preview(con: duckdb.DuckDBPyConnection, sql: str, rows: int,
+                limits: QueryLimits = DEFAULT_LIMITS) -> Preview:
+    """``sql`` (one SELECT, checked as by :func:`run_sandboxed`) kept inside DuckDB, of which
+    the first ``rows`` rows come back as Python values: what a terminal table shows, without
+    Arrow. The result is bounded by the memory limit, as DuckDB holds it."""
+    check_query(sql)
+
+    def work() -> Preview:
+        result = con.sql(sql)
+        columns, types = result.columns, [str(t).upper() for t in result.types]
+        result.create(PREVIEW_TABLE)
+        shown = ", ".join(
+            f"CAST({_quoted(c)} AS VARCHAR) AS {_quoted(c)}" if t.startswith(_AS_TEXT)
+            else _quoted(c) for c, t in zip(columns, types, strict=True))
+        head = con.execute(f"SELECT {shown} FROM {PREVIEW_TABLE} LIMIT {int(rows)}").fetchall()
+        (total,) = con.execute(f"SELECT count(*) FROM {PREVIEW_TABLE}").fetchone()
+        con.execute(f"DROP TABLE {PREVIEW_TABLE}")
+        return Preview(list(columns), [dict(zip(columns, r, strict=True)) for r in head],
+                       int(total))
+
+    try:
+        return run_bounded(con, work, limits)
+    except duckdb.PermissionException as e:
+        raise SqlRefused(f"refused by the sandbox: {_first_line(e)}") from None
+    except duckdb.Error as e:
+        raise SqlRefused(f"SQL error: {_first_line(e)}") from None
+
+
+def _quoted(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
 def memory_bytes(text: str) -> int | None:
     """``2GB``, ``512 MiB``, ``100MB`` … in bytes (None when DuckDB's own words, such as a
     percentage, give no number of bytes)."""

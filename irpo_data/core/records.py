@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-import pyarrow as pa
 
 from irpo_data.base import fsutil
 from irpo_data.core.manifest import code_version, now
@@ -208,7 +207,15 @@ def _read(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def provenance_tables(store: StoreCore, warn=None) -> dict[str, pa.Table]:
+@dataclass(frozen=True)
+class Rows:
+    """A table as Python rows and each column's DuckDB type (``sql`` loads it without Arrow)."""
+
+    columns: tuple[tuple[str, str], ...]
+    rows: list[dict[str, Any]]
+
+
+def provenance_tables(store: StoreCore, warn=None) -> dict[str, Rows]:
     """The ``policies``, ``evals``, ``runs``, ``names`` and ``sources`` tables of ``sql``, from
     one read of the ref folders; damaged records are left out and ``warn`` hears how many."""
     versions, policies = store.version_refs.scan(), store.policies.refs_table.scan()
@@ -219,7 +226,21 @@ def provenance_tables(store: StoreCore, warn=None) -> dict[str, pa.Table]:
             "sources": _sources_table(versions, policies)}
 
 
-def _evals_table(store: StoreCore, index: dict[str, list[str]], warn=None) -> pa.Table:
+def _strings(*names: str) -> tuple[tuple[str, str], ...]:
+    return tuple((n, "VARCHAR") for n in names)
+
+
+EVAL_COLUMNS = (*_strings("id", "policy", "policy_name", "task", "goals"), ("seed", "BIGINT"),
+                *_strings("run", "step", "created"), *((m, "DOUBLE") for m in METRICS),
+                ("metrics", "VARCHAR"))
+POLICY_COLUMNS = (*_strings("id", "name"), ("names", "VARCHAR[]"),
+                  *_strings("task", "algo", "dataset", "dataset_name", "init", "reference",
+                            "created", "hyperparameters"))
+RUN_COLUMNS = (("id", "VARCHAR"), ("names", "VARCHAR[]"), *_strings("status", "task"),
+               ("iterations", "BIGINT"), ("steps_done", "BIGINT"), *_strings("created", "resume"))
+
+
+def _evals_table(store: StoreCore, index: dict[str, list[str]], warn=None) -> Rows:
     rows = [{"id": r["id"], "policy": r.get("policy"),
              "policy_name": (index.get(r.get("policy")) or [None])[0],
              "task": r.get("task"), "goals": r.get("goals"), "seed": r.get("seed"),
@@ -227,12 +248,7 @@ def _evals_table(store: StoreCore, index: dict[str, list[str]], warn=None) -> pa
              **{m: _number(r.get("metrics", {}).get(m)) for m in METRICS},
              "metrics": json.dumps(r.get("metrics", {}), sort_keys=True, default=str)}
             for r in evals(store, warn)]
-    schema = pa.schema([("id", pa.string()), ("policy", pa.string()),
-                        ("policy_name", pa.string()), ("task", pa.string()),
-                        ("goals", pa.string()), ("seed", pa.int64()), ("run", pa.string()),
-                        ("step", pa.string()), ("created", pa.string()),
-                        *((m, pa.float64()) for m in METRICS), ("metrics", pa.string())])
-    return pa.Table.from_pylist(rows, schema=schema)
+    return Rows(EVAL_COLUMNS, rows)
 
 
 def _number(v: Any) -> float | None:
@@ -240,7 +256,7 @@ def _number(v: Any) -> float | None:
 
 
 def _policies_table(store: StoreCore, index: dict[str, list[str]], scan: RefScan,
-                    warn=None) -> pa.Table:
+                    warn=None) -> Rows:
     rows = []
     for r in store.policies.list(scan, warn):
         c = r.card
@@ -251,32 +267,21 @@ def _policies_table(store: StoreCore, index: dict[str, list[str]], scan: RefScan
                      "created": c.get("created"),
                      "hyperparameters": json.dumps(c.get("hyperparameters", {}),
                                                    sort_keys=True, default=str)})
-    schema = pa.schema([("id", pa.string()), ("name", pa.string()),
-                        ("names", pa.list_(pa.string())), ("task", pa.string()),
-                        ("algo", pa.string()), ("dataset", pa.string()),
-                        ("dataset_name", pa.string()), ("init", pa.string()),
-                        ("reference", pa.string()), ("created", pa.string()),
-                        ("hyperparameters", pa.string())])
-    return pa.Table.from_pylist(rows, schema=schema)
+    return Rows(POLICY_COLUMNS, rows)
 
 
-def _runs_table(store: StoreCore) -> pa.Table:
-    schema = pa.schema([("id", pa.string()), ("names", pa.list_(pa.string())),
-                        ("status", pa.string()), ("task", pa.string()),
-                        ("iterations", pa.int64()), ("steps_done", pa.int64()),
-                        ("created", pa.string()), ("resume", pa.string())])
-    return pa.Table.from_pylist(runs(store), schema=schema)
+def _runs_table(store: StoreCore) -> Rows:
+    return Rows(RUN_COLUMNS, runs(store))
 
 
-def _names_table(versions: RefScan, policies: RefScan) -> pa.Table:
+def _names_table(versions: RefScan, policies: RefScan) -> Rows:
     """Every name of a version or a policy: (kind, name, id)."""
     rows = [{"kind": "version", "name": n, "id": i} for n, i in versions.names.items()]
     rows += [{"kind": "policy", "name": n, "id": i} for n, i in policies.names.items()]
-    schema = pa.schema([("kind", pa.string()), ("name", pa.string()), ("id", pa.string())])
-    return pa.Table.from_pylist(rows, schema=schema)
+    return Rows(_strings("kind", "name", "id"), rows)
 
 
-def _sources_table(versions: RefScan, policies: RefScan) -> pa.Table:
+def _sources_table(versions: RefScan, policies: RefScan) -> Rows:
     """One row per named version or policy as episodes record their producer
     (``source = 'policy:<id>'``), with its first name: ``JOIN sources USING (source)`` names
     the producer of each episode."""
@@ -284,6 +289,4 @@ def _sources_table(versions: RefScan, policies: RefScan) -> pa.Table:
     for kind, index in (("version", versions.index()), ("policy", policies.index())):
         rows += [{"source": f"{kind}:{i}", "source_name": names[0], "kind": kind, "id": i}
                  for i, names in index.items()]
-    schema = pa.schema([("source", pa.string()), ("source_name", pa.string()),
-                        ("kind", pa.string()), ("id", pa.string())])
-    return pa.Table.from_pylist(rows, schema=schema)
+    return Rows(_strings("source", "source_name", "kind", "id"), rows)

@@ -110,8 +110,9 @@ class Version:
 
     def check_files(self) -> None:
         """Raise :class:`Corrupted` unless every file of the version has its pinned checksum
-        (hashing only the files whose stamp changed since their last check)."""
-        self.episodes()
+        (hashing only the files whose stamp changed since their last check). Reads no table:
+        :meth:`episodes` checks that its file names only the manifest's segments."""
+        self.episodes_file()
         for s in self.manifest["segments"]:
             self.store.segments.verified(s)
 

@@ -15,21 +15,24 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import duckdb
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from irpo_data.base.errors import Corrupted, SqlRefused
 from irpo_data.base.sandbox import (
     DEFAULT_LIMITS,
+    Preview,
     QueryLimits,
     lock_down,
+    run_preview,
     run_sandboxed,
     sql_path,
 )
 from irpo_data.core import records
+from irpo_data.core.records import Rows
 from irpo_data.core.refs import RESERVED
 
 if TYPE_CHECKING:
+    import pyarrow as pa
+
     from irpo_data.core.store import StoreCore
     from irpo_data.core.version import Version
 
@@ -53,6 +56,7 @@ def connect(store: StoreCore, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn |
     for v in versions:
         try:
             v.check_files()
+            _check_segments_named(con, v)
         except Corrupted as e:
             skipped.update({n: str(e) for n in v.names})
             continue
@@ -65,10 +69,10 @@ def connect(store: StoreCore, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn |
                 _create_views(con, store, v, name)
     for name, why in skipped.items():
         warn(f"{name} is left out of sql: {why}")
-    con.register("versions", _versions_table(readable))
-    con.register("lineage", _lineage_table(readable))
+    load_rows(con, "versions", _versions_table(readable))
+    load_rows(con, "lineage", _lineage_table(readable))
     for name, table in records.provenance_tables(store, warn).items():
-        con.register(name, table)
+        load_rows(con, name, table)
     lock_down(con, readable=[store.root / "segments", store.root / "versions"], limits=limits)
     return con, skipped
 
@@ -77,9 +81,20 @@ def run_sql(store: StoreCore, query: str, limits: QueryLimits = DEFAULT_LIMITS,
             warn: Warn | None = None) -> pa.Table:
     """``query`` (one SELECT) on the store's views, within ``limits`` (time and memory). A query
     that needs a version left out (damaged) fails naming it."""
+    return _run(store, query, limits, warn, lambda con: run_sandboxed(con, query, limits))
+
+
+def preview_sql(store: StoreCore, query: str, rows: int, limits: QueryLimits = DEFAULT_LIMITS,
+                warn: Warn | None = None) -> Preview:
+    """As :func:`run_sql`, but only the first ``rows`` rows come back, as Python values, with
+    the result's row count: a terminal's table, with no Arrow (nor pyarrow's start-up)."""
+    return _run(store, query, limits, warn, lambda con: run_preview(con, query, rows, limits))
+
+
+def _run(store: StoreCore, query: str, limits: QueryLimits, warn: Warn | None, work):
     con, skipped = connect(store, limits, warn)
     try:
-        return run_sandboxed(con, query, limits)
+        return work(con)
     except SqlRefused as e:
         for name, why in skipped.items():
             if f"{name}.".lower() in query.lower() or f'"{name}"'.lower() in query.lower():
@@ -126,7 +141,7 @@ def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, 
     )
     paths = [store.segment_path(s) for s in v.manifest["segments"]]
     files = "[" + ", ".join(sql_path(p) for p in paths) + "]"
-    if _tiles_its_segments(v, paths):  # every row of its segments, once: no join needed
+    if _tiles_its_segments(con, v, paths):  # every row of its segments, once: no join needed
         con.execute(f"CREATE VIEW {schema}.steps AS SELECT * FROM read_parquet({files})")
         return
     seg_dir = str((store.root / "segments").resolve()).replace("'", "''")
@@ -142,42 +157,72 @@ def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, 
     )
 
 
-def _tiles_its_segments(v: Version, paths) -> bool:
-    """The version's episodes cover each row of its segments exactly once."""
-    eps = v.episodes().select(["segment", "row_start"])
-    starts = set(zip(eps.column("segment").to_pylist(), eps.column("row_start").to_pylist(),
-                     strict=True))
-    rows = sum(pq.ParquetFile(p).metadata.num_rows for p in paths)
-    return len(starts) == eps.num_rows and rows == v.manifest["steps"]
+def _tiles_its_segments(con: duckdb.DuckDBPyConnection, v: Version, paths) -> bool:
+    """The version's episodes cover each row of its segments exactly once (DuckDB reads the
+    episodes file and the segments' row counts)."""
+    episodes = sql_path(v.folder / "episodes.parquet")
+    n, starts = con.execute(f"SELECT count(*), count(DISTINCT (segment, row_start)) "
+                            f"FROM read_parquet({episodes})").fetchone()
+    files = "[" + ", ".join(sql_path(p) for p in paths) + "]"
+    (rows,) = con.execute(
+        f"SELECT coalesce(sum(num_rows), 0) FROM parquet_file_metadata({files})").fetchone()
+    return starts == n and rows == v.manifest["steps"]
 
 
-def _versions_table(versions: list[Version]) -> pa.Table:
+def _check_segments_named(con: duckdb.DuckDBPyConnection, v: Version) -> None:
+    """Raise :class:`Corrupted` if the episodes file names a segment its manifest does not
+    (read by DuckDB; :meth:`Version.episodes` then raises, naming file and versions)."""
+    episodes = sql_path(v.folder / "episodes.parquet")
+    named = {s for (s,) in con.execute(
+        f"SELECT DISTINCT segment FROM read_parquet({episodes})").fetchall()}
+    if not named <= set(v.manifest["segments"]):
+        v.episodes()
+        raise Corrupted(f"{v.label}: its episodes name segments its manifest does not")
+
+
+def load_rows(con: duckdb.DuckDBPyConnection, name: str, table: Rows) -> None:
+    """``table`` as the DuckDB table ``name``, of its columns' types: bound as one list of
+    structs when small (no Arrow), through Arrow when large (binding is slow per row)."""
+    columns = ", ".join(f'"{c}" {t}' for c, t in table.columns)
+    if len(table.rows) <= ROWS_BOUND:
+        con.execute(f"CREATE TABLE {name} AS SELECT r.* FROM "
+                    f"(SELECT unnest($1::STRUCT({columns})[]) AS r)", [table.rows])
+        return
+    import pyarrow as pa
+
+    con.execute(f"CREATE TABLE {name} ({columns})")
+    source = pa.Table.from_pylist(table.rows)
+    con.register("irpo_rows", source)
+    con.execute(f"INSERT INTO {name} BY NAME SELECT * FROM irpo_rows")
+    con.unregister("irpo_rows")
+
+
+ROWS_BOUND = 2000
+
+
+def _versions_table(versions: list[Version]) -> Rows:
     rows = [
         {
             "id": v.id,
             "name": v.name,
-            "names": v.names,
+            "names": list(v.names),
             "task": v.task,
             "op": v.manifest["op"]["kind"],
             "params": json.dumps(v.manifest["op"]["params"], sort_keys=True),
-            "parents": v.parents,
+            "parents": list(v.parents),
             "episodes": v.manifest["episodes"],
             "steps": v.manifest["steps"],
             "created": v.manifest.get("created"),
         }
         for v in versions
     ]
-    schema = pa.schema([
-        ("id", pa.string()), ("name", pa.string()), ("names", pa.list_(pa.string())),
-        ("task", pa.string()), ("op", pa.string()), ("params", pa.string()),
-        ("parents", pa.list_(pa.string())), ("episodes", pa.int64()), ("steps", pa.int64()),
-        ("created", pa.string()),
-    ])
-    return pa.Table.from_pylist(rows, schema=schema)
+    return Rows((("id", "VARCHAR"), ("name", "VARCHAR"), ("names", "VARCHAR[]"),
+                 ("task", "VARCHAR"), ("op", "VARCHAR"), ("params", "VARCHAR"),
+                 ("parents", "VARCHAR[]"), ("episodes", "BIGINT"), ("steps", "BIGINT"),
+                 ("created", "VARCHAR")), rows)
 
 
-def _lineage_table(versions: list[Version]) -> pa.Table:
+def _lineage_table(versions: list[Version]) -> Rows:
     rows = [{"child": v.id, "parent": p, "op": v.manifest["op"]["kind"]}
             for v in versions for p in v.parents]
-    schema = pa.schema([("child", pa.string()), ("parent", pa.string()), ("op", pa.string())])
-    return pa.Table.from_pylist(rows, schema=schema)
+    return Rows((("child", "VARCHAR"), ("parent", "VARCHAR"), ("op", "VARCHAR")), rows)

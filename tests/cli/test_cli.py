@@ -179,10 +179,11 @@ def test_data_commands_do_not_import_torch(boosted):
     assert out.stdout.strip() == "False"
 
 
-@pytest.mark.parametrize("argv", [["list"], ["--help"]])
+@pytest.mark.parametrize("argv", [["list"], ["sql", "SELECT count(*) FROM v1.steps"],
+                                  ["--help"]])
 def test_listing_starts_without_arrow_or_the_trainers_options(boosted, argv):
-    """``list`` and ``--help`` load neither pyarrow nor numpy; ``list`` not even the training
-    commands (building their options reads the trainers' sources)."""
+    """``list``, ``sql`` (as a table) and ``--help`` load neither pyarrow nor numpy; ``list``
+    and ``sql`` not even the training commands (their options read the trainers' sources)."""
     code = (
         "import sys\nfrom irpo_cli.app import main\n"
         f"sys.argv = ['irpo-data', *{argv!r}, *(['--store', {str(boosted.root)!r}] "
