@@ -8,6 +8,11 @@ Prints the flights' hours, the demos (count, length mean ± std, cells) and BC's
 success and return on ``--eval-cells`` of the demos' cells (a seeded sample; all of them when
 there are fewer). Resumable: the play, its relabel and the BC policy are found by name in
 ``--store``.
+
+``--hold-steps N`` relabels the same play with the card's ``[relabel] hold_steps`` set to N (a
+start then demonstrates only the cells of its first hold of N steps), into ``play_demos_holdN``
+and ``play_bc_holdN``, through a copy of the card folder (``IRPO_TASKS``) that differs from the
+package's in that one value.
 """
 
 from __future__ import annotations
@@ -33,18 +38,26 @@ def main() -> None:
     parser.add_argument("--bc-epochs", type=int, default=None, help="default: the card's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--hold-steps", type=int, default=None,
+                        help="relabel with this [relabel] hold_steps (default: the card's)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     start = time.perf_counter()
     store = irpo_data.init_store(args.store)
     play = play_demos(store, args)
     demos = store.get("play_demos")
+    suffix = ""
+    if args.hold_steps is not None:
+        suffix = f"_hold{args.hold_steps}"
+        demos = _relabel_with_holds(store, args.hold_steps, f"play_demos{suffix}")
+        play = {**play, "demos": len(demos), "version": demos.id,
+                "hold_steps": args.hold_steps}
     rows = demos.episodes().select(["goal_key", "length"]).to_pydict()
     cells = np.unique(rows["goal_key"])
     try:
-        bc = store.policies.get("play_bc").id
+        bc = store.policies.get(f"play_bc{suffix}").id
     except NotFound:
-        bc = train_bc_on(store, demos.id, "attitude", name="play_bc", seed=args.seed,
+        bc = train_bc_on(store, demos.id, "attitude", name=f"play_bc{suffix}", seed=args.seed,
                          epochs=args.bc_epochs).id
     picked = cells if len(cells) <= args.eval_cells else np.sort(
         np.random.default_rng(args.seed).choice(cells, args.eval_cells, replace=False))
@@ -64,6 +77,35 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)
+
+
+def _relabel_with_holds(store, hold_steps: int, name: str):
+    """The play relabelled with ``hold_steps`` (found by name when done already)."""
+    import os
+    import re
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from irpo_data.task.card import cards_dir
+
+    try:
+        return store.get(name)
+    except NotFound:
+        pass
+    folder = Path(tempfile.mkdtemp(prefix="irpo-cards-"))
+    for card in cards_dir().glob("*.toml"):
+        shutil.copy(card, folder / card.name)
+    text = (folder / "attitude.toml").read_text()
+    changed = re.sub(r"^hold_steps = \d+", f"hold_steps = {hold_steps}", text, count=1,
+                     flags=re.M)
+    assert changed != text or f"hold_steps = {hold_steps}" in text, "no hold_steps in the card"
+    (folder / "attitude.toml").write_text(changed)
+    os.environ["IRPO_TASKS"] = str(folder)
+    demos, _ = store.relabel(store.get("play"), task="attitude", name=name)
+    recorded = demos.manifest["op"]["params"]["relabel_rule"]["hold_steps"]
+    assert recorded == hold_steps, f"the relabel recorded hold_steps {recorded}"
+    return demos
 
 
 if __name__ == "__main__":
