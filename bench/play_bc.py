@@ -50,7 +50,9 @@ def main() -> None:
     if args.hold_steps is not None:
         suffix = f"_hold{args.hold_steps}"
         demos = _relabel_with_holds(store, args.hold_steps, f"play_demos{suffix}")
-        play = {**play, "demos": len(demos), "version": demos.id,
+        params = demos.manifest["op"]["params"]
+        play = {**play, "demos": len(demos), "version": demos.id, "segments": params["segments"],
+                "demos_per_hour": len(demos) / params["play_hours"],
                 "hold_steps": args.hold_steps}
     rows = demos.episodes().select(["goal_key", "length"]).to_pydict()
     cells = np.unique(rows["goal_key"])
