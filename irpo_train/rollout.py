@@ -485,8 +485,9 @@ def record_evaluated(
     params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals, "seed": seed,
               "keep": keep, "tried": result.stats.tried, "succeeded": result.stats.succeeded,
               "diverged": result.stats.diverged, "env_steps": result.stats.steps}
-    if max_steps is not None:
+    if max_steps is not None:  # the order the goals were tried in, so that it can be rerun
         params["max_steps"] = max_steps
+        params["order_seed"] = seed if order_seed is None else order_seed
     version = store.ingest(result.episodes, task=task.name, op=op, params=params,
                            parents=parents or [], source=spec.label, name=name)
     return version, result.stats, metrics

@@ -37,6 +37,7 @@ class BestCheckpoint(BaseCallback):
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         self.task, self.every, self.seed = Task.of(task), int(every), int(seed)
+        self.goals = goals
         self.keys = self.task.goal_keys(goals, seed)
         self.history: list[dict[str, Any]] = []
         self.best: tuple[float, float] | None = None
@@ -119,10 +120,11 @@ class BestCheckpoint(BaseCallback):
         return bool(self.history) and self.best_timesteps == self.history[0]["timesteps"]
 
     def card(self) -> dict[str, Any]:
-        """What the policy card records: the rule, the curve, the step chosen and whether that
-        is π^0's."""
+        """What the policy card records: the rule, the goals it scores on (``select_goals``,
+        what a rebuild reruns), the curve, the step chosen and whether that is π^0's."""
         return {"rule": "best mean return of deterministic episodes", "every": self.every,
-                "goals": int(len(self.keys)), "chosen_timesteps": self.best_timesteps,
+                "goals": int(len(self.keys)), "select_goals": self.goals,
+                "chosen_timesteps": self.best_timesteps,
                 "kept_start": self.kept_start(), "curve": self.history}
 
 

@@ -213,6 +213,8 @@ def train_ppo_from(
         "curve": list(model.kl_history),
         "selection": selector.card() if selector else None,
     }
+    if log_formats:  # what rebuilding it needs (the log's files are in the policy's folder)
+        card["log"] = log_formats
     with store.writing():
         staged = store.policies.staging()
         save_policy(model.policy, staged, meta={"task": task.name, "init": record.id,
