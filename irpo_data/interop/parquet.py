@@ -301,6 +301,14 @@ def _episode_meta(raw: Any, i: int, where: Path) -> dict[str, Any] | None:
     return value
 
 
+def folder_checksum(folder: Path) -> str:
+    """sha256 over the two files of an exported folder: each file's name and content sha256."""
+    h = hashlib.sha256()
+    for fname in (STEPS, EPISODES):
+        h.update(f"{fname}\0{fsutil.sha256_file(folder / fname)}\n".encode())
+    return h.hexdigest()
+
+
 def import_parquet(
     store: StoreCore,
     folder: str | os.PathLike,
@@ -317,10 +325,8 @@ def import_parquet(
     if task is None and meta.get("task") in list_tasks():
         task = meta["task"]
     episodes = _episodes_from(steps, eps, meta["spec"], folder)
-    h = hashlib.sha256()
-    for fname in (STEPS, EPISODES):
-        h.update(f"{fname}\0{fsutil.sha256_file(folder / fname)}\n".encode())
-    params = {"format": "parquet", "folder": str(folder.resolve()), "checksum": h.hexdigest(),
+    params = {"format": "parquet", "folder": str(folder.resolve()),
+              "checksum": folder_checksum(folder),
               "exported_from": meta.get("version")}
     return store.ingest(episodes, task=task, op="import", params=params,
                         source=f"import:{folder.name}", name=name, allow_nan=allow_nan)
