@@ -1,0 +1,116 @@
+"""reproduce: a tiny cycle rebuilt from its lineage gets every id; an edited record differs from
+that node down and not above; an import whose source is gone is refused in one line, with
+nothing written."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+import irpo_data
+from irpo_data.base.errors import InvalidData
+from irpo_train.cycle import run_cycle
+from irpo_train.reproduce import reproduce
+from tests.factories import reach_version, store_files
+from tests.irpo_train.test_cycle import tiny
+
+
+@pytest.fixture(scope="module")
+def cycle(tmp_path_factory):
+    store = irpo_data.init_store(tmp_path_factory.mktemp("reproduce") / "store")
+    run = run_cycle(store, tiny(iterations=1))
+    return store, run
+
+
+def _outputs(run) -> dict[str, str]:
+    return {s["kind"]: s["output"] for s in run["steps"] if s.get("output")}
+
+
+def test_a_tiny_cycle_is_rebuilt_with_every_id(cycle):
+    store, run = cycle
+    before = store_files(store)
+    heard = []
+    result = reproduce(store, run["id"], progress=lambda done, total, n: heard.append(done))
+    assert result.kind == "run" and result.same
+    assert [(n.kind, n.op) for n in result.nodes] == [
+        ("version", "demos"), ("policy", "bc"), ("policy", "kl_ppo"), ("version", "rollout"),
+        ("version", "boost"), ("eval", "eval"), ("eval", "eval")]
+    assert all(n.rebuilt == n.id for n in result.nodes)
+    assert {n.id for n in result.nodes if n.kind != "eval"} == set(_outputs(run).values())
+    assert heard == list(range(len(result.nodes)))
+    assert result.scratch is None
+    assert store_files(store) == before  # the store is only read
+
+
+def test_an_edited_parameter_differs_at_its_node_and_below(cycle, tmp_path):
+    store, run = cycle
+    copy = tmp_path / "copy"
+    shutil.copytree(store.root, copy)
+    star = _outputs(run)["ppo"]
+    path = copy / "policies" / star / "card.json"
+    card = json.loads(path.read_text())
+    assert card["hyperparameters"]["kl_coef"] == 0.1
+    card["hyperparameters"]["kl_coef"] = 0.5
+    path.write_text(json.dumps(card))
+    result = reproduce(irpo_data.open_store(copy), "run-1-D1", scratch=tmp_path / "scratch")
+    checks = {n.label: n for n in result.nodes}
+    assert list(checks) == ["run-1-D0", "run-1-pi1_0", "run-1-pi1_star", "run-1-R1", "run-1-D1"]
+    assert [n.status for n in checks.values()] == ["same", "same", "differs", "differs",
+                                                   "differs"]
+    edited = checks["run-1-pi1_star"]
+    assert (edited.field, edited.recorded_value, edited.rebuilt_value) == ("lambda.value", 0.1,
+                                                                           0.5)
+    below = checks["run-1-R1"]
+    assert below.field in ("op.params.actor_ref", None), below  # None: it kept no episode
+    assert result.scratch == str(tmp_path / "scratch")
+    kept = irpo_data.open_store(result.scratch)
+    assert kept.policies.get("run-1-pi1_star").card["hyperparameters"]["kl_coef"] == 0.5
+
+
+def _imported(store, tmp_path):
+    source = reach_version(store, [(1, 5), (2, 9), (3, 4)], name="made")
+    folder = tmp_path / "exported"
+    store.export_parquet(source, folder)
+    imported = store.import_parquet(folder, name="imported")
+    return folder, store.filter(imported, "length > 4", name="long")
+
+
+def test_imports_and_filters_are_rebuilt_from_the_source_files(tmp_path):
+    store = irpo_data.init_store(tmp_path / "store")
+    _, long = _imported(store, tmp_path)
+    result = reproduce(store, "long")
+    assert [(n.op, n.status) for n in result.nodes] == [("import", "same"), ("filter", "same")]
+    assert result.nodes[-1].id == long.id
+
+
+@pytest.mark.parametrize("damage", ["missing", "changed"])
+def test_a_missing_or_changed_source_is_one_line_and_nothing_is_written(tmp_path, damage):
+    store = irpo_data.init_store(tmp_path / "store")
+    folder, _ = _imported(store, tmp_path)
+    steps = folder / "steps.parquet"
+    if damage == "missing":
+        steps.unlink()
+    else:
+        steps.write_bytes(steps.read_bytes() + b"\0")
+    before = store_files(store)
+    scratch = tmp_path / "scratch"
+    with pytest.raises(InvalidData) as e:
+        reproduce(store, "long", scratch=scratch)
+    message = str(e.value)
+    assert "\n" not in message and "imported" in message
+    if damage == "missing":
+        assert f"{steps} is missing" in message
+    else:
+        assert str(folder.resolve()) in message and "has changed" in message
+    assert not scratch.exists()
+    assert store_files(store) == before
+
+
+def test_an_op_without_a_recipe_is_refused_before_any_work(tmp_path):
+    store = irpo_data.init_store(tmp_path / "store")
+    reach_version(store, [(1, 5)], name="made")
+    with pytest.raises(InvalidData, match="made by 'test', which has no recipe"):
+        reproduce(store, "made", scratch=tmp_path / "scratch")
+    assert not (tmp_path / "scratch").exists()
