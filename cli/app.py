@@ -597,10 +597,11 @@ def main() -> None:
 
 
 def _register_training_commands() -> None:
-    from irpo_cli import card_cmds, train_cmds
+    from irpo_cli import card_cmds, reproduce_cmd, train_cmds
 
     train_cmds.register(app)
     card_cmds.register(app)
+    app.command()(reproduce_cmd.reproduce)
 
 
 _register_training_commands()
