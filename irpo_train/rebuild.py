@@ -37,6 +37,9 @@ from irpo_train.task import Task
 VERSION_OPS = ("import", "demos", "rollout", "play", "relabel", "boost", "filter")
 POLICY_OPS = ("bc", "kl_ppo")
 
+INPUTS = {"rollout": 1, "relabel": 1, "boost": 2, "filter": 1, "bc": 1, "kl_ppo": 1}
+"""How many inputs each op's record names (a rollout of the demonstrator none)."""
+
 ORDER = {
     "version": ("task", "op", "parents", "schema", "grid", "episodes", "steps", "segments",
                 "files"),
@@ -202,6 +205,14 @@ def check_rebuildable(rec: Recorded, hints: dict[str, Any]) -> None:
     if rec.op not in (VERSION_OPS if rec.kind == "version" else POLICY_OPS):
         raise InvalidData(f"{rec.kind} {rec.label} was made by {rec.op!r}, which has no "
                           "recipe to rebuild it")
+    wanted = INPUTS.get(rec.op, 0)
+    if rec.op == "rollout" and rec.params.get("actor") != "policy":
+        wanted = 0
+    have = len(rec.record.get("parents") or []) if rec.kind == "version" else \
+        int(bool(rec.record.get("dataset" if rec.op == "bc" else "init")))
+    if have < wanted:
+        raise InvalidData(f"{rec.kind} {rec.label} ({rec.op}) names {have} of the "
+                          f"{wanted} inputs its op takes; it cannot be rebuilt")
     if rec.op == "import":
         from irpo_data.interop.sources import check_source
 
@@ -278,8 +289,13 @@ class Rebuilder:
 
     def rebuild(self, rec: Recorded) -> str | None:
         """Rebuild ``rec`` (its inputs rebuilt before); its rebuilt id, or None."""
+        self.rebuilt[rec.id] = None
         make = getattr(self, f"_{rec.op}")
-        out = make(rec)
+        try:
+            out = make(rec)
+        except (KeyError, TypeError, IndexError) as e:  # an edited record without a setting
+            raise InvalidData(f"its record lacks what its op needs ({type(e).__name__}: {e})"
+                              ) from None
         self.rebuilt[rec.id] = out
         if out is not None:
             self._name_like(rec, out)

@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from irpo_data.base.errors import InvalidData
+from irpo_data.base.errors import InvalidData, IrpoError
 from irpo_train.progress import Reporter
 from irpo_train.rebuild import (
     Rebuilder,
@@ -137,13 +137,17 @@ def reproduce(store, target: str, *, scratch: str | Path | None = None,
 
 def _rebuild_one(rebuilder: Rebuilder, rec: Recorded, check: NodeCheck) -> None:
     missing = [i for i in rec.inputs if rebuilder.rebuilt.get(i) is None]
-    if missing:  # an input's rebuild kept nothing (a rollout without a success)
-        check.status = "differs"
-        check.note = f"its input {missing[0][:12]}… rebuilt to nothing"
+    if missing:  # an input kept nothing (a rollout without a success) or failed
+        rebuilder.rebuilt[rec.id] = None
+        check.note = f"its input {missing[0][:12]}… was not rebuilt"
         return
-    rebuilt_id = rebuilder.rebuild(rec)
+    try:
+        rebuilt_id = rebuilder.rebuild(rec)
+    except IrpoError as e:  # refused by its op, as the recorded settings now read
+        check.note = f"its rebuild was refused: {e}"
+        return
     if rebuilt_id is None:
-        check.status, check.field = "differs", "episodes"
+        check.field = "episodes"
         check.note = "the rebuild kept no episode: nothing was committed"
         return
     _compare(check, rec.record, rebuilder.read(rec.kind, rebuilt_id), rec.kind)

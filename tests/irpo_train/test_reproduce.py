@@ -114,3 +114,21 @@ def test_an_op_without_a_recipe_is_refused_before_any_work(tmp_path):
     with pytest.raises(InvalidData, match="made by 'test', which has no recipe"):
         reproduce(store, "made", scratch=tmp_path / "scratch")
     assert not (tmp_path / "scratch").exists()
+
+
+def test_a_rebuild_its_op_refuses_differs_there_and_below(tmp_path):
+    store = irpo_data.init_store(tmp_path / "store")
+    _, long = _imported(store, tmp_path)
+    store.boost("imported", "long", name="boosted")
+    copy = tmp_path / "copy"
+    shutil.copytree(store.root, copy)
+    path = copy / "versions" / long.id / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["op"]["params"]["where"] = "no_such_column > 4"
+    path.write_text(json.dumps(manifest))
+    result = reproduce(irpo_data.open_store(copy), "boosted")
+    checks = {n.label: n for n in result.nodes}
+    assert [n.status for n in checks.values()] == ["same", "differs", "differs"]
+    assert checks["long"].note.startswith("its rebuild was refused: ")
+    assert "no_such_column" in checks["long"].note
+    assert checks["boosted"].note == f"its input {long.id[:12]}… was not rebuilt"
