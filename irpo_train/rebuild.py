@@ -146,42 +146,30 @@ def _check_shape(record: Any, kind: str, where: Path) -> None:
 
 
 def lineage(store, heads: list[str]) -> list[Recorded]:
-    """Every node that ``heads`` come from, and the heads, parents before children (each input
-    in the order the record names it)."""
+    """Every node that ``heads`` come from, and the heads, parents before children: the
+    post-order of a depth-first walk that takes each node's inputs in the order its record names
+    them (iterative, so a run of thousands of steps walks as well)."""
     index = store.name_index()
     nodes: dict[str, Recorded] = {}
-    done: set[str] = set()
+    order: list[str] = []
     for head in heads:
         stack: list[tuple[str, str | None, bool]] = [(head, None, False)]
         on_path: set[str] = set()
         while stack:
             nid, child, expanded = stack.pop()
-            if nid in done:
-                continue
-            if expanded:
+            if expanded:  # its inputs are placed: the node follows them
                 on_path.discard(nid)
-                done.add(nid)
+                order.append(nid)
                 continue
             if nid in on_path:
                 raise Corrupted(f"the lineage of {head[:12]}… loops through {nid[:12]}…")
-            rec = nodes.get(nid) or read_node(store, nid, index, child)
+            if nid in nodes:
+                continue
+            rec = read_node(store, nid, index, child)
             nodes[nid] = rec
             on_path.add(nid)
             stack.append((nid, child, True))
-            stack += [(i, nid, False) for i in reversed(rec.inputs) if i not in done]
-    order: list[str] = []
-    placed: set[str] = set()
-
-    def place(nid: str) -> None:  # depth first: inputs, then the node
-        if nid in placed:
-            return
-        placed.add(nid)
-        for i in nodes[nid].inputs:
-            place(i)
-        order.append(nid)
-
-    for head in heads:
-        place(head)
+            stack += [(i, nid, False) for i in reversed(rec.inputs) if i not in nodes]
     return [nodes[i] for i in order]
 
 
