@@ -61,9 +61,9 @@ def _row(node, check: bool) -> dict[str, Any]:
 
 
 def _difference(node) -> str:
-    if node.field is not None:
-        return f"{node.field}: {_value(node.recorded_value)} -> {_value(node.rebuilt_value)}"
-    return node.note or ""
+    parts = [] if node.field is None else [
+        f"{node.field}: {_value(node.recorded_value)} -> {_value(node.rebuilt_value)}"]
+    return "; ".join(parts + ([node.note] if node.note else []))
 
 
 def _value(value: Any) -> str:

@@ -49,6 +49,9 @@ ORDER = {
 }
 """Where to look first for the field that differs: a node's inputs, then what it made."""
 
+ABSENT = type("Absent", (), {"__repr__": lambda self: "(absent)"})()
+"""A key one record has and the other lacks (told apart from a null)."""
+
 VOLATILE = {"version": ("id", "created", "code_version"), "policy": POLICY_VOLATILE,
             "eval": ("id", "created", "code_version")}
 
@@ -212,8 +215,8 @@ def check_rebuildable(rec: Recorded, hints: dict[str, Any]) -> None:
 
 
 def _select_goals(rec: Recorded, hints: dict[str, Any]) -> str | None | bool:
-    """(every, goals) of a PPO card's checkpoint selection: None without one, False when the
-    card does not say which goals."""
+    """The goals that scored a PPO card's checkpoints (its ``select_goals``, else the run's):
+    None without checkpoint selection, False when neither says."""
     selection = rec.record.get("selection")
     if not selection:
         return None
@@ -239,7 +242,7 @@ def _diff(a: Any, b: Any, path: str, order: tuple[str, ...] = ()) -> tuple[str, 
         keys = [k for k in order if k in a or k in b]
         keys += sorted((set(a) | set(b)) - set(keys), key=str)
         for k in keys:
-            found = _diff(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
+            found = _diff(a.get(k, ABSENT), b.get(k, ABSENT), f"{path}.{k}" if path else str(k))
             if found is not None:
                 return found
     if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
@@ -256,6 +259,8 @@ def _same(a: Any, b: Any) -> bool:
 
 def _shown(value: Any) -> Any:
     """A value as a message shows it: scalars as they are, a list or object by its size."""
+    if value is ABSENT:
+        return "(absent)"
     if isinstance(value, dict):
         return f"{{{len(value)} fields}}"
     if isinstance(value, list):

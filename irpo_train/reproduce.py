@@ -151,6 +151,8 @@ def _rebuild_one(rebuilder: Rebuilder, rec: Recorded, check: NodeCheck) -> None:
         check.note = "the rebuild kept no episode: nothing was committed"
         return
     _compare(check, rec.record, rebuilder.read(rec.kind, rebuilt_id), rec.kind)
+    if not rec.intact and check.note is None:
+        check.note = "its record does not hash to its id: it was edited after it was made"
 
 
 def _compare(check: NodeCheck, recorded: dict[str, Any], rebuilt: dict[str, Any],

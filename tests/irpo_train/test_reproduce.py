@@ -132,3 +132,18 @@ def test_a_rebuild_its_op_refuses_differs_there_and_below(tmp_path):
     assert checks["long"].note.startswith("its rebuild was refused: ")
     assert "no_such_column" in checks["long"].note
     assert checks["boosted"].note == f"its input {long.id[:12]}… was not rebuilt"
+
+
+def test_the_first_difference_looks_at_inputs_first_and_tells_absent_from_null():
+    from irpo_train.rebuild import first_difference
+
+    recorded = {"id": "a", "files": {"weights.pt": "1"}, "dataset": "d1", "metrics": {"x": 1}}
+    rebuilt = {"id": "b", "files": {"weights.pt": "2"}, "dataset": "d2", "metrics": {"x": 2}}
+    assert first_difference(recorded, rebuilt, "policy") == ("dataset", "d1", "d2")
+    rebuilt["dataset"] = "d1"
+    assert first_difference(recorded, rebuilt, "policy") == ("files.weights.pt", "1", "2")
+    assert first_difference({"selection": {"every": 8}},
+                            {"selection": {"every": 8, "select_goals": None}}, "policy") == (
+        "selection.select_goals", "(absent)", None)
+    assert first_difference({"id": "a", "created": "x"}, {"id": "b", "created": "y"},
+                            "version") is None
