@@ -1,4 +1,5 @@
-"""The lineage as recorded, and one rebuild of each node from its record (for :mod:`reproduce`).
+"""The lineage as recorded, and one rebuild of each node from its record
+(:mod:`irpo_train.reproduce` walks the lineage and compares the ids).
 
 A node is read as it lies in the store (``versions/<id>/manifest.json``, ``policies/<id>/
 card.json``), whether or not its content still hashes to its id: an edited record is rebuilt

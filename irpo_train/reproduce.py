@@ -93,6 +93,9 @@ def reproduce(store, target: str, *, scratch: str | Path | None = None,
     rebuilds in a temporary folder that is removed. ``progress(done, total, node)`` hears of
     each node before it is rebuilt (``done`` nodes finished); ``reporter`` shows the
     trainers' and rollouts' own progress. Nothing is written to ``store``."""
+    from irpo_train.rollout import check_workers
+
+    check_workers(workers)
     kind, target_id = store.find(target)
     run = None
     if kind == "run":

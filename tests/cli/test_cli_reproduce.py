@@ -105,3 +105,10 @@ def test_scratch_keeps_the_rebuilt_store_and_must_be_new(history, tmp_path):
                    "is not an empty folder")
     one_error_line(run(store.root, "reproduce", "some", "--scratch", str(store.root / "x")), 6,
                    "inside the store")
+
+
+def test_a_bad_worker_count_is_refused_before_any_work(history, tmp_path):
+    store, _ = history
+    one_error_line(run(store.root, "reproduce", "some", "--workers", "0",
+                       "--scratch", str(tmp_path / "scratch")), 6, "--workers must be between")
+    assert not (tmp_path / "scratch").exists()
