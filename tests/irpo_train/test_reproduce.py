@@ -147,3 +147,16 @@ def test_the_first_difference_looks_at_inputs_first_and_tells_absent_from_null()
         "selection.select_goals", "(absent)", None)
     assert first_difference({"id": "a", "created": "x"}, {"id": "b", "created": "y"},
                             "version") is None
+
+
+def test_play_relabel_and_an_ordered_filter_are_rebuilt(tmp_path):
+    pytest.importorskip("jsbsim")
+    from irpo_train.rollout import record_play
+
+    store = irpo_data.init_store(tmp_path / "store")
+    flights, _ = record_play(store, "attitude", 1, 60.0, name="play")
+    demos, _ = store.relabel(flights, name="play_demos")
+    store.filter(demos, "true", order_by="length DESC", limit=2, name="longest")
+    result = reproduce(store, "longest")
+    assert [(n.op, n.status) for n in result.nodes] == [
+        ("play", "same"), ("relabel", "same"), ("filter", "same")]
