@@ -12,9 +12,10 @@ content (with the checksums of their files). So a history can be replayed::
 Imports read their recorded source files again (refused, before anything is rebuilt, when one is
 missing or changed: :mod:`irpo_data.interop.sources`); demonstrator and policy rollouts, play,
 BC, KL-PPO, boosts, relabels and filters run again with the recorded settings
-(:mod:`irpo_train.rebuild`). A node whose rebuilt id differs names the first field of its record
-that differs; every node below it then differs too, since its inputs do. A run's evaluations are
-replayed and compared the same way. The store that holds the history is only read.
+(:mod:`irpo_train.rebuild`, on the records that :mod:`irpo_train.recorded` reads). A node whose
+rebuilt id differs names the first field of its record that differs; every node below it then
+differs too, since its inputs do. A run's evaluations are replayed and compared the same way.
+The store that holds the history is only read.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ from typing import Any
 
 from irpo_data.base.errors import InvalidData, IrpoError
 from irpo_train.progress import Reporter
-from irpo_train.rebuild import (
-    Rebuilder,
+from irpo_train.rebuild import Rebuilder
+from irpo_train.recorded import (
     Recorded,
     check_rebuildable,
     eval_inputs,

@@ -135,7 +135,7 @@ def test_a_rebuild_its_op_refuses_differs_there_and_below(tmp_path):
 
 
 def test_the_first_difference_looks_at_inputs_first_and_tells_absent_from_null():
-    from irpo_train.rebuild import first_difference
+    from irpo_train.recorded import first_difference
 
     recorded = {"id": "a", "files": {"weights.pt": "1"}, "dataset": "d1", "metrics": {"x": 1}}
     rebuilt = {"id": "b", "files": {"weights.pt": "2"}, "dataset": "d2", "metrics": {"x": 2}}
