@@ -160,3 +160,21 @@ def test_play_relabel_and_an_ordered_filter_are_rebuilt(tmp_path):
     result = reproduce(store, "longest")
     assert [(n.op, n.status) for n in result.nodes] == [
         ("play", "same"), ("relabel", "same"), ("filter", "same")]
+
+
+def test_d4rl_and_minari_imports_are_rebuilt_and_a_changed_file_refused(tmp_path, monkeypatch):
+    from tests.irpo_data.interop.interop_factories import make_d4rl_file, make_minari_dataset
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    store = irpo_data.init_store(tmp_path / "store")
+    d4rl = store.import_d4rl(make_d4rl_file(tmp_path), name="hopper")
+    made = make_minari_dataset(tmp_path, 3, True, "arrow", seed=1)
+    minari = store.import_minari(made.dataset_id, name="mine")
+    for ref, version in (("hopper", d4rl), ("mine", minari)):
+        result = reproduce(store, ref)
+        assert [(n.op, n.status, n.rebuilt) for n in result.nodes] == [
+            ("import", "same", version.id)]
+    path = tmp_path / "d4rl.hdf5"
+    path.write_bytes(path.read_bytes()[:-1] + b"\1")
+    with pytest.raises(InvalidData, match=f"its source {path} has changed since it was imported"):
+        reproduce(store, "hopper")
