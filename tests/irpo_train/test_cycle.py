@@ -137,9 +137,13 @@ KILLER = textwrap.dedent("""
 """)
 
 
+SLOW = pytest.mark.slow  # the default suite keeps one kill per kind of step: import, rollout, boost
+
+
 @pytest.mark.parametrize("target, when", [
-    ("D0", "before"), ("pi1_0", "after"), ("pi1_star", "before"), ("R1", "after"),
-    ("D1", "before"), ("D1", "after"),
+    ("D0", "before"), pytest.param("pi1_0", "after", marks=SLOW),
+    pytest.param("pi1_star", "before", marks=SLOW), ("R1", "after"),
+    pytest.param("D1", "before", marks=SLOW), ("D1", "after"),
 ])
 def test_resume_after_sigkill_in_each_step_kind(store, target, when):
     # PPO's learning rate is tiny, so pi1_star acts as pi1_0 and R1 is not empty.
@@ -220,6 +224,7 @@ class _StopAt(Reporter):
         return Stop()
 
 
+@pytest.mark.slow  # the CLI's Ctrl-C test resumes inside a PPO step in the default suite
 def test_an_interrupted_ppo_step_resumes_from_its_checkpoint_and_ends_the_same(tmp_path):
     """Ctrl-C inside PPO, then --resume: the run continues from the PPO checkpoint (not from
     the start of the step) and commits the very policy an uninterrupted run commits."""

@@ -145,7 +145,7 @@ def test_budget_prefix_pays_while_steps_remain():
     assert budget_prefix([], 5) == 0
 
 
-@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_a_step_budget_tries_a_prefix_of_the_goals(workers):
     """The goals tried are the first ones in the order given, as many as the budget pays for,
     and each episode is the one an unbudgeted rollout gives."""
