@@ -7,7 +7,9 @@ forward passes, updates). Printed: steps per second of each layout and their rat
 measured in the same run, and against the bare envs: ``--bare P`` processes side by side,
 each stepping its share of the envs with random actions and nothing else (no policy, no buffer,
 no pipes), the most that P cores step Reach. The target: training at ≥ 0.8× the bare rate of as
-many processes.
+many processes. Each layout's line also gives where its time went: in the envs' ``step`` (the
+worker processes' stepping and the pipes), in PPO's update (``train``), and the rest (the
+policy's forward passes and the rollout buffer).
 
     python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x1 8x2] [--bare 2]
 """
@@ -26,7 +28,29 @@ from irpo_train.policy_io import build_policy, new_spec
 from irpo_train.vec_env import make_training_env
 
 
-def steps_per_second(n_envs: int, processes: int, steps: int) -> float:
+class Clock:
+    """Wall time spent inside wrapped calls, per label."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    def wrap(self, owner, method: str, label: str) -> None:
+        inner = getattr(owner, method)
+
+        def timed(*args, **kwargs):
+            began = time.perf_counter()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                self.seconds[label] = self.seconds.get(label, 0.0) + time.perf_counter() - began
+
+        setattr(owner, method, timed)
+
+
+def steps_per_second(n_envs: int, processes: int, steps: int,
+                     clock: Clock | None = None) -> float:
+    """Training env steps per second; with ``clock``, the time in the envs' ``step`` (waiting
+    for them included) and in PPO's update, of the timed part."""
     env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98)
     th.manual_seed(0)
     init = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
@@ -36,6 +60,9 @@ def steps_per_second(n_envs: int, processes: int, steps: int) -> float:
     model = make_kl_ppo(env, init, config)
     model.set_logger(configure(None, []))
     model.learn(256 * n_envs)  # start-up: processes, first reset, first update
+    if clock is not None:
+        clock.wrap(model.env, "step", "envs")  # step_async + step_wait, through the wrappers
+        clock.wrap(model, "train", "update")
     started = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
     seconds = time.perf_counter() - started
@@ -90,17 +117,23 @@ def main() -> None:
     parser.add_argument("--bare", type=int, default=2,
                         help="processes of the bare-env baseline (0: none)")
     args = parser.parse_args()
-    rates = {}
+    rates, clocks = {}, {}
     for layout in args.layouts:
         n_envs, processes = (int(x) for x in layout.split("x"))
-        rates[layout] = steps_per_second(n_envs, processes, args.steps)
+        clocks[layout] = Clock()
+        rates[layout] = steps_per_second(n_envs, processes, args.steps, clocks[layout])
     base = rates.get("1x1") or next(iter(rates.values()))
     print(f"KL-PPO on Reach, {args.steps} env steps per layout (rollout 256 per env, "
           f"minibatch 256, 5 epochs)")
     for layout, rate in rates.items():
         n_envs, processes = layout.split("x")
+        spent = clocks[layout].seconds
+        total = args.steps / rate
+        shares = ", ".join(f"{label} {spent.get(label, 0.0) / total:.0%}"
+                           for label in ("envs", "update"))
+        rest = 1 - sum(spent.values()) / total
         print(f"  {n_envs} env(s) on {processes} process(es): {rate:7.0f} steps/s   "
-              f"{rate / base:.2f}x one env")
+              f"{rate / base:.2f}x one env   (time in {shares}, policy and buffer {rest:.0%})")
     if args.bare:
         bare = bare_steps_per_second(8, args.bare, args.steps)
         print(f"  bare: 8 envs on {args.bare} process(es), random actions: {bare:7.0f} steps/s")
