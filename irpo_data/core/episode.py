@@ -19,7 +19,9 @@ class Episode:
     """A trajectory of T actions and T + 1 observations.
 
     ``obs``: (T+1, d) float32, or a dict of such arrays (``observation``, ``achieved_goal``,
-    ``desired_goal``) for goal-conditioned tasks. ``action``: (T, a) float32. ``reward``,
+    ``desired_goal``) for goal-conditioned tasks, keyed by path (``a/b``, ``t/0``) where the
+    source nests them. ``action``: (T, a) float32, or a dict of arrays as ``obs``. A leaf may
+    also be integers (a Discrete: (T,)), or strings or bytes as a 1-D object array. ``reward``,
     ``terminated``, ``truncated``: (T,). ``success``: the last step's ``info['is_success']`` where
     the producer has it, else None (the store then uses ``terminated[-1]``). ``goal``: the goal
     when it is not in the observation (a D4RL ``infos/goal``), else None. ``extra``: per-step
@@ -42,4 +44,4 @@ class Episode:
 
     @property
     def length(self) -> int:
-        return int(len(self.action))
+        return int(len(self.reward))

@@ -17,10 +17,12 @@ from irpo_data.base.errors import InvalidData
 from irpo_data.core.episode import Episode
 from irpo_data.core.schema import (
     EPISODE_FIELDS,
+    action_array,
     check_finite,
     check_same_spec,
     episode_uid,
     fixed_list,
+    leaves,
     normalise,
     obs_array,
 )
@@ -92,13 +94,17 @@ def _steps_table(eps: list[Episode], uids: list[str]) -> pa.Table:
         obs = {k: cat(lambda ep, k=k: ep.obs[k][:-1]) for k in eps[0].obs}
     else:
         obs = cat(lambda ep: ep.obs[:-1])
+    if isinstance(eps[0].action, dict):
+        action = {k: cat(lambda ep, k=k: ep.action[k]) for k in eps[0].action}
+    else:
+        action = cat(lambda ep: ep.action)
     cols: dict[str, pa.Array] = {
         "episode_uid": pa.DictionaryArray.from_arrays(
             pa.array(np.repeat(np.arange(len(eps), dtype=np.int32), lengths)), pa.array(uids)
         ),  # dictionary-encoded: one string per episode, not per step
         "t": pa.array(np.concatenate([np.arange(n, dtype=np.int32) for n in lengths])),
         "obs": obs_array(obs),
-        "action": fixed_list(cat(lambda ep: ep.action)),
+        "action": action_array(action),
         "reward": pa.array(cat(lambda ep: ep.reward)),
         "terminated": pa.array(cat(lambda ep: ep.terminated)),
         "truncated": pa.array(cat(lambda ep: ep.truncated)),
@@ -128,16 +134,16 @@ def _episode_rows(
         "goal_key": [None] * n if goal_key is None else goal_key,
         "return": np.array([float(np.sum(ep.reward, dtype=np.float64)) for ep in eps]),
         "success": success,
-        "smoothness": np.array([smoothness(ep.action) for ep in eps]),
+        "smoothness": np.array([_smoothness(ep.action) for ep in eps]),
         "source": [source] * n,
     }
     table = pa.table(
         {f.name: pa.array(cols[f.name], type=f.type) for f in EPISODE_FIELDS}
     )
     final = obs_array(
-        {k: np.stack([ep.obs[k][-1] for ep in eps]) for k in eps[0].obs}
+        {k: _last_rows([ep.obs[k] for ep in eps]) for k in eps[0].obs}
         if isinstance(eps[0].obs, dict)
-        else np.stack([ep.obs[-1] for ep in eps])
+        else _last_rows([ep.obs for ep in eps])
     )
     table = table.append_column("final_obs", final)
     if any(ep.info0 for ep in eps):
@@ -151,6 +157,24 @@ def _episode_rows(
             [json.dumps(plain(ep.meta), sort_keys=True) if ep.meta else None
              for ep in eps], pa.string()))
     return table
+
+
+def _last_rows(arrays: list[np.ndarray]) -> np.ndarray:
+    """The last row of each array, stacked; object arrays (strings, frames) stay object."""
+    if arrays[0].dtype == object:
+        out = np.empty(len(arrays), dtype=object)
+        out[:] = [a[-1] for a in arrays]
+        return out
+    return np.stack([a[-1] for a in arrays])
+
+
+def _smoothness(action: np.ndarray | dict[str, np.ndarray]) -> float:
+    """Smoothness of the numeric part of an action (a dict's numeric leaves side by side);
+    NaN for an action with none (a Text)."""
+    numeric = [a.reshape(len(a), -1) for a in leaves(action) if a.dtype != object]
+    if not numeric:
+        return float("nan")
+    return smoothness(numeric[0] if len(numeric) == 1 else np.concatenate(numeric, axis=1))
 
 
 def plain(value: Any) -> Any:

@@ -5,7 +5,7 @@ Steps (one segment file per ingest, rows in episode order)::
     episode_uid  string                 content hash of the episode's steps
     t            int32                  0 .. T-1
     obs          fixed_size_list<float> (a struct of them for a dict observation)
-    action       fixed_size_list<float>
+    action       fixed_size_list<float> (a struct of them for a dict action)
     reward       float32 | float64      the producer's dtype, so an export gives back the same bits
     terminated   bool
     truncated    bool
@@ -15,6 +15,10 @@ Episodes (one table per version, one row per episode, in the order they came in)
 
     episode_uid, segment, row_start, length, goal, goal_key, return, success, smoothness,
     source, final_obs
+
+A leaf of a dict observation or action is a fixed_size_list of its dtype (a Box, MultiDiscrete
+or MultiBinary), a plain integer (a Discrete: its spec has shape ``[]``), a string (a Text: dtype
+``string``) or binary (encoded frames: dtype ``binary``). Its spec records its shape and dtype.
 
 ``final_obs`` is observation T (an episode of T actions has T + 1 observations); it is per-episode
 data, so it lives with the episode row and a boost that copies rows copies no step data.
@@ -50,22 +54,42 @@ EPISODE_FIELDS = [
 ]
 
 
+OBJECT_DTYPES = {str: "string", bytes: "binary"}
+"""What an object array of Python values is stored as: a Text's strings, encoded frames."""
+
+
+def object_dtype(a: np.ndarray) -> str | None:
+    """``string`` or ``binary`` for a 1-D object array of only str or only bytes, else None."""
+    if a.dtype != object or a.ndim != 1:
+        return None
+    kinds = {type(v) for v in a}
+    if len(kinds) == 1 and (kind := kinds.pop()) in OBJECT_DTYPES:
+        return OBJECT_DTYPES[kind]
+    return None
+
+
 def array_spec(a: np.ndarray) -> dict[str, Any]:
     """Shape of one row and dtype: what two versions must share to be combined."""
-    return {"shape": list(a.shape[1:]), "dtype": str(a.dtype)}
+    return {"shape": list(a.shape[1:]), "dtype": object_dtype(a) or str(a.dtype)}
 
 
 def obs_spec(obs: np.ndarray | dict[str, np.ndarray]) -> dict[str, Any]:
+    """An array's spec, or ``{"fields": {key: spec}}`` of a dict (observations, actions)."""
     if isinstance(obs, dict):
         return {"fields": {k: array_spec(v) for k, v in sorted(obs.items())}}
     return array_spec(obs)
+
+
+def leaves(value: np.ndarray | dict[str, np.ndarray]) -> list[np.ndarray]:
+    """The arrays of an observation or action, a dict's in sorted key order."""
+    return [value[k] for k in sorted(value)] if isinstance(value, dict) else [value]
 
 
 def step_spec(ep: Episode) -> dict[str, Any]:
     """The schema of an episode's steps, as recorded in a version's manifest."""
     return {
         "obs": obs_spec(ep.obs),
-        "action": array_spec(ep.action),
+        "action": obs_spec(ep.action),
         "reward": {"shape": [], "dtype": str(ep.reward.dtype)},
         "extra": {k: array_spec(v) for k, v in sorted(ep.extra.items())},
     }
@@ -78,11 +102,31 @@ def fixed_list(a: np.ndarray) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1)), width)
 
 
+def leaf_array(a: np.ndarray) -> pa.Array:
+    """One leaf of an observation or action as a column: strings and bytes as string and binary,
+    a 1-D integer array (a Discrete) as plain integers, anything else a fixed_size_list."""
+    kind = object_dtype(a)
+    if kind is not None:
+        return pa.array(a.tolist(), pa.string() if kind == "string" else pa.binary())
+    if a.ndim == 1 and a.dtype.kind in "iu":
+        return pa.array(a)
+    return fixed_list(a)
+
+
 def obs_array(obs: np.ndarray | dict[str, np.ndarray]) -> pa.Array:
+    """An observation (or dict action) column: one leaf, or a struct of one per key."""
     if isinstance(obs, dict):
         keys = sorted(obs)
-        return pa.StructArray.from_arrays([fixed_list(obs[k]) for k in keys], names=keys)
-    return fixed_list(obs)
+        return pa.StructArray.from_arrays([leaf_array(obs[k]) for k in keys], names=keys)
+    return leaf_array(obs)
+
+
+def action_array(action: np.ndarray | dict[str, np.ndarray]) -> pa.Array:
+    """The action column: a struct for a dict action; an array action is a fixed_size_list
+    even when 1-D (a Discrete), as it always was, unless it holds strings."""
+    if isinstance(action, dict) or object_dtype(action) is not None:
+        return obs_array(action)
+    return fixed_list(action)
 
 
 def column_to_numpy(col: pa.Array | pa.ChunkedArray, spec: dict[str, Any]) -> np.ndarray:
@@ -118,30 +162,64 @@ def _as_float(a: Any, what: str, keep_int: bool = False) -> np.ndarray:
     return a
 
 
+def _objects(a: Any) -> np.ndarray | None:
+    """A sequence of only str or only bytes (a Text's strings, encoded frames) as a 1-D object
+    array of plain ``str`` or ``bytes``; None for anything else."""
+    if isinstance(a, np.ndarray):
+        if a.dtype.kind not in "OUS" or a.ndim != 1:
+            return None
+    elif not isinstance(a, list | tuple) or not a or not isinstance(a[0], str | bytes):
+        return None
+    values = np.empty(len(a), dtype=object)
+    values[:] = [str(v) if isinstance(v, str) else bytes(v) if isinstance(v, bytes) else v
+                 for v in a]
+    return values if object_dtype(values) is not None else None
+
+
+def _steps_of(ep: Episode) -> int:
+    action = ep.action
+    if isinstance(action, dict):
+        if not action:
+            raise InvalidData("an episode's dict action has no keys")
+        action = next(iter(action.values()))
+    return len(action)
+
+
 def normalise(ep: Episode, index: int) -> Episode:
-    """Check one episode's shapes and dtypes; 1-D obs/action become (T, 1)."""
-    t = len(np.asarray(ep.action))
+    """Check one episode's shapes and dtypes; 1-D float obs/action become (T, 1). A 1-D
+    integer observation or dict-action leaf stays 1-D (one Discrete value per step), as does an
+    integer action; strings and bytes become object arrays."""
+    t = _steps_of(ep)
     if t == 0:
         raise InvalidData(f"episode {index} has no steps")
 
-    def col(a: Any, what: str, rows: int, kind: str = "float") -> np.ndarray:
-        keep_int = True  # an integer column (pixels, a Discrete action, a score) keeps its dtype
-        a = (_as_float(a, f"episode {index} {what}", keep_int) if kind == "float"
-             else np.asarray(a, bool))
+    def col(a: Any, what: str, rows: int, kind: str = "float", leaf: bool = False
+            ) -> np.ndarray:
+        objects = _objects(a) if kind == "float" else None
+        if objects is not None:
+            a = objects
+        else:  # an integer column (pixels, a Discrete, a score) keeps its dtype
+            a = (_as_float(a, f"episode {index} {what}", keep_int=True) if kind == "float"
+                 else np.asarray(a, bool))
         if len(a) != rows:
             raise InvalidData(f"episode {index}: {what} has {len(a)} rows, expected {rows}")
-        # a 1-D float column is (T, 1); integer actions (T,) are one Discrete choice per step
-        flat = what == "reward" or (what == "action" and a.dtype.kind in "iu")
+        # a 1-D float column is (T, 1); 1-D integers (T,) are one Discrete choice per step
+        flat = (what == "reward" or objects is not None
+                or (a.dtype.kind in "iu" and (what == "action" or leaf)))
         return a.reshape(rows, 1) if a.ndim == 1 and not flat else a
 
-    obs = ({k: col(v, f"obs[{k!r}]", t + 1) for k, v in ep.obs.items()}
-           if isinstance(ep.obs, dict) else col(ep.obs, "obs", t + 1))
+    def tree(value: Any, what: str, rows: int) -> Any:
+        if isinstance(value, dict):
+            return {k: col(v, f"{what}[{k!r}]", rows, leaf=True) for k, v in value.items()}
+        return col(value, what, rows, leaf=what == "obs")
+
+    obs = tree(ep.obs, "obs", t + 1)
     reward = np.asarray(ep.reward)
     if reward.ndim != 1:
         raise InvalidData(f"episode {index}: reward has shape {reward.shape}, expected ({t},)")
     return Episode(
         obs=obs,
-        action=col(ep.action, "action", t),
+        action=tree(ep.action, "action", t),
         reward=col(reward, "reward", t),
         terminated=np.asarray(col(ep.terminated, "terminated", t, "bool")).reshape(t),
         truncated=np.asarray(col(ep.truncated, "truncated", t, "bool")).reshape(t),
@@ -169,20 +247,26 @@ STEP_COLUMNS = ("obs", "action", "reward", "terminated", "truncated")
 
 def check_extra_names(spec: dict[str, Any]) -> None:
     """Refuse an extra per-step column whose name ``Version.to_numpy`` gives to another one:
-    a step column's own name, or ``obs.<key>`` (an observation key)."""
+    a step column's own name, ``obs.<key>`` (an observation key) or, for a dict action,
+    ``action.<key>``."""
     for name in spec["extra"]:
-        if name in STEP_COLUMNS or name.startswith("obs."):
+        if name in STEP_COLUMNS or name.startswith("obs.") or (
+                "fields" in spec["action"] and name.startswith("action.")):
+            what = ("a step column" if name in STEP_COLUMNS else "an observation key"
+                    if name.startswith("obs.") else "an action key")
             raise InvalidData(f"an extra step column is named {name!r}, a name that reads "
-                              f"{'a step column' if name in STEP_COLUMNS else 'an observation key'}"
-                              "; rename it")
+                              f"{what}; rename it")
 
 
 def check_finite(ep: Episode, index: int) -> None:
     """Refuse NaN or inf in observations, actions or rewards, naming the episode and step."""
-    arrays = [("reward", ep.reward), ("action", ep.action)]
-    arrays += ([(f"obs[{k!r}]", v) for k, v in ep.obs.items()] if isinstance(ep.obs, dict)
-               else [("obs", ep.obs)])
+    arrays = [("reward", ep.reward)]
+    for name, value in (("action", ep.action), ("obs", ep.obs)):
+        arrays += ([(f"{name}[{k!r}]", v) for k, v in value.items()] if isinstance(value, dict)
+                   else [(name, value)])
     for what, a in arrays:
+        if a.dtype == object:
+            continue  # strings and encoded frames are never NaN
         bad = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1)
         if bad.any():
             step = int(np.flatnonzero(bad)[0])
@@ -195,9 +279,13 @@ def check_finite(ep: Episode, index: int) -> None:
 def episode_uid(ep: Episode) -> str:
     """Content hash of an episode's steps (observations, actions, rewards, flags)."""
     h = hashlib.sha256()
-    obs = [ep.obs[k] for k in sorted(ep.obs)] if isinstance(ep.obs, dict) else [ep.obs]
-    for a in (*obs, ep.action, ep.reward, ep.terminated, ep.truncated):
-        h.update(np.ascontiguousarray(a).tobytes())
+    for a in (*leaves(ep.obs), *leaves(ep.action), ep.reward, ep.terminated, ep.truncated):
+        if a.dtype == object:  # strings, encoded frames: each value's length, then its bytes
+            for v in a:
+                data = v.encode() if isinstance(v, str) else bytes(v)
+                h.update(len(data).to_bytes(8, "little") + data)
+        else:
+            h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:32]
 
 

@@ -172,6 +172,7 @@ class Version:
         success = eps.column("success").to_numpy(zero_copy_only=False)
         goals = eps.column("goal").to_pylist()
         keys = list(self.spec["obs"].get("fields", {}))
+        action_keys = list(self.spec["action"].get("fields", {}))
         info0, meta = self.info0(), self.episode_meta()
         ends = np.cumsum(lengths)
         for i, (end, n) in enumerate(zip(ends, lengths, strict=True)):
@@ -181,8 +182,10 @@ class Version:
                        for k in keys}
             else:
                 obs = np.concatenate([steps["obs"][s], final[i : i + 1]])
+            action = ({k: steps[f"action.{k}"][s] for k in action_keys} if action_keys
+                      else steps["action"][s])
             yield Episode(
-                obs=obs, action=steps["action"][s], reward=steps["reward"][s],
+                obs=obs, action=action, reward=steps["reward"][s],
                 terminated=steps["terminated"][s], truncated=steps["truncated"][s],
                 success=bool(success[i]),
                 goal=None if goals[i] is None else np.asarray(goals[i]),
@@ -195,14 +198,17 @@ class Version:
         return int(self.manifest["episodes"])
 
     def columns(self) -> list[str]:
-        """Step columns ``to_numpy`` accepts: obs (or obs.<key>), action, reward, flags, extras."""
-        obs = self.spec["obs"]
-        names = ["obs"] + [f"obs.{k}" for k in obs.get("fields", {})]
-        return names + ["action", "reward", "terminated", "truncated", *self.spec["extra"]]
+        """Step columns ``to_numpy`` accepts: obs (or obs.<key>), action (or action.<key>),
+        reward, flags, extras."""
+        names = []
+        for part in ("obs", "action"):
+            names += [part] + [f"{part}.{k}" for k in self.spec[part].get("fields", {})]
+        return names + ["reward", "terminated", "truncated", *self.spec["extra"]]
 
     def _column_spec(self, column: str) -> dict[str, Any]:
-        if column.startswith("obs."):
-            return self.spec["obs"]["fields"][column[4:]]
+        part, dot, key = column.partition(".")
+        if dot and part in ("obs", "action") and column not in self.spec["extra"]:
+            return self.spec[part]["fields"][key]
         if column in ("action", "obs"):
             return self.spec[column]
         if column in self.spec["extra"]:
@@ -212,7 +218,8 @@ class Version:
     def to_numpy(self, columns: list[str]) -> dict[str, np.ndarray]:
         """All steps of the version in episode order, one contiguous array per column.
 
-        ``obs`` of a dict observation gives one array per key (``obs.observation``, …). Reads the
+        ``obs`` of a dict observation gives one array per key (``obs.observation``, …), and
+        ``action`` of a dict action one per key (``action.<key>``). Reads the
         segments' memory-mapped Arrow copies; no Python loop runs over episodes.
         """
         wanted = self._expand(columns)
@@ -240,17 +247,18 @@ class Version:
         for c in columns:
             if c not in known:
                 raise InvalidData(f"unknown step column {c!r}; this version has {', '.join(known)}")
-            if c == "obs" and "fields" in self.spec["obs"]:
-                out += [f"obs.{k}" for k in self.spec["obs"]["fields"]]
+            if c in ("obs", "action") and "fields" in self.spec[c]:
+                out += [f"{c}.{k}" for k in self.spec[c]["fields"]]
             else:
                 out.append(c)
         return out
 
 
 def _column(table: pa.Table, col: str, spec: dict[str, Any]) -> np.ndarray:
-    if col.startswith("obs."):
-        obs = table.column("obs")
-        arr = (obs.chunk(0) if obs.num_chunks == 1 else obs.combine_chunks()).field(col[4:])
+    part, dot, key = col.partition(".")
+    if dot and part in ("obs", "action") and col not in table.column_names:
+        whole = table.column(part)
+        arr = (whole.chunk(0) if whole.num_chunks == 1 else whole.combine_chunks()).field(key)
     else:
         arr = table.column(col)
     return column_to_numpy(arr, spec)

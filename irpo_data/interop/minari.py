@@ -27,6 +27,7 @@ import shutil
 import uuid
 import warnings
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -39,6 +40,27 @@ from irpo_data.base.errors import InvalidData, NameExists, SchemaMismatch
 from irpo_data.base.fsutil import sha256_file
 from irpo_data.core.episode import Episode
 from irpo_data.core.ingest import plain
+from irpo_data.core.schema import OBJECT_DTYPES
+from irpo_data.interop.minari_frames import (
+    Patch,
+    frames_of_arrow,
+    frames_of_hdf5,
+    placeholder,
+    put_frames,
+)
+from irpo_data.interop.minari_spaces import (
+    flat_key,
+    hdf5_path,
+    is_encoded,
+    is_nested,
+    leaf_out,
+    leaf_paths,
+    nest,
+    raw_shape,
+    space_spec,
+    text_of,
+)
+from irpo_data.interop.minari_spaces import leaves as space_leaves
 from irpo_data.task.card import add_card, derived_card, list_tasks, load_task
 
 if TYPE_CHECKING:
@@ -155,57 +177,29 @@ def _minari_storage(data: Path, meta: dict[str, Any]):
     return MinariStorage.read(data)
 
 
-def _leaves(space: gym.Space, what: str, parts: tuple = ()) -> list[tuple[tuple, gym.Space]]:
-    """The Box leaves of a (nested) Dict or Tuple space, each with its path of keys and tuple
-    indices; anything else is refused."""
-    if isinstance(space, gym.spaces.Box):
-        return [(parts, space)]
-    if isinstance(space, gym.spaces.Dict):
-        return [leaf for k, sub in space.spaces.items() for leaf in _leaves(sub, what,
-                                                                             (*parts, k))]
-    if isinstance(space, gym.spaces.Tuple):
-        return [leaf for i, sub in enumerate(space.spaces) for leaf in _leaves(sub, what,
-                                                                                (*parts, i))]
-    raise SchemaMismatch(
-        f"{what} space {type(space).__name__} is not supported; irpo-data imports Box "
-        "observations, or Dicts and Tuples of them"
-    )
+@dataclass(frozen=True)
+class Layout:
+    """How a dataset's steps are laid out: each side's space, whether Minari JPEG-encodes its
+    image leaves, and the flat key -> path of every leaf."""
 
+    observation_space: gym.Space
+    action_space: gym.Space
+    jpeg: bool
 
-def flat_key(parts: tuple) -> str:
-    """``("n", "b")`` -> ``n/b``; ``("t", 0)`` -> ``t/0``: one column of a nested observation."""
-    return "/".join(str(p) for p in parts)
+    @classmethod
+    def of(cls, obs: gym.Space, act: gym.Space, meta: dict[str, Any]) -> Layout:
+        layout = cls(obs, act, bool(meta.get("jpeg_encoding", True)))  # Minari's default
+        for part in ("observations", "actions"):
+            leaf_paths(layout.space(part), part[:-1])  # refuses a space with no storage
+        return layout
 
+    def space(self, part: str) -> gym.Space:
+        return self.observation_space if part == "observations" else self.action_space
 
-def _box_shapes(space: gym.Space, what: str) -> dict[str, tuple[int, ...]] | tuple[int, ...]:
-    """Shapes of a Box, or of each Box leaf of a (nested) Dict or Tuple, by flat key."""
-    if isinstance(space, gym.spaces.Box):
-        return tuple(space.shape)
-    return {flat_key(parts): tuple(leaf.shape) for parts, leaf in _leaves(space, what)}
-
-
-def _action_shape(space: gym.Space) -> tuple[int, ...]:
-    """A Box's shape; a Discrete is one integer per step, a MultiDiscrete k of them."""
-    if isinstance(space, gym.spaces.Box):
-        return tuple(space.shape)
-    if isinstance(space, gym.spaces.Discrete):
-        return ()
-    if isinstance(space, gym.spaces.MultiDiscrete):
-        return tuple(space.shape)
-    raise SchemaMismatch(f"action space {type(space).__name__} is not supported; irpo-data "
-                         "imports Box, Discrete and MultiDiscrete actions")
-
-
-def _hdf5_path(parts: tuple) -> str:
-    """Where Minari's hdf5 backend keeps a leaf: a Tuple's item i is ``_index_i``."""
-    return "/".join(f"_index_{p}" if isinstance(p, int) else p for p in parts)
-
-
-def _leaf_paths(space: gym.Space) -> dict[str, tuple]:
-    """Flat key -> path of each leaf of a Dict or Tuple observation space ({} for a Box)."""
-    if isinstance(space, gym.spaces.Box):
-        return {}
-    return {flat_key(parts): parts for parts, _ in _leaves(space, "observation")}
+    def leaves(self, part: str) -> dict[str, tuple[tuple, gym.Space]]:
+        """Flat key -> (path, leaf space); the key is "" for a space that is one leaf."""
+        return {flat_key(parts): (parts, leaf)
+                for parts, leaf in space_leaves(self.space(part), part[:-1])}
 
 
 # -- reading the backends ------------------------------------------------------------------------
@@ -223,7 +217,51 @@ def _h5_read(fid: Any, name: str) -> np.ndarray:
     return out
 
 
-def _episodes_hdf5(data: Path, n: int, obs_paths: dict[str, tuple]) -> Iterator[Episode]:
+def _h5_side(f: Any, group: str, part: str, layout: Layout) -> Any:
+    """One episode's observations or actions: an array, or {flat key: array} of a nested space."""
+    out = {}
+    for key, (parts, leaf) in layout.leaves(part).items():
+        name = "/".join(p for p in (group, part, hdf5_path(parts)) if p)
+        kind = _h5_kind(f[name])
+        _check_kind(kind, leaf, layout.jpeg, f"{group} {part}[{key!r}]")
+        if is_encoded(leaf, layout.jpeg):
+            out[key] = frames_of_hdf5(f[name])
+        elif kind == "string":
+            out[key] = text_of(f[name][()])
+        else:
+            out[key] = _h5_read(f.id, name)
+    return out if is_nested(layout.space(part)) else out[""]
+
+
+def _h5_kind(dataset: Any) -> str:
+    """``string``, ``frames`` (uint8 rows, fixed or variable length) or ``number``."""
+    import h5py
+
+    if h5py.check_string_dtype(dataset.dtype) is not None:
+        return "string"
+    vlen = h5py.check_vlen_dtype(dataset.dtype)
+    if vlen is not None and np.dtype(vlen) == np.uint8:
+        return "frames"
+    if dataset.dtype.kind in "biuf":
+        return "frames" if dataset.dtype == np.uint8 and len(dataset.shape) == 2 else "number"
+    return "other"
+
+
+def _check_kind(kind: str, leaf: gym.Space, jpeg: bool, where: str) -> None:
+    """Refuse a leaf whose stored values are not what its declared space stores."""
+    if is_encoded(leaf, jpeg):
+        want = ("frames",)
+    elif isinstance(leaf, gym.spaces.Text):
+        want = ("string",)
+    else:
+        want = ("number", "frames")  # a (T, n) uint8 Box looks like frames
+    if kind not in want:
+        raise InvalidData(f"{where} holds {kind} values, but the declared space is "
+                          f"{type(leaf).__name__}{' of JPEG frames' if want == ('frames',) else ''}"
+                          "; refused")
+
+
+def _episodes_hdf5(data: Path, n: int, layout: Layout) -> Iterator[Episode]:
     import h5py
 
     path = data / _HDF5_FILE
@@ -234,59 +272,75 @@ def _episodes_hdf5(data: Path, n: int, obs_paths: dict[str, tuple]) -> Iterator[
             g = f"episode_{i}"
             if g not in f:
                 raise InvalidData(f"{path} has no {g} but its metadata says {n} episodes")
-            obs = ({k: _h5_read(f.id, f"{g}/observations/{_hdf5_path(parts)}")
-                    for k, parts in obs_paths.items()}
-                   if obs_paths else _h5_read(f.id, f"{g}/observations"))
-            try:
-                ok = _h5_read(f.id, f"{g}/infos/is_success")
-            except KeyError:
-                ok = None
-            action = _h5_read(f.id, f"{g}/actions")
             infos = _h5_infos(f[g]["infos"]) if "infos" in f[g] else {}
-            yield _with_infos(Episode(obs=obs, action=action,
+            ok = infos.get("is_success")
+            yield _with_infos(Episode(obs=_h5_side(f, g, "observations", layout),
+                                      action=_h5_side(f, g, "actions", layout),
                                       reward=_h5_read(f.id, f"{g}/rewards"),
                                       terminated=_h5_read(f.id, f"{g}/terminations"),
                                       truncated=_h5_read(f.id, f"{g}/truncations"),
                                       success=None if ok is None or not ok.size
-                                      else bool(ok[-1])), infos)
+                                      else bool(np.asarray(ok[-1]).reshape(-1)[0])), infos)
 
 
 def _h5_infos(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
-    """Every numeric or bool dataset under an episode's ``infos`` group, by ``a/b`` path."""
+    """Every dataset under an episode's ``infos`` group with a row per step, by ``a/b`` path:
+    numbers and flags of any shape, strings (HDF5 gives them back as UTF-8 bytes)."""
     import h5py
 
     out: dict[str, np.ndarray] = {}
     for key, obj in group.items():
         if isinstance(obj, h5py.Group):
             out |= _h5_infos(obj, f"{prefix}{key}/")
-        elif obj.dtype.kind in "biuf" and obj.shape:
+        elif not obj.shape:
+            continue  # one value for the whole episode: not a step column
+        elif obj.dtype.kind in "biuf":
             out[f"{prefix}{key}"] = obj[()]
+        elif h5py.check_string_dtype(obj.dtype) is not None and len(obj.shape) == 1:
+            out[f"{prefix}{key}"] = text_of(obj[()])
     return out
 
 
 def _arrow_infos(col: pa.Array, prefix: str = "") -> dict[str, np.ndarray]:
-    """Every numeric or bool leaf of an episode's ``infos`` struct column, by ``a/b`` path."""
+    """Every leaf of an episode's ``infos`` struct column, by ``a/b`` path: fixed-size lists in
+    the shape Minari records on their field (``shape`` metadata), plain numbers, flags and
+    strings one per step."""
     out: dict[str, np.ndarray] = {}
     for i, f in enumerate(col.type):
-        leaf = col.field(i)
+        leaf, key = col.field(i), f"{prefix}{f.name}"
         if pa.types.is_struct(f.type):
-            out |= _arrow_infos(leaf, f"{prefix}{f.name}/")
-        elif pa.types.is_fixed_size_list(f.type) or pa.types.is_list(f.type):
+            out |= _arrow_infos(leaf, f"{key}/")
+        elif pa.types.is_fixed_size_list(f.type):
             values = leaf.flatten().to_numpy(zero_copy_only=False)
-            if values.dtype.kind in "biuf" and len(leaf):
-                out[f"{prefix}{f.name}"] = values.reshape(len(leaf), -1).squeeze(-1) if \
-                    values.size == len(leaf) else values.reshape(len(leaf), -1)
-        else:
+            if values.dtype.kind in "biuf":
+                out[key] = values.reshape((len(leaf), *_info_shape(f, f.type.list_size)))
+        elif pa.types.is_string(f.type) or pa.types.is_large_string(f.type):
+            out[key] = text_of(leaf.to_pylist())
+        elif not pa.types.is_nested(f.type):
             values = leaf.to_numpy(zero_copy_only=False)
             if values.dtype.kind in "biuf":
-                out[f"{prefix}{f.name}"] = values
+                out[key] = values
     return out
+
+
+def _info_shape(field: pa.Field, width: int) -> tuple[int, ...]:
+    """A fixed-size-list info's shape per step: its ``shape`` metadata (``"2,3"``), as Minari
+    writes it, else its width."""
+    shape = (field.metadata or {}).get(b"shape")
+    if shape:
+        try:
+            dims = tuple(int(d) for d in shape.split(b","))
+            if int(np.prod(dims)) == width:
+                return dims
+        except ValueError:
+            pass
+    return (width,)
 
 
 def _with_infos(ep: Episode, infos: dict[str, np.ndarray]) -> Episode:
     """Minari's infos as step columns ``infos_<key>`` (the info after each step) and, where
     they have T + 1 rows, the reset's info as ``info0``."""
-    t = len(ep.action)
+    t = len(ep.reward)
     for key, values in infos.items():
         if len(values) == t + 1:
             ep.extra[f"infos_{key}"] = values[1:]
@@ -322,13 +376,38 @@ def _arrow_leaf(col: pa.Array, parts: tuple) -> pa.Array:
     return col
 
 
-def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str,
-                    obs_paths: dict[str, tuple]) -> Iterator[Episode]:
+def _arrow_side(table: pa.Table, part: str, layout: Layout, rows: int) -> Any:
+    """One episode's observations or actions (``rows`` of them: actions carry a padding row)."""
+    column = table.column(part).chunk(0)
+    out = {}
+    for key, (parts, leaf) in layout.leaves(part).items():
+        col = _arrow_leaf(column, parts)[:rows]
+        _check_kind(_arrow_kind(col.type), leaf, layout.jpeg, f"{part}[{key!r}]")
+        if is_encoded(leaf, layout.jpeg):
+            out[key] = frames_of_arrow(col)
+        elif isinstance(leaf, gym.spaces.Text):
+            out[key] = text_of(col.to_pylist())
+        elif pa.types.is_fixed_size_list(col.type):
+            out[key] = _fixed(col, raw_shape(leaf, layout.jpeg))
+        else:
+            out[key] = col.to_numpy(zero_copy_only=False)
+    return out if is_nested(layout.space(part)) else out[""]
+
+
+def _arrow_kind(kind: pa.DataType) -> str:
+    if pa.types.is_string(kind) or pa.types.is_large_string(kind):
+        return "string"
+    if pa.types.is_binary(kind) or pa.types.is_large_binary(kind):
+        return "frames"
+    if pa.types.is_fixed_size_list(kind):
+        kind = kind.value_type
+    return "number" if (pa.types.is_integer(kind) or pa.types.is_floating(kind)
+                        or pa.types.is_boolean(kind)) else "other"
+
+
+def _episodes_arrow(data: Path, n: int, layout: Layout, fmt: str) -> Iterator[Episode]:
     for i in range(n):
         table = _read_arrow_folder(data / str(i), fmt)
-        obs_col = table.column("observations").chunk(0)
-        obs = ({k: _fixed(_arrow_leaf(obs_col, obs_paths[k]), s) for k, s in obs_shape.items()}
-               if isinstance(obs_shape, dict) else _fixed(obs_col, obs_shape))
         t = table.num_rows - 1  # actions, rewards and flags carry one padding row at the end
 
         def scalar(name: str, t: int = t, table: pa.Table = table) -> np.ndarray:
@@ -336,16 +415,13 @@ def _episodes_arrow(data: Path, n: int, obs_shape, act_shape, fmt: str,
 
         success, infos = None, {}
         if "infos" in table.column_names:
-            col = table.column("infos").chunk(0)
-            if "is_success" in [f.name for f in col.type] and len(col):
-                ok = col.field("is_success")[-1].as_py()
-                success = bool(ok[0] if isinstance(ok, list) else ok)
-            infos = _arrow_infos(col)
-        actions = table.column("actions").chunk(0)
-        action = (_fixed(actions, act_shape) if pa.types.is_fixed_size_list(actions.type)
-                  else actions.to_numpy(zero_copy_only=False))[:t]
-        yield _with_infos(Episode(obs=obs, action=action, reward=scalar("rewards"),
-                                  terminated=scalar("terminations"),
+            infos = _arrow_infos(table.column("infos").chunk(0))
+            ok = infos.get("is_success")
+            if ok is not None and len(ok):
+                success = bool(np.asarray(ok[-1]).reshape(-1)[0])
+        yield _with_infos(Episode(obs=_arrow_side(table, "observations", layout, t + 1),
+                                  action=_arrow_side(table, "actions", layout, t),
+                                  reward=scalar("rewards"), terminated=scalar("terminations"),
                                   truncated=scalar("truncations"), success=success), infos)
 
 
@@ -368,9 +444,7 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise InvalidData(f"{data / METADATA}: its spaces do not deserialise "
                           f"({type(e).__name__}: {str(e)[:200]})") from None
-    obs_shape = _box_shapes(obs_space, "observation")
-    obs_paths = _leaf_paths(obs_space)
-    act_shape = _action_shape(act_space)
+    layout = Layout.of(obs_space, act_space, meta)
     n = meta.get("total_episodes", 0)
     if not isinstance(n, int) or isinstance(n, bool) or n < 0:
         raise InvalidData(f"{data / METADATA}: total_episodes is {n!r}, not a count")
@@ -381,16 +455,17 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
                           f"{present} episodes; refused")
     try:
         if fmt == "hdf5":
-            episodes = list(_episodes_hdf5(data, n, obs_paths))
+            episodes = list(_episodes_hdf5(data, n, layout))
         elif fmt in ("arrow", "parquet"):
-            episodes = list(_episodes_arrow(data, n, obs_shape, act_shape, fmt, obs_paths))
+            episodes = list(_episodes_arrow(data, n, layout, fmt))
         else:
             episodes = _episodes_other(data, n, fmt, meta)
-    except (ValueError, KeyError, TypeError, OSError, pa.ArrowException) as e:
+    except (ValueError, KeyError, TypeError, AttributeError, OSError, UnicodeDecodeError,
+            pa.ArrowException) as e:
         raise InvalidData(f"{data}: the episodes do not match the metadata "
                           f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
     for i, ep in enumerate(episodes):
-        _check_shapes(ep, i, obs_shape, act_shape)
+        _check_shapes(ep, i, layout)
     for ep, recorded in zip(episodes, _episode_metadata(data, len(episodes), meta), strict=True):
         ep.meta = recorded
     return episodes
@@ -432,19 +507,17 @@ def _episodes_other(data: Path, n: int, fmt: Any, meta: dict[str, Any]) -> list[
                           f"here ({type(e).__name__}); known: hdf5, arrow") from None
 
 
-def _check_shapes(ep: Episode, i: int, obs_shape, act_shape: tuple[int, ...]) -> None:
-    obs = ep.obs if isinstance(ep.obs, dict) else {"": ep.obs}
-    want = obs_shape if isinstance(obs_shape, dict) else {"": obs_shape}
-    for key, shape in want.items():
-        got = tuple(np.asarray(obs[key]).shape[1:]) if key in obs else None
-        if got != tuple(shape):
-            label = f"observations[{key!r}]" if key else "observations"
-            raise InvalidData(f"episode {i}: {label} have shape {got} per step, but the "
-                              f"declared observation space has {tuple(shape)}; refused")
-    got = tuple(np.asarray(ep.action).shape[1:])
-    if got != tuple(act_shape):
-        raise InvalidData(f"episode {i}: actions have shape {got} per step, but the declared "
-                          f"action space has {tuple(act_shape)}; refused")
+def _check_shapes(ep: Episode, i: int, layout: Layout) -> None:
+    """Refuse an episode whose leaves do not have the declared spaces' shape per step."""
+    for part, value in (("observations", ep.obs), ("actions", ep.action)):
+        got_all = value if isinstance(value, dict) else {"": value}
+        for key, (_, leaf) in layout.leaves(part).items():
+            want = raw_shape(leaf, layout.jpeg)
+            got = tuple(np.asarray(got_all[key]).shape[1:]) if key in got_all else None
+            if got != want:
+                label = f"{part}[{key!r}]" if key else part
+                raise InvalidData(f"episode {i}: {label} have shape {got} per step, but the "
+                                  f"declared {part[:-1]} space has {want}; refused")
 
 
 # -- import --------------------------------------------------------------------------------------
@@ -480,6 +553,9 @@ def import_minari(
         "checksum": dataset_checksum(data),
         "minari": {k: meta[k] for k in KEPT if k in meta},  # written back by export_minari
     }
+    order = list(episodes[0].extra)
+    if order != sorted(order):  # the store keeps infos by name; Minari's arrow files in order
+        params["infos_order"] = order
     if task is None:
         task = infer_task(env_id)
         params["task_inferred"] = task is not None
@@ -498,6 +574,11 @@ def import_minari(
 
 
 def _box(spec: dict[str, Any]) -> gym.spaces.Box:
+    """A Box of a stored column's shape and dtype over its dtype's range (floats: unbounded).
+    Strings and frames have no such space: without the source's, they are refused."""
+    if spec["dtype"] in OBJECT_DTYPES.values():
+        raise SchemaMismatch(f"a {spec['dtype']} column has no Minari space but the one it was "
+                             "imported with, and this version's lineage has none")
     dtype = np.dtype(spec["dtype"])
     if dtype.kind in "iu":
         info = np.iinfo(dtype)
@@ -522,15 +603,6 @@ def _obs_space(spec: dict[str, Any]) -> gym.Space:
                                 for k, v in node.items()})
 
     return build(tree)
-
-
-def _nest(space: gym.Space, flat: dict[str, np.ndarray], parts: tuple = ()) -> Any:
-    """A flat observation ({``a/b``: array}) shaped as ``space`` nests it (Dicts, Tuples)."""
-    if isinstance(space, gym.spaces.Dict):
-        return {k: _nest(sub, flat, (*parts, k)) for k, sub in space.spaces.items()}
-    if isinstance(space, gym.spaces.Tuple):
-        return tuple(_nest(sub, flat, (*parts, i)) for i, sub in enumerate(space.spaces))
-    return flat[flat_key(parts)]
 
 
 def _env_spec(card) -> Any:
@@ -568,15 +640,16 @@ def minari_source(version: Version) -> tuple[Version, dict[str, Any]] | None:
     return None
 
 
-def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[Any, Any]:
-    """The source's spaces where their shapes are the version's, else the task env's (bounds
-    included), else Boxes of the stored shapes over (-inf, inf)."""
+def _spaces_out(version: Version, source: dict[str, Any] | None, spec, jpeg: bool = False
+                ) -> tuple[Any, Any]:
+    """The source's spaces where the columns they map to are the version's, else the task
+    env's (bounds included), else Boxes of the stored shapes over (-inf, inf)."""
     from minari.serialization import deserialize_space
 
     def fits(obs: gym.Space, act: gym.Space) -> bool:
         try:
-            return (_box_shapes(obs, "observation") == _stored_shapes(version.spec["obs"])
-                    and _action_shape(act) == tuple(version.spec["action"]["shape"]))
+            return (space_spec(obs, "observation", jpeg) == version.spec["obs"]
+                    and space_spec(act, "action", jpeg) == version.spec["action"])
         except SchemaMismatch:
             return False
 
@@ -592,27 +665,37 @@ def _spaces_out(version: Version, source: dict[str, Any] | None, spec) -> tuple[
                 env = gym.make(spec.id)
             obs, act = env.observation_space, env.action_space
             env.close()
-            if fits(obs, act) and _dtypes_match(obs, act, version.spec):
+            if fits(obs, act):
                 return obs, act
         except Exception:  # noqa: BLE001 - no simulator here: the stored shapes will do
             pass
-    return _obs_space(version.spec["obs"]), _box(version.spec["action"])
+    return _obs_space(version.spec["obs"]), _obs_space(version.spec["action"])
 
 
 EXPORT_TMP = ".tmp-irpo-"
 """The prefix of an export's temporary folder in a Minari root (then its pid)."""
 
 
+def _leaf_specs(spec: dict[str, Any]) -> list[dict[str, Any]]:
+    return list(spec["fields"].values()) if "fields" in spec else [spec]
+
+
 def _export_bytes(version: Version) -> int:
     """A generous estimate of the bytes an export writes: every stored value of every step and
-    final observation at 8 bytes (HDF5 and Arrow store them uncompressed), doubled."""
+    final observation at 8 bytes (HDF5 and Arrow store them uncompressed), doubled; strings and
+    frames at eight times the bytes of the segments that hold them."""
     spec = version.spec
-    width = sum(int(np.prod(f["shape"])) for f in spec["obs"].get("fields", {}).values()) \
-        if "fields" in spec["obs"] else int(np.prod(spec["obs"]["shape"]))
-    width += int(np.prod(spec["action"]["shape"])) + 3
-    width += sum(int(np.prod(e.get("shape", []))) for e in spec.get("extra", {}).values())
+    numeric = [s for s in (*_leaf_specs(spec["obs"]), *_leaf_specs(spec["action"]),
+                           *spec.get("extra", {}).values())
+               if s.get("dtype") not in OBJECT_DTYPES.values()]
+    width = sum(int(np.prod(s.get("shape", []))) for s in numeric) + 3
     rows = int(version.manifest.get("steps", 0)) + int(version.manifest.get("episodes", 0))
-    return 2 * 8 * width * rows + (1 << 20)
+    need = 2 * 8 * width * rows + (1 << 20)
+    if len(numeric) < len(_leaf_specs(spec["obs"])) + len(_leaf_specs(spec["action"])) + len(
+            spec.get("extra", {})):
+        need += 8 * sum(version.store.segment_path(s).stat().st_size
+                        for s in version.manifest["segments"])
+    return need
 
 
 def _check_space(version: Version, root: Path) -> None:
@@ -630,20 +713,6 @@ def _registered(spec) -> bool:
     from a dataset, and its entry point is never imported or called."""
     known = gym.registry.get(spec.id)
     return known is not None and known.entry_point == spec.entry_point
-
-
-def _stored_shapes(spec: dict[str, Any]):
-    if "fields" in spec:
-        return {k: tuple(s["shape"]) for k, s in spec["fields"].items()}
-    return tuple(spec["shape"])
-
-
-def _dtypes_match(obs: gym.Space, act: gym.Space, spec: dict[str, Any]) -> bool:
-    spaces = ({flat_key(parts): leaf for parts, leaf in _leaves(obs, "observation")}
-              if not isinstance(obs, gym.spaces.Box) else {"": obs})
-    stored = spec["obs"]["fields"] if "fields" in spec["obs"] else {"": spec["obs"]}
-    return all(str(spaces[k].dtype) == stored[k]["dtype"] for k in stored) and str(
-        act.dtype) == spec["action"]["dtype"]
 
 
 def _metadata_out(version: Version, dataset_id: str, found, minari_version: str
@@ -670,21 +739,59 @@ def _metadata_out(version: Version, dataset_id: str, found, minari_version: str
     return meta | {"dataset_id": dataset_id, "minari_version": minari_version}
 
 
-def _buffers(version: Version, obs_space: gym.Space, backend: str) -> Iterator[Any]:
-    """One ``EpisodeBuffer`` per episode, from :meth:`Version.iter_episodes`: its observation
-    nested as ``obs_space`` (Dicts and Tuples), its ``infos_*`` columns (with the reset's info
-    where kept) as Minari infos, its seed and options."""
+def reward_stats(rewards: np.ndarray) -> dict[str, float]:
+    """The reward statistics Minari's data collector writes into each episode's metadata
+    (``EpisodeMetadataCallback``): the sum, mean, standard deviation (``np.std``, ddof 0),
+    maximum and minimum of the episode's rewards, in their stored dtype."""
+    r = np.asarray(rewards)
+    return {"rewards_sum": float(r.sum()), "rewards_mean": float(r.mean()),
+            "rewards_std": float(r.std()), "rewards_max": float(r.max()),
+            "rewards_min": float(r.min())}
+
+
+def _side_out(layout: Layout, part: str, value: Any) -> tuple[Any, list[Patch]]:
+    """One episode's stored observations or actions as Minari's writer takes them, with the
+    encoded frames that go in place of the black ones it is given."""
+    flat = value if isinstance(value, dict) else {"": value}
+    out, patches = {}, []
+    for key, (parts, leaf) in layout.leaves(part).items():
+        values = flat[key]
+        if is_encoded(leaf, layout.jpeg):
+            out[key] = placeholder(leaf.shape, len(values))
+            patches.append((part, parts, values))
+        else:
+            out[key] = leaf_out(leaf, values)
+    return nest(layout.space(part), out) if is_nested(layout.space(part)) else out[""], patches
+
+
+def _buffers(version: Version, layout: Layout, backend: str) -> Iterator[tuple[Any, list]]:
+    """One ``EpisodeBuffer`` per episode, from :meth:`Version.iter_episodes`, with the frames
+    to put in place (:func:`put_frames`): its observations and actions nested and typed as the
+    spaces are, its ``infos_*`` columns (with the reset's info where kept) as Minari infos,
+    its seed and options."""
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
-    nested = not isinstance(obs_space, gym.spaces.Box)
-    info_columns = [c for c in version.spec["extra"] if c.startswith("infos_")]
+    info_columns = _info_order(version, [c for c in version.spec["extra"]
+                                         if c.startswith("infos_")])
     for ep in version.iter_episodes(columns=info_columns):
-        obs = _nest(obs_space, ep.obs) if nested else ep.obs
+        obs, obs_frames = _side_out(layout, "observations", ep.obs)
+        actions, action_frames = _side_out(layout, "actions", ep.action)
         meta = ep.meta or {}
-        yield EpisodeBuffer(observations=obs, actions=ep.action, rewards=ep.reward,
+        yield EpisodeBuffer(observations=obs, actions=actions, rewards=ep.reward,
                             terminations=ep.terminated, truncations=ep.truncated,
                             infos=_infos_out(ep, info_columns, backend) or None,
-                            seed=meta.get("seed"), options=meta.get("options"))
+                            seed=meta.get("seed"), options=meta.get("options")), \
+            obs_frames + action_frames
+
+
+def _info_order(version: Version, columns: list[str]) -> list[str]:
+    """The info columns in the order the Minari source wrote them (an arrow file's struct keeps
+    that order, and Minari cannot read back a combination of files that disagree on it), the
+    rest after them by name."""
+    found = minari_source(version)
+    order = found[0].manifest["op"]["params"].get("infos_order", []) if found else []
+    first = [c for c in order if c in columns]
+    return first + [c for c in columns if c not in first]
 
 
 def _arrow_dropped(version: Version) -> list[str]:
@@ -694,10 +801,20 @@ def _arrow_dropped(version: Version) -> list[str]:
     return [c for c in version.spec["extra"] if c.startswith("infos_") and c not in kept]
 
 
+def _info_out(values: np.ndarray, backend: str) -> Any:
+    """One info's steps as Minari's writer takes them so that it reads them back as they were:
+    strings as a list of str; in arrow a 1-D column as a list of its (numpy) values, which
+    Minari writes as a plain column (it cannot read back a 1-D array it wrote)."""
+    if values.dtype == object:
+        return [str(v) for v in values]
+    if backend == "arrow" and values.ndim == 1:
+        return list(values)
+    return values
+
+
 def _infos_out(ep: Episode, columns: list[str], backend: str) -> dict[str, Any]:
-    """``infos_a/b`` columns as Minari's infos dict, nested by ``/`` for hdf5. Minari's arrow
-    backend cannot read back a 1-D array or a nested dict, so there they are lists and flat
-    ``a/b`` keys."""
+    """``infos_a/b`` columns as Minari's infos dict, nested by ``/``; in arrow only those with
+    the reset's row (:func:`_arrow_dropped`)."""
     out: dict[str, Any] = {}
     for column in columns:
         values = ep.extra[column]
@@ -706,16 +823,43 @@ def _infos_out(ep: Episode, columns: list[str], backend: str) -> dict[str, Any]:
             values = np.concatenate([first.astype(values.dtype), values])
         elif backend == "arrow":
             continue  # arrow keeps infos beside the T + 1 observations: see _arrow_dropped
-        key = column[len("infos_"):]
-        if backend == "arrow":
-            out[key] = values.tolist() if values.ndim == 1 else values
-            continue
-        *parents, last = key.split("/")
+        *parents, last = column[len("infos_"):].split("/")
         node = out
         for part in parents:
             node = node.setdefault(part, {})
-        node[last] = values
+        node[last] = _info_out(values, backend)
     return out
+
+
+def _check_writable(layout: Layout, backend: str) -> None:
+    """Refuse, before writing, what Minari's backend cannot write: its arrow writer does not
+    pad encoded image actions to the T + 1 rows of the episode's table."""
+    if backend == "arrow" and any(is_encoded(leaf, layout.jpeg)
+                                  for _, leaf in layout.leaves("actions").values()):
+        raise InvalidData("Minari's arrow backend cannot write JPEG-encoded image actions; "
+                          "export this version with backend hdf5")
+
+
+def _write_episodes(storage, version: Version, layout: Layout, backend: str) -> None:
+    """Every episode through Minari's writer (one call, or one per episode where stored frames
+    go in place of the ones it writes), then each episode's reward statistics."""
+    stats: list[dict[str, float]] = []
+    encoded = any(is_encoded(leaf, layout.jpeg) for part in ("observations", "actions")
+                  for _, leaf in layout.leaves(part).values())
+
+    def buffers() -> Iterator[tuple[Any, list[Patch]]]:
+        for buffer, patches in _buffers(version, layout, backend):
+            stats.append(reward_stats(buffer.rewards))
+            yield buffer, patches
+
+    if encoded:
+        for i, (buffer, patches) in enumerate(buffers()):
+            storage.update_episodes([buffer])
+            put_frames(storage.data_path, backend, i, patches)
+    else:
+        storage.update_episodes(buffer for buffer, _ in buffers())
+    storage.update_episode_metadata(stats, range(len(stats)))
+    storage.update_metadata({"dataset_size": storage.get_size()})
 
 
 def _write_namespaces(root: Path, dataset_id: str) -> None:
@@ -788,14 +932,16 @@ def export_minari(
             source = found[1] if found else None
             spec = (EnvSpec.from_json(source["env_spec"]) if source and source.get("env_spec")
                     else _env_spec(version.card))
-            obs_space, act_space = _spaces_out(version, source, spec)
+            jpeg = bool(source.get("jpeg_encoding", False)) if source else False
+            layout = Layout(*_spaces_out(version, source, spec, jpeg), jpeg)
+            _check_writable(layout, backend)
             storage = MinariStorage.new(
                 tmp / "data",
-                observation_space=obs_space,
-                action_space=act_space,
+                observation_space=layout.observation_space,
+                action_space=layout.action_space,
                 env_spec=spec,
                 data_format=backend,
-                jpeg_encoding=bool(source.get("jpeg_encoding", False)) if source else False,
+                jpeg_encoding=jpeg,
             )
             extra = _metadata_out(version, dataset_id, found, minari_version)
             dropped = _arrow_dropped(version) if backend == "arrow" else []
@@ -809,7 +955,7 @@ def export_minari(
             if source and source.get("eval_env_spec"):
                 extra["eval_env_spec"] = source["eval_env_spec"]
             storage.update_metadata(extra)
-            storage.update_episodes(_buffers(version, obs_space, backend))
+            _write_episodes(storage, version, layout, backend)
         _write_namespaces(root, dataset_id)
         if final.exists():
             old = final.parent / f".tmp-irpo-old-{uuid.uuid4().hex[:12]}"

@@ -205,8 +205,7 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
 
     obs = convert("steps", "obs", lambda: _obs(steps.column("obs"), spec["obs"]))
     final = convert("episodes", "final_obs", lambda: _obs(eps.column("final_obs"), spec["obs"]))
-    action = convert("steps", "action",
-                     lambda: column_to_numpy(steps.column("action"), spec["action"]))
+    action = convert("steps", "action", lambda: _obs(steps.column("action"), spec["action"]))
     reward = convert("steps", "reward",
                      lambda: column_to_numpy(steps.column("reward"), {"shape": []}))
     term = steps.column("terminated").to_numpy(zero_copy_only=False).astype(bool)
@@ -214,7 +213,7 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
     extra = {k: convert("steps", k, lambda k=k, s=s: column_to_numpy(steps.column(k), s))
              for k, s in spec.get("extra", {}).items()}
     for part, shape in (("obs", None), ("action", spec["action"].get("shape"))):
-        arrays = obs if part == "obs" else {"": action}
+        arrays = obs if part == "obs" else action if isinstance(action, dict) else {"": action}
         if shape is not None and any(a.shape[1:] != tuple(shape) for a in arrays.values()):
             raise InvalidData(f"{where}: steps's column {part} has shape "
                               f"{next(iter(arrays.values())).shape[1:]}, its metadata declares "
@@ -239,7 +238,8 @@ def _episodes_from(steps: pa.Table, eps: pa.Table, spec: dict[str, Any], where: 
         else:
             ep_obs = np.concatenate([obs[s], final[i : i + 1]])
         out.append(Episode(
-            obs=ep_obs, action=action[s], reward=reward[s], terminated=term[s],
+            obs=ep_obs, reward=reward[s], terminated=term[s],
+            action={k: v[s] for k, v in action.items()} if isinstance(action, dict) else action[s],
             truncated=trunc[s], success=success[i],
             goal=None if goals[i] is None else np.asarray(goals[i], np.float64),
             extra={k: v[s] for k, v in extra.items()},

@@ -163,18 +163,29 @@ def test_a_declared_shape_that_is_not_the_data_is_refused(store, minari_home, ba
         import_minari(store, str(made.path))
 
 
-def test_a_text_space_is_refused_in_a_short_line(store, minari_home):
+@pytest.mark.parametrize("backend", ["hdf5", "arrow"])
+def test_a_text_space_over_numbers_is_refused_in_a_short_line(store, minari_home, backend):
     import gymnasium as gym
     from minari.serialization import serialize_space
 
-    from irpo_data.base.errors import SchemaMismatch
+    from irpo_data.interop.minari import import_minari
+
+    made = make_minari_dataset(minari_home, 2, backend=backend)
+    _edit_metadata(made, observation_space=serialize_space(gym.spaces.Text(10)))
+    with pytest.raises(InvalidData) as e:
+        import_minari(store, str(made.path))
+    assert len(str(e.value)) < 200 and "declared space is Text" in str(e.value)
+    assert not list((store.root / "versions").iterdir())
+
+
+def test_a_space_minari_has_no_storage_for_is_refused_in_a_short_line(store, minari_home):
     from irpo_data.interop.minari import import_minari
 
     made = make_minari_dataset(minari_home, 2)
-    _edit_metadata(made, observation_space=serialize_space(gym.spaces.Text(10)))
-    with pytest.raises(SchemaMismatch) as e:
+    _edit_metadata(made, observation_space='{"type": "Graph"}')
+    with pytest.raises(InvalidData, match="do not deserialise") as e:
         import_minari(store, str(made.path))
-    assert len(str(e.value)) < 200 and "Text" in str(e.value)
+    assert len(str(e.value)) < 300
 
 
 # -- Parquet --------------------------------------------------------------------------------------
