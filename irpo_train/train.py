@@ -62,9 +62,7 @@ def train_bc_on(
     """BC (Eq. 6) on a pinned version; the card names the version by id. ``progress`` hears
     each epoch's log; else ``reporter.epochs`` shows them."""
     version = store.get(dataset)
-    if not str(version.spec["action"]["dtype"]).startswith("float"):
-        raise InvalidData(f"version {dataset} has {version.spec['action']['dtype']} (discrete) "
-                          "actions; the trainers here train continuous actions only")
+    _check_trainable_version(version, f"version {dataset}")
     task = Task.of_record(task, version.task, f"version {dataset} is of")
     config = task.bc_config(**overrides)
     store.check_writable()  # refused before training, not at the commit after it
@@ -74,6 +72,21 @@ def train_bc_on(
         with reporter.epochs("BC", config.epochs) as bar:
             return _train_bc(store, version, task, config, name, bar)
     return _train_bc(store, version, task, config, name, progress)
+
+
+def _check_trainable_version(version, what: str) -> None:
+    """Refuse a version BC cannot train on, by its columns and, where it came from Minari, by
+    the spaces it was imported with (a MultiDiscrete is stored as integers, as a Box of them)."""
+    from irpo_data.interop.minari import minari_source
+    from irpo_train.spaces import check_trainable, check_trainable_columns
+
+    check_trainable_columns(version.spec, what)
+    found = minari_source(version)
+    if found and "observation_space" in found[1] and "action_space" in found[1]:
+        from minari.serialization import deserialize_space
+
+        check_trainable(deserialize_space(found[1]["observation_space"]),
+                        deserialize_space(found[1]["action_space"]), what)
 
 
 def _train_bc(store, version, task: Task, config, name: str | None, progress) -> PolicyRecord:
@@ -147,10 +160,12 @@ def train_ppo_from(
     from irpo_train.checkpoint import Checkpointer
     from irpo_train.kl_ppo import make_kl_ppo
     from irpo_train.policy_io import load_policy, save_policy
+    from irpo_train.spaces import check_trainable
     from irpo_train.vec_env import make_training_env, normalizer_state
 
     record = store.policies.get(init)
     task = Task.of_record(task, record.task, f"policy {init} was trained for")
+    check_trainable(*task.spaces()[:2], f"task {task.name!r}")
     config = task.ppo_config(preset, **overrides)  # refuses bad values before any work
     log_formats = log_formats_of(log)
     store.check_writable()

@@ -74,3 +74,70 @@ def test_flatten_observation_wrapper_agrees():
     obs, _ = env.reset(seed=3, options={"goal": [0.4]})
     flat, _ = wrapped.reset(seed=3, options={"goal": [0.4]})
     np.testing.assert_array_equal(flatten_obs(obs), flat)
+
+
+# -- spaces the trainers refuse, in one line --------------------------------------------------
+
+BOX = spaces.Box(-1, 1, (2,), np.float32)
+UNTRAINABLE = {  # (observation space, action space): each with one space the trainers refuse
+    "discrete-action": (BOX, spaces.Discrete(3)),
+    "multidiscrete-action": (BOX, spaces.MultiDiscrete([3, 2])),
+    "multibinary-action": (BOX, spaces.MultiBinary(4)),
+    "text-action": (BOX, spaces.Text(6, charset="01")),
+    "dict-action": (BOX, spaces.Dict({"a": BOX, "b": BOX})),
+    "tuple-action": (BOX, spaces.Tuple((BOX, BOX))),
+    "image-action": (BOX, spaces.Box(0, 255, (32, 32), np.uint8)),
+    "discrete-obs": (spaces.Discrete(5), BOX),
+    "multidiscrete-obs": (spaces.MultiDiscrete([4, 2]), BOX),
+    "multibinary-obs": (spaces.MultiBinary(3), BOX),
+    "text-obs": (spaces.Text(8), BOX),
+    "tuple-obs": (spaces.Tuple((BOX, BOX)), BOX),
+    "nested-dict-obs": (spaces.Dict({"a": BOX, "n": spaces.Dict({"b": BOX})}), BOX),
+    "image-obs": (spaces.Box(0, 255, (32, 32, 3), np.uint8), BOX),
+}
+TRAINABLE_BY_PPO = {"image-obs"}  # an image Box is a Box for PPO; its JPEG frames are not for BC
+
+
+@pytest.mark.parametrize("case", sorted(set(UNTRAINABLE) - TRAINABLE_BY_PPO))
+def test_ppo_refuses_each_space_it_cannot_train_on(case):
+    from irpo_train.spaces import check_trainable
+
+    obs_space, act_space = UNTRAINABLE[case]
+    with pytest.raises(InvalidData) as e:
+        check_trainable(obs_space, act_space, "task 'x'")
+    assert "\n" not in str(e.value) and "task 'x' has" in str(e.value)
+
+
+def test_ppo_takes_box_and_dict_of_box_observations_with_float_box_actions():
+    from irpo_train.spaces import check_trainable
+
+    check_trainable(BOX, BOX, "task 'x'")
+    check_trainable(spaces.Dict({"a": BOX, "b": spaces.Box(0, 255, (3,), np.uint8)}), BOX, "x")
+
+
+@pytest.mark.parametrize("case", sorted(UNTRAINABLE))
+def test_bc_refuses_each_space_it_cannot_train_on_in_one_line(store, tmp_path, monkeypatch,
+                                                               case):
+    import warnings
+
+    import minari
+    from typer.testing import CliRunner
+
+    from irpo_cli.app import app
+    from irpo_data.interop.minari import import_minari
+    from tests.irpo_data.test_minari_conformance import Env, buffers
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    obs_space, act_space = UNTRAINABLE[case]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        minari.create_dataset_from_buffers(
+            f"refused/{case}-v0", buffers(Env(case, obs_space, act_space, lengths=(3, 2))),
+            observation_space=obs_space, action_space=act_space, data_format="hdf5")
+    version = import_minari(store, f"refused/{case}-v0")
+    result = CliRunner().invoke(app, ["train", "bc", "--dataset", version.id,
+                                      "--store", str(store.root)])
+    lines = [x for x in result.output.splitlines() if x.strip()]
+    assert result.exit_code != 0 and "Traceback" not in result.output, result.output
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
+    assert "the trainers here train" in lines[0], lines
