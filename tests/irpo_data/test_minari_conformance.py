@@ -23,7 +23,9 @@ import minari
 import numpy as np
 import pytest
 from gymnasium import spaces
+from minari import cli as minari_cli
 from minari.data_collector.episode_buffer import EpisodeBuffer
+from typer.testing import CliRunner
 
 from irpo_data.interop.minari import export_minari, import_minari
 
@@ -56,13 +58,16 @@ def nested_info(t: int, rng: np.random.Generator) -> dict[str, Any]:
 
 def tuple_env_info(t: int, rng: np.random.Generator) -> dict[str, Any]:
     return {"info_1": [np.ones((2, 2)) for _ in range(t + 1)],
-            "component_1": {"component_1_info_1": [np.ones((2,)) for _ in range(t + 1)]}}
+            "component_1": {"component_1_info_1": [np.ones((2,)) for _ in range(t + 1)]},
+            "pair": ([np.full(3, i, np.int32) for i in range(t + 1)],
+                     [float(i) / 2 for i in range(t + 1)])}
 
 
 def typed_info(t: int, rng: np.random.Generator) -> dict[str, Any]:
     """One info of each dtype and shape a step reports: arrays of float32, int8 and bool,
-    Python floats, ints and bools (one per step) and a goal reached flag."""
+    Python floats, ints, bools and strings (one per step) and a goal reached flag."""
     return {"pos": [rng.normal(size=(2, 3)).astype(np.float32) for _ in range(t + 1)],
+            "phase": [["reach", "grasp", "lift ✓"][i % 3] for i in range(t + 1)],
             "count": [rng.integers(-5, 5, (4,)).astype(np.int8) for _ in range(t + 1)],
             "contact": [rng.integers(0, 2, (2,)).astype(bool) for _ in range(t + 1)],
             "distance": [float(d) for d in rng.normal(size=t + 1)],
@@ -232,12 +237,17 @@ def make_original(env: Env, fmt: str) -> str:
             dataset_id, buffers(env), env=env_spec(env), algorithm_name="random",
             author="tests", author_email="tests@example.org",
             code_permalink="https://example.org/conformance", description=f"{env.name} dummy",
-            data_format=fmt, requirements=["gymnasium"], jpeg_encoding=env.jpeg)
+            data_format=fmt, requirements=["gymnasium"], jpeg_encoding=env.jpeg,
+            **SCORES if env.stats else {})
         if env.stats:  # as Minari's DataCollector does after writing each episode
             eps = list(ds.iterate_episodes())
             ds.storage.update_episode_metadata([reward_stats(ep.rewards) for ep in eps],
                                                [ep.id for ep in eps])
     return dataset_id
+
+
+SCORES = {"ref_min_score": -12.5, "ref_max_score": 30.0, "num_episodes_average_score": 5}
+"""Reference scores (given, so that Minari runs no policy to find them)."""
 
 
 def load(dataset_id: str) -> minari.MinariDataset:
@@ -367,7 +377,17 @@ def test_round_trip(store, minari_root, case: str, fmt: str) -> None:
     assert back.action_space == original.action_space
     assert_same_episodes(original, back)
     assert metadata(back) == metadata(original)
-    assert back.recover_environment().spec == original.recover_environment().spec
+    for eval_env in (False, True):
+        recovered = back.recover_environment(eval_env=eval_env)
+        assert recovered.spec == original.recover_environment(eval_env=eval_env).spec
+        assert recovered.observation_space == back.observation_space
+        assert recovered.action_space == back.action_space
+    if env.stats:
+        returns = np.array([-3.0, 0.0, 12.5])
+        assert np.array_equal(minari.get_normalized_score(back, returns),
+                              minari.get_normalized_score(original, returns))
+    shown = CliRunner().invoke(minari_cli.app, ["show", f"back/{case}-{fmt}-v0"])
+    assert shown.exit_code == 0 and f"{env.name} dummy" in shown.output, shown.output
 
     ids = range(original.total_episodes)
     for ep, meta_a, meta_b in zip(original.iterate_episodes(),
