@@ -28,6 +28,7 @@ import uuid
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -198,8 +199,13 @@ class Layout:
 
     def leaves(self, part: str) -> dict[str, tuple[tuple, gym.Space]]:
         """Flat key -> (path, leaf space); the key is "" for a space that is one leaf."""
-        return {flat_key(parts): (parts, leaf)
-                for parts, leaf in space_leaves(self.space(part), part[:-1])}
+        return self._leaves[part]
+
+    @cached_property
+    def _leaves(self) -> dict[str, dict[str, tuple[tuple, gym.Space]]]:
+        return {part: {flat_key(parts): (parts, leaf)
+                       for parts, leaf in space_leaves(self.space(part), part[:-1])}
+                for part in ("observations", "actions")}
 
 
 # -- reading the backends ------------------------------------------------------------------------
@@ -222,14 +228,16 @@ def _h5_side(f: Any, group: str, part: str, layout: Layout) -> Any:
     out = {}
     for key, (parts, leaf) in layout.leaves(part).items():
         name = "/".join(p for p in (group, part, hdf5_path(parts)) if p)
-        kind = _h5_kind(f[name])
-        _check_kind(kind, leaf, layout.jpeg, f"{group} {part}[{key!r}]")
-        if is_encoded(leaf, layout.jpeg):
-            out[key] = frames_of_hdf5(f[name])
-        elif kind == "string":
-            out[key] = text_of(f[name][()])
-        else:
+        where = f"{group} {part}[{key!r}]"
+        if is_encoded(leaf, layout.jpeg) or isinstance(leaf, gym.spaces.Text):
+            dataset = f[name]
+            _check_kind(_h5_kind(dataset), leaf, layout.jpeg, where)
+            out[key] = (frames_of_hdf5(dataset) if is_encoded(leaf, layout.jpeg)
+                        else text_of(dataset[()]))
+        else:  # numbers: the fast read, its dtype checked after
             out[key] = _h5_read(f.id, name)
+            _check_kind("number" if out[key].dtype.kind in "biuf" else "other", leaf,
+                        layout.jpeg, where)
     return out if is_nested(layout.space(part)) else out[""]
 
 

@@ -189,3 +189,41 @@ def test_round_trip_is_bit_exact(lengths, dict_obs, source, target, obs_dtype, r
         v = import_minari(store, made.dataset_id)
         export_minari(v, "out/copy-v0", backend=target)
         assert_same_episodes(made.episodes, minari.load_dataset("out/copy-v0"))
+
+
+@pytest.mark.parametrize("shades", ["one", "many"])
+def test_jpeg_frames_of_one_size_or_many_go_back_as_minari_laid_them_out(store, minari_root,
+                                                                         shades):
+    """Frames whose JPEG files have one size are a (T, L) uint8 dataset in Minari's hdf5,
+    others a variable-length one; the export lays them out the same, with the same bytes."""
+    import warnings
+
+    import gymnasium as gym
+    import h5py
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    space = gym.spaces.Box(0, 255, (32, 32, 3), np.uint8)
+    rng = np.random.default_rng(0)
+    frames = (np.full((4, 32, 32, 3), 90, np.uint8) if shades == "one"
+              else rng.integers(0, 256, (4, 32, 32, 3), dtype=np.uint8))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        minari.create_dataset_from_buffers(
+            "frames/cam-v0", [EpisodeBuffer(observations=frames, actions=np.zeros(3, np.int64),
+                                            rewards=np.ones(3), terminations=np.zeros(3, bool),
+                                            truncations=np.arange(3) == 2)],
+            observation_space=space, action_space=gym.spaces.Discrete(2), data_format="hdf5")
+    v = import_minari(store, "frames/cam-v0")
+    assert v.spec["obs"] == {"shape": [], "dtype": "binary"}
+    export_minari(v, "frames/back-v0", backend="hdf5")
+
+    def stored(dataset_id):
+        with h5py.File(minari_root / dataset_id / "data" / "main_data.hdf5") as f:
+            obs = f["episode_0/observations"]
+            return obs.shape, [np.asarray(row).tobytes() for row in obs[()]]
+
+    assert stored("frames/back-v0") == stored("frames/cam-v0")
+    assert len(stored("frames/cam-v0")[0]) == (2 if shades == "one" else 1)
+    original, back = (next(minari.load_dataset(d).iterate_episodes())
+                      for d in ("frames/cam-v0", "frames/back-v0"))
+    assert same_bits(original.observations, back.observations)
