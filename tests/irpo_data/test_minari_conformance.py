@@ -27,6 +27,7 @@ from minari import cli as minari_cli
 from minari.data_collector.episode_buffer import EpisodeBuffer
 from typer.testing import CliRunner
 
+from irpo_data.base.errors import InvalidData
 from irpo_data.interop.minari import export_minari, import_minari
 
 FORMATS = ("hdf5", "arrow")
@@ -292,7 +293,11 @@ def episodes_of(ds: minari.MinariDataset) -> tuple[list | None, str | None]:
         return None, f"{type(e).__name__}: {e}"
 
 
-def assert_same_episodes(original: minari.MinariDataset, other: minari.MinariDataset) -> None:
+STEP_FIELDS = ("observations", "actions", "rewards", "terminations", "truncations")
+
+
+def assert_same_episodes(original: minari.MinariDataset, other: minari.MinariDataset,
+                         fields: tuple[str, ...] = (*STEP_FIELDS, "infos")) -> None:
     """Every episode the same, bit for bit (the keys of infos in any order: the store keeps
     one column per info, by name), or the same error where Minari cannot read the first."""
     (a, error_a), (b, error_b) = episodes_of(original), episodes_of(other)
@@ -301,8 +306,7 @@ def assert_same_episodes(original: minari.MinariDataset, other: minari.MinariDat
         return
     assert len(a) == len(b)
     for ep_a, ep_b in zip(a, b, strict=True):
-        for field in ("observations", "actions", "rewards", "terminations", "truncations",
-                      "infos"):
+        for field in fields:
             assert_same(getattr(ep_a, field), getattr(ep_b, field), f"episode {ep_a.id} {field}",
                         ordered=field != "infos")
 
@@ -407,6 +411,18 @@ def test_round_trip(store, minari_root, case: str, fmt: str) -> None:
     if twice is not None:
         assert_same_episodes(twice, mixed)
         assert metadata(mixed) == metadata(twice)
+
+    # the other backend holds the same steps (Minari's backends decode infos each their way)
+    other = next(f for f in FORMATS if f != fmt)
+    if other in env.formats:
+        export_minari(version, f"other/{case}-{fmt}-v0", backend=other)
+        crossed = load(f"other/{case}-{fmt}-v0")
+        assert crossed.observation_space == original.observation_space
+        assert crossed.action_space == original.action_space
+        assert_same_episodes(original, crossed, STEP_FIELDS)
+    else:
+        with pytest.raises(InvalidData, match=f"export this version with backend {fmt}"):
+            export_minari(version, f"other/{case}-{fmt}-v0", backend=other)
 
     minari.delete_dataset(f"back/{case}-{fmt}-v0")
     assert f"back/{case}-{fmt}-v0" not in minari.list_local_datasets()
