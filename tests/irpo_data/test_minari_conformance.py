@@ -372,8 +372,9 @@ def test_round_trip(store, minari_root, case: str, fmt: str) -> None:
     assert int(version.manifest["steps"]) == sum(env.lengths)
     queried = store.sql(f'SELECT t, obs, action FROM "{version.name}".steps')
     assert queried.num_rows == sum(env.lengths)  # every space is a column DuckDB reads
-    export_minari(version, f"back/{case}-{fmt}-v0", backend=fmt)
-    back = load(f"back/{case}-{fmt}-v0")
+    back_id = f"back/nested/namespace/{case}-{fmt}-v0"  # namespaces nest, as Minari's may
+    export_minari(version, back_id, backend=fmt)
+    back = load(back_id)
 
     assert back.storage.metadata["data_format"] == fmt
     assert_integrity(back)
@@ -390,7 +391,7 @@ def test_round_trip(store, minari_root, case: str, fmt: str) -> None:
         returns = np.array([-3.0, 0.0, 12.5])
         assert np.array_equal(minari.get_normalized_score(back, returns),
                               minari.get_normalized_score(original, returns))
-    shown = CliRunner().invoke(minari_cli.app, ["show", f"back/{case}-{fmt}-v0"])
+    shown = CliRunner().invoke(minari_cli.app, ["show", back_id])
     assert shown.exit_code == 0 and f"{env.name} dummy" in shown.output, shown.output
 
     ids = range(original.total_episodes)
@@ -424,8 +425,9 @@ def test_round_trip(store, minari_root, case: str, fmt: str) -> None:
         with pytest.raises(InvalidData, match=f"export this version with backend {fmt}"):
             export_minari(version, f"other/{case}-{fmt}-v0", backend=other)
 
-    minari.delete_dataset(f"back/{case}-{fmt}-v0")
-    assert f"back/{case}-{fmt}-v0" not in minari.list_local_datasets()
+    assert back_id in minari.list_local_datasets()
+    minari.delete_dataset(back_id)
+    assert back_id not in minari.list_local_datasets()
 
 
 def test_every_space_of_minari_has_a_case() -> None:
