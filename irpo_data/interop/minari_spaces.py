@@ -3,13 +3,13 @@
 Every space Minari stores maps to columns DuckDB can query; a Dict or Tuple (nested to any
 depth) is flattened into one column per leaf, named by its path (``a/b``, ``t/0``, ``1/0/c``)::
 
-    space                          column (one row per step)          spec (shape, dtype)
-    Box (any shape, any dtype)     fixed_size_list<dtype>             shape, dtype
-    Box image, JPEG-encoded        binary: the frame's JPEG bytes      [], binary
-    Discrete                       int64                              [], int64
-    MultiDiscrete, MultiBinary     fixed_size_list<dtype>             shape, dtype
-    Text                           string                             [], string
-    Dict, Tuple                    struct of the leaves' columns      fields: {path: spec}
+    space                        column (one row per step)          spec (shape, dtype)
+    Box (any shape, any dtype)   fixed_size_list<dtype>             shape, dtype
+    Box image, JPEG-encoded      binary: the frame's JPEG bytes     [], binary
+    Discrete                     int64 (a whole action: a 1-list)   [], int64
+    MultiDiscrete, MultiBinary   fixed_size_list<dtype>             shape, dtype
+    Text                         string                             [], string
+    Dict, Tuple                  struct of the leaves' columns      fields: {path: spec}
 
 A leaf is *encoded* where the dataset's ``jpeg_encoding`` is on and Minari takes the Box for an
 image (:func:`minari.dataset.minari_storage.is_image_space`): Minari keeps those frames as JPEG
