@@ -363,11 +363,17 @@ def _report_rows(records: list[dict]) -> list[dict]:
     def num(v, fmt):
         return "" if v is None else format(v, fmt)
 
-    return [{"k": r["iteration"], "D_k": short(r["dataset"])[:8], "demos": r["demos"],
+    below = {True: "yes", False: "no", None: ""}
+    return [{"k": "" if r["iteration"] is None else r["iteration"],
+             "D_k": r.get("dataset_name") or "", "id": short(r["dataset"])[:8],
+             "demos": r["demos"],
              "length": f"{r['demo_length_mean']:.2f}±{r['demo_length_std']:.1f}",
-             "cover": num(r["coverage"], ".1%"),
-             "BC ok": num(r["bc_success"], ".2f"), "BC R": num(r["bc_return"], ".1f"),
-             "PPO ok": num(r["ppo_success"], ".2f"), "PPO R": num(r["ppo_return"], ".1f")}
+             "cells succeeded": num(r.get("goals_succeeded"), "d"),
+             "BC success": num(r.get("bc_success"), ".2f"),
+             "BC return": num(r.get("bc_return"), ".1f"),
+             "π* success": num(r.get("ppo_success"), ".2f"),
+             "π* return": num(r.get("ppo_return"), ".1f"),
+             "π* below π^0": below[r.get("ppo_below_bc")]}
             for r in records]
 
 
@@ -493,33 +499,55 @@ def cycle(
 
 
 def report(
-    run: str,
+    run: Annotated[str, typer.Argument(help="A run (run-N or a run's tag), or a version or a "
+                                       "policy (its lineage).", metavar="RUN",
+                                       show_default=False)],
     plots: Annotated[str | None, typer.Option(
-        "--plots", help="Folder for the PNG plots (none unless given).", show_default=False)
-                     ] = None,
+        "--plots", help="Folder for the PNG plots of a run (none unless given).",
+        show_default=False)] = None,
+    html: Annotated[str | None, typer.Option(
+        "--html", help="Folder for the HTML report: index.html with its PNGs beside it, "
+        "fetching nothing else (none unless given).", show_default=False)] = None,
     fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
-    """Per iteration: demos (quantity, length, smoothness, coverage) and policy success/return."""
+    """Per iteration: demos (quantity, length, cells with a successful demo, coverage) and the
+    success, return and length of π_k^0 and π_k*; for a version or a policy, the versions of
+    its lineage. --html writes the whole page (lineage graph, coverage maps, difficulty,
+    learning curves, evaluations, the commands that make it again)."""
+    from irpo_data.base.errors import InvalidData
     from irpo_train.report import plot_report
     from irpo_train.report import report as build
 
     s = _open(store)
+    kind, target = s.find(run)
+    if plots and kind != "run":
+        raise InvalidData(f"--plots draws a run's iterations; {run!r} is a {kind} (--html "
+                          "draws its lineage)")
+    if html:
+        from irpo_train.report_page import check_folder
+
+        check_folder(s, html)  # before any work
     records = build(s, run)
     if fmt == Format.table:
         emit_rows(_report_rows(records), fmt, out, title=f"report of {run}")
     else:
         emit_rows(records, fmt, out)
     if plots:
-        for p in plot_report(s, run, records, s.refuse_inside(plots, "plots")):
+        for p in plot_report(s, target, records, s.refuse_inside(plots, "plots")):
             notice(f"wrote {p}")
+    if html:
+        from irpo_train.report_page import html_report
+
+        notice(f"wrote {html_report(s, run, html)}")
 
 
 def quickstart(store: StoreOpt = None) -> None:
-    """The README's main job: a small IRPO cycle on Reach, then its report and plots."""
+    """The README's main job: a small IRPO cycle on Reach, then its report table, plots and
+    HTML page (in the store's reports/RUN/)."""
     from irpo_data import init_store
     from irpo_train.cycle import new_run, quickstart_config, resume
-    from irpo_train.report import plot_report
     from irpo_train.report import report as build
+    from irpo_train.report_page import html_report
 
     s = init_store(store)
     config = quickstart_config()
@@ -529,8 +557,10 @@ def quickstart(store: StoreOpt = None) -> None:
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
     emit_rows(_report_rows(records), "table", title=f"report of {run_id}")
-    for p in plot_report(s, run_id, records, s.root / "reports" / run_id):
-        notice(f"wrote {p}")
+    page = html_report(s, run_id, s.root / "reports" / run_id)
+    for png in sorted(page.parent.glob("*.png")):
+        notice(f"wrote {png}")
+    console.print(f"report: {page}")
 
 
 def _select_default(store, init: str, task: str | None) -> str:

@@ -73,11 +73,12 @@ def plot_difficulty(versions: list[Version], out: str | Path, bins: int = 10) ->
     for n, (v, h) in enumerate(zip(versions, hists, strict=True)):
         ax.bar(edges[:-1] + (n + 0.5) * width, h["counts"], width=width, align="edge",
                label=v.label)
-    ax.set_xlabel("goal difficulty (Eq. 11)")
-    ax.set_ylabel("goals in the version")
+    ax.set_xlabel("goal difficulty d(g) (unitless: higher is farther from the start)")
+    ax.set_ylabel("goals with a demo (count)")
+    ax.set_title("Goal difficulty of the versions' demos (paper Fig. 3)")
     grid_ax = ax.twinx()  # the grid's own counts are orders of magnitude larger
     grid_ax.stairs(hists[0]["all_goals"], edges, color="gray", label="all goals (right axis)")
-    grid_ax.set_ylabel("cells of the grid")
+    grid_ax.set_ylabel("cells of the grid (count)")
     lines = ax.get_legend_handles_labels()
     grid_lines = grid_ax.get_legend_handles_labels()
     ax.legend(lines[0] + grid_lines[0], lines[1] + grid_lines[1])
@@ -93,6 +94,11 @@ CURVE_PANELS: tuple[tuple[str, str], ...] = (
 """The learning-curve quantities ``plot curves`` draws, one panel each (checkpoint scores of
 deterministic episodes; σ, |μ|, KL and entropy on a fixed set of probe states)."""
 
+REPORT_CURVE_PANELS: tuple[tuple[str, str], ...] = (
+    ("success_rate", "success rate"), ("return_mean", "mean return"),
+    ("kl_to_ref", "KL(π_ref ‖ π) per dimension (nats)"), ("sigma_median", "median σ of π"))
+"""The four a report draws for every π_k*."""
+
 
 def learning_curve(label: str, card: dict) -> list[dict]:
     """The checkpoint points of a PPO policy's card (``selection.curve``); refuses, in one line,
@@ -106,12 +112,19 @@ def learning_curve(label: str, card: dict) -> list[dict]:
     return curve
 
 
-def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Path) -> Path:
-    """One panel per quantity of :data:`CURVE_PANELS`, env steps on x, one line per policy
-    (``curves``: label → (points, the env step that selection chose, marked with a dot))."""
+def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Path,
+                panels: tuple[tuple[str, str], ...] = CURVE_PANELS, columns: int = 3) -> Path:
+    """One panel per quantity of ``panels`` (:data:`CURVE_PANELS`), env steps on x, one line
+    per policy (``curves``: label → (points, the env step that selection chose, ringed))."""
+    from matplotlib.lines import Line2D
+
     plt = _pyplot()
-    fig, axes = plt.subplots(3, 3, figsize=(15, 11), squeeze=False)
-    for ax, (field_name, title) in zip(axes.flat, CURVE_PANELS, strict=True):
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.5 * rows + 0.8),
+                             squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    for ax, (field_name, title) in zip(axes.flat, panels, strict=False):
         for label, (points, chosen) in curves.items():
             xy = [(p.get("timesteps"), p.get(field_name)) for p in points]
             xy = [(x, y) for x, y in xy if _number(x) and _number(y)]
@@ -124,13 +137,16 @@ def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Pat
                         color=line.get_color())
         ax.set_title(title)
         ax.set_xlabel("env steps")
+        ax.set_ylabel(title)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
         ax.grid(alpha=0.3)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4))
+        handles.append(Line2D([], [], marker="o", ms=9, mfc="none", color="black", ls="none"))
+        labels.append("checkpoint selection kept")
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5))
     fig.suptitle("PPO learning curves (circle: the checkpoint selection kept)")
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.tight_layout(rect=(0, 0.6 / (3.5 * rows + 0.8), 1, 0.97))
     return _save(fig, out, layout=False)
 
 

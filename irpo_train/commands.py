@@ -1,0 +1,192 @@
+"""The ``irpo-data`` commands that make a run, a version or a policy again, from what the store
+recorded: a run's config (every option of ``cycle`` spelled out) and, for what a run started
+from, the ops of its lineage with their parameters.
+
+References are full ids: ids are content hashes, so a command that makes the same bytes again
+makes the same id, and the next command finds it by that id.
+"""
+
+from __future__ import annotations
+
+import shlex
+from typing import Any
+
+from irpo_data.ops.lineage import log
+from irpo_train.cycle import CycleConfig
+
+CYCLE_FLAGS = (
+    ("task", "--task"), ("iterations", "--iterations"), ("start", "--from"), ("f", "--f"),
+    ("kl_coef", "--lambda"), ("preset", "--preset"), ("total_timesteps", "--ppo-steps"),
+    ("value_warmup_steps", "--value-warmup"), ("learning_rate", "--ppo-lr"),
+    ("envs", "--envs"), ("env_processes", "--env-processes"), ("ppo_goals", "--ppo-goals"),
+    ("checkpoint_every", "--checkpoint-every"), ("select_every", "--select-every"),
+    ("select_goals", "--select-goals"), ("log_std_floor", "--log-std-floor"),
+    ("bc_epochs", "--bc-epochs"), ("goals", "--goals"), ("rollout_goals", "--rollout-goals"),
+    ("rollout_steps", "--rollout-steps"), ("workers", "--workers"), ("seed", "--seed"),
+    ("device", "--device"), ("executor", "--executor"))
+"""CycleConfig's fields and the ``cycle`` options that set them."""
+
+
+def command(*words: Any) -> str:
+    """``irpo-data`` and ``words``, quoted for a POSIX shell; None-valued options dropped."""
+    out = ["irpo-data"]
+    items = list(words)
+    n = 0
+    while n < len(items):
+        word = items[n]
+        if isinstance(word, str) and word.startswith("--") and n + 1 < len(items):
+            value = items[n + 1]
+            if value is not None:
+                out += [word, _text(value)]
+            n += 2
+            continue
+        out.append(_text(word))
+        n += 1
+    return " ".join(shlex.quote(w) for w in out)
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, list):
+        return ",".join(_text(v) for v in value)
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def cycle_command(config: dict[str, Any]) -> str:
+    """The ``cycle`` command of a run's recorded config, every option given."""
+    values = CycleConfig.from_record(config).__dict__
+    words: list[Any] = ["cycle"]
+    for field_name, flag in CYCLE_FLAGS:
+        words += [flag, values[field_name]]
+    return command(*words)
+
+
+def run_commands(store, run: dict[str, Any], html: str = "report") -> list[str]:
+    """The commands that make ``run`` again in a fresh store: what made its D_0 (another run,
+    or the ops of its lineage), ``cycle`` with the run's config, then its report; comments
+    (``#``) say what a command cannot carry."""
+    lines: list[str] = []
+    runs_made: list[str] = []
+    _run_lines(store, run, lines, runs_made, set())
+    lines.append(command("report", f"run-{len(runs_made)}", "--html", html))
+    return lines
+
+
+def _run_lines(store, run: dict[str, Any], lines: list[str], runs_made: list[str],
+               seen: set[str]) -> None:
+    if run["id"] in runs_made:
+        return
+    start = run["config"].get("start")
+    if start:
+        maker = _run_that_made(store, start, exclude=run["id"])
+        if maker is not None:
+            _run_lines(store, maker, lines, runs_made, seen)
+        else:
+            lines += [c for c in lineage_commands(store, start, seen) if c not in lines]
+    if run["config"].get("value_warmup_steps") is None:
+        lines.append("# value_warmup_steps is the preset's here: `cycle` has no option for it")
+    lines.append(f"# {run['id']} (in the fresh store: run-{len(runs_made) + 1})")
+    lines.append(cycle_command(run["config"]))
+    runs_made.append(run["id"])
+
+
+def _run_that_made(store, version_id: str, exclude: str) -> dict[str, Any] | None:
+    """The earliest other run of the store whose steps wrote ``version_id``."""
+    from irpo_data.core.refs import run_ids
+
+    for rid in run_ids(store.root / "runs"):
+        if rid == exclude:
+            continue
+        try:
+            other = store.run(rid)
+        except Exception:  # a damaged run file: its steps are not read
+            continue
+        if any(s.get("output") == version_id and s.get("kind") in ("demos", "boost")
+               for s in other.get("steps", [])):
+            return other
+    return None
+
+
+def lineage_commands(store, node_id: str, seen: set[str] | None = None) -> list[str]:
+    """One command per op in the lineage of ``node_id``, oldest first (``seen``: ids made by
+    earlier commands, skipped and extended)."""
+    seen = set() if seen is None else seen
+    entries = sorted(log(store, node_id), key=lambda e: -e["depth"])
+    lines = []
+    for entry in entries:
+        if entry["id"] in seen:
+            continue
+        seen.add(entry["id"])
+        lines.append(f"# {_name(entry) or entry['id'][:12]}: {entry['kind']} {entry['id']}")
+        lines += node_command(store, entry)
+    return lines
+
+
+def _name(entry: dict[str, Any]) -> str | None:
+    """A name to give (not an automatic vN)."""
+    names = [n for n in entry.get("names") or [] if n]
+    own = [n for n in names if not (n[:1] == "v" and n[1:].isdigit())]
+    return own[0] if own else None
+
+
+def node_command(store, entry: dict[str, Any]) -> list[str]:
+    """The command that made one lineage node, as its op's recorded parameters give it."""
+    p = entry.get("params") or {}
+    op, name = entry.get("op"), _name(entry)
+    task = _task(store, entry)
+    if op == "import" and p.get("format") in ("d4rl", "minari", "parquet"):
+        source = {"d4rl": p.get("file"), "minari": p.get("dataset"),
+                  "parquet": p.get("folder")}[p["format"]]
+        return [command("import", p["format"], source, "--task", task, "--name", name)]
+    if op in ("demos", "rollout") and p.get("actor") in ("demonstrator", "policy"):
+        ref = str(p.get("actor_ref", ""))
+        who = (["demos", "--task", task, "--demonstrator", ref.split(":")[-1]]
+               if p["actor"] == "demonstrator" else ["rollout", "--policy", ref.split(":")[-1]])
+        return [command(*who, "--goals", p.get("goals"), "--keep", p.get("keep"),
+                        "--seed", p.get("seed"), "--name", name)]
+    if op == "boost":
+        return [command("boost", p.get("base"), p.get("new"), "--f", p.get("f"),
+                        "--key", p.get("key"), "--name", name)]
+    if op == "filter":
+        return [command("filter", p.get("source"), "--where", p.get("where"),
+                        "--order-by", p.get("order_by"), "--limit", p.get("limit"),
+                        "--name", name)]
+    if op == "relabel":
+        return [command("relabel", p.get("play"), "--task", task, "--name", name)]
+    if entry["kind"] == "policy" and op in ("bc", "kl_ppo"):
+        return _train_command(store, entry, name, task)
+    return [f"# no command makes this op ({op}); its recorded parameters: {p}"]
+
+
+def _task(store, entry: dict[str, Any]) -> str | None:
+    if entry["kind"] == "version":
+        return store.get(entry["id"]).task
+    if entry["kind"] == "policy":
+        return store.policies.get(entry["id"]).task
+    return None
+
+
+def _train_command(store, entry: dict[str, Any], name: str | None, task: str | None
+                   ) -> list[str]:
+    card = store.policies.get(entry["id"]).card
+    hp = card.get("hyperparameters") or {}
+    if card.get("algo") == "bc":
+        return [command("train", "bc", "--dataset", card.get("dataset"), "--task", task,
+                        "--epochs", hp.get("epochs"), "--seed", card.get("seed", hp.get("seed")),
+                        "--name", name)]
+    selection = card.get("selection") or {}
+    lines = [command("train", "ppo", "--init", card.get("init"), "--task", task,
+                     "--preset", card.get("preset"), "--lambda", hp.get("kl_coef"),
+                     "--kl-reduction", hp.get("kl_reduction"),
+                     "--kl-schedule", hp.get("kl_schedule"),
+                     "--steps", hp.get("total_timesteps"),
+                     "--value-warmup", hp.get("value_warmup_steps"),
+                     "--lr", hp.get("learning_rate"), "--envs", hp.get("n_envs"),
+                     "--env-processes", hp.get("env_processes"),
+                     "--train-goals", card.get("train_goals"),
+                     "--select-every", selection.get("every", 0),
+                     "--log-std-floor", hp.get("log_std_floor"),
+                     "--seed", card.get("seed", hp.get("seed")), "--name", name)]
+    if selection:
+        lines.append("# the checkpoints were scored on goals the card does not spell out: "
+                     "pass the same --select-goals")
+    return lines

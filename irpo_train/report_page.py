@@ -1,0 +1,337 @@
+"""``report REF --html DIR``: one page of a run (or of a version or a policy and its lineage),
+``DIR/index.html`` with its PNGs beside it, nothing fetched from anywhere else.
+
+Sections: the iteration table (the records of :func:`irpo_train.report.report`, each cell
+holding its exact value), demos and policies by iteration, the lineage graph (each box links to
+its node's details, as ``show`` gives them), coverage of the goal grid per iteration (cells new
+in D_k in another colour), goal difficulty (paper Fig. 3), demo length per cell across each
+boost, the PPO learning curves of every π_k* with the checkpoint selection kept, the stored
+evaluations, and the commands that make it again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from irpo_data.base.errors import InvalidData
+from irpo_data.views import page
+from irpo_data.views.page import Column, Section, number
+from irpo_train.report import report, run_nodes
+
+
+def iteration_columns(run: bool) -> list[Column]:
+    """The iteration table's columns: field, header, how it reads."""
+    pct = number(".2%")
+    cols = [Column("iteration", "iteration k", lambda v: "" if v is None else str(v))] if run \
+        else []
+    cols += [
+        Column("dataset_name", "dataset D_k" if run else "version", _text, align_left=True),
+        Column("demos", "demos (episodes)", number("d")),
+        Column("demo_length_mean", "demo length, mean (steps)", number(".2f")),
+        Column("demo_length_std", "demo length, std (steps)", number(".2f")),
+        Column("goals_succeeded", "cells with a successful demo", number("d")),
+        Column("goal_cells", "cells of the grid", number("d")),
+        Column("coverage_successful", "share of the grid with a successful demo", pct)]
+    if run:
+        cols += [
+            Column("bc_success", "π_k^0 (BC) success rate", number(".3f")),
+            Column("bc_return", "π_k^0 (BC) mean return", number(".2f")),
+            Column("bc_length", "π_k^0 (BC) mean episode length (steps)", number(".2f")),
+            Column("ppo_success", "π_k* (KL-PPO) success rate", number(".3f")),
+            Column("ppo_return", "π_k* (KL-PPO) mean return", number(".2f")),
+            Column("ppo_length", "π_k* (KL-PPO) mean episode length (steps)", number(".2f")),
+            Column("ppo_below_bc", "π_k* below π_k^0", _below, align_left=True)]
+    return cols
+
+
+def _text(value: Any) -> str:
+    return "" if value is None else page.esc(value)
+
+
+def _below(value: Any) -> str:
+    return {True: "<strong>yes: below its start</strong>", False: "no", None: ""}[value]
+
+
+def html_report(store, ref: str, out: str | os.PathLike) -> Path:
+    """Write the page of ``ref`` (a run, a version or a policy) into the folder ``out``;
+    returns the page's path."""
+    kind, target = store.find(ref)
+    folder = page.prepare_folder(check_folder(store, out))
+    records = report(store, target)
+    if kind == "run":
+        parts = _run_parts(store, store.run(target), records, folder)
+        title = f"IRPO run {target}: {store.run(target)['config']['task']}"
+    else:
+        parts = _node_parts(store, kind, target, records, folder)
+        title = f"{kind} {_label(store, target)}"
+    sections = [s for s in parts if s is not None]
+    intro = (f'<p class="note">Store <code>{page.esc(store.root)}</code>. Every figure below '
+             "is a PNG in this folder; the page fetches nothing else.</p>")
+    return page.write_page(folder, page.render(title, sections, intro))
+
+
+def check_folder(store, out: str | os.PathLike) -> Path:
+    """``out`` as given, refused in one line when it lies inside the store (but for the
+    store's own ``reports/``, which holds no data: ``quickstart`` writes there), is a file, or
+    has no parent folder."""
+    real = Path(os.path.realpath(out))
+    if Path(os.path.realpath(store.root / "reports")) not in (real, *real.parents):
+        store.refuse_inside(out, "report")
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise InvalidData(f"--html {folder} is not a folder")
+    if not folder.parent.is_dir():
+        raise InvalidData(f"cannot write {folder}: the folder {folder.parent} does not exist")
+    return folder
+
+
+def _label(store, node_id: str) -> str:
+    names = store.name_index().get(node_id)
+    return names[0] if names else node_id[:12]
+
+
+# -- a run --------------------------------------------------------------------------------
+
+
+def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder: Path
+               ) -> list[Section | None]:
+    from irpo_data.views.report_figures import plot_demos, plot_policies
+
+    versions = [(f"D_{r['iteration']} ({r['dataset_name'] or r['dataset'][:8]})",
+                 store.get(r["dataset"])) for r in records]
+    table = page.table(iteration_columns(True), records, row_class=lambda r: "below" if r.get(
+        "ppo_below_bc") else "", table_id="iterations")
+    below = [r["iteration"] for r in records if r.get("ppo_below_bc")]
+    note = (f'<p class="note">Rows in red: π_k* below π_k^0 (a lower success rate, or the '
+            f"same and a lower mean return) in iteration{'s' * (len(below) > 1)} "
+            f"{', '.join(map(str, below))}.</p>" if below else
+            '<p class="note">No iteration has π_k* below its π_k^0.</p>')
+    config = page.pre(json.dumps(run["config"], indent=2))
+    figures = ""
+    if records:
+        figures = (page.image(plot_demos(records, folder / "demos.png"),
+                              "demo length and coverage by iteration")
+                   + page.image(plot_policies(records, folder / "policies.png"),
+                                "success, return and length of the policies by iteration"))
+    nodes = run_nodes(store, run)
+    policies = [r["ppo_policy"] for r in records if r.get("ppo_policy")]
+    return [
+        Section("iterations", "Iterations", table + note
+                + f"<details><summary>the run's config</summary>{config}</details>"),
+        Section("by-iteration", "Demos and policies by iteration", figures) if figures else None,
+        _lineage_section(store, nodes, folder, f"Lineage of {run['id']}"),
+        _coverage_section(store, versions, folder),
+        _difficulty_section(versions, folder),
+        _boost_section(store, [(r["iteration"], records[n]["dataset"], r["dataset"])
+                               for n, r in enumerate(records[1:])], folder),
+        _curves_section(store, policies, folder),
+        _evals_section(store, lambda e: e.get("run") == run["id"]),
+        _commands_section(store, run=run),
+        _nodes_section(store, nodes),
+    ]
+
+
+# -- a version or a policy ------------------------------------------------------------------
+
+
+def _node_parts(store, kind: str, target: str, records: list[dict[str, Any]], folder: Path
+                ) -> list[Section | None]:
+    from irpo_data.ops.lineage import log
+
+    entries = {e["id"]: e for e in log(store, target)}
+    versions = [(_label(store, vid), store.get(vid)) for vid in _chain(entries, target)]
+    boosts = [(n + 1, e["params"].get("base"), e["id"]) for n, e in enumerate(
+        sorted((e for e in entries.values() if e["op"] == "boost"), key=lambda e: -e["depth"]))
+        if e["params"].get("base") in entries]
+    ppo = [e["id"] for e in sorted(entries.values(), key=lambda e: -e["depth"])
+           if e["kind"] == "policy" and e["op"] == "kl_ppo"]
+    policies = {e["id"] for e in entries.values() if e["kind"] == "policy"}
+    table = page.table(iteration_columns(False), records, table_id="iterations")
+    return [
+        Section("iterations", "Versions of its lineage", table),
+        _lineage_section(store, entries, folder, f"Lineage of {_label(store, target)}"),
+        _coverage_section(store, versions[-4:], folder),
+        _difficulty_section(versions[-6:], folder),
+        _boost_section(store, boosts, folder),
+        _curves_section(store, ppo, folder),
+        _evals_section(store, lambda e: e.get("policy") in policies),
+        _commands_section(store, node=target),
+        _nodes_section(store, entries),
+    ]
+
+
+def _chain(entries: dict[str, dict[str, Any]], target: str) -> list[str]:
+    """The versions a version grew from, oldest first: it, its first parent (a boost's base,
+    a filter's source), that one's, …; for a policy, from the version it was trained on."""
+    node = entries[target]
+    if node["kind"] == "policy":
+        data = [p for p in node["parents"] if entries.get(p, {}).get("kind") == "version"]
+        node = entries[data[0]] if data else None
+    chain: list[str] = []
+    while node is not None and node["kind"] == "version" and node["id"] not in chain:
+        chain.append(node["id"])
+        first = next((p for p in node["parents"] if entries.get(p, {}).get("kind") == "version"),
+                     None)
+        node = entries.get(first) if first else None
+    return chain[::-1]
+
+
+# -- the sections ----------------------------------------------------------------------------
+
+
+def anchor(node_id: str) -> str:
+    return f"node-{node_id[:16]}"
+
+
+def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: Path, title: str
+                     ) -> Section | None:
+    from irpo_data.views.lineage_graph import plot_lineage
+
+    if not nodes:
+        return None
+    path, boxes = plot_lineage(nodes, folder / "lineage.png", title)
+    areas = [(anchor(b.id), b.label, (b.left, b.top, b.right, b.bottom)) for b in boxes]
+    body = (page.image(path, "the lineage graph of the versions and policies", "lineage")
+            + page.image_map("lineage", areas)
+            + '<p class="note">Arrows run from parent to child, labelled with the operation '
+              "that made the child. Click a box for its details (as <code>irpo-data show</code>"
+              " gives them).</p>")
+    return Section("lineage", "Lineage", body)
+
+
+def _coverage_section(store, versions, folder: Path) -> Section | None:
+    from irpo_data.views.report_figures import plot_coverage_by_iteration
+
+    grid = versions[0][1].card.grid if versions and versions[0][1].card else None
+    if grid is None:
+        return Section("coverage", "Coverage of the goal grid",
+                       '<p class="note">The task has no goal grid.</p>') if versions else None
+    cells = [(label, v.episodes().column("goal_key").drop_null().to_numpy())
+             for label, v in versions]
+    path = plot_coverage_by_iteration(grid, cells, folder / "coverage.png")
+    return Section("coverage", "Coverage of the goal grid", page.image(
+        path, "goal cells with a demo per iteration, new cells in orange"))
+
+
+def _difficulty_section(versions, folder: Path) -> Section | None:
+    from irpo_data.views.report_figures import plot_difficulty_by_iteration
+
+    if not versions:
+        return None
+    path = plot_difficulty_by_iteration(versions, folder / "difficulty.png")
+    body = (page.image(path, "histogram of goal difficulty per iteration") if path else
+            '<p class="note">The task defines no goal difficulty.</p>')
+    return Section("difficulty", "Goal difficulty", body)
+
+
+def _boost_section(store, boosts: list[tuple[int, str, str]], folder: Path) -> Section | None:
+    from irpo_data.views.report_figures import cell_lengths, plot_boost_lengths
+
+    if not boosts:
+        return None
+    pairs = [(k, cell_lengths(store.get(a)), cell_lengths(store.get(b))) for k, a, b in boosts]
+    path = plot_boost_lengths(pairs, folder / "boosts.png")
+    return Section("boosts", "Demo length per cell across each boost",
+                   page.image(path, "demo length per cell before and after each boost"))
+
+
+def _curves_section(store, policies: list[str], folder: Path) -> Section | None:
+    from irpo_data.views.plots import REPORT_CURVE_PANELS, plot_curves
+
+    curves = {}
+    without = []
+    for pid in policies:
+        rec = store.policies.get(pid)
+        label = rec.name or pid[:12]
+        selection = rec.card.get("selection") or {}
+        points = selection.get("curve") if isinstance(selection, dict) else None
+        if points:
+            curves[label] = (points, selection.get("chosen_timesteps"))
+        else:
+            without.append(label)
+    if not curves and not without:
+        return None
+    body = ""
+    if curves:
+        path = plot_curves(curves, folder / "curves.png", panels=REPORT_CURVE_PANELS, columns=2)
+        body += page.image(path, "PPO learning curves of every π_k*")
+        rows = [{"policy": label, "chosen_timesteps": chosen, "checkpoints": len(points)}
+                for label, (points, chosen) in curves.items()]
+        body += page.table([Column("policy", "policy", _text, align_left=True),
+                            Column("chosen_timesteps", "checkpoint kept (env steps)",
+                                   number("d")),
+                            Column("checkpoints", "checkpoints scored", number("d"))], rows)
+    if without:
+        body += (f'<p class="note">No learning curve (trained without checkpoint selection): '
+                 f"{page.esc(', '.join(without))}.</p>")
+    return Section("curves", "PPO learning curves", body)
+
+
+def _evals_section(store, keep) -> Section:
+    index = store.name_index()
+    rows = []
+    for e in store.evals():
+        if not keep(e):
+            continue
+        m = e.get("metrics") or {}
+        rows.append({"step": e.get("step"), "policy": (index.get(e["policy"]) or
+                                                       [e["policy"][:12]])[0],
+                     "goals": e["goals"] if len(e["goals"]) <= 40 else e["goals"][:37] + "…",
+                     "seed": e["seed"], "success_rate": m.get("success_rate"),
+                     "return_mean": m.get("return_mean"), "length_mean": m.get("length_mean"),
+                     "episodes": m.get("episodes"), "created": (e.get("created") or "")[:19]})
+    cols = [Column("step", "step", _text, align_left=True),
+            Column("policy", "policy", _text, align_left=True),
+            Column("goals", "goals", _text, align_left=True), Column("seed", "seed", number("d")),
+            Column("success_rate", "success rate", number(".3f")),
+            Column("return_mean", "mean return", number(".2f")),
+            Column("length_mean", "mean episode length (steps)", number(".2f")),
+            Column("episodes", "episodes", number("d")),
+            Column("created", "when (UTC)", _text, align_left=True)]
+    body = (page.table(cols, rows, table_id="evals") if rows else
+            '<p class="note">No evaluation is stored for it.</p>')
+    return Section("evals", "Stored evaluations", body
+                   + '<p class="note">All of them: <code>irpo-data sql "SELECT * FROM evals"'
+                     "</code>.</p>")
+
+
+def _commands_section(store, run: dict[str, Any] | None = None, node: str | None = None
+                      ) -> Section:
+    from irpo_train.commands import lineage_commands, run_commands
+
+    lines = ["irpo-data init --store fresh-store", "export IRPO_STORE=fresh-store"]
+    lines += run_commands(store, run) if run is not None else lineage_commands(store, node)
+    return Section("commands", "Commands that make it again", page.pre("\n".join(lines), "commands")
+                   + '<p class="note">In a fresh store, from the recorded config and lineage; '
+                     "references are full ids, which the same bytes give again.</p>")
+
+
+def _nodes_section(store, nodes: dict[str, dict[str, Any]]) -> Section:
+    parts = []
+    for nid, node in nodes.items():
+        names = ", ".join(n for n in node.get("names") or [] if n) or "(no name)"
+        parents = " ".join(f'<a href="#{anchor(p)}">{page.esc(_label(store, p))}</a>'
+                           if p in nodes else page.esc(p[:12]) for p in node["parents"])
+        details = page.pre(json.dumps(_shown(store, node), indent=2, default=str))
+        parts.append(
+            f'<section class="node" id="{anchor(nid)}"><h3>{page.esc(names)} '
+            f"<small>({page.esc(node['kind'])}, {page.esc(node.get('op'))})</small></h3>"
+            f"<p><code>{page.esc(nid)}</code>; parents: {parents or 'none'}</p>"
+            f"<details><summary><code>irpo-data show {page.esc(nid[:12])}</code></summary>"
+            f"{details}</details></section>")
+    return Section("nodes", "Versions and policies", "".join(parts))
+
+
+def _shown(store, node: dict[str, Any]) -> dict[str, Any]:
+    """What ``show --format json`` prints of a node."""
+    if node["kind"] == "version":
+        v = store.get(node["id"])
+        return {"kind": "version", "names": v.names, "manifest": v.manifest,
+                "stats": store.stats(v)}
+    if node["kind"] == "policy":
+        rec = store.policies.get(node["id"])
+        return {"kind": "policy", "names": list(rec.names), "card": rec.card}
+    return node

@@ -1,0 +1,49 @@
+"""The commands a report lists make what they name: a run's `cycle` command, parsed by the CLI
+itself, gives the run's config back field for field."""
+
+from __future__ import annotations
+
+import shlex
+from dataclasses import asdict
+
+import pytest
+from typer.testing import CliRunner
+
+from irpo_cli.app import app
+from irpo_train import cycle as cycle_module
+from irpo_train.commands import command, cycle_command
+from irpo_train.cycle import CycleConfig
+
+
+@pytest.mark.parametrize("config", [
+    CycleConfig(task="reach", iterations=2, f="neg_length", goals="keys:1,2,3"),
+    CycleConfig(task="reach", iterations=3, f="sql: -length + 10*success",
+                kl_coef=[1e-3, 0.1, 0.25], preset="authors", total_timesteps=32_768,
+                value_warmup_steps=8_192,
+                learning_rate=2e-5, envs=4, env_processes=2, ppo_goals="env",
+                checkpoint_every=4096, select_every=0, select_goals="sample:8",
+                log_std_floor=-0.5, bc_epochs=200, goals="sample:200",
+                rollout_goals="worst:4", rollout_steps=5000, workers=2, seed=7),
+])
+def test_a_cycle_command_parses_back_to_its_config(config, monkeypatch, tmp_path):
+    seen = {}
+
+    def capture(store, made):
+        seen["config"] = made
+        return "run-1"
+
+    monkeypatch.setattr(cycle_module, "new_run", capture)
+    monkeypatch.setattr(cycle_module, "resume", lambda *a, **k: None)
+    import irpo_data
+
+    store = irpo_data.init_store(tmp_path / "store")
+    words = shlex.split(cycle_command(asdict(config)))
+    assert words[:2] == ["irpo-data", "cycle"]
+    out = CliRunner().invoke(app, [*words[1:], "--store", str(store.root)])
+    assert out.exit_code == 0, out.output
+    assert asdict(seen["config"]) == asdict(config)
+
+
+def test_a_command_quotes_what_a_shell_would_split():
+    assert command("filter", "v1", "--where", "success AND length < 40", "--limit", None) == (
+        "irpo-data filter v1 --where 'success AND length < 40'")
