@@ -1,0 +1,58 @@
+"""The HTML page of a version made by data ops alone (no training): its lineage drawn with a
+link per node, its coverage and boost figures, the command of each op, and nothing half
+written when the page cannot be."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from irpo_data.base.errors import InvalidData
+from irpo_train.commands import lineage_commands
+from irpo_train.report import report
+from irpo_train.report_page import html_report
+from tests.factories import reach_version
+
+
+@pytest.fixture
+def filtered(store):
+    base = reach_version(store, [(10, 40), (11, 30), (12, 20)], name="base")
+    more = reach_version(store, [(11, 12), (13, 25)], seed=5, name="more")
+    boosted = store.boost(base, more, f="neg_length", name="boosted")
+    return store, store.filter(boosted, "length < 35", name="short"), (base, more, boosted)
+
+
+def test_a_version_s_page_links_every_node_of_its_lineage(filtered, tmp_path):
+    store, short, (base, more, boosted) = filtered
+    page = html_report(store, "short", tmp_path / "page").read_text()
+    areas = re.findall(r'<area shape="rect" coords="[\d,]+" href="#(node-[0-9a-f]+)"', page)
+    ids = set(re.findall(r'<section class="node" id="(node-[0-9a-f]+)"', page))
+    assert len(areas) == 4 and set(areas) == ids  # base, more, boosted, short
+    for png in ("lineage.png", "coverage.png", "boosts.png"):
+        assert f'src="{png}"' in page and (tmp_path / "page" / png).stat().st_size > 0
+    assert "curves.png" not in page and "No evaluation is stored" in page
+    rows = re.findall(r'<td class="text" data-key="dataset_name" data-value="&quot;(\w+)&quot;"',
+                      page)
+    assert rows == [r["dataset_name"] for r in report(store, "short")]
+    assert set(rows) == {"base", "more", "boosted", "short"}
+
+
+def test_the_commands_of_a_lineage_name_each_op_and_its_parameters(filtered):
+    store, short, (base, more, boosted) = filtered
+    lines = lineage_commands(store, short.id)
+    assert f"irpo-data boost {base.id} {more.id} --f neg_length --key goal --name boosted" in lines
+    assert f"irpo-data filter {boosted.id} --where 'length < 35' --name short" in lines
+    assert sum(line.startswith("# no command makes this op (test)") for line in lines) == 2
+    assert lines.index(next(x for x in lines if x.startswith("irpo-data boost"))) < lines.index(
+        next(x for x in lines if x.startswith("irpo-data filter")))  # oldest first
+
+
+def test_a_page_that_cannot_be_written_is_refused_whole(filtered, tmp_path):
+    store, *_ = filtered
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InvalidData, match="is not a folder"):
+        html_report(store, "short", tmp_path / "file")
+    with pytest.raises(InvalidData, match="inside the store"):
+        html_report(store, "short", store.root / "versions")
+    assert (tmp_path / "file").read_text() == "x"
