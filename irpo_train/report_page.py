@@ -21,29 +21,31 @@ from irpo_data.views import page
 from irpo_data.views.page import Column, Section, number
 from irpo_train.report import report, run_nodes
 
+FIGURES = ("demos.png", "policies.png", "lineage.png", "coverage.png", "difficulty.png",
+           "boosts.png", "curves.png")
+"""The PNGs a page may have beside it."""
+
 
 def iteration_columns(run: bool) -> list[Column]:
     """The iteration table's columns: field, header, how it reads."""
-    pct = number(".2%")
+    demos = "demos of D_k" if run else "demos"
     cols = [Column("iteration", "iteration k", lambda v: "" if v is None else str(v))] if run \
         else []
     cols += [
         Column("dataset_name", "dataset D_k" if run else "version", _text, align_left=True),
-        Column("demos", "demos (episodes)", number("d")),
-        Column("demo_length_mean", "demo length, mean (steps)", number(".2f")),
-        Column("demo_length_std", "demo length, std (steps)", number(".2f")),
-        Column("goals_succeeded", "cells with a successful demo", number("d")),
-        Column("goal_cells", "cells of the grid", number("d")),
-        Column("coverage_successful", "share of the grid with a successful demo", pct)]
+        Column("demos", "episodes", number("d"), group=demos),
+        Column("demo_length_mean", "mean length (steps)", number(".2f"), group=demos),
+        Column("demo_length_std", "± std (steps)", number(".2f"), group=demos),
+        Column("goals_succeeded", "cells with a successful demo", number("d"), group=demos),
+        Column("goal_cells", "of the grid's cells", number("d"), group=demos),
+        Column("coverage_successful", "share of the grid", number(".2%"), group=demos)]
     if run:
-        cols += [
-            Column("bc_success", "π_k^0 (BC) success rate", number(".3f")),
-            Column("bc_return", "π_k^0 (BC) mean return", number(".2f")),
-            Column("bc_length", "π_k^0 (BC) mean episode length (steps)", number(".2f")),
-            Column("ppo_success", "π_k* (KL-PPO) success rate", number(".3f")),
-            Column("ppo_return", "π_k* (KL-PPO) mean return", number(".2f")),
-            Column("ppo_length", "π_k* (KL-PPO) mean episode length (steps)", number(".2f")),
-            Column("ppo_below_bc", "π_k* below π_k^0", _below, align_left=True)]
+        for key, group in (("bc", "π_k^0 (BC)"), ("ppo", "π_k* (KL-PPO)")):
+            cols += [Column(f"{key}_success", "success rate", number(".3f"), group=group),
+                     Column(f"{key}_return", "mean return", number(".2f"), group=group),
+                     Column(f"{key}_length", "mean episode length (steps)", number(".2f"),
+                            group=group)]
+        cols.append(Column("ppo_below_bc", "π_k* below π_k^0", _below, align_left=True))
     return cols
 
 
@@ -65,12 +67,16 @@ def html_report(store, ref: str, out: str | os.PathLike) -> Path:
         parts = _run_parts(store, store.run(target), records, folder)
         title = f"IRPO run {target}: {store.run(target)['config']['task']}"
     else:
-        parts = _node_parts(store, kind, target, records, folder)
+        parts = _node_parts(store, target, records, folder)
         title = f"{kind} {_label(store, target)}"
     sections = [s for s in parts if s is not None]
     intro = (f'<p class="note">Store <code>{page.esc(store.root)}</code>. Every figure below '
              "is a PNG in this folder; the page fetches nothing else.</p>")
-    return page.write_page(folder, page.render(title, sections, intro))
+    text = page.render(title, sections, intro)
+    for name in FIGURES:  # a figure an earlier page of this folder had, and this one has not
+        if f'src="{name}"' not in text and (folder / name).is_file():
+            (folder / name).unlink()
+    return page.write_page(folder, text)
 
 
 def check_folder(store, out: str | os.PathLike) -> Path:
@@ -78,8 +84,11 @@ def check_folder(store, out: str | os.PathLike) -> Path:
     store's own ``reports/``, which holds no data: ``quickstart`` writes there), is a file, or
     has no parent folder."""
     real = Path(os.path.realpath(out))
-    if Path(os.path.realpath(store.root / "reports")) not in (real, *real.parents):
+    reports = store.root / "reports"
+    if Path(os.path.realpath(reports)) not in (real, *real.parents):
         store.refuse_inside(out, "report")
+    elif not reports.is_dir():
+        reports.mkdir()
     folder = Path(out)
     if folder.exists() and not folder.is_dir():
         raise InvalidData(f"--html {folder} is not a folder")
@@ -137,7 +146,7 @@ def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder
 # -- a version or a policy ------------------------------------------------------------------
 
 
-def _node_parts(store, kind: str, target: str, records: list[dict[str, Any]], folder: Path
+def _node_parts(store, target: str, records: list[dict[str, Any]], folder: Path
                 ) -> list[Section | None]:
     from irpo_data.ops.lineage import log
 
@@ -194,8 +203,9 @@ def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: Path, titl
         return None
     path, boxes = plot_lineage(nodes, folder / "lineage.png", title)
     areas = [(anchor(b.id), b.label, (b.left, b.top, b.right, b.bottom)) for b in boxes]
-    body = (page.image(path, "the lineage graph of the versions and policies", "lineage")
-            + page.image_map("lineage", areas)
+    body = ('<div class="wide">'
+            + page.image(path, "the lineage graph of the versions and policies", "lineage")
+            + page.image_map("lineage", areas) + "</div>"
             + '<p class="note">Arrows run from parent to child, labelled with the operation '
               "that made the child. Click a box for its details (as <code>irpo-data show</code>"
               " gives them).</p>")

@@ -25,8 +25,11 @@ h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2e
 table { border-collapse: collapse; margin: .6em 0 1.2em; font-size: .92em; }
 th, td { border: 1px solid #ccc; padding: .25em .55em; text-align: right; }
 th { background: #f0f3f7; } td.text, th.text { text-align: left; }
+th.group { text-align: center; }
 tr.below td { background: #fde2e2; }
 img { max-width: 100%; height: auto; display: block; margin: .5em 0; }
+img[usemap] { max-width: none; }  /* links over it are in its own pixels: never scaled */
+div.wide { overflow-x: auto; }
 pre { background: #f6f6f6; padding: .6em; overflow-x: auto; font-size: .85em; }
 pre.commands { white-space: pre-wrap; overflow-wrap: anywhere; }
 td.text { white-space: nowrap; }
@@ -44,6 +47,8 @@ class Column:
     header: str
     text: Callable[[Any], str] = str
     align_left: bool = False
+    group: str = ""
+    """A header over this column and its neighbours of the same group."""
 
 
 @dataclass(frozen=True)
@@ -65,8 +70,7 @@ def number(fmt: str) -> Callable[[Any], str]:
 def table(columns: Sequence[Column], rows: Sequence[dict[str, Any]], row_class:
           Callable[[dict[str, Any]], str] | None = None, table_id: str | None = None) -> str:
     """An HTML table of ``rows``; every cell names its field and holds its exact value."""
-    head = "".join(f'<th class="{"text" if c.align_left else "num"}" scope="col">'
-                   f"{esc(c.header)}</th>" for c in columns)
+    head = _head(columns)
     body = []
     for row in rows:
         cls = row_class(row) if row_class else ""
@@ -76,7 +80,32 @@ def table(columns: Sequence[Column], rows: Sequence[dict[str, Any]], row_class:
             f"{c.text(row.get(c.key))}</td>" for c in columns)
         body.append(f'<tr class="{cls}">{cells}</tr>' if cls else f"<tr>{cells}</tr>")
     ident = f' id="{esc(table_id)}"' if table_id else ""
-    return f"<table{ident}><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    return f"<table{ident}><thead>{head}</thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _head(columns: Sequence[Column]) -> str:
+    """One header row, or two where columns are grouped (the group over its columns)."""
+    def th(c: Column, extra: str = "") -> str:
+        return (f'<th class="{"text" if c.align_left else "num"}" scope="col"{extra}>'
+                f"{esc(c.header)}</th>")
+
+    if not any(c.group for c in columns):
+        return f"<tr>{''.join(th(c) for c in columns)}</tr>"
+    top, below = [], []
+    n = 0
+    while n < len(columns):
+        c = columns[n]
+        if not c.group:
+            top.append(th(c, ' rowspan="2"'))
+            n += 1
+            continue
+        span = [x for x in columns[n:]]
+        span = span[:next((i for i, x in enumerate(span) if x.group != c.group), len(span))]
+        top.append(f'<th class="group" scope="colgroup" colspan="{len(span)}">'
+                   f"{esc(c.group)}</th>")
+        below += [th(x) for x in span]
+        n += len(span)
+    return f"<tr>{''.join(top)}</tr><tr>{''.join(below)}</tr>"
 
 
 def image(src: Path | str, alt: str, usemap: str | None = None) -> str:

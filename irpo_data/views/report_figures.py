@@ -47,7 +47,7 @@ def plot_demos(records: list[dict[str, Any]], out: str | Path) -> Path:
     _integer_iterations(a, ks)
     covered = [r["goals_covered"] for r in records]
     succeeded = [r.get("goals_succeeded") for r in records]
-    b.plot(ks, covered, marker="o", label="cells with a demo")
+    b.plot(ks, covered, marker="o", ms=11, mfc="none", mew=1.6, label="cells with a demo")
     if all(s is not None for s in succeeded):
         b.plot(ks, succeeded, marker="s", linestyle="--", label="cells with a successful demo")
     cells = records[0].get("goal_cells")
@@ -67,7 +67,7 @@ def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
     plt = _pyplot()
     pol = [r for r in records if r["iteration"] and r["iteration"] > 0]
     ks = [r["iteration"] for r in pol]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(11.3, 3.8))
     panels = (("success", "success rate (fraction of goals)", "Success"),
               ("return", "mean return", "Return"),
               ("length", "mean episode length (steps)", "Episode length"))
@@ -210,7 +210,7 @@ def plot_boost_lengths(boosts: list[tuple[int, dict[int, float], dict[int, float
     if not boosts:
         return None
     plt = _pyplot()
-    fig, axes = plt.subplots(1, len(boosts), figsize=(min(4.6 * len(boosts), 16) + 0.5, 4.4),
+    fig, axes = plt.subplots(1, len(boosts), figsize=(min(4.2 * len(boosts), 10.8) + 0.5, 4.4),
                              squeeze=False)
     for ax, (k, before, after) in zip(axes[0], boosts, strict=True):
         shared = sorted(set(before) & set(after))

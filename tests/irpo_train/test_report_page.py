@@ -48,6 +48,14 @@ def test_the_commands_of_a_lineage_name_each_op_and_its_parameters(filtered):
         next(x for x in lines if x.startswith("irpo-data filter")))  # oldest first
 
 
+def test_the_store_s_own_reports_folder_takes_a_page(filtered):
+    """`quickstart` writes its page into the store's reports/, made on first use."""
+    store, *_ = filtered
+    page = html_report(store, "short", store.root / "reports" / "short")
+    assert page == store.root / "reports" / "short" / "index.html" and page.is_file()
+    assert store.verify().ok
+
+
 def test_a_page_that_cannot_be_written_is_refused_whole(filtered, tmp_path):
     store, *_ = filtered
     (tmp_path / "file").write_text("x")
