@@ -167,3 +167,18 @@ def test_bad_report_targets_are_one_line(cycled, tmp_path, args, message):
     assert lines[-1].startswith("error: ") and message in lines[-1], lines
     assert "Traceback" not in out.output
     assert not (cycled.root / "inside").exists()
+
+
+def test_quickstart_ends_with_the_path_of_its_page(tmp_path, monkeypatch):
+    """The README's main job, at a tiny budget: its last line is the page it wrote."""
+    from irpo_train import cycle
+
+    tiny = cycle.CycleConfig(task="reach", iterations=1, goals=GOALS, preset="paper",
+                             total_timesteps=512, value_warmup_steps=256, bc_epochs=2,
+                             select_every=256)
+    monkeypatch.setattr(cycle, "quickstart_config", lambda: tiny)
+    out = runner.invoke(app, ["quickstart", "--store", str(tmp_path / "store")])
+    assert out.exit_code == 0, out.output
+    page = tmp_path / "store" / "reports" / "run-1" / "index.html"
+    assert out.stdout.strip().splitlines()[-1] == f"report: {page}"
+    assert 'id="iterations"' in page.read_text() and (page.parent / "lineage.png").is_file()
