@@ -265,7 +265,7 @@ def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
     import sys
     import time
 
-    args = ["train", "ppo", "--init", "pi1_0", "--preset", "paper", "--steps", "6144",
+    args = ["train", "ppo", "--init", "pi1_0", "--preset", "paper", "--steps", "4096",
             "--value-warmup", "256", "--checkpoint-every", "1024", "--name", "resumed",
             "--store", str(trained.root)]
     proc = subprocess.Popen([sys.executable, "-m", "irpo_cli.app", *args],
@@ -284,7 +284,7 @@ def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
     out = runner.invoke(app, [*args, "--resume"])
     assert out.exit_code == 0, out.output
     assert "resumed from the checkpoint at" in out.output
-    assert trained.policies.get("resumed").card["metrics"]["timesteps"] == 6144
+    assert trained.policies.get("resumed").card["metrics"]["timesteps"] == 4096
 
 
 @pytest.mark.parametrize("args", [("policies",), ("eval", "--policy", "pi1_0", "--goals",

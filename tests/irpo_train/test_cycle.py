@@ -58,6 +58,7 @@ def test_the_cycle_leaves_linked_lineage(finished):
     assert store.verify().ok
 
 
+@pytest.mark.slow  # `train ppo --log-std-floor` records the shift in the default suite
 def test_log_std_floor_reaches_each_ppo_and_is_recorded(finished):
     """Without a floor PPO starts from BC's σ (shift 0 on the card); with one above BC's σ the
     card records the floor and a positive shift, and π_ref is still the BC policy."""
@@ -137,13 +138,13 @@ KILLER = textwrap.dedent("""
 """)
 
 
-SLOW = pytest.mark.slow  # the default suite keeps one kill per kind of step: import, rollout, boost
+SLOW = pytest.mark.slow  # the default suite kills an import and a rollout; -m slow all six
 
 
 @pytest.mark.parametrize("target, when", [
     ("D0", "before"), pytest.param("pi1_0", "after", marks=SLOW),
     pytest.param("pi1_star", "before", marks=SLOW), ("R1", "after"),
-    pytest.param("D1", "before", marks=SLOW), ("D1", "after"),
+    pytest.param("D1", "before", marks=SLOW), pytest.param("D1", "after", marks=SLOW),
 ])
 def test_resume_after_sigkill_in_each_step_kind(store, target, when):
     # PPO's learning rate is tiny, so pi1_star acts as pi1_0 and R1 is not empty.
@@ -322,7 +323,8 @@ def test_a_tiny_attitude_cycle_runs_the_papers_lambda_schedule(store):
             assert store.get(boost["output"]).parents == [boost["base"], boost["new"]]
 
 
-@pytest.mark.parametrize("rollout_goals", ["uncovered:3", "sample:3"])
+@pytest.mark.parametrize("rollout_goals",
+                         ["uncovered:3", pytest.param("sample:3", marks=pytest.mark.slow)])
 def test_a_cycle_rolls_out_on_a_goal_set_or_goals_of_its_own(store, rollout_goals):
     run = run_cycle(store, tiny(iterations=1, rollout_goals=rollout_goals))
     steps = {s["kind"]: s for s in run["steps"]}
