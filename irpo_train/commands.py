@@ -184,9 +184,10 @@ def _train_command(store, entry: dict[str, Any], name: str | None, task: str | N
                      "--env-processes", hp.get("env_processes"),
                      "--train-goals", card.get("train_goals"),
                      "--select-every", selection.get("every", 0),
+                     "--select-goals", selection.get("select_goals"),
                      "--log-std-floor", hp.get("log_std_floor"),
                      "--seed", card.get("seed", hp.get("seed")), "--name", name)]
-    if selection:
+    if selection and not selection.get("select_goals"):  # a card made before it was recorded
         lines.append("# the checkpoints were scored on goals the card does not spell out: "
                      "pass the same --select-goals")
     return lines

@@ -47,3 +47,24 @@ def test_a_cycle_command_parses_back_to_its_config(config, monkeypatch, tmp_path
 def test_a_command_quotes_what_a_shell_would_split():
     assert command("filter", "v1", "--where", "success AND length < 40", "--limit", None) == (
         "irpo-data filter v1 --where 'success AND length < 40'")
+
+
+@pytest.mark.parametrize("selection, spelled", [
+    ({"every": 4096, "goals": 2, "select_goals": "keys:1,2"}, True),
+    ({"every": 4096, "goals": 2}, False),  # a card made before the goals were recorded
+])
+def test_a_ppo_command_names_the_goals_that_selected_its_checkpoint(selection, spelled):
+    from types import SimpleNamespace
+
+    from irpo_train.commands import _train_command
+
+    card = {"algo": "kl_ppo", "init": "pi1_0", "preset": "paper", "seed": 3,
+            "hyperparameters": {"kl_coef": 0.1, "total_timesteps": 8192}, "selection": selection}
+    store = SimpleNamespace(policies=SimpleNamespace(get=lambda _: SimpleNamespace(card=card)))
+    lines = _train_command(store, {"id": "p"}, "pi1_star", "reach")
+    words = shlex.split(lines[0])
+    assert words[words.index("--select-every") + 1] == "4096"
+    if spelled:
+        assert words[words.index("--select-goals") + 1] == "keys:1,2" and len(lines) == 1
+    else:
+        assert "--select-goals" not in words and "--select-goals" in lines[1]
