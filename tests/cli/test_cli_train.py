@@ -88,6 +88,7 @@ def test_rollout_then_log_shows_the_policy(trained):
     assert ("policy", "pi1_0") in kinds and ("version", "v1") in kinds
 
 
+@pytest.mark.slow  # the cycle's floor test records it in the default suite, at less cost
 def test_ppo_with_a_log_std_floor_records_the_shift(trained):
     out = run(trained, "train", "ppo", "--init", "pi1_0", "--steps", "256", "--value-warmup",
               "0", "--log-std-floor", "0", "--name", "floored")

@@ -58,7 +58,6 @@ def test_the_cycle_leaves_linked_lineage(finished):
     assert store.verify().ok
 
 
-@pytest.mark.slow  # `train ppo --log-std-floor` records the shift in the default suite
 def test_log_std_floor_reaches_each_ppo_and_is_recorded(finished):
     """Without a floor PPO starts from BC's σ (shift 0 on the card); with one above BC's σ the
     card records the floor and a positive shift, and π_ref is still the BC policy."""
@@ -138,12 +137,12 @@ KILLER = textwrap.dedent("""
 """)
 
 
-SLOW = pytest.mark.slow  # the default suite kills an import and a rollout; -m slow all six
+SLOW = pytest.mark.slow  # the default suite kills the first import; -m slow all six steps
 
 
 @pytest.mark.parametrize("target, when", [
     ("D0", "before"), pytest.param("pi1_0", "after", marks=SLOW),
-    pytest.param("pi1_star", "before", marks=SLOW), ("R1", "after"),
+    pytest.param("pi1_star", "before", marks=SLOW), pytest.param("R1", "after", marks=SLOW),
     pytest.param("D1", "before", marks=SLOW), pytest.param("D1", "after", marks=SLOW),
 ])
 def test_resume_after_sigkill_in_each_step_kind(store, target, when):
@@ -331,6 +330,7 @@ def test_a_cycle_rolls_out_on_a_goal_set_or_goals_of_its_own(store, rollout_goal
     assert steps["rollout"]["tried"] == 3 and steps["eval_ppo"]["metrics"]["tried"] == 11
 
 
+@pytest.mark.slow  # test_rollout.py checks the budget itself in the default suite
 def test_a_cycle_spends_a_step_budget_on_each_rollout(store):
     run = run_cycle(store, tiny(iterations=1, rollout_goals="uncovered", rollout_steps=60))
     steps = {s["kind"]: s for s in run["steps"]}
