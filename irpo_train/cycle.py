@@ -193,8 +193,9 @@ SELECT_GOALS_MAX = 256
 
 def quickstart_config() -> CycleConfig:
     """The README's main job: Reach, 3 iterations over 200 sampled goals, the ``authors``
-    preset (8 envs on 2 processes, reward normalisation, a separate warm-up) at budgets that
-    finish in under 10 minutes on 2 cores. PPO trains on the cycle's 200 cells and keeps its
+    preset (8 envs on 2 processes, reward normalisation, a separate warm-up) at small budgets
+    (about 12 minutes on 2 quiet cores, of which the checkpoint scoring on the 200 cells, in this
+    process, is about a third of each PPO step). PPO trains on the cycle's 200 cells and keeps its
     best checkpoint on them; BC runs 200 epochs (on ~5k steps, the card's 10 leave σ near its
     initial value, and the noisy policy then never reaches a 1 cm goal in training); the lr is
     2e-5 (the README says what 1e-4 did)."""
