@@ -102,10 +102,12 @@ def _plain(value: Any) -> str:
     return str(value)
 
 
-def rows_table(rows: list[dict[str, Any]], title: str | None = None) -> Table:
-    """A rich table of ``rows``: every cell literal text, wrapped rather than cut."""
+def rows_table(rows: list[dict[str, Any]], title: str | None = None,
+               columns: list[str] | None = None) -> Table:
+    """A rich table of ``rows``: every cell literal text, wrapped rather than cut; its
+    ``columns`` (default: the first row's keys) are shown even when there are no rows."""
     table = Table(title=printable(title) if title else None)
-    columns = list(rows[0]) if rows else []
+    columns = columns if columns is not None else list(rows[0]) if rows else []
     for c in columns:
         table.add_column(Text(printable(c)), overflow="fold")
     for r in rows:
@@ -165,15 +167,7 @@ def emit_rows(rows: list[dict[str, Any]], fmt: str, out: Path | None = None,
 
 def emit_preview(preview: Preview, out: Path | None = None) -> None:
     """A query's first rows as a table (the rows left out counted on stderr)."""
-    table = rows_table(preview.rows) if preview.rows else _header_only(preview.columns)
-    _print_shown(table, preview.total, out)
-
-
-def _header_only(columns: list[str]) -> Table:
-    table = Table()
-    for c in columns:
-        table.add_column(Text(printable(c)), overflow="fold")
-    return table
+    _print_shown(rows_table(preview.rows, columns=preview.columns), preview.total, out)
 
 
 def emit_record(record: dict[str, Any], fmt: str, out: Path | None = None,

@@ -17,7 +17,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from irpo_data.base.lazy import LazyModule
 from irpo_data.core.store import (
     DEFAULT_STORE,
     BrokenVersion,
@@ -28,9 +27,9 @@ from irpo_data.core.store import (
 )
 from irpo_data.core.version import Version
 
-pa = LazyModule("pyarrow")
-
 if TYPE_CHECKING:
+    import pyarrow as pa
+
     from irpo_data.base.sandbox import Preview, QueryLimits
     from irpo_data.core.integrity import GcResult, VerifyReport
 

@@ -132,8 +132,8 @@ def run_preview(con: duckdb.DuckDBPyConnection, sql: str, rows: int,
         columns, types = result.columns, [str(t).upper() for t in result.types]
         result.create(PREVIEW_TABLE)
         shown = ", ".join(
-            f"CAST({_quoted(c)} AS VARCHAR) AS {_quoted(c)}" if t.startswith(_AS_TEXT)
-            else _quoted(c) for c, t in zip(columns, types, strict=True))
+            f"CAST({quoted(c)} AS VARCHAR) AS {quoted(c)}" if t.startswith(_AS_TEXT)
+            else quoted(c) for c, t in zip(columns, types, strict=True))
         head = con.execute(f"SELECT {shown} FROM {PREVIEW_TABLE} LIMIT {int(rows)}").fetchall()
         (total,) = con.execute(f"SELECT count(*) FROM {PREVIEW_TABLE}").fetchone()
         con.execute(f"DROP TABLE {PREVIEW_TABLE}")
@@ -148,7 +148,8 @@ def run_preview(con: duckdb.DuckDBPyConnection, sql: str, rows: int,
         raise SqlRefused(f"SQL error: {_first_line(e)}") from None
 
 
-def _quoted(name: str) -> str:
+def quoted(name: str) -> str:
+    """A name as a DuckDB identifier (``"…"``, quotes doubled)."""
     return '"' + name.replace('"', '""') + '"'
 
 

@@ -22,6 +22,7 @@ from irpo_data.base.sandbox import (
     Preview,
     QueryLimits,
     lock_down,
+    quoted,
     run_preview,
     run_sandboxed,
     sql_path,
@@ -56,7 +57,7 @@ def connect(store: StoreCore, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn |
     for v in versions:
         try:
             v.check_files()
-            _check_segments_named(con, v)
+            tiles = _tiles_its_segments(con, store, v)
         except Corrupted as e:
             skipped.update({n: str(e) for n in v.names})
             continue
@@ -66,7 +67,7 @@ def connect(store: StoreCore, limits: QueryLimits = DEFAULT_LIMITS, warn: Warn |
             if why:
                 skipped[name] = why
             else:
-                _create_views(con, store, v, name)
+                _create_views(con, store, v, name, tiles)
     for name, why in skipped.items():
         warn(f"{name} is left out of sql: {why}")
     load_rows(con, "versions", _versions_table(readable))
@@ -128,12 +129,11 @@ def _schema_clash(con: duckdb.DuckDBPyConnection, name: str) -> str | None:
     return None
 
 
-def _quote(name: str) -> str:
-    return '"' + name.replace('"', '""') + '"'
-
-
-def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, name: str) -> None:
-    schema = _quote(name)
+def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, name: str,
+                  tiles: bool) -> None:
+    """Schema ``name`` with its ``episodes`` and ``steps`` views; ``tiles``: the episodes cover
+    each row of their segments once, so ``steps`` reads the segments without a join."""
+    schema = quoted(name)
     con.execute(f"CREATE SCHEMA {schema}")
     con.execute(
         f"CREATE VIEW {schema}.episodes AS SELECT * FROM read_parquet("
@@ -141,7 +141,7 @@ def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, 
     )
     paths = [store.segment_path(s) for s in v.manifest["segments"]]
     files = "[" + ", ".join(sql_path(p) for p in paths) + "]"
-    if _tiles_its_segments(con, v, paths):  # every row of its segments, once: no join needed
+    if tiles:
         con.execute(f"CREATE VIEW {schema}.steps AS SELECT * FROM read_parquet({files})")
         return
     seg_dir = str((store.root / "segments").resolve()).replace("'", "''")
@@ -157,27 +157,26 @@ def _create_views(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version, 
     )
 
 
-def _tiles_its_segments(con: duckdb.DuckDBPyConnection, v: Version, paths) -> bool:
-    """The version's episodes cover each row of its segments exactly once (DuckDB reads the
-    episodes file and the segments' row counts)."""
+def _tiles_its_segments(con: duckdb.DuckDBPyConnection, store: StoreCore, v: Version
+                        ) -> bool:
+    """Whether the version's episodes cover each row of its segments exactly once, from one
+    read of its episodes file by DuckDB and the segments' row counts. Raises
+    :class:`Corrupted` if the file names a segment its manifest does not
+    (:meth:`Version.episodes` then names file and versions)."""
     episodes = sql_path(v.folder / "episodes.parquet")
-    n, starts = con.execute(f"SELECT count(*), count(DISTINCT (segment, row_start)) "
-                            f"FROM read_parquet({episodes})").fetchone()
-    files = "[" + ", ".join(sql_path(p) for p in paths) + "]"
+    n, starts, named = con.execute(
+        f"SELECT count(*), count(DISTINCT (segment, row_start)), list(DISTINCT segment) "
+        f"FROM read_parquet({episodes})").fetchone()
+    if not set(named or []) <= set(v.manifest["segments"]):
+        v.episodes()
+        raise Corrupted(f"{v.label}: its episodes name segments its manifest does not")
+    files = ", ".join(sql_path(store.segment_path(s)) for s in v.manifest["segments"])
     (rows,) = con.execute(
-        f"SELECT coalesce(sum(num_rows), 0) FROM parquet_file_metadata({files})").fetchone()
+        f"SELECT coalesce(sum(num_rows), 0) FROM parquet_file_metadata([{files}])").fetchone()
     return starts == n and rows == v.manifest["steps"]
 
 
-def _check_segments_named(con: duckdb.DuckDBPyConnection, v: Version) -> None:
-    """Raise :class:`Corrupted` if the episodes file names a segment its manifest does not
-    (read by DuckDB; :meth:`Version.episodes` then raises, naming file and versions)."""
-    episodes = sql_path(v.folder / "episodes.parquet")
-    named = {s for (s,) in con.execute(
-        f"SELECT DISTINCT segment FROM read_parquet({episodes})").fetchall()}
-    if not named <= set(v.manifest["segments"]):
-        v.episodes()
-        raise Corrupted(f"{v.label}: its episodes name segments its manifest does not")
+ROWS_BOUND = 2000  # load_rows binds up to this many rows as structs, more through Arrow
 
 
 def load_rows(con: duckdb.DuckDBPyConnection, name: str, table: Rows) -> None:
@@ -195,9 +194,6 @@ def load_rows(con: duckdb.DuckDBPyConnection, name: str, table: Rows) -> None:
     con.register("irpo_rows", source)
     con.execute(f"INSERT INTO {name} BY NAME SELECT * FROM irpo_rows")
     con.unregister("irpo_rows")
-
-
-ROWS_BOUND = 2000
 
 
 def _versions_table(versions: list[Version]) -> Rows:
