@@ -227,11 +227,12 @@ def _coverage_section(store, versions, folder: Path) -> Section | None:
 
 
 def _difficulty_section(versions, folder: Path) -> Section | None:
-    from irpo_data.views.report_figures import plot_difficulty_by_iteration
+    from irpo_data.views.plots import difficulty_chart
 
     if not versions:
         return None
-    path = plot_difficulty_by_iteration(versions, folder / "difficulty.png")
+    path = difficulty_chart(versions, folder / "difficulty.png", size=(11, 4.5),
+                            title="Goal difficulty of the demos in D_k (paper Fig. 3)")
     body = (page.image(path, "histogram of goal difficulty per iteration") if path else
             '<p class="note">The task defines no goal difficulty.</p>')
     return Section("difficulty", "Goal difficulty", body)

@@ -60,28 +60,41 @@ def plot_coverage(version: Version, out: str | Path) -> Path:
 def plot_difficulty(versions: list[Version], out: str | Path, bins: int = 10) -> Path:
     """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a/3b), with
     the whole grid's histogram ("all goals") for reference."""
-    from irpo_data.ops.stats import difficulty_histogram
-
-    hists = [difficulty_histogram(v, bins) for v in versions]
-    if any(h is None for h in hists):
+    path = difficulty_chart([(v.label, v) for v in versions], out, bins, size=(7, 4.2),
+                            title="Goal difficulty of the versions' demos (paper Fig. 3)")
+    if path is None:
         raise InvalidData(f"task {versions[0].task!r} defines no goal difficulty "
                           "(or a version has no goals)")
+    return path
+
+
+def difficulty_chart(versions: list[tuple[str, Version]], out: str | Path, bins: int = 10, *,
+                     size: tuple[float, float], title: str) -> Path | None:
+    """Each labelled version's goals over goal difficulty (paper Eq. 11, Fig. 3a/3b), side by
+    side, the grid's own histogram ("all goals") on the right axis; None where the task
+    defines no difficulty (or a version has no goals)."""
+    from irpo_data.ops.stats import difficulty_histogram
+
+    hists = [difficulty_histogram(v, bins) for _, v in versions]
+    if not hists or any(h is None for h in hists):
+        return None
     edges = np.array(hists[0]["edges"])
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = plt.subplots(figsize=size)
     width = (edges[1] - edges[0]) / (len(versions) + 1)
-    for n, (v, h) in enumerate(zip(versions, hists, strict=True)):
+    for n, ((label, _), h) in enumerate(zip(versions, hists, strict=True)):
         ax.bar(edges[:-1] + (n + 0.5) * width, h["counts"], width=width, align="edge",
-               label=v.label)
+               label=label)
     ax.set_xlabel("goal difficulty d(g) (unitless: higher is farther from the start)")
     ax.set_ylabel("goals with a demo (count)")
-    ax.set_title("Goal difficulty of the versions' demos (paper Fig. 3)")
+    ax.yaxis.get_major_locator().set_params(integer=True)
+    ax.set_title(title)
     grid_ax = ax.twinx()  # the grid's own counts are orders of magnitude larger
     grid_ax.stairs(hists[0]["all_goals"], edges, color="gray", label="all goals (right axis)")
     grid_ax.set_ylabel("cells of the grid (count)")
     lines = ax.get_legend_handles_labels()
     grid_lines = grid_ax.get_legend_handles_labels()
-    ax.legend(lines[0] + grid_lines[0], lines[1] + grid_lines[1])
+    ax.legend(lines[0] + grid_lines[0], lines[1] + grid_lines[1], loc="upper left")
     return _save(fig, out)
 
 

@@ -161,35 +161,6 @@ def _strip(grid: GoalGrid, keys: np.ndarray, new: np.ndarray) -> np.ndarray:
     return state
 
 
-def plot_difficulty_by_iteration(versions: list[tuple[str, Version]], out: str | Path,
-                                 bins: int = 10) -> Path | None:
-    """Goals of each D_k over goal difficulty (paper Fig. 3a/3b), the grid's own histogram
-    ("all goals") on the right axis; None where the task defines no difficulty."""
-    from irpo_data.ops.stats import difficulty_histogram
-
-    hists = [difficulty_histogram(v, bins) for _, v in versions]
-    if not hists or any(h is None for h in hists):
-        return None
-    edges = np.array(hists[0]["edges"])
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(11, 4.5))
-    width = (edges[1] - edges[0]) / (len(versions) + 1)
-    for n, ((label, _), h) in enumerate(zip(versions, hists, strict=True)):
-        ax.bar(edges[:-1] + (n + 0.5) * width, h["counts"], width=width, align="edge",
-               label=label)
-    ax.set_xlabel("goal difficulty d(g) (unitless: higher is farther from the start)")
-    ax.set_ylabel("goals with a demo (count)")
-    ax.yaxis.get_major_locator().set_params(integer=True)
-    grid_ax = ax.twinx()  # the grid's own counts are orders of magnitude larger
-    grid_ax.stairs(hists[0]["all_goals"], edges, color="gray", label="all goals (right axis)")
-    grid_ax.set_ylabel("cells of the grid (count)")
-    lines = ax.get_legend_handles_labels()
-    grid_lines = grid_ax.get_legend_handles_labels()
-    ax.legend(lines[0] + grid_lines[0], lines[1] + grid_lines[1], loc="upper left")
-    ax.set_title("Goal difficulty of the demos in D_k (paper Fig. 3)")
-    return _save(fig, out)
-
-
 def cell_lengths(version: Version) -> dict[int, float]:
     """Mean demo length of each goal cell of ``version`` (goal key → steps)."""
     eps = version.episodes()

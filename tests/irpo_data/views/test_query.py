@@ -98,6 +98,26 @@ def test_difficulty_histogram_on_attitude(store):
     assert sum(hist["all_goals"]) == 50715
 
 
+def test_the_difficulty_chart_is_drawn_for_a_version_and_for_labelled_iterations(store, tmp_path):
+    from PIL import Image
+
+    from irpo_data.task.card import load_task
+    from irpo_data.views.plots import difficulty_chart, plot_difficulty
+    from tests.factories import goal_episode
+
+    goals = load_task("attitude").grid.centers([0, 100, 25000])
+    v = store.ingest([goal_episode(g, 5, seed=i) for i, g in enumerate(goals)],
+                     task="attitude", op="test")
+    one = plot_difficulty([v], tmp_path / "one.png")
+    many = difficulty_chart([("D_0", v), ("D_1", v)], tmp_path / "many.png", size=(11, 4.5),
+                            title="per iteration")
+    assert Image.open(one).size[0] > 0 and Image.open(many).size[0] > Image.open(one).size[0]
+    reach = reach_version(store, [(1, 5)])
+    assert difficulty_chart([("D_0", reach)], tmp_path / "none.png", size=(7, 4),
+                            title="t") is None
+    assert not (tmp_path / "none.png").exists()
+
+
 def test_the_sandbox_does_not_open_duckdbs_temp_directory(two_versions, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / ".tmp").mkdir()
