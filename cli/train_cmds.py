@@ -256,6 +256,9 @@ def train_ppo(
         "(default: --train-goals, else sample:32, twice the authors' 16)",
         show_default=False)] = None,
     log_std_floor: FloorOpt = None,
+    workers: Annotated[int, typer.Option(
+        "--workers", help="Processes that run the checkpoint scores' episodes (the scores "
+        "do not depend on it).")] = 1,
     checkpoint_every: CkptOpt = None,
     resume: Annotated[bool, typer.Option(
         "--resume", help="Continue this run (same --init and settings) from its last "
@@ -280,7 +283,7 @@ def train_ppo(
                              select_every=select_every,
                              select_goals=select_goals or train_goals or _select_default(
                                  s, init, task),
-                             log_std_floor=log_std_floor,
+                             log_std_floor=log_std_floor, select_workers=workers,
                              resume=resume, notify=lambda m: err_console.print(m),
                              train_goals=train_goals, log=log,
                              callback=_ppo_bar())

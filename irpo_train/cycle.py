@@ -96,7 +96,7 @@ class CycleConfig:
     seed + k until this many env steps are spent (the last episode may cross it); π_k* is then
     evaluated apart, on the cycle's goals. None: every rollout goal is tried."""
     workers: int = 1
-    """Environment processes for rollouts."""
+    """Environment processes for rollouts, evaluations and PPO's checkpoint scores."""
     seed: int = 0
     """Seeds goal sampling, episodes and trainers."""
     device: str = "cpu"
@@ -305,6 +305,8 @@ class _Runner:
         self.task = Task.of(config.task)  # resolved once, passed to every step
         self.notify, self.progress = notify, progress
         self.done = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+        self.start_scores: dict[int, dict[str, Any]] = {}
+        """π_k^0's metrics on the cycle's goals, as PPO's checkpoint selection scored them."""
 
     def name(self, k: int, kind: str) -> str:
         labels = {"bc": f"pi{k}_0", "ppo": f"pi{k}_star", "rollout": f"R{k}", "boost": f"D{k}",
@@ -343,7 +345,7 @@ class _Runner:
         for k in range(1, c.iterations + 1):
             bc = self.step(k, "bc", lambda k=k, d=dataset: self.bc(k, d))["output"]
             ppo = self.step(k, "ppo", lambda k=k, p=bc: self.ppo(k, p))["output"]
-            self.step(k, "eval_bc", lambda k=k, p=bc: self.evaluate(p, f"eval_bc {k}"))
+            self.step(k, "eval_bc", lambda k=k, p=bc: self.evaluate_start(k, p))
             rolled = self.step(k, "rollout", lambda k=k, p=ppo, d=dataset:
                                self.rollout(k, p, d))
             if c.rollout_goals == "cycle" and c.rollout_steps is None:
@@ -399,6 +401,8 @@ class _Runner:
             found = train_ppo_from(self.store, init, self.task, name=name, preset=c.preset,
                                    train_goals=self.train_goals(), select_every=c.select_every,
                                    select_goals=c.select_keys(self.task),
+                                   select_workers=c.workers, select_seed=c.seed,
+                                   on_start_score=lambda m, k=k: self.start_scores.update({k: m}),
                                    callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
                                    notify=self.notify, **c.ppo_overrides(k)).id
@@ -419,6 +423,22 @@ class _Runner:
                                      workers=c.workers, progress=bar, run=self.run_file["id"],
                                      step=step)
         return {"policy": policy, "metrics": result}
+
+    def evaluate_start(self, k: int, policy: str) -> dict[str, Any]:
+        """π_k^0's evaluation on the cycle's goals. PPO's selection scored π_k^0 first, on the
+        same goals in the same order with the same seed and deterministic actions: when that
+        score is at hand (this process ran the PPO step), it is this evaluation, recorded as
+        such, and the episodes are not run again."""
+        c = self.config
+        metrics = self.start_scores.get(k)
+        same_goals = (c.select_goals == "cycle" and c.select_keys(self.task) == "keys:" + ",".join(
+            str(int(x)) for x in self.task.goal_keys(c.goals, c.seed)))
+        if metrics is None or not same_goals:
+            return self.evaluate(policy, f"eval_bc {k}")
+        self.store.record_eval(policy=policy, task=c.task, goals=c.goals, seed=c.seed,
+                               metrics=metrics, run=self.run_file["id"], step=f"eval_bc {k}")
+        return {"policy": policy, "metrics": metrics | {"policy": policy, "task": c.task},
+                "episodes_of": "selection"}
 
     def rollout_goals(self, k: int, dataset: str) -> str:
         """The goals of D'_k: the cycle's, a goal set of D_{k-1} (:mod:`irpo_data.ops.goalsets`),

@@ -206,7 +206,8 @@ class Rebuilder:
                               name=self._free_name(rec), preset=preset,
                               train_goals=c.get("train_goals"),
                               select_every=int(selection.get("every", 0)) if select else 0,
-                              select_goals=select or "sample:128", checkpoint_dir=folder,
+                              select_goals=select or "sample:128",
+                              select_seed=selection.get("seed"), checkpoint_dir=folder,
                               callback=self.reporter.ppo(f"PPO {rec.label}"),
                               log=_log_of(c), **hyper).id
 

@@ -79,8 +79,46 @@ class PolicyActor:
         from irpo_train.spaces import flatten_obs
 
         flat = flatten_obs(obs) if isinstance(obs, dict) else obs
+        if self.deterministic and _plain_mean(self.policy):
+            return _mean_action(self.policy, flat)
         action, _ = self.policy.predict(flat, deterministic=self.deterministic)
         return action
+
+
+def _plain_mean(policy) -> bool:
+    """Whether ``policy``'s deterministic action is its Gaussian's mean clipped to a Box (no
+    tanh squashing): then :func:`_mean_action` computes it without ``predict``'s overhead."""
+    from gymnasium import spaces
+    from stable_baselines3.common.distributions import (
+        DiagGaussianDistribution,
+        StateDependentNoiseDistribution,
+    )
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    return (type(policy) is ActorCriticPolicy and isinstance(policy.action_space, spaces.Box)
+            and isinstance(policy.observation_space, spaces.Box) and not policy.squash_output
+            and isinstance(policy.action_dist, DiagGaussianDistribution
+                           | StateDependentNoiseDistribution))
+
+
+def _mean_action(policy, obs: np.ndarray) -> np.ndarray:
+    """``policy.predict(obs, deterministic=True)[0]`` for one observation, bit for bit, by the
+    same operations (features, actor latent, action net, clip) without building the action
+    distribution, which costs more than the network here."""
+    import torch as th
+    from stable_baselines3.common.policies import BaseModel
+
+    policy.set_training_mode(False)
+    x = th.as_tensor(np.array(obs).reshape((-1, *policy.observation_space.shape)),
+                     device=policy.device).float()
+    with th.no_grad():
+        latent = policy.mlp_extractor.forward_actor(
+            BaseModel.extract_features(policy, x, policy.pi_features_extractor))
+        mean = policy.action_net(latent)
+    action = mean.cpu().numpy().reshape((-1, *policy.action_space.shape))
+    action = np.clip(action, policy.action_space.low, policy.action_space.high)
+    return action.squeeze(axis=0) if np.ndim(obs) == len(policy.observation_space.shape) \
+        else action
 
 
 def make_actor(task: Task, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:

@@ -29,15 +29,20 @@ class BestCheckpoint(BaseCallback):
     :param every: env steps between evaluations (≥ 1).
     :param goals: ``sample:N``, ``grid`` or ``keys:…`` of the task's grid.
     :param seed: seeds the goal sample and each episode.
+    :param workers: processes that run the scoring episodes (1: this process; more: a
+        :class:`irpo_train.scoring.ScorePool`, the same scores).
     """
 
     def __init__(self, task: Task | str, every: int, goals: str = "sample:128",
-                 seed: int = 0) -> None:
+                 seed: int = 0, workers: int = 1) -> None:
         super().__init__()
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         self.task, self.every, self.seed = Task.of(task), int(every), int(seed)
-        self.goals = goals
+        from irpo_train.rollout import check_workers
+
+        check_workers(workers)
+        self.goals, self.workers = goals, int(workers)
         self.keys = self.task.goal_keys(goals, seed)
         self.history: list[dict[str, Any]] = []
         self.best: tuple[float, float] | None = None
@@ -45,19 +50,36 @@ class BestCheckpoint(BaseCallback):
         self.best_timesteps: int | None = None
         self._next = 0
         self._env = None
+        self._pool = None
         self._probe: np.ndarray | None = None
+        self.start_metrics: dict[str, Any] | None = None
+        """The first candidate's :func:`irpo_train.metrics.summarise` when its actor is π_ref's
+        (the warm-up trains only V and σ): an evaluation of π^0 on ``keys`` with ``seed``."""
+
+    def _episodes(self) -> list:
+        """The policy's deterministic episode of each selection goal (None: diverged)."""
+        from irpo_train.rollout import PolicyActor, run_goals
+
+        if self.workers > 1:
+            from irpo_train.scoring import ScorePool
+
+            self._pool = self._pool or ScorePool(self.task, self.workers)
+            runs = self._pool.run(self.model.policy, self.keys, self.seed)
+        else:
+            if self._env is None:
+                self._env = self.task.make_env()
+            actor = PolicyActor(self.model.policy, deterministic=True)  # predict(): eval mode
+            runs = run_goals(self._env, actor, self.task.card, self.keys, self.seed)
+        return [ep for _, ep in runs]
 
     def _score(self) -> None:
         from irpo_train.metrics import summarise
-        from irpo_train.rollout import PolicyActor, run_goals
 
-        if self._env is None:
-            self._env = self.task.make_env()
-        actor = PolicyActor(self.model.policy, deterministic=True)  # predict(): eval mode
-        runs = run_goals(self._env, actor, self.task.card, self.keys, self.seed)
-        episodes = [ep for _, ep in runs]
+        episodes = self._episodes()
         kept = [ep for ep in episodes if ep is not None]
         summary = summarise(kept, len(episodes))
+        if not self.history and _actor_is_reference(self.model):
+            self.start_metrics = summary
         ret = summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
         score = (ret, summary["success_rate"] or 0.0)
         if self._probe is None:  # the states π^0's episodes visit, the same at every point
@@ -92,9 +114,16 @@ class BestCheckpoint(BaseCallback):
             self._score()
         if self.best_state is not None:
             self.model.policy.load_state_dict(self.best_state)
+        self.close()
+
+    def close(self) -> None:
+        """Close the scoring environment or processes (a run stopped early calls it too)."""
         if self._env is not None:
             self._env.close()
             self._env = None
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
 
     def checkpoint_state(self) -> tuple[dict[str, Any], dict[str, Any]]:
         """What a PPO checkpoint keeps of the selection: (JSON values, tensors)."""
@@ -123,7 +152,7 @@ class BestCheckpoint(BaseCallback):
         """What the policy card records: the rule, the goals it scores on (``select_goals``,
         what a rebuild reruns), the curve, the step chosen and whether that is π^0's."""
         return {"rule": "best mean return of deterministic episodes", "every": self.every,
-                "goals": int(len(self.keys)), "select_goals": self.goals,
+                "goals": int(len(self.keys)), "select_goals": self.goals, "seed": self.seed,
                 "chosen_timesteps": self.best_timesteps,
                 "kept_start": self.kept_start(), "curve": self.history}
 
@@ -178,6 +207,15 @@ def policy_statistics(model, states: np.ndarray) -> dict[str, Any]:
     return {"sigma_median": float(dist.scale.median()), "mu_abs_mean": float(dist.loc.abs().mean()),
             "kl_to_ref": float(per_dim.mean()), "kl_to_ref_per_dim": per_dim.tolist(),
             "kl_coef": float(model.current_kl_coef()), "entropy": float(entropy)}
+
+
+def _actor_is_reference(model) -> bool:
+    """Whether π's deterministic actions are π_ref's: every weight but V(s)'s and log σ equal."""
+    from irpo_train.kl_ppo import is_value_param
+
+    ref = model.ref_policy.state_dict()
+    return all(th.equal(v, ref[k]) for k, v in model.policy.state_dict().items()
+               if not is_value_param(k) and k != "log_std")
 
 
 def _dim(dist, i: int):

@@ -137,6 +137,9 @@ def train_ppo_from(
     callback=None,
     select_every: int = 0,
     select_goals: str = "sample:128",
+    select_workers: int = 1,
+    select_seed: int | None = None,
+    on_start_score: Callable[[dict[str, Any]], None] | None = None,
     preset: str | None = None,
     train_goals: str | None = None,
     checkpoint_dir=None,
@@ -151,7 +154,10 @@ def train_ppo_from(
     ``train_goals`` (``sample:N``, ``grid``, ``keys:…``): training episodes draw their goals
     from those cells' centres; None: from the env's own goal distribution.
     ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
-    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`); 0 keeps the last.
+    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`), its episodes seeded by
+    ``select_seed`` (None: the run's seed) and run in ``select_workers`` processes; 0 keeps the
+    last. ``on_start_score`` hears the first candidate's metrics when they are an evaluation
+    of ``init`` itself (its actor unchanged by the warm-up; not on a resumed run).
     With ``checkpoint_every`` > 0 the run saves its state in ``checkpoint_dir`` (default: a
     folder under ``<store>/checkpoints/`` named by the run's inputs); ``resume`` continues from
     it, else a checkpoint left there is discarded. The checkpoint is removed once the policy is
@@ -177,7 +183,9 @@ def train_ppo_from(
     if select_every:
         from irpo_train.selection import BestCheckpoint
 
-        selector = BestCheckpoint(task, select_every, select_goals, seed=config.seed or 0)
+        seed = (config.seed or 0) if select_seed is None else select_seed
+        selector = BestCheckpoint(task, select_every, select_goals, seed=seed,
+                                  workers=select_workers)
     goals = task.goal_centres(train_goals, config.seed or 0)
     env = make_training_env(task, config.n_envs, config.env_processes,
                             normalize_reward=config.normalize_reward, gamma=config.gamma,
@@ -211,6 +219,10 @@ def train_ppo_from(
         normalizer = normalizer_state(model.env)
     finally:
         env.close()
+        if selector is not None:
+            selector.close()
+    if selector is not None and selector.start_metrics is not None and on_start_score:
+        on_start_score(selector.start_metrics)
     if selector is not None and selector.kept_start():
         notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on the "
                f"{len(selector.keys)} selection goals: the policy keeps π^0's actor")

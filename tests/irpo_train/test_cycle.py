@@ -58,6 +58,22 @@ def test_the_cycle_leaves_linked_lineage(finished):
     assert store.verify().ok
 
 
+def test_pi0s_evaluation_is_its_first_checkpoint_score_and_equals_a_fresh_evaluation(finished):
+    from irpo_train.train import evaluate_policy
+
+    store, run = finished
+    steps = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+    for k in (1, 2):
+        step = steps[(k, "eval_bc")]
+        assert step["episodes_of"] == "selection"
+        again = evaluate_policy(store, steps[(k, "bc")]["output"], "reach", GOALS, seed=0)
+        assert step["metrics"] == again
+        ppo = store.policies.get(steps[(k, "ppo")]["output"])
+        first = ppo.card["selection"]["curve"][0]
+        assert (first["return_mean"], first["success_rate"]) == (again["return_mean"],
+                                                                 again["success_rate"])
+
+
 def test_log_std_floor_reaches_each_ppo_and_is_recorded(finished):
     """Without a floor PPO starts from BC's σ (shift 0 on the card); with one above BC's σ the
     card records the floor and a positive shift, and π_ref is still the BC policy."""

@@ -126,3 +126,25 @@ def test_selection_never_returns_a_policy_scored_below_pi0_and_says_when_it_kept
     assert selection["kept_start"] == (kept is start)
     assert selection["kept_start"]  # lr 0.05 wrecks every update: π^0 is kept
     assert any("no checkpoint scored above π^0" in m for m in heard) == selection["kept_start"]
+
+
+def test_scores_in_worker_processes_equal_the_scores_in_this_process(bc_policy):
+    import torch
+
+    from irpo_train.policy_io import load_policy
+
+    store, bc = bc_policy
+    runs = [train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1024,
+                           value_warmup_steps=256, learning_rate=1e-3, select_every=512,
+                           select_goals=SCORED, select_workers=workers)
+            for workers in (1, 2)]
+    one, two = (r.card["selection"] for r in runs)
+    assert len(one["curve"]) == 3 and one["curve"] == two["curve"]
+    assert one["chosen_timesteps"] == two["chosen_timesteps"]
+    weights = [load_policy(r.folder).state_dict() for r in runs]
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_scoring_workers_out_of_range_are_refused():
+    with pytest.raises(InvalidData, match="--workers must be between 1"):
+        BestCheckpoint("reach", 512, workers=0)
