@@ -305,8 +305,9 @@ class _Runner:
         self.task = Task.of(config.task)  # resolved once, passed to every step
         self.notify, self.progress = notify, progress
         self.done = {(s["iteration"], s["kind"]): s for s in run["steps"]}
-        self.start_scores: dict[int, dict[str, Any]] = {}
-        """π_k^0's metrics on the cycle's goals, as PPO's checkpoint selection scored them."""
+        self.scored: dict[int, tuple[dict[str, Any] | None, Any]] = {}
+        """Per iteration, what PPO's checkpoint selection ran on the cycle's goals (this
+        process only): π_k^0's metrics and the kept checkpoint's episodes (or None)."""
 
     def name(self, k: int, kind: str) -> str:
         labels = {"bc": f"pi{k}_0", "ppo": f"pi{k}_star", "rollout": f"R{k}", "boost": f"D{k}",
@@ -402,7 +403,7 @@ class _Runner:
                                    train_goals=self.train_goals(), select_every=c.select_every,
                                    select_goals=c.select_keys(self.task),
                                    select_workers=c.workers, select_seed=c.seed,
-                                   on_start_score=lambda m, k=k: self.start_scores.update({k: m}),
+                                   on_selection=lambda sel, k=k: self.keep_scores(k, sel),
                                    callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
                                    notify=self.notify, **c.ppo_overrides(k)).id
@@ -424,16 +425,22 @@ class _Runner:
                                      step=step)
         return {"policy": policy, "metrics": result}
 
+    def keep_scores(self, k: int, selection) -> None:
+        """Keep what PPO's selection ran, when it ran on the cycle's own goals in their order
+        (with the cycle's seed and deterministic actions, as the evaluations and rollouts)."""
+        c = self.config
+        cells = "keys:" + ",".join(str(int(x)) for x in self.task.goal_keys(c.goals, c.seed))
+        if c.select_goals == "cycle" and c.select_keys(self.task) == cells:
+            self.scored[k] = (selection.start_metrics, selection.best_rollout())
+
     def evaluate_start(self, k: int, policy: str) -> dict[str, Any]:
         """π_k^0's evaluation on the cycle's goals. PPO's selection scored π_k^0 first, on the
-        same goals in the same order with the same seed and deterministic actions: when that
-        score is at hand (this process ran the PPO step), it is this evaluation, recorded as
-        such, and the episodes are not run again."""
+        same goals: when that score is at hand (this process ran the PPO step and the warm-up
+        left π_k^0's actor as it was), it is this evaluation, recorded as such, and the
+        episodes are not run again."""
         c = self.config
-        metrics = self.start_scores.get(k)
-        same_goals = (c.select_goals == "cycle" and c.select_keys(self.task) == "keys:" + ",".join(
-            str(int(x)) for x in self.task.goal_keys(c.goals, c.seed)))
-        if metrics is None or not same_goals:
+        metrics = self.scored.get(k, (None, None))[0]
+        if metrics is None:
             return self.evaluate(policy, f"eval_bc {k}")
         self.store.record_eval(policy=policy, task=c.task, goals=c.goals, seed=c.seed,
                                metrics=metrics, run=self.run_file["id"], step=f"eval_bc {k}")
@@ -470,12 +477,15 @@ class _Runner:
         # single-goal tasks report no success: their D'_k is every episode, boosted by return
         keep = "successful" if self.task.grid is not None else "all"
         total = len(self.task.goal_keys(goals, c.seed, self.store))
+        # the kept checkpoint's episodes on the cycle's goals are this rollout's, when at hand
+        ran = self.scored.get(k, (None, None))[1] if goals == c.goals and \
+            c.rollout_steps is None else None
         with self.progress.rollout(f"rollout {k}", total) as bar:
             version, stats, metrics = record_evaluated(
                 self.store, self.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
                 like=self.store.get(dataset).spec, max_steps=c.rollout_steps,
-                order_seed=c.seed + k)
+                order_seed=c.seed + k, ran=ran)
         if goals == c.goals and c.rollout_steps is None:  # else eval_ppo evaluates apart
             self.store.record_eval(policy=rec.id, task=c.task, goals=c.goals, seed=c.seed,
                                    metrics=metrics, run=self.run_file["id"],
@@ -483,7 +493,7 @@ class _Runner:
         metrics |= {"policy": rec.id, "task": c.task}
         return {"output": version.id if version else None, "name": name, "policy": policy,
                 "tried": stats.tried, "succeeded": stats.succeeded, "env_steps": stats.steps,
-                "metrics": metrics}
+                "metrics": metrics, **({"episodes_of": "selection"} if ran else {})}
 
     def boost(self, k: int, dataset: str, rolled: str | None) -> dict[str, Any]:
         name = self.name(k, "boost")

@@ -8,6 +8,7 @@ A demonstrator that diverges (a non-finite observation) has its episode dropped 
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -444,6 +445,18 @@ def record_play(store, task: Task | str, episodes: int, seconds: float, *, seed:
     return version, result.stats
 
 
+def _already_ran(ran: RolloutResult, keys, spec: ActorSpec, max_steps: int | None
+                 ) -> RolloutResult:
+    """A copy of ``ran`` once it is checked to be every goal of ``keys``, in their order, run
+    by a deterministic actor without a step budget."""
+    order, got = [int(k) for k in keys], set(ran.goal_keys)
+    if (max_steps is not None or not spec.deterministic or ran.stats.tried != len(order)
+            or [k for k in order if k in got] != list(ran.goal_keys)):
+        raise InvalidData("episodes already run stand for a rollout only of every goal, in "
+                          "order, by a deterministic actor without a step budget")
+    return RolloutResult(list(ran.episodes), list(ran.goal_keys), copy.copy(ran.stats))
+
+
 def _cast_like(ep: Episode, spec: dict[str, Any]) -> Episode:
     """``ep`` with its observations, actions and rewards in the dtypes of step schema ``spec``."""
     def cast(a: np.ndarray, field: dict[str, Any]) -> np.ndarray:
@@ -487,6 +500,7 @@ def record_evaluated(
     evaluate: bool = True,
     max_steps: int | None = None,
     order_seed: int | None = None,
+    ran: RolloutResult | None = None,
 ):
     """Roll out ``spec`` on the goals, commit the kept episodes as a new version, and (with
     ``evaluate``) summarise every episode (``irpo_train.metrics.summarise``: success rate,
@@ -500,6 +514,10 @@ def record_evaluated(
     ``order_seed`` (default ``seed``) until it is spent (:func:`rollout`), and the metrics cover
     the goals tried.
 
+    ``ran``: these goals' episodes, already run by the same deterministic actor with the same
+    seed (:meth:`irpo_train.selection.BestCheckpoint.best_rollout`, as :func:`rollout` with
+    ``keep="all"`` gives them): committed as they are instead of being run again.
+
     Returns ``(version or None, stats, metrics or None)``."""
     from irpo_train.metrics import summarise
 
@@ -509,8 +527,14 @@ def record_evaluated(
     keys = task.goal_keys(goals, seed, store)
     if max_steps is not None:
         keys = np.random.default_rng(seed if order_seed is None else order_seed).permutation(keys)
-    result = rollout(task, spec, keys, seed=seed, keep="all" if evaluate else keep,
-                     workers=workers, progress=progress, executor=executor, max_steps=max_steps)
+    if ran is None:
+        result = rollout(task, spec, keys, seed=seed, keep="all" if evaluate else keep,
+                         workers=workers, progress=progress, executor=executor,
+                         max_steps=max_steps)
+    else:
+        result = _already_ran(ran, keys, spec, max_steps)
+        if progress is not None:
+            progress(result.stats)
     metrics = summarise(result.episodes, result.stats.tried) if evaluate else None
     if keep == "successful":
         pairs = [(k, e) for k, e in zip(result.goal_keys, result.episodes, strict=True)

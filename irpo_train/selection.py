@@ -52,12 +52,15 @@ class BestCheckpoint(BaseCallback):
         self._env = None
         self._pool = None
         self._probe: np.ndarray | None = None
+        self.best_runs: list | None = None
+        """The kept checkpoint's ``(key, episode or None)`` of each goal, when it was scored in
+        this process (not before a resume)."""
         self.start_metrics: dict[str, Any] | None = None
         """The first candidate's :func:`irpo_train.metrics.summarise` when its actor is π_ref's
         (the warm-up trains only V and σ): an evaluation of π^0 on ``keys`` with ``seed``."""
 
-    def _episodes(self) -> list:
-        """The policy's deterministic episode of each selection goal (None: diverged)."""
+    def _runs(self) -> list:
+        """The policy's deterministic ``(key, episode or None)`` of each selection goal."""
         from irpo_train.rollout import PolicyActor, run_goals
 
         if self.workers > 1:
@@ -69,13 +72,14 @@ class BestCheckpoint(BaseCallback):
             if self._env is None:
                 self._env = self.task.make_env()
             actor = PolicyActor(self.model.policy, deterministic=True)  # predict(): eval mode
-            runs = run_goals(self._env, actor, self.task.card, self.keys, self.seed)
-        return [ep for _, ep in runs]
+            runs = list(run_goals(self._env, actor, self.task.card, self.keys, self.seed))
+        return runs
 
     def _score(self) -> None:
         from irpo_train.metrics import summarise
 
-        episodes = self._episodes()
+        runs = self._runs()
+        episodes = [ep for _, ep in runs]
         kept = [ep for ep in episodes if ep is not None]
         summary = summarise(kept, len(episodes))
         if not self.history and _actor_is_reference(self.model):
@@ -95,6 +99,7 @@ class BestCheckpoint(BaseCallback):
         if self.best is None or score > self.best:
             self.best, self.best_timesteps = score, point["timesteps"]
             self.best_state = copy.deepcopy(self.model.policy.state_dict())
+            self.best_runs = runs
 
     def _warming_up(self) -> bool:
         model = self.model
@@ -143,6 +148,20 @@ class BestCheckpoint(BaseCallback):
         self.best_state = tensors.get("best_state")
         probe = tensors.get("probe")
         self._probe = None if probe is None else probe.numpy().astype(np.float32, copy=False)
+
+    def best_rollout(self):
+        """The kept checkpoint's episodes as :func:`irpo_train.rollout.rollout` with
+        ``keep="all"`` gives them for ``keys`` and ``seed`` (None: not scored in this process)."""
+        from irpo_train.rollout import RolloutResult, RolloutStats
+
+        if self.best_runs is None:
+            return None
+        kept = [(k, ep) for k, ep in self.best_runs if ep is not None]
+        stats = RolloutStats(tried=len(self.best_runs), succeeded=sum(bool(e.success)
+                                                                       for _, e in kept),
+                             diverged=len(self.best_runs) - len(kept),
+                             steps=sum(e.length for _, e in kept))
+        return RolloutResult([e for _, e in kept], [k for k, _ in kept], stats)
 
     def kept_start(self) -> bool:
         """Whether the kept checkpoint is the first candidate, π^0 (no update scored above it)."""

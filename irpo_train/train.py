@@ -139,7 +139,7 @@ def train_ppo_from(
     select_goals: str = "sample:128",
     select_workers: int = 1,
     select_seed: int | None = None,
-    on_start_score: Callable[[dict[str, Any]], None] | None = None,
+    on_selection: Callable[[Any], None] | None = None,
     preset: str | None = None,
     train_goals: str | None = None,
     checkpoint_dir=None,
@@ -156,8 +156,9 @@ def train_ppo_from(
     ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
     ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`), its episodes seeded by
     ``select_seed`` (None: the run's seed) and run in ``select_workers`` processes; 0 keeps the
-    last. ``on_start_score`` hears the first candidate's metrics when they are an evaluation
-    of ``init`` itself (its actor unchanged by the warm-up; not on a resumed run).
+    last. ``on_selection`` is handed the selection at the end (its ``start_metrics``, an
+    evaluation of ``init`` when the warm-up left its actor unchanged, and ``best_rollout()``,
+    the kept weights' episodes).
     With ``checkpoint_every`` > 0 the run saves its state in ``checkpoint_dir`` (default: a
     folder under ``<store>/checkpoints/`` named by the run's inputs); ``resume`` continues from
     it, else a checkpoint left there is discarded. The checkpoint is removed once the policy is
@@ -221,8 +222,8 @@ def train_ppo_from(
         env.close()
         if selector is not None:
             selector.close()
-    if selector is not None and selector.start_metrics is not None and on_start_score:
-        on_start_score(selector.start_metrics)
+    if selector is not None and on_selection is not None:
+        on_selection(selector)
     if selector is not None and selector.kept_start():
         notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on the "
                f"{len(selector.keys)} selection goals: the policy keeps π^0's actor")

@@ -74,6 +74,31 @@ def test_pi0s_evaluation_is_its_first_checkpoint_score_and_equals_a_fresh_evalua
                                                                  again["success_rate"])
 
 
+def test_the_rollout_of_pi_star_is_its_kept_checkpoints_episodes_and_equals_a_fresh_one(
+        finished, tmp_path):
+    import irpo_data
+    from irpo_train.rollout import ActorSpec, record_evaluated
+
+    store, run = finished
+    steps = {(s["iteration"], s["kind"]): s for s in run["steps"]}
+    scratch = irpo_data.init_store(tmp_path / "scratch")
+    for k in (1, 2):
+        star = store.policies.get(steps[(k, "ppo")]["output"])
+        fresh, stats, metrics = record_evaluated(
+            scratch, "reach", ActorSpec("policy", str(star.folder), f"policy:{star.id}"), GOALS,
+            parents=[star.id], like=store.get(steps[(k - 1, "boost" if k > 1 else "demos")]
+                                              ["output"]).spec)
+        rolled = steps[(k, "rollout")]
+        assert rolled["episodes_of"] == "selection"  # not run again
+        assert rolled["metrics"] == metrics | {"policy": star.id, "task": "reach"}
+        assert (rolled["tried"], rolled["succeeded"], rolled["env_steps"]) == (
+            stats.tried, stats.succeeded, stats.steps)
+        if fresh is not None:
+            assert rolled["output"] == fresh.id  # the same episodes, bit for bit
+        else:
+            assert rolled["output"] is None
+
+
 def test_log_std_floor_reaches_each_ppo_and_is_recorded(finished):
     """Without a floor PPO starts from BC's σ (shift 0 on the card); with one above BC's σ the
     card records the floor and a positive shift, and π_ref is still the BC policy."""
