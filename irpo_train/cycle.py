@@ -194,11 +194,11 @@ SELECT_GOALS_MAX = 256
 def quickstart_config() -> CycleConfig:
     """The README's main job: Reach, 3 iterations over 200 sampled goals, the ``authors``
     preset (8 envs on 2 processes, reward normalisation, a separate warm-up) at small budgets
-    (about 12 minutes on 2 quiet cores, of which the checkpoint scoring on the 200 cells, in this
-    process, is about a third of each PPO step). PPO trains on the cycle's 200 cells and keeps its
-    best checkpoint on them; BC runs 200 epochs (on ~5k steps, the card's 10 leave σ near its
-    initial value, and the noisy policy then never reaches a 1 cm goal in training); the lr is
-    2e-5 (the README says what 1e-4 did)."""
+    (10 min 20 s on this 2-core machine; the env steps of PPO, its checkpoint scores and the
+    demos are about two thirds of it, BC a fifth). PPO trains on the cycle's 200 cells and
+    keeps its best checkpoint on them; BC runs 200 epochs (on ~5k steps, the card's 10 leave σ
+    near its initial value, and the noisy policy then never reaches a 1 cm goal in training);
+    the lr is 2e-5 (the README says what 1e-4 did)."""
     return CycleConfig(task="reach", iterations=3, goals="sample:200", preset="authors",
                        total_timesteps=32_768, value_warmup_steps=8_192, learning_rate=2e-5,
                        kl_coef=[0.1],
