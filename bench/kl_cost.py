@@ -22,9 +22,8 @@ import time
 import gymnasium as gym
 import torch as th
 from stable_baselines3 import PPO
-from stable_baselines3.common.logger import configure
 
-from irpo_train.kl_ppo import KLPPO, KLPPOConfig, ppo_kwargs
+from irpo_train.kl_ppo import KLPPO, KLPPOConfig, ppo_kwargs, quiet_logger
 from irpo_train.policy_io import build_policy, new_spec, policy_kwargs, policy_spec
 
 ANCHOR = 0.9
@@ -32,7 +31,7 @@ ANCHOR = 0.9
 
 def steps_per_second(model: PPO, steps: int) -> tuple[float, float]:
     """(env steps per CPU second of this process, env steps per wall second)."""
-    model.set_logger(configure(None, []))
+    model.set_logger(quiet_logger())
     cpu, wall = time.process_time(), time.perf_counter()
     model.learn(steps)
     return steps / (time.process_time() - cpu), steps / (time.perf_counter() - wall)

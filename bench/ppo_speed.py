@@ -21,7 +21,6 @@ import multiprocessing as mp
 import time
 
 import torch as th
-from stable_baselines3.common.logger import configure
 
 from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
 from irpo_train.policy_io import build_policy, new_spec
@@ -58,7 +57,6 @@ def steps_per_second(n_envs: int, processes: int, steps: int,
     config = KLPPOConfig(total_timesteps=steps, value_warmup_steps=0, n_envs=n_envs,
                          env_processes=processes, n_steps=256, batch_size=256, n_epochs=5)
     model = make_kl_ppo(env, init, config)
-    model.set_logger(configure(None, []))
     model.learn(256 * n_envs)  # start-up: processes, first reset, first update
     if clock is not None:
         clock.wrap(model.env, "step", "envs")  # step_async + step_wait, through the wrappers

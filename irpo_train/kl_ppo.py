@@ -648,7 +648,7 @@ def make_kl_ppo(
     if isinstance(env, gym.Env) and isinstance(env.observation_space, spaces.Dict):
         check_sorted(env.observation_space)
         env = gym.wrappers.FlattenObservation(env)
-    return KLPPO(
+    model = KLPPO(
         "MlpPolicy",
         env,
         init_policy=init_policy,
@@ -662,6 +662,18 @@ def make_kl_ppo(
         value_init=config.value_init,
         **ppo_kwargs(config),
     )
+    model.set_logger(quiet_logger(config.verbose))
+    return model
+
+
+def quiet_logger(verbose: int = 0):
+    """SB3's logger writing nowhere (or to stdout with ``verbose``): SB3's own default makes an
+    empty ``SB3-<time>`` folder in the temp directory at every ``learn()``."""
+    import sys
+
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    return Logger(None, [HumanOutputFormat(sys.stdout)] if verbose >= 1 else [])
 
 
 def ppo_kwargs(config: KLPPOConfig) -> dict:

@@ -7,13 +7,12 @@ import gymnasium as gym
 import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from irpo_data.base.errors import IntegrityError
 from irpo_train.checkpoint import TENSORS_FILE, Checkpointer, episode_seed
-from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
 from irpo_train.policy_io import build_policy, new_spec
 from irpo_train.vec_env import normalizer_state
 
@@ -43,7 +42,7 @@ def build(folder):
     venv = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1"))] * 2),
                         norm_obs=False, gamma=CONFIG.gamma)
     model = make_kl_ppo(venv, init, CONFIG)
-    model.set_logger(configure(None, []))
+    model.set_logger(quiet_logger())
     checkpointer = Checkpointer(folder, CONFIG.checkpoint_every)
     model.after_update = checkpointer
     return model, checkpointer

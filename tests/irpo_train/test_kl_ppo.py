@@ -11,7 +11,6 @@ import torch as th
 from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from stable_baselines3.common.logger import configure
 
 from irpo_data.base.errors import InvalidData
 from irpo_train.kl_ppo import (
@@ -20,6 +19,7 @@ from irpo_train.kl_ppo import (
     gaussian_kl,
     kl_to_reference,
     make_kl_ppo,
+    quiet_logger,
     raise_log_std,
     train_kl_ppo,
 )
@@ -41,7 +41,7 @@ def pendulum_policy(use_sde: bool = True, seed: int = 0, net_arch=(32, 32), **sp
 
 
 def quiet(model: KLPPO) -> KLPPO:
-    model.set_logger(configure(None, []))
+    model.set_logger(quiet_logger())
     return model
 
 
@@ -377,7 +377,7 @@ def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
     ours.learn(config.total_timesteps)
     theirs = PPO("MlpPolicy", gym.make("Pendulum-v1"),
                  policy_kwargs=policy_kwargs(policy_spec(init)), **ppo_kwargs(config))
-    theirs.set_logger(configure(None, []))
+    theirs.set_logger(quiet_logger())
     theirs.policy.load_state_dict(init.state_dict())
     theirs.learn(config.total_timesteps)
     a, b = ours.policy.state_dict(), theirs.policy.state_dict()
@@ -499,3 +499,20 @@ def test_every_card_preset_holds_a_minibatch_per_rollout():
         for preset in ppo_presets(task):
             config = ppo_config(task, preset)
             assert config.batch_size <= config.n_steps * config.n_envs, (task, preset)
+
+
+def test_training_writes_nothing_into_the_temp_directory(tmp_path, monkeypatch):
+    import tempfile
+
+    from stable_baselines3.common.logger import configure
+
+    def sb3_folders() -> list:
+        return sorted(tmp_path.glob("SB3-*"))
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    configure(None, [])  # SB3's default logger, for contrast: an empty SB3-<time> folder
+    assert len(sb3_folders()) == 1
+    sb3_folders()[0].rmdir()
+    config = small_config(total_timesteps=256)
+    make_kl_ppo(gym.make("Pendulum-v1"), pendulum_policy(), config).learn(256)
+    assert sb3_folders() == []

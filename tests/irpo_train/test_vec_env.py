@@ -10,12 +10,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
 from irpo_train.policy_io import build_policy, new_spec
 from irpo_train.vec_env import (
     ProcessGroupVecEnv,
@@ -76,7 +75,7 @@ def train(n_envs: int, processes: int, seed: int = 0) -> dict:
                          batch_size=64, n_envs=n_envs, env_processes=processes, seed=seed)
     venv = VecNormalize(envs(n_envs, processes), norm_obs=False, gamma=config.gamma)
     model = make_kl_ppo(venv, pendulum_policy(), config)
-    model.set_logger(configure(None, []))
+    model.set_logger(quiet_logger())
     model.learn(model.learn_timesteps(config.total_timesteps))
     venv.close()
     return model.policy.state_dict()
