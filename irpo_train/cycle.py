@@ -411,9 +411,14 @@ class _Runner:
 
     def train_goals(self) -> str | None:
         """PPO's training goals: the cycle's cells, unless ``ppo_goals`` is ``env`` or the task
-        has one goal."""
-        grid = self.task.grid
-        return self.config.goals if self.config.ppo_goals == "cycle" and grid else None
+        has one goal. A sample is named by its keys: PPO would draw ``sample:N`` again with its
+        own seed (the cycle's seed + k), other cells than the cycle's."""
+        c = self.config
+        if c.ppo_goals != "cycle" or self.task.grid is None:
+            return None
+        if not c.goals.startswith("sample:"):
+            return c.goals
+        return "keys:" + ",".join(str(int(k)) for k in self.task.goal_keys(c.goals, c.seed))
 
     def evaluate(self, policy: str, step: str) -> dict[str, Any]:
         from irpo_train.train import evaluate_policy

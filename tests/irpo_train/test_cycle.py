@@ -99,6 +99,21 @@ def test_the_rollout_of_pi_star_is_its_kept_checkpoints_episodes_and_equals_a_fr
             assert rolled["output"] is None
 
 
+def test_ppo_trains_on_the_cycles_own_sampled_cells(store):
+    from irpo_train.cycle import _Runner
+    from irpo_train.task import Task
+
+    config = tiny(goals="sample:7", seed=3)
+    runner = _Runner(store, {"id": "run-9", "steps": []}, config, lambda m: None, Reporter())
+    cells = Task.of("reach").goal_keys("sample:7", 3)
+    assert runner.train_goals() == "keys:" + ",".join(str(int(k)) for k in cells)
+    for k in (1, 2):  # PPO's seed is the cycle's + k: the same cells all the same
+        seed = config.ppo_config(k, Task.of("reach")).seed
+        assert list(Task.of("reach").goal_keys(runner.train_goals(), seed)) == list(cells)
+    assert _Runner(store, {"id": "run-9", "steps": []}, tiny(), lambda m: None,
+                   Reporter()).train_goals() == GOALS
+
+
 def test_log_std_floor_reaches_each_ppo_and_is_recorded(finished):
     """Without a floor PPO starts from BC's σ (shift 0 on the card); with one above BC's σ the
     card records the floor and a positive shift, and π_ref is still the BC policy."""
