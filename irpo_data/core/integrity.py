@@ -247,7 +247,31 @@ def _unreferenced(store: StoreCore, live: _Live, drop_cache: bool) -> list[Path]
                 out.append(Path(e.path))
             elif sub == "cache/checked" and (drop_cache or not _stamp_is_live(e.name, live)):
                 out.append(Path(e.path))
-    return out
+    return out + _unfinished_checkpoints(store)
+
+
+def _unfinished_checkpoints(store: StoreCore) -> list[Path]:
+    """PPO checkpoints whose writer stopped before it renamed them into place: the ``.tmp-PID-…``
+    folders in ``checkpoints/`` and ``runs/*.ckpt/`` of processes no longer alive (a checkpoint
+    is written without the store's lock, so a live writer's is left alone)."""
+    folders = [store.root / "checkpoints", *sorted((store.root / "runs").glob("*.ckpt"))]
+    return [Path(e.path) for folder in folders if not folder.is_symlink()
+            for e in _entries(folder) if e.name.startswith(fsutil.TMP_PREFIX)
+            and e.is_dir(follow_symlinks=False) and not _writer_alive(e.name)]
+
+
+def _writer_alive(name: str) -> bool:
+    """Whether the process named in ``.tmp-PID-…`` is alive (a name without one: assumed so)."""
+    pid = name[len(fsutil.TMP_PREFIX):].split("-", 1)[0]
+    if not pid.isdigit():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _stamp_is_live(name: str, live: _Live) -> bool:

@@ -136,6 +136,8 @@ def damaged_records(store: StoreCore) -> list[tuple[str, str]]:
     states = [*(store.root / "checkpoints").glob("*/state.json"),
               *(store.root / "runs").glob("*.ckpt/*/state.json")]
     for path in sorted(states):
+        if path.parent.name.startswith(fsutil.TMP_PREFIX):  # unfinished: a leftover gc removes
+            continue
         why = _problem(path, lambda state, stem, p=path: checkpoint_problem(state, p.parent))
         if why is not None:
             out.append((str(path.relative_to(store.root)), why))

@@ -269,12 +269,16 @@ def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
     args = ["train", "ppo", "--init", "pi1_0", "--preset", "paper", "--steps", "4096",
             "--value-warmup", "256", "--checkpoint-every", "1024", "--name", "resumed",
             "--store", str(trained.root)]
+    checkpoints = trained.root / "checkpoints"
+
+    def written_by_this_run() -> bool:  # committed: not the .tmp-… folder it is written in
+        return any(not p.parent.name.startswith(".") for p in checkpoints.glob("*/state.json"))
+
     proc = subprocess.Popen([sys.executable, "-m", "irpo_cli.app", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": os.getcwd()})
-    checkpoints = trained.root / "checkpoints"
     deadline = time.monotonic() + 600
-    while not any(checkpoints.glob("*/state.json")) and proc.poll() is None:
+    while not written_by_this_run() and proc.poll() is None:
         assert time.monotonic() < deadline, "no checkpoint after 600 s"
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)

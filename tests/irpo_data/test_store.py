@@ -225,6 +225,28 @@ def test_gc_removes_leftovers_only(store):
     assert store.get(v.id).id == v.id
 
 
+def test_a_checkpoint_whose_writer_died_before_its_rename_is_a_leftover(store):
+    import os
+    import subprocess
+    import sys
+
+    reach_version(store, [(1, 4)])
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    unfinished = [store.root / "checkpoints" / f".tmp-{dead}-abc",  # train ppo's
+                  store.root / "runs" / "run-1.ckpt" / f".tmp-{dead}-def"]  # a cycle's
+    writing = store.root / "checkpoints" / f".tmp-{os.getpid()}-ghi"  # a live writer's
+    for folder in (*unfinished, writing):
+        folder.mkdir(parents=True)
+        (folder / "state.json").write_text("{\"half")  # as a Ctrl-C mid-write leaves it
+    report = store.verify()
+    assert report.ok, report.problems  # not a damaged checkpoint: one never committed
+    assert sorted(report.leftovers) == ["checkpoints/" + unfinished[0].name,
+                                        "runs/run-1.ckpt/" + unfinished[1].name]
+    store.gc()
+    assert not any(f.exists() for f in unfinished) and writing.is_dir()
+
+
 def test_a_half_deleted_version_folder_is_never_reused(store):
     v = reach_version(store, [(1, 4)])
     (store.root / "refs" / "v1").unlink()  # as if killed before its name was written
