@@ -26,6 +26,7 @@ from reproduce_attitude import play_demos  # bench/ is on sys.path when run as a
 
 import irpo_data
 from irpo_data.base.errors import NotFound
+from irpo_train.task import keys_goals
 from irpo_train.train import evaluate_policy, train_bc_on
 
 
@@ -63,7 +64,7 @@ def main() -> None:
                          epochs=args.bc_epochs).id
     picked = cells if len(cells) <= args.eval_cells else np.sort(
         np.random.default_rng(args.seed).choice(cells, args.eval_cells, replace=False))
-    goals = "keys:" + ",".join(str(int(k)) for k in picked)
+    goals = keys_goals(picked)
     metrics = evaluate_policy(store, bc, goals=goals, seed=args.seed, workers=args.workers)
     lengths = np.array(rows["length"])
     out = {"play": play, "demo_length_mean": float(lengths.mean()),

@@ -113,13 +113,13 @@ def _select_keys(args) -> str:
     arms score their checkpoints on."""
     import numpy as np
 
-    from irpo_train.task import Task
+    from irpo_train.task import Task, keys_goals
 
     keys = Task.of("attitude").goal_keys(args.goals, args.seed)
     if len(keys) > args.select_cells:
         keys = np.sort(np.random.default_rng(args.seed).choice(keys, args.select_cells,
                                                                replace=False))
-    return "keys:" + ",".join(str(int(k)) for k in keys)
+    return keys_goals(keys)
 
 
 def main() -> None:

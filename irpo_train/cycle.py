@@ -28,7 +28,7 @@ from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
 from irpo_data.core.refs import check_run_id, next_run_id, run_ids
 from irpo_train.progress import Reporter
-from irpo_train.task import Task
+from irpo_train.task import Task, keys_goals
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
@@ -122,7 +122,7 @@ class CycleConfig:
         if len(keys) > SELECT_GOALS_MAX:  # a seeded sample of them: scoring stays cheap
             keys = np.sort(np.random.default_rng(self.seed).choice(keys, SELECT_GOALS_MAX,
                                                                    replace=False))
-        return "keys:" + ",".join(str(int(k)) for k in keys)
+        return keys_goals(keys)
 
     def ppo_overrides(self, k: int) -> dict[str, Any]:
         """This cycle's overrides of the preset's KL-PPO settings for iteration ``k``."""
@@ -194,7 +194,7 @@ SELECT_GOALS_MAX = 256
 def quickstart_config() -> CycleConfig:
     """The README's main job: Reach, 3 iterations over 200 sampled goals, the ``authors``
     preset (8 envs on 2 processes, reward normalisation, a separate warm-up) at small budgets
-    (10 min 20 s on this 2-core machine; the env steps of PPO, its checkpoint scores and the
+    (9 min on this 2-core machine; the env steps of PPO, its checkpoint scores and the
     demos are about two thirds of it, BC a fifth). PPO trains on the cycle's 200 cells and
     keeps its best checkpoint on them; BC runs 200 epochs (on ~5k steps, the card's 10 leave σ
     near its initial value, and the noisy policy then never reaches a 1 cm goal in training);
@@ -418,7 +418,7 @@ class _Runner:
             return None
         if not c.goals.startswith("sample:"):
             return c.goals
-        return "keys:" + ",".join(str(int(k)) for k in self.task.goal_keys(c.goals, c.seed))
+        return keys_goals(self.task.goal_keys(c.goals, c.seed))
 
     def evaluate(self, policy: str, step: str) -> dict[str, Any]:
         from irpo_train.train import evaluate_policy
@@ -432,10 +432,10 @@ class _Runner:
 
     def keep_scores(self, k: int, selection) -> None:
         """Keep what PPO's selection ran, when it ran on the cycle's own goals in their order
-        (with the cycle's seed and deterministic actions, as the evaluations and rollouts)."""
+        with the cycle's seed (deterministic actions, as the evaluations and rollouts)."""
         c = self.config
-        cells = "keys:" + ",".join(str(int(x)) for x in self.task.goal_keys(c.goals, c.seed))
-        if c.select_goals == "cycle" and c.select_keys(self.task) == cells:
+        cells = [int(x) for x in self.task.goal_keys(c.goals, c.seed)]
+        if selection.seed == c.seed and [int(x) for x in selection.keys] == cells:
             self.scored[k] = (selection.start_metrics, selection.best_rollout())
 
     def evaluate_start(self, k: int, policy: str) -> dict[str, Any]:
@@ -462,7 +462,7 @@ class _Runner:
             return f"{c.rollout_goals}:{dataset}"  # uncovered[:N], worst:N
         if c.rollout_goals.startswith("sample:"):
             keys = self.task.goal_keys(c.rollout_goals, c.seed + k)
-            return "keys:" + ",".join(str(int(x)) for x in keys)
+            return keys_goals(keys)
         return c.rollout_goals  # grid, keys:…
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:

@@ -214,6 +214,12 @@ def choose_goals(card: TaskCard, goals: str, seed: int = 0, store=None) -> np.nd
     raise InvalidData(f"bad --goals {goals!r}; use grid, sample:N or keys:a,b,…")
 
 
+def keys_goals(keys) -> str:
+    """``keys:a,b,c``: the goals spec that :func:`choose_goals` reads back as exactly ``keys``,
+    in their order (a sample named by its cells, so that no other seed draws it again)."""
+    return "keys:" + ",".join(str(int(k)) for k in keys)
+
+
 def _count(goals: str) -> int:
     try:
         return int(goals.split(":", 1)[1])
