@@ -50,6 +50,13 @@ class RolloutStats:
     def steps_per_second(self) -> float:
         return self.steps / self.seconds if self.seconds else 0.0
 
+    @classmethod
+    def of(cls, runs: list[tuple[int, Episode | None]]) -> RolloutStats:
+        """The counts of ``(key, episode or None)`` runs: each tried, None diverged."""
+        kept = [ep for _, ep in runs if ep is not None]
+        return cls(tried=len(runs), succeeded=sum(bool(ep.success) for ep in kept),
+                   diverged=len(runs) - len(kept), steps=sum(ep.length for ep in kept))
+
     def add(self, other: RolloutStats) -> None:
         self.tried += other.tried
         self.succeeded += other.succeeded
@@ -71,6 +78,7 @@ class PolicyActor:
     def __init__(self, policy, deterministic: bool = True):
         self.policy = policy
         self.deterministic = deterministic
+        self._mean_only = deterministic and _plain_mean(policy)  # decided once, not per step
 
     def reset(self) -> None:
         if not self.deterministic and getattr(self.policy, "use_sde", False):
@@ -80,7 +88,7 @@ class PolicyActor:
         from irpo_train.spaces import flatten_obs
 
         flat = flatten_obs(obs) if isinstance(obs, dict) else obs
-        if self.deterministic and _plain_mean(self.policy):
+        if self._mean_only:
             return _mean_action(self.policy, flat)
         action, _ = self.policy.predict(flat, deterministic=self.deterministic)
         return action
@@ -243,19 +251,11 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
     """Run one chunk of goals with this process's environment and actor."""
     task, spec, keys, seed, keep = args
     env, actor = _env_and_actor(task, spec)
-    stats, out = RolloutStats(), []
-    for key, ep in run_goals(env, actor, task.card, keys, seed):
-        stats.tried += 1
-        if ep is None:
-            stats.diverged += 1
-            if keep == "budget":  # the budget's prefix counts it as tried
-                out.append((key, None))
-            continue
-        stats.steps += ep.length
-        stats.succeeded += bool(ep.success)
-        if keep in ("all", "budget") or ep.success:
-            out.append((key, ep))
-    return out, stats
+    runs = list(run_goals(env, actor, task.card, keys, seed))
+    # the budget's prefix counts a diverged goal as tried: it is kept as (key, None)
+    out = [(key, ep) for key, ep in runs if keep == "budget" or (
+        ep is not None and (keep == "all" or ep.success))]
+    return out, RolloutStats.of(runs)
 
 
 EXECUTORS = ("local", "ray")

@@ -157,11 +157,8 @@ class BestCheckpoint(BaseCallback):
         if self.best_runs is None:
             return None
         kept = [(k, ep) for k, ep in self.best_runs if ep is not None]
-        stats = RolloutStats(tried=len(self.best_runs), succeeded=sum(bool(e.success)
-                                                                       for _, e in kept),
-                             diverged=len(self.best_runs) - len(kept),
-                             steps=sum(e.length for _, e in kept))
-        return RolloutResult([e for _, e in kept], [k for k, _ in kept], stats)
+        return RolloutResult([e for _, e in kept], [k for k, _ in kept],
+                             RolloutStats.of(self.best_runs))
 
     def kept_start(self) -> bool:
         """Whether the kept checkpoint is the first candidate, π^0 (no update scored above it)."""
