@@ -261,6 +261,26 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
 EXECUTORS = ("local", "ray")
 
 
+def die_with_parent(parent: int) -> None:
+    """In a worker process of ``parent`` (its pid, read before the pool started): be killed
+    when that process dies, however it dies
+    (Linux; elsewhere a no-op). A pool's workers otherwise outlive a parent killed by a
+    signal, each holding its own copy of the parent's end of the task queue."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the line above ran
+        os._exit(1)
+
+
 def _execute(jobs: list, workers: int, executor: str, worker: Callable | None = None):
     """Yield ``worker(job)`` (default :func:`_chunk_worker`) of each job, in order. A consumer
     may stop early (an env-step budget): the jobs not yet started are then cancelled."""
@@ -292,7 +312,8 @@ def _execute(jobs: list, workers: int, executor: str, worker: Callable | None = 
         finally:
             _close_actors()
     else:
-        with ProcessPoolExecutor(workers) as pool:
+        with ProcessPoolExecutor(workers, initializer=die_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
             queue = [pool.submit(worker, job) for job in jobs[: 2 * workers]]
             rest = iter(jobs[2 * workers :])
             try:

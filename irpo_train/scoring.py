@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
@@ -30,9 +31,12 @@ _ENVS: dict[str, Any] = {}
 """Per worker process: the environment of each task."""
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
     import torch
 
+    from irpo_train.rollout import die_with_parent
+
+    die_with_parent(parent)
     torch.set_num_threads(1)  # two threads make small MLPs slower on this machine
 
 
@@ -76,7 +80,7 @@ class ScorePool:
             # forked, as the rollouts' workers are: a fresh interpreter would import torch,
             # SB3 and the simulator again at each PPO run (seconds per worker)
             self._pool = ProcessPoolExecutor(self.workers, mp.get_context("fork"),
-                                             initializer=_worker_init)
+                                             initializer=_worker_init, initargs=(os.getpid(),))
         spec = json.dumps(policy_spec(policy), sort_keys=True)
         weights = {k: v.detach().cpu().numpy() for k, v in policy.state_dict().items()}
         keys = [int(k) for k in keys]

@@ -226,3 +226,43 @@ def test_the_deterministic_actor_equals_sb3_predict_bit_for_bit(use_sde, normali
     float64 = observations[:5].astype(np.float64)  # the dtype is cast as predict casts it
     assert np.array_equal(np.stack([actor(o) for o in float64]),
                           np.stack([policy.predict(o, deterministic=True)[0] for o in float64]))
+
+
+def test_pool_workers_die_with_a_killed_parent(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    pids = tmp_path / "pids"
+    script = textwrap.dedent(f"""
+        import os, time
+        from concurrent.futures import ProcessPoolExecutor
+        from irpo_train.rollout import die_with_parent
+        pool = ProcessPoolExecutor(2, initializer=die_with_parent, initargs=(os.getpid(),))
+        workers = [pool.submit(os.getpid).result() for _ in range(4)]
+        open({str(pids)!r}, "w").write(" ".join(map(str, set(workers))))
+        time.sleep(600)
+    """)
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 60
+    while not pids.exists() or not pids.read_text():
+        assert time.monotonic() < deadline and parent.poll() is None
+        time.sleep(0.1)
+    workers = [int(p) for p in pids.read_text().split()]
+    parent.send_signal(signal.SIGKILL)  # no finally, no atexit: only the kernel can tell them
+    parent.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return not open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in workers)
