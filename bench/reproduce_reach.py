@@ -113,7 +113,7 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
                            workers=args.workers, op="demos")
             bc = train_bc_on(store, d0.id, config.task, seed=config.seed + 1,
                              epochs=config.bc_epochs, name="fixed_bc").id
-        print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
+            print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
     task = Task.of(config.task)
     ppo = config.ppo_config(1, task)
     folder = store.root / "checkpoints" / "fixed_kl"
