@@ -228,9 +228,7 @@ EnvsOpt = Annotated[int | None, ppo_option("n_envs", "--envs")]
 ProcsOpt = Annotated[int | None, ppo_option("env_processes", "--env-processes")]
 WarmupOpt = Annotated[int | None, ppo_option("value_warmup_steps", "--value-warmup")]
 LrOpt = Annotated[float | None, ppo_option("learning_rate", "--lr", "--ppo-lr")]
-CkptOpt = Annotated[int | None, ppo_option(
-    "checkpoint_every", "--checkpoint-every", note="At each, every env starts a new episode "
-    "so that a resumed run continues exactly.")]
+CkptOpt = Annotated[int | None, ppo_option("checkpoint_every", "--checkpoint-every")]
 
 
 @train_app.command("ppo")
