@@ -115,11 +115,12 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
         return store.policies.commit(staged, card, name or _next_bc_name(store))
 
 
-def ppo_checkpoint_dir(store, init_id: str, task: Task, config, select_every: int,
+def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_every: int,
                        select_goals: str, train_goals: str | None = None):
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings)."""
     from irpo_train.checkpoint import config_key
 
+    task = Task.of(task)
     settings = {k: v for k, v in dataclasses.asdict(config).items()
                 if k not in ("device", "verbose", "num_threads", "checkpoint_every")}
     key = config_key({"init": init_id, "task": task.name, "config": settings,

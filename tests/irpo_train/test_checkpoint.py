@@ -156,3 +156,20 @@ def test_a_checkpoint_of_other_shapes_or_not_only_tensors_is_one_line(tmp_path):
     (folder / STATE_FILE).write_text(json.dumps(values))
     with pytest.raises(IntegrityError, match="holds more than tensors or does not load"):
         checkpointer.resume(fresh)
+
+
+def test_checkpoint_folder_is_the_same_for_a_task_and_its_name(tmp_path):
+    """One run's checkpoint folder, whether the task is given by name or as a Task (a resumed
+    run found by one and written by the other would start again from zero)."""
+    from types import SimpleNamespace
+
+    from irpo_train.task import Task
+    from irpo_train.train import ppo_checkpoint_dir, ppo_config
+
+    store = SimpleNamespace(root=tmp_path)
+    config = ppo_config("reach", "tuned", total_timesteps=4096)
+    by_name = ppo_checkpoint_dir(store, "ab" * 32, "reach", config, 8192, "sample:32")
+    assert by_name == ppo_checkpoint_dir(store, "ab" * 32, Task.of("reach"), config, 8192,
+                                         "sample:32")
+    other = ppo_checkpoint_dir(store, "ab" * 32, "reach", config, 8192, "sample:64")
+    assert other != by_name and by_name.parent == tmp_path / "checkpoints"
