@@ -108,6 +108,14 @@ def table4(play: dict | None, pid: dict | None) -> None:
                   f"{r['ppo_success']:.3f}      {TABLE4[source].get(k, '')}")
 
 
+def _run_keys(args) -> str:
+    """The run's cells as ``keys:…``, which the fixed arm trains on: ``sample:N`` given to PPO
+    would be drawn again with PPO's seed, other cells than the IRPO arm's and the evaluation's."""
+    from irpo_train.task import Task, keys_goals
+
+    return keys_goals(Task.of("attitude").goal_keys(args.goals, args.seed))
+
+
 def _select_keys(args) -> str:
     """``--select-cells`` of the run's cells (a seeded sample), as ``keys:…``: the goals both
     arms score their checkpoints on."""
@@ -157,7 +165,7 @@ def main() -> None:
     args.value_warmup = args.value_warmup or args.ppo_steps // 10
     args.envs = args.env_processes = args.log_std_floor = None
     # both arms train on the run's cells and keep the best checkpoint on --select-cells of them
-    args.select_goals, args.fixed_train_goals = _select_keys(args), args.goals
+    args.select_goals, args.fixed_train_goals = _select_keys(args), _run_keys(args)
     if args.compare:
         irpo, fixed = (json.loads(Path(p).read_text())[arm]  # each file: {"irpo":…, "fixed":…}
                        for p, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
