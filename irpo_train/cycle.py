@@ -59,7 +59,8 @@ class CycleConfig:
     """Env steps of each PPO run (``total_timesteps``; the warm-up is included only when the
     preset's warm-up is ``inside``)."""
     value_warmup_steps: int | None = 2_048
-    """Value warm-up env steps of each PPO run (None: the preset's)."""
+    """Value warm-up env steps of each PPO run, small like the PPO budget; a full-size run
+    passes its preset's (reach tuned: 50,000; attitude tuned: 100,000), or None for it."""
     learning_rate: float | None = None
     """PPO learning rate (None: the preset's)."""
     envs: int | None = None
