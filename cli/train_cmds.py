@@ -217,8 +217,9 @@ SelectOpt = Annotated[int, typer.Option(
 PresetOpt = Annotated[str | None, typer.Option(
     "--preset", help="The task card's PPO preset: paper (Table 8: 1 env, minibatch 64, warm-up "
     "inside the budget) or authors (their code: 8 envs, minibatch 256, reward normalisation, "
-    "a separate 1M-step warm-up, 10M steps) or, on reach, tuned (the authors' with λ 0.03, a "
-    "50k warm-up and 300k steps). (default: the card's; reach: tuned)",
+    "a separate 1M-step warm-up, 10M steps) or tuned (reach: the authors' with λ 0.03, a 50k "
+    "warm-up and 300k steps; attitude: Table 8 with minibatch 256, normalised rewards, λ 0.03 "
+    "and a 100k warm-up in 400k steps). (default: the card's; reach: tuned, attitude: paper)",
     show_default=False)]
 LambdaOpt = Annotated[float | None, ppo_option(
     "kl_coef", "--lambda", note="λ ≥ 0; with --kl-reduction mean it weighs nats per action "
