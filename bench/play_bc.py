@@ -11,7 +11,7 @@ there are fewer). Resumable: the play, its relabel and the BC policy are found b
 
 ``--hold-steps N`` relabels the same play with the card's ``[relabel] hold_steps`` set to N (a
 start then demonstrates only the cells of its first hold of N steps), into ``play_demos_holdN``
-and ``play_bc_holdN``, through a copy of the card folder (``IRPO_TASKS``) that differs from the
+and ``play_bc_holdN`` (``play_bc_holdN_eE`` with ``--bc-epochs E``), through a copy of the card folder (``IRPO_TASKS``) that differs from the
 package's in that one value.
 """
 
@@ -55,6 +55,8 @@ def main() -> None:
         play = {**play, "demos": len(demos), "version": demos.id, "segments": params["segments"],
                 "demos_per_hour": len(demos) / params["play_hours"],
                 "hold_steps": args.hold_steps}
+    if args.bc_epochs is not None:  # another BC of the same demos
+        suffix += f"_e{args.bc_epochs}"
     rows = demos.episodes().select(["goal_key", "length"]).to_pydict()
     cells = np.unique(rows["goal_key"])
     try:
