@@ -11,8 +11,8 @@ there are fewer). Resumable: the play, its relabel and the BC policy are found b
 
 ``--hold-steps N`` relabels the same play with the card's ``[relabel] hold_steps`` set to N (a
 start then demonstrates only the cells of its first hold of N steps), into ``play_demos_holdN``
-and ``play_bc_holdN`` (``play_bc_holdN_eE`` with ``--bc-epochs E``), through a copy of the card folder (``IRPO_TASKS``) that differs from the
-package's in that one value.
+and ``play_bc_holdN`` (``play_bc_holdN_eE`` with ``--bc-epochs E``), through a copy of the
+card folder (``IRPO_TASKS``) that differs from the package's in that one value.
 """
 
 from __future__ import annotations
