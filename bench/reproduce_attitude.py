@@ -40,6 +40,7 @@ from pathlib import Path
 from reproduce_reach import fixed_arm, irpo_arm  # bench/ is on sys.path when run as a script
 
 import irpo_data
+from irpo_train.task import Task
 
 TABLE4 = {"play": {1: (613, "143.71±23.91", "0.29±0.02"), 2: (21014, "133.96±51.57", "0.36±0.03")},
           "pid": {1: (10184, "281.83±149.48", "0.38±0.02"), 2: (24924, "124.64±53.07",
@@ -108,20 +109,12 @@ def table4(play: dict | None, pid: dict | None) -> None:
                   f"{r['ppo_success']:.3f}      {TABLE4[source].get(k, '')}")
 
 
-def _run_keys(args) -> str:
-    """The run's cells as ``keys:…``, which the fixed arm trains on: ``sample:N`` given to PPO
-    would be drawn again with PPO's seed, other cells than the IRPO arm's and the evaluation's."""
-    from irpo_train.task import Task, keys_goals
-
-    return keys_goals(Task.of("attitude").goal_keys(args.goals, args.seed))
-
-
 def _select_keys(args) -> str:
     """``--select-cells`` of the run's cells (a seeded sample), as ``keys:…``: the goals both
     arms score their checkpoints on."""
     import numpy as np
 
-    from irpo_train.task import Task, keys_goals
+    from irpo_train.task import keys_goals
 
     keys = Task.of("attitude").goal_keys(args.goals, args.seed)
     if len(keys) > args.select_cells:
@@ -165,7 +158,9 @@ def main() -> None:
     args.value_warmup = args.value_warmup or args.ppo_steps // 10
     args.envs = args.env_processes = args.log_std_floor = None
     # both arms train on the run's cells and keep the best checkpoint on --select-cells of them
-    args.select_goals, args.fixed_train_goals = _select_keys(args), _run_keys(args)
+    # (named by key: sample:N given to PPO would be drawn again with PPO's seed, other cells)
+    args.select_goals = _select_keys(args)
+    args.fixed_train_goals = Task.of("attitude").pinned_goals(args.goals, args.seed)
     if args.compare:
         irpo, fixed = (json.loads(Path(p).read_text())[arm]  # each file: {"irpo":…, "fixed":…}
                        for p, arm in zip(args.compare, ("irpo", "fixed"), strict=True))

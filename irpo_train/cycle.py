@@ -417,9 +417,7 @@ class _Runner:
         c = self.config
         if c.ppo_goals != "cycle" or self.task.grid is None:
             return None
-        if not c.goals.startswith("sample:"):
-            return c.goals
-        return keys_goals(self.task.goal_keys(c.goals, c.seed))
+        return self.task.pinned_goals(c.goals, c.seed)
 
     def evaluate(self, policy: str, step: str) -> dict[str, Any]:
         from irpo_train.train import evaluate_policy
@@ -461,10 +459,7 @@ class _Runner:
             return c.goals
         if c.rollout_goals.startswith(("uncovered", "worst:")):
             return f"{c.rollout_goals}:{dataset}"  # uncovered[:N], worst:N
-        if c.rollout_goals.startswith("sample:"):
-            keys = self.task.goal_keys(c.rollout_goals, c.seed + k)
-            return keys_goals(keys)
-        return c.rollout_goals  # grid, keys:…
+        return self.task.pinned_goals(c.rollout_goals, c.seed + k)  # grid, keys:…, sample:N
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass

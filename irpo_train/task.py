@@ -118,6 +118,14 @@ class Task:
         """The cells ``goals`` names (:func:`choose_goals`)."""
         return choose_goals(self.card, goals, seed, store)
 
+    def pinned_goals(self, goals: str, seed: int) -> str:
+        """``goals`` as any other seed reads them: ``sample:N`` becomes the keys of the cells it
+        draws with ``seed`` (:func:`keys_goals`); the other specs name the same cells at every
+        seed and are returned as they are."""
+        if not goals.startswith("sample:"):
+            return goals
+        return keys_goals(self.goal_keys(goals, seed))
+
     def goal_centres(self, goals: str | None, seed: int) -> np.ndarray | None:
         """The centres of the cells ``goals`` names (float32), or None (the env draws its own
         goals)."""
