@@ -7,11 +7,13 @@ forward passes, updates). Printed: steps per second of each layout and their rat
 measured in the same run, and against the bare envs: ``--bare P`` processes side by side,
 each stepping its share of the envs with random actions and nothing else (no policy, no buffer,
 no pipes), the most that P cores step Reach. The target: training at ≥ 0.8× the bare rate of as
-many processes. Each layout's line also gives where its time went: in the envs' ``step`` (the
-worker processes' stepping and the pipes), in PPO's update (``train``), and the rest (the
-policy's forward passes and the rollout buffer).
+many processes. ``--stepping`` adds the training layout's envs stepped alone (the same processes,
+wrappers and pipes, random actions, no policy and no update): the most that synchronous
+stepping gets, whatever the policy and the update cost. Each layout's line also gives where its
+time went: in the envs' ``step`` (the worker processes' stepping and the pipes), in PPO's update
+(``train``), and the rest (the policy's forward passes and the rollout buffer).
 
-    python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x1 8x2] [--bare 2]
+    python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x1 8x2] [--bare 2] [--stepping]
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import argparse
 import multiprocessing as mp
 import time
 
+import numpy as np
 import torch as th
 
 from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
@@ -107,6 +110,23 @@ def bare_steps_per_second(n_envs: int, processes: int, steps: int) -> float:
     return done / seconds
 
 
+def stepping_steps_per_second(n_envs: int, processes: int, steps: int) -> float:
+    """Env steps per second of the training layout's vec env alone (random actions, no policy,
+    no update): what every env waiting for the slowest at each step leaves of the bare rate."""
+    env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98)
+    env.seed(0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(64):  # start-up: every process stepping
+        env.step(rng.uniform(-1, 1, (n_envs, 3)).astype(np.float32))
+    started = time.perf_counter()
+    for _ in range(steps // n_envs):
+        env.step(rng.uniform(-1, 1, (n_envs, 3)).astype(np.float32))
+    seconds = time.perf_counter() - started
+    env.close()
+    return (steps // n_envs) * n_envs / seconds
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=16_384)
@@ -114,6 +134,8 @@ def main() -> None:
                         help="ENVSxPROCESSES")
     parser.add_argument("--bare", type=int, default=2,
                         help="processes of the bare-env baseline (0: none)")
+    parser.add_argument("--stepping", action="store_true",
+                        help="also step the training layouts' envs alone (no policy, no update)")
     args = parser.parse_args()
     rates, clocks = {}, {}
     for layout in args.layouts:
@@ -138,6 +160,11 @@ def main() -> None:
         for layout, rate in rates.items():
             if int(layout.split("x")[1]) == args.bare:
                 print(f"  training {layout} / bare: {rate / bare:.2f}x (target >= 0.8x)")
+                if args.stepping:
+                    alone = stepping_steps_per_second(*(int(x) for x in layout.split("x")),
+                                                      args.steps)
+                    print(f"  stepping {layout} alone (random actions) / bare: "
+                          f"{alone / bare:.2f}x")
 
 
 if __name__ == "__main__":
