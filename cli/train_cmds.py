@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from irpo_cli.options import CYCLE, PPO, CardOpt, default, option, ppo_option
+from irpo_cli.options import CYCLE, PPO, CardOpt, default, option, ppo_option, preset_note
 from irpo_cli.output import (
     ALL,
     CreatedFormatOpt,
@@ -421,9 +421,10 @@ def cycle(
     iterations: Annotated[int, _c("iterations", "--iterations")] = default(CYCLE, "iterations"),
     start: Annotated[str | None, _c("start", "--from")] = None,
     f: Annotated[str | None, _c("f", "--f", show_default=False)] = None,
-    lam: Annotated[str, _c("kl_coef", "--lambda", note="Comma-separated; in nats per action "
-                           "dimension (the preset's KL reduction: mean).")
-                   ] = ",".join(str(x) for x in default(CYCLE, "kl_coef")),
+    lam: Annotated[str | None, _c("kl_coef", "--lambda", note="Comma-separated; in nats per "
+                                  "action dimension (the preset's KL reduction: mean). "
+                                  + preset_note("kl_coef"),
+                                  show_default=False)] = None,
     ppo_steps: Annotated[int, _c("total_timesteps", "--ppo-steps", "--steps")
                          ] = default(CYCLE, "total_timesteps"),
     preset: Annotated[str | None, _c("preset", "--preset", show_default=False)] = None,
@@ -471,7 +472,8 @@ def cycle(
         if task is None:
             raise InvalidData("--task is required (or --resume RUN)")
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
-                             kl_coef=_parse_lambdas(lam), total_timesteps=ppo_steps,
+                             kl_coef=None if lam is None else _parse_lambdas(lam),
+                             total_timesteps=ppo_steps,
                              preset=preset,
                              envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, ppo_goals=ppo_goals,

@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -50,11 +50,12 @@ class CycleConfig:
     """D_0: a version (name, id or prefix); None runs the task's demonstrator first."""
     f: str | None = None
     """Indicator of boost (default: the task card's)."""
-    kl_coef: list[float] = field(default_factory=lambda: [0.1])
+    kl_coef: list[float] | None = None
     """λ_k (KLPPOConfig.kl_coef) per iteration; one value applies to all, else one per
-    iteration."""
+    iteration; None: the preset's λ at every iteration."""
     preset: str | None = None
-    """The task card's PPO preset (``paper``, ``authors``; None: the card's default)."""
+    """The task card's PPO preset (``paper``, ``authors``, ``tuned``; None: the card's
+    default)."""
     total_timesteps: int = 20_000
     """Env steps of each PPO run (``total_timesteps``; the warm-up is included only when the
     preset's warm-up is ``inside``)."""
@@ -138,7 +139,10 @@ class CycleConfig:
         """The KL-PPO settings of iteration ``k``: the preset with this cycle's overrides."""
         return task.ppo_config(self.preset, **self.ppo_overrides(k))
 
-    def lam(self, k: int) -> float:
+    def lam(self, k: int) -> float | None:
+        """λ_k as given (None: the preset's; :meth:`ppo_config` resolves it)."""
+        if self.kl_coef is None:
+            return None
         return self.kl_coef[0] if len(self.kl_coef) == 1 else self.kl_coef[k - 1]
 
     def check(self) -> Task:
@@ -147,10 +151,10 @@ class CycleConfig:
             raise InvalidData(f"--seed must be between 0 and {2**31 - 1}, got {self.seed}")
         if self.iterations < 1:
             raise InvalidData(f"--iterations must be at least 1, got {self.iterations}")
-        if len(self.kl_coef) not in (1, self.iterations):
+        if self.kl_coef is not None and len(self.kl_coef) not in (1, self.iterations):
             raise InvalidData(f"give one λ or one per iteration ({self.iterations}), "
                               f"got {len(self.kl_coef)}")
-        if any(lam < 0 for lam in self.kl_coef):
+        if self.kl_coef is not None and any(lam < 0 for lam in self.kl_coef):
             raise InvalidData("λ must be >= 0")
         if self.ppo_goals not in ("cycle", "env"):
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
@@ -408,7 +412,8 @@ class _Runner:
                                    callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
                                    notify=self.notify, **c.ppo_overrides(k)).id
-        return {"output": found, "name": name, "init": init, "lambda": c.lam(k)}
+        return {"output": found, "name": name, "init": init,
+                "lambda": c.ppo_config(k, self.task).kl_coef}
 
     def train_goals(self) -> str | None:
         """PPO's training goals: the cycle's cells, unless ``ppo_goals`` is ``env`` or the task

@@ -30,7 +30,7 @@ def test_cycle_defaults_are_the_configs():
             continue
         f = library[field]
         want = f.default_factory() if f.default is dataclasses.MISSING else f.default
-        if field == "kl_coef":
+        if field == "kl_coef" and want is not None:
             want = ",".join(str(x) for x in want)
         assert value == want, (name, value, want)
         checked += 1

@@ -334,6 +334,22 @@ def test_a_run_is_resumed_by_one_process_at_a_time(store):
     assert load_run(store, run_id)["steps"] == []  # nothing ran
 
 
+def test_without_lambda_each_iteration_takes_its_presets():
+    """No λ given: every PPO run takes its preset's λ (reach tuned 0.03, authors 0.1), as
+    `train ppo` does; a λ given replaces it."""
+    from irpo_train.task import Task
+
+    task = Task.of("reach")
+    for preset in ("tuned", "authors"):
+        config = CycleConfig(task="reach", iterations=2, preset=preset)
+        config.check()
+        want = task.ppo_config(preset).kl_coef
+        assert [config.ppo_config(k, task).kl_coef for k in (1, 2)] == [want, want]
+    assert task.ppo_config("tuned").kl_coef != task.ppo_config("authors").kl_coef
+    given = CycleConfig(task="reach", iterations=2, preset="tuned", kl_coef=[0.2, 0.5])
+    assert [given.ppo_config(k, task).kl_coef for k in (1, 2)] == [0.2, 0.5]
+
+
 def test_a_run_file_with_the_old_names_still_resumes():
     config = CycleConfig.from_record({"task": "reach", "lambdas": [0.2], "ppo_steps": 1024,
                                       "value_warmup": 128, "ppo_lr": 3e-5})
