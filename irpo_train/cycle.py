@@ -174,7 +174,8 @@ class CycleConfig:
 
         check_log_std_floor(self.log_std_floor)
         task = Task.of(self.task)
-        self.ppo_config(1, task)  # refuses bad PPO settings (a budget that is all warm-up, …)
+        for k in range(1, self.iterations + 1):  # refuses bad PPO settings (a budget that is
+            self.ppo_config(k, task)               # all warm-up, a λ_k that is not finite, …)
         if self.rollout_goals not in ("cycle", "uncovered") and not prefix:
             task.goal_keys(self.rollout_goals, self.seed)  # refuses bad goals now
         if self.rollout_goals != "cycle" and task.grid is None:
