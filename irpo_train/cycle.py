@@ -154,8 +154,6 @@ class CycleConfig:
         if self.kl_coef is not None and len(self.kl_coef) not in (1, self.iterations):
             raise InvalidData(f"give one λ or one per iteration ({self.iterations}), "
                               f"got {len(self.kl_coef)}")
-        if self.kl_coef is not None and any(lam < 0 for lam in self.kl_coef):
-            raise InvalidData("λ must be >= 0")
         if self.ppo_goals not in ("cycle", "env"):
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:

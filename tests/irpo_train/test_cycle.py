@@ -350,8 +350,8 @@ def test_without_lambda_each_iteration_takes_its_presets():
     assert [given.ppo_config(k, task).kl_coef for k in (1, 2)] == [0.2, 0.5]
 
 
-@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
-def test_a_later_iterations_lambda_that_is_not_finite_is_refused_before_any_work(bad):
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -0.1])
+def test_a_later_iterations_lambda_that_is_negative_or_not_finite_is_refused_before_any_work(bad):
     with pytest.raises(InvalidData, match="λ must be a finite number"):
         CycleConfig(task="reach", iterations=2, kl_coef=[0.1, bad]).check()
 
