@@ -123,12 +123,29 @@ def _select_keys(args) -> str:
     return keys_goals(keys)
 
 
+def _lambdas(parser: argparse.ArgumentParser, given: str | None, iterations: int) -> list[float]:
+    """λ_k per iteration: the paper's schedule (Fig. 4d) for any number of iterations, or the
+    given list, which must name one λ or one per iteration."""
+    if given is None:
+        return [1e-3] + [1e-1] * (iterations - 1)
+    try:
+        lambdas = [float(x) for x in given.split(",")]
+    except ValueError:
+        parser.error(f"--lambdas: not a comma-separated list of numbers: {given!r}")
+    if len(lambdas) not in (1, iterations):
+        parser.error(f"--lambdas: give one λ or one per iteration ({iterations}), "
+                     f"got {len(lambdas)}")
+    return lambdas
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--goals", default="sample:1000")
     parser.add_argument("--ppo-steps", type=int, default=100_000)
     parser.add_argument("--iterations", type=int, default=2)
-    parser.add_argument("--lambdas", default="1e-3,1e-1", help="λ_k per iteration")
+    parser.add_argument("--lambdas", default=None,
+                        help="λ_k per iteration, comma-separated (default: the paper's "
+                        "schedule, 1e-3 at the first iteration and 1e-1 after)")
     parser.add_argument("--lam", type=float, default=1e-3, help="the fixed-KL arm's λ")
     parser.add_argument("--ppo-lr", type=float, default=None)
     parser.add_argument("--preset", default=None)
@@ -154,8 +171,9 @@ def main() -> None:
                         help="with --demos play: the PID run at the same settings, for Table 4")
     args = parser.parse_args()
     args.task = "attitude"
-    args.lambdas = [float(x) for x in str(args.lambdas).split(",")]
-    args.value_warmup = args.value_warmup or args.ppo_steps // 10
+    args.lambdas = _lambdas(parser, args.lambdas, args.iterations)
+    if args.value_warmup is None:
+        args.value_warmup = args.ppo_steps // 10
     args.envs = args.env_processes = args.log_std_floor = None
     # both arms train on the run's cells and keep the best checkpoint on --select-cells of them
     # (named by key: sample:N given to PPO would be drawn again with PPO's seed, other cells)

@@ -354,8 +354,12 @@ def policies(fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = Non
 def _parse_lambdas(text: str) -> list[float]:
     from irpo_data.base.errors import InvalidData
 
+    items = text.split(",")
+    if not all(x.strip() for x in items):
+        raise InvalidData(f"--lambda {text!r} has an empty item: give numbers separated by "
+                          "commas, one λ or one per iteration")
     try:
-        return [float(x) for x in text.split(",") if x.strip()]
+        return [float(x) for x in items]
     except ValueError:
         raise InvalidData(f"--lambda takes numbers separated by commas, not {text!r}") from None
 

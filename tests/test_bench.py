@@ -1,0 +1,82 @@
+"""The benchmarks keep working as the code moves under them: every script in bench/ imports and
+explains itself, the quick ones run end to end at a tiny scale, and the training ones (slow) run
+one tiny budget each. Their figures are not checked here (timings on a shared machine are noise);
+that they run, print their ratios and leave bench/results/ alone is."""
+
+from __future__ import annotations
+
+import runpy
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "bench"
+SCRIPTS = sorted(p.name for p in BENCH.glob("*.py") if not p.name.startswith("_"))
+
+
+def test_the_bench_folder_holds_the_scripts():
+    assert {"boost.py", "reproduce_reach.py", "reach_controls.py", "ppo_speed.py"} <= set(SCRIPTS)
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_every_bench_script_imports_and_explains_itself(script, monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(BENCH))
+    monkeypatch.setattr(sys, "argv", [script, "--help"])
+    with pytest.raises(SystemExit) as stop:
+        runpy.run_path(str(BENCH / script), run_name="__main__")
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage:") and len(out.splitlines()) > 2
+
+
+def run_bench(script: str, *args: str, timeout: int = 300) -> str:
+    """Run ``bench/script`` with ``args`` as a user would; its stdout (fails on a non-zero exit)."""
+    results = sorted((BENCH / "results").iterdir())
+    done = subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=BENCH.parent)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert sorted((BENCH / "results").iterdir()) == results  # nothing written there
+    return done.stdout
+
+
+QUICK = {
+    "boost.py": (("--scale", "0.001", "--minari-scale", "0.001"),
+                 "plain-Python operator + write / boost"),
+    "load.py": (("--steps", "2000", "--episode-len", "100", "--repeat", "1"), "a warm read"),
+    "import.py": (("--steps", "2000", "--episode-len", "100", "--arrow-steps", "1000",
+                   "--repeat", "1"), "Minari's reading"),
+    "demonstrators.py": (("--cells", "2",), "success"),
+    "rollout.py": (("--goals", "2",), "x raw"),
+}
+
+
+@pytest.mark.parametrize("script", sorted(QUICK))
+def test_quick_benches_run_at_a_tiny_scale(script):
+    args, printed = QUICK[script]
+    assert printed in run_bench(script, *args)
+
+
+@pytest.mark.slow
+def test_reach_reproduction_runs_a_tiny_budget(tmp_path):
+    out = run_bench("reproduce_reach.py", "--goals", "sample:8", "--ppo-steps", "4096",
+                    "--select-every", "0", "--workers", "1", "--envs", "2",
+                    "--env-processes", "1", "--json", str(tmp_path / "r.json"), timeout=900)
+    assert "IRPO π_2*" in out and (tmp_path / "r.json").is_file()
+
+
+@pytest.mark.slow
+def test_attitude_reproduction_runs_a_tiny_budget(tmp_path):
+    out = run_bench("reproduce_attitude.py", "--goals", "sample:8", "--ppo-steps", "8192",
+                    "--value-warmup", "0", "--iterations", "1", "--select-every", "0",
+                    "--store", str(tmp_path / "store"), "--json", str(tmp_path / "a.json"),
+                    timeout=1200)
+    assert "fixed KL, same PPO steps" in out and (tmp_path / "a.json").is_file()
+
+
+@pytest.mark.slow
+def test_ppo_speed_prints_its_ratios_at_a_tiny_budget():
+    out = run_bench("ppo_speed.py", "--steps", "2048", "--layouts", "1x1", "2x2", "--bare", "2",
+                    "--stepping")
+    assert "training 2x2 / bare" in out and "stepping 2x2 alone" in out
