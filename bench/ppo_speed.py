@@ -13,7 +13,12 @@ stepping gets, whatever the policy and the update cost. Each layout's line also 
 time went: in the envs' ``step`` (the worker processes' stepping and the pipes), in PPO's update
 (``train``), and the rest (the policy's forward passes and the rollout buffer).
 
+``--forward`` times the policy's forward pass per call against the env steps it serves, and
+prints what a double-buffered rollout (the policy acting for one process's envs while the other
+steps, no env in the main process) would keep of the bare rate before any update.
+
     python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x1 8x2] [--bare 2] [--stepping]
+                              [--forward]
 """
 
 from __future__ import annotations
@@ -127,6 +132,45 @@ def stepping_steps_per_second(n_envs: int, processes: int, steps: int) -> float:
     return (steps // n_envs) * n_envs / seconds
 
 
+def forward_seconds(batch: int, calls: int = 2000) -> float:
+    """Seconds per call of the training policy's forward pass (SB3's ``policy(obs)``: action,
+    value and log-probability) on ``batch`` observations of Reach, no gradients."""
+    from irpo_train.vec_env import task_env
+
+    env = task_env("reach")
+    th.manual_seed(0)
+    policy = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
+                                   use_sde=True))
+    policy.reset_noise(batch)
+    obs = th.as_tensor(np.random.default_rng(0).normal(
+        size=(batch, env.observation_space.shape[0])).astype(np.float32))
+    with th.no_grad():
+        for _ in range(100):
+            policy(obs)
+        began = time.perf_counter()
+        for _ in range(calls):
+            policy(obs)
+    env.close()
+    return (time.perf_counter() - began) / calls
+
+
+def print_forward(bare: float, update_per_step: float | None) -> None:
+    """The policy's forward pass against the env steps it serves, and what a double-buffered
+    rollout (every env in 2 worker processes of 4; the policy acting for one worker's envs while
+    the other steps) would keep of the bare rate: each worker waits, per step, for one forward
+    pass on its 4 observations (the buffer and the pipes not counted), and PPO's update (as
+    timed in the 8x2 layout) runs after each rollout while both wait."""
+    four, eight = forward_seconds(4), forward_seconds(8)
+    cycle = 4 / (bare / 2)  # one process's 4 env steps at the bare rate
+    print(f"  forward pass, 4 observations / 8: {four / eight:.2f}x (a cost per call)")
+    print(f"  forward pass for 4 observations / the 4 env steps it serves: {four / cycle:.3f}")
+    print(f"  double-buffered rollout, no update / bare: {cycle / (cycle + four):.2f}x")
+    if update_per_step is not None:
+        per_step = (cycle + four) / 8 + update_per_step
+        print(f"  double-buffered rollout with the 8x2 update / bare: "
+              f"{1 / bare / per_step:.2f}x (target >= 0.8x)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=16_384)
@@ -136,6 +180,9 @@ def main() -> None:
                         help="processes of the bare-env baseline (0: none)")
     parser.add_argument("--stepping", action="store_true",
                         help="also step the training layouts' envs alone (no policy, no update)")
+    parser.add_argument("--forward", action="store_true",
+                        help="also time the policy's forward pass against the env steps, and bound "
+                        "a double-buffered rollout (needs --bare; the 8x2 layout adds its update)")
     args = parser.parse_args()
     rates, clocks = {}, {}
     for layout in args.layouts:
@@ -165,6 +212,9 @@ def main() -> None:
                                                       args.steps)
                     print(f"  stepping {layout} alone (random actions) / bare: "
                           f"{alone / bare:.2f}x")
+        if args.forward:
+            update = clocks["8x2"].seconds.get("update") if "8x2" in clocks else None
+            print_forward(bare, None if update is None else update / args.steps)
 
 
 if __name__ == "__main__":

@@ -77,6 +77,7 @@ def test_attitude_reproduction_runs_a_tiny_budget(tmp_path):
 
 @pytest.mark.slow
 def test_ppo_speed_prints_its_ratios_at_a_tiny_budget():
-    out = run_bench("ppo_speed.py", "--steps", "2048", "--layouts", "1x1", "2x2", "--bare", "2",
-                    "--stepping")
-    assert "training 2x2 / bare" in out and "stepping 2x2 alone" in out
+    out = run_bench("ppo_speed.py", "--steps", "2048", "--layouts", "1x1", "8x2", "--bare", "2",
+                    "--stepping", "--forward")
+    assert "training 8x2 / bare" in out and "stepping 8x2 alone" in out
+    assert "double-buffered rollout with the 8x2 update / bare" in out
