@@ -571,6 +571,12 @@ class KLPPOConfig:
     """None: training episodes end where the task's do (its ``max_episode_steps``). A number:
     training episodes are truncated there instead (the authors' Reach RL script: 100, with BC and
     evaluation at 50); evaluations and selection keep the task's limit."""
+    failure_penalty: float | None = None
+    """None: a training episode that ends without success (a crash) ends with its step reward.
+    A number r: it is also charged r for every step left to the episode limit, discounted by
+    ``gamma`` (:class:`irpo_train.vec_env.FailurePenalty`), so that crashing early never beats
+    flying on; the authors' attitude env does this with r = −1, its worst step reward.
+    Evaluations and selection keep the task's reward."""
     log_std_floor: float | None = None
     """None: π starts with the BC policy's σ (the paper). A number: PPO first raises π's log σ
     parameters so their median is at least this (:func:`raise_log_std`); π_ref keeps BC's σ."""
@@ -623,6 +629,8 @@ class KLPPOConfig:
             "num_threads must be >= 1": self.num_threads >= 1,
             f"value_init must be one of {', '.join(VALUE_INITS)}":
                 self.value_init in VALUE_INITS,
+            "failure_penalty must be None or a finite number":
+                self.failure_penalty is None or bool(np.isfinite(self.failure_penalty)),
             "train_max_episode_steps must be None or >= 1":
                 self.train_max_episode_steps is None or self.train_max_episode_steps >= 1,
         }

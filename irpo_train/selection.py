@@ -1,6 +1,8 @@
 """Keep the best checkpoint of a PPO run, as the authors' code does (SB3 ``EvalCallback`` with a
 ``best_model_save_path``): π_k* is the checkpoint with the highest mean return of deterministic
-rollouts on a fixed sample of goals, not simply the last one.
+rollouts on a fixed sample of goals, not simply the last one. A task card with
+``[ppo] select_by = "success"`` ranks by the success rate instead, as the authors' attitude code
+does (their callback keeps the best success rate).
 
 The first candidate is the policy as PPO starts updating it (π_k^0, after the value warm-up), so
 selection never hands back a policy that did worse on the sample than the one PPO began from.
@@ -22,8 +24,9 @@ from irpo_train.task import Task
 
 
 class BestCheckpoint(BaseCallback):
-    """Every ``every`` env steps of PPO proper, score the policy on ``goals`` (mean return of
-    deterministic episodes, success rate on ties); at the end, load the best scored weights.
+    """Every ``every`` env steps of PPO proper, score the policy on ``goals`` (by ``rank``: mean
+    return of deterministic episodes, success rate on ties, or the other way round); at the
+    end, load the best scored weights.
 
     :param task: the task whose environment and goal grid the episodes use.
     :param every: env steps between evaluations (≥ 1).
@@ -31,14 +34,21 @@ class BestCheckpoint(BaseCallback):
     :param seed: seeds the goal sample and each episode.
     :param workers: processes that run the scoring episodes (1: this process; more: a
         :class:`irpo_train.scoring.ScorePool`, the same scores).
+    :param rank: ``return`` or ``success``; None: the task card's ``[ppo] select_by``.
     """
 
     def __init__(self, task: Task | str, every: int, goals: str = "sample:128",
-                 seed: int = 0, workers: int = 1) -> None:
+                 seed: int = 0, workers: int = 1, rank: str | None = None) -> None:
         super().__init__()
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         self.task, self.every, self.seed = Task.of(task), int(every), int(seed)
+        from irpo_train.task import SELECTION_RANKS
+
+        self.rank = self.task.selection_rank if rank is None else rank
+        if self.rank not in SELECTION_RANKS:
+            raise InvalidData(f"checkpoint selection ranks by one of {', '.join(SELECTION_RANKS)}"
+                              f", not {self.rank!r}")
         from irpo_train.rollout import check_workers
 
         check_workers(workers)
@@ -84,18 +94,18 @@ class BestCheckpoint(BaseCallback):
         summary = summarise(kept, len(episodes))
         if not self.history and _actor_is_reference(self.model):
             self.start_metrics = summary
-        ret = summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
-        score = (ret, summary["success_rate"] or 0.0)
+        score = selection_score(summary, self.rank)
+        ret, success = (score if self.rank == "return" else score[::-1])
         if self._probe is None:  # the states π^0's episodes visit, the same at every point
             self._probe = probe_states(kept)
-        point = {"timesteps": int(self.model.num_timesteps), "return_mean": score[0],
+        point = {"timesteps": int(self.model.num_timesteps), "return_mean": ret,
                  "success_rate": summary["success_rate"],
                  "length_mean": _finite(summary["length_mean"]),
                  **policy_statistics(self.model, self._probe),
                  **_last_update(self.model)}
         self.history.append(point)
-        self.logger.record("select/return_mean", score[0])
-        self.logger.record("select/success_rate", score[1])
+        self.logger.record("select/return_mean", ret)
+        self.logger.record("select/success_rate", success)
         if self.best is None or score > self.best:
             self.best, self.best_timesteps = score, point["timesteps"]
             self.best_state = copy.deepcopy(self.model.policy.state_dict())
@@ -167,7 +177,10 @@ class BestCheckpoint(BaseCallback):
     def card(self) -> dict[str, Any]:
         """What the policy card records: the rule, the goals it scores on (``select_goals``,
         what a rebuild reruns), the curve, the step chosen and whether that is π^0's."""
-        return {"rule": "best mean return of deterministic episodes", "every": self.every,
+        rule = ("best mean return of deterministic episodes (success rate on ties)"
+                if self.rank == "return" else
+                "best success rate of deterministic episodes (mean return on ties)")
+        return {"rule": rule, "rank": self.rank, "every": self.every,
                 "goals": int(len(self.keys)), "select_goals": self.goals, "seed": self.seed,
                 "chosen_timesteps": self.best_timesteps,
                 "kept_start": self.kept_start(), "curve": self.history}
@@ -181,6 +194,15 @@ such as the explained variance before the first update)."""
 
 PROBE_STATES = 4096
 """At most this many states (evenly spaced over the first scoring's episodes) are the probe."""
+
+
+def selection_score(summary: dict[str, Any], rank: str) -> tuple[float, float]:
+    """What selection compares (greater is better) for a scoring's summary: ``(return, success
+    rate)`` with rank ``return``, ``(success rate, return)`` with rank ``success``; a return that
+    is not finite counts as −∞ and a missing success rate as 0."""
+    ret = summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
+    success = summary["success_rate"] or 0.0
+    return (ret, success) if rank == "return" else (success, ret)
 
 
 def probe_states(episodes) -> np.ndarray:

@@ -27,6 +27,9 @@ if TYPE_CHECKING:
     from irpo_train.tasks import Demonstrator
 
 
+SELECTION_RANKS: tuple[str, ...] = ("return", "success")
+"""What checkpoint selection can rank by (:attr:`Task.selection_rank`)."""
+
 SINGLE_GOAL_EPISODES = 10
 """Episodes of a single-goal task's one goal that a rollout or evaluation runs by default."""
 
@@ -156,6 +159,16 @@ class Task:
         """The PPO presets of the card (``[ppo.<name>]`` tables)."""
         return [k for k, v in self.raw.get("ppo", {}).items() if isinstance(v, dict)]
 
+    @property
+    def selection_rank(self) -> str:
+        """What checkpoint selection ranks by (``[ppo] select_by``): ``return`` (the default;
+        success rate on ties) or ``success`` (success rate; mean return on ties)."""
+        rank = self.raw.get("ppo", {}).get("select_by", "return")
+        if rank not in SELECTION_RANKS:
+            raise InvalidData(f"task card {self.name!r}, [ppo] select_by must be one of "
+                              f"{', '.join(SELECTION_RANKS)}, not {rank!r}")
+        return rank
+
     def ppo_config(self, preset: str | None = None, **overrides: Any) -> KLPPOConfig:
         """The card's PPO preset (``[ppo.<preset>]``; None: the card's ``[ppo] preset``), with
         ``overrides`` (None values ignored). A key the config does not have is refused, naming
@@ -164,10 +177,12 @@ class Task:
 
         raw = self.raw.get("ppo", {})
         presets = self.ppo_presets()
-        stray = sorted(k for k in raw if k not in ("preset", "use_sde") and k not in presets)
+        stray = sorted(k for k in raw if k not in ("preset", "use_sde", "select_by")
+                       and k not in presets)
         if stray:
             raise InvalidData(f"task card {self.name!r}, [ppo]: unknown key {stray[0]!r}; "
-                              "known: preset, use_sde and one table per preset")
+                              "known: preset, use_sde, select_by and one table per preset")
+        self.selection_rank  # noqa: B018  (refuses a bad select_by)
         preset = preset or raw.get("preset") or (presets[0] if presets else None)
         if preset is not None and preset not in presets:
             raise InvalidData(f"task {self.name!r} has no PPO preset {preset!r}; its presets: "

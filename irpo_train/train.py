@@ -115,18 +115,29 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
         return store.policies.commit(staged, card, name or _next_bc_name(store))
 
 
+_KEYED_WHEN_SET = ("failure_penalty",)
+"""Settings added after runs were checkpointed: in a checkpoint's key only when set, so that
+those runs still resume."""
+
+
 def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_every: int,
-                       select_goals: str, train_goals: str | None = None):
-    """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings)."""
+                       select_goals: str, train_goals: str | None = None,
+                       select_by: str | None = None):
+    """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings); ``select_by``
+    None: the task card's rank."""
     from irpo_train.checkpoint import config_key
 
     task = Task.of(task)
     settings = {k: v for k, v in dataclasses.asdict(config).items()
-                if k not in ("device", "verbose", "num_threads", "checkpoint_every")}
-    key = config_key({"init": init_id, "task": task.name, "config": settings,
-                      "select_every": select_every, "select_goals": select_goals,
-                      "train_goals": train_goals})
-    return store.root / "checkpoints" / f"ppo-{key}"
+                if k not in ("device", "verbose", "num_threads", "checkpoint_every")
+                and not (k in _KEYED_WHEN_SET and v is None)}
+    keyed = {"init": init_id, "task": task.name, "config": settings,
+             "select_every": select_every, "select_goals": select_goals,
+             "train_goals": train_goals}
+    rank = select_by or task.selection_rank
+    if select_every and rank != "return":
+        keyed["select_by"] = rank
+    return store.root / "checkpoints" / f"ppo-{config_key(keyed)}"
 
 
 def train_ppo_from(
@@ -140,6 +151,7 @@ def train_ppo_from(
     select_goals: str = "sample:128",
     select_workers: int = 1,
     select_seed: int | None = None,
+    select_by: str | None = None,
     on_selection: Callable[[Any], None] | None = None,
     preset: str | None = None,
     train_goals: str | None = None,
@@ -155,9 +167,10 @@ def train_ppo_from(
     ``train_goals`` (``sample:N``, ``grid``, ``keys:…``): training episodes draw their goals
     from those cells' centres; None: from the env's own goal distribution.
     ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
-    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`), its episodes seeded by
-    ``select_seed`` (None: the run's seed) and run in ``select_workers`` processes; 0 keeps the
-    last. ``on_selection`` is handed the selection at the end (its ``start_metrics``, an
+    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`), ranked by ``select_by``
+    (``return`` or ``success``; None: the task card's ``[ppo] select_by``), its episodes seeded
+    by ``select_seed`` (None: the run's seed) and run in ``select_workers`` processes; 0 keeps
+    the last. ``on_selection`` is handed the selection at the end (its ``start_metrics``, an
     evaluation of ``init`` when the warm-up left its actor unchanged, and ``best_rollout()``,
     the kept weights' episodes).
     With ``checkpoint_every`` > 0 the run saves its state in ``checkpoint_dir`` (default: a
@@ -187,11 +200,12 @@ def train_ppo_from(
 
         seed = (config.seed or 0) if select_seed is None else select_seed
         selector = BestCheckpoint(task, select_every, select_goals, seed=seed,
-                                  workers=select_workers)
+                                  workers=select_workers, rank=select_by)
     goals = task.goal_centres(train_goals, config.seed or 0)
     env = make_training_env(task, config.n_envs, config.env_processes,
                             normalize_reward=config.normalize_reward, gamma=config.gamma,
-                            goals=goals, max_episode_steps=config.train_max_episode_steps)
+                            goals=goals, max_episode_steps=config.train_max_episode_steps,
+                            failure_penalty=config.failure_penalty)
     log_dir = _training_log(log_formats)
     try:
         model = make_kl_ppo(env, init_policy, config)
@@ -204,7 +218,7 @@ def train_ppo_from(
         if config.checkpoint_every:
             folder = checkpoint_dir or ppo_checkpoint_dir(store, record.id, task, config,
                                                           select_every, select_goals,
-                                                          train_goals)
+                                                          train_goals, select_by)
             extras = {"selection": selector} if selector else {}
             checkpointer = Checkpointer(folder, config.checkpoint_every, extras)
             model.after_update = checkpointer

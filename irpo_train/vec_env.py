@@ -55,17 +55,64 @@ class GoalSet(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
+class FailurePenalty(gym.Wrapper):
+    """An episode that terminates without success (a crash, an extreme state) is charged the
+    step reward ``r`` for every step left to the episode limit, discounted::
+
+        r_T ← r_T + r · (1 − γ^n) / (1 − γ),   n = limit − T   (the steps left)
+
+    so that ending early is never better than flying on (the authors' attitude env, r = −1, its
+    worst step reward). Success (``info["is_success"]``), truncation and every other step are
+    left as they are."""
+
+    def __init__(self, env: gym.Env, reward: float, gamma: float, limit: int) -> None:
+        super().__init__(env)
+        if not np.isfinite(reward) or not 0 < gamma <= 1 or limit < 1:
+            raise InvalidData(f"a failure penalty needs a finite reward, γ in (0, 1] and an "
+                              f"episode limit >= 1, got {reward}, {gamma}, {limit}")
+        self.penalty_reward, self.gamma, self.limit = float(reward), float(gamma), int(limit)
+        self._steps = 0
+
+    def steps_left_value(self, n: int) -> float:
+        """``r · (1 − γ^n) / (1 − γ)`` (``r · n`` when γ = 1)."""
+        if n <= 0:
+            return 0.0
+        if self.gamma == 1:
+            return self.penalty_reward * n
+        return self.penalty_reward * (1 - self.gamma ** n) / (1 - self.gamma)
+
+    def reset(self, **kwargs: Any):
+        self._steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._steps += 1
+        if terminated and not info.get("is_success", False):
+            reward = float(reward) + self.steps_left_value(self.limit - self._steps)
+        return obs, reward, terminated, truncated, info
+
+
 def task_env(task: Task | str, goals: np.ndarray | None = None,
-             max_episode_steps: int | None = None) -> gym.Env:
+             max_episode_steps: int | None = None,
+             failure_penalty: tuple[float, float] | None = None) -> gym.Env:
     """The task's env with flat observations, in a ``Monitor``; with ``goals``, episodes
     draw their goal from them (:class:`GoalSet`); ``max_episode_steps`` replaces the task's
-    episode limit (None: keep it)."""
+    episode limit (None: keep it); ``failure_penalty = (r, γ)`` charges an episode that ends
+    without success for its steps left (:class:`FailurePenalty`; None: no charge)."""
     from irpo_train.spaces import check_sorted
     task = Task.of(task)
     env = task.make_env() if max_episode_steps is None else \
         task.make_env(max_episode_steps=int(max_episode_steps))
     if goals is not None:
         env = GoalSet(env, goals)
+    if failure_penalty is not None:
+        limit = (max_episode_steps or task.card.max_episode_steps
+                 or getattr(env.spec, "max_episode_steps", None))
+        if limit is None:
+            raise InvalidData(f"a failure penalty needs an episode limit; task {task.name!r} "
+                              "has none")
+        env = FailurePenalty(env, failure_penalty[0], failure_penalty[1], int(limit))
     if isinstance(env.observation_space, gym.spaces.Dict):
         check_sorted(env.observation_space)
         env = gym.wrappers.FlattenObservation(env)
@@ -75,14 +122,18 @@ def task_env(task: Task | str, goals: np.ndarray | None = None,
 def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
                       normalize_reward: bool = False, gamma: float = 0.99,
                       goals: np.ndarray | None = None,
-                      max_episode_steps: int | None = None) -> VecEnv:
+                      max_episode_steps: int | None = None,
+                      failure_penalty: float | None = None) -> VecEnv:
     """``n_envs`` envs of ``task`` over ``processes`` processes, rewards optionally normalised,
     goals optionally drawn from ``goals`` (:class:`GoalSet`), episodes truncated at
-    ``max_episode_steps`` (None: the task's own limit)."""
+    ``max_episode_steps`` (None: the task's own limit), an episode that ends without success
+    charged ``failure_penalty`` per step left, discounted by ``gamma`` (:class:`FailurePenalty`;
+    None: not charged)."""
     if not 1 <= processes <= n_envs:
         raise InvalidData(f"env processes must be between 1 and the number of envs ({n_envs}), "
                           f"got {processes}")
-    fns = [functools.partial(task_env, task, goals, max_episode_steps)
+    penalty = None if failure_penalty is None else (float(failure_penalty), float(gamma))
+    fns = [functools.partial(task_env, task, goals, max_episode_steps, penalty)
            for _ in range(n_envs)]
     venv: VecEnv = DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)
     if normalize_reward:

@@ -148,3 +148,47 @@ def test_scores_in_worker_processes_equal_the_scores_in_this_process(bc_policy):
 def test_scoring_workers_out_of_range_are_refused():
     with pytest.raises(InvalidData, match="--workers must be between 1"):
         BestCheckpoint("reach", 512, workers=0)
+
+
+def test_the_rank_orders_return_and_success_as_named():
+    from irpo_train.selection import selection_score
+
+    steady = {"return_mean": -30.0, "success_rate": 0.9}   # succeeds more, slower
+    quick = {"return_mean": -20.0, "success_rate": 0.6}    # higher return, fails more
+    assert selection_score(quick, "return") > selection_score(steady, "return")
+    assert selection_score(steady, "success") > selection_score(quick, "success")
+    tie = {"return_mean": -25.0, "success_rate": 0.9}
+    assert selection_score(tie, "success") > selection_score(steady, "success")
+    assert selection_score({"return_mean": float("nan"), "success_rate": None},
+                           "return") == (float("-inf"), 0.0)
+
+
+def test_selection_by_success_keeps_the_best_success_rate_and_the_card_says_so(bc_policy):
+    store, bc = bc_policy
+    star = train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1536,
+                          value_warmup_steps=256, learning_rate=1e-3, select_every=512,
+                          select_goals=SCORED, select_by="success")
+    selection = star.card["selection"]
+    assert selection["rank"] == "success" and selection["rule"].startswith("best success rate")
+    best = max(selection["curve"], key=lambda p: (p["success_rate"], p["return_mean"]))
+    assert selection["chosen_timesteps"] == best["timesteps"]
+
+
+def test_a_bad_rank_is_refused(tmp_path, monkeypatch):
+    from irpo_train.task import Task
+
+    with pytest.raises(InvalidData, match="ranks by one of return, success"):
+        BestCheckpoint("reach", 512, rank="length")
+    card = Task.of("reach").raw
+    monkeypatch.setitem(card, "ppo", {**card["ppo"], "select_by": "speed"})
+    with pytest.raises(InvalidData, match="select_by must be one of return, success"):
+        Task.of("reach").ppo_config()
+
+
+def test_attitude_selects_by_success_and_charges_failures_as_the_authors_code_does():
+    from irpo_train.task import Task
+
+    attitude = Task.of("attitude")
+    assert attitude.selection_rank == "success" and Task.of("reach").selection_rank == "return"
+    assert [attitude.ppo_config(p).failure_penalty for p in ("tuned", "authors", "paper")] == \
+        [-1.0, -1.0, None]

@@ -133,3 +133,68 @@ def test_training_goals_are_refused_for_a_single_goal_task(tmp_path):
     irpo_data.init_store(tmp_path / "s")
     with pytest.raises(InvalidData, match="one goal"):
         Task.of("hopper").goal_centres("sample:4", 0)
+
+
+class Ends(gym.Env):
+    """A toy env: episode ``k`` terminates at step 3, a success when ``k`` is even; or it runs
+    to a TimeLimit of 10 with ``long``. Reward −0.5 per step."""
+
+    observation_space = gym.spaces.Box(-1, 1, (1,))
+    action_space = gym.spaces.Box(-1, 1, (1,))
+
+    def __init__(self, long: bool = False) -> None:
+        self.long, self.k, self.t = long, -1, 0
+
+    def reset(self, *, seed=None, options=None):
+        self.k, self.t = self.k + 1, 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        end = self.t == 3 and not self.long
+        return np.zeros(1, np.float32), -0.5, end, False, {"is_success": end and self.k % 2 == 0}
+
+
+def test_a_failure_is_charged_for_its_steps_left_and_nothing_else_is():
+    from gymnasium.wrappers import TimeLimit
+
+    from irpo_train.vec_env import FailurePenalty
+
+    def rewards(env) -> list[float]:
+        env.reset()
+        out, done = [], False
+        while not done:
+            _, r, terminated, truncated, _ = env.step(np.zeros(1))
+            out.append(r)
+            done = terminated or truncated
+        return out
+
+    env = FailurePenalty(Ends(), -1.0, 0.9, limit=10)
+    left = sum(-1.0 * 0.9 ** i for i in range(7))        # 7 steps left, discounted
+    success, failure, success_again = rewards(env), rewards(env), rewards(env)
+    assert success == success_again == [-0.5] * 3        # a success: as it was
+    assert failure[:2] == [-0.5, -0.5] and np.isclose(failure[2], -0.5 + left)
+    undiscounted = FailurePenalty(Ends(), -2.0, 1.0, limit=10)
+    rewards(undiscounted)
+    assert np.isclose(rewards(undiscounted)[2], -0.5 - 2.0 * 7)
+    truncated = FailurePenalty(TimeLimit(Ends(long=True), 10), -1.0, 0.9, limit=10)
+    assert rewards(truncated) == [-0.5] * 10             # the time limit is not a failure
+    with pytest.raises(InvalidData, match="failure penalty needs"):
+        FailurePenalty(Ends(), float("nan"), 0.9, 10)
+
+
+def test_the_failure_penalty_reaches_every_training_env_with_the_runs_gamma():
+    from irpo_train.vec_env import FailurePenalty
+
+    venv = make_training_env("reach", 3, 2, gamma=0.95, failure_penalty=-1.0)
+    try:
+        assert venv.env_is_wrapped(FailurePenalty) == [True] * 3
+        assert venv.get_attr("gamma") == [0.95] * 3
+        assert venv.get_attr("limit") == [50] * 3
+    finally:
+        venv.close()
+    plain = make_training_env("reach", 2, 1)
+    assert plain.env_is_wrapped(FailurePenalty) == [False] * 2
+    plain.close()
+    with pytest.raises(InvalidData, match="failure_penalty must be None or a finite"):
+        KLPPOConfig(failure_penalty=float("inf"))
