@@ -100,6 +100,7 @@ class BestCheckpoint(BaseCallback):
             self._probe = probe_states(kept)
         point = {"timesteps": int(self.model.num_timesteps), "return_mean": ret,
                  "success_rate": summary["success_rate"],
+                 "failure_rate": summary["failure_rate"],
                  "length_mean": _finite(summary["length_mean"]),
                  **policy_statistics(self.model, self._probe),
                  **_last_update(self.model)}
@@ -187,7 +188,8 @@ class BestCheckpoint(BaseCallback):
 
 
 CURVE_FIELDS: tuple[str, ...] = (
-    "timesteps", "return_mean", "success_rate", "length_mean", "sigma_median", "mu_abs_mean",
+    "timesteps", "return_mean", "success_rate", "failure_rate", "length_mean", "sigma_median",
+    "mu_abs_mean",
     "kl_to_ref", "kl_to_ref_per_dim", "kl_coef", "entropy", "explained_variance")
 """What every point of a selection curve holds (``None`` where a value does not exist yet,
 such as the explained variance before the first update)."""

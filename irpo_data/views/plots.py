@@ -100,6 +100,7 @@ def difficulty_chart(versions: list[tuple[str, Version]], out: str | Path, bins:
 
 CURVE_PANELS: tuple[tuple[str, str], ...] = (
     ("success_rate", "success rate"), ("return_mean", "mean return"),
+    ("failure_rate", "failure rate (ended without success)"),
     ("length_mean", "mean episode length (steps)"), ("sigma_median", "median σ of π"),
     ("mu_abs_mean", "mean |μ| of π"), ("kl_to_ref", "KL(π_ref ‖ π) per dimension (nats)"),
     ("kl_coef", "λ in effect"), ("entropy", "entropy of π (nats)"),

@@ -102,3 +102,25 @@ def test_max_steps_caps_episodes():
 def test_bad_arguments_raise_invalid_data(goals, seeds):
     with pytest.raises(InvalidData):
         evaluate(p_controller, PointGoalEnv, goals, seeds)
+
+
+def test_the_summary_tells_failures_from_time_limits():
+    import numpy as np
+
+    from irpo_data import Episode
+    from irpo_train.metrics import summarise
+
+    def episode(steps: int, terminated: bool, success: bool | None) -> Episode:
+        ends = np.zeros(steps, bool)
+        ends[-1] = terminated
+        return Episode(obs=np.zeros((steps + 1, 2), np.float32),
+                       action=np.zeros((steps, 1), np.float32), reward=-np.ones(steps),
+                       terminated=ends, truncated=~ends & (np.arange(steps) == steps - 1),
+                       success=success)
+
+    ran = [episode(3, True, True), episode(5, True, False), episode(9, False, False)]
+    summary = summarise(ran, tried=4)  # one more was tried and dropped
+    assert (summary["success_rate"], summary["failure_rate"]) == (0.25, 0.25)
+    assert summary["length_mean"] == np.mean([3, 5, 9]) and summary["tried"] == 4
+    silent = summarise([episode(4, True, None)])
+    assert silent["success_rate"] is None and silent["failure_rate"] is None

@@ -70,8 +70,9 @@ def test_every_curve_point_has_the_record_and_agrees_with_a_direct_evaluation(bc
     first, chosen = selection["curve"][0], next(
         p for p in selection["curve"] if p["timesteps"] == selection["chosen_timesteps"])
     again = evaluate_policy(store, star.id, "reach", SCORED)
-    assert (again["return_mean"], again["success_rate"], again["length_mean"]) == (
-        chosen["return_mean"], chosen["success_rate"], chosen["length_mean"])
+    assert (again["return_mean"], again["success_rate"], again["length_mean"],
+            again["failure_rate"]) == (chosen["return_mean"], chosen["success_rate"],
+                                       chosen["length_mean"], chosen["failure_rate"])
     # σ, |μ| and the KL on the probe states (π^0's episodes on the scored goals) of the kept
     # weights, measured again outside the run
     from irpo_data.task.card import load_task
