@@ -630,7 +630,10 @@ class KLPPOConfig:
             f"value_init must be one of {', '.join(VALUE_INITS)}":
                 self.value_init in VALUE_INITS,
             "failure_penalty must be None or a finite number":
-                self.failure_penalty is None or bool(np.isfinite(self.failure_penalty)),
+                self.failure_penalty is None or (
+                    isinstance(self.failure_penalty, int | float)
+                    and not isinstance(self.failure_penalty, bool)
+                    and bool(np.isfinite(self.failure_penalty))),
             "train_max_episode_steps must be None or >= 1":
                 self.train_max_episode_steps is None or self.train_max_episode_steps >= 1,
         }
