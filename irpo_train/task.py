@@ -150,6 +150,7 @@ class Task:
         if unknown:
             raise InvalidData(f"task card {self.name!r}, [bc]: unknown key {unknown[0]!r}; "
                               f"known: {', '.join(sorted(names))}")
+        check_card_types(values, BCConfig, f"task card {self.name!r}, [bc]")
         values["net_arch"] = list(self.raw.get("policy_net", [256, 256]))
         values["use_sde"] = bool(self.raw.get("ppo", {}).get("use_sde", True))
         values.update({k: v for k, v in overrides.items() if v is not None})
@@ -193,11 +194,54 @@ class Task:
         if unknown:
             raise InvalidData(f"task card {self.name!r}, [ppo.{preset}]: unknown key "
                               f"{unknown[0]!r}; known: {', '.join(sorted(names))}")
+        check_card_types(values, KLPPOConfig, f"task card {self.name!r}, [ppo.{preset}]")
         if "use_sde" in raw:
             values["use_sde"] = bool(raw["use_sde"])
         values["preset"] = preset
         values.update({k: v for k, v in overrides.items() if v is not None})
         return KLPPOConfig(**values)
+
+
+def check_card_types(values: dict[str, Any], config: type, where: str) -> None:
+    """Refuse a card value whose type the config's field does not take (a string for a
+    number, a float for a count, a number for a flag), naming the key; the config checks the
+    ranges itself."""
+    import types
+    import typing
+
+    hints = typing.get_type_hints(config)
+    for key, value in values.items():
+        hint = hints.get(key)
+        options = typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
+        if not any(_takes(option, value) for option in options):
+            kinds = " or ".join(_kind_name(option) for option in options)
+            raise InvalidData(f"{where}: {key} must be {kinds}, not {value!r}")
+
+
+def _takes(hint: Any, value: Any) -> bool:
+    import typing
+
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if hint is str or typing.get_origin(hint) is typing.Literal:
+        return isinstance(value, str)
+    return True  # lists and the rest: the config checks them
+
+
+def _kind_name(hint: Any) -> str:
+    import typing
+
+    if typing.get_origin(hint) is typing.Literal:
+        return "one of " + ", ".join(map(str, typing.get_args(hint)))
+    names = {type(None): "absent", bool: "true or false", int: "an integer", float: "a number",
+             str: "a string"}
+    return names.get(hint, str(hint))
 
 
 def choose_goals(card: TaskCard, goals: str, seed: int = 0, store=None) -> np.ndarray:

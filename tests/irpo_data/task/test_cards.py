@@ -1,5 +1,6 @@
 """Task cards: shipped in the package, typed and strict, named only by the names listed."""
 
+import re
 import shutil
 from pathlib import Path
 
@@ -66,6 +67,27 @@ def test_a_misspelt_trainer_key_is_refused(cards):
     _load_task.cache_clear()
     with pytest.raises(InvalidData, match=r"\[ppo\]: unknown key 'presets'"):
         ppo_config("reach")
+
+
+@pytest.mark.parametrize("table, line, message", [
+    ("[ppo.paper]", "kl_coef = 'abc'", "[ppo.paper]: kl_coef must be a number, not 'abc'"),
+    ("[ppo.paper]", "n_steps = 9.5", "[ppo.paper]: n_steps must be an integer, not 9.5"),
+    ("[ppo.paper]", "normalize_reward = 1", "normalize_reward must be true or false, not 1"),
+    ("[ppo.paper]", "failure_penalty = '-1'", "failure_penalty must be a number or absent"),
+    ("[bc]", "epochs = '300'", "[bc]: epochs must be an integer, not '300'"),
+])
+def test_a_trainer_value_of_the_wrong_type_is_refused_in_one_line(cards, table, line, message):
+    pytest.importorskip("torch")
+    from irpo_train.train import bc_config, ppo_config
+
+    path = cards / "reach.toml"
+    text = path.read_text()
+    key = line.split(" = ")[0]
+    kept = "\n".join(x for x in text.split("\n") if not x.startswith(f"{key} "))
+    path.write_text(kept.replace(table, f"{table}\n{line}", 1))
+    _load_task.cache_clear()
+    with pytest.raises(InvalidData, match=re.escape(message)):
+        bc_config("reach") if table == "[bc]" else ppo_config("reach", "paper")
 
 
 def test_the_cards_are_package_data():
