@@ -316,7 +316,8 @@ def eval_(
     goals: GoalsOpt = None, workers: WorkersOpt = 1, seed: SeedOpt = 0,
     fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
-    """Deterministic rollouts: success rate, return and length (mean ± std), kept in the store
+    """Deterministic rollouts: success rate, failure rate (episodes that ended without success
+    before the time limit, such as a crash), return and length (mean ± std), kept in the store
     as an evaluation record (`sql "SELECT * FROM evals"`)."""
     from irpo_cli.output import output_target
     from irpo_train.train import evaluate_policy, evaluate_policy_folder
