@@ -128,11 +128,15 @@ def learning_curve(label: str, card: dict) -> list[dict]:
 
 def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Path,
                 panels: tuple[tuple[str, str], ...] = CURVE_PANELS, columns: int = 3) -> Path:
-    """One panel per quantity of ``panels`` (:data:`CURVE_PANELS`), env steps on x, one line
-    per policy (``curves``: label → (points, the env step that selection chose, ringed))."""
+    """One panel per quantity of ``panels`` (:data:`CURVE_PANELS`) that some curve records, env
+    steps on x, one line per policy (``curves``: label → (points, the env step that selection
+    chose, ringed))."""
     from matplotlib.lines import Line2D
 
     plt = _pyplot()
+    drawn = tuple(panel for panel in panels if any(
+        _number(p.get(panel[0])) for points, _ in curves.values() for p in points))
+    panels = drawn or panels[:1]  # a quantity no curve records (an older card) is left out
     rows = -(-len(panels) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.5 * rows + 0.8),
                              squeeze=False)
