@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import types
+import typing
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -183,7 +185,7 @@ class Task:
         if stray:
             raise InvalidData(f"task card {self.name!r}, [ppo]: unknown key {stray[0]!r}; "
                               "known: preset, use_sde, select_by and one table per preset")
-        self.selection_rank  # noqa: B018  (refuses a bad select_by)
+        _ = self.selection_rank  # refuses a bad select_by before any work
         preset = preset or raw.get("preset") or (presets[0] if presets else None)
         if preset is not None and preset not in presets:
             raise InvalidData(f"task {self.name!r} has no PPO preset {preset!r}; its presets: "
@@ -206,9 +208,6 @@ def check_card_types(values: dict[str, Any], config: type, where: str) -> None:
     """Refuse a card value whose type the config's field does not take (a string for a
     number, a float for a count, a number for a flag), naming the key; the config checks the
     ranges itself."""
-    import types
-    import typing
-
     hints = typing.get_type_hints(config)
     for key, value in values.items():
         hint = hints.get(key)
@@ -219,8 +218,6 @@ def check_card_types(values: dict[str, Any], config: type, where: str) -> None:
 
 
 def _takes(hint: Any, value: Any) -> bool:
-    import typing
-
     if hint is type(None):
         return value is None
     if hint is bool:
@@ -235,8 +232,6 @@ def _takes(hint: Any, value: Any) -> bool:
 
 
 def _kind_name(hint: Any) -> str:
-    import typing
-
     if typing.get_origin(hint) is typing.Literal:
         return "one of " + ", ".join(map(str, typing.get_args(hint)))
     names = {type(None): "absent", bool: "true or false", int: "an integer", float: "a number",
