@@ -214,12 +214,17 @@ SelectOpt = Annotated[int, typer.Option(
     "--select-every", help="Keep PPO's best checkpoint, scored every N env steps on "
     "--select-goals (the authors' EvalCallback), π^0 the first candidate, so the policy is "
     "never worse than π^0 there; 0 keeps the last.")]
+SelectByOpt = Annotated[str | None, typer.Option(
+    "--select-by", help="What checkpoint selection ranks by: return (success rate on ties) or "
+    "success (mean return on ties). (default: the task card's; attitude: success, as the "
+    "authors' callback; the other tasks: return)", show_default=False)]
 PresetOpt = Annotated[str | None, typer.Option(
     "--preset", help="The task card's PPO preset: paper (Table 8: 1 env, minibatch 64, warm-up "
     "inside the budget) or authors (their code: 8 envs, minibatch 256, reward normalisation, "
     "a separate 1M-step warm-up, 10M steps) or tuned (reach: the authors' with λ 0.03, a 50k "
-    "warm-up and 300k steps; attitude: Table 8 with minibatch 256, normalised rewards, λ 0.03 "
-    "and a 100k warm-up in 400k steps). (default: the card's; reach: tuned, attitude: paper)",
+    "warm-up and 300k steps; attitude: Table 8 with minibatch 256, normalised rewards, λ 0.03, "
+    "a 100k warm-up in 400k steps, and a crash charged -1 per step left). (default: the card's; "
+    "reach: tuned, attitude: paper)",
     show_default=False)]
 LambdaOpt = Annotated[float | None, ppo_option(
     "kl_coef", "--lambda", note="λ ≥ 0; with --kl-reduction mean it weighs nats per action "
@@ -250,6 +255,7 @@ def train_ppo(
         "(grid, sample:N or keys:…). (default: the env's own goal distribution)",
         show_default=False)] = None,
     select_every: SelectOpt = 8192,
+    select_by: SelectByOpt = None,
     select_goals: Annotated[str | None, typer.Option(
         "--select-goals", help="Goals that score the checkpoints (grid, sample:N or keys:…). "
         "(default: --train-goals, else sample:32, twice the authors' 16)",
@@ -279,7 +285,7 @@ def train_ppo(
                              kl_schedule=kl_schedule, value_warmup_steps=warmup,
                              learning_rate=lr, n_envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, seed=seed,
-                             select_every=select_every,
+                             select_every=select_every, select_by=select_by,
                              select_goals=select_goals or train_goals or _select_default(
                                  s, init, task),
                              log_std_floor=log_std_floor, select_workers=workers,
@@ -447,6 +453,8 @@ def cycle(
                             ] = default(CYCLE, "select_every"),
     select_goals: Annotated[str, _c("select_goals", "--select-goals")
                             ] = default(CYCLE, "select_goals"),
+    select_by: Annotated[str | None, _c("select_by", "--select-by", show_default=False)
+                         ] = None,
     log_std_floor: Annotated[float | None, _c("log_std_floor", "--log-std-floor",
                                               show_default=False)] = None,
     bc_epochs: Annotated[int | None, _c("bc_epochs", "--bc-epochs", note="(reach: 10)",
@@ -485,7 +493,7 @@ def cycle(
                              value_warmup_steps=value_warmup, learning_rate=ppo_lr,
                              bc_epochs=bc_epochs,
                              select_every=select_every, select_goals=select_goals,
-                             log_std_floor=log_std_floor, goals=goals,
+                             select_by=select_by, log_std_floor=log_std_floor, goals=goals,
                              rollout_goals=rollout_goals, rollout_steps=rollout_steps,
                              workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)

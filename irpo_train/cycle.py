@@ -81,6 +81,10 @@ class CycleConfig:
     select_goals: str = "cycle"
     """Goals that score the checkpoints; ``cycle``: the cycle's own goals (the cells PPO trains
     on when ``ppo_goals`` is ``cycle``, and that the cycle evaluates)."""
+    select_by: str | None = None
+    """What selection ranks the checkpoints by: ``return`` (success rate on ties) or
+    ``success`` (mean return on ties). None: the task card's choice, ``select_by`` of its PPO
+    table (attitude: success, as the authors' callback; the other tasks: return)."""
     log_std_floor: float | None = None
     """None: each PPO starts with π_k^0's σ (the paper). A number: PPO first raises the median
     of π's log σ parameters to at least this (π_ref keeps BC's σ), see ``raise_log_std``."""
@@ -158,6 +162,9 @@ class CycleConfig:
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
+        from irpo_train.train import check_select_by
+
+        check_select_by(self.select_by, self.select_every)
         if self.rollout_steps is not None and self.rollout_steps < 1:
             raise InvalidData(f"--rollout-steps must be at least 1, got {self.rollout_steps}")
         counted = {"worst:": 6, "uncovered:": 10}
@@ -406,6 +413,7 @@ class _Runner:
             found = train_ppo_from(self.store, init, self.task, name=name, preset=c.preset,
                                    train_goals=self.train_goals(), select_every=c.select_every,
                                    select_goals=c.select_keys(self.task),
+                                   select_by=c.select_by,
                                    select_workers=c.workers, select_seed=c.seed,
                                    on_selection=lambda sel, k=k: self.keep_scores(k, sel),
                                    callback=callback, checkpoint_dir=folder,

@@ -120,6 +120,20 @@ _KEYED_WHEN_SET = ("failure_penalty",)
 those runs still resume."""
 
 
+def check_select_by(select_by: str | None, select_every: int) -> None:
+    """Refuse a selection rank that is not one, or one given with selection off."""
+    from irpo_train.task import SELECTION_RANKS
+
+    if select_by is None:
+        return
+    if select_by not in SELECTION_RANKS:
+        raise InvalidData(f"--select-by must be one of {', '.join(SELECTION_RANKS)}, "
+                          f"not {select_by!r}")
+    if not select_every:
+        raise InvalidData("--select-by ranks checkpoint selection, which --select-every 0 "
+                          "turns off")
+
+
 def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_every: int,
                        select_goals: str, train_goals: str | None = None,
                        select_by: str | None = None):
@@ -193,6 +207,7 @@ def train_ppo_from(
     if name is not None:
         store.policies.refs_table.check_new(name)
     notify = notify or (lambda message: None)
+    check_select_by(select_by, select_every)
     init_policy = load_policy(record.folder, device=config.device)
     selector = None
     if select_every:

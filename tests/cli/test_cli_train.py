@@ -513,3 +513,29 @@ def test_training_can_be_watched_its_log_kept_and_its_curve_shown(trained, monke
                   "--value-warmup", "256", "--log", bad)
         one_error_line(out, 6, message)
     one_error_line(run(trained, "show", "v1", "--curve"), 6, "'v1' is a version")
+
+
+@pytest.mark.parametrize("args, message", [
+    (("train", "ppo", "--init", "pi1_0", "--select-by", "speed"),
+     "--select-by must be one of return, success, not 'speed'"),
+    (("train", "ppo", "--init", "pi1_0", "--select-by", "success", "--select-every", "0"),
+     "--select-every 0 turns off"),
+    (("cycle", "--task", "reach", "--select-by", "length"), "--select-by must be one of"),
+    (("cycle", "--task", "reach", "--select-by", "return", "--select-every", "0"),
+     "--select-every 0 turns off"),
+])
+def test_a_selection_rank_that_is_not_one_or_has_no_selection_is_refused(trained, args, message):
+    before = snapshot(trained)
+    one_error_line(run(trained, *args), 6, message)
+    assert snapshot(trained) == before
+
+
+def test_select_by_reaches_the_policy_card(trained):
+    out = run(trained, "train", "ppo", "--init", "pi1_0", "--steps", "768", "--value-warmup",
+              "256", "--select-every", "256", "--select-goals", "keys:1,2", "--select-by",
+              "success", "--name", "by_success")
+    assert out.exit_code == 0, out.output
+    selection = trained.policies.get("by_success").card["selection"]
+    assert selection["rank"] == "success"
+    best = max(selection["curve"], key=lambda p: (p["success_rate"], p["return_mean"]))
+    assert selection["chosen_timesteps"] == best["timesteps"]
