@@ -43,12 +43,10 @@ class BestCheckpoint(BaseCallback):
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         self.task, self.every, self.seed = Task.of(task), int(every), int(seed)
-        from irpo_train.task import SELECTION_RANKS
+        from irpo_train.task import check_rank
 
-        self.rank = self.task.selection_rank if rank is None else rank
-        if self.rank not in SELECTION_RANKS:
-            raise InvalidData(f"checkpoint selection ranks by one of {', '.join(SELECTION_RANKS)}"
-                              f", not {self.rank!r}")
+        self.rank = (self.task.selection_rank if rank is None
+                     else check_rank(rank, "checkpoint selection's rank"))
         from irpo_train.rollout import check_workers
 
         check_workers(workers)
@@ -95,7 +93,7 @@ class BestCheckpoint(BaseCallback):
         if not self.history and _actor_is_reference(self.model):
             self.start_metrics = summary
         score = selection_score(summary, self.rank)
-        ret, success = (score if self.rank == "return" else score[::-1])
+        ret, success = ranked_return(summary), summary["success_rate"]
         if self._probe is None:  # the states π^0's episodes visit, the same at every point
             self._probe = probe_states(kept)
         point = {"timesteps": int(self.model.num_timesteps), "return_mean": ret,
@@ -202,9 +200,13 @@ def selection_score(summary: dict[str, Any], rank: str) -> tuple[float, float]:
     """What selection compares (greater is better) for a scoring's summary: ``(return, success
     rate)`` with rank ``return``, ``(success rate, return)`` with rank ``success``; a return that
     is not finite counts as −∞ and a missing success rate as 0."""
-    ret = summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
-    success = summary["success_rate"] or 0.0
+    ret, success = ranked_return(summary), summary["success_rate"] or 0.0
     return (ret, success) if rank == "return" else (success, ret)
+
+
+def ranked_return(summary: dict[str, Any]) -> float:
+    """A scoring's mean return as selection ranks it: −∞ when it is not finite."""
+    return summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
 
 
 def probe_states(episodes) -> np.ndarray:

@@ -32,6 +32,14 @@ if TYPE_CHECKING:
 SELECTION_RANKS: tuple[str, ...] = ("return", "success")
 """What checkpoint selection can rank by (:attr:`Task.selection_rank`)."""
 
+
+def check_rank(rank: object, what: str) -> str:
+    """``rank`` when it is one of :data:`SELECTION_RANKS`; else refused in one line that
+    begins with ``what`` (the setting's name where the user gave it)."""
+    if rank not in SELECTION_RANKS:
+        raise InvalidData(f"{what} must be one of {', '.join(SELECTION_RANKS)}, not {rank!r}")
+    return rank
+
 SINGLE_GOAL_EPISODES = 10
 """Episodes of a single-goal task's one goal that a rollout or evaluation runs by default."""
 
@@ -167,10 +175,7 @@ class Task:
         """What checkpoint selection ranks by (``[ppo] select_by``): ``return`` (the default;
         success rate on ties) or ``success`` (success rate; mean return on ties)."""
         rank = self.raw.get("ppo", {}).get("select_by", "return")
-        if rank not in SELECTION_RANKS:
-            raise InvalidData(f"task card {self.name!r}, [ppo] select_by must be one of "
-                              f"{', '.join(SELECTION_RANKS)}, not {rank!r}")
-        return rank
+        return check_rank(rank, f"task card {self.name!r}, [ppo] select_by")
 
     def ppo_config(self, preset: str | None = None, **overrides: Any) -> KLPPOConfig:
         """The card's PPO preset (``[ppo.<preset>]``; None: the card's ``[ppo] preset``), with

@@ -122,13 +122,11 @@ those runs still resume."""
 
 def check_select_by(select_by: str | None, select_every: int) -> None:
     """Refuse a selection rank that is not one, or one given with selection off."""
-    from irpo_train.task import SELECTION_RANKS
+    from irpo_train.task import check_rank
 
     if select_by is None:
         return
-    if select_by not in SELECTION_RANKS:
-        raise InvalidData(f"--select-by must be one of {', '.join(SELECTION_RANKS)}, "
-                          f"not {select_by!r}")
+    check_rank(select_by, "--select-by")
     if not select_every:
         raise InvalidData("--select-by ranks checkpoint selection, which --select-every 0 "
                           "turns off")

@@ -178,7 +178,8 @@ def test_selection_by_success_keeps_the_best_success_rate_and_the_card_says_so(b
 def test_a_bad_rank_is_refused(tmp_path, monkeypatch):
     from irpo_train.task import Task
 
-    with pytest.raises(InvalidData, match="ranks by one of return, success"):
+    refusal = "selection's rank must be one of return, success, not 'length'"
+    with pytest.raises(InvalidData, match=refusal):
         BestCheckpoint("reach", 512, rank="length")
     card = Task.of("reach").raw
     monkeypatch.setitem(card, "ppo", {**card["ppo"], "select_by": "speed"})
