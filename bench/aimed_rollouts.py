@@ -44,19 +44,36 @@ def arm(store, d0: str, rollout_goals: str, args) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--demo-goals", default="sample:512")
-    parser.add_argument("--eval-goals", default="sample:128")
+    parser.add_argument("--demo-goals", default="sample:512",
+                        help="cells of D_0, the P controller's demos: sample:N, grid or keys:… of "
+                        "the reach grid, sampled with --seed + 1000 (default: %(default)s)")
+    parser.add_argument("--eval-goals", default="sample:128",
+                        help="the cycles' goals: PPO trains on them, checkpoints are scored and "
+                        "policies evaluated on them (sample:N, grid or keys:…; default: "
+                        "%(default)s)")
     parser.add_argument("--rollout-steps", type=int, default=16_384,
                         help="env steps of each iteration's rollout, both arms")
-    parser.add_argument("--iterations", type=int, default=2)
-    parser.add_argument("--ppo-steps", type=int, default=32_768)
-    parser.add_argument("--value-warmup", type=int, default=8_192)
-    parser.add_argument("--ppo-lr", type=float, default=2e-5)
-    parser.add_argument("--preset", default="authors")
-    parser.add_argument("--bc-epochs", type=int, default=200)
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", default=None)
+    parser.add_argument("--iterations", type=int, default=2,
+                        help="IRPO iterations of each arm's cycle (default: %(default)s)")
+    parser.add_argument("--ppo-steps", type=int, default=32_768,
+                        help="PPO env steps per iteration, both arms (default: %(default)s)")
+    parser.add_argument("--value-warmup", type=int, default=8_192,
+                        help="value warm-up env steps of each PPO run (default: %(default)s)")
+    parser.add_argument("--ppo-lr", type=float, default=2e-5,
+                        help="PPO learning rate (default: %(default)s)")
+    parser.add_argument("--preset", default="authors",
+                        help="the reach card's PPO preset: paper, authors or tuned "
+                        "(default: %(default)s)")
+    parser.add_argument("--bc-epochs", type=int, default=200,
+                        help="BC epochs of each iteration (default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="env processes for D_0, the rollouts, evaluations and checkpoint "
+                        "scores (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="the cycles' seed (goal samples, episodes, trainers); D_0 uses "
+                        "--seed + 1000 (default: %(default)s)")
+    parser.add_argument("--json", default=None,
+                        help="write the arguments and both arms' records to this JSON file")
     args = parser.parse_args()
     store = irpo_data.init_store(Path(tempfile.mkdtemp(prefix="irpo-aimed-")) / "store")
     started = time.perf_counter()

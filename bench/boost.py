@@ -195,8 +195,11 @@ def minari_select(store: irpo_data.Store, tmp: Path) -> float:
 def main() -> None:
     warnings.filterwarnings("ignore", module="minari")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scale", type=float, default=1.0, help="fraction of episodes")
-    parser.add_argument("--minari-scale", type=float, default=0.05)
+    parser.add_argument("--scale", type=float, default=1.0,
+                        help="fraction of episodes (default: %(default)s)")
+    parser.add_argument("--minari-scale", type=float, default=0.05,
+                        help="fraction of episodes for the Minari comparison (b), against boost "
+                        "at that same fraction (default: %(default)s)")
     parser.add_argument("--episodes", type=int, default=None,
                         help="only the N + N episodes run (e.g. 1000000)")
     args = parser.parse_args()

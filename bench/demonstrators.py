@@ -109,10 +109,14 @@ def bench_attitude(cells: int, seed: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", choices=["reach", "attitude", "all"], default="all")
+    parser.add_argument("--task", choices=["reach", "attitude", "all"], default="all",
+                        help="the task whose PID demonstrator runs; all: reach, then attitude "
+                        "(default: %(default)s)")
     parser.add_argument("--cells", type=int, default=None,
                         help="cells to sample (default: reach all 4096, attitude 300)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the cell sample, numpy.random.default_rng(seed) "
+                        "(default: %(default)s)")
     args = parser.parse_args()
     if args.task in ("reach", "all"):
         bench_reach(args.cells, args.seed)

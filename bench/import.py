@@ -81,10 +81,17 @@ def minari_read(dataset_id: str) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1_000_000)
-    ap.add_argument("--episode-len", type=int, default=1000)
-    ap.add_argument("--arrow-steps", type=int, default=100_000)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=1_000_000,
+                    help="env steps of the synthetic hdf5 and D4RL data, in whole episodes "
+                    "(default: %(default)s)")
+    ap.add_argument("--episode-len", type=int, default=1000,
+                    help="steps per synthetic episode (default: %(default)s)")
+    ap.add_argument("--arrow-steps", type=int, default=100_000,
+                    help="env steps of the smaller Minari arrow dataset, in whole episodes "
+                    "(default: %(default)s)")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="timed runs of each read and import; the best counts "
+                    "(default: %(default)s)")
     args = ap.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -39,10 +39,14 @@ def steps_per_second(model: PPO, steps: int) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="Pendulum-v1")
-    parser.add_argument("--steps", type=int, default=4096, help="env steps per run")
-    parser.add_argument("--repeats", type=int, default=5, help="runs of each, alternating")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--env", default="Pendulum-v1",
+                        help="Gymnasium env id both PPOs train on (default: %(default)s)")
+    parser.add_argument("--steps", type=int, default=4096,
+                        help="env steps per run (default: %(default)s)")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="runs of each, alternating (default: %(default)s)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (default: %(default)s)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 

@@ -84,9 +84,14 @@ def diagnose(store: irpo_data.Store, v: irpo_data.Version, repeat: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1_000_000)
-    ap.add_argument("--episode-len", type=int, default=1000)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=1_000_000,
+                    help="env steps of the synthetic version, in whole episodes "
+                    "(default: %(default)s)")
+    ap.add_argument("--episode-len", type=int, default=1000,
+                    help="steps per synthetic episode (default: %(default)s)")
+    ap.add_argument("--repeat", type=int, default=5,
+                    help="timed runs of each read, the best counts; Minari's read runs half as "
+                    "many (default: %(default)s)")
     ap.add_argument("--diagnose", action="store_true",
                     help="also print where to_numpy's time goes, as fractions of it")
     args = ap.parse_args()

@@ -32,16 +32,26 @@ from irpo_train.train import evaluate_policy, train_bc_on
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--store", required=True)
-    parser.add_argument("--play-episodes", type=int, default=18)
-    parser.add_argument("--play-seconds", type=float, default=500.0)
-    parser.add_argument("--eval-cells", type=int, default=400)
+    parser.add_argument("--store", required=True,
+                        help="the store folder (created if absent); a rerun finds the play, its "
+                        "relabel and the BC policy there by name")
+    parser.add_argument("--play-episodes", type=int, default=18,
+                        help="free flights of the scripted play actor (default: %(default)s)")
+    parser.add_argument("--play-seconds", type=float, default=500.0,
+                        help="simulated seconds of each flight, fewer where it crashes "
+                        "(default: %(default)s)")
+    parser.add_argument("--eval-cells", type=int, default=400,
+                        help="demo cells BC is evaluated on, a seeded sample; all of them when "
+                        "there are fewer (default: %(default)s)")
     parser.add_argument("--bc-epochs", type=int, default=None, help="default: the card's")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the flights, BC, the evaluation cells' sample and the "
+                        "evaluation (default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes for the flights and the evaluation (default: %(default)s)")
     parser.add_argument("--hold-steps", type=int, default=None,
                         help="relabel with this [relabel] hold_steps (default: the card's)")
-    parser.add_argument("--json", default=None)
+    parser.add_argument("--json", default=None, help="write the results to this JSON file")
     args = parser.parse_args()
     start = time.perf_counter()
     store = irpo_data.init_store(args.store)

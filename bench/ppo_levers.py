@@ -53,16 +53,35 @@ def _base_policy(store, args) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variant", action="append", required=True)
-    parser.add_argument("--demo-goals", default="grid")
-    parser.add_argument("--eval-goals", default="sample:512")
-    parser.add_argument("--ppo-steps", type=int, default=300_000)
-    parser.add_argument("--warmup", type=int, default=50_000)
-    parser.add_argument("--select-every", type=int, default=0)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--store", default=None)
-    parser.add_argument("--json", default=None)
+    parser.add_argument("--variant", action="append", required=True,
+                        help="a preset of the reach card, then key=value overrides of "
+                        "KLPPOConfig, e.g. \"authors kl_coef=0.03\"; repeat for more")
+    parser.add_argument("--demo-goals", default="grid",
+                        help="cells of D_0, the P controller's demos π^0 is trained on "
+                        "(sample:N, grid or keys:… of the reach grid; default: %(default)s)")
+    parser.add_argument("--eval-goals", default="sample:512",
+                        help="goals of the deterministic evaluation of π^0 and every π* "
+                        "(sample:N, grid or keys:…; default: %(default)s)")
+    parser.add_argument("--ppo-steps", type=int, default=300_000,
+                        help="PPO env steps of each variant, total_timesteps unless it sets its "
+                        "own (default: %(default)s)")
+    parser.add_argument("--warmup", type=int, default=50_000,
+                        help="value warm-up env steps, value_warmup_steps unless the variant sets "
+                        "its own (default: %(default)s)")
+    parser.add_argument("--select-every", type=int, default=0,
+                        help="score checkpoints every N PPO env steps on 128 sampled goals and "
+                        "keep the best; 0 keeps the last (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of D_0 and every variant's PPO; BC uses --seed + 1 "
+                        "(default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="env processes for D_0 and the evaluations (default: %(default)s)")
+    parser.add_argument("--store", default=None,
+                        help="keep the store here, for a later call to reuse its π^0 "
+                        "(levers_bc); else a temp dir")
+    parser.add_argument("--json", default=None,
+                        help="write the arguments and the rows to this JSON file, after each "
+                        "variant")
     args = parser.parse_args()
     root = Path(args.store) if args.store else Path(tempfile.mkdtemp(prefix="irpo-levers-"))
     store = irpo_data.init_store(root) if not (root / "store.json").exists() \

@@ -173,7 +173,9 @@ def print_forward(bare: float, update_per_step: float | None) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=16_384)
+    parser.add_argument("--steps", type=int, default=16_384,
+                        help="timed env steps of each layout, and of the bare and stepping runs "
+                        "(default: %(default)s)")
     parser.add_argument("--layouts", nargs="+", default=["1x1", "8x1", "8x2"],
                         help="ENVSxPROCESSES")
     parser.add_argument("--bare", type=int, default=2,

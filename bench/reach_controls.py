@@ -155,17 +155,39 @@ def _commit() -> str | None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--control", action="append", choices=sorted(CONTROLS), required=True)
-    parser.add_argument("--store", required=True)
-    parser.add_argument("--out", default="bench/results")
-    parser.add_argument("--preset", default="authors")
-    parser.add_argument("--ppo-steps", type=int, default=300_000)
-    parser.add_argument("--warmup", type=int, default=50_000)
-    parser.add_argument("--select-every", type=int, default=25_000)
-    parser.add_argument("--select-goals", default="sample:64")
-    parser.add_argument("--eval-goals", default="grid")
-    parser.add_argument("--sigma", type=float, default=0.2)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--control", action="append", choices=sorted(CONTROLS), required=True,
+                        help="a control to run, one setting off the preset (listed in this "
+                        "script's docstring); repeat for more")
+    parser.add_argument("--store", required=True,
+                        help="the store folder (created if absent): D_0, the π_1^0 policies and "
+                        "the PPO checkpoints, kept for resuming")
+    parser.add_argument("--out", default="bench/results",
+                        help="existing folder for the results, one JSON per control named by "
+                        "it and --ppo-steps; one already there is reported again "
+                        "(default: %(default)s)")
+    parser.add_argument("--preset", default="authors",
+                        help="the reach card's PPO preset every control starts from "
+                        "(default: %(default)s)")
+    parser.add_argument("--ppo-steps", type=int, default=300_000,
+                        help="PPO env steps of each control (default: %(default)s)")
+    parser.add_argument("--warmup", type=int, default=50_000,
+                        help="value warm-up env steps; warmup_full uses 1,000,000 "
+                        "(default: %(default)s)")
+    parser.add_argument("--select-every", type=int, default=25_000,
+                        help="score checkpoints every N PPO env steps on --select-goals and keep "
+                        "the best; 0 keeps the last (default: %(default)s)")
+    parser.add_argument("--select-goals", default="sample:64",
+                        help="goals that score the checkpoints: sample:N, grid or keys:… of the "
+                        "reach grid (default: %(default)s)")
+    parser.add_argument("--eval-goals", default="grid",
+                        help="goals of the deterministic evaluation of π^0 and π* (sample:N, "
+                        "grid or keys:…; default: %(default)s)")
+    parser.add_argument("--sigma", type=float, default=0.2,
+                        help="the sigma control: π's median σ on the demos' states at the start "
+                        "(default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="PPO's seed; the π_1^0 policies train with --seed + 1, D_0 with 0 "
+                        "(default: %(default)s)")
     args = parser.parse_args()
     root = Path(args.store)
     store = irpo_data.open_store(root) if (root / "store.json").exists() \

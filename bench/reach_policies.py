@@ -44,16 +44,27 @@ def _demos_and_bc(root: Path, args):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--demo-goals", default="grid")
-    parser.add_argument("--eval-goals", default="sample:1024")
-    parser.add_argument("--ppo-steps", type=int, default=50_000)
+    parser.add_argument("--demo-goals", default="grid",
+                        help="cells of D_E, the P controller's demos: sample:N, grid or keys:… "
+                        "of the reach grid (default: %(default)s)")
+    parser.add_argument("--eval-goals", default="sample:1024",
+                        help="goals of the deterministic evaluation of BC and each KL-PPO policy "
+                        "(sample:N, grid or keys:…; default: %(default)s)")
+    parser.add_argument("--ppo-steps", type=int, default=50_000,
+                        help="PPO env steps of each λ's run (default: %(default)s)")
     parser.add_argument("--ppo-lr", type=float, default=None, help="default: Table 8's 1e-4")
-    parser.add_argument("--lambdas", default="1,0.1,0.01")
-    parser.add_argument("--preset", default="paper", help="the card's PPO preset")
+    parser.add_argument("--lambdas", default="1,0.1,0.01",
+                        help="the λ of each KL-PPO run, comma-separated, in the preset's "
+                        "kl_reduction unit (default: %(default)s)")
+    parser.add_argument("--preset", default="paper", help="the reach card's PPO preset "
+                        "(paper, authors, tuned; default: %(default)s)")
     parser.add_argument("--value-warmup", type=int, default=None, help="default: the preset's")
     parser.add_argument("--json", default=None, help="write the rows here")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--store", default=None)
+    parser.add_argument("--workers", type=int, default=2,
+                        help="env processes for D_E and the evaluations (default: %(default)s)")
+    parser.add_argument("--store", default=None,
+                        help="keep the store here and reuse its D_E and bc_D_E (else a temp dir, "
+                        "removed at the end)")
     args = parser.parse_args()
     root = Path(args.store) if args.store else Path(tempfile.mkdtemp(prefix="irpo-policies-"))
     started = time.perf_counter()

@@ -140,33 +140,59 @@ def _lambdas(parser: argparse.ArgumentParser, given: str | None, iterations: int
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--goals", default="sample:1000")
-    parser.add_argument("--ppo-steps", type=int, default=100_000)
-    parser.add_argument("--iterations", type=int, default=2)
+    parser.add_argument("--goals", default="sample:1000",
+                        help="the run's cells: D_0, training, rollouts and evaluations (sample:N, "
+                        "grid or keys:… of the attitude grid; default: %(default)s)")
+    parser.add_argument("--ppo-steps", type=int, default=100_000,
+                        help="PPO env steps per IRPO iteration; the fixed-KL arm trains "
+                        "iterations × this (default: %(default)s)")
+    parser.add_argument("--iterations", type=int, default=2,
+                        help="IRPO iterations (default: %(default)s)")
     parser.add_argument("--lambdas", default=None,
                         help="λ_k per iteration, comma-separated (default: the paper's "
                         "schedule, 1e-3 at the first iteration and 1e-1 after)")
-    parser.add_argument("--lam", type=float, default=1e-3, help="the fixed-KL arm's λ")
-    parser.add_argument("--ppo-lr", type=float, default=None)
-    parser.add_argument("--preset", default=None)
+    parser.add_argument("--lam", type=float, default=1e-3, help="the fixed-KL arm's λ "
+                        "(default: %(default)s)")
+    parser.add_argument("--ppo-lr", type=float, default=None,
+                        help="PPO learning rate (default: the preset's)")
+    parser.add_argument("--preset", default=None,
+                        help="the attitude card's PPO preset (paper, tuned, authors; default: the "
+                        "card's)")
     parser.add_argument("--value-warmup", type=int, default=None,
                         help="default: a tenth of --ppo-steps")
     parser.add_argument("--bc-epochs", type=int, default=None, help="default: Table 7's 300")
-    parser.add_argument("--select-every", type=int, default=25_000)
+    parser.add_argument("--select-every", type=int, default=25_000,
+                        help="score checkpoints every N PPO env steps on --select-cells and keep "
+                        "the best; 0 keeps the last (default: %(default)s)")
     parser.add_argument("--select-cells", type=int, default=64,
-                        help="how many of the run's cells score the checkpoints")
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both")
-    parser.add_argument("--json", default=None)
+                        help="how many of the run's cells score the checkpoints "
+                        "(default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="env processes for rollouts, evaluations and the IRPO arm's "
+                        "checkpoint scores (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="the cycle's seed, both arms: goal samples, episodes, trainers "
+                        "(default: %(default)s)")
+    parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both",
+                        help="the arms to run: both, IRPO only or fixed-KL only "
+                        "(default: %(default)s)")
+    parser.add_argument("--json", default=None,
+                        help="write both arms' results here, as {\"irpo\": …, \"fixed\": …} "
+                        "(an arm not run is null)")
     parser.add_argument("--bc", default=None, help="with --part fixed: π_1^0 (a policy id in "
                         "--store, as the IRPO arm's run trained it), else trained anew")
-    parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"))
+    parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"),
+                        help="only print the tables of two --json files, from --part irpo and "
+                        "--part fixed")
     parser.add_argument("--store", required=True, help="the store (kept, for resuming)")
     parser.add_argument("--demos", choices=("pid", "play"), default="pid",
                         help="D_0: the PID over --goals, or relabelled play (Table 4)")
-    parser.add_argument("--play-episodes", type=int, default=18)
-    parser.add_argument("--play-seconds", type=float, default=500.0)
+    parser.add_argument("--play-episodes", type=int, default=18,
+                        help="with --demos play: free flights of the scripted play actor "
+                        "(default: %(default)s)")
+    parser.add_argument("--play-seconds", type=float, default=500.0,
+                        help="with --demos play: simulated seconds of each flight, fewer where "
+                        "it crashes (default: %(default)s)")
     parser.add_argument("--pid-json", default=None,
                         help="with --demos play: the PID run at the same settings, for Table 4")
     args = parser.parse_args()

@@ -184,13 +184,20 @@ def keep_policy(store, arm: dict, json_path: Path) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--goals", default="grid")
-    parser.add_argument("--ppo-steps", type=int, default=50_000)
-    parser.add_argument("--iterations", type=int, default=2)
-    parser.add_argument("--lam", type=float, default=0.1)
+    parser.add_argument("--goals", default="grid",
+                        help="goals of the demonstrator, the rollouts and every evaluation "
+                        "(sample:N, grid or keys:… of the reach grid; default: %(default)s)")
+    parser.add_argument("--ppo-steps", type=int, default=50_000,
+                        help="PPO env steps per IRPO iteration; the fixed-KL arm trains "
+                        "iterations × this (default: %(default)s)")
+    parser.add_argument("--iterations", type=int, default=2,
+                        help="IRPO iterations (default: %(default)s)")
+    parser.add_argument("--lam", type=float, default=0.1,
+                        help="λ of both arms: IRPO's at every iteration and the fixed-KL arm's "
+                        "(default: %(default)s)")
     parser.add_argument("--ppo-lr", type=float, default=None, help="default: Table 8's 1e-4")
     parser.add_argument("--preset", default=None, help="the card's PPO preset (paper, "
-                        "authors; default: the card's)")
+                        "authors, tuned; default: the card's, tuned)")
     parser.add_argument("--value-warmup", type=int, default=None,
                         help="default: a tenth of --ppo-steps")
     parser.add_argument("--envs", type=int, default=None, help="default: the preset's")
@@ -201,10 +208,16 @@ def main() -> None:
     parser.add_argument("--log-std-floor", type=float, default=None,
                         help="raise the median log σ of each PPO start to this (default: BC's σ)")
     parser.add_argument("--seed", type=int, default=0, help="the cycle's seed (both arms)")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="env processes for rollouts, evaluations and the IRPO arm's "
+                        "checkpoint scores (default: %(default)s)")
+    parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both",
+                        help="the arms to run: both, IRPO only or fixed-KL only "
+                        "(default: %(default)s)")
     parser.add_argument("--json", default=None, help="write this arm's results here")
-    parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"))
+    parser.add_argument("--compare", nargs=2, metavar=("IRPO_JSON", "FIXED_JSON"),
+                        help="only print the comparison of two --json files, from --part irpo "
+                        "and --part fixed")
     parser.add_argument("--store", default=None, help="keep the store here (else a temp dir)")
     args = parser.parse_args()
     if args.value_warmup is None:

@@ -53,8 +53,11 @@ def recorded_steps_per_second(task: str, goals: str, seed: int, workers: int, ro
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--goals", type=int, default=256)
-    parser.add_argument("--tasks", default="reach,attitude")
+    parser.add_argument("--goals", type=int, default=256,
+                        help="goal cells per task, sample:N of its grid drawn with seed 0 "
+                        "(default: %(default)s)")
+    parser.add_argument("--tasks", default="reach,attitude",
+                        help="the tasks to time, comma-separated (default: %(default)s)")
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="irpo-bench-rollout-"))
     try:

@@ -45,7 +45,9 @@ def _script(name: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--repeat", type=int, default=7,
+                        help="timed runs of each command after an untimed one; the best counts "
+                        "(default: %(default)s)")
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="irpo-startup-"))
     env = {**os.environ, "IRPO_STORE": str(root / "store"),

@@ -5,6 +5,7 @@ that they run, print their ratios and leave bench/results/ alone is."""
 
 from __future__ import annotations
 
+import argparse
 import runpy
 import subprocess
 import sys
@@ -29,6 +30,31 @@ def test_every_bench_script_imports_and_explains_itself(script, monkeypatch, cap
     assert stop.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage:") and len(out.splitlines()) > 2
+
+
+class _Parsed(Exception):
+    """Raised in place of ``parse_args``: the script's parser is caught before the script runs."""
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_every_bench_option_has_help(script, monkeypatch):
+    parsers: list[argparse.ArgumentParser] = []
+
+    def caught(self, *args, **kwargs):
+        parsers.append(self)
+        raise _Parsed
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", caught)
+    monkeypatch.syspath_prepend(str(BENCH))
+    monkeypatch.setattr(sys, "argv", [str(BENCH / script)])
+    with pytest.raises(_Parsed):
+        runpy.run_path(str(BENCH / script), run_name="__main__")
+    (parser,) = parsers
+    missing = [action.option_strings[-1] if action.option_strings else action.dest
+               for action in parser._actions
+               if not isinstance(action, argparse._HelpAction)
+               and (not (action.help or "").strip() or action.help == argparse.SUPPRESS)]
+    assert not missing, f"bench/{script}: no help= for {', '.join(missing)}"
 
 
 def run_bench(script: str, *args: str, timeout: int = 300) -> str:
