@@ -573,9 +573,9 @@ class KLPPOConfig:
     evaluation at 50); evaluations and selection keep the task's limit."""
     failure_penalty: float | None = None
     """None: a training episode that ends without success (a crash) ends with its step reward.
-    A number r: it is also charged r for every step left to the episode limit, discounted by
-    ``gamma`` (:class:`irpo_train.vec_env.FailurePenalty`), so that crashing early never beats
-    flying on; the authors' attitude env does this with r = −1, its worst step reward.
+    A negative number r: it is also charged r for every step left to the episode limit,
+    discounted by ``gamma`` (:class:`irpo_train.vec_env.FailurePenalty`), so that crashing early
+    never beats flying on; the authors' attitude env does this with r = −1, its worst step reward.
     Evaluations and selection keep the task's reward."""
     log_std_floor: float | None = None
     """None: π starts with the BC policy's σ (the paper). A number: PPO first raises π's log σ
@@ -629,11 +629,12 @@ class KLPPOConfig:
             "num_threads must be >= 1": self.num_threads >= 1,
             f"value_init must be one of {', '.join(VALUE_INITS)}":
                 self.value_init in VALUE_INITS,
-            "failure_penalty must be None or a finite number":
+            "failure_penalty must be None or a finite negative number (a cost per step left; "
+            "0 would charge nothing and a positive one would reward a crash)":
                 self.failure_penalty is None or (
                     isinstance(self.failure_penalty, int | float)
                     and not isinstance(self.failure_penalty, bool)
-                    and bool(np.isfinite(self.failure_penalty))),
+                    and bool(np.isfinite(self.failure_penalty)) and self.failure_penalty < 0),
             "train_max_episode_steps must be None or >= 1":
                 self.train_max_episode_steps is None or self.train_max_episode_steps >= 1,
         }

@@ -163,8 +163,7 @@ class Task:
         check_card_types(values, BCConfig, f"task card {self.name!r}, [bc]")
         values["net_arch"] = list(self.raw.get("policy_net", [256, 256]))
         values["use_sde"] = bool(self.raw.get("ppo", {}).get("use_sde", True))
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        return BCConfig(**values)
+        return _card_config(BCConfig, values, overrides, f"task card {self.name!r}, [bc]")
 
     def ppo_presets(self) -> list[str]:
         """The PPO presets of the card (``[ppo.<name>]`` tables)."""
@@ -205,8 +204,21 @@ class Task:
         if "use_sde" in raw:
             values["use_sde"] = bool(raw["use_sde"])
         values["preset"] = preset
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        return KLPPOConfig(**values)
+        return _card_config(KLPPOConfig, values, overrides,
+                            f"task card {self.name!r}, [ppo.{preset}]")
+
+
+def _card_config(config: type, values: dict[str, Any], overrides: dict[str, Any],
+                 where: str) -> Any:
+    """``config(**values)`` with ``overrides`` (None values ignored); a value it refuses is
+    refused naming the card's table (and the overrides, where some were given)."""
+    given = {k: v for k, v in overrides.items() if v is not None}
+    try:
+        return config(**{**values, **given})
+    except InvalidData as error:
+        reason = str(error).removeprefix(f"{config.__name__}: ")
+        also = f" with {', '.join(sorted(given))} given" if given else ""
+        raise InvalidData(f"{where}{also}: {reason}") from None
 
 
 def check_card_types(values: dict[str, Any], config: type, where: str) -> None:

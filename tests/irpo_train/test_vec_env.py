@@ -196,6 +196,6 @@ def test_the_failure_penalty_reaches_every_training_env_with_the_runs_gamma():
     plain = make_training_env("reach", 2, 1)
     assert plain.env_is_wrapped(FailurePenalty) == [False] * 2
     plain.close()
-    for bad in (float("inf"), "-1", True):
+    for bad in (float("inf"), "-1", True, 0, 0.5):
         with pytest.raises(InvalidData, match="failure_penalty must be None or a finite"):
             KLPPOConfig(failure_penalty=bad)

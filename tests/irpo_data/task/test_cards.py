@@ -90,6 +90,25 @@ def test_a_trainer_value_of_the_wrong_type_is_refused_in_one_line(cards, table, 
         bc_config("reach") if table == "[bc]" else ppo_config("reach", "paper")
 
 
+def test_a_value_the_trainer_refuses_names_the_cards_table(cards):
+    pytest.importorskip("torch")
+    from irpo_train.train import bc_config, ppo_config
+
+    path = cards / "reach.toml"
+    text = path.read_text()
+    path.write_text(text.replace("[ppo.paper]", "[ppo.paper]\nfailure_penalty = 0.5", 1))
+    _load_task.cache_clear()
+    with pytest.raises(InvalidData, match=r"^task card 'reach', \[ppo.paper\]: failure_penalty "
+                       r"must be None or a finite negative number"):
+        ppo_config("reach", "paper")
+    with pytest.raises(InvalidData, match=r"\[ppo.paper\] with n_envs given: failure_penalty"):
+        ppo_config("reach", "paper", n_envs=2)
+    path.write_text(text)
+    _load_task.cache_clear()
+    with pytest.raises(InvalidData, match=r"^task card .reach., \[bc\] with lr given: lr must"):
+        bc_config("reach", lr=0.0)
+
+
 def test_the_cards_are_package_data():
     from importlib import resources
 
