@@ -70,6 +70,31 @@ def compare(irpo: dict, fixed: dict | None, args) -> None:
               f"{m['return_mean']:.1f}")
 
 
+def plot_arms(irpo: dict, fixed: dict | None, irpo_store, fixed_store, out: str) -> Path:
+    """Success, return, σ and the KL at every scored checkpoint, on one axis of env steps: IRPO's
+    π_k* curves end to end (iteration k starts where k − 1's budget ended), fixed KL's beside."""
+    from irpo_data.views.plots import learning_curve, plot_curves
+    from irpo_train.cycle import load_run
+
+    curves: dict[str, tuple[list[dict], int | None]] = {}
+    offset = 0
+    steps = [s for s in load_run(irpo_store, irpo["run"])["steps"] if s["kind"] == "ppo"]
+    for step in sorted(steps, key=lambda s: s["iteration"]):
+        card = irpo_store.policies.get(step["output"]).card
+        label = f"IRPO π_{step['iteration']}*"
+        points = [{**p, "timesteps": p["timesteps"] + offset} for p in learning_curve(label, card)]
+        chosen = (card.get("selection") or {}).get("chosen_timesteps")
+        curves[label] = (points, None if chosen is None else chosen + offset)
+        offset += int(card["metrics"]["timesteps"])
+    if fixed is not None:
+        card = fixed_store.policies.get(fixed["policy"]).card
+        curves["fixed KL"] = (learning_curve("fixed KL", card),
+                              (card.get("selection") or {}).get("chosen_timesteps"))
+    panels = (("success_rate", "success rate"), ("return_mean", "mean return"),
+              ("sigma_median", "median σ of π"), ("kl_to_ref", "KL(π_ref ‖ π) per dimension"))
+    return plot_curves(curves, out, panels=panels, columns=2)
+
+
 def play_demos(store, args) -> dict:
     """D_0 from play: record the free flights (version ``play``) and relabel them
     (``play_demos``); a resumed run finds both by name."""
@@ -185,6 +210,12 @@ def main() -> None:
                         help="only print the tables of two --json files, from --part irpo and "
                         "--part fixed")
     parser.add_argument("--store", required=True, help="the store (kept, for resuming)")
+    parser.add_argument("--plot", default=None, metavar="PNG",
+                        help="with --compare: draw both arms' checkpoint scores on one axis of "
+                        "env steps (IRPO's iterations end to end) into this file")
+    parser.add_argument("--fixed-store", default=None,
+                        help="with --compare --plot: the store the fixed-KL arm ran in "
+                        "(default: --store, where --part both runs both)")
     parser.add_argument("--demos", choices=("pid", "play"), default="pid",
                         help="D_0: the PID over --goals, or relabelled play (Table 4)")
     parser.add_argument("--play-episodes", type=int, default=18,
@@ -210,7 +241,13 @@ def main() -> None:
                        for p, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
         compare(irpo, fixed, argparse.Namespace(**irpo["args"]))
         table4(None, irpo)
+        if args.plot:
+            store = irpo_data.open_store(args.store)
+            other = irpo_data.open_store(args.fixed_store) if args.fixed_store else store
+            print(f"wrote {plot_arms(irpo, fixed, store, other, args.plot)}")
         return
+    if args.plot or args.fixed_store:
+        parser.error("--plot and --fixed-store go with --compare")
     root = Path(args.store)
     store = (irpo_data.open_store(root) if (root / "store.json").is_file()
              else irpo_data.init_store(root))

@@ -94,11 +94,21 @@ def test_reach_reproduction_runs_a_tiny_budget(tmp_path):
 
 @pytest.mark.slow
 def test_attitude_reproduction_runs_a_tiny_budget(tmp_path):
+    store, result = str(tmp_path / "store"), str(tmp_path / "a.json")
     out = run_bench("reproduce_attitude.py", "--goals", "sample:8", "--ppo-steps", "8192",
-                    "--value-warmup", "0", "--iterations", "1", "--select-every", "0",
-                    "--store", str(tmp_path / "store"), "--json", str(tmp_path / "a.json"),
-                    timeout=1200)
+                    "--value-warmup", "0", "--iterations", "1", "--select-every", "4096",
+                    "--select-cells", "4", "--store", store, "--json", result, timeout=1200)
     assert "fixed KL, same PPO steps" in out and (tmp_path / "a.json").is_file()
+    png = tmp_path / "arms.png"
+    out = run_bench("reproduce_attitude.py", "--compare", result, result, "--store", store,
+                    "--plot", str(png))
+    assert "fixed KL, same PPO steps" in out and png.stat().st_size > 10_000
+
+
+def test_the_attitude_plot_goes_with_compare():
+    done = subprocess.run([sys.executable, str(BENCH / "reproduce_attitude.py"), "--store", "x",
+                           "--plot", "a.png"], capture_output=True, text=True, cwd=BENCH.parent)
+    assert done.returncode == 2 and "--plot and --fixed-store go with --compare" in done.stderr
 
 
 @pytest.mark.slow
