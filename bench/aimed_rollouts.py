@@ -52,7 +52,8 @@ def main() -> None:
                         "policies evaluated on them (sample:N, grid or keys:…; default: "
                         "%(default)s)")
     parser.add_argument("--rollout-steps", type=int, default=16_384,
-                        help="env steps of each iteration's rollout, both arms")
+                        help="env steps of each iteration's rollout, both arms "
+                        "(default: %(default)s)")
     parser.add_argument("--iterations", type=int, default=2,
                         help="IRPO iterations of each arm's cycle (default: %(default)s)")
     parser.add_argument("--ppo-steps", type=int, default=32_768,

@@ -177,9 +177,10 @@ def main() -> None:
                         help="timed env steps of each layout, and of the bare and stepping runs "
                         "(default: %(default)s)")
     parser.add_argument("--layouts", nargs="+", default=["1x1", "8x1", "8x2"],
-                        help="ENVSxPROCESSES")
+                        help="the layouts trained, each ENVSxPROCESSES: envs stepped by that many "
+                        "worker processes (default: %(default)s)")
     parser.add_argument("--bare", type=int, default=2,
-                        help="processes of the bare-env baseline (0: none)")
+                        help="processes of the bare-env baseline (0: none; default: %(default)s)")
     parser.add_argument("--stepping", action="store_true",
                         help="also step the training layouts' envs alone (no policy, no update)")
     parser.add_argument("--forward", action="store_true",

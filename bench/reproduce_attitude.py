@@ -217,7 +217,8 @@ def main() -> None:
                         help="with --compare --plot: the store the fixed-KL arm ran in "
                         "(default: --store, where --part both runs both)")
     parser.add_argument("--demos", choices=("pid", "play"), default="pid",
-                        help="D_0: the PID over --goals, or relabelled play (Table 4)")
+                        help="D_0: the PID over --goals, or relabelled play (Table 4; "
+                        "default: %(default)s)")
     parser.add_argument("--play-episodes", type=int, default=18,
                         help="with --demos play: free flights of the scripted play actor "
                         "(default: %(default)s)")
@@ -227,6 +228,10 @@ def main() -> None:
     parser.add_argument("--pid-json", default=None,
                         help="with --demos play: the PID run at the same settings, for Table 4")
     args = parser.parse_args()
+    if (args.plot or args.fixed_store) and not args.compare:
+        parser.error("--plot and --fixed-store go with --compare")
+    if args.fixed_store and not args.plot:
+        parser.error("--fixed-store names where --plot finds the fixed-KL arm; give --plot")
     args.task = "attitude"
     args.lambdas = _lambdas(parser, args.lambdas, args.iterations)
     if args.value_warmup is None:
@@ -246,8 +251,6 @@ def main() -> None:
             other = irpo_data.open_store(args.fixed_store) if args.fixed_store else store
             print(f"wrote {plot_arms(irpo, fixed, store, other, args.plot)}")
         return
-    if args.plot or args.fixed_store:
-        parser.error("--plot and --fixed-store go with --compare")
     root = Path(args.store)
     store = (irpo_data.open_store(root) if (root / "store.json").is_file()
              else irpo_data.init_store(root))

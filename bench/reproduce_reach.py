@@ -204,7 +204,8 @@ def main() -> None:
     parser.add_argument("--env-processes", type=int, default=None,
                         help="default: the preset's")
     parser.add_argument("--select-every", type=int, default=25_000,
-                        help="score checkpoints every N PPO steps; 0 keeps the last")
+                        help="score checkpoints every N PPO steps; 0 keeps the last "
+                        "(default: %(default)s)")
     parser.add_argument("--log-std-floor", type=float, default=None,
                         help="raise the median log σ of each PPO start to this (default: BC's σ)")
     parser.add_argument("--seed", type=int, default=0, help="the cycle's seed (both arms)")

@@ -93,7 +93,7 @@ class BestCheckpoint(BaseCallback):
         if not self.history and _actor_is_reference(self.model):
             self.start_metrics = summary
         score = selection_score(summary, self.rank)
-        ret, success = ranked_return(summary), summary["success_rate"]
+        ret, success = ranked_return(summary), summary["success_rate"] or 0.0
         if self._probe is None:  # the states π^0's episodes visit, the same at every point
             self._probe = probe_states(kept)
         point = {"timesteps": int(self.model.num_timesteps), "return_mean": ret,

@@ -40,6 +40,7 @@ def check_rank(rank: object, what: str) -> str:
         raise InvalidData(f"{what} must be one of {', '.join(SELECTION_RANKS)}, not {rank!r}")
     return rank
 
+
 SINGLE_GOAL_EPISODES = 10
 """Episodes of a single-goal task's one goal that a rollout or evaluation runs by default."""
 
@@ -210,15 +211,19 @@ class Task:
 
 def _card_config(config: type, values: dict[str, Any], overrides: dict[str, Any],
                  where: str) -> Any:
-    """``config(**values)`` with ``overrides`` (None values ignored); a value it refuses is
-    refused naming the card's table (and the overrides, where some were given)."""
+    """``config(**values)`` with ``overrides`` (None values ignored). When the config refuses
+    the card's own values too, the refusal names the card's table (``where``); when only the
+    overrides make it refuse, it is the config's own."""
     given = {k: v for k, v in overrides.items() if v is not None}
     try:
         return config(**{**values, **given})
     except InvalidData as error:
-        reason = str(error).removeprefix(f"{config.__name__}: ")
-        also = f" with {', '.join(sorted(given))} given" if given else ""
-        raise InvalidData(f"{where}{also}: {reason}") from None
+        try:
+            config(**values)
+        except InvalidData as card_error:
+            reason = str(card_error).removeprefix(f"{config.__name__}: ")
+            raise InvalidData(f"{where}: {reason}") from None
+        raise error from None
 
 
 def check_card_types(values: dict[str, Any], config: type, where: str) -> None:

@@ -67,9 +67,9 @@ class FailurePenalty(gym.Wrapper):
 
     def __init__(self, env: gym.Env, reward: float, gamma: float, limit: int) -> None:
         super().__init__(env)
-        if not np.isfinite(reward) or not 0 < gamma <= 1 or limit < 1:
-            raise InvalidData(f"a failure penalty needs a finite reward, γ in (0, 1] and an "
-                              f"episode limit >= 1, got {reward}, {gamma}, {limit}")
+        if not (np.isfinite(reward) and reward < 0) or not 0 < gamma <= 1 or limit < 1:
+            raise InvalidData(f"a failure penalty needs a finite negative reward, γ in (0, 1] "
+                              f"and an episode limit >= 1, got {reward}, {gamma}, {limit}")
         self.penalty_reward, self.gamma, self.limit = float(reward), float(gamma), int(limit)
         self._steps = 0
 

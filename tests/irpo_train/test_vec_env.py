@@ -179,8 +179,9 @@ def test_a_failure_is_charged_for_its_steps_left_and_nothing_else_is():
     assert np.isclose(rewards(undiscounted)[2], -0.5 - 2.0 * 7)
     truncated = FailurePenalty(TimeLimit(Ends(long=True), 10), -1.0, 0.9, limit=10)
     assert rewards(truncated) == [-0.5] * 10             # the time limit is not a failure
-    with pytest.raises(InvalidData, match="failure penalty needs"):
-        FailurePenalty(Ends(), float("nan"), 0.9, 10)
+    for bad in (float("nan"), 0.0, 1.0):
+        with pytest.raises(InvalidData, match="failure penalty needs a finite negative"):
+            FailurePenalty(Ends(), bad, 0.9, 10)
 
 
 def test_the_failure_penalty_reaches_every_training_env_with_the_runs_gamma():

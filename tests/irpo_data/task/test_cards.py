@@ -101,12 +101,12 @@ def test_a_value_the_trainer_refuses_names_the_cards_table(cards):
     with pytest.raises(InvalidData, match=r"^task card 'reach', \[ppo.paper\]: failure_penalty "
                        r"must be None or a finite negative number"):
         ppo_config("reach", "paper")
-    with pytest.raises(InvalidData, match=r"\[ppo.paper\] with n_envs given: failure_penalty"):
-        ppo_config("reach", "paper", n_envs=2)
+    with pytest.raises(InvalidData, match=r"^task card 'reach', \[ppo.paper\]: failure_penalty"):
+        ppo_config("reach", "paper", n_envs=2)       # the card's value, whatever is given
     path.write_text(text)
     _load_task.cache_clear()
-    with pytest.raises(InvalidData, match=r"^task card .reach., \[bc\] with lr given: lr must"):
-        bc_config("reach", lr=0.0)
+    with pytest.raises(InvalidData, match=r"^BCConfig: lr must be > 0$"):
+        bc_config("reach", lr=0.0)                   # the value given, not the card's
 
 
 def test_the_cards_are_package_data():
