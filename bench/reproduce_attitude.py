@@ -40,6 +40,7 @@ from pathlib import Path
 from reproduce_reach import fixed_arm, irpo_arm  # bench/ is on sys.path when run as a script
 
 import irpo_data
+from irpo_data.base.errors import IrpoError, PolicyNotFound
 from irpo_train.task import Task
 
 TABLE4 = {"play": {1: (613, "143.71±23.91", "0.29±0.02"), 2: (21014, "133.96±51.57", "0.36±0.03")},
@@ -132,6 +133,18 @@ def table4(play: dict | None, pid: dict | None) -> None:
             print(f"{source:6s}  {k:4d}  {d['demos']:5d}  {d['demo_length_mean']:7.2f}±"
                   f"{d['demo_length_std']:<7.2f}    {r['bc_success']:.3f}      "
                   f"{r['ppo_success']:.3f}      {TABLE4[source].get(k, '')}")
+
+
+def _arm(parser: argparse.ArgumentParser, path: str, arm: str) -> dict:
+    """One arm's results from a ``--json`` file (``{"irpo": …, "fixed": …}``); a file that is
+    not one, or that holds no such arm, is refused in one line."""
+    try:
+        result = json.loads(Path(path).read_text()).get(arm)
+    except (OSError, ValueError, AttributeError) as error:
+        parser.error(f"--compare {path}: not a results file of this bench ({error})")
+    if not isinstance(result, dict):
+        parser.error(f"--compare {path}: holds no {arm} arm (run it with --part {arm})")
+    return result
 
 
 def _select_keys(args) -> str:
@@ -242,14 +255,19 @@ def main() -> None:
     args.select_goals = _select_keys(args)
     args.fixed_train_goals = Task.of("attitude").pinned_goals(args.goals, args.seed)
     if args.compare:
-        irpo, fixed = (json.loads(Path(p).read_text())[arm]  # each file: {"irpo":…, "fixed":…}
-                       for p, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
+        irpo, fixed = (_arm(parser, path, arm)
+                       for path, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
         compare(irpo, fixed, argparse.Namespace(**irpo["args"]))
         table4(None, irpo)
         if args.plot:
-            store = irpo_data.open_store(args.store)
-            other = irpo_data.open_store(args.fixed_store) if args.fixed_store else store
-            print(f"wrote {plot_arms(irpo, fixed, store, other, args.plot)}")
+            try:
+                store = irpo_data.open_store(args.store)
+                other = irpo_data.open_store(args.fixed_store) if args.fixed_store else store
+                print(f"wrote {plot_arms(irpo, fixed, store, other, args.plot)}")
+            except IrpoError as error:
+                hint = ("" if args.fixed_store or not isinstance(error, PolicyNotFound)
+                        else " (the fixed-KL arm's store: --fixed-store)")
+                parser.exit(1, f"reproduce_attitude.py: error: {error}{hint}\n")
         return
     root = Path(args.store)
     store = (irpo_data.open_store(root) if (root / "store.json").is_file()

@@ -105,10 +105,21 @@ def test_attitude_reproduction_runs_a_tiny_budget(tmp_path):
     assert "fixed KL, same PPO steps" in out and png.stat().st_size > 10_000
 
 
-def test_the_attitude_plot_goes_with_compare():
-    done = subprocess.run([sys.executable, str(BENCH / "reproduce_attitude.py"), "--store", "x",
-                           "--plot", "a.png"], capture_output=True, text=True, cwd=BENCH.parent)
-    assert done.returncode == 2 and "--plot and --fixed-store go with --compare" in done.stderr
+@pytest.mark.parametrize("args, refusal", [
+    (("--plot", "a.png"), "--plot and --fixed-store go with --compare"),
+    (("--compare", "{fixed}", "{fixed}", "--fixed-store", "y"), "give --plot"),
+    (("--compare", "{missing}", "{fixed}"), "not a results file of this bench"),
+    (("--compare", "{fixed}", "{fixed}"), "holds no irpo arm (run it with --part irpo)"),
+])
+def test_the_attitude_comparison_refuses_what_it_cannot_draw(tmp_path, args, refusal):
+    fixed = tmp_path / "fixed.json"
+    fixed.write_text('{"irpo": null, "fixed": {"metrics": {}}}')
+    paths = {"fixed": str(fixed), "missing": str(tmp_path / "none.json")}
+    done = subprocess.run([sys.executable, str(BENCH / "reproduce_attitude.py"), "--store",
+                           str(tmp_path / "store"), *(a.format(**paths) for a in args)],
+                          capture_output=True, text=True, cwd=BENCH.parent)
+    assert done.returncode == 2 and refusal in done.stderr
+    assert not (tmp_path / "store").exists()
 
 
 @pytest.mark.slow
