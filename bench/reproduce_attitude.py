@@ -37,7 +37,7 @@ import json
 import time
 from pathlib import Path
 
-from reproduce_reach import fixed_arm, irpo_arm  # bench/ is on sys.path when run as a script
+from reproduce_reach import fixed_arm, irpo_arm, read_arm  # bench/ is on sys.path as a script
 
 import irpo_data
 from irpo_data.base.errors import IrpoError, PolicyNotFound
@@ -133,18 +133,6 @@ def table4(play: dict | None, pid: dict | None) -> None:
             print(f"{source:6s}  {k:4d}  {d['demos']:5d}  {d['demo_length_mean']:7.2f}±"
                   f"{d['demo_length_std']:<7.2f}    {r['bc_success']:.3f}      "
                   f"{r['ppo_success']:.3f}      {TABLE4[source].get(k, '')}")
-
-
-def _arm(parser: argparse.ArgumentParser, path: str, arm: str) -> dict:
-    """One arm's results from a ``--json`` file (``{"irpo": …, "fixed": …}``); a file that is
-    not one, or that holds no such arm, is refused in one line."""
-    try:
-        result = json.loads(Path(path).read_text()).get(arm)
-    except (OSError, ValueError, AttributeError) as error:
-        parser.error(f"--compare {path}: not a results file of this bench ({error})")
-    if not isinstance(result, dict):
-        parser.error(f"--compare {path}: holds no {arm} arm (run it with --part {arm})")
-    return result
 
 
 def _select_keys(args) -> str:
@@ -255,7 +243,7 @@ def main() -> None:
     args.select_goals = _select_keys(args)
     args.fixed_train_goals = Task.of("attitude").pinned_goals(args.goals, args.seed)
     if args.compare:
-        irpo, fixed = (_arm(parser, path, arm)
+        irpo, fixed = (read_arm(parser, path, arm)
                        for path, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
         compare(irpo, fixed, argparse.Namespace(**irpo["args"]))
         table4(None, irpo)

@@ -133,6 +133,21 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
             "chosen_timesteps": selection.get("chosen_timesteps")}
 
 
+def read_arm(parser: argparse.ArgumentParser, path: str, arm: str) -> dict:
+    """One arm's results from a ``--json`` file: the arm itself (``"part": arm``, as this bench
+    writes it) or ``{"irpo": …, "fixed": …}`` (the attitude bench's); a file that is neither,
+    or that holds no such arm, is refused in one line."""
+    try:
+        result = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        parser.error(f"--compare {path}: not a results file of this bench ({error})")
+    if isinstance(result, dict) and result.get("part") != arm:
+        result = result.get(arm)
+    if not isinstance(result, dict) or result.get("part") != arm:
+        parser.error(f"--compare {path}: holds no {arm} arm (run it with --part {arm})")
+    return result
+
+
 def compare(irpo: dict, fixed: dict, args) -> None:
     records = irpo["records"]
     print(f"\nReach, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} PPO "
@@ -224,7 +239,8 @@ def main() -> None:
     if args.value_warmup is None:
         args.value_warmup = args.ppo_steps // 10
     if args.compare:
-        irpo, fixed = (json.loads(Path(p).read_text()) for p in args.compare)
+        irpo, fixed = (read_arm(parser, path, arm)
+                       for path, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
         compare(irpo, fixed, argparse.Namespace(**irpo["args"]))
         return
     root = Path(args.store) if args.store else Path(tempfile.mkdtemp(prefix="irpo-repro-"))

@@ -105,17 +105,24 @@ def test_attitude_reproduction_runs_a_tiny_budget(tmp_path):
     assert "fixed KL, same PPO steps" in out and png.stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("args, refusal", [
-    (("--plot", "a.png"), "--plot and --fixed-store go with --compare"),
-    (("--compare", "{fixed}", "{fixed}", "--fixed-store", "y"), "give --plot"),
-    (("--compare", "{missing}", "{fixed}"), "not a results file of this bench"),
-    (("--compare", "{fixed}", "{fixed}"), "holds no irpo arm (run it with --part irpo)"),
+@pytest.mark.parametrize("script, args, refusal", [
+    ("reproduce_attitude.py", ("--plot", "a.png"), "--plot and --fixed-store go with --compare"),
+    ("reproduce_attitude.py", ("--compare", "{fixed}", "{fixed}", "--fixed-store", "y"),
+     "give --plot"),
+    ("reproduce_attitude.py", ("--compare", "{missing}", "{fixed}"),
+     "not a results file of this bench"),
+    ("reproduce_attitude.py", ("--compare", "{fixed}", "{fixed}"),
+     "holds no irpo arm (run it with --part irpo)"),
+    ("reproduce_reach.py", ("--compare", "{fixed_arm}", "{fixed_arm}"), "holds no irpo arm"),
+    ("reproduce_reach.py", ("--compare", "{missing}", "{fixed_arm}"), "not a results file"),
 ])
-def test_the_attitude_comparison_refuses_what_it_cannot_draw(tmp_path, args, refusal):
-    fixed = tmp_path / "fixed.json"
-    fixed.write_text('{"irpo": null, "fixed": {"metrics": {}}}')
-    paths = {"fixed": str(fixed), "missing": str(tmp_path / "none.json")}
-    done = subprocess.run([sys.executable, str(BENCH / "reproduce_attitude.py"), "--store",
+def test_a_comparison_refuses_what_it_cannot_read(tmp_path, script, args, refusal):
+    fixed, fixed_arm = tmp_path / "fixed.json", tmp_path / "fixed_arm.json"
+    fixed.write_text('{"irpo": null, "fixed": {"part": "fixed", "metrics": {}}}')
+    fixed_arm.write_text('{"part": "fixed", "metrics": {}}')
+    paths = {"fixed": str(fixed), "fixed_arm": str(fixed_arm),
+             "missing": str(tmp_path / "none.json")}
+    done = subprocess.run([sys.executable, str(BENCH / script), "--store",
                            str(tmp_path / "store"), *(a.format(**paths) for a in args)],
                           capture_output=True, text=True, cwd=BENCH.parent)
     assert done.returncode == 2 and refusal in done.stderr
