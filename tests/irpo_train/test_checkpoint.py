@@ -133,6 +133,7 @@ def test_a_checkpoint_with_forged_or_missing_state_is_one_line(tmp_path, changes
         checkpointer.resume(fresh, fresh.learn_timesteps(CONFIG.total_timesteps))
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")  # torch, on the hostile file
 def test_a_checkpoint_of_other_shapes_or_not_only_tensors_is_one_line(tmp_path):
     import json
     import pickle
