@@ -127,7 +127,8 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
                            seed=config.seed + 1, log_std_floor=args.log_std_floor,
                            checkpoint_dir=folder, resume=(folder / "state.json").is_file(),
                            notify=lambda m: print(f"  fixed arm: {m}", flush=True))
-    metrics = evaluate_policy(store, fixed.id, config.task, args.goals, workers=args.workers)
+    metrics = evaluate_policy(store, fixed.id, config.task, args.goals, seed=config.seed,
+                              workers=args.workers)  # the cells and episodes the cycle evaluates
     selection = fixed.card.get("selection") or {}
     return {"part": "fixed", "bc": bc, "policy": fixed.id, "metrics": metrics,
             "chosen_timesteps": selection.get("chosen_timesteps")}
