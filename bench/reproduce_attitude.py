@@ -74,7 +74,7 @@ def compare(irpo: dict, fixed: dict | None, args) -> None:
 def plot_arms(irpo: dict, fixed: dict | None, irpo_store, fixed_store, out: str) -> Path:
     """Success, return, σ and the KL at every scored checkpoint, on one axis of env steps: IRPO's
     π_k* curves end to end (iteration k starts where k − 1's budget ended), fixed KL's beside."""
-    from irpo_data.views.plots import learning_curve, plot_curves
+    from irpo_data.views.plots import plot_curves, selection_curve
     from irpo_train.cycle import load_run
 
     curves: dict[str, tuple[list[dict], int | None]] = {}
@@ -83,14 +83,13 @@ def plot_arms(irpo: dict, fixed: dict | None, irpo_store, fixed_store, out: str)
     for step in sorted(steps, key=lambda s: s["iteration"]):
         card = irpo_store.policies.get(step["output"]).card
         label = f"IRPO π_{step['iteration']}*"
-        points = [{**p, "timesteps": p["timesteps"] + offset} for p in learning_curve(label, card)]
-        chosen = (card.get("selection") or {}).get("chosen_timesteps")
-        curves[label] = (points, None if chosen is None else chosen + offset)
+        points, chosen = selection_curve(label, card)
+        curves[label] = ([{**p, "timesteps": p["timesteps"] + offset} for p in points],
+                         None if chosen is None else chosen + offset)
         offset += int(card["metrics"]["timesteps"])
     if fixed is not None:
-        card = fixed_store.policies.get(fixed["policy"]).card
-        curves["fixed KL"] = (learning_curve("fixed KL", card),
-                              (card.get("selection") or {}).get("chosen_timesteps"))
+        curves["fixed KL"] = selection_curve(
+            "fixed KL", fixed_store.policies.get(fixed["policy"]).card)
     panels = (("success_rate", "success rate"), ("return_mean", "mean return"),
               ("sigma_median", "median σ of π"), ("kl_to_ref", "KL(π_ref ‖ π) per dimension"))
     return plot_curves(curves, out, panels=panels, columns=2)

@@ -126,6 +126,12 @@ def learning_curve(label: str, card: dict) -> list[dict]:
     return curve
 
 
+def selection_curve(label: str, card: dict) -> tuple[list[dict], int | None]:
+    """A PPO policy's checkpoint points (:func:`learning_curve`) and the env step that selection
+    kept (None where the card does not say): one entry of :func:`plot_curves`."""
+    return learning_curve(label, card), (card.get("selection") or {}).get("chosen_timesteps")
+
+
 def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Path,
                 panels: tuple[tuple[str, str], ...] = CURVE_PANELS, columns: int = 3) -> Path:
     """One panel per quantity of ``panels`` (:data:`CURVE_PANELS`) that some curve records, env
@@ -206,6 +212,5 @@ def plot_policy_curves(store, policies: list[str], out: str | Path) -> Path:
     for ref in policies:
         record = store.policies.get(ref)
         label = record.name or record.id[:12]
-        points = learning_curve(label, record.card)
-        curves[label] = (points, (record.card.get("selection") or {}).get("chosen_timesteps"))
+        curves[label] = selection_curve(label, record.card)
     return plot_curves(curves, target)
