@@ -93,7 +93,7 @@ class BestCheckpoint(BaseCallback):
         if not self.history and _actor_is_reference(self.model):
             self.start_metrics = summary
         score = selection_score(summary, self.rank)
-        ret, success = ranked_return(summary), summary["success_rate"] or 0.0
+        ret, success = ranked(summary)
         if self._probe is None:  # the states π^0's episodes visit, the same at every point
             self._probe = probe_states(kept)
         point = {"timesteps": int(self.model.num_timesteps), "return_mean": ret,
@@ -200,13 +200,15 @@ def selection_score(summary: dict[str, Any], rank: str) -> tuple[float, float]:
     """What selection compares (greater is better) for a scoring's summary: ``(return, success
     rate)`` with rank ``return``, ``(success rate, return)`` with rank ``success``; a return that
     is not finite counts as −∞ and a missing success rate as 0."""
-    ret, success = ranked_return(summary), summary["success_rate"] or 0.0
+    ret, success = ranked(summary)
     return (ret, success) if rank == "return" else (success, ret)
 
 
-def ranked_return(summary: dict[str, Any]) -> float:
-    """A scoring's mean return as selection ranks it: −∞ when it is not finite."""
-    return summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
+def ranked(summary: dict[str, Any]) -> tuple[float, float]:
+    """A scoring's ``(mean return, success rate)`` as selection ranks them: a return that is
+    not finite as −∞, a missing success rate as 0."""
+    ret = summary["return_mean"] if math.isfinite(summary["return_mean"]) else -math.inf
+    return ret, summary["success_rate"] or 0.0
 
 
 def probe_states(episodes) -> np.ndarray:
