@@ -237,10 +237,6 @@ def main() -> None:
     if args.value_warmup is None:
         args.value_warmup = args.ppo_steps // 10
     args.envs = args.env_processes = args.log_std_floor = None
-    # both arms train on the run's cells and keep the best checkpoint on --select-cells of them
-    # (named by key: sample:N given to PPO would be drawn again with PPO's seed, other cells)
-    args.select_goals = _select_keys(args)
-    args.fixed_train_goals = Task.of("attitude").pinned_goals(args.goals, args.seed)
     if args.compare:
         irpo, fixed = (read_arm(parser, path, arm)
                        for path, arm in zip(args.compare, ("irpo", "fixed"), strict=True))
@@ -256,6 +252,10 @@ def main() -> None:
                         else " (the fixed-KL arm's store: --fixed-store)")
                 parser.exit(1, f"reproduce_attitude.py: error: {error}{hint}\n")
         return
+    # both arms train on the run's cells and keep the best checkpoint on --select-cells of them
+    # (named by key: sample:N given to PPO would be drawn again with PPO's seed, other cells)
+    args.select_goals = _select_keys(args)
+    args.fixed_train_goals = Task.of("attitude").pinned_goals(args.goals, args.seed)
     root = Path(args.store)
     store = (irpo_data.open_store(root) if (root / "store.json").is_file()
              else irpo_data.init_store(root))
