@@ -134,10 +134,16 @@ def fixed_arm(store, args, bc: str | None = None) -> dict:
             "chosen_timesteps": selection.get("chosen_timesteps")}
 
 
+ARM_KEYS = {"irpo": ("run", "bc", "records", "args"),
+            "fixed": ("bc", "policy", "metrics", "chosen_timesteps", "args")}
+"""What each arm's results hold (:func:`irpo_arm`, :func:`fixed_arm`, then ``args``)."""
+
+
 def read_arm(parser: argparse.ArgumentParser, path: str, arm: str) -> dict:
     """One arm's results from a ``--json`` file: the arm itself (``"part": arm``, as this bench
     writes it) or ``{"irpo": …, "fixed": …}`` (the attitude bench's); a file that is neither,
-    or that holds no such arm, is refused in one line."""
+    that holds no such arm, or whose arm lacks one of :data:`ARM_KEYS`, is refused in one
+    line."""
     try:
         result = json.loads(Path(path).read_text())
     except (OSError, ValueError) as error:
@@ -146,6 +152,9 @@ def read_arm(parser: argparse.ArgumentParser, path: str, arm: str) -> dict:
         result = result.get(arm)
     if not isinstance(result, dict) or result.get("part") != arm:
         parser.error(f"--compare {path}: holds no {arm} arm (run it with --part {arm})")
+    missing = [key for key in ARM_KEYS[arm] if key not in result]
+    if missing:
+        parser.error(f"--compare {path}: its {arm} arm has no {', '.join(missing)} (damaged?)")
     return result
 
 

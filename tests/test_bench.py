@@ -115,12 +115,16 @@ def test_attitude_reproduction_runs_a_tiny_budget(tmp_path):
      "holds no irpo arm (run it with --part irpo)"),
     ("reproduce_reach.py", ("--compare", "{fixed_arm}", "{fixed_arm}"), "holds no irpo arm"),
     ("reproduce_reach.py", ("--compare", "{missing}", "{fixed_arm}"), "not a results file"),
+    ("reproduce_attitude.py", ("--compare", "{irpo_part}", "{fixed}"),
+     "its irpo arm has no run, bc, records, args (damaged?)"),
 ])
 def test_a_comparison_refuses_what_it_cannot_read(tmp_path, script, args, refusal):
     fixed, fixed_arm = tmp_path / "fixed.json", tmp_path / "fixed_arm.json"
+    irpo_part = tmp_path / "irpo_part.json"
     fixed.write_text('{"irpo": null, "fixed": {"part": "fixed", "metrics": {}}}')
     fixed_arm.write_text('{"part": "fixed", "metrics": {}}')
-    paths = {"fixed": str(fixed), "fixed_arm": str(fixed_arm),
+    irpo_part.write_text('{"part": "irpo"}')
+    paths = {"fixed": str(fixed), "fixed_arm": str(fixed_arm), "irpo_part": str(irpo_part),
              "missing": str(tmp_path / "none.json")}
     done = subprocess.run([sys.executable, str(BENCH / script), "--store",
                            str(tmp_path / "store"), *(a.format(**paths) for a in args)],
