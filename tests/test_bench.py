@@ -139,3 +139,45 @@ def test_ppo_speed_prints_its_ratios_at_a_tiny_budget():
                     "--stepping", "--forward")
     assert "training 8x2 / bare" in out and "stepping 8x2 alone" in out
     assert "double-buffered rollout with the 8x2 update / bare" in out
+
+
+def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
+    """The fixed arm draws D_0, trains and evaluates on the cells of ``--seed``, as the IRPO arm
+    does: a ``sample:N`` evaluated with another seed would score other cells."""
+    from irpo_data.base.errors import IrpoError
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    import reproduce_reach as bench
+
+    seen: dict[str, int] = {}
+
+    class Policies:
+        def get(self, name):
+            raise IrpoError(f"no policy {name!r}")
+
+    class Store:
+        root, policies = tmp_path, Policies()
+
+    def record(store, task, spec, goals, *, seed, **_):
+        seen["demos"] = seed
+        return argparse.Namespace(id="d0" * 6), None
+
+    def train_ppo_from(store, bc, task, **kwargs):
+        seen["ppo"] = kwargs["seed"]
+        return argparse.Namespace(id="pi" * 6, card={})
+
+    def evaluate_policy(store, policy, task, goals, *, seed, **_):
+        seen["eval"] = seed
+        return {}
+
+    monkeypatch.setattr(bench, "record", record)
+    monkeypatch.setattr(bench, "train_bc_on", lambda *a, **k: argparse.Namespace(id="bc" * 6))
+    monkeypatch.setattr(bench, "train_ppo_from", train_ppo_from)
+    monkeypatch.setattr(bench, "evaluate_policy", evaluate_policy)
+    args = argparse.Namespace(goals="sample:8", ppo_steps=4096, iterations=2, lam=0.1,
+                              ppo_lr=None, preset=None, value_warmup=0, envs=None,
+                              env_processes=None, select_every=0, log_std_floor=None, seed=3,
+                              workers=1)
+    arm = bench.fixed_arm(Store(), args)
+    assert arm["policy"] == "pi" * 6
+    assert seen == {"demos": 3, "ppo": 4, "eval": 3}
