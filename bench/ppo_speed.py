@@ -13,12 +13,19 @@ stepping gets, whatever the policy and the update cost. Each layout's line also 
 time went: in the envs' ``step`` (the worker processes' stepping and the pipes), in PPO's update
 (``train``), and the rest (the policy's forward passes and the rollout buffer).
 
-``--forward`` times the policy's forward pass per call against the env steps it serves, and
-prints what a double-buffered rollout (the policy acting for one process's envs while the other
-steps, no env in the main process) would keep of the bare rate before any update.
+Below each trained layout with as many processes as the bare run, two ceilings from the same run:
+a rollout at the bare rate (nothing lost to the policy, the buffer or the pipes) followed by the
+layout's update as timed, and by the least an update of the same size can cost (one forward and
+backward pass of both networks and an Adam step per minibatch, no KL term, no PPO bookkeeping).
+PPO's next rollout needs the updated policy, so the update cannot overlap the stepping: these
+ceilings bound any rollout path on this machine.
 
-    python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x1 8x2] [--bare 2] [--stepping]
-                              [--forward]
+``--repeats N`` measures every layout and the bare envs N times, in turn, and prints the median
+of each and every repeat's ratio to the bare envs of the same repeat: this machine's rates drift
+by 10-20% from one minute to the next.
+
+    python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x2:sb3 8x2] [--bare 2]
+                              [--stepping] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -55,19 +62,23 @@ class Clock:
 
 
 def steps_per_second(n_envs: int, processes: int, steps: int,
-                     clock: Clock | None = None) -> float:
-    """Training env steps per second; with ``clock``, the time in the envs' ``step`` (waiting
-    for them included) and in PPO's update, of the timed part."""
+                     clock: Clock | None = None, grouped: bool = True) -> float:
+    """Training env steps per second, rollouts collected in groups where the envs step
+    (``grouped``) or by SB3's step-by-step loop; with ``clock``, the time in the rollouts
+    (stepping, the policy, the buffer), in the envs' ``step`` within them (SB3's loop only:
+    the grouped path steps inside its processes) and in PPO's update, of the timed part."""
     env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98)
     th.manual_seed(0)
     init = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
                                  use_sde=True))
     config = KLPPOConfig(total_timesteps=steps, value_warmup_steps=0, n_envs=n_envs,
-                         env_processes=processes, n_steps=256, batch_size=256, n_epochs=5)
+                         env_processes=processes, n_steps=256, batch_size=256, n_epochs=5,
+                         rollout_in_groups=grouped)
     model = make_kl_ppo(env, init, config)
     model.learn(256 * n_envs)  # start-up: processes, first reset, first update
     if clock is not None:
         clock.wrap(model.env, "step", "envs")  # step_async + step_wait, through the wrappers
+        clock.wrap(model, "collect_rollouts", "rollout")
         clock.wrap(model, "train", "update")
     started = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
@@ -132,43 +143,46 @@ def stepping_steps_per_second(n_envs: int, processes: int, steps: int) -> float:
     return (steps // n_envs) * n_envs / seconds
 
 
-def forward_seconds(batch: int, calls: int = 2000) -> float:
-    """Seconds per call of the training policy's forward pass (SB3's ``policy(obs)``: action,
-    value and log-probability) on ``batch`` observations of Reach, no gradients."""
+def update_floor_seconds(minibatches: int, batch: int = 256, calls: int = 100) -> float:
+    """Seconds of the least work of ``minibatches`` PPO minibatch steps on Reach's policy: per
+    minibatch one forward pass of the actor and the critic on ``batch`` observations, a loss
+    of both outputs, one backward pass and one Adam step (no π_ref, no clipping, no logging)."""
     from irpo_train.vec_env import task_env
 
     env = task_env("reach")
     th.manual_seed(0)
     policy = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
                                    use_sde=True))
-    policy.reset_noise(batch)
-    obs = th.as_tensor(np.random.default_rng(0).normal(
-        size=(batch, env.observation_space.shape[0])).astype(np.float32))
-    with th.no_grad():
-        for _ in range(100):
-            policy(obs)
-        began = time.perf_counter()
-        for _ in range(calls):
-            policy(obs)
     env.close()
-    return (time.perf_counter() - began) / calls
+    optimizer = th.optim.Adam(policy.parameters(), lr=1e-4)
+    obs = th.randn(batch, policy.observation_space.shape[0])
+
+    def step() -> None:
+        mean = policy.action_net(policy.mlp_extractor.policy_net(obs))
+        value = policy.value_net(policy.mlp_extractor.value_net(obs))
+        loss = mean.square().mean() + value.square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    for _ in range(10):
+        step()
+    began = time.perf_counter()
+    for _ in range(calls):
+        step()
+    return (time.perf_counter() - began) / calls * minibatches
 
 
-def print_forward(bare: float, update_per_step: float | None) -> None:
-    """The policy's forward pass against the env steps it serves, and what a double-buffered
-    rollout (every env in 2 worker processes of 4; the policy acting for one worker's envs while
-    the other steps) would keep of the bare rate: each worker waits, per step, for one forward
-    pass on its 4 observations (the buffer and the pipes not counted), and PPO's update (as
-    timed in the 8x2 layout) runs after each rollout while both wait."""
-    four, eight = forward_seconds(4), forward_seconds(8)
-    cycle = 4 / (bare / 2)  # one process's 4 env steps at the bare rate
-    print(f"  forward pass, 4 observations / 8: {four / eight:.2f}x (a cost per call)")
-    print(f"  forward pass for 4 observations / the 4 env steps it serves: {four / cycle:.3f}")
-    print(f"  double-buffered rollout, no update / bare: {cycle / (cycle + four):.2f}x")
-    if update_per_step is not None:
-        per_step = (cycle + four) / 8 + update_per_step
-        print(f"  double-buffered rollout with the 8x2 update / bare: "
-              f"{1 / bare / per_step:.2f}x (target >= 0.8x)")
+def print_ceilings(bare: float, update_per_step: float) -> None:
+    """The most training can keep of the bare rate when its rollout runs at that rate and only
+    the update is added: as timed in the run, and at the update's floor
+    (:func:`update_floor_seconds`; 5 epochs of 8 minibatches of 256 per 2048 env steps)."""
+    floor_per_step = update_floor_seconds(5 * 8) / 2048
+    for label, per_step in (("this run's update", update_per_step),
+                            ("the update's floor", floor_per_step)):
+        print(f"  ceiling, a rollout at the bare rate plus {label}: "
+              f"{1 / (1 + per_step * bare):.2f}x (update {per_step * 2048:.2f} s per 2048 "
+              f"steps, the bare envs {2048 / bare:.2f} s)")
 
 
 def main() -> None:
@@ -176,48 +190,76 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=16_384,
                         help="timed env steps of each layout, and of the bare and stepping runs "
                         "(default: %(default)s)")
-    parser.add_argument("--layouts", nargs="+", default=["1x1", "8x1", "8x2"],
+    parser.add_argument("--layouts", nargs="+", default=["1x1", "8x2:sb3", "8x2"],
                         help="the layouts trained, each ENVSxPROCESSES: envs stepped by that many "
-                        "worker processes (default: %(default)s)")
+                        "processes, rollouts collected in groups; ENVSxPROCESSES:sb3 collects them "
+                        "with SB3's step-by-step loop (default: %(default)s)")
     parser.add_argument("--bare", type=int, default=2,
                         help="processes of the bare-env baseline (0: none; default: %(default)s)")
     parser.add_argument("--stepping", action="store_true",
                         help="also step the training layouts' envs alone (no policy, no update)")
-    parser.add_argument("--forward", action="store_true",
-                        help="also time the policy's forward pass against the env steps, and bound "
-                        "a double-buffered rollout (needs --bare; the 8x2 layout adds its update)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="times each layout and the bare envs are measured, in turn; the "
+                        "median is printed (default: %(default)s)")
     args = parser.parse_args()
-    rates, clocks = {}, {}
-    for layout in args.layouts:
-        n_envs, processes = (int(x) for x in layout.split("x"))
-        clocks[layout] = Clock()
-        rates[layout] = steps_per_second(n_envs, processes, args.steps, clocks[layout])
+    if args.repeats < 1 or args.steps < 2048:
+        parser.error("--repeats must be >= 1 and --steps >= 2048 (one rollout of 8 envs)")
+    layouts = [parse_layout(parser, layout) for layout in args.layouts]
+    runs: dict[str, list[float]] = {layout: [] for layout, *_ in layouts}
+    clocks = {layout: Clock() for layout, *_ in layouts}
+    bares: list[float] = []
+    for repeat in range(args.repeats):
+        for layout, n_envs, processes, grouped in layouts:
+            clock = clocks[layout] if repeat == 0 else None
+            runs[layout].append(steps_per_second(n_envs, processes, args.steps, clock, grouped))
+        if args.bare:
+            bares.append(bare_steps_per_second(8, args.bare, args.steps))
+    print_rates(args, layouts, runs, clocks, bares)
+
+
+def parse_layout(parser: argparse.ArgumentParser, layout: str) -> tuple[str, int, int, bool]:
+    """``8x2`` or ``8x2:sb3`` as (the layout, envs, processes, rollouts collected in groups)."""
+    shape, _, path = layout.partition(":")
+    try:
+        n_envs, processes = (int(x) for x in shape.split("x"))
+    except ValueError:
+        n_envs = processes = 0
+    if path not in ("", "sb3") or not 1 <= processes <= n_envs:
+        parser.error(f"layout {layout!r}: ENVSxPROCESSES or ENVSxPROCESSES:sb3, "
+                     "with 1 <= PROCESSES <= ENVS")
+    return layout, n_envs, processes, path != "sb3"
+
+
+def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, Clock],
+                bares: list[float]) -> None:
+    """Each layout's median rate and time shares (first repeat), and against the bare envs
+    each repeat's ratio, their median, the ceilings and (``--stepping``) the envs alone."""
+    rates = {layout: float(np.median(rates)) for layout, rates in runs.items()}
     base = rates.get("1x1") or next(iter(rates.values()))
     print(f"KL-PPO on Reach, {args.steps} env steps per layout (rollout 256 per env, "
-          f"minibatch 256, 5 epochs)")
-    for layout, rate in rates.items():
-        n_envs, processes = layout.split("x")
-        spent = clocks[layout].seconds
-        total = args.steps / rate
-        shares = ", ".join(f"{label} {spent.get(label, 0.0) / total:.0%}"
-                           for label in ("envs", "update"))
-        rest = 1 - sum(spent.values()) / total
-        print(f"  {n_envs} env(s) on {processes} process(es): {rate:7.0f} steps/s   "
-              f"{rate / base:.2f}x one env   (time in {shares}, policy and buffer {rest:.0%})")
-    if args.bare:
-        bare = bare_steps_per_second(8, args.bare, args.steps)
-        print(f"  bare: 8 envs on {args.bare} process(es), random actions: {bare:7.0f} steps/s")
-        for layout, rate in rates.items():
-            if int(layout.split("x")[1]) == args.bare:
-                print(f"  training {layout} / bare: {rate / bare:.2f}x (target >= 0.8x)")
-                if args.stepping:
-                    alone = stepping_steps_per_second(*(int(x) for x in layout.split("x")),
-                                                      args.steps)
-                    print(f"  stepping {layout} alone (random actions) / bare: "
-                          f"{alone / bare:.2f}x")
-        if args.forward:
-            update = clocks["8x2"].seconds.get("update") if "8x2" in clocks else None
-            print_forward(bare, None if update is None else update / args.steps)
+          f"minibatch 256, 5 epochs), median of {args.repeats}")
+    for layout, n_envs, processes, grouped in layouts:
+        spent, total = clocks[layout].seconds, args.steps / runs[layout][0]
+        shares = ", ".join(f"{label} {spent[label] / total:.0%}"
+                           for label in ("rollout", "envs", "update") if label in spent)
+        how = "grouped rollout" if grouped else "SB3's rollout"
+        print(f"  {n_envs} env(s) on {processes} process(es), {how}: {rates[layout]:7.0f} "
+              f"steps/s   {rates[layout] / base:.2f}x one env   (time in {shares})")
+    if not bares:
+        return
+    bare = float(np.median(bares))
+    print(f"  bare: 8 envs on {args.bare} process(es), random actions: {bare:7.0f} steps/s")
+    for layout, n_envs, processes, _ in layouts:
+        if processes != args.bare:
+            continue
+        ratios = [rate / b for rate, b in zip(runs[layout], bares, strict=True)]
+        each = ", ".join(f"{r:.2f}" for r in ratios)
+        print(f"  training {layout} / bare: {np.median(ratios):.2f}x (target >= 0.8x; "
+              f"each repeat: {each})")
+        print_ceilings(bare, clocks[layout].seconds["update"] / args.steps)
+        if args.stepping:
+            alone = stepping_steps_per_second(n_envs, processes, args.steps)
+            print(f"  stepping {layout} alone (random actions) / bare: {alone / bare:.2f}x")
 
 
 if __name__ == "__main__":

@@ -187,6 +187,9 @@ class KLPPO(PPO):
         on every parameter) drives it to ~1e-35: a copied V(s) is then a constant that cannot
         learn the state (every gradient of its weights is a product of near-zero weights), so
         the value warm-up fits one number and the explained variance stays 0.
+    :param rollout_in_groups: collect each rollout where the envs step, one message per
+        process and rollout (:mod:`irpo_train.grouped_rollout`); False, or an env stack or
+        policy that path does not cover: SB3's rollout, one round trip per env step.
     :param ppo_kwargs: passed to :class:`stable_baselines3.PPO` unchanged.
     """
 
@@ -204,11 +207,13 @@ class KLPPO(PPO):
         warmup_mode: WarmupMode = "inside",
         log_std_floor: float | None = None,
         value_init: ValueInit = "fresh",
+        rollout_in_groups: bool = True,
         **ppo_kwargs: Any,
     ) -> None:
         if value_init not in VALUE_INITS:
             raise InvalidData(f"unknown value_init {value_init!r}; one of {', '.join(VALUE_INITS)}")
         self.value_init = value_init
+        self.rollout_in_groups = bool(rollout_in_groups)
         _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps, kl_reduction,
                        warmup_mode)
         check_log_std_floor(log_std_floor)
@@ -281,6 +286,18 @@ class KLPPO(PPO):
                 start = self.warmup_timesteps()
         began = max(start, num_timesteps - self.rollout_steps)
         self._current_progress_remaining = 1.0 - (began - start) / max(end - start, 1)
+
+    def collect_rollouts(self, env: VecEnv, callback, rollout_buffer, n_rollout_steps: int
+                         ) -> bool:
+        """SB3's rollout, collected in groups where the envs step when ``rollout_in_groups``
+        (:func:`irpo_train.grouped_rollout.collect_grouped`)."""
+        if self.rollout_in_groups:
+            from irpo_train.grouped_rollout import collect_grouped
+
+            done = collect_grouped(self, env, callback, rollout_buffer, n_rollout_steps)
+            if done is not None:
+                return done
+        return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     def restart_episodes(self, seed: int) -> None:
         """End every env's episode and start new ones from ``seed`` (env i: seed + i)."""
@@ -382,9 +399,10 @@ class KLPPO(PPO):
 
         pg_losses, value_losses, entropy_losses, kl_to_refs, clip_fractions = [], [], [], [], []
         continue_training = True
+        reference = self._reference_on_buffer()
         for epoch in range(self.n_epochs):
             approx_kl_divs = []
-            for rollout_data in self.rollout_buffer.get(self.batch_size):
+            for rows, rollout_data in self._minibatches():
                 obs, actions = rollout_data.observations, rollout_data.actions
                 values, distribution = self._evaluate(obs)
                 log_prob = distribution.log_prob(actions)
@@ -411,8 +429,9 @@ class KLPPO(PPO):
                 # ---- the added term (Eq. 7): λ · KL(π_ref ‖ π), averaged over the states
                 # (with λ = 0 it is only logged, so the update is SB3's PPO's to the bit)
                 with th.set_grad_enabled(kl_coef > 0 and th.is_grad_enabled()):
-                    kl_to_ref = kl_to_reference(self.ref_policy, obs, distribution,
-                                                self.kl_reduction).mean()
+                    ref = Normal(reference.loc[rows], reference.scale[rows])
+                    kl_to_ref = gaussian_kl(ref, distribution.distribution,
+                                            self.kl_reduction).mean()
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
                 if kl_coef > 0:
                     loss = loss + kl_coef * kl_to_ref
@@ -475,6 +494,31 @@ class KLPPO(PPO):
         record("train/clip_range", clip_range)
         if clip_range_vf is not None:
             record("train/clip_range_vf", clip_range_vf)
+
+    def _minibatches(self):
+        """``rollout_buffer.get(batch_size)``'s minibatches (the same permutation drawn from
+        NumPy's generator, the same samples), each with its rows of the flattened buffer."""
+        buffer = self.rollout_buffer
+        rows = buffer.buffer_size * buffer.n_envs
+        indices = np.random.permutation(rows)
+        if not buffer.generator_ready:
+            for name in ("observations", "actions", "values", "log_probs", "advantages",
+                         "returns"):
+                buffer.__dict__[name] = buffer.swap_and_flatten(buffer.__dict__[name])
+            buffer.generator_ready = True
+        for start in range(0, rows, self.batch_size):
+            batch = indices[start:start + self.batch_size]
+            yield th.as_tensor(batch), buffer._get_samples(batch)
+
+    def _reference_on_buffer(self) -> Normal:
+        """π_ref(·|s) on every state of the rollout buffer, in one forward pass: π_ref does not
+        move during an update, so each minibatch takes its rows instead of a pass of its own."""
+        buffer = self.rollout_buffer
+        obs = buffer.observations
+        if not buffer.generator_ready:
+            obs = buffer.swap_and_flatten(obs)
+        with th.no_grad():
+            return self.ref_policy.get_distribution(th.as_tensor(obs).to(self.device)).distribution
 
     def _append_curve(self, phase: str, **values: float | None) -> None:
         """One point of the training curve per iteration (``kl_history``, plain JSON values)."""
@@ -600,6 +644,10 @@ class KLPPOConfig:
     """Torch device."""
     num_threads: int = 1
     """``torch.set_num_threads`` for the run (two threads make SB3 10–15× slower on 2 cores)."""
+    rollout_in_groups: bool = True
+    """Collect each rollout where the envs step, with a NumPy copy of the policy, one message
+    per process and rollout (:mod:`irpo_train.grouped_rollout`). False: SB3's rollout, which
+    waits for the main process at every env step."""
     verbose: int = 0
     """SB3 verbosity."""
     preset: str | None = None
@@ -672,6 +720,7 @@ def make_kl_ppo(
         warmup_mode=config.warmup_mode,
         log_std_floor=config.log_std_floor,
         value_init=config.value_init,
+        rollout_in_groups=config.rollout_in_groups,
         **ppo_kwargs(config),
     )
     model.set_logger(quiet_logger(config.verbose))

@@ -202,6 +202,9 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, oversubscribed: 
             if cmd == "step":
                 venv.step_async(data)
                 remote.send(venv.step_wait())
+            elif cmd == "rollout":
+                from irpo_train.grouped_rollout import collect_group
+                remote.send(collect_group(venv, *data))
             elif cmd == "reset":
                 seeds, options = data
                 venv._seeds, venv._options = list(seeds), list(options)
@@ -289,6 +292,23 @@ class ProcessGroupVecEnv(VecEnv):
         dones = np.concatenate([r[2] for r in results])
         infos = [info for r in results for info in r[3]]
         return obs, rewards, dones, infos
+
+    def rollout(self, policy, last_obs: np.ndarray, noise: np.ndarray, n_steps: int) -> list:
+        """Every group's ``n_steps`` steps, each where its envs are, the local group's here
+        while the workers step theirs (:func:`irpo_train.grouped_rollout.collect_group`; gSDE
+        ``noise`` is per env, else per step and env)."""
+        from irpo_train.grouped_rollout import collect_group
+
+        def mine(group: range) -> np.ndarray:
+            return noise[group.start:group.stop] if policy.sde else noise[:, group.start:group.stop]
+
+        for remote, group in zip(self.remotes, self.groups[1:], strict=True):
+            remote.send(("rollout", (policy, last_obs[group.start:group.stop], mine(group),
+                                     n_steps)))
+        local = self.groups[0]
+        here = collect_group(self.local, policy, last_obs[local.start:local.stop], mine(local),
+                             n_steps)
+        return [here, *self._gather()]
 
     def reset(self):
         for remote, group in zip(self.remotes, self.groups[1:], strict=True):

@@ -369,10 +369,11 @@ def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
     from irpo_train.policy_io import policy_kwargs, policy_spec
 
     init = pendulum_policy(use_sde)
-    # V(s) copied and a constant lr: the two places where KLPPO departs from SB3 on purpose
-    # (a fresh V(s); the linear schedule read at each rollout's start) are set to SB3's way
+    # V(s) copied, a constant lr and SB3's rollout loop: the three places where KLPPO departs
+    # from SB3 on purpose (a fresh V(s); the linear schedule read at each rollout's start;
+    # rollouts collected in groups with a NumPy policy) are set to SB3's way
     config = small_config(kl_coef=0.0, use_sde=use_sde, total_timesteps=768, learning_rate=1e-3,
-                          value_init="copy", lr_schedule="constant")
+                          value_init="copy", lr_schedule="constant", rollout_in_groups=False)
     ours = quiet(make_kl_ppo(gym.make("Pendulum-v1"), init, config))
     ours.learn(config.total_timesteps)
     theirs = PPO("MlpPolicy", gym.make("Pendulum-v1"),

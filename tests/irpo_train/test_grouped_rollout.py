@@ -1,0 +1,114 @@
+"""Rollouts collected in groups where the envs step: the NumPy policy against torch's, the same
+numbers for 1 and 2 processes, and SB3's rollout loop matched where the two can agree."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from irpo_train.grouped_rollout import NumpyPolicy, grouped_env
+from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.policy_io import build_policy, new_spec
+from irpo_train.vec_env import make_training_env
+
+PENDULUM = gym.make("Pendulum-v1")
+
+
+def policy_of(space_env, use_sde: bool, **spec):
+    th.manual_seed(0)
+    return build_policy(new_spec(space_env.observation_space, space_env.action_space,
+                                 net_arch=[32, 32], use_sde=use_sde, **spec))
+
+
+@pytest.mark.parametrize("use_sde", [True, False])
+@pytest.mark.parametrize("spec", [{}, {"activation": "ReLU", "log_std_init": -1.0},
+                                  {"obs_mean": [0.1, -0.2, 0.3], "obs_std": [2.0, 0.5, 1.5]}])
+def test_the_numpy_policy_acts_as_the_torch_policy(use_sde, spec):
+    policy = policy_of(PENDULUM, use_sde, **spec)
+    numpy_policy = NumpyPolicy.of(policy)
+    assert numpy_policy is not None
+    obs = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32) * 3
+    if use_sde:
+        policy.reset_noise(5)
+    with th.no_grad():
+        t_obs = th.as_tensor(obs)
+        actions, values, log_probs = policy(t_obs)
+    dist = policy.action_dist
+    for i in range(5):
+        if use_sde:
+            noise = dist.exploration_matrices[i].detach().numpy()
+        else:  # the standard normal that gives torch's action
+            sigma = policy.log_std.exp().detach().numpy()
+            with th.no_grad():
+                mean = policy.get_distribution(t_obs[i:i + 1]).distribution.loc[0].numpy()
+            noise = (actions[i].numpy() - mean) / sigma
+        action, value, log_prob = numpy_policy.act(obs[i], noise)
+        np.testing.assert_allclose(action, actions[i].numpy(), atol=1e-5)
+        assert value == pytest.approx(values[i].item(), abs=1e-5)
+        assert log_prob == pytest.approx(log_probs[i].item(), abs=1e-4)
+        assert numpy_policy.value(obs[i]) == pytest.approx(values[i].item(), abs=1e-5)
+
+
+def reach_buffer(processes: int, use_sde: bool) -> dict[str, np.ndarray]:
+    env = make_training_env("reach", 4, processes, normalize_reward=True, gamma=0.98)
+    try:
+        config = KLPPOConfig(total_timesteps=256, value_warmup_steps=0, n_envs=4,
+                             env_processes=processes, n_steps=32, batch_size=64, n_epochs=1,
+                             use_sde=use_sde)
+        model = make_kl_ppo(env, policy_of(env, use_sde), config)
+        model.learn(256)
+        buffer = model.rollout_buffer
+        out = {name: getattr(buffer, name).copy() for name in
+               ("observations", "actions", "rewards", "values", "log_probs", "returns")}
+        out["weights"] = th.cat([p.detach().flatten() for p in model.policy.parameters()]).numpy()
+        out["ret_var"] = np.asarray(env.ret_rms.var)
+        return out
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("use_sde", [True, False])
+def test_a_grouped_run_gives_the_same_numbers_for_1_and_2_processes(use_sde):
+    one, two = reach_buffer(1, use_sde), reach_buffer(2, use_sde)
+    for name in one:
+        assert np.array_equal(one[name], two[name]), name
+
+
+def pendulum_model(grouped: bool, use_sde: bool):
+    venv = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1"))] * 2),
+                        norm_obs=False, norm_reward=True, gamma=0.98)
+    venv.seed(3)
+    config = KLPPOConfig(total_timesteps=512, value_warmup_steps=0, n_envs=2, n_steps=256,
+                         batch_size=64, n_epochs=1, use_sde=use_sde, rollout_in_groups=grouped)
+    model = make_kl_ppo(venv, policy_of(PENDULUM, use_sde), config)
+    model.train = lambda: None  # the rollouts only
+    model.learn(512)
+    return model
+
+
+def test_a_grouped_rollout_is_sb3s_to_float_rounding_on_a_smooth_env():
+    """Pendulum's episodes end by truncation at 200 steps, inside the 256-step rollout: the
+    bootstrapped reward of a truncated episode and the normaliser's statistics are checked too."""
+    ours, sb3 = pendulum_model(True, True), pendulum_model(False, True)
+    a, b = ours.rollout_buffer, sb3.rollout_buffer
+    for name in ("observations", "actions", "rewards", "values", "log_probs", "advantages"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=2e-3, rtol=1e-3,
+                                   err_msg=name)
+    assert ours.num_timesteps == sb3.num_timesteps == 512
+    assert float(ours.env.ret_rms.var) == pytest.approx(float(sb3.env.ret_rms.var), rel=1e-4)
+    assert len(ours.ep_info_buffer) == len(sb3.ep_info_buffer) == 2  # one per env
+    assert np.array_equal(ours._last_episode_starts, sb3._last_episode_starts)
+
+
+def test_an_env_stack_it_does_not_cover_falls_back_to_sb3s_rollout():
+    venv = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("Pendulum-v1"))]), norm_obs=True)
+    assert grouped_env(venv) is None
+    config = KLPPOConfig(total_timesteps=256, value_warmup_steps=0, n_steps=128, batch_size=64,
+                         n_epochs=1)
+    model = make_kl_ppo(venv, policy_of(PENDULUM, True), config)
+    model.learn(256)
+    assert model.num_timesteps == 256
