@@ -235,7 +235,7 @@ def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, C
     """Each layout's median rate and time shares (first repeat), and against the bare envs
     each repeat's ratio, their median, the ceilings and (``--stepping``) the envs alone."""
     rates = {layout: float(np.median(rates)) for layout, rates in runs.items()}
-    base = rates.get("1x1") or next(iter(rates.values()))
+    base = rates.get("1x1")  # without it, no ratio to one env
     print(f"KL-PPO on Reach, {args.steps} env steps per layout (rollout 256 per env, "
           f"minibatch 256, 5 epochs), median of {args.repeats}")
     for layout, n_envs, processes, grouped in layouts:
@@ -243,8 +243,9 @@ def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, C
         shares = ", ".join(f"{label} {spent[label] / total:.0%}"
                            for label in ("rollout", "envs", "update") if label in spent)
         how = "grouped rollout" if grouped else "SB3's rollout"
+        one = f"{rates[layout] / base:.2f}x one env   " if base else ""
         print(f"  {n_envs} env(s) on {processes} process(es), {how}: {rates[layout]:7.0f} "
-              f"steps/s   {rates[layout] / base:.2f}x one env   (time in {shares})")
+              f"steps/s   {one}(time in {shares})")
     if not bares:
         return
     bare = float(np.median(bares))
@@ -257,6 +258,11 @@ def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, C
         print(f"  training {layout} / bare: {np.median(ratios):.2f}x (target >= 0.8x; "
               f"each repeat: {each})")
         print_ceilings(bare, clocks[layout].seconds["update"] / args.steps)
+        if f"{layout}:sb3" in runs:  # the same envs with SB3's loop, measured beside it
+            paired = [a / b for a, b in zip(runs[layout], runs[f"{layout}:sb3"], strict=True)]
+            print(f"  grouped / SB3's rollout, {layout}, paired by repeat: "
+                  f"{np.median(paired):.2f}x (each repeat: "
+                  f"{', '.join(f'{r:.2f}' for r in paired)})")
         if args.stepping:
             alone = stepping_steps_per_second(n_envs, processes, args.steps)
             print(f"  stepping {layout} alone (random actions) / bare: {alone / bare:.2f}x")

@@ -139,6 +139,7 @@ def test_ppo_speed_prints_its_ratios_at_a_tiny_budget():
                     "--bare", "2", "--stepping", "--repeats", "1")
     assert "training 8x2 / bare" in out and "training 8x2:sb3 / bare" in out
     assert "stepping 8x2 alone" in out and "ceiling, a rollout at the bare rate" in out
+    assert "grouped / SB3's rollout, 8x2, paired by repeat" in out
 
 
 def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
