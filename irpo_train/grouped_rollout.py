@@ -225,14 +225,15 @@ def collect_group(venv: DummyVecEnv, policy: NumpyPolicy, last_obs: np.ndarray,
 def grouped_env(env: VecEnv) -> tuple[VecEnv, VecNormalize | None] | None:
     """The envs under ``env`` that can collect grouped rollouts, with the reward normaliser
     above them: a ``DummyVecEnv`` or a process group, alone or under a ``VecNormalize`` that
-    normalises rewards only. None for any other stack (SB3's own rollout then runs)."""
-    from irpo_train.vec_env import ProcessGroupVecEnv
+    normalises rewards only. None for any other stack (SB3's own rollout then runs).
 
+    A process group is any VecEnv with a ``rollout(policy, last_obs, noise, n_steps)`` method
+    (:class:`irpo_train.vec_env.ProcessGroupVecEnv`), which this module does not import."""
     norm = env if isinstance(env, VecNormalize) else None
     base = env.venv if norm is not None else env
     if norm is not None and norm.norm_obs:
         return None
-    if type(base) is DummyVecEnv or isinstance(base, ProcessGroupVecEnv):
+    if type(base) is DummyVecEnv or callable(getattr(base, "rollout", None)):
         return base, norm
     return None
 

@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, 
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
 from irpo_data.base.errors import InvalidData
+from irpo_train.grouped_rollout import collect_group
 from irpo_train.task import Task
 
 
@@ -203,7 +204,6 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, oversubscribed: 
                 venv.step_async(data)
                 remote.send(venv.step_wait())
             elif cmd == "rollout":
-                from irpo_train.grouped_rollout import collect_group
                 remote.send(collect_group(venv, *data))
             elif cmd == "reset":
                 seeds, options = data
@@ -297,8 +297,6 @@ class ProcessGroupVecEnv(VecEnv):
         """Every group's ``n_steps`` steps, each where its envs are, the local group's here
         while the workers step theirs (:func:`irpo_train.grouped_rollout.collect_group`; gSDE
         ``noise`` is per env, else per step and env)."""
-        from irpo_train.grouped_rollout import collect_group
-
         def mine(group: range) -> np.ndarray:
             return noise[group.start:group.stop] if policy.sde else noise[:, group.start:group.stop]
 
