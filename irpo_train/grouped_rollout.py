@@ -143,10 +143,13 @@ class NumpyPolicy:
             x = np.clip((x - mean) / std, -clip, clip)
         return x
 
+    def _value(self, x: np.ndarray) -> float:
+        latent = _run(self.critic, x)
+        return float((latent @ self.value_head[0] + self.value_head[1])[0, 0])
+
     def value(self, obs: np.ndarray) -> float:
         """V(s) of one observation."""
-        latent = _run(self.critic, self._features(obs))
-        return float((latent @ self.value_head[0] + self.value_head[1])[0, 0])
+        return self._value(self._features(obs))
 
     def act(self, obs: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, float, float]:
         """(action, V(s), log π(action|s)) of one observation::
@@ -167,10 +170,9 @@ class NumpyPolicy:
             sigma = self.std.reshape(1, -1)
             deviation = sigma * noise.reshape(1, -1)
         action = mean + deviation
-        z = (action - mean) / sigma
+        z = deviation / sigma
         log_prob = float(np.sum(-0.5 * z * z - np.log(sigma) - _LOG_SQRT_2PI))
-        value = float((_run(self.critic, x) @ self.value_head[0] + self.value_head[1])[0, 0])
-        return action[0].astype(np.float32), value, log_prob
+        return action[0].astype(np.float32), self._value(x), log_prob
 
 
 @dataclass

@@ -495,17 +495,23 @@ class KLPPO(PPO):
         if clip_range_vf is not None:
             record("train/clip_range_vf", clip_range_vf)
 
+    def _flatten_buffer(self) -> None:
+        """The rollout buffer's arrays as one row per (step, env), as its ``get`` makes them
+        on its first call (once per rollout)."""
+        buffer = self.rollout_buffer
+        if not buffer.generator_ready:
+            for name in ("observations", "actions", "values", "log_probs", "advantages",
+                         "returns"):
+                buffer.__dict__[name] = buffer.swap_and_flatten(buffer.__dict__[name])
+            buffer.generator_ready = True
+
     def _minibatches(self):
         """``rollout_buffer.get(batch_size)``'s minibatches (the same permutation drawn from
         NumPy's generator, the same samples), each with its rows of the flattened buffer."""
         buffer = self.rollout_buffer
         rows = buffer.buffer_size * buffer.n_envs
         indices = np.random.permutation(rows)
-        if not buffer.generator_ready:
-            for name in ("observations", "actions", "values", "log_probs", "advantages",
-                         "returns"):
-                buffer.__dict__[name] = buffer.swap_and_flatten(buffer.__dict__[name])
-            buffer.generator_ready = True
+        self._flatten_buffer()
         for start in range(0, rows, self.batch_size):
             batch = indices[start:start + self.batch_size]
             yield th.as_tensor(batch), buffer._get_samples(batch)
@@ -513,12 +519,10 @@ class KLPPO(PPO):
     def _reference_on_buffer(self) -> Normal:
         """π_ref(·|s) on every state of the rollout buffer, in one forward pass: π_ref does not
         move during an update, so each minibatch takes its rows instead of a pass of its own."""
-        buffer = self.rollout_buffer
-        obs = buffer.observations
-        if not buffer.generator_ready:
-            obs = buffer.swap_and_flatten(obs)
+        self._flatten_buffer()
+        obs = th.as_tensor(self.rollout_buffer.observations).to(self.device)
         with th.no_grad():
-            return self.ref_policy.get_distribution(th.as_tensor(obs).to(self.device)).distribution
+            return self.ref_policy.get_distribution(obs).distribution
 
     def _append_curve(self, phase: str, **values: float | None) -> None:
         """One point of the training curve per iteration (``kl_history``, plain JSON values)."""
