@@ -18,14 +18,16 @@ a rollout at the bare rate (nothing lost to the policy, the buffer or the pipes)
 layout's update as timed, and by the least an update of the same size can cost (one forward and
 backward pass of both networks and an Adam step per minibatch, no KL term, no PPO bookkeeping).
 PPO's next rollout needs the updated policy, so the update cannot overlap the stepping: these
-ceilings bound any rollout path on this machine.
+ceilings bound any rollout path on this machine. The update runs on ``--update-threads`` torch
+threads (the Reach presets' ``update_threads``: the env processes wait meanwhile, so the second
+core is free), the rollout on one.
 
 ``--repeats N`` measures every layout and the bare envs N times, in turn, and prints the median
 of each and every repeat's ratio to the bare envs of the same repeat: this machine's rates drift
 by 10-20% from one minute to the next.
 
     python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x2:sb3 8x2] [--bare 2]
-                              [--stepping] [--repeats 3]
+                              [--stepping] [--repeats 3] [--update-threads 2]
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import time
 import numpy as np
 import torch as th
 
-from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo, torch_threads
 from irpo_train.policy_io import build_policy, new_spec
 from irpo_train.vec_env import make_training_env
 
@@ -61,19 +63,20 @@ class Clock:
         setattr(owner, method, timed)
 
 
-def steps_per_second(n_envs: int, processes: int, steps: int,
-                     clock: Clock | None = None, grouped: bool = True) -> float:
+def steps_per_second(n_envs: int, processes: int, steps: int, clock: Clock | None = None,
+                     grouped: bool = True, update_threads: int | None = None) -> float:
     """Training env steps per second, rollouts collected in groups where the envs step
     (``grouped``) or by SB3's step-by-step loop; with ``clock``, the time in the rollouts
     (stepping, the policy, the buffer), in the envs' ``step`` within them (SB3's loop only:
-    the grouped path steps inside its processes) and in PPO's update, of the timed part."""
+    the grouped path steps inside its processes) and in PPO's update, of the timed part;
+    ``update_threads``: torch's threads in the update (None: one, as in the rollout)."""
     env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98)
     th.manual_seed(0)
     init = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
                                  use_sde=True))
     config = KLPPOConfig(total_timesteps=steps, value_warmup_steps=0, n_envs=n_envs,
                          env_processes=processes, n_steps=256, batch_size=256, n_epochs=5,
-                         rollout_in_groups=grouped)
+                         rollout_in_groups=grouped, update_threads=update_threads)
     model = make_kl_ppo(env, init, config)
     model.learn(256 * n_envs)  # start-up: processes, first reset, first update
     if clock is not None:
@@ -143,10 +146,12 @@ def stepping_steps_per_second(n_envs: int, processes: int, steps: int) -> float:
     return (steps // n_envs) * n_envs / seconds
 
 
-def update_floor_seconds(minibatches: int, batch: int = 256, calls: int = 100) -> float:
+def update_floor_seconds(minibatches: int, batch: int = 256, calls: int = 100,
+                         threads: int | None = None) -> float:
     """Seconds of the least work of ``minibatches`` PPO minibatch steps on Reach's policy: per
     minibatch one forward pass of the actor and the critic on ``batch`` observations, a loss
-    of both outputs, one backward pass and one Adam step (no π_ref, no clipping, no logging)."""
+    of both outputs, one backward pass and one Adam step (no π_ref, no clipping, no logging),
+    on ``threads`` torch threads (None: as set)."""
     from irpo_train.vec_env import task_env
 
     env = task_env("reach")
@@ -165,19 +170,20 @@ def update_floor_seconds(minibatches: int, batch: int = 256, calls: int = 100) -
         loss.backward()
         optimizer.step()
 
-    for _ in range(10):
-        step()
-    began = time.perf_counter()
-    for _ in range(calls):
-        step()
-    return (time.perf_counter() - began) / calls * minibatches
+    with torch_threads(threads):
+        for _ in range(10):
+            step()
+        began = time.perf_counter()
+        for _ in range(calls):
+            step()
+        return (time.perf_counter() - began) / calls * minibatches
 
 
-def print_ceilings(bare: float, update_per_step: float) -> None:
+def print_ceilings(bare: float, update_per_step: float, threads: int | None) -> None:
     """The most training can keep of the bare rate when its rollout runs at that rate and only
     the update is added: as timed in the run, and at the update's floor
     (:func:`update_floor_seconds`; 5 epochs of 8 minibatches of 256 per 2048 env steps)."""
-    floor_per_step = update_floor_seconds(5 * 8) / 2048
+    floor_per_step = update_floor_seconds(5 * 8, threads=threads) / 2048
     for label, per_step in (("this run's update", update_per_step),
                             ("the update's floor", floor_per_step)):
         print(f"  ceiling, a rollout at the bare rate plus {label}: "
@@ -198,12 +204,16 @@ def main() -> None:
                         help="processes of the bare-env baseline (0: none; default: %(default)s)")
     parser.add_argument("--stepping", action="store_true",
                         help="also step the training layouts' envs alone (no policy, no update)")
+    parser.add_argument("--update-threads", type=int, default=card_update_threads(),
+                        help="torch's threads in PPO's update (default: the Reach card's "
+                        "default preset's, %(default)s)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="times each layout and the bare envs are measured, in turn; the "
                         "median is printed (default: %(default)s)")
     args = parser.parse_args()
-    if args.repeats < 1 or args.steps < 2048:
-        parser.error("--repeats must be >= 1 and --steps >= 2048 (one rollout of 8 envs)")
+    if args.repeats < 1 or args.steps < 2048 or (args.update_threads or 1) < 1:
+        parser.error("--repeats and --update-threads must be >= 1 and --steps >= 2048 (one "
+                     "rollout of 8 envs)")
     layouts = [parse_layout(parser, layout) for layout in args.layouts]
     runs: dict[str, list[float]] = {layout: [] for layout, *_ in layouts}
     clocks = {layout: Clock() for layout, *_ in layouts}
@@ -211,10 +221,18 @@ def main() -> None:
     for repeat in range(args.repeats):
         for layout, n_envs, processes, grouped in layouts:
             clock = clocks[layout] if repeat == 0 else None
-            runs[layout].append(steps_per_second(n_envs, processes, args.steps, clock, grouped))
+            runs[layout].append(steps_per_second(n_envs, processes, args.steps, clock, grouped,
+                                                 args.update_threads))
         if args.bare:
             bares.append(bare_steps_per_second(8, args.bare, args.steps))
     print_rates(args, layouts, runs, clocks, bares)
+
+
+def card_update_threads() -> int | None:
+    """``update_threads`` of the Reach card's default PPO preset."""
+    from irpo_train.task import Task
+
+    return Task.of("reach").ppo_config().update_threads
 
 
 def parse_layout(parser: argparse.ArgumentParser, layout: str) -> tuple[str, int, int, bool]:
@@ -237,7 +255,8 @@ def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, C
     rates = {layout: float(np.median(rates)) for layout, rates in runs.items()}
     base = rates.get("1x1")  # without it, no ratio to one env
     print(f"KL-PPO on Reach, {args.steps} env steps per layout (rollout 256 per env, "
-          f"minibatch 256, 5 epochs), median of {args.repeats}")
+          f"minibatch 256, 5 epochs, {args.update_threads or 1} torch thread(s) in the "
+          f"update), median of {args.repeats}")
     for layout, n_envs, processes, grouped in layouts:
         spent, total = clocks[layout].seconds, args.steps / runs[layout][0]
         shares = ", ".join(f"{label} {spent[label] / total:.0%}"
@@ -257,7 +276,7 @@ def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, C
         each = ", ".join(f"{r:.2f}" for r in ratios)
         print(f"  training {layout} / bare: {np.median(ratios):.2f}x (target >= 0.8x; "
               f"each repeat: {each})")
-        print_ceilings(bare, clocks[layout].seconds["update"] / args.steps)
+        print_ceilings(bare, clocks[layout].seconds["update"] / args.steps, args.update_threads)
         if f"{layout}:sb3" in runs:  # the same envs with SB3's loop, measured beside it
             paired = [a / b for a, b in zip(runs[layout], runs[f"{layout}:sb3"], strict=True)]
             print(f"  grouped / SB3's rollout, {layout}, paired by repeat: "

@@ -97,6 +97,10 @@ class NumpyPolicy:
     low: np.ndarray
     high: np.ndarray
 
+    def __post_init__(self) -> None:
+        self.variance = self.std * self.std
+        self.log_norm = np.float32(self.low.size * _LOG_SQRT_2PI)
+
     @classmethod
     def of(cls, policy: ActorCriticPolicy) -> NumpyPolicy | None:
         """The policy's NumPy copy, or None when it has parts this form does not cover (a
@@ -165,14 +169,13 @@ class NumpyPolicy:
         mean = latent @ self.action_head[0] + self.action_head[1]
         if self.sde:
             deviation = latent @ noise
-            sigma = np.sqrt((latent * latent) @ (self.std * self.std) + self.epsilon)
+            sigma = np.sqrt((latent * latent) @ self.variance + self.epsilon)
         else:
             sigma = self.std.reshape(1, -1)
             deviation = sigma * noise.reshape(1, -1)
-        action = mean + deviation
         z = deviation / sigma
-        log_prob = float(np.sum(-0.5 * z * z - np.log(sigma) - _LOG_SQRT_2PI))
-        return action[0].astype(np.float32), self._value(x), log_prob
+        log_prob = -0.5 * float(np.vdot(z, z)) - float(np.log(sigma).sum()) - self.log_norm
+        return (mean + deviation)[0].astype(np.float32), self._value(x), float(log_prob)
 
 
 @dataclass
@@ -208,17 +211,35 @@ def collect_group(venv: DummyVecEnv, policy: NumpyPolicy, last_obs: np.ndarray,
         for i in range(k):
             action, value, log_prob = policy.act(obs[i], noise[i] if policy.sde else noise[t, i])
             out.actions[t, i], out.values[t, i], out.log_probs[t, i] = action, value, log_prob
-        venv.step_async(np.clip(out.actions[t], policy.low, policy.high))
-        obs, rewards, dones, infos = venv.step_wait()
-        out.rewards[t], out.dones[t] = rewards, dones
-        for i, info in enumerate(infos):
-            if dones[i] and info.get("TimeLimit.truncated", False) \
-                    and info.get("terminal_observation") is not None:
-                info["terminal_value"] = policy.value(info["terminal_observation"])
-            info.pop("terminal_observation", None)  # not needed past here: keep the pipe light
-        out.infos.append(list(infos))
-    out.last_obs = np.asarray(obs, dtype=np.float32)
+        obs, infos = step_group(venv, np.clip(out.actions[t], policy.low, policy.high),
+                                out.rewards[t], out.dones[t])
+        for info in infos:
+            terminal = info.pop("terminal_observation", None)  # not needed past here: keep
+            if terminal is not None and info["TimeLimit.truncated"]:  # the pipe light
+                info["terminal_value"] = policy.value(terminal)
+        out.infos.append(infos)
+    out.last_obs = obs
     return out
+
+
+def step_group(venv: DummyVecEnv, actions: np.ndarray, rewards: np.ndarray,
+               dones: np.ndarray) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """``venv.step(actions)`` as ``DummyVecEnv.step_wait`` does it (a finished episode's env is
+    reset, its info gets ``TimeLimit.truncated`` and ``terminal_observation``), writing the
+    rewards and dones into the given rows, with each info copied flat: ``DummyVecEnv`` deep-copies
+    every info at every step."""
+    obs = np.empty((venv.num_envs, *venv.observation_space.shape), np.float32)
+    infos = []
+    for i, env in enumerate(venv.envs):
+        obs[i], rewards[i], terminated, truncated, info = env.step(actions[i])
+        info = dict(info)
+        dones[i] = terminated or truncated
+        info["TimeLimit.truncated"] = truncated and not terminated
+        if dones[i]:
+            info["terminal_observation"] = obs[i].copy()
+            obs[i], venv.reset_infos[i] = env.reset()
+        infos.append(info)
+    return obs, infos
 
 
 # --------------------------------------------------------------------------- the PPO side

@@ -20,7 +20,8 @@ on-policy rollouts, so the first policy gradients use a value function that know
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -100,6 +101,29 @@ def check_log_std_floor(floor: float | None) -> None:
     """Refuse a floor that is not None and not finite (KLPPOConfig, KLPPO, the cycle)."""
     if floor is not None and not np.isfinite(floor):
         raise InvalidData(f"the log σ floor must be a finite number, got {floor}")
+
+
+def check_update_threads(update_threads: int | None) -> None:
+    """``update_threads`` must be None or a whole number ≥ 1."""
+    if update_threads is not None and (isinstance(update_threads, bool)
+                                       or not isinstance(update_threads, int)
+                                       or update_threads < 1):
+        raise InvalidData(f"update_threads must be None or >= 1, not {update_threads!r}")
+
+
+@contextmanager
+def torch_threads(threads: int | None) -> Iterator[None]:
+    """``torch.set_num_threads(threads)`` inside the block, the count before it after (None:
+    no change)."""
+    before = th.get_num_threads()
+    if threads is None or threads == before:
+        yield
+        return
+    th.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        th.set_num_threads(before)
 
 
 def _check_kl_args(kl_coef: float, kl_schedule: str, ema_alpha: float, warmup: int,
@@ -190,6 +214,8 @@ class KLPPO(PPO):
     :param rollout_in_groups: collect each rollout where the envs step, one message per
         process and rollout (:mod:`irpo_train.grouped_rollout`); False, or an env stack or
         policy that path does not cover: SB3's rollout, one round trip per env step.
+    :param update_threads: torch's threads during each update, while the env processes wait
+        for the next rollout (None: as many as the rest of the run uses).
     :param ppo_kwargs: passed to :class:`stable_baselines3.PPO` unchanged.
     """
 
@@ -208,12 +234,15 @@ class KLPPO(PPO):
         log_std_floor: float | None = None,
         value_init: ValueInit = "fresh",
         rollout_in_groups: bool = True,
+        update_threads: int | None = None,
         **ppo_kwargs: Any,
     ) -> None:
         if value_init not in VALUE_INITS:
             raise InvalidData(f"unknown value_init {value_init!r}; one of {', '.join(VALUE_INITS)}")
         self.value_init = value_init
         self.rollout_in_groups = bool(rollout_in_groups)
+        check_update_threads(update_threads)
+        self.update_threads = update_threads
         _check_kl_args(kl_coef, kl_schedule, ema_alpha, value_warmup_steps, kl_reduction,
                        warmup_mode)
         check_log_std_floor(log_std_floor)
@@ -357,12 +386,13 @@ class KLPPO(PPO):
     def train(self) -> None:
         """One update on the rollout buffer: a warm-up update while the warm-up lasts, else PPO's
         clipped loss plus ``λ · kl_to_ref``; then ``after_update``."""
-        if not self.warming_up():
-            self._train_ppo("ppo")
-        elif self.warmup_mode == "inside":
-            self._train_value_only()
-        else:
-            self._train_frozen_actor()
+        with torch_threads(self.update_threads):
+            if not self.warming_up():
+                self._train_ppo("ppo")
+            elif self.warmup_mode == "inside":
+                self._train_value_only()
+            else:
+                self._train_frozen_actor()
         if self.after_update is not None:
             self.after_update(self)
 
@@ -652,6 +682,10 @@ class KLPPOConfig:
     """Collect each rollout where the envs step, with a NumPy copy of the policy, one message
     per process and rollout (:mod:`irpo_train.grouped_rollout`). False: SB3's rollout, which
     waits for the main process at every env step."""
+    update_threads: int | None = None
+    """torch's threads in PPO's update, while the env processes wait for the next rollout
+    (None: ``num_threads``). On 2 cores, 2 take about a quarter off the update of Reach's
+    256×256 policy. Like ``num_threads``, part of the recipe: another count gives other weights."""
     verbose: int = 0
     """SB3 verbosity."""
     preset: str | None = None
@@ -661,6 +695,7 @@ class KLPPOConfig:
         _check_kl_args(self.kl_coef, self.kl_schedule, self.ema_alpha, self.value_warmup_steps,
                        self.kl_reduction, self.warmup_mode)
         check_log_std_floor(self.log_std_floor)
+        check_update_threads(self.update_threads)
         checks = {
             "n_envs must be >= 1": self.n_envs >= 1,
             "env_processes must be between 1 and n_envs": 1 <= self.env_processes <= self.n_envs,
@@ -725,6 +760,7 @@ def make_kl_ppo(
         log_std_floor=config.log_std_floor,
         value_init=config.value_init,
         rollout_in_groups=config.rollout_in_groups,
+        update_threads=config.update_threads,
         **ppo_kwargs(config),
     )
     model.set_logger(quiet_logger(config.verbose))

@@ -141,7 +141,8 @@ def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_eve
 
     task = Task.of(task)
     settings = {k: v for k, v in dataclasses.asdict(config).items()
-                if k not in ("device", "verbose", "num_threads", "checkpoint_every")
+                if k not in ("device", "verbose", "num_threads", "update_threads",
+                              "checkpoint_every")
                 and not (k in _KEYED_WHEN_SET and v is None)}
     keyed = {"init": init_id, "task": task.name, "config": settings,
              "select_every": select_every, "select_goals": select_goals,

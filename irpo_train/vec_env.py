@@ -197,14 +197,17 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, oversubscribed: 
     _OVERSUBSCRIBED = oversubscribed
     parent_remote.close()
     venv = DummyVecEnv(env_fns.var)
+    spin_s = 0.03
     try:
         while True:
-            cmd, data = _next_command(remote)
+            cmd, data = _next_command(remote, spin_s)
+            spin_s = 0.03
             if cmd == "step":
                 venv.step_async(data)
                 remote.send(venv.step_wait())
             elif cmd == "rollout":
                 remote.send(collect_group(venv, *data))
+                spin_s = 0.0  # the next rollout comes after PPO's update: leave it the CPU
             elif cmd == "reset":
                 seeds, options = data
                 venv._seeds, venv._options = list(seeds), list(options)

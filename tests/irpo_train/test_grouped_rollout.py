@@ -10,7 +10,7 @@ import torch as th
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from irpo_train.grouped_rollout import NumpyPolicy, grouped_env
+from irpo_train.grouped_rollout import NumpyPolicy, grouped_env, step_group
 from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
 from irpo_train.policy_io import build_policy, new_spec
 from irpo_train.vec_env import make_training_env
@@ -58,7 +58,7 @@ def reach_buffer(processes: int, use_sde: bool) -> dict[str, np.ndarray]:
     try:
         config = KLPPOConfig(total_timesteps=256, value_warmup_steps=0, n_envs=4,
                              env_processes=processes, n_steps=32, batch_size=64, n_epochs=1,
-                             use_sde=use_sde)
+                             use_sde=use_sde, update_threads=2)  # as the Reach presets
         model = make_kl_ppo(env, policy_of(env, use_sde), config)
         model.learn(256)
         buffer = model.rollout_buffer
@@ -112,3 +112,28 @@ def test_an_env_stack_it_does_not_cover_falls_back_to_sb3s_rollout():
     model = make_kl_ppo(venv, policy_of(PENDULUM, True), config)
     model.learn(256)
     assert model.num_timesteps == 256
+
+
+def test_a_group_steps_as_dummy_vec_env_steps():
+    """Episodes that terminate and that are truncated: the observations (a finished episode's
+    env reset), rewards, dones and infos, with ``terminal_observation``, are DummyVecEnv's."""
+    def make():
+        venv = DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1", max_episode_steps=15))] * 3)
+        venv.seed(5)
+        venv.reset()
+        return venv
+    ours, theirs = make(), make()
+    actions = np.random.default_rng(0).integers(0, 2, size=(60, 3))
+    ends = {"terminated": 0, "truncated": 0}
+    for step in actions:
+        rewards, dones = np.zeros(3, np.float32), np.zeros(3, bool)
+        obs, infos = step_group(ours, step, rewards, dones)
+        obs_b, rewards_b, dones_b, infos_b = theirs.step(step)
+        assert np.array_equal(obs, obs_b) and np.array_equal(rewards, rewards_b)
+        assert np.array_equal(dones, dones_b)
+        for info, info_b in zip(infos, infos_b, strict=True):
+            assert info.keys() == info_b.keys()
+            if "terminal_observation" in info:
+                assert np.array_equal(info["terminal_observation"], info_b["terminal_observation"])
+                ends["truncated" if info["TimeLimit.truncated"] else "terminated"] += 1
+    assert ends["terminated"] and ends["truncated"]

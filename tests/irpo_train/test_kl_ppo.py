@@ -179,6 +179,20 @@ def test_schedules_smoke(schedule):
     json.dumps(curve, allow_nan=False)
 
 
+def test_update_threads_hold_for_the_update_alone():
+    model = make_kl_ppo(PENDULUM, pendulum_policy(), small_config(update_threads=2))
+    inner, seen = model._train_ppo, []
+
+    def train_ppo(phase):
+        seen.append(th.get_num_threads())
+        inner(phase)
+
+    model._train_ppo = train_ppo
+    model.learn(512)
+    assert seen == [2, 2]
+    assert th.get_num_threads() == 1  # the run's num_threads, in its rollouts
+
+
 def test_train_kl_ppo_runs_a_whole_config():
     model = train_kl_ppo(PENDULUM, pendulum_policy(), small_config(total_timesteps=256))
     assert model.num_timesteps == 256
@@ -239,6 +253,9 @@ def test_dict_observation_env_is_flattened():
         ({"ema_alpha": 1.5}, "ema_alpha"),
         ({"value_warmup_steps": -1}, "value_warmup_steps"),
         ({"batch_size": 1}, "batch_size"),
+        ({"update_threads": 0}, "update_threads"),
+        ({"update_threads": True}, "update_threads"),
+        ({"update_threads": "2"}, "update_threads"),
     ],
 )
 def test_bad_config_raises_invalid_data(kwargs, message):
