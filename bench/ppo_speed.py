@@ -24,10 +24,14 @@ core is free), the rollout on one.
 
 ``--repeats N`` measures every layout and the bare envs N times, in turn, and prints the median
 of each and every repeat's ratio to the bare envs of the same repeat: this machine's rates drift
-by 10-20% from one minute to the next.
+by 10-20% from one minute to the next. ``--interleave N`` pairs them closer: one training run of
+8 envs and the bare processes stay alive side by side, each waiting while the other runs, and
+one rollout and update (2048 env steps) alternates with 2048 bare steps N times; each pair's
+ratio is of two measurements a few seconds apart, and the median and quartiles are printed.
 
     python bench/ppo_speed.py [--steps 16384] [--layouts 1x1 8x2:sb3 8x2] [--bare 2]
                               [--stepping] [--repeats 3] [--update-threads 2]
+                              [--interleave 40]
 """
 
 from __future__ import annotations
@@ -70,15 +74,8 @@ def steps_per_second(n_envs: int, processes: int, steps: int, clock: Clock | Non
     (stepping, the policy, the buffer), in the envs' ``step`` within them (SB3's loop only:
     the grouped path steps inside its processes) and in PPO's update, of the timed part;
     ``update_threads``: torch's threads in the update (None: one, as in the rollout)."""
-    env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98)
-    th.manual_seed(0)
-    init = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
-                                 use_sde=True))
-    config = KLPPOConfig(total_timesteps=steps, value_warmup_steps=0, n_envs=n_envs,
-                         env_processes=processes, n_steps=256, batch_size=256, n_epochs=5,
-                         rollout_in_groups=grouped, update_threads=update_threads)
-    model = make_kl_ppo(env, init, config)
-    model.learn(256 * n_envs)  # start-up: processes, first reset, first update
+    model = started_model(n_envs, processes, grouped, update_threads)
+    env = model.env
     if clock is not None:
         clock.wrap(model.env, "step", "envs")  # step_async + step_wait, through the wrappers
         clock.wrap(model, "collect_rollouts", "rollout")
@@ -88,6 +85,75 @@ def steps_per_second(n_envs: int, processes: int, steps: int, clock: Clock | Non
     seconds = time.perf_counter() - started
     env.close()
     return steps / seconds
+
+
+def started_model(n_envs: int, processes: int, grouped: bool, update_threads: int | None):
+    """The benched KL-PPO model on Reach, after one rollout and update (the processes started,
+    the first reset done)."""
+    env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98)
+    th.manual_seed(0)
+    init = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
+                                 use_sde=True))
+    config = KLPPOConfig(total_timesteps=256 * n_envs, value_warmup_steps=0, n_envs=n_envs,
+                         env_processes=processes, n_steps=256, batch_size=256, n_epochs=5,
+                         rollout_in_groups=grouped, update_threads=update_threads)
+    model = make_kl_ppo(env, init, config)
+    model.learn(256 * n_envs)
+    return model
+
+
+def _bare_loop(remote, n_envs: int, seed: int) -> None:
+    """A bare process kept alive: on each message ``n``, step its envs ``n`` times in all
+    (random actions, as :func:`_bare_worker`) and answer; on None, stop."""
+    from irpo_train.vec_env import task_env
+
+    envs = [task_env("reach") for _ in range(n_envs)]
+    for i, env in enumerate(envs):
+        env.reset(seed=seed + i)
+        env.action_space.seed(seed + i)
+    while (steps := remote.recv()) is not None:
+        done = 0
+        while done < steps:
+            for env in envs:
+                _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+                if terminated or truncated:
+                    env.reset()
+                done += 1
+        remote.send(done)
+    for env in envs:
+        env.close()
+
+
+def interleaved_ratios(processes: int, chunks: int, update_threads: int | None) -> list[float]:
+    """Training 8 envs on ``processes`` processes against as many bare processes, in turn,
+    one rollout and update (2048 env steps) and then 2048 bare steps, ``chunks`` times: each
+    chunk's ratio pairs two measurements a few seconds apart, where ``--repeats`` pairs whole
+    runs half a minute apart. Both stay alive throughout; each waits while the other runs."""
+    ctx = mp.get_context("fork")
+    pipes = [ctx.Pipe() for _ in range(processes)]
+    bares = [ctx.Process(target=_bare_loop, args=(child, 8 // processes, 100 * i), daemon=True)
+             for i, (_, child) in enumerate(pipes)]
+    for bare in bares:
+        bare.start()
+    model = started_model(8, processes, True, update_threads)
+    ratios = []
+    try:
+        for _ in range(chunks):
+            steps, began = model.num_timesteps, time.perf_counter()
+            model.learn(2048, reset_num_timesteps=False)
+            trained = (model.num_timesteps - steps) / (time.perf_counter() - began)
+            began = time.perf_counter()
+            for parent, _ in pipes:
+                parent.send(2048 // processes)
+            bare = sum(parent.recv() for parent, _ in pipes) / (time.perf_counter() - began)
+            ratios.append(trained / bare)
+    finally:
+        model.env.close()
+        for parent, _ in pipes:
+            parent.send(None)
+        for process in bares:
+            process.join()
+    return ratios
 
 
 def _bare_worker(args) -> int:
@@ -207,13 +273,18 @@ def main() -> None:
     parser.add_argument("--update-threads", type=int, default=card_update_threads(),
                         help="torch's threads in PPO's update (default: the Reach card's "
                         "default preset's, %(default)s)")
+    parser.add_argument("--interleave", type=int, default=0, metavar="CHUNKS",
+                        help="also train 8 envs on --bare processes against the bare envs in "
+                        "turn, one rollout and update against as many bare steps, CHUNKS times "
+                        "(0: not; default: %(default)s)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="times each layout and the bare envs are measured, in turn; the "
                         "median is printed (default: %(default)s)")
     args = parser.parse_args()
-    if args.repeats < 1 or args.steps < 2048 or (args.update_threads or 1) < 1:
-        parser.error("--repeats and --update-threads must be >= 1 and --steps >= 2048 (one "
-                     "rollout of 8 envs)")
+    if args.repeats < 1 or args.steps < 2048 or (args.update_threads or 1) < 1 \
+            or args.interleave < 0:
+        parser.error("--repeats and --update-threads must be >= 1, --interleave >= 0 and "
+                     "--steps >= 2048 (one rollout of 8 envs)")
     layouts = [parse_layout(parser, layout) for layout in args.layouts]
     runs: dict[str, list[float]] = {layout: [] for layout, *_ in layouts}
     clocks = {layout: Clock() for layout, *_ in layouts}
@@ -226,6 +297,12 @@ def main() -> None:
         if args.bare:
             bares.append(bare_steps_per_second(8, args.bare, args.steps))
     print_rates(args, layouts, runs, clocks, bares)
+    if args.interleave and args.bare:
+        ratios = interleaved_ratios(args.bare, args.interleave, args.update_threads)
+        quartiles = np.percentile(ratios, [25, 75])
+        print(f"  interleaved, 8x{args.bare} / bare, {args.interleave} chunks of 2048 steps: "
+              f"median {np.median(ratios):.2f}x (target >= 0.8x; quartiles {quartiles[0]:.2f}"
+              f"-{quartiles[1]:.2f}, least {min(ratios):.2f}, most {max(ratios):.2f})")
 
 
 def card_update_threads() -> int | None:

@@ -136,10 +136,11 @@ def test_a_comparison_refuses_what_it_cannot_read(tmp_path, script, args, refusa
 @pytest.mark.slow
 def test_ppo_speed_prints_its_ratios_at_a_tiny_budget():
     out = run_bench("ppo_speed.py", "--steps", "2048", "--layouts", "1x1", "8x2:sb3", "8x2",
-                    "--bare", "2", "--stepping", "--repeats", "1")
+                    "--bare", "2", "--stepping", "--repeats", "1", "--interleave", "2")
     assert "training 8x2 / bare" in out and "training 8x2:sb3 / bare" in out
     assert "stepping 8x2 alone" in out and "ceiling, a rollout at the bare rate" in out
     assert "grouped / SB3's rollout, 8x2, paired by repeat" in out
+    assert "interleaved, 8x2 / bare, 2 chunks of 2048 steps: median" in out
 
 
 def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
