@@ -124,8 +124,10 @@ def _bare_loop(remote, n_envs: int, seed: int) -> None:
         env.close()
 
 
-def interleaved_ratios(processes: int, chunks: int, update_threads: int | None) -> list[float]:
-    """Training 8 envs on ``processes`` processes against as many bare processes, in turn,
+def interleaved_ratios(processes: int, chunks: int, update_threads: int | None,
+                       grouped: bool = True) -> list[float]:
+    """Training 8 envs on ``processes`` processes (rollouts in groups, or SB3's loop) against as
+    many bare processes, in turn,
     one rollout and update (2048 env steps) and then 2048 bare steps, ``chunks`` times: each
     chunk's ratio pairs two measurements a few seconds apart, where ``--repeats`` pairs whole
     runs half a minute apart. Both stay alive throughout; each waits while the other runs."""
@@ -135,7 +137,7 @@ def interleaved_ratios(processes: int, chunks: int, update_threads: int | None) 
              for i, (_, child) in enumerate(pipes)]
     for bare in bares:
         bare.start()
-    model = started_model(8, processes, True, update_threads)
+    model = started_model(8, processes, grouped, update_threads)
     ratios = []
     try:
         for _ in range(chunks):
@@ -274,9 +276,9 @@ def main() -> None:
                         help="torch's threads in PPO's update (default: the Reach card's "
                         "default preset's, %(default)s)")
     parser.add_argument("--interleave", type=int, default=0, metavar="CHUNKS",
-                        help="also train 8 envs on --bare processes against the bare envs in "
-                        "turn, one rollout and update against as many bare steps, CHUNKS times "
-                        "(0: not; default: %(default)s)")
+                        help="also train each layout of 8 envs on --bare processes against the "
+                        "bare envs in turn, one rollout and update against as many bare steps, "
+                        "CHUNKS times (0: not; default: %(default)s)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="times each layout and the bare envs are measured, in turn; the "
                         "median is printed (default: %(default)s)")
@@ -298,9 +300,17 @@ def main() -> None:
             bares.append(bare_steps_per_second(8, args.bare, args.steps))
     print_rates(args, layouts, runs, clocks, bares)
     if args.interleave and args.bare:
-        ratios = interleaved_ratios(args.bare, args.interleave, args.update_threads)
+        print_interleaved(args, [(layout, grouped) for layout, n_envs, processes, grouped
+                                 in layouts if (n_envs, processes) == (8, args.bare)])
+
+
+def print_interleaved(args, layouts: list[tuple[str, bool]]) -> None:
+    """``--interleave``: each 8-env layout on the bare run's processes against the bare envs,
+    chunk by chunk (:func:`interleaved_ratios`)."""
+    for layout, grouped in layouts:
+        ratios = interleaved_ratios(args.bare, args.interleave, args.update_threads, grouped)
         quartiles = np.percentile(ratios, [25, 75])
-        print(f"  interleaved, 8x{args.bare} / bare, {args.interleave} chunks of 2048 steps: "
+        print(f"  interleaved, {layout} / bare, {args.interleave} chunks of 2048 steps: "
               f"median {np.median(ratios):.2f}x (target >= 0.8x; quartiles {quartiles[0]:.2f}"
               f"-{quartiles[1]:.2f}, least {min(ratios):.2f}, most {max(ratios):.2f})")
 

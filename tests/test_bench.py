@@ -141,6 +141,7 @@ def test_ppo_speed_prints_its_ratios_at_a_tiny_budget():
     assert "stepping 8x2 alone" in out and "ceiling, a rollout at the bare rate" in out
     assert "grouped / SB3's rollout, 8x2, paired by repeat" in out
     assert "interleaved, 8x2 / bare, 2 chunks of 2048 steps: median" in out
+    assert "interleaved, 8x2:sb3 / bare, 2 chunks of 2048 steps: median" in out
 
 
 def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
