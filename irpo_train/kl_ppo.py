@@ -108,7 +108,8 @@ def check_update_threads(update_threads: int | None) -> None:
     if update_threads is not None and (isinstance(update_threads, bool)
                                        or not isinstance(update_threads, int)
                                        or update_threads < 1):
-        raise InvalidData(f"update_threads must be None or >= 1, not {update_threads!r}")
+        raise InvalidData(f"update_threads must be None or a whole number >= 1, not "
+                          f"{update_threads!r}")
 
 
 @contextmanager
