@@ -75,7 +75,6 @@ def steps_per_second(n_envs: int, processes: int, steps: int, clock: Clock | Non
     the grouped path steps inside its processes) and in PPO's update, of the timed part;
     ``update_threads``: torch's threads in the update (None: one, as in the rollout)."""
     model = started_model(n_envs, processes, grouped, update_threads)
-    env = model.env
     if clock is not None:
         clock.wrap(model.env, "step", "envs")  # step_async + step_wait, through the wrappers
         clock.wrap(model, "collect_rollouts", "rollout")
@@ -83,7 +82,7 @@ def steps_per_second(n_envs: int, processes: int, steps: int, clock: Clock | Non
     started = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
     seconds = time.perf_counter() - started
-    env.close()
+    model.env.close()
     return steps / seconds
 
 
@@ -102,24 +101,36 @@ def started_model(n_envs: int, processes: int, grouped: bool, update_threads: in
     return model
 
 
-def _bare_loop(remote, n_envs: int, seed: int) -> None:
-    """A bare process kept alive: on each message ``n``, step its envs ``n`` times in all
-    (random actions, as :func:`_bare_worker`) and answer; on None, stop."""
+def _bare_envs(n_envs: int, seed: int) -> list:
+    """``n_envs`` envs of Reach, reset with seeds ``seed``, ``seed + 1``, … (actions too)."""
     from irpo_train.vec_env import task_env
 
     envs = [task_env("reach") for _ in range(n_envs)]
     for i, env in enumerate(envs):
         env.reset(seed=seed + i)
         env.action_space.seed(seed + i)
+    return envs
+
+
+def _step_bare(envs: list, steps: int) -> int:
+    """Step ``envs`` in turn with random actions, ``steps`` steps in all (rounded up to whole
+    turns), each finished episode reset; returns the steps taken."""
+    done = 0
+    while done < steps:
+        for env in envs:
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset()
+            done += 1
+    return done
+
+
+def _bare_loop(remote, n_envs: int, seed: int) -> None:
+    """A bare process kept alive: on each message ``n``, step its envs ``n`` times in all
+    (:func:`_step_bare`) and answer; on None, stop."""
+    envs = _bare_envs(n_envs, seed)
     while (steps := remote.recv()) is not None:
-        done = 0
-        while done < steps:
-            for env in envs:
-                _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-                if terminated or truncated:
-                    env.reset()
-                done += 1
-        remote.send(done)
+        remote.send(_step_bare(envs, steps))
     for env in envs:
         env.close()
 
@@ -127,10 +138,10 @@ def _bare_loop(remote, n_envs: int, seed: int) -> None:
 def interleaved_ratios(processes: int, chunks: int, update_threads: int | None,
                        grouped: bool = True) -> list[float]:
     """Training 8 envs on ``processes`` processes (rollouts in groups, or SB3's loop) against as
-    many bare processes, in turn,
-    one rollout and update (2048 env steps) and then 2048 bare steps, ``chunks`` times: each
-    chunk's ratio pairs two measurements a few seconds apart, where ``--repeats`` pairs whole
-    runs half a minute apart. Both stay alive throughout; each waits while the other runs."""
+    many bare processes, in turn, one rollout and update (2048 env steps) and then 2048 bare
+    steps, ``chunks`` times: each chunk's ratio pairs two measurements a few seconds apart,
+    where ``--repeats`` pairs whole runs half a minute apart. Both stay alive throughout; each
+    waits while the other runs."""
     ctx = mp.get_context("fork")
     pipes = [ctx.Pipe() for _ in range(processes)]
     bares = [ctx.Process(target=_bare_loop, args=(child, 8 // processes, 100 * i), daemon=True)
@@ -162,20 +173,9 @@ def _bare_worker(args) -> int:
     """Step ``n_envs`` envs of Reach ``steps`` times in all with random actions; returns the
     steps taken (after a reset each, outside the timing that the caller does)."""
     n_envs, steps, seed, start = args
-    from irpo_train.vec_env import task_env
-
-    envs = [task_env("reach") for _ in range(n_envs)]
-    for i, env in enumerate(envs):
-        env.reset(seed=seed + i)
-        env.action_space.seed(seed + i)
+    envs = _bare_envs(n_envs, seed)
     start.wait()  # every process starts stepping at once
-    done = 0
-    while done < steps:
-        for env in envs:
-            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-            if terminated or truncated:
-                env.reset()
-            done += 1
+    done = _step_bare(envs, steps)
     for env in envs:
         env.close()
     return done

@@ -175,7 +175,11 @@ def restore_normalizer(env: VecEnv, state: dict[str, Any] | None) -> None:
 # --------------------------------------------------------------------------- processes
 
 
-def _next_command(remote, spin_s: float = 0.03):
+SPIN_S = 0.03
+"""Seconds a worker polls its pipe before blocking (:func:`_next_command`)."""
+
+
+def _next_command(remote, spin_s: float = SPIN_S):
     """The next message, polled for ``spin_s`` before blocking: on a virtual machine an idle
     CPU is descheduled, and waking it for every step cost about as much as the step itself.
     (With more processes than CPUs, spinning would take their time: it is then skipped.)"""
@@ -197,11 +201,11 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, oversubscribed: 
     _OVERSUBSCRIBED = oversubscribed
     parent_remote.close()
     venv = DummyVecEnv(env_fns.var)
-    spin_s = 0.03
+    spin_s = SPIN_S
     try:
         while True:
             cmd, data = _next_command(remote, spin_s)
-            spin_s = 0.03
+            spin_s = SPIN_S
             if cmd == "step":
                 venv.step_async(data)
                 remote.send(venv.step_wait())
