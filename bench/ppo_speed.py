@@ -283,8 +283,8 @@ def main() -> None:
                         help="times each layout and the bare envs are measured, in turn; the "
                         "median is printed (default: %(default)s)")
     args = parser.parse_args()
-    if args.repeats < 1 or args.steps < 2048 or (args.update_threads or 1) < 1 \
-            or args.interleave < 0:
+    threads_ok = args.update_threads is None or args.update_threads >= 1
+    if args.repeats < 1 or args.steps < 2048 or not threads_ok or args.interleave < 0:
         parser.error("--repeats and --update-threads must be >= 1, --interleave >= 0 and "
                      "--steps >= 2048 (one rollout of 8 envs)")
     layouts = [parse_layout(parser, layout) for layout in args.layouts]

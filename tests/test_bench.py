@@ -144,6 +144,15 @@ def test_ppo_speed_prints_its_ratios_at_a_tiny_budget():
     assert "interleaved, 8x2:sb3 / bare, 2 chunks of 2048 steps: median" in out
 
 
+@pytest.mark.parametrize("args", [("--update-threads", "0"), ("--interleave", "-1"),
+                                  ("--repeats", "0"), ("--steps", "1024")])
+def test_ppo_speed_refuses_a_setting_that_measures_nothing_in_one_line(args):
+    done = subprocess.run([sys.executable, str(BENCH / "ppo_speed.py"), *args],
+                          capture_output=True, text=True, cwd=BENCH.parent, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "--update-threads must be >= 1, --interleave >= 0" in done.stderr.splitlines()[-1]
+
+
 def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
     """The fixed arm draws D_0, trains and evaluates on the cells of ``--seed``, as the IRPO arm
     does: a ``sample:N`` evaluated with another seed would score other cells."""
