@@ -43,7 +43,7 @@ import time
 import numpy as np
 import torch as th
 
-from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo, torch_threads
+from irpo_train.kl_ppo import ADAM_KWARGS, KLPPOConfig, make_kl_ppo, torch_threads
 from irpo_train.policy_io import build_policy, new_spec
 from irpo_train.vec_env import make_training_env
 
@@ -218,8 +218,8 @@ def update_floor_seconds(minibatches: int, batch: int = 256, calls: int = 100,
                          threads: int | None = None) -> float:
     """Seconds of the least work of ``minibatches`` PPO minibatch steps on Reach's policy: per
     minibatch one forward pass of the actor and the critic on ``batch`` observations, a loss
-    of both outputs, one backward pass and one Adam step (no π_ref, no clipping, no logging),
-    on ``threads`` torch threads (None: as set)."""
+    of both outputs, one backward pass and one step of the trainer's Adam (no π_ref, no
+    clipping, no logging), on ``threads`` torch threads (None: as set)."""
     from irpo_train.vec_env import task_env
 
     env = task_env("reach")
@@ -227,7 +227,7 @@ def update_floor_seconds(minibatches: int, batch: int = 256, calls: int = 100,
     policy = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
                                    use_sde=True))
     env.close()
-    optimizer = th.optim.Adam(policy.parameters(), lr=1e-4)
+    optimizer = th.optim.Adam(policy.parameters(), lr=1e-4, **ADAM_KWARGS)
     obs = th.randn(batch, policy.observation_space.shape[0])
 
     def step() -> None:

@@ -53,6 +53,11 @@ VALUE_INITS: tuple[str, ...] = ("fresh", "copy")
 LRSchedule = Literal["linear", "constant"]
 LR_SCHEDULES: tuple[str, ...] = ("linear", "constant")
 
+ADAM_KWARGS: dict[str, Any] = {"eps": 1e-5, "fused": True}
+"""The policy's Adam: SB3's PPO settings (``eps`` 1e-5) with torch's fused kernel, one pass
+over all parameters per step instead of a dozen small ops for each (an update of Reach's
+256×256 nets: 0.35 against 1.1 ms per minibatch). It rounds differently, not to the bit."""
+
 
 def gaussian_kl(p: Normal, q: Normal, reduction: KLReduction = "sum") -> th.Tensor:
     """KL(p ‖ q) of two diagonal Gaussians over the d action dimensions, one value per state::
@@ -174,6 +179,15 @@ def is_value_param(name: str) -> bool:
     return name.startswith(VALUE_PREFIXES)
 
 
+def with_fused_adam(kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """A policy's keyword arguments with :data:`ADAM_KWARGS` as its optimizer's, unless they
+    name an optimizer or its arguments themselves."""
+    kwargs = dict(kwargs or {})
+    if kwargs.get("optimizer_class", th.optim.Adam) is th.optim.Adam:
+        kwargs.setdefault("optimizer_kwargs", dict(ADAM_KWARGS))
+    return kwargs
+
+
 def _frozen_copy(policy: ActorCriticPolicy) -> ActorCriticPolicy:
     """A new policy with the same constructor arguments and weights, eval mode, no gradients.
 
@@ -217,7 +231,8 @@ class KLPPO(PPO):
         policy that path does not cover: SB3's rollout, one round trip per env step.
     :param update_threads: torch's threads during each update, while the env processes wait
         for the next rollout (None: as many as the rest of the run uses).
-    :param ppo_kwargs: passed to :class:`stable_baselines3.PPO` unchanged.
+    :param ppo_kwargs: passed to :class:`stable_baselines3.PPO`; its ``policy_kwargs`` get
+        ``optimizer_kwargs`` :data:`ADAM_KWARGS` unless they set their own.
     """
 
     def __init__(
@@ -256,6 +271,7 @@ class KLPPO(PPO):
                     f"use_sde={ppo_kwargs['use_sde']}; train BC with the same use_sde"
                 )
             ppo_kwargs["policy_kwargs"] = policy_kwargs(policy_spec(init_policy))
+        ppo_kwargs["policy_kwargs"] = with_fused_adam(ppo_kwargs.get("policy_kwargs"))
         self.kl_coef = float(kl_coef)
         self.kl_schedule = kl_schedule
         self.kl_reduction = kl_reduction

@@ -382,19 +382,21 @@ def test_the_config_defaults_to_the_authors_mean_reduction():
 def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
     from stable_baselines3 import PPO
 
-    from irpo_train.kl_ppo import ppo_kwargs
+    from irpo_train.kl_ppo import ppo_kwargs, with_fused_adam
     from irpo_train.policy_io import policy_kwargs, policy_spec
 
     init = pendulum_policy(use_sde)
     # V(s) copied, a constant lr and SB3's rollout loop: the three places where KLPPO departs
     # from SB3 on purpose (a fresh V(s); the linear schedule read at each rollout's start;
-    # rollouts collected in groups with a NumPy policy) are set to SB3's way
+    # rollouts collected in groups with a NumPy policy) are set to SB3's way; the fourth,
+    # torch's fused Adam, is given to SB3's PPO
     config = small_config(kl_coef=0.0, use_sde=use_sde, total_timesteps=768, learning_rate=1e-3,
                           value_init="copy", lr_schedule="constant", rollout_in_groups=False)
     ours = quiet(make_kl_ppo(gym.make("Pendulum-v1"), init, config))
     ours.learn(config.total_timesteps)
     theirs = PPO("MlpPolicy", gym.make("Pendulum-v1"),
-                 policy_kwargs=policy_kwargs(policy_spec(init)), **ppo_kwargs(config))
+                 policy_kwargs=with_fused_adam(policy_kwargs(policy_spec(init))),
+                 **ppo_kwargs(config))
     theirs.set_logger(quiet_logger())
     theirs.policy.load_state_dict(init.state_dict())
     theirs.learn(config.total_timesteps)
@@ -402,6 +404,22 @@ def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
     assert a.keys() == b.keys()
     assert all(th.equal(a[k], b[k]) for k in a)
     assert not th.equal(a["action_net.weight"], init.state_dict()["action_net.weight"])
+
+
+def test_the_policy_steps_with_fused_adam_at_sb3s_eps_unless_told_otherwise():
+    from irpo_train.kl_ppo import with_fused_adam
+
+    model = make_kl_ppo(PENDULUM, pendulum_policy(), small_config())
+    group = model.policy.optimizer.param_groups[0]
+    assert type(model.policy.optimizer) is th.optim.Adam
+    assert group["fused"] is True and group["eps"] == 1e-5
+    own = {"optimizer_kwargs": {"eps": 1e-3}}
+    assert with_fused_adam(own) == own
+    rmsprop = {"optimizer_class": th.optim.RMSprop}
+    assert with_fused_adam(rmsprop) == rmsprop
+    plain = KLPPO("MlpPolicy", PENDULUM, n_steps=64, batch_size=64, kl_coef=0.0,
+                  policy_kwargs={"optimizer_kwargs": {"eps": 1e-5}})
+    assert not plain.policy.optimizer.param_groups[0]["fused"]
 
 
 # --------------------------------------------------------------------------- the warm-up
