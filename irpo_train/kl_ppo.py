@@ -54,9 +54,10 @@ LRSchedule = Literal["linear", "constant"]
 LR_SCHEDULES: tuple[str, ...] = ("linear", "constant")
 
 ADAM_KWARGS: dict[str, Any] = {"eps": 1e-5, "fused": True}
-"""The policy's Adam: SB3's PPO settings (``eps`` 1e-5) with torch's fused kernel, one pass
-over all parameters per step instead of a dozen small ops for each (an update of Reach's
-256×256 nets: 0.35 against 1.1 ms per minibatch). It rounds differently, not to the bit."""
+"""The policy's Adam under ``fused_adam``: SB3's PPO settings (``eps`` 1e-5) with torch's fused
+kernel, one pass over all parameters per step instead of a dozen small ops for each (Reach's
+256×256 nets: 0.35 against 1.1 ms per minibatch). It rounds otherwise than the loop, not to the
+bit alike."""
 
 
 def gaussian_kl(p: Normal, q: Normal, reduction: KLReduction = "sum") -> th.Tensor:
@@ -179,6 +180,20 @@ def is_value_param(name: str) -> bool:
     return name.startswith(VALUE_PREFIXES)
 
 
+SETTINGS_BEFORE: dict[str, Any] = {"failure_penalty": None, "update_threads": None,
+                                   "fused_adam": False}
+"""Settings added after runs were recorded and checkpointed, each at what those runs did (no
+failure penalty, the update on the run's threads, SB3's Adam). A card without one is rebuilt
+with that value, not the preset's; a checkpoint's key holds one only at another value, so that
+those runs still resume."""
+
+
+def check_fused_adam(fused_adam: bool) -> None:
+    """``fused_adam`` must be True or False (not 1, not "true")."""
+    if not isinstance(fused_adam, bool):
+        raise InvalidData(f"fused_adam must be true or false, not {fused_adam!r}")
+
+
 def with_fused_adam(kwargs: dict[str, Any] | None) -> dict[str, Any]:
     """A policy's keyword arguments with :data:`ADAM_KWARGS` as its optimizer's, unless they
     name an optimizer or its arguments themselves."""
@@ -231,8 +246,10 @@ class KLPPO(PPO):
         policy that path does not cover: SB3's rollout, one round trip per env step.
     :param update_threads: torch's threads during each update, while the env processes wait
         for the next rollout (None: as many as the rest of the run uses).
-    :param ppo_kwargs: passed to :class:`stable_baselines3.PPO`; its ``policy_kwargs`` get
-        ``optimizer_kwargs`` :data:`ADAM_KWARGS` unless they set their own.
+    :param fused_adam: step the policy with torch's fused Adam (:data:`ADAM_KWARGS`, given to
+        ``policy_kwargs`` unless they name an optimizer or its arguments themselves); False:
+        SB3's Adam, torch's loop over the parameters.
+    :param ppo_kwargs: passed to :class:`stable_baselines3.PPO`.
     """
 
     def __init__(
@@ -251,6 +268,7 @@ class KLPPO(PPO):
         value_init: ValueInit = "fresh",
         rollout_in_groups: bool = True,
         update_threads: int | None = None,
+        fused_adam: bool = True,
         **ppo_kwargs: Any,
     ) -> None:
         if value_init not in VALUE_INITS:
@@ -271,7 +289,9 @@ class KLPPO(PPO):
                     f"use_sde={ppo_kwargs['use_sde']}; train BC with the same use_sde"
                 )
             ppo_kwargs["policy_kwargs"] = policy_kwargs(policy_spec(init_policy))
-        ppo_kwargs["policy_kwargs"] = with_fused_adam(ppo_kwargs.get("policy_kwargs"))
+        check_fused_adam(fused_adam)
+        if fused_adam:
+            ppo_kwargs["policy_kwargs"] = with_fused_adam(ppo_kwargs.get("policy_kwargs"))
         self.kl_coef = float(kl_coef)
         self.kl_schedule = kl_schedule
         self.kl_reduction = kl_reduction
@@ -703,6 +723,11 @@ class KLPPOConfig:
     """torch's threads in PPO's update, while the env processes wait for the next rollout
     (None: ``num_threads``). On 2 cores, 2 take about a quarter off the update of Reach's
     256×256 policy. Like ``num_threads``, part of the recipe: another count gives other weights."""
+    fused_adam: bool = True
+    """Step the policy with torch's fused Adam (:data:`ADAM_KWARGS`): on Reach's policy the
+    update takes about a fifth less time. False: SB3's Adam, a loop over the parameters, as
+    every run before this setting (their cards lack it, and rebuild with False). Part of the
+    recipe: the two round differently."""
     verbose: int = 0
     """SB3 verbosity."""
     preset: str | None = None
@@ -713,6 +738,7 @@ class KLPPOConfig:
                        self.kl_reduction, self.warmup_mode)
         check_log_std_floor(self.log_std_floor)
         check_update_threads(self.update_threads)
+        check_fused_adam(self.fused_adam)
         checks = {
             "n_envs must be >= 1": self.n_envs >= 1,
             "env_processes must be between 1 and n_envs": 1 <= self.env_processes <= self.n_envs,
@@ -778,6 +804,7 @@ def make_kl_ppo(
         value_init=config.value_init,
         rollout_in_groups=config.rollout_in_groups,
         update_threads=config.update_threads,
+        fused_adam=config.fused_adam,
         **ppo_kwargs(config),
     )
     model.set_logger(quiet_logger(config.verbose))

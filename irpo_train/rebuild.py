@@ -194,10 +194,13 @@ class Rebuilder:
                            **c["hyperparameters"]).id
 
     def _kl_ppo(self, rec: Recorded) -> str:
+        from irpo_train.kl_ppo import SETTINGS_BEFORE
         from irpo_train.train import train_ppo_from
 
         c = rec.record
         hyper = dict(c["hyperparameters"])
+        for setting, before in SETTINGS_BEFORE.items():  # absent: the card predates it, and
+            hyper.setdefault(setting, before)  # the preset's value is not what the run did
         preset = hyper.pop("preset", c.get("preset"))
         selection = c.get("selection") or {}
         select = select_goals(rec, self.hints)

@@ -115,11 +115,6 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
         return store.policies.commit(staged, card, name or _next_bc_name(store))
 
 
-_KEYED_WHEN_SET = ("failure_penalty",)
-"""Settings added after runs were checkpointed: in a checkpoint's key only when set, so that
-those runs still resume."""
-
-
 def check_select_by(select_by: str | None, select_every: int) -> None:
     """Refuse a selection rank that is not one, or one given with selection off."""
     from irpo_train.task import check_rank
@@ -138,12 +133,13 @@ def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_eve
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings); ``select_by``
     None: the task card's rank."""
     from irpo_train.checkpoint import config_key
+    from irpo_train.kl_ppo import SETTINGS_BEFORE
 
     task = Task.of(task)
     settings = {k: v for k, v in dataclasses.asdict(config).items()
                 if k not in ("device", "verbose", "num_threads", "update_threads",
                               "checkpoint_every")
-                and not (k in _KEYED_WHEN_SET and v is None)}
+                and not (k in SETTINGS_BEFORE and v == SETTINGS_BEFORE[k])}
     keyed = {"init": init_id, "task": task.name, "config": settings,
              "select_every": select_every, "select_goals": select_goals,
              "train_goals": train_goals}

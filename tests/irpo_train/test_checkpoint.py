@@ -174,3 +174,21 @@ def test_checkpoint_folder_is_the_same_for_a_task_and_its_name(tmp_path):
                                          "sample:32")
     other = ppo_checkpoint_dir(store, "ab" * 32, "reach", config, 8192, "sample:64")
     assert other != by_name and by_name.parent == tmp_path / "checkpoints"
+
+
+def test_a_run_checkpointed_before_fused_adam_resumes_with_it_off(tmp_path):
+    """A checkpoint's key leaves out a setting at what the runs before it did: a config class
+    without ``fused_adam`` (the runs checkpointed then) keys like ``fused_adam = false``."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from irpo_train.train import ppo_checkpoint_dir, ppo_config
+
+    store = SimpleNamespace(root=tmp_path)
+    config = ppo_config("reach", "tuned", total_timesteps=4096)
+    assert config.fused_adam is True
+    fields = [(f.name, f.type, dataclasses.field(default=getattr(config, f.name)))
+              for f in dataclasses.fields(config) if f.name != "fused_adam"]
+    before = dataclasses.make_dataclass("ConfigBefore", fields)()
+    key = lambda c: ppo_checkpoint_dir(store, "ab" * 32, "reach", c, 8192, "sample:32")  # noqa: E731
+    assert key(before) == key(dataclasses.replace(config, fused_adam=False)) != key(config)

@@ -417,9 +417,9 @@ def test_the_policy_steps_with_fused_adam_at_sb3s_eps_unless_told_otherwise():
     assert with_fused_adam(own) == own
     rmsprop = {"optimizer_class": th.optim.RMSprop}
     assert with_fused_adam(rmsprop) == rmsprop
-    plain = KLPPO("MlpPolicy", PENDULUM, n_steps=64, batch_size=64, kl_coef=0.0,
-                  policy_kwargs={"optimizer_kwargs": {"eps": 1e-5}})
+    plain = make_kl_ppo(PENDULUM, pendulum_policy(), small_config(fused_adam=False))
     assert not plain.policy.optimizer.param_groups[0]["fused"]
+    assert plain.policy.optimizer.param_groups[0]["eps"] == 1e-5
 
 
 # --------------------------------------------------------------------------- the warm-up
@@ -552,3 +552,11 @@ def test_training_writes_nothing_into_the_temp_directory(tmp_path, monkeypatch):
     config = small_config(total_timesteps=256)
     make_kl_ppo(gym.make("Pendulum-v1"), pendulum_policy(), config).learn(256)
     assert sb3_folders() == []
+
+
+@pytest.mark.parametrize("bad", [1, 0, "true", None])
+def test_fused_adam_must_be_true_or_false(bad):
+    with pytest.raises(InvalidData, match="fused_adam must be true or false"):
+        KLPPOConfig(fused_adam=bad)
+    with pytest.raises(InvalidData, match="fused_adam must be true or false"):
+        KLPPO("MlpPolicy", PENDULUM, fused_adam=bad)

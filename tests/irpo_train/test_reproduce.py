@@ -178,3 +178,38 @@ def test_d4rl_and_minari_imports_are_rebuilt_and_a_changed_file_refused(tmp_path
     path.write_bytes(path.read_bytes()[:-1] + b"\1")
     with pytest.raises(InvalidData, match=f"its source {path} has changed since it was imported"):
         reproduce(store, "hopper")
+
+
+def test_a_ppo_card_from_before_two_settings_rebuilds_with_the_recipe_it_ran(cycle, tmp_path,
+                                                                             monkeypatch):
+    """Cards written before ``update_threads`` and ``fused_adam`` lack them: their runs took
+    the run's threads and SB3's Adam, and are rebuilt so, not with the preset's 2 threads and
+    the fused Adam of today's runs. Here the card of such a run has the two fields taken out
+    (its id stays that of the full card): the rebuild gives that card and those weights again,
+    and with the preset's values instead, it would not."""
+    from irpo_train import kl_ppo
+    from irpo_train.train import train_ppo_from
+
+    store, run = cycle
+    copy = tmp_path / "copy"
+    shutil.copytree(store.root, copy)
+    kept = irpo_data.open_store(copy)
+    old = train_ppo_from(kept, _outputs(run)["bc"], "reach", name="old", preset="tuned",
+                         n_envs=2, env_processes=1, n_steps=64, batch_size=64,
+                         total_timesteps=256, value_warmup_steps=0, update_threads=None,
+                         fused_adam=False)
+    path = old.folder / "card.json"
+    card = json.loads(path.read_text())
+    del card["hyperparameters"]["update_threads"], card["hyperparameters"]["fused_adam"]
+    path.write_text(json.dumps(card))
+    result = reproduce(irpo_data.open_store(copy), "old", scratch=tmp_path / "scratch")
+    assert {n.label: n for n in result.nodes}["old"].status == "same"
+    rebuilt = irpo_data.open_store(result.scratch).policies.get("old")
+    assert rebuilt.card["files"] == card["files"]  # the same weights, byte for byte
+
+    monkeypatch.setattr(kl_ppo, "SETTINGS_BEFORE", {})  # the preset's values instead
+    result = reproduce(irpo_data.open_store(copy), "old", scratch=tmp_path / "preset")
+    node = {n.label: n for n in result.nodes}["old"]
+    assert node.status == "differs"
+    assert (node.field, node.rebuilt_value) in (("hyperparameters.fused_adam", True),
+                                               ("hyperparameters.update_threads", 2))
