@@ -10,13 +10,15 @@ no pipes), the most that P cores step Reach. The target: training at ≥ 0.8× t
 many processes. ``--stepping`` adds the training layout's envs stepped alone (the same processes,
 wrappers and pipes, random actions, no policy and no update): the most that synchronous
 stepping gets, whatever the policy and the update cost. Each layout's line also gives where its
-time went: in the envs' ``step`` (the worker processes' stepping and the pipes), in PPO's update
-(``train``), and the rest (the policy's forward passes and the rollout buffer).
+time went, over all repeats: in the envs' ``step`` (the worker processes' stepping and the
+pipes), in PPO's update (``train``), and the rest (the policy's forward passes and the rollout
+buffer).
 
 Below each trained layout with as many processes as the bare run, two ceilings from the same run:
 a rollout at the bare rate (nothing lost to the policy, the buffer or the pipes) followed by the
-layout's update as timed, and by the least an update of the same size can cost (one forward and
-backward pass of both networks and an Adam step per minibatch, no KL term, no PPO bookkeeping).
+layout's update as timed (its mean over the repeats), and by the least an update of the same
+size can cost (one forward and backward pass of both networks and an Adam step per minibatch,
+no KL term, no PPO bookkeeping).
 PPO's next rollout needs the updated policy, so the update cannot overlap the stepping: these
 ceilings bound any rollout path on this machine. The update runs on ``--update-threads`` torch
 threads (the Reach presets' ``update_threads``: the env processes wait meanwhile, so the second
@@ -291,11 +293,10 @@ def main() -> None:
     runs: dict[str, list[float]] = {layout: [] for layout, *_ in layouts}
     clocks = {layout: Clock() for layout, *_ in layouts}
     bares: list[float] = []
-    for repeat in range(args.repeats):
+    for _ in range(args.repeats):
         for layout, n_envs, processes, grouped in layouts:
-            clock = clocks[layout] if repeat == 0 else None
-            runs[layout].append(steps_per_second(n_envs, processes, args.steps, clock, grouped,
-                                                 args.update_threads))
+            runs[layout].append(steps_per_second(n_envs, processes, args.steps, clocks[layout],
+                                                 grouped, args.update_threads))
         if args.bare:
             bares.append(bare_steps_per_second(8, args.bare, args.steps))
     print_rates(args, layouts, runs, clocks, bares)
@@ -337,7 +338,7 @@ def parse_layout(parser: argparse.ArgumentParser, layout: str) -> tuple[str, int
 
 def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, Clock],
                 bares: list[float]) -> None:
-    """Each layout's median rate and time shares (first repeat), and against the bare envs
+    """Each layout's median rate and time shares (all repeats), and against the bare envs
     each repeat's ratio, their median, the ceilings and (``--stepping``) the envs alone."""
     rates = {layout: float(np.median(rates)) for layout, rates in runs.items()}
     base = rates.get("1x1")  # without it, no ratio to one env
@@ -345,7 +346,8 @@ def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, C
           f"minibatch 256, 5 epochs, {args.update_threads or 1} torch thread(s) in the "
           f"update), median of {args.repeats}")
     for layout, n_envs, processes, grouped in layouts:
-        spent, total = clocks[layout].seconds, args.steps / runs[layout][0]
+        spent = clocks[layout].seconds  # summed over the repeats, as the total
+        total = sum(args.steps / rate for rate in runs[layout])
         shares = ", ".join(f"{label} {spent[label] / total:.0%}"
                            for label in ("rollout", "envs", "update") if label in spent)
         how = "grouped rollout" if grouped else "SB3's rollout"
@@ -363,7 +365,8 @@ def print_rates(args, layouts, runs: dict[str, list[float]], clocks: dict[str, C
         each = ", ".join(f"{r:.2f}" for r in ratios)
         print(f"  training {layout} / bare: {np.median(ratios):.2f}x (target >= 0.8x; "
               f"each repeat: {each})")
-        print_ceilings(bare, clocks[layout].seconds["update"] / args.steps, args.update_threads)
+        print_ceilings(bare, clocks[layout].seconds["update"] / (args.steps * args.repeats),
+                       args.update_threads)
         if f"{layout}:sb3" in runs:  # the same envs with SB3's loop, measured beside it
             paired = [a / b for a, b in zip(runs[layout], runs[f"{layout}:sb3"], strict=True)]
             print(f"  grouped / SB3's rollout, {layout}, paired by repeat: "
