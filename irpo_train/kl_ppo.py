@@ -56,8 +56,8 @@ LR_SCHEDULES: tuple[str, ...] = ("linear", "constant")
 ADAM_KWARGS: dict[str, Any] = {"eps": 1e-5, "fused": True}
 """The policy's Adam under ``fused_adam``: SB3's PPO settings (``eps`` 1e-5) with torch's fused
 kernel, one pass over all parameters per step instead of a dozen small ops for each (Reach's
-256×256 nets: 0.35 against 1.1 ms per minibatch). It rounds otherwise than the loop, not to the
-bit alike."""
+256×256 nets: 0.35 against 1.1 ms per minibatch). Its results differ from the loop's in the last
+bits."""
 
 
 def gaussian_kl(p: Normal, q: Normal, reduction: KLReduction = "sum") -> th.Tensor:
