@@ -18,3 +18,6 @@ def cards_of_this_test_only(monkeypatch):
     card._entry_point_cards.cache_clear()
     yield
     card._entry_point_cards.cache_clear()
+
+
+from tests.s3_fixtures import s3_bucket, s3_endpoint, s3_env  # noqa: E402, F401

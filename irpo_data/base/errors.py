@@ -90,3 +90,23 @@ class QueryLimitExceeded(IrpoError):
     """A query or indicator ran past its time or memory limit and was stopped."""
 
     exit_code = 11
+
+
+class StorageError(IrpoError):
+    """Object storage that cannot be used as asked: unreachable, refusing the credentials,
+    unsafe for concurrent writers, or failing a request."""
+
+    exit_code = 12
+
+
+class StorageUnavailable(StorageError):
+    """The storage's server cannot be reached (a wrong endpoint, a network down, a server that
+    went away mid-command)."""
+
+
+class StorageDenied(StorageError):
+    """The storage refused the credentials, or there are none."""
+
+
+class UnsafeStorage(StorageError):
+    """A server that does not honour create-only puts: two writers could overwrite one name."""
