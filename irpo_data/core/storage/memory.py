@@ -75,10 +75,10 @@ class MemoryStorage(base.Storage):
             raise base.NoSuchObject(f"{self.url}/{key} is missing") from None
 
     def list(self, prefix: str = "") -> list[base.ObjectInfo]:
-        base = f"{self.prefix}/" if self.prefix else ""
+        root = f"{self.prefix}/" if self.prefix else ""
         with self.bucket.lock:
-            items = [(k[len(base):], v) for k, v in self.bucket.objects.items()
-                     if k.startswith(base + prefix)]
+            items = [(k[len(root):], v) for k, v in self.bucket.objects.items()
+                     if k.startswith(root + prefix)]
         return sorted((base.ObjectInfo(k, len(d), e, m) for k, (d, e, m) in items),
                       key=lambda i: i.key)
 

@@ -93,14 +93,14 @@ class S3Storage(base.Storage):
                           resp["LastModified"].timestamp())
 
     def list(self, prefix: str = "") -> list[base.ObjectInfo]:
-        base = f"{self.prefix}/" if self.prefix else ""
+        root = f"{self.prefix}/" if self.prefix else ""
         out = []
         with self._mapped(None):
             pages = self.client.get_paginator("list_objects_v2").paginate(
-                Bucket=self.bucket, Prefix=base + prefix)
+                Bucket=self.bucket, Prefix=root + prefix)
             for page in pages:
                 for o in page.get("Contents", ()):
-                    key = o["Key"][len(base):]
+                    key = o["Key"][len(root):]
                     if key:
                         out.append(base.ObjectInfo(key, int(o["Size"]), o["ETag"],
                                               o["LastModified"].timestamp()))
@@ -162,13 +162,13 @@ class S3Storage(base.Storage):
             self.client.delete_object(Bucket=self.bucket, Key=self._full(key))
 
     def uploads(self) -> list[base.Upload]:
-        base = f"{self.prefix}/" if self.prefix else ""
+        root = f"{self.prefix}/" if self.prefix else ""
         out = []
         with self._mapped(None):
             pages = self.client.get_paginator("list_multipart_uploads").paginate(
-                Bucket=self.bucket, Prefix=base)
+                Bucket=self.bucket, Prefix=root)
             for page in pages:
-                out += [base.Upload(u["Key"][len(base):], u["UploadId"], u["Initiated"].timestamp())
+                out += [base.Upload(u["Key"][len(root):], u["UploadId"], u["Initiated"].timestamp())
                         for u in page.get("Uploads", ())]
         return out
 
