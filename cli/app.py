@@ -328,6 +328,8 @@ def gc(
         console.print(f"removed {r}")
     for link in result.symlinks:
         err_console.print(f"left alone: {link} is a symlink (the store never follows one)")
+    for m in result.moved:
+        console.print(f"set aside (damaged): {m}")
     console.print(f"{len(result.removed)} files removed")
 
 

@@ -20,6 +20,7 @@ from irpo_cli.output import (
     emit_record,
     emit_rows,
     format_option,
+    notice,
 )
 
 card_app = typer.Typer(help="Task cards of your own, kept in the store.", no_args_is_help=True)
@@ -54,16 +55,15 @@ def cards(store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) 
     cells and default f."""
     from irpo_data import open_store
     from irpo_data.store import resolve_store_path
-    from irpo_data.task.card import card_source, list_tasks, load_task
+    from irpo_data.task.card import SKIPPED, card_source, known_cards
 
     if store is not None or (resolve_store_path() / "store.json").is_file():
         open_store(store)  # its cards join the list
-    rows = []
-    for name in list_tasks():
-        card = load_task(name)
-        rows.append({"name": name, "source": card_source(name), "env_id": card.env_id,
-                     "cells": card.grid.size if card.grid is not None else 1,
-                     "default_f": card.default_f})
+    rows = [{"name": card.name, "source": card_source(card.name), "env_id": card.env_id,
+             "cells": card.grid.size if card.grid is not None else 1,
+             "default_f": card.default_f} for card in known_cards()]
+    for where, why in SKIPPED.items():
+        notice(f"skipped {where}: {why}")
     emit_rows(rows, fmt, out)
 
 

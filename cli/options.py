@@ -37,6 +37,22 @@ CardOpt = Annotated[Path | None, typer.Option(
     callback=use_card, show_default=False)]
 
 
+def use_trust(trust: bool) -> bool:
+    """``--trust-card-code``: this command may import the code its task card names."""
+    if trust:
+        from irpo_train.tasks.card_code import trust_card_code
+
+        trust_card_code()
+    return trust
+
+
+TrustOpt = Annotated[bool, typer.Option(
+    "--trust-card-code", help="Run the code (module:Class) that a task card from a store, a "
+    "file or another package names for its env, demonstrators or play actor. A card is data: "
+    "without this flag such code is refused (the shipped cards' code always runs).",
+    callback=use_trust)]
+
+
 @dataclass(frozen=True)
 class FieldDoc:
     name: str

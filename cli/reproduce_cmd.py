@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from irpo_cli.options import TrustOpt
 from irpo_cli.output import Format, emit_record, emit_rows, format_option, notice, short
 
 FormatOpt = format_option(Format.table, Format.json)
@@ -23,6 +24,7 @@ def reproduce(
         "--scratch", help="Rebuild into this new folder and keep it (default: a temporary "
         "store, removed at the end).", show_default=False)] = None,
     workers: Annotated[int, typer.Option("--workers", help="Environment processes.")] = 1,
+    trust: TrustOpt = False,
     fmt: FormatOpt = "table",
     store: Annotated[str | None, typer.Option(
         "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",

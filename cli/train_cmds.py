@@ -13,7 +13,16 @@ from typing import Annotated
 
 import typer
 
-from irpo_cli.options import CYCLE, PPO, CardOpt, default, option, ppo_option, preset_note
+from irpo_cli.options import (
+    CYCLE,
+    PPO,
+    CardOpt,
+    TrustOpt,
+    default,
+    option,
+    ppo_option,
+    preset_note,
+)
 from irpo_cli.output import (
     ALL,
     CreatedFormatOpt,
@@ -114,6 +123,7 @@ def demos(
     task: Annotated[str, typer.Option("--task", help="reach or attitude, or a task of a "
                                        "--card or of the store's cards.")],
     card: CardOpt = None,
+    trust: TrustOpt = False,
     demonstrator: Annotated[str, typer.Option(
         "--demonstrator", help="The task's demonstrator (reach, attitude: pid).")] = "pid",
     goals: GoalsOpt = None, keep: KeepOpt = "successful", workers: WorkersOpt = 1,
@@ -137,6 +147,7 @@ def rollout(
         "--actor", help="policy (a stored policy over goals) or play (the task's free flight, "
         "aimed at no goal: a stand-in for human play data, for `relabel`).")] = "policy",
     card: CardOpt = None,
+    trust: TrustOpt = False,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: Annotated[str | None, typer.Option(
@@ -189,6 +200,7 @@ train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_he
 def train_bc(
     dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
     card: CardOpt = None,
+    trust: TrustOpt = False,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Override Table 7.")] = None,
@@ -242,6 +254,7 @@ def train_ppo(
     init: Annotated[str, typer.Option("--init", help="The BC policy to start from (π_ref): "
                                       "name, id or prefix.")],
     card: CardOpt = None,
+    trust: TrustOpt = False,
     task: Annotated[str | None, typer.Option("--task", help="Task (default: the policy's).",
                                              show_default=False)] = None,
     preset: PresetOpt = None, lam: LambdaOpt = None, kl_reduction: ReductionOpt = None,
@@ -317,6 +330,7 @@ def eval_(
                                         "or the path of a policy folder copied out of a store "
                                         "(evaluated without a store; nothing recorded).")],
     card: CardOpt = None,
+    trust: TrustOpt = False,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
     goals: GoalsOpt = None, workers: WorkersOpt = 1, seed: SeedOpt = 0,
@@ -427,6 +441,7 @@ def _c(name: str, *flags: str, note: str = "", show_default: bool = True):
 
 def cycle(
     card: CardOpt = None,
+    trust: TrustOpt = False,
     task: Annotated[str | None, _c("task", "--task", note="Required unless --resume.",
                                    show_default=False)] = None,
     iterations: Annotated[int, _c("iterations", "--iterations")] = default(CYCLE, "iterations"),

@@ -10,7 +10,6 @@ Functions that accept a name as well (``Task | str``) resolve it once, at their 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import types
 import typing
 from dataclasses import dataclass
@@ -107,13 +106,29 @@ class Task:
 
         return make_demonstrator(self.name, name)
 
+    def check_code(self, demonstrator: str | None = None, play: bool = False) -> Task:
+        """Refuse, in one line and before any work, the code of a card that is not trusted or
+        not of the right kind (:mod:`irpo_train.tasks.card_code`): its env, and the
+        ``demonstrator`` or the play actor a command is about to run. Returns the task."""
+        from irpo_train.tasks import registered_card
+        from irpo_train.tasks.card_code import card_class
+
+        registered_card(self.name)
+        if demonstrator is not None and demonstrator in self.card.demonstrators:
+            card_class(self.card, f"demonstrator {demonstrator}",
+                       self.card.demonstrators[demonstrator], "demonstrator")
+        if play:
+            self.play_class()
+        return self
+
     def play_class(self) -> type:
         """The task's play actor class (the card's ``play``), or one line saying it has none."""
         if not self.raw.get("play"):
             raise InvalidData(f"task {self.name!r} has no play actor (play = 'module:Class' in "
                               "its card)")
-        module, _, attr = self.raw["play"].partition(":")
-        return getattr(importlib.import_module(module), attr)
+        from irpo_train.tasks.card_code import card_class
+
+        return card_class(self.card, "play actor", self.raw["play"], "play")
 
     def spaces(self):
         """(observation space, action space, flat observation size) of the task's env."""

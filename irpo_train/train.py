@@ -63,7 +63,7 @@ def train_bc_on(
     each epoch's log; else ``reporter.epochs`` shows them."""
     version = store.get(dataset)
     _check_trainable_version(version, f"version {dataset}")
-    task = Task.of_record(task, version.task, f"version {dataset} is of")
+    task = Task.of_record(task, version.task, f"version {dataset} is of").check_code()
     config = task.bc_config(**overrides)
     store.check_writable()  # refused before training, not at the commit after it
     if name is not None:
@@ -194,7 +194,7 @@ def train_ppo_from(
     from irpo_train.vec_env import make_training_env, normalizer_state
 
     record = store.policies.get(init)
-    task = Task.of_record(task, record.task, f"policy {init} was trained for")
+    task = Task.of_record(task, record.task, f"policy {init} was trained for").check_code()
     check_trainable(*task.spaces()[:2], f"task {task.name!r}")
     config = task.ppo_config(preset, **overrides)  # refuses bad values before any work
     log_formats = log_formats_of(log)
@@ -336,7 +336,7 @@ def evaluate_policy(
     in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from).
     ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
     record = store.policies.get(policy)
-    task = Task.of_record(task, record.task, f"policy {policy} was trained for")
+    task = Task.of_record(task, record.task, f"policy {policy} was trained for").check_code()
     goals = goals or task.default_goals
     metrics = _deterministic_metrics(task, record.folder, record.id, goals, seed, workers,
                                      reporter, progress, store)
@@ -369,6 +369,7 @@ def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str
     check_policy_files(folder)
     card = json.loads((folder / "card.json").read_text())
     task = Task.of_record(task, card.get("task"), f"policy {folder} was trained for")
+    task.check_code()
     goals = goals or task.default_goals
     metrics = _deterministic_metrics(task, folder, card["id"], goals, seed, workers, reporter)
     return metrics | {"policy": card["id"], "task": task.name}
@@ -397,7 +398,7 @@ def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str 
     workers, name, executor). Returns ``(version or None, stats)``."""
     from irpo_train.rollout import ActorSpec, record
 
-    task = Task.of(task)
+    task = Task.of(task).check_code(demonstrator=demonstrator)
     goals = goals or task.default_goals
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
@@ -414,7 +415,7 @@ def record_rollout(store, policy: str, task: Task | str | None = None, goals: st
     from irpo_train.rollout import ActorSpec, record
 
     rec = store.policies.get(policy)
-    task = Task.of_record(task, rec.task, f"policy {rec.name} was trained for")
+    task = Task.of_record(task, rec.task, f"policy {rec.name} was trained for").check_code()
     goals = goals or task.default_goals
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
@@ -432,6 +433,7 @@ def record_play(store, task: Task | str, episodes: int, seconds: float, *,
 
     from irpo_train.rollout import record_play as record
 
+    task = Task.of(task).check_code(play=True)
     bars = contextlib.nullcontext(None) if reporter is None else reporter.play("play", episodes)
     with bars as bar:
         return record(store, task, episodes, seconds, progress=bar, **options)

@@ -1,3 +1,5 @@
+import os
+
 import pytest
 
 import irpo_data
@@ -15,6 +17,9 @@ def cards_of_this_test_only(monkeypatch):
     """Task cards added during a test (a --card file, a store's cards, one derived on import)
     are known to that test only, as they are to one process."""
     monkeypatch.setattr(card, "_ADDED", {})
-    card._entry_point_cards.cache_clear()
+    monkeypatch.setattr(card, "SKIPPED", {})
+    os.environ.pop("IRPO_TRUST_CARD_CODE", None)  # --trust-card-code sets it for its process
+    card._offered_cards.cache_clear()
     yield
-    card._entry_point_cards.cache_clear()
+    card._offered_cards.cache_clear()
+    os.environ.pop("IRPO_TRUST_CARD_CODE", None)

@@ -189,6 +189,43 @@ def refuse_links(data: Path) -> None:
                           "is read from regular files only")
 
 
+def read_regular(path: Path, max_bytes: int, follow_links: bool = True) -> bytes:
+    """The bytes of the regular file at ``path``, read without blocking on what is not one: a
+    FIFO, socket or device is refused before any read (opening a FIFO to read waits for a
+    writer), so is a file over ``max_bytes`` (checked on the open file, before reading), and,
+    without ``follow_links``, a symlink. Refusals are ``InvalidData``; a missing or unreadable
+    file is ``OSError``."""
+    import stat
+
+    from irpo_data.base.errors import InvalidData
+
+    flags = os.O_RDONLY | os.O_NONBLOCK | (0 if follow_links else os.O_NOFOLLOW)
+    try:
+        fd = os.open(path, flags)
+    except OSError as e:
+        if not follow_links and os.path.islink(path):
+            raise InvalidData(f"{path} is a symlink; it is read from its own file only") from None
+        raise e
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise InvalidData(f"{path} is not a regular file (a FIFO, socket, device or "
+                              "folder); only regular files are read")
+        if st.st_size > max_bytes:
+            raise InvalidData(f"{path} holds {st.st_size:,} bytes, more than the "
+                              f"{max_bytes:,} such a file may have")
+        chunks, left = [], max_bytes + 1
+        while left > 0 and (block := os.read(fd, min(left, 1 << 20))):
+            chunks.append(block)
+            left -= len(block)
+        data = b"".join(chunks)
+        if len(data) > max_bytes:
+            raise InvalidData(f"{path} grew past the {max_bytes:,} bytes such a file may have")
+        return data
+    finally:
+        os.close(fd)
+
+
 def regular_output(out: Path) -> Path:
     """The regular file an output path names (a symlink's target), or one clear error: a
     device, FIFO, socket or folder there is refused (writing would replace or block on it), and

@@ -7,13 +7,17 @@ never stops at the first problem, and never raises on a damaged store.
 ``gc`` refuses to run while a ref, a named version's manifest or its episodes table cannot be read,
 since it could not know what that version names; otherwise it removes temporary leftovers,
 unnamed version folders, segments and Arrow copies no named version uses, and unnamed policy
-folders. It never follows, renames or deletes a symlink: it reports them.
+folders. It never follows, renames or deletes a symlink: it reports them. Records and cards that
+their readers call damaged (an eval or run record, a ``cards/*.toml`` that does not load, a FIFO
+there) are moved aside into ``damaged/``, where nothing reads them, so that they stop failing
+``verify``; a run's names go with its record.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -49,6 +53,8 @@ class GcResult:
     removed: list[str] = field(default_factory=list)
     symlinks: list[str] = field(default_factory=list)
     """Symlinks found where gc would have removed something: left alone."""
+    moved: list[str] = field(default_factory=list)
+    """Damaged records and cards moved into ``damaged/`` (``from -> to``)."""
 
 
 @dataclass
@@ -149,6 +155,8 @@ def verify(store: StoreCore) -> VerifyReport:
     from irpo_data.core.records import damaged_records
 
     report.problems += [f"{rel}: {why}" for rel, why in damaged_records(store)]
+    report.problems += [f"{rel}: skipped, {why}" for rel, why in
+                        getattr(store, "card_problems", {}).items()]
     report.leftovers = [_rel(store, p) for p in _unreferenced(store, live, drop_cache=False)]
     return report
 
@@ -186,7 +194,42 @@ def gc(store: StoreCore, drop_cache: bool = False) -> GcResult:
         for path in _unreferenced(store, live, drop_cache):
             _remove(path)
             result.removed.append(_rel(store, path))
+        result.moved = _set_aside(store)
         return result
+
+
+def _set_aside(store: StoreCore) -> list[str]:
+    """Move the damaged records and the store's cards that do not load into ``damaged/``
+    (a run's names removed with its record); ``from -> to`` of each."""
+    from irpo_data.core.records import damaged_records
+
+    bad = [rel for rel, _ in damaged_records(store)]
+    bad += [rel for rel in getattr(store, "card_problems", {}) if rel.startswith("cards/")]
+    moved = []
+    for rel in bad:
+        source = store.root / rel
+        if source.is_symlink() or not os.path.lexists(source):
+            continue  # a symlink is reported, never moved; a card that a --card clash hid
+        target = store.root / "damaged" / f"{rel}.{uuid.uuid4().hex[:8]}"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(source, target)
+        moved.append(f"{rel} -> {_rel(store, target)}")
+        if rel.startswith("runs/") and rel.endswith(".json"):
+            _drop_run_names(store, Path(rel).stem)
+    if moved:
+        fsutil.fsync_dir(store.root / "damaged")
+    return moved
+
+
+def _drop_run_names(store: StoreCore, run_id: str) -> None:
+    for e in _entries(store.root / "refs" / "runs"):
+        if e.is_file(follow_symlinks=False) and not e.name.startswith(fsutil.TMP_PREFIX):
+            try:
+                held = Path(e.path).read_text().strip()
+            except (OSError, UnicodeDecodeError):
+                continue
+            if held == run_id:
+                os.unlink(e.path)
 
 
 def _remove(path: Path) -> None:

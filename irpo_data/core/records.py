@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from irpo_data.base import fsutil
+from irpo_data.base.errors import InvalidData
 from irpo_data.core.manifest import code_version, now
 from irpo_data.core.refs import RefScan, merged_index, run_ids
 
@@ -146,9 +147,11 @@ def damaged_records(store: StoreCore) -> list[tuple[str, str]]:
 
 def _problem(path: Path, check) -> str | None:
     try:
-        record = fsutil.parse_json(path.read_bytes())
+        record = fsutil.parse_json(fsutil.read_regular(path, fsutil.JSON_MAX_BYTES, False))
     except OSError as e:
         return f"unreadable ({e.strerror})"
+    except InvalidData as e:
+        return str(e).removeprefix(f"{path} ")
     except (ValueError, UnicodeDecodeError) as e:
         return f"not JSON ({str(e).splitlines()[0][:80]})"
     return check(record, path.stem)
@@ -203,8 +206,8 @@ def read_run(store: StoreCore, run_id: str) -> dict[str, Any]:
 
 def _read(path: Path) -> dict[str, Any] | None:
     try:
-        data = fsutil.parse_json(path.read_bytes())
-    except (OSError, ValueError, UnicodeDecodeError):
+        data = fsutil.parse_json(fsutil.read_regular(path, fsutil.JSON_MAX_BYTES, False))
+    except (OSError, ValueError, UnicodeDecodeError, InvalidData):
         return None
     return data if isinstance(data, dict) else None
 

@@ -53,7 +53,16 @@ from irpo_data.core.policies import PolicyRegistry
 from irpo_data.core.refs import RefScan, RefTable, is_run_id, known, merged_index
 from irpo_data.core.segments import FileChecks, Segments, corrupted
 from irpo_data.core.version import Version
-from irpo_data.task.card import TaskCard, add_card, card_text, load_task, read_card, use_cards_in
+from irpo_data.task.card import (
+    TaskCard,
+    add_card,
+    card_of_bytes,
+    card_text,
+    load_task,
+    read_card,
+    read_card_bytes,
+    use_cards_in,
+)
 
 if TYPE_CHECKING:
     from irpo_data.core.episode import Episode
@@ -111,6 +120,17 @@ def write_episodes(episodes: pa.Table, path: Path) -> None:
                    write_statistics=flat)
 
 
+def _same_card(target: Path, card: TaskCard) -> bool:
+    """Whether the store already keeps ``card`` at ``target`` (a damaged or linked file there is
+    not the card: it is replaced)."""
+    if target.is_symlink() or not target.is_file():
+        return False
+    try:
+        return read_card(target, card.name, follow_links=False).raw == card.raw
+    except InvalidData:
+        return False
+
+
 @dataclass(frozen=True)
 class BrokenVersion:
     """A named version that cannot be read; ``problem`` says which file and why."""
@@ -136,7 +156,9 @@ class StoreCore:
             lock=self.root / "lock", where=str(self.root), not_found=RunNotFound,
             ambiguous=Ambiguous, id_rule=is_run_id)
 
-        use_cards_in(self.root / "cards")  # the cards kept with this store's versions
+        self.card_problems = use_cards_in(self.root / "cards")
+        """The store's own cards that did not load (``cards/<file>`` -> why): skipped,
+        named by ``verify``, moved aside by ``gc``."""
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.root)!r})"
@@ -279,8 +301,9 @@ class StoreCore:
         """Keep the task card at ``path`` in the store (``cards/<name>.toml``), checked like a
         built-in card, so that every command on this store knows its task; a card of that name
         with other content (built-in, or kept before) is refused."""
-        card = read_card(path)
-        self._keep_card(card, Path(path).read_bytes())
+        data = read_card_bytes(path)  # read once: what is checked is what is kept
+        card = card_of_bytes(data, path)
+        self._keep_card(card, data)
         return card
 
     def keep_card(self, card: TaskCard) -> TaskCard:
@@ -292,8 +315,10 @@ class StoreCore:
         card = add_card(card, f"store {self.root}")  # refuses a clash before writing
         folder = self.root / "cards"
         target = folder / f"{card.name}.toml"
+        if folder.is_symlink():
+            raise InvalidData(f"{folder} is a symlink; the store never writes through one")
         with fsutil.file_lock(self.root / "lock"):
-            if target.is_file() and read_card(target, card.name).raw == card.raw:
+            if _same_card(target, card):
                 return
             folder.mkdir(exist_ok=True)
             fsutil.write_atomic(target, text)

@@ -34,6 +34,15 @@ CARD_KEYS: dict[str, type | tuple[type, ...]] = {
 }
 REQUIRED_KEYS = ("name", "env_id")
 AXIS_KEYS = {"name": str, "start": (int, float), "step": (int, float), "count": int}
+MAX_GRID_CELLS = 10_000_000
+"""The most goal cells a card's grid may have (attitude has 50,715): per-cell arrays (coverage,
+plots, goal sets) are allocated from it."""
+MAX_EPISODE_STEPS = 10_000_000
+CARD_MAX_BYTES = 1 << 20
+"""The largest card file read (the shipped ones are about 3 KB)."""
+ENV_ID = re.compile(r"[A-Za-z0-9_][\w.\-/]{0,199}")
+"""A Gymnasium id as a card may name it: no ``module:`` prefix (``gym.make`` would import that
+module), no spaces."""
 
 
 @dataclass(frozen=True)
@@ -162,10 +171,14 @@ class TaskCard:
 
 
 def cards_dir() -> Path:
-    """``IRPO_TASKS`` when set, else the cards shipped in the package (``datasets/`` of the
-    repository, installed as :mod:`irpo_data.cards`)."""
+    """``IRPO_TASKS`` when set (a folder that must exist), else the cards shipped in the
+    package (``datasets/`` of the repository, installed as :mod:`irpo_data.cards`)."""
     if os.environ.get("IRPO_TASKS"):
-        return Path(os.environ["IRPO_TASKS"])
+        folder = Path(os.environ["IRPO_TASKS"])
+        if not folder.is_dir():
+            raise InvalidData(f"IRPO_TASKS={str(folder)[:200]!r} is not a folder of task "
+                              "cards; unset it to use the shipped cards")
+        return folder
     try:
         return Path(str(resources.files("irpo_data.cards")))
     except ModuleNotFoundError:  # a bare checkout on sys.path, not installed
@@ -178,6 +191,11 @@ CARD_GROUP = "irpo_data.cards"
 
 _ADDED: dict[str, tuple[str, TaskCard]] = {}
 """Cards this process was given beyond the built-in ones: task name -> (where from, card)."""
+
+SKIPPED: dict[str, str] = {}
+"""Card files and offers this process left out, each with why: ``store <root>: cards/x.toml``
+or ``package <entry point>`` -> the one-line reason. A bad card is reported and skipped, like a
+damaged record, never a reason for a whole command to fail."""
 
 
 def list_tasks() -> list[str]:
@@ -204,6 +222,17 @@ def load_task(name: str) -> TaskCard:
     raise UnknownTask(f"unknown task {name!r}; known tasks: {known}")
 
 
+def known_cards() -> list[TaskCard]:
+    """Every card :func:`list_tasks` names that loads; the others go to :data:`SKIPPED`."""
+    out = []
+    for name in list_tasks():
+        try:
+            out.append(load_task(name))
+        except InvalidData as e:
+            SKIPPED[f"task {name}"] = str(e)
+    return out
+
+
 def card_source(name: str) -> str:
     """Where the card ``name`` comes from: ``built-in``, ``file …``, ``store …`` or
     ``package …``."""
@@ -214,14 +243,35 @@ def card_source(name: str) -> str:
     return f"package {_entry_point_cards()[name]}" if name in _entry_point_cards() else "unknown"
 
 
-def read_card(path: str | os.PathLike, name: str | None = None) -> TaskCard:
+def read_card(path: str | os.PathLike, name: str | None = None,
+              follow_links: bool = True) -> TaskCard:
     """A card from a TOML file, checked by the same rules as the built-in ones (its ``name``
-    is the task's name; ``name`` given: the two must agree)."""
+    is the task's name; ``name`` given: the two must agree). A FIFO, device or folder is refused
+    without blocking, so is a file over :data:`CARD_MAX_BYTES` and, without ``follow_links``,
+    a symlink."""
+    return card_of_bytes(read_card_bytes(path, follow_links), path, name)
+
+
+def read_card_bytes(path: str | os.PathLike, follow_links: bool = True) -> bytes:
+    """The bytes of a card file (:func:`irpo_data.base.fsutil.read_regular`), or one line."""
+    from irpo_data.base.fsutil import read_regular
+
+    try:
+        return read_regular(Path(path), CARD_MAX_BYTES, follow_links)
+    except InvalidData as e:
+        raise InvalidData(f"task card {e}") from None
+    except OSError as e:
+        raise InvalidData(f"task card {path} cannot be read: {e.strerror or e}") from None
+
+
+def card_of_bytes(data: bytes, path: str | os.PathLike, name: str | None = None) -> TaskCard:
+    """The card that ``data`` (the file at ``path``) holds, checked as :func:`read_card` does."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-        raise InvalidData(f"task card {path} does not parse: {e}") from None
+        raw = tomllib.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as e:
+        raise InvalidData(f"task card {path} does not parse: "
+                          f"{str(e).splitlines()[0][:200]}") from None
     own = raw.get("name")
     if not isinstance(own, str) or not TASK_NAME.fullmatch(own):
         raise InvalidData(f"task card {path.name}: 'name' must be a task name (a lowercase "
@@ -250,16 +300,34 @@ def use_card_file(path: str | os.PathLike) -> TaskCard:
     return add_card(read_card(path), f"file {path}")
 
 
-def use_cards_in(folder: Path) -> None:
-    """Add every card of a store's ``cards/`` folder (``irpo-data card add``)."""
-    if folder.is_dir():
-        for path in sorted(folder.glob("*.toml")):
-            add_card(read_card(path, path.stem), f"store {folder.parent}")
+def use_cards_in(folder: Path) -> dict[str, str]:
+    """Add every card of a store's ``cards/`` folder (``irpo-data card add``). A card that does
+    not load — unparsable, altered, a symlink (the store never follows one), a FIFO, one that
+    clashes with a known card — is skipped: returned as ``cards/<file>`` -> why, and kept in
+    :data:`SKIPPED` for ``verify``."""
+    problems: dict[str, str] = {}
+    if folder.is_symlink() or not folder.is_dir():
+        if folder.is_symlink():
+            problems["cards"] = "a symlink; the store never follows one"
+        return problems
+    for path in sorted(folder.iterdir()):
+        if path.name.startswith(".") or not path.name.endswith(".toml"):
+            continue
+        try:
+            add_card(read_card(path, path.stem, follow_links=False), f"store {folder.parent}")
+        except InvalidData as e:
+            problems[f"cards/{path.name}"] = str(e)
+    for rel, why in problems.items():
+        SKIPPED[f"store {folder.parent}: {rel}"] = why
+    return problems
 
 
 def derived_card(env_id: str) -> TaskCard:
     """A card for a Gymnasium id that no card names: one cell (no grid), f = return, the whole
     set as one cell; its name is the id in lower case (``Pendulum-v1`` -> ``pendulum-v1``)."""
+    if not isinstance(env_id, str) or not ENV_ID.fullmatch(env_id):
+        raise InvalidData(f"the dataset's env id {str(env_id)[:80]!r} is not a Gymnasium id "
+                          "(a 'module:' prefix or odd characters); pass --task or --card")
     name = re.sub(r"[^a-z0-9_\-]+", "-", env_id.lower()).strip("-")[:64] or "env"
     if not name[0].isalpha():
         name = "env-" + name[:59]
@@ -284,19 +352,37 @@ def _toml_value(value: str | int | float) -> str:
     return json.dumps(value) if isinstance(value, str) else repr(value)
 
 
-@cache
 def _entry_point_cards() -> dict[str, Path]:
     """Task name -> card file, of the installed packages' ``irpo_data.cards`` entry points."""
+    return {name: path for name, (_, path) in _offered_cards().items()}
+
+
+def card_package(name: str) -> str | None:
+    """The installed package that offers the card ``name`` (its entry point's package), or
+    None when no package offers it."""
+    offered = _offered_cards().get(name)
+    return offered[0] if offered is not None else None
+
+
+@cache
+def _offered_cards() -> dict[str, tuple[str, Path]]:
+    """Task name -> (package, card file) of the installed packages' ``irpo_data.cards`` entry
+    points. An entry that cannot be resolved (a package that fails to import, a bad value) is
+    skipped and kept in :data:`SKIPPED`."""
     from importlib.metadata import entry_points
 
     out = {}
     for ep in entry_points(group=CARD_GROUP):
         package, _, file = ep.value.partition(":")
-        if TASK_NAME.fullmatch(ep.name) and file.endswith(".toml"):
-            try:
-                out[ep.name] = Path(str(resources.files(package) / file))
-            except (ModuleNotFoundError, TypeError):
-                continue
+        where = f"package entry point {ep.name} = {ep.value[:120]!r}"
+        if not (TASK_NAME.fullmatch(ep.name) and file.endswith(".toml")
+                and re.fullmatch(r"[\w.]+", package) and re.fullmatch(r"[\w.\-/]+", file)):
+            SKIPPED[where] = "not '<task> = <package>:<file>.toml'"
+            continue
+        try:
+            out[ep.name] = (package, Path(str(resources.files(package) / file)))
+        except Exception as e:  # an installed package's own import failing: contained
+            SKIPPED[where] = f"{type(e).__name__}: {str(e).splitlines()[0][:160] if str(e) else ''}"
     return out
 
 
@@ -345,13 +431,28 @@ def _check_card(raw: dict[str, Any], path: Path, name: str) -> None:
                 isinstance(axis[k], t) and not isinstance(axis[k], bool)
                 for k, t in AXIS_KEYS.items()):
             raise bad(f"grid axis {i} must have exactly name, start, step and count")
-        if axis["count"] < 1 or axis["step"] <= 0:
+        if axis["count"] < 1 or not axis["step"] > 0:
             raise bad(f"grid axis {axis['name']!r} needs count >= 1 and step > 0")
+        if not all(math.isfinite(axis[k]) for k in ("start", "step")):
+            raise bad(f"grid axis {axis['name']!r}: start and step must be finite numbers")
+    cells = math.prod(a["count"] for a in raw.get("grid", []))
+    if cells > MAX_GRID_CELLS:
+        raise bad(f"the grid has {cells:.3g} cells, more than the {MAX_GRID_CELLS:,} a card "
+                  "may have")
+    if not ENV_ID.fullmatch(raw["env_id"]):
+        raise bad(f"env_id must be a Gymnasium id (no 'module:' prefix, no spaces: name the "
+                  f"env's class in entry_point), not {raw['env_id'][:80]!r}")
+    if not 1 <= raw.get("max_episode_steps", 1) <= MAX_EPISODE_STEPS:
+        raise bad(f"max_episode_steps must be in 1..{MAX_EPISODE_STEPS:,}")
     diff = raw.get("difficulty")
     if diff is not None and (set(diff) != {"x0", "alpha"} or not all(
             isinstance(diff[k], list) and len(diff[k]) == len(raw.get("grid", []))
             for k in ("x0", "alpha"))):
         raise bad("difficulty needs x0 and alpha, one value per grid axis")
+    if diff is not None and not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+            for k in ("x0", "alpha") for x in diff[k]):
+        raise bad("difficulty's x0 and alpha must be finite numbers")
     from irpo_data.task.rules import parse_relabel, parse_success
 
     if "success" in raw:

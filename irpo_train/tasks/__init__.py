@@ -13,14 +13,14 @@ the task's demonstrator D_E: an object with ``reset()`` (call at each episode st
 
 from __future__ import annotations
 
-import importlib
 from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 
 from irpo_data.base.errors import UnknownTask
-from irpo_data.task.card import TaskCard, list_tasks, load_task
+from irpo_data.task.card import TaskCard, card_source, known_cards, load_task
+from irpo_train.tasks.card_code import card_class
 
 
 class Demonstrator(Protocol):
@@ -32,7 +32,7 @@ class Demonstrator(Protocol):
 
 
 def _cards() -> list[TaskCard]:
-    return [load_task(t) for t in list_tasks()]
+    return known_cards()  # a card that does not load is skipped (and named by `cards`)
 
 
 TASK_ENVS: dict[str, str] = {c.name: c.env_id for c in _cards()}
@@ -46,10 +46,13 @@ The MuJoCo tasks' D_E is imported data (D4RL)."""
 
 
 def _register() -> None:
-    """Register every card's env that the project defines (``entry_point``), with the card's
-    ``max_episode_steps``; the MuJoCo envs are Gymnasium's own."""
+    """Register the env of every shipped card that defines one (``entry_point``), with the
+    card's ``max_episode_steps``, imported when first made; the MuJoCo envs are Gymnasium's
+    own. Other cards' envs are registered by :func:`registered_card`, where their code is
+    checked (:mod:`irpo_train.tasks.card_code`)."""
     for card in _cards():
-        if card.entry_point and card.env_id not in gym.registry:
+        if card.entry_point and card.env_id not in gym.registry and \
+                card_source(card.name) == "built-in":
             gym.register(card.env_id, entry_point=card.entry_point,
                          max_episode_steps=card.max_episode_steps)
 
@@ -62,7 +65,8 @@ def registered_card(task: str) -> TaskCard:
     its env registered on first use when the card defines it (``entry_point``)."""
     card = load_task(task)
     if card.entry_point and card.env_id not in gym.registry:
-        gym.register(card.env_id, entry_point=card.entry_point,
+        env_class = card_class(card, "env", card.entry_point, "env")
+        gym.register(card.env_id, entry_point=env_class,
                      max_episode_steps=card.max_episode_steps)
     return card
 
@@ -88,8 +92,7 @@ def make_demonstrator(task: str, name: str = "pid") -> Demonstrator:
     if name not in card.demonstrators:
         raise UnknownTask(f"unknown demonstrator {name!r} for task {task!r}; known: "
                           f"{', '.join(sorted(card.demonstrators))}")
-    module, _, attr = card.demonstrators[name].partition(":")
-    return getattr(importlib.import_module(module), attr)()
+    return card_class(card, f"demonstrator {name}", card.demonstrators[name], "demonstrator")()
 
 
 __all__ = ["TASK_ENVS", "DEMONSTRATORS", "Demonstrator", "make_env", "make_demonstrator"]

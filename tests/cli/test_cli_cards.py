@@ -48,17 +48,20 @@ def point_dataset(home: Path) -> str:
     return str(made.path)
 
 
-def import_bc_eval(store, dataset: str, *card_args: str) -> dict:
+def import_bc_eval(store, dataset: str, *card_args: str, trust: tuple[str, ...] = ()) -> dict:
     out = run(store, "import", "minari", dataset, "--task", "point", *card_args)
     assert out.output.startswith("v1 ")
-    run(store, "train", "bc", "--dataset", "v1", "--epochs", "2", *card_args)
+    run(store, "train", "bc", "--dataset", "v1", "--epochs", "2", *card_args, *trust)
     out = run(store, "eval", "--policy", "pi1_0", "--goals", "sample:3", "--format", "json",
-              *card_args)
+              *card_args, *trust)
     return json.loads(out.stdout)
 
 
+TRUST = ("--trust-card-code",)
+
+
 def test_a_card_from_a_file_drives_import_bc_and_eval(store, minari_home):
-    got = import_bc_eval(store, point_dataset(minari_home), "--card", str(POINT))
+    got = import_bc_eval(store, point_dataset(minari_home), "--card", str(POINT), trust=TRUST)
     assert got["task"] == "point" and got["episodes"] == 3 and got["success_rate"] is not None
     assert store.get("v1").card.grid.size == 27
 
@@ -68,7 +71,8 @@ def test_a_card_kept_in_the_store_is_known_to_every_command_on_it(store, minari_
     assert out.output.startswith("point: env test/Point-v0, 27 goal cell(s)")
     assert (store.root / "cards" / "point.toml").read_bytes() == POINT.read_bytes()
     cards._ADDED.clear()  # as a new process: only the store knows the card
-    got = import_bc_eval(irpo_data.open_store(store.root), point_dataset(minari_home))
+    got = import_bc_eval(irpo_data.open_store(store.root), point_dataset(minari_home),
+                         trust=TRUST)
     assert got["task"] == "point"
     listed = json.loads(run(store, "cards", "--format", "json").stdout)
     assert {"name": "point", "source": f"store {store.root}", "env_id": "test/Point-v0",
@@ -82,7 +86,7 @@ def test_a_card_offered_by_an_installed_package_is_found(store, minari_home, tmp
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: point-cards\nVersion: 1.0\n")
     (dist / "entry_points.txt").write_text("[irpo_data.cards]\npoint = tests.cards:point.toml\n")
     monkeypatch.syspath_prepend(str(tmp_path / "site"))
-    cards._entry_point_cards.cache_clear()
+    cards._offered_cards.cache_clear()
     assert cards.card_source("point").startswith("package ")
     got = import_bc_eval(store, point_dataset(minari_home))
     assert got["task"] == "point"

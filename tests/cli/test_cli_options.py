@@ -22,7 +22,7 @@ def test_cycle_defaults_are_the_configs():
     cli = {p.name: p.default for p in _command("cycle").params}
     renamed = {"lam": "kl_coef", "ppo_steps": "total_timesteps", "ppo_lr": "learning_rate",
                "value_warmup": "value_warmup_steps", "resume_run": None, "store": None,
-               "card": None, "fmt": None}
+               "card": None, "trust": None, "fmt": None}
     checked = 0
     for name, value in cli.items():
         field = renamed.get(name, name)
