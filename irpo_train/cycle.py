@@ -224,6 +224,8 @@ def new_run(store, config: CycleConfig) -> str:
 
     task = config.check()
     store.check_writable()
+    # the card's code is checked before the run is recorded (a refusal leaves no run behind)
+    task.check_code(demonstrator="pid" if config.start is None else None)
     if config.start is None:
         if not task.card.demonstrators:
             raise InvalidData(f"task {config.task!r} has no demonstrator: pass --from VERSION "

@@ -106,6 +106,8 @@ def point_store(tmp_path_factory):
     ("rollout", "--policy", "pi1_0", "--goals", "sample:2"),
     ("eval", "--policy", "pi1_0", "--goals", "sample:2"),
     ("train", "ppo", "--init", "pi1_0", "--steps", "64"),
+    ("cycle", "--task", "point", "--iterations", "1", "--goals", "sample:3",
+     "--select-goals", "sample:3"),
 ])
 def test_every_command_that_runs_a_store_card_s_code_needs_the_opt_in(point_store, args):
     from irpo_data.task import card
@@ -116,6 +118,7 @@ def test_every_command_that_runs_a_store_card_s_code_needs_the_opt_in(point_stor
                                           .items() if k != "test/Point-v0"})
         out = invoke(point_store, *args)
     assert out.exit_code == 6 and "pass --trust-card-code" in one_line(out), out.output
+    assert not list((point_store.root / "runs").glob("*.json"))  # nothing recorded
 
 
 @pytest.mark.parametrize("args", [("list",), ("cards",), ("verify",), ("sql", "SELECT 1"),
