@@ -112,9 +112,9 @@ app.add_typer(export_app, name="export")
 app.add_typer(plot_app, name="plot")
 
 StoreOpt = Annotated[
-    Path | None,
-    typer.Option("--store", help="Store folder (else $IRPO_STORE, else ./irpo-store).",
-                 show_default=False),
+    str | None,
+    typer.Option("--store", help="Store folder or s3://bucket/prefix (else $IRPO_STORE, else "
+                 "./irpo-store).", show_default=False),
 ]
 NameOpt = Annotated[
     str | None, typer.Option("--name", help="Name of the new version (else the next vN).")
@@ -128,7 +128,7 @@ AllowNanOpt = Annotated[
 ]
 
 
-def _open(store: Path | None):
+def _open(store: str | None):
     from irpo_data import open_store
 
     return open_store(store)
@@ -152,12 +152,18 @@ def _created(version, fmt: str = "table", **extra) -> None:
 
 
 @app.command()
-def init(store: StoreOpt = None) -> None:
-    """Create a store (./irpo-store, or --store PATH, or $IRPO_STORE)."""
+def init(where: Annotated[str | None, typer.Argument(
+             help="The store: a folder or s3://bucket/prefix (as --store).",
+             show_default=False)] = None,
+         store: StoreOpt = None) -> None:
+    """Create a store (./irpo-store, or WHERE, --store PATH or $IRPO_STORE); s3://bucket/prefix
+    makes it on object storage (AWS_ENDPOINT_URL and the AWS keys say where and as whom)."""
     from irpo_data import init_store
 
-    s = init_store(store)
-    console.print(f"store ready at {s.root}")
+    if where is not None and store is not None and where != store:
+        raise InvalidData(f"two stores named: {where} and --store {store}; give one")
+    s = init_store(where if where is not None else store)
+    console.print(f"store ready at {s.location}")
 
 
 @app.command("list")
@@ -321,9 +327,12 @@ def verify(store: StoreOpt = None) -> None:
 def gc(
     store: StoreOpt = None,
     drop_cache: Annotated[bool, typer.Option(help="Also drop every derived Arrow copy.")] = False,
+    grace: Annotated[float, typer.Option(
+        help="On object storage: delete an unreferenced object only once it is this many "
+             "days old (a writer elsewhere may be about to name it).", min=0)] = 7.0,
 ) -> None:
     """Remove files no version references (left by a crash or an interrupted write)."""
-    result = _open(store).gc(drop_cache=drop_cache)
+    result = _open(store).gc(drop_cache=drop_cache, grace=grace * 86400)
     for r in result.removed:
         console.print(f"removed {r}")
     for link in result.symlinks:

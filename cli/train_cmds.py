@@ -519,7 +519,7 @@ def cycle(
         resume(s, run_id, notify=_notify, progress=_Bars())
     except KeyboardInterrupt:
         sys.stderr.write(f"interrupted; continue with: irpo-data cycle --resume {run_id}"
-                         + (f" --store {shlex.quote(str(s.root))}" if store else "") + "\n")
+                         + (f" --store {shlex.quote(s.location)}" if store else "") + "\n")
         raise SystemExit(130) from None
     if fmt == "json":
         run = s.run(run_id)
@@ -584,7 +584,7 @@ def quickstart(store: StoreOpt = None) -> None:
     s = init_store(store)
     config = quickstart_config()
     run_id = new_run(s, config)
-    notice(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
+    notice(f"store {s.location}; run {run_id}: Reach, {config.iterations} iterations, "
            f"goals {config.goals}, {config.total_timesteps} PPO steps each")
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)

@@ -38,13 +38,35 @@ __all__ = ["DEFAULT_STORE", "BrokenVersion", "Store", "init_store", "open_store"
 
 
 def init_store(path: str | os.PathLike | None = None) -> Store:
-    """Create a store (idempotent on an existing store; refuses a non-empty other folder)."""
+    """Create a store (idempotent on an existing store; refuses a non-empty other folder). A
+    URL such as ``s3://bucket/prefix`` makes it on object storage (:mod:`irpo_data.core.remote`)."""
+    url = _store_url(path)
+    if url is not None:
+        return _remote_store(url, create=True)
     return Store(create_store_folder(path))
 
 
 def open_store(path: str | os.PathLike | None = None) -> Store:
-    """The store at ``path`` (else ``IRPO_STORE``, else ``./irpo-store``)."""
+    """The store at ``path`` (else ``IRPO_STORE``, else ``./irpo-store``): a folder, or a URL
+    of object storage (``s3://bucket/prefix``), read through its local cache."""
+    url = _store_url(path)
+    if url is not None:
+        return _remote_store(url)
     return Store(check_store_folder(path))
+
+
+def _store_url(path: str | os.PathLike | None) -> str | None:
+    """The storage URL ``path`` (else ``IRPO_STORE``) names, or None for a folder."""
+    from irpo_data.core.storage.base import storage_url
+
+    return storage_url(path if path is not None else os.environ.get("IRPO_STORE") or "")
+
+
+def _remote_store(url: str, create: bool = False) -> Store:
+    from irpo_data.core.remote import open_remote
+
+    remote = open_remote(url, create=create)
+    return Store(remote.root, remote)
 
 
 class Store(StoreCore):
@@ -55,10 +77,12 @@ class Store(StoreCore):
 
         return verify(self)
 
-    def gc(self, drop_cache: bool = False) -> GcResult:
+    def gc(self, drop_cache: bool = False, grace: float | None = None) -> GcResult:
+        """:func:`irpo_data.core.integrity.gc`; ``grace``: on object storage, the age in seconds
+        an unreferenced object must reach to be deleted (default seven days)."""
         from irpo_data.core.integrity import gc
 
-        return gc(self, drop_cache=drop_cache)
+        return gc(self, drop_cache=drop_cache, grace=grace)
 
     def sql(self, query: str, limits: QueryLimits | None = None, warn=None) -> pa.Table:
         """``query`` (one SELECT) over the store's views, within ``limits`` (default 60 s and

@@ -240,10 +240,22 @@ def new_run(store, config: CycleConfig) -> str:
     folder = store.root / "runs"
     folder.mkdir(exist_ok=True)
     with fsutil.file_lock(store.root / "lock"):
-        run_id = next_run_id(folder)
-        _write(store, {"id": run_id, "config": asdict(config), "status": "running",
-                       "created": now(), "steps": []})
-    return run_id
+        return _new_run(store, {"config": asdict(config), "status": "running", "created": now(),
+                                "steps": []})
+
+
+def _new_run(store, record: dict[str, Any]) -> str:
+    """Record the next ``run-N``; on object storage ``runs/run-N.json`` is created there
+    create-only, and a number that another writer took is followed by the next free one."""
+    from irpo_data.core.storage.base import AlreadyExists
+
+    while True:
+        run_id = next_run_id(store.root / "runs")
+        try:
+            _write(store, {"id": run_id, **record}, new=True)
+            return run_id
+        except AlreadyExists:
+            store.remote.pull(["runs/"], locked=True)  # its record replaces ours in the cache
 
 
 def load_run(store, run_id: str) -> dict[str, Any]:
@@ -270,9 +282,13 @@ def load_run(store, run_id: str) -> dict[str, Any]:
     return run
 
 
-def _write(store, run: dict[str, Any]) -> None:
+def _write(store, run: dict[str, Any], new: bool = False) -> None:
+    """The run's record, in the store (on object storage: created there, or replaced only if no
+    other writer changed it since this process read it)."""
     path = store.root / "runs" / f"{run['id']}.json"
     fsutil.write_atomic(path, json.dumps(run, indent=2, default=str).encode())
+    if getattr(store, "remote", None) is not None:
+        store.remote.put_record(f"runs/{run['id']}.json", path, create=new)
 
 
 def resume(store, run_id: str, notify: Notify | None = None,

@@ -70,7 +70,7 @@ def html_report(store, ref: str, out: str | os.PathLike) -> Path:
         parts = _node_parts(store, target, records, folder)
         title = f"{kind} {_label(store, target)}"
     sections = [s for s in parts if s is not None]
-    intro = (f'<p class="note">Store <code>{page.esc(store.root)}</code>. Every figure below '
+    intro = (f'<p class="note">Store <code>{page.esc(store.location)}</code>. Every figure below '
              "is a PNG in this folder; the page fetches nothing else.</p>")
     text = page.render(title, sections, intro)
     for name in FIGURES:  # a figure an earlier page of this folder had, and this one has not

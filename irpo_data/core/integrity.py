@@ -29,6 +29,7 @@ import pyarrow.parquet as pq
 from irpo_data.base import fsutil
 from irpo_data.base.errors import IntegrityError
 from irpo_data.core.manifest import ManifestDamaged, is_id, read_manifest
+from irpo_data.core.remote import DEFAULT_GRACE
 
 if TYPE_CHECKING:
     from irpo_data.core.store import StoreCore
@@ -158,6 +159,9 @@ def verify(store: StoreCore) -> VerifyReport:
     report.problems += [f"{rel}: skipped, {why}" for rel, why in
                         getattr(store, "card_problems", {}).items()]
     report.leftovers = [_rel(store, p) for p in _unreferenced(store, live, drop_cache=False)]
+    if store.remote is not None:  # on object storage: the objects no name reaches, too
+        report.leftovers += [f"{store.remote.url}/{i.key}" for i in store.remote.unreferenced(
+            live.versions, live.segments, live.policies)]
     return report
 
 
@@ -179,10 +183,18 @@ def _check_cache(store: StoreCore, seg: str, report: VerifyReport) -> None:
         _note(report, _rel(store, cache), store.checks.problem(cache, str(own), full=True), hint)
 
 
-def gc(store: StoreCore, drop_cache: bool = False) -> GcResult:
+def gc(store: StoreCore, drop_cache: bool = False, grace: float | None = None) -> GcResult:
     """Remove temporary files, unnamed versions and policies, segments no named version uses,
     and Arrow copies and stamps without a live segment (all derived files with ``drop_cache``).
-    Refuses, removing nothing, while any ref, manifest or episodes table is unreadable."""
+    Refuses, removing nothing, while any ref, manifest or episodes table is unreadable.
+
+    On object storage the same is done in the local cache, and in the store the unreferenced
+    objects older than ``grace`` seconds (default :data:`~irpo_data.core.remote.DEFAULT_GRACE`)
+    are deleted and the multipart uploads begun before then aborted: a writer on another
+    machine holds no lock here, and the grace keeps what it is about to name. (A local store's
+    writers hold its lock instead; ``grace`` is not used there.)"""
+    if store.remote is not None:
+        store.remote.pull()  # the names as they are now, everywhere
     with fsutil.file_lock(store.root / "gc.lock"), fsutil.file_lock(store.root / "lock"):
         live = _live(store, hash_files=False)
         if live.damage:
@@ -195,6 +207,10 @@ def gc(store: StoreCore, drop_cache: bool = False) -> GcResult:
             _remove(path)
             result.removed.append(_rel(store, path))
         result.moved = _set_aside(store)
+        if store.remote is not None:
+            result.removed += store.remote.collect(
+                live.versions, live.segments, live.policies,
+                DEFAULT_GRACE if grace is None else grace)
         return result
 
 

@@ -32,6 +32,7 @@ from irpo_data.base.errors import (
 )
 from irpo_data.core.manifest import PLAIN_FILE, code_version, is_id, now
 from irpo_data.core.refs import RefScan, RefTable
+from irpo_data.core.remote import Remote
 from irpo_data.core.segments import FileChecks, corrupted
 
 VOLATILE = ("id", "name", "created", "code_version")
@@ -65,14 +66,16 @@ class PolicyRecord:
 class PolicyRegistry:
     """The policies of the store at ``store_root``, whose files ``checks`` checks."""
 
-    def __init__(self, store_root: Path, checks: FileChecks):
+    def __init__(self, store_root: Path, checks: FileChecks, remote: Remote | None = None):
         self.store_root = Path(store_root)
         self.checks = checks
+        self.remote = remote  # a store on object storage: a policy goes there before its name
         self.root = self.store_root / "policies"
         self.refs_dir = self.store_root / "refs" / "policies"
         self.refs_table = RefTable(
             self.refs_dir, "policy", self._has_policy, lock=self.store_root / "lock",
-            where=str(self.store_root), not_found=PolicyNotFound, ambiguous=AmbiguousPolicy)
+            where=remote.url if remote is not None else str(self.store_root),
+            not_found=PolicyNotFound, ambiguous=AmbiguousPolicy, remote=remote)
 
     def _has_policy(self, pid: str) -> bool:
         return os.path.isfile(self.root / pid / "card.json")
@@ -149,6 +152,8 @@ class PolicyRegistry:
         full = {"id": pid, "name": name, **core, "created": now(),
                 "code_version": code_version()}
         (staged / "card.json").write_text(json.dumps(full, indent=2, sort_keys=True, default=str))
+        if self.remote is not None:  # whole on the store before it is named, card last
+            self.remote.publish_policy(staged, pid)
         self.refs_dir.mkdir(parents=True, exist_ok=True)
         final = self.root / pid
         with fsutil.file_lock(self.store_root / "lock"):
@@ -170,7 +175,11 @@ class PolicyRegistry:
             if taken is not None:
                 raise NameExists(f"{taken}; the policy is kept as {pid}: name it with "
                                  f"`irpo-data tag {pid} NAME`")
-            fsutil.write_atomic(self.refs_dir / name, pid.encode())
+            try:
+                self.refs_table.name_locked(name, pid, self.refs_table.scan())
+            except NameExists as e:  # taken on object storage by another writer meanwhile
+                raise NameExists(f"{e}; the policy is kept as {pid}: name it with "
+                                 f"`irpo-data tag {pid} NAME`") from None
         return self.get(name)  # the same weights and card trained again: one policy, two names
 
     def _intact(self, pid: str) -> bool:

@@ -43,6 +43,8 @@ def record_eval(store: StoreCore, *, policy: str, task: str, goals: str, seed: i
     if not (folder / f"{eid}.json").is_file():
         fsutil.write_atomic(folder / f"{eid}.json",
                             json.dumps(record, indent=2, sort_keys=True, default=str).encode())
+    if store.remote is not None and not store.remote.has(f"evals/{eid}.json"):
+        store.remote.keep(f"evals/{eid}.json", folder / f"{eid}.json")
     return record
 
 
@@ -189,7 +191,7 @@ def runs(store: StoreCore) -> list[dict[str, Any]]:
             "task": config.get("task"),
             "iterations": config.get("iterations"), "steps_done": len(run.get("steps") or []),
             "created": run.get("created"),
-            "resume": (f"irpo-data cycle --resume {run_id} --store {store.root}"
+            "resume": (f"irpo-data cycle --resume {run_id} --store {store.location}"
                        if status == "running" else None),
         })
     return out

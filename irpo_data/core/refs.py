@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +30,7 @@ from irpo_data.base.errors import (
     RunNotFound,
 )
 from irpo_data.core.manifest import is_id
+from irpo_data.core.remote import RefTaken, Remote
 
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_.\-]{0,63}")
 AUTO_NAME = re.compile(r"v(\d+)")
@@ -95,10 +96,11 @@ class RefTable:
 
     def __init__(self, folder: Path, kind: str, exists: Callable[[str], bool], *, lock: Path,
                  where: str, not_found: type[NotFound], ambiguous: type[Ambiguous],
-                 id_rule: Callable[[object], bool] = is_id):
+                 id_rule: Callable[[object], bool] = is_id, remote: Remote | None = None):
         self.folder, self.kind, self.exists, self.lock = Path(folder), kind, exists, lock
         self.where, self.not_found, self.ambiguous = where, not_found, ambiguous
         self.id_rule = id_rule  # what a ref of this table may hold: a 64-hex id, or run-N
+        self.remote = remote  # a store on object storage: its refs are created there first
 
     # -- reading --------------------------------------------------------------------------------
 
@@ -190,13 +192,41 @@ class RefTable:
         """Name ``target`` ``name`` (the next ``vN`` if None); returns the name. Held under the
         store's naming lock, so two writers never take one name."""
         with fsutil.file_lock(self.lock):
-            scan = self.scan()
-            if name is None:
-                name, auto = self.next_auto_name(scan), True
-            self.check_new(name, scan, auto=auto)
-            self.folder.mkdir(parents=True, exist_ok=True)
-            fsutil.write_atomic(self.folder / name, target.encode())
-        return name
+            return self.name_locked(name, target, self.scan(), auto=auto)
+
+    def name_locked(self, name: str | None, target: str, scan: RefScan, auto: bool = False
+                    ) -> str:
+        """Under the naming lock (held by the caller, who read ``scan`` under it): name
+        ``target`` ``name``, else the next ``vN``; returns the name. On object storage the ref
+        is created there first, create-only: an automatic name that another writer took
+        meanwhile is followed by the next free one, a chosen one is :class:`NameExists`."""
+        tried: list[str] = []
+        while True:
+            chosen = name if name is not None else self.next_auto_name(scan, tried)
+            self.check_new(chosen, scan, auto=auto or name is None)
+            try:
+                self._write(chosen, target)
+                return chosen
+            except RefTaken:
+                if name is not None:
+                    raise
+                tried.append(chosen)
+                scan = self._reread()
+
+    def _write(self, name: str, target: str) -> None:
+        if self.remote is not None:
+            self.remote.claim(self._key(name), target)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fsutil.write_atomic(self.folder / name, target.encode())
+
+    def _key(self, name: str) -> str:
+        return f"{self.folder.relative_to(self.remote.root).as_posix()}/{name}"
+
+    def _reread(self) -> RefScan:
+        """The refs read again, from object storage first (another writer named something)."""
+        if self.remote is not None:
+            self.remote.pull([self._key("")], locked=True)
+        return self.scan()
 
     def remove(self, name: str, last_name_matters: bool = True) -> str:
         """Remove the tag ``name``; refuses a v-name and (``last_name_matters``) an object's
@@ -214,13 +244,16 @@ class RefTable:
                                       "tag it first, or gc would delete it")
             else:
                 target = ""
+            if self.remote is not None:
+                self.remote.release(self._key(name))
             os.unlink(self.folder / name)
             fsutil.fsync_dir(self.folder)
         return target
 
-    def next_auto_name(self, scan: RefScan | None = None) -> str:
+    def next_auto_name(self, scan: RefScan | None = None, taken: Sequence[str] = ()) -> str:
+        """One past the highest ``vN`` of ``scan`` and of ``taken`` (names lost to others)."""
         scan = self.scan() if scan is None else scan
-        numbers = [int(m.group(1)) for n in (*scan.names, *scan.damaged)
+        numbers = [int(m.group(1)) for n in (*scan.names, *scan.damaged, *taken)
                    if (m := AUTO_NAME.fullmatch(n))]
         return f"v{max(numbers, default=0) + 1}"
 

@@ -179,10 +179,11 @@ class Remote:
         with contextlib.suppress(AlreadyExists):  # another writer made it at the same moment
             self.storage.put_new("store.json", json.dumps({"format": FORMAT}).encode())
 
-    def pull(self, prefixes: Iterable[str] | None = None) -> None:
+    def pull(self, prefixes: Iterable[str] | None = None, locked: bool = False) -> None:
         """List the store (or only the keys under ``prefixes``) and bring the cache's small
         files up to date: refs, the manifests and policies they name, runs, evaluations and
-        cards. A local ref that the store no longer has is removed."""
+        cards. A local ref that the store no longer has is removed. ``locked``: the caller
+        holds the cache's naming lock already."""
         if prefixes is None:
             listing = {i.key: i for i in self.storage.list() if _plain(i.key)}
             if "store.json" not in listing:
@@ -196,7 +197,7 @@ class Remote:
                 self.listing.update({i.key: i for i in self.storage.list(prefix)
                                      if _plain(i.key)})
         self._make_folders()
-        with fsutil.file_lock(self.root / "lock"):
+        with contextlib.nullcontext() if locked else fsutil.file_lock(self.root / "lock"):
             if prefixes is None:
                 self._mirror("store.json")
                 self._check_format()
@@ -351,6 +352,11 @@ class Remote:
         try:
             for key, path in files:
                 info = self.listing.get(key)
+                if not path.is_file():  # a file this cache never read: the store must hold it
+                    if info is None and self._head(key) is None:
+                        raise StorageError(f"{key} is neither in this cache nor in {self.url}; "
+                                           "nothing was named")
+                    continue
                 if info is None:
                     try:
                         info = self.storage.put_new(key, path)
@@ -386,6 +392,22 @@ class Remote:
         names = sorted(p.name for p in folder.iterdir() if p.name != "card.json")
         self.publish([*((f"policies/{pid}/{n}", folder / n) for n in names),
                       (f"policies/{pid}/card.json", folder / "card.json")])
+
+    def keep(self, key: str, path: Path, what: str | None = None) -> None:
+        """Create ``key`` from the cache file ``path``, create-only: one already there is done,
+        unless ``what`` names a record that must hold the same bytes (a card): then one clear
+        error, and nothing is replaced."""
+        self.check_safe()
+        try:
+            info = self.storage.put_new(key, path)
+        except AlreadyExists:
+            if what is not None and self.storage.get(key) != path.read_bytes():
+                raise InvalidData(f"{what} was kept in {self.url} by another writer, with other "
+                                  "content; nothing was replaced") from None
+            info = self.storage.head(key)
+        self.listing[key] = info
+        self.index.set(key, info.etag)
+        self.index.flush()
 
     def claim(self, key: str, target: str) -> None:
         """Create the ref ``key`` naming ``target``; :class:`RefTaken` when another writer

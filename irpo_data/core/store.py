@@ -51,6 +51,7 @@ from irpo_data.base.lazy import LazyModule
 from irpo_data.core.manifest import FORMAT, ManifestDamaged, build, grid_meta, is_id, read_manifest
 from irpo_data.core.policies import PolicyRegistry
 from irpo_data.core.refs import RefScan, RefTable, is_run_id, known, merged_index
+from irpo_data.core.remote import MARKER, Remote, RemoteChecks
 from irpo_data.core.segments import FileChecks, Segments, corrupted
 from irpo_data.core.version import Version
 from irpo_data.task.card import (
@@ -99,6 +100,9 @@ def check_store_folder(path: str | os.PathLike | None = None) -> Path:
     """The root of an existing store of this format, else one clear :class:`StoreNotFound`."""
     root = resolve_store_path(path)
     meta = root / "store.json"
+    if (root / MARKER).is_file():
+        raise StoreNotFound(f"{root} is the local cache of a store on object storage, not a store "
+                            f"of its own; open the store by its URL ({_cached_url(root)})")
     if not meta.is_file():
         raise StoreNotFound(
             f"{root} is not an irpo-data store (no store.json); run `irpo-data init --store {root}`"
@@ -110,6 +114,13 @@ def check_store_folder(path: str | os.PathLike | None = None) -> Path:
     if fmt != FORMAT:
         raise StoreNotFound(f"{root} has store format {fmt}; this irpo-data reads format {FORMAT}")
     return root
+
+
+def _cached_url(root: Path) -> str:
+    try:
+        return str(fsutil.parse_json((root / MARKER).read_bytes())["url"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "named in its remote.json"
 
 
 def write_episodes(episodes: pa.Table, path: Path) -> None:
@@ -143,25 +154,30 @@ class BrokenVersion:
 class StoreCore:
     """One store's folders: its names, versions, segments, policies and commits."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, remote: Remote | None = None):
         self.root = Path(root)
-        self.checks = FileChecks(self.root)
+        self.remote = remote
+        """The store on object storage whose cache ``root`` is (None: a local store)."""
+        self.location = remote.url if remote is not None else str(self.root)
+        """Where the store is, as users name it: its folder, or its URL."""
+        self.checks = FileChecks(self.root) if remote is None else RemoteChecks(self.root, remote)
         self.segments = Segments(self.root, self.checks, self.writing, self.segment_users)
         self.version_refs = RefTable(
             self.root / "refs", "version", self._has_version, lock=self.root / "lock",
-            where=str(self.root), not_found=VersionNotFound, ambiguous=AmbiguousVersion)
+            where=self.location, not_found=VersionNotFound, ambiguous=AmbiguousVersion,
+            remote=remote)
         self.run_refs = RefTable(
             self.root / "refs" / "runs", "run",
             lambda rid: os.path.isfile(self.root / "runs" / f"{rid}.json"),
-            lock=self.root / "lock", where=str(self.root), not_found=RunNotFound,
-            ambiguous=Ambiguous, id_rule=is_run_id)
+            lock=self.root / "lock", where=self.location, not_found=RunNotFound,
+            ambiguous=Ambiguous, id_rule=is_run_id, remote=remote)
 
         self.card_problems = use_cards_in(self.root / "cards")
         """The store's own cards that did not load (``cards/<file>`` -> why): skipped,
         named by ``verify``, moved aside by ``gc``."""
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({str(self.root)!r})"
+        return f"{type(self).__name__}({self.location!r})"
 
     # -- names and lookup -------------------------------------------------------------------
 
@@ -322,6 +338,8 @@ class StoreCore:
                 return
             folder.mkdir(exist_ok=True)
             fsutil.write_atomic(target, text)
+            if self.remote is not None:
+                self.remote.keep(f"cards/{card.name}.toml", target, what=f"card {card.name!r}")
 
     # -- writing ----------------------------------------------------------------------------
 
@@ -334,7 +352,10 @@ class StoreCore:
     def check_writable(self) -> None:
         """Refuse, in one line and before any work, a store this process cannot write (a
         read-only mount, folders without write permission): a probe file is made and removed in
-        each folder that a commit writes."""
+        each folder that a commit writes; on object storage, the server's refusal of a second
+        create-only put too (:meth:`irpo_data.core.remote.Remote.check_safe`)."""
+        if self.remote is not None:
+            self.remote.check_safe()
         for sub in ("segments", "versions", "refs", "policies"):
             folder = self.root / sub
             probe = fsutil.tmp_path(folder)
@@ -437,6 +458,8 @@ class StoreCore:
             manifest = build(core)
             vid = manifest["id"]
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
+            if self.remote is not None:  # whole on the store before it is named, manifest last
+                self.remote.publish_version(tmp, vid, segments, core["files"])
             with fsutil.file_lock(self.root / "lock"):
                 reused = self._publish(tmp, vid, core)
                 scan = self.version_refs.scan()
@@ -482,18 +505,25 @@ class StoreCore:
 
     def _name(self, name: str | None, vid: str, scan: RefScan) -> None:
         """Under the naming lock (held by the caller, who read ``scan`` under it): ``name``,
-        else the next v-name."""
-        if name is None:
-            name = self.version_refs.next_auto_name(scan)
-            self.version_refs.check_new(name, scan, auto=True)
-        else:
-            self.version_refs.check_new(name, scan)
-        self.root.joinpath("refs").mkdir(exist_ok=True)
-        fsutil.write_atomic(self.root / "refs" / name, vid.encode())
+        else the next v-name (:meth:`RefTable.name_locked`)."""
+        self.version_refs.name_locked(name, vid, scan)
+
+    def _published(self, kind: str, target: str) -> None:
+        """On object storage, the objects of the version or policy ``target`` whole there (and
+        young enough for gc's grace) before a name is given to it."""
+        if self.remote is None:
+            return
+        if kind == "version":
+            manifest = self.get(target).manifest
+            self.remote.publish_version(self.root / "versions" / target, target,
+                                        manifest["segments"], manifest["files"])
+        elif kind == "policy" and (self.root / "policies" / target / "card.json").is_file():
+            self.remote.publish_policy(self.root / "policies" / target, target)
 
     def tag(self, ref: str | Version, name: str) -> Version:
         """Give version ``ref`` another name. Names are never moved."""
         vid = self.resolve(ref)
+        self._published("version", vid)
         self.version_refs.create(name, vid)
         return self.get(vid)
 
@@ -501,6 +531,7 @@ class StoreCore:
         """Name whatever ``ref`` names (:meth:`find`): a version, a policy or a run; returns
         (kind, id)."""
         kind, target = self.find(ref)
+        self._published(kind, target)
         dict(self.ref_tables())[kind].create(name, target)
         return kind, target
 
@@ -528,4 +559,4 @@ class StoreCore:
     @property
     def policies(self) -> PolicyRegistry:
         """The store's policies (:class:`irpo_data.core.policies.PolicyRegistry`)."""
-        return PolicyRegistry(self.root, self.checks)
+        return PolicyRegistry(self.root, self.checks, self.remote)
