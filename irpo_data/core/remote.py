@@ -70,9 +70,6 @@ CONTENT_FOLDERS = ("segments", "versions", "policies")
 STORE_FOLDERS = ("segments", "versions", "refs", "refs/policies", "refs/runs", "policies", "runs",
                  "evals", "cards", "cache")
 
-_SAFE: set[str] = set()
-"""The storages this process has probed and found safe (the probe runs once per process)."""
-
 
 class RefTaken(NameExists):
     """A create-only ref lost to another writer; ``holder`` is the id the ref names."""
@@ -161,6 +158,7 @@ class Remote:
         self.root = self.folder / "store"
         self.index = _Index(self.folder / "index.json")
         self.listing: dict[str, ObjectInfo] = {}
+        self._safe = False  # probed: the server refuses a second create-only put
 
     def __repr__(self) -> str:
         return f"Remote({self.url!r}, cache={str(self.folder)!r})"
@@ -317,6 +315,13 @@ class Remote:
         self.listing[key] = info
         return info
 
+    def changed(self, key: str) -> bool:
+        """Whether the object at ``key`` is now another than the one the cache holds (asked of
+        the store itself, not of the listing: for a copy that failed its check)."""
+        self.listing.pop(key, None)
+        info = self._head(key)
+        return info is not None and info.etag != self.index.get(key)
+
     def has(self, key: str) -> bool:
         return key in self.listing or self._head(key) is not None
 
@@ -325,9 +330,8 @@ class Remote:
     def check_safe(self) -> None:
         """Refuse to write to a server that accepts a second create-only put of one key (it
         ignores ``If-None-Match``): names and commits without locks rest on that refusal.
-        Checked once per process and storage, before its first write."""
-        where = self.url + " " + str(getattr(self.storage, "endpoint", ""))
-        if where in _SAFE:
+        Checked once per opening of the store, before its first write."""
+        if self._safe:
             return
         key = f"{PROBE}/{uuid.uuid4().hex}"
         self.storage.put_new(key, b"first")
@@ -342,7 +346,7 @@ class Remote:
             raise UnsafeStorage(f"{self.url} accepted a second create-only put of one key (it "
                                 "ignores If-None-Match), so two writers could take one name: "
                                 "refusing to write; use a server with conditional writes")
-        _SAFE.add(where)
+        self._safe = True
 
     def publish(self, files: Iterable[tuple[str, Path]]) -> None:
         """Create each key from its local file, in the order given, create-only: a key that is
@@ -520,6 +524,9 @@ class RemoteChecks(FileChecks):
         if known_only and not os.path.lexists(path) and self.remote.has(key):
             return None  # in the store, read (and checked) when first needed
         local = super().problem(path, sha, full, known_only)
+        if local is not None and not os.path.islink(path) and self.remote.changed(key):
+            self.remote.ensure(key)  # replaced in the store since it was listed (repaired)
+            local = super().problem(path, sha, full, known_only)
         return local if local is not None or not full else why
 
 
