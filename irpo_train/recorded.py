@@ -120,7 +120,7 @@ def read_node(store, node_id: str, index: dict[str, list[str]], child: str | Non
         return Recorded(kind, node_id, record, tuple(index.get(node_id, ())), digest == node_id,
                         goal_set)
     whose = f" (an input of {child[:12]}…)" if child else ""
-    raise NotFound(f"{node_id[:12]}…{whose} is neither a version nor a policy of {store.root}: "
+    raise NotFound(f"{node_id[:12]}…{whose} is neither a version nor a policy of {store.location}: "
                    "its lineage cannot be rebuilt")
 
 

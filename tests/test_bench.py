@@ -75,6 +75,7 @@ QUICK = {
                    "--repeat", "1"), "Minari's reading"),
     "demonstrators.py": (("--cells", "2",), "success"),
     "rollout.py": (("--goals", "2",), "x raw"),
+    "s3_store.py": (("--scale", "0.002", "--million-episodes", "20"), "the local speed"),
 }
 
 

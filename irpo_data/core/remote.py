@@ -64,6 +64,9 @@ PROBE = ".irpo-probe"
 MARKER = "remote.json"
 """In a cache's store folder: the URL it is the cache of (it is not a store of its own)."""
 
+_SAFE: set[tuple[str, str, str]] = set()
+"""The servers this process probed and found safe: (backend, URL, endpoint)."""
+
 REF_FOLDERS = ("refs", "refs/policies", "refs/runs")
 RECORD_FOLDERS = ("runs", "evals", "cards")
 CONTENT_FOLDERS = ("segments", "versions", "policies")
@@ -158,7 +161,6 @@ class Remote:
         self.root = self.folder / "store"
         self.index = _Index(self.folder / "index.json")
         self.listing: dict[str, ObjectInfo] = {}
-        self._safe = False  # probed: the server refuses a second create-only put
 
     def __repr__(self) -> str:
         return f"Remote({self.url!r}, cache={str(self.folder)!r})"
@@ -330,8 +332,10 @@ class Remote:
     def check_safe(self) -> None:
         """Refuse to write to a server that accepts a second create-only put of one key (it
         ignores ``If-None-Match``): names and commits without locks rest on that refusal.
-        Checked once per opening of the store, before its first write."""
-        if self._safe:
+        Checked once per process and server, before its first write."""
+        server = (type(self.storage).__qualname__, self.url,
+                  str(getattr(self.storage, "endpoint", "")))
+        if server in _SAFE:
             return
         key = f"{PROBE}/{uuid.uuid4().hex}"
         self.storage.put_new(key, b"first")
@@ -346,7 +350,7 @@ class Remote:
             raise UnsafeStorage(f"{self.url} accepted a second create-only put of one key (it "
                                 "ignores If-None-Match), so two writers could take one name: "
                                 "refusing to write; use a server with conditional writes")
-        self._safe = True
+        _SAFE.add(server)
 
     def publish(self, files: Iterable[tuple[str, Path]]) -> None:
         """Create each key from its local file, in the order given, create-only: a key that is

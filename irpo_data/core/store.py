@@ -240,7 +240,7 @@ class StoreCore:
                 scans.append(scan)
         listed = "; ".join(f"{kind}: {known(scan)}" for kind, scan
                            in zip(("versions", "policies", "runs"), scans, strict=True))
-        raise NotFound(f"no version, policy or run {ref!r} in {self.root}; known {listed}")
+        raise NotFound(f"no version, policy or run {ref!r} in {self.location}; known {listed}")
 
     def get(self, ref: str | Version) -> Version:
         scan = self.version_refs.scan()  # read once: for the id and for its names
@@ -328,7 +328,7 @@ class StoreCore:
         return load_task(card.name)
 
     def _keep_card(self, card: TaskCard, text: bytes) -> None:
-        card = add_card(card, f"store {self.root}")  # refuses a clash before writing
+        card = add_card(card, f"store {self.location}")  # refuses a clash before writing
         folder = self.root / "cards"
         target = folder / f"{card.name}.toml"
         if folder.is_symlink():
@@ -542,7 +542,7 @@ class StoreCore:
             scan = table.scan()
             if name in scan.names or name in scan.damaged:
                 return kind, table.remove(name, last_name_matters=kind != "run")
-        raise NotFound(f"no tag {name!r} in {self.root}")
+        raise NotFound(f"no tag {name!r} in {self.location}")
 
     # -- the segments' Arrow copies -------------------------------------------------------------
 

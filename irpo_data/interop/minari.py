@@ -161,7 +161,7 @@ def import_minari(
         task = infer_task(env_id)
         params["task_inferred"] = task is not None
         if task is None and env_id:  # an env no card names: a card of its own, kept in the store
-            derived = add_card(derived_card(env_id), f"store {store.root}")
+            derived = add_card(derived_card(env_id), f"store {store.location}")
             task, params["task_derived"] = derived.name, True
     source_id = meta.get("dataset_id") or label
     version = store.ingest(episodes, task=task, op="import", params=params,

@@ -17,6 +17,7 @@ Every failure is one of the project's errors, in one line: an unreachable endpoi
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 import time
 from collections.abc import Iterator
@@ -218,14 +219,26 @@ class S3Storage(base.Storage):
             raise StorageError(f"{where}: {str(e).splitlines()[0][:200]}") from None
 
 
+SETTINGS = ("AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3", "AWS_ACCESS_KEY_ID",
+            "AWS_SECRET_ACCESS_KEY", "AWS_SESSION_TOKEN", "AWS_PROFILE", "AWS_REGION",
+            "AWS_DEFAULT_REGION", "AWS_MAX_ATTEMPTS", "AWS_RETRY_MODE", "AWS_CONFIG_FILE",
+            "AWS_SHARED_CREDENTIALS_FILE", "AWS_EC2_METADATA_DISABLED")
+"""The environment variables a client is made from: one client per process and settings."""
+_CLIENTS: dict[tuple, Any] = {}
+
+
 def make_client() -> Any:
     """An S3 client configured by the standard AWS settings, with short connect timeouts and
-    the standard retry mode (``AWS_MAX_ATTEMPTS`` sets the attempts)."""
-    import boto3
-    from botocore.config import Config
+    the standard retry mode (``AWS_MAX_ATTEMPTS`` sets the attempts). Made once per process and
+    settings (a client is thread-safe, and making one reads botocore's models: ~0.5 s)."""
+    key = tuple(os.environ.get(k) for k in SETTINGS)
+    if key not in _CLIENTS:
+        import boto3
+        from botocore.config import Config
 
-    config = Config(connect_timeout=5, read_timeout=60, retries={"mode": "standard"})
-    return boto3.session.Session().client("s3", config=config)
+        config = Config(connect_timeout=5, read_timeout=60, retries={"mode": "standard"})
+        _CLIENTS[key] = boto3.session.Session().client("s3", config=config)
+    return _CLIENTS[key]
 
 
 def _client_error() -> type[Exception]:
