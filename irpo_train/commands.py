@@ -23,7 +23,7 @@ CYCLE_FLAGS = (
     ("select_goals", "--select-goals"), ("log_std_floor", "--log-std-floor"),
     ("bc_epochs", "--bc-epochs"), ("goals", "--goals"), ("rollout_goals", "--rollout-goals"),
     ("rollout_steps", "--rollout-steps"), ("workers", "--workers"), ("seed", "--seed"),
-    ("device", "--device"), ("executor", "--executor"))
+    ("device", "--device"), ("executor", "--executor"), ("select_by", "--select-by"))
 """CycleConfig's fields and the ``cycle`` options that set them."""
 
 
@@ -136,7 +136,9 @@ def node_command(store, entry: dict[str, Any]) -> list[str]:
     if op == "import" and p.get("format") in ("d4rl", "minari", "parquet"):
         source = {"d4rl": p.get("file"), "minari": p.get("dataset"),
                   "parquet": p.get("folder")}[p["format"]]
-        return [command("import", p["format"], source, "--task", task, "--name", name)]
+        derived = p.get("task_derived") or p.get("task_inferred")  # the import finds it
+        return [command("import", p["format"], source, "--task", None if derived else task,
+                        "--name", name)]
     if op in ("demos", "rollout") and p.get("actor") in ("demonstrator", "policy"):
         ref = str(p.get("actor_ref", ""))
         who = (["demos", "--task", task, "--demonstrator", ref.split(":")[-1]]
@@ -185,6 +187,7 @@ def _train_command(store, entry: dict[str, Any], name: str | None, task: str | N
                      "--train-goals", card.get("train_goals"),
                      "--select-every", selection.get("every", 0),
                      "--select-goals", selection.get("select_goals"),
+                     "--select-by", selection.get("rank") if selection.get("every") else None,
                      "--log-std-floor", hp.get("log_std_floor"),
                      "--seed", card.get("seed", hp.get("seed")), "--name", name)]
     if selection and not selection.get("select_goals"):  # a card made before it was recorded

@@ -210,7 +210,9 @@ class Rebuilder:
                               train_goals=c.get("train_goals"),
                               select_every=int(selection.get("every", 0)) if select else 0,
                               select_goals=select or "sample:128",
-                              select_seed=selection.get("seed"), checkpoint_dir=folder,
+                              select_seed=selection.get("seed"),
+                              select_by=selection.get("rank") if select else None,
+                              checkpoint_dir=folder,
                               callback=self.reporter.ppo(f"PPO {rec.label}"),
                               log=_log_of(c), **hyper).id
 
@@ -228,8 +230,15 @@ def _log_of(card: dict[str, Any]) -> str | None:
 
 
 def _keep_cards(source, scratch) -> None:
-    """The task cards kept in ``source`` (``irpo-data card add``) kept in ``scratch`` too."""
-    folder = source.root / "cards"
-    if folder.is_dir():
+    """The task cards kept in ``source`` (``irpo-data card add``) kept in ``scratch`` too; a
+    card that an import derived from its dataset's env spec is left for that import's rebuild
+    to derive again (kept before it, the import would find it and record another op)."""
+    from irpo_data.task.card import is_derived, read_card
+
+    folder, bad = source.root / "cards", getattr(source, "card_problems", {})
+    if folder.is_dir() and not folder.is_symlink():
         for path in sorted(folder.glob("*.toml")):
-            scratch.add_card(path)
+            if f"cards/{path.name}" in bad:  # skipped in the source store: not rebuilt from
+                continue
+            if not is_derived(read_card(path, path.stem, follow_links=False)):
+                scratch.add_card(path)

@@ -44,7 +44,7 @@ from irpo_data.core.schema import OBJECT_DTYPES
 from irpo_data.interop.minari_frames import Patch, placeholder, put_frames
 from irpo_data.interop.minari_read import METADATA, Layout, read_episodes, read_metadata
 from irpo_data.interop.minari_spaces import is_encoded, is_nested, leaf_out, nest, space_spec
-from irpo_data.task.card import add_card, derived_card, list_tasks, load_task
+from irpo_data.task.card import add_card, derived_card, is_derived, known_cards, load_task
 
 if TYPE_CHECKING:
     from irpo_data.core.store import StoreCore
@@ -109,10 +109,13 @@ def env_id_of(meta: dict[str, Any]) -> str | None:
 
 def infer_task(env_id: str | None) -> str | None:
     """The task whose card's ``env_id`` is ``env_id`` (else the same id without its version
-    suffix, so HalfCheetah-v4 data finds the HalfCheetah-v5 card), or None."""
+    suffix, so HalfCheetah-v4 data finds the HalfCheetah-v5 card), or None. A card that an
+    import derived (:func:`irpo_data.task.card.is_derived`) is not a match: an import of its env
+    derives it again, so that what the import records does not depend on whether this process
+    has met that card before (a rebuild, another store opened)."""
     if not env_id:
         return None
-    cards = [load_task(name) for name in list_tasks()]
+    cards = [c for c in known_cards() if not is_derived(c)]
     for card in cards:
         if card.env_id == env_id:
             return card.name

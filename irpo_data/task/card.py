@@ -336,6 +336,14 @@ def derived_card(env_id: str) -> TaskCard:
                      "description": f"derived from the dataset's env spec {env_id}"})
 
 
+def is_derived(card: TaskCard) -> bool:
+    """Whether ``card`` is the one :func:`derived_card` makes of its env id."""
+    try:
+        return card.raw == derived_card(card.env_id).raw
+    except InvalidData:
+        return False
+
+
 def card_text(card: TaskCard) -> str:
     """The TOML of a card of plain keys (what :func:`derived_card` makes)."""
     lines = []

@@ -213,3 +213,70 @@ def test_a_ppo_card_from_before_two_settings_rebuilds_with_the_recipe_it_ran(cyc
     assert node.status == "differs"
     assert (node.field, node.rebuilt_value) in (("hyperparameters.fused_adam", True),
                                                ("hyperparameters.update_threads", 2))
+
+
+@pytest.fixture(scope="module")
+def by_success(tmp_path_factory):
+    """A tiny cycle whose checkpoint selection ranks by success (Reach's card ranks by return)."""
+    store = irpo_data.init_store(tmp_path_factory.mktemp("by-success") / "store")
+    run = run_cycle(store, tiny(iterations=1, select_every=256, select_goals="sample:4",
+                                select_by="success"))
+    return store, run
+
+
+def test_a_cycle_that_selects_by_success_is_rebuilt_with_every_id(by_success):
+    store, run = by_success
+    star = store.policies.get(_outputs(run)["ppo"])
+    assert star.card["selection"]["rank"] == "success"
+    result = reproduce(store, run["id"])
+    assert [(n.op, n.status) for n in result.nodes if n.status != "same"] == []
+
+
+def test_the_commands_a_report_prints_make_the_same_ids_in_a_fresh_store(by_success, tmp_path):
+    import shlex
+
+    from typer.testing import CliRunner
+
+    from irpo_cli.app import app
+    from irpo_train.commands import run_commands
+
+    store, run = by_success
+    fresh = irpo_data.init_store(tmp_path / "fresh")
+    lines = [c for c in run_commands(store, run) if not c.startswith("#")]
+    assert "--select-by success" in lines[-2]
+    for line in lines[:-1]:  # the last one writes the report
+        words = shlex.split(line)[1:]
+        out = CliRunner().invoke(app, [*words, "--store", str(fresh.root)])
+        assert out.exit_code == 0, (line, out.output)
+    rebuilt = fresh.run("run-1")
+    assert _outputs(rebuilt) == _outputs(run)
+
+
+def test_a_boost_of_two_imports_with_derived_cards_is_rebuilt_and_remade(tmp_path, monkeypatch):
+    import shlex
+
+    from typer.testing import CliRunner
+
+    from irpo_cli.app import app
+    from irpo_data.task import card as cards
+    from irpo_train.commands import lineage_commands
+    from tests.irpo_data.interop.interop_factories import make_minari_dataset
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    store = irpo_data.init_store(tmp_path / "store")
+    made = [make_minari_dataset(tmp_path, 3, obs_dim=3, action_dim=1, seed=i,
+                                env_id="Pendulum-v1", dataset_id=f"test/pendulum{i}-v0",
+                                success=False) for i in (1, 2)]
+    a, b = (store.import_minari(str(m.path)) for m in made)
+    assert a.manifest["op"]["params"]["task_derived"] is True
+    boosted = store.boost(a, b, name="boosted")
+    result = reproduce(store, "boosted")
+    assert [(n.op, n.status) for n in result.nodes] == [
+        ("import", "same"), ("import", "same"), ("boost", "same")]
+    cards._ADDED.clear()  # a new process, a fresh store: no card of the task yet
+    fresh = irpo_data.init_store(tmp_path / "fresh")
+    for line in lineage_commands(store, boosted.id):
+        if not line.startswith("#"):
+            out = CliRunner().invoke(app, [*shlex.split(line)[1:], "--store", str(fresh.root)])
+            assert out.exit_code == 0, (line, out.output)
+    assert fresh.get("boosted").id == boosted.id
