@@ -12,7 +12,8 @@ episodes of ~282 steps, new 24,924 of ~125, as ``bench/boost.py`` makes them) an
   the store's opening (what a command pays: on S3 one listing), against the local store
   (target: at most 1.5x the local time);
 - a cold first read (an empty cache: the listing, the download, the checks, the Arrow copy)
-  printed beside the bare download of the same bytes with boto3.
+  printed beside the bare download of the same bytes with boto3, and beside the local store's
+  own first read (which makes the same Arrow copy).
 
 The server runs in its own process (``python -m moto.server``), so client and server do not
 share one interpreter.
@@ -32,10 +33,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from _timing import best_of  # bench/ is on sys.path when run as a script
 from boost import BASE_EPISODES, BASE_LENGTH, NEW_EPISODES, NEW_LENGTH, synthetic
 
 import irpo_data
+from irpo_data.core.segments import forget_checks
 from irpo_data.core.storage.s3 import S3Storage
 
 COLUMNS = ["obs", "action", "reward"]
@@ -86,6 +87,18 @@ def bare_download(storage: S3Storage, keys: list[str], folder: Path) -> float:
     return time.perf_counter() - t0
 
 
+def interleaved(local, remote, repeat: int = 7) -> tuple[float, float]:
+    """The best time of each of two calls, run in turn ``repeat`` times (a shared machine's
+    load then falls on both alike)."""
+    best = [float("inf"), float("inf")]
+    for _ in range(repeat):
+        for i, fn in enumerate((local, remote)):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best[0], best[1]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", type=float, default=1.0, help="of the attitude episode counts")
@@ -132,19 +145,29 @@ def run(work: Path, scale: float, million_episodes: int) -> None:
     keys = [f"versions/{million.id}/episodes.parquet",
             *(f"segments/{s}.parquet" for s in million.manifest["segments"])]
     nbytes = sum(storage.head(k).size for k in keys)
-    t0 = time.perf_counter()
-    cold = irpo_data.open_store(url)
-    cold.get("million").to_numpy(COLUMNS)
-    t_cold = time.perf_counter() - t0
-    t_bare = bare_download(storage, keys, work)
-    print(f"cold first read of the 1M steps ({nbytes / 1e6:.0f} MB): {t_cold:.2f} s "
-          f"(open, download, sha256, Arrow copy, to_numpy); bare download of the same bytes: "
-          f"{t_bare:.2f} s ({t_cold / t_bare:.2f}x)")
+    t_first, t_cold, t_bare = float("inf"), float("inf"), float("inf")
+    for _ in range(3):  # in turn, each from nothing: no Arrow copy, no stamps, no cache
+        shutil.rmtree(local.root / "cache")
+        forget_checks()
+        t0 = time.perf_counter()
+        local.get("million").to_numpy(COLUMNS)
+        t_first = min(t_first, time.perf_counter() - t0)
+        shutil.rmtree(work / "cache", ignore_errors=True)
+        forget_checks()
+        t0 = time.perf_counter()
+        irpo_data.open_store(url).get("million").to_numpy(COLUMNS)
+        t_cold = min(t_cold, time.perf_counter() - t0)
+        t_bare = min(t_bare, bare_download(storage, keys, work))
+    print(f"cold first read of the 1M steps ({nbytes / 1e6:.0f} MB): {t_cold:.2f} s (open, "
+          f"download, sha256, Arrow copy, to_numpy); bare download of the same bytes: "
+          f"{t_bare:.2f} s; the local store's first read (sha256, Arrow copy, to_numpy): "
+          f"{t_first:.2f} s -> the cold read costs the local first read + "
+          f"{(t_cold - t_first) / t_bare:.2f}x the bare download")
 
-    # to_numpy from a warm cache
+    # to_numpy from a warm cache, the two stores in turn
     remote = irpo_data.open_store(url)
-    t_local = best_of(lambda: local.get("million").to_numpy(COLUMNS), repeat=5)
-    t_s3 = best_of(lambda: remote.get("million").to_numpy(COLUMNS), repeat=5)
+    t_local, t_s3 = interleaved(lambda: local.get("million").to_numpy(COLUMNS),
+                                lambda: remote.get("million").to_numpy(COLUMNS))
     print(f"to_numpy of {steps['million']:,} steps, warm: local {t_local:.3f} s, S3 {t_s3:.3f} s"
           f" -> S3 at {t_local / t_s3:.2f}x the local speed (target >= 0.9x)")
 
@@ -158,8 +181,7 @@ def run(work: Path, scale: float, million_episodes: int) -> None:
         return irpo_data.open_store(where).boost("base", "new",
                                                  f=f"sql: -length - {next(shifts)}")
 
-    t_local = best_of(lambda: boost(local.root))
-    t_s3 = best_of(lambda: boost(url))
+    t_local, t_s3 = interleaved(lambda: boost(local.root), lambda: boost(url), repeat=3)
     print(f"boost base ↑ new ({steps['base']:,} + {steps['new']:,} steps): local {t_local:.2f} s,"
           f" S3 {t_s3:.2f} s -> {t_s3 / t_local:.2f}x the local time (target <= 1.5x)")
 
@@ -169,13 +191,13 @@ def run(work: Path, scale: float, million_episodes: int) -> None:
     assert remote_v.id == v.id
     for where in (local.root, url):  # both caches warm
         irpo_data.open_store(where).sql(SQL)
-    t_local = best_of(lambda: irpo_data.open_store(local.root).sql(SQL))
-    t_s3 = best_of(lambda: irpo_data.open_store(url).sql(SQL))
+    t_local, t_s3 = interleaved(lambda: irpo_data.open_store(local.root).sql(SQL),
+                                lambda: irpo_data.open_store(url).sql(SQL), repeat=5)
     print(f"sql over boosted.episodes ({len(v):,} episodes; {len(remote.list_versions())} "
           f"versions in the store): local {t_local:.2f} s, S3 {t_s3:.2f} s -> "
           f"{t_s3 / t_local:.2f}x the local time (target <= 1.5x)")
-    t_open_l = best_of(lambda: irpo_data.open_store(local.root).list_versions())
-    t_open_s = best_of(lambda: irpo_data.open_store(url).list_versions())
+    t_open_l, t_open_s = interleaved(lambda: irpo_data.open_store(local.root).list_versions(),
+                                     lambda: irpo_data.open_store(url).list_versions())
     print(f"open + list (what every command pays first): local {t_open_l * 1e3:.0f} ms, "
           f"S3 {t_open_s * 1e3:.0f} ms")
 

@@ -61,6 +61,8 @@ REFRESH_AGE = DEFAULT_GRACE / 2
 """A writer rewrites an object it reuses once it is older than this (gc then waits anew)."""
 PROBE = ".irpo-probe"
 """The folder of the keys that the unsafe-server probe writes (and removes)."""
+DURABLE_BYTES = 1 << 20
+"""Cache files smaller than this are fsynced when downloaded (refs, manifests, cards, runs)."""
 MARKER = "remote.json"
 """In a cache's store folder: the URL it is the cache of (it is not a store of its own)."""
 
@@ -264,12 +266,17 @@ class Remote:
 
     def download(self, key: str, path: Path) -> bool:
         """The object at ``key``, as it is, into the cache file ``path`` (through a temporary
-        file and a rename); False when the store has no such object."""
+        file and a rename; small files fsynced too, as a torn ref would be read as it is, while
+        a torn large file fails its sha256 and is fetched again); False when the store has no
+        such object."""
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = fsutil.tmp_path(path.parent)
         try:
             info = self.storage.get_to(key, tmp)
-            fsutil.publish(tmp, path)
+            if info.size < DURABLE_BYTES:
+                fsutil.publish(tmp, path)
+            else:
+                os.replace(tmp, path)
         except NoSuchObject:
             self.listing.pop(key, None)
             return False
@@ -316,13 +323,6 @@ class Remote:
             return None
         self.listing[key] = info
         return info
-
-    def changed(self, key: str) -> bool:
-        """Whether the object at ``key`` is now another than the one the cache holds (asked of
-        the store itself, not of the listing: for a copy that failed its check)."""
-        self.listing.pop(key, None)
-        info = self._head(key)
-        return info is not None and info.etag != self.index.get(key)
 
     def has(self, key: str) -> bool:
         return key in self.listing or self._head(key) is not None
@@ -518,6 +518,7 @@ class RemoteChecks(FileChecks):
     def __init__(self, root: Path, remote: Remote):
         super().__init__(root)
         self.remote = remote
+        self._fetched_again: set[str] = set()
 
     def problem(self, path: Path, sha: str, full: bool = False, known_only: bool = False
                 ) -> str | None:
@@ -528,8 +529,11 @@ class RemoteChecks(FileChecks):
         if known_only and not os.path.lexists(path) and self.remote.has(key):
             return None  # in the store, read (and checked) when first needed
         local = super().problem(path, sha, full, known_only)
-        if local is not None and not os.path.islink(path) and self.remote.changed(key):
-            self.remote.ensure(key)  # replaced in the store since it was listed (repaired)
+        if local is not None and os.path.lexists(path) and not os.path.islink(path) and \
+                key not in self._fetched_again and self.remote.has(key):
+            self._fetched_again.add(key)  # a torn copy, or an object repaired since: once
+            self.remote.download(key, path)
+            self.remote.index.flush()
             local = super().problem(path, sha, full, known_only)
         return local if local is not None or not full else why
 

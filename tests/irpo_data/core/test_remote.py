@@ -341,7 +341,22 @@ def test_a_damaged_object_is_refused_as_a_damaged_local_file(memory_url, tmp_pat
     assert "checksum mismatch" in str(from_remote.value)
     assert f"segments/{seg}.parquet: checksum mismatch" in reader.verify().problems
     storage.put_if_match(key, good, storage.head(key).etag)  # repaired in the store
-    assert reader.get(vr.id).to_numpy(["reward"])["reward"].shape == (7,)  # fetched again
+    again = machine(memory_url, tmp_path / "reader")  # the next command, on the same cache
+    assert again.get(vr.id).to_numpy(["reward"])["reward"].shape == (7,)  # fetched again
+
+
+def test_a_torn_copy_in_the_cache_is_fetched_again(memory_url, tmp_path):
+    v = reach_version(irpo_data.init_store(memory_url), [(0, 3), (1, 4)])
+    reader = machine(memory_url, tmp_path / "reader")
+    want = reader.get(v.id).to_numpy(["reward"])["reward"]
+    [seg] = v.manifest["segments"]
+    path = reader.segment_path(seg)
+    path.write_bytes(path.read_bytes()[:50])  # a copy cut short (a crash, a full disk)
+    for cached in (reader.root / "cache").glob(f"{seg}.arrow*"):
+        cached.unlink()
+    segments.forget_checks()
+    again = machine(memory_url, tmp_path / "reader")
+    assert np.array_equal(again.get(v.id).to_numpy(["reward"])["reward"], want)
 
 
 def test_a_damaged_manifest_is_named_as_locally(memory_url, tmp_path):
