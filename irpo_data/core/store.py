@@ -19,6 +19,10 @@ the version folder, then the ref, each under a temporary name, fsynced and renam
 exists for users once its ref does. Committing content that is already there returns the version
 that holds it and adds a name only when asked to.
 
+A store on object storage (``s3://bucket/prefix``) runs this same code on a local, verified
+cache of it (:mod:`irpo_data.core.remote`): each commit step above then also goes there, the
+objects create-only and the name last, as a create-only ref.
+
 Every method that takes a version accepts a name, a full id, an id prefix or a :class:`Version`.
 The operations (boost, sql, stats, …) take a :class:`StoreCore` as their argument;
 :class:`irpo_data.store.Store` is the front door that adds one method per operation.
