@@ -256,23 +256,18 @@ def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name,
                    for st in s.run(target).get("steps", [])], fmt, out)
         return
     entries = s.log_of(target)
+    from irpo_train.registry import summary
+
     if fmt != Format.table:
         emit_rows([{**e, "params": json.dumps(e["params"], default=str)} for e in entries],
                   fmt, out)
         return
     rows = [{"depth": e["depth"], "kind": e["kind"], "name": ", ".join(n for n in e["names"] if n),
-             "id": short(e["id"])[:8], "op": e["op"], "what": _summary(e["params"]),
+             "id": short(e["id"])[:8], "op": e["op"], "what": summary(e["op"], e["params"]),
              "parents": " ".join(_label(index, p) for p in e["parents"])} for e in entries]
     emit_rows(rows, fmt, out)
 
 
-SUMMARY_KEYS = ("problem", "f", "key", "added", "replaced", "kept", "format", "dataset", "goals",
-                "tried", "succeeded", "kl_coef", "kl_schedule", "total_timesteps", "epochs")
-
-
-def _summary(params: dict) -> str:
-    """The parameters of an operation that say what it did, on one short line."""
-    return " ".join(f"{k}={params[k]}" for k in SUMMARY_KEYS if params.get(k) is not None)
 
 
 @app.command()

@@ -129,34 +129,14 @@ def _name(entry: dict[str, Any]) -> str | None:
 
 
 def node_command(store, entry: dict[str, Any]) -> list[str]:
-    """The command that made one lineage node, as its op's recorded parameters give it."""
-    p = entry.get("params") or {}
-    op, name = entry.get("op"), _name(entry)
-    task = _task(store, entry)
-    if op == "import" and p.get("format") in ("d4rl", "minari", "parquet"):
-        source = {"d4rl": p.get("file"), "minari": p.get("dataset"),
-                  "parquet": p.get("folder")}[p["format"]]
-        derived = p.get("task_derived") or p.get("task_inferred")  # the import finds it
-        return [command("import", p["format"], source, "--task", None if derived else task,
-                        "--name", name)]
-    if op in ("demos", "rollout") and p.get("actor") in ("demonstrator", "policy"):
-        ref = str(p.get("actor_ref", ""))
-        who = (["demos", "--task", task, "--demonstrator", ref.split(":")[-1]]
-               if p["actor"] == "demonstrator" else ["rollout", "--policy", ref.split(":")[-1]])
-        return [command(*who, "--goals", p.get("goals"), "--keep", p.get("keep"),
-                        "--seed", p.get("seed"), "--name", name)]
-    if op == "boost":
-        return [command("boost", p.get("base"), p.get("new"), "--f", p.get("f"),
-                        "--key", p.get("key"), "--name", name)]
-    if op == "filter":
-        return [command("filter", p.get("source"), "--where", p.get("where"),
-                        "--order-by", p.get("order_by"), "--limit", p.get("limit"),
-                        "--name", name)]
-    if op == "relabel":
-        return [command("relabel", p.get("play"), "--task", task, "--name", name)]
-    if entry["kind"] == "policy" and op in ("bc", "kl_ppo"):
-        return _train_command(store, entry, name, task)
-    return [f"# no command makes this op ({op}); its recorded parameters: {p}"]
+    """The command that made one lineage node: its op's entry in
+    :data:`irpo_train.registry.OPS`, from the node's recorded parameters."""
+    from irpo_train.registry import OPS, no_command
+
+    op = OPS.get(entry.get("op") or "")
+    if op is None or op.kind != entry.get("kind"):
+        return no_command(entry)
+    return op.command(store, entry, _name(entry), _task(store, entry))
 
 
 def _task(store, entry: dict[str, Any]) -> str | None:
@@ -165,32 +145,3 @@ def _task(store, entry: dict[str, Any]) -> str | None:
     if entry["kind"] == "policy":
         return store.policies.get(entry["id"]).task
     return None
-
-
-def _train_command(store, entry: dict[str, Any], name: str | None, task: str | None
-                   ) -> list[str]:
-    card = store.policies.get(entry["id"]).card
-    hp = card.get("hyperparameters") or {}
-    if card.get("algo") == "bc":
-        return [command("train", "bc", "--dataset", card.get("dataset"), "--task", task,
-                        "--epochs", hp.get("epochs"), "--seed", card.get("seed", hp.get("seed")),
-                        "--name", name)]
-    selection = card.get("selection") or {}
-    lines = [command("train", "ppo", "--init", card.get("init"), "--task", task,
-                     "--preset", card.get("preset"), "--lambda", hp.get("kl_coef"),
-                     "--kl-reduction", hp.get("kl_reduction"),
-                     "--kl-schedule", hp.get("kl_schedule"),
-                     "--steps", hp.get("total_timesteps"),
-                     "--value-warmup", hp.get("value_warmup_steps"),
-                     "--lr", hp.get("learning_rate"), "--envs", hp.get("n_envs"),
-                     "--env-processes", hp.get("env_processes"),
-                     "--train-goals", card.get("train_goals"),
-                     "--select-every", selection.get("every", 0),
-                     "--select-goals", selection.get("select_goals"),
-                     "--select-by", selection.get("rank") if selection.get("every") else None,
-                     "--log-std-floor", hp.get("log_std_floor"),
-                     "--seed", card.get("seed", hp.get("seed")), "--name", name)]
-    if selection and not selection.get("select_goals"):  # a card made before it was recorded
-        lines.append("# the checkpoints were scored on goals the card does not spell out: "
-                     "pass the same --select-goals")
-    return lines

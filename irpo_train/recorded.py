@@ -21,12 +21,6 @@ from irpo_data.core.manifest import core_of, is_id, version_id
 from irpo_data.core.policies import VOLATILE as POLICY_VOLATILE
 from irpo_data.core.policies import policy_id
 
-VERSION_OPS = ("import", "demos", "rollout", "play", "relabel", "boost", "filter")
-POLICY_OPS = ("bc", "kl_ppo")
-
-INPUTS = {"rollout": 1, "relabel": 1, "boost": 2, "filter": 1, "bc": 1, "kl_ppo": 1}
-"""How many inputs each op's record names (a rollout of the demonstrator none)."""
-
 ORDER = {
     "version": ("task", "op", "parents", "schema", "grid", "episodes", "steps", "segments",
                 "files"),
@@ -177,28 +171,19 @@ def eval_inputs(store, run: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def check_rebuildable(rec: Recorded, hints: dict[str, Any]) -> None:
-    """Refuse, before any work, a node that cannot be rebuilt: an op without a recipe, an
-    import whose source is missing or changed, a PPO card that does not say how its
-    checkpoint was selected."""
-    if rec.op not in (VERSION_OPS if rec.kind == "version" else POLICY_OPS):
-        raise InvalidData(f"{rec.kind} {rec.label} was made by {rec.op!r}, which has no "
-                          "recipe to rebuild it")
-    wanted = INPUTS.get(rec.op, 0)
-    if rec.op == "rollout" and rec.params.get("actor") != "policy":
-        wanted = 0
-    have = len(rec.record.get("parents") or []) if rec.kind == "version" else \
-        int(bool(rec.record.get("dataset" if rec.op == "bc" else "init")))
+    """Refuse, before any work, a node that cannot be rebuilt: an op without an entry in
+    :data:`irpo_train.registry.OPS`, a record that names fewer inputs than its op takes, and
+    what the op's own check refuses (an import whose source is missing or changed, a PPO card
+    that does not say how its checkpoint was selected)."""
+    from irpo_train.registry import op_of
+
+    op = op_of(rec)
+    wanted = op.needs(rec)
+    have = len(op.inputs(rec))
     if have < wanted:
         raise InvalidData(f"{rec.kind} {rec.label} ({rec.op}) names {have} of the "
                           f"{wanted} inputs its op takes; it cannot be rebuilt")
-    if rec.op == "import":
-        from irpo_data.interop.sources import check_source
-
-        check_source(rec.params, f"version {rec.label}")
-    if rec.op == "kl_ppo" and select_goals(rec, hints) is False:
-        raise InvalidData(f"policy {rec.label}: its card does not record the goals that "
-                          "selected its checkpoint (cards before select_goals was recorded); "
-                          "reproduce the run that trained it instead")
+    op.check(rec, hints)
 
 
 def select_goals(rec: Recorded, hints: dict[str, Any]) -> str | None | bool:

@@ -12,7 +12,8 @@ content (with the checksums of their files). So a history can be replayed::
 Imports read their recorded source files again (refused, before anything is rebuilt, when one is
 missing or changed: :mod:`irpo_data.interop.sources`); demonstrator and policy rollouts, play,
 BC, KL-PPO, boosts, relabels and filters run again with the recorded settings
-(:mod:`irpo_train.rebuild`, on the records that :mod:`irpo_train.recorded` reads). A node whose
+(each by its op's entry in :mod:`irpo_train.registry`, on the records that
+:mod:`irpo_train.recorded` reads). A node whose
 rebuilt id differs names the first field of its record that differs; every node below it then
 differs too, since its inputs do. A run's evaluations are replayed and compared the same way.
 The store that holds the history is only read.

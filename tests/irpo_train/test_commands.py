@@ -50,21 +50,22 @@ def test_a_command_quotes_what_a_shell_would_split():
 
 
 @pytest.mark.parametrize("selection, spelled", [
-    ({"every": 4096, "goals": 2, "select_goals": "keys:1,2"}, True),
+    ({"every": 4096, "goals": 2, "select_goals": "keys:1,2", "rank": "return"}, True),
     ({"every": 4096, "goals": 2}, False),  # a card made before the goals were recorded
 ])
 def test_a_ppo_command_names_the_goals_that_selected_its_checkpoint(selection, spelled):
     from types import SimpleNamespace
 
-    from irpo_train.commands import _train_command
+    from irpo_train.registry import OPS
 
     card = {"algo": "kl_ppo", "init": "pi1_0", "preset": "paper", "seed": 3,
             "hyperparameters": {"kl_coef": 0.1, "total_timesteps": 8192}, "selection": selection}
     store = SimpleNamespace(policies=SimpleNamespace(get=lambda _: SimpleNamespace(card=card)))
-    lines = _train_command(store, {"id": "p"}, "pi1_star", "reach")
+    lines = OPS["kl_ppo"].command(store, {"id": "p"}, "pi1_star", "reach")
     words = shlex.split(lines[0])
     assert words[words.index("--select-every") + 1] == "4096"
     if spelled:
         assert words[words.index("--select-goals") + 1] == "keys:1,2" and len(lines) == 1
+        assert words[words.index("--select-by") + 1] == "return"
     else:
         assert "--select-goals" not in words and "--select-goals" in lines[1]
