@@ -154,21 +154,10 @@ def verify(store: StoreCore) -> VerifyReport:
 
 
 def _check_cache(store: StoreCore, seg: str, report: VerifyReport) -> None:
-    cache = store.cache_path(seg)
-    side = cache.with_name(cache.name + ".json")
-    if not cache.is_file() or not side.is_file():
-        return
-    hint = "a derived copy: the next read rebuilds it (or `irpo-data gc --drop-cache`)"
-    try:
-        record = fsutil.parse_json(side.read_bytes())
-        own, source = record["sha256"], record["segment"]
-    except (OSError, ValueError, KeyError, TypeError):
-        _note(report, _rel(store, side), "unreadable", hint)
-        return
-    if source != seg:
-        _note(report, _rel(store, cache), "made from another segment", hint)
-    else:
-        _note(report, _rel(store, cache), store.checks.problem(cache, str(own), full=True), hint)
+    """The Arrow copy of ``seg`` against the segment's own content (not against its sidecar,
+    which any writer could have made to match)."""
+    hint = "a derived copy: the next read makes it again (or `irpo-data gc --drop-cache`)"
+    _note(report, _rel(store, store.cache_path(seg)), store.segments.cache_problem(seg), hint)
 
 
 def gc(store: StoreCore, drop_cache: bool = False) -> GcResult:

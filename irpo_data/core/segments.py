@@ -12,8 +12,15 @@ one recorded when it last matched its checksum, so a warm load costs a ``stat`` 
 hash. A stamp taken within :func:`_margin_ns` of the file's own change time is not trusted (a write
 in the same clock tick would leave the stamp unchanged: git's "racily clean" case), and a symlink or
 a path that resolves outside the store is refused outright. A damaged file raises
-:class:`~irpo_data.base.errors.Corrupted` naming the file and the versions that use it; a damaged
-Arrow copy (derived data) is rebuilt from its verified Parquet file instead.
+:class:`~irpo_data.base.errors.Corrupted` naming the file and the versions that use it.
+
+An Arrow copy is derived data, and nothing pins its bytes but the segment it was made from: its
+sidecar's checksum is only what some writer claimed. So a copy is read only as this store's own
+check left it: its stamp is recorded when it is made from the verified Parquet file (or when
+``verify`` compares it with that file), and a copy whose stamp is not that one (replaced since,
+even with a sidecar that vouches for it; or a store copied here) is made again from the verified
+segment, never served. :meth:`Segments.cache_problem` (``verify``) compares a copy's content with
+its segment's, whatever its sidecar and stamps say, and drops the stamp of one that differs.
 """
 
 from __future__ import annotations
@@ -70,11 +77,14 @@ class FileChecks:
         except ValueError:
             return str(path)
 
-    def problem(self, path: Path, sha: str, full: bool = False, known_only: bool = False
-                ) -> str | None:
+    def problem(self, path: Path, sha: str, full: bool = False, known_only: bool = False,
+                vouched_only: bool = False) -> str | None:
         """Why ``path`` is not the file of checksum ``sha`` (None when it is). ``full`` hashes
         it whatever its stamp says (``verify``); ``known_only`` hashes only a file whose stamp
-        changed since its last good check, and takes a never-checked file as it is (``list``)."""
+        changed since its last good check, and takes a never-checked file as it is (``list``);
+        ``vouched_only`` takes only the very file whose stamp this store recorded with ``sha``
+        (a derived file, whose ``sha`` proves nothing by itself), hashing it where that stamp
+        is too recent to trust."""
         try:
             st = os.lstat(path)
         except FileNotFoundError:
@@ -88,6 +98,8 @@ class FileChecks:
         stamp = _stamp(st)
         if not full and self._trusted(path, stamp, sha):
             return None
+        if vouched_only and not self._recorded(path, stamp, sha):
+            return "not the file this store made (changed since)"
         why = self.outside(path)
         if why is not None or (known_only and not self._known(path, sha)):
             return why
@@ -115,6 +127,25 @@ class FileChecks:
         why = self.problem(path, sha)
         if why is not None:
             raise corrupted(self.rel(path), why, users())
+
+    def remember(self, path: Path, sha: str) -> None:
+        """Record that ``path``, as it is now, is the file of checksum ``sha`` (the caller made
+        it, or compared it, from verified data)."""
+        self._remember(path, _stamp(os.lstat(path)), sha)
+
+    def forget(self, path: Path) -> None:
+        """Drop the stamp of ``path``: the next read checks it as never seen."""
+        _MEMO.pop(str(path), None)
+        with contextlib.suppress(OSError):
+            os.unlink(self._stamp_path(path))
+
+    def _recorded(self, path: Path, stamp: Stamp, sha: str) -> bool:
+        """Whether the stamp recorded for ``path`` is ``stamp`` with ``sha`` (another process may
+        have recorded a newer one than this process remembers)."""
+        known = _MEMO.get(str(path))
+        if known is None or known[0] != stamp:
+            known = self._load_stamp(path)
+        return known is not None and known[0] == stamp and known[1] == sha
 
     def _known(self, path: Path, sha: str) -> bool:
         known = _MEMO.get(str(path)) or self._load_stamp(path)
@@ -218,15 +249,60 @@ class Segments:
             return pq.read_table(source)
 
     def _good_cache(self, sha: str) -> Path | None:
+        """The Arrow copy of segment ``sha`` where it is the one this store made (or verify
+        compared) from the verified segment; None where it must be made again."""
+        path = self.cache_path(sha)
+        own = self._sidecar(sha)
+        if own is None:
+            return None
+        return path if self.checks.problem(path, own, vouched_only=True) is None else None
+
+    def _sidecar(self, sha: str) -> str | None:
+        """The checksum the copy's sidecar records, where it names segment ``sha``."""
         path = self.cache_path(sha)
         try:
             side = fsutil.parse_json(path.with_name(path.name + ".json").read_bytes())
-        except (OSError, ValueError):
+        except (OSError, ValueError, UnicodeDecodeError):
             return None
         if not isinstance(side, dict) or side.get("segment") != sha or not is_id(
                 side.get("sha256")):
             return None
-        return path if self.checks.problem(path, side["sha256"]) is None else None
+        return side["sha256"]
+
+    def cache_problem(self, sha: str) -> str | None:
+        """Why the Arrow copy of segment ``sha`` does not hold that segment's steps (None when
+        it does, or there is no copy, or the segment itself is damaged: that is its own
+        problem). The copy's content is compared with the verified Parquet file's, whatever its
+        sidecar and stamps say; a copy that differs loses its stamp, so the next read makes it
+        again, and one that holds the same steps gets a stamp."""
+        path = self.cache_path(sha)
+        if not os.path.lexists(path):
+            return None
+        why = self.checks.outside(path)
+        if why is not None or not os.path.isfile(path):
+            return why or "not a plain file"
+        own = self._sidecar(sha)
+        if own is None:
+            self.checks.forget(path)
+            return "its sidecar is missing, unreadable or names another segment"
+        try:
+            source = self.verified(sha)
+        except Corrupted:
+            return None
+        try:
+            same = _steps_digest(ipc.open_file(pa.memory_map(str(path))).read_all()) == \
+                _steps_digest(pq.read_table(source))
+            matches = fsutil.sha256_file(path) == own
+        except (OSError, pa.ArrowException) as e:
+            same, matches, why = False, False, f" (unreadable: {str(e).splitlines()[0][:120]})"
+        if not same:
+            self.checks.forget(path)
+            return "does not hold its segment's steps" + (why or "")
+        if not matches:
+            self.checks.forget(path)
+            return "checksum mismatch (not the one its sidecar records)"
+        self.checks.remember(path, own)
+        return None
 
     def _write_cache(self, sha: str, steps: pa.Table) -> Path:
         folder = self.root / "cache"
@@ -241,5 +317,37 @@ class Segments:
         fsutil.publish(tmp, final)
         record = json.dumps({"segment": sha, "sha256": own}).encode()
         fsutil.write_atomic(final.with_name(final.name + ".json"), record)
+        self.checks.remember(final, own)  # made here from the verified segment: vouched for
         return final
+
+
+class _Digest:
+    """A write-only file that keeps the sha256 of what is written to it."""
+
+    def __init__(self) -> None:
+        import hashlib
+
+        self.hash, self.closed = hashlib.sha256(), False
+
+    def write(self, data) -> int:
+        self.hash.update(data)
+        return len(data)
+
+    def flush(self) -> None:
+        return None
+
+    def writable(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def _steps_digest(steps: pa.Table) -> str:
+    """The sha256 of ``steps`` as one Arrow IPC file, as :meth:`Segments._write_cache` writes a
+    copy: equal for equal schemas and buffers (NaN included), streamed, never held whole."""
+    sink = _Digest()
+    with ipc.new_file(pa.PythonFile(sink, mode="w"), steps.schema) as writer:
+        writer.write_table(steps.combine_chunks())
+    return sink.hash.hexdigest()
 

@@ -67,7 +67,8 @@ def test_a_damaged_arrow_copy_is_rebuilt_from_the_verified_segment(two):
     want = _arrays(store, "v1")
     cache = store.cache_path(a.manifest["segments"][0])
     _flip(cache, offset=cache.stat().st_size - 200)
-    assert any("cache/" in p and "checksum mismatch" in p for p in store.verify().problems)
+    assert any("cache/" in p and "does not hold its segment's steps" in p
+               for p in store.verify().problems)
     _same(_arrays(store, "v1"), want)
     assert store.verify().ok
 
