@@ -92,18 +92,41 @@ def run_sandboxed(con: duckdb.DuckDBPyConnection, sql: str,
                   limits: QueryLimits = DEFAULT_LIMITS):  # -> pyarrow.Table
     check_query(sql)
     try:
-        table = run_bounded(con, lambda: con.sql(sql).to_arrow_table(), limits)
+        return run_bounded(con, lambda: _fetch_bounded(con, sql, limits), limits)
     except duckdb.PermissionException as e:
         raise SqlRefused(f"refused by the sandbox: {_first_line(e)}") from None
     except duckdb.Error as e:
         raise SqlRefused(f"SQL error: {_first_line(e)}") from None
-    # the result is what the command then holds and writes: it is bounded by the same limit
+
+
+FETCH_ROWS = 65_536
+"""Rows per batch in which a query's result is fetched."""
+
+
+def _fetch_bounded(con: duckdb.DuckDBPyConnection, sql: str, limits: QueryLimits):
+    """The result of ``sql`` as an Arrow table, fetched batch by batch from DuckDB's stream.
+
+    The result is what the command then holds and writes, so it is bounded by the same memory
+    limit, counted as it arrives: the query stops at the first batch past the limit, and the
+    process never holds more than the limit and one batch (a whole result, then checked,
+    could be many times the limit)."""
+    import pyarrow as pa
+
     limit = memory_bytes(limits.memory_limit)
-    if limit is not None and table.nbytes > limit:
-        raise QueryLimitExceeded(f"the query's result holds {table.nbytes / 1e6:,.0f} MB, more "
-                                 f"than its memory limit of {limits.memory_limit} (raise "
-                                 "--memory-limit, or select fewer rows or columns)")
-    return table
+    reader = con.sql(sql).to_arrow_reader(FETCH_ROWS)
+    batches, held, rows = [], 0, 0
+    try:
+        for batch in reader:
+            held, rows = held + batch.nbytes, rows + batch.num_rows
+            if limit is not None and held > limit:
+                raise QueryLimitExceeded(
+                    f"the query's result holds {held / 1e6:,.0f} MB after {rows:,} rows, more "
+                    f"than its memory limit of {limits.memory_limit}; it was stopped there "
+                    "(raise --memory-limit, or select fewer rows or columns)")
+            batches.append(batch)
+        return pa.Table.from_batches(batches, reader.schema)
+    finally:
+        reader.close()
 
 
 @dataclass(frozen=True)
