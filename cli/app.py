@@ -390,7 +390,9 @@ def export_policy(
     weights_only: Annotated[bool, typer.Option(
         "--weights-only", help="A folder of the policy's own files (weights, recipe, card; no "
         "pickle), which `eval --policy FOLDER` reads.")] = False,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace OUT.")] = False,
+    overwrite: Annotated[bool, typer.Option(
+        "--overwrite", help="Replace OUT (and OUT.zip.card.json); for a folder, write the "
+        "policy's files into it, keeping other files there.")] = False,
     card: CardOpt = None,
     store: StoreOpt = None,
 ) -> None:
@@ -408,9 +410,17 @@ def export_policy(
 
 
 @export_app.command("parquet")
-def export_parquet(version: str, folder: Path, store: StoreOpt = None) -> None:
-    """steps.parquet and episodes.parquet, readable by pandas, DuckDB and Spark."""
-    for p in _open(store).export_parquet(version, folder):
+def export_parquet(
+    version: str,
+    folder: Path,
+    overwrite: Annotated[bool, typer.Option(
+        "--overwrite", help="Write into a folder that is not empty: its steps.parquet and "
+        "episodes.parquet are replaced, other files kept (else it is refused).")] = False,
+    store: StoreOpt = None,
+) -> None:
+    """steps.parquet and episodes.parquet, readable by pandas, DuckDB and Spark; a new or empty
+    FOLDER is written whole or not at all."""
+    for p in _open(store).export_parquet(version, folder, overwrite=overwrite):
         err_console.print(f"wrote {p}")
 
 

@@ -231,7 +231,10 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
 
         def write(path: Path) -> None:
             quoted = "'" + str(path).replace("'", "''") + "'"
-            con.execute(f"COPY result TO {quoted} ({options})")
+            try:
+                con.execute(f"COPY result TO {quoted} ({options})")
+            except duckdb.IOException as e:  # a full disk: the one line of any failed write
+                raise _os_error(e) from None
 
         if out is not None:
             _atomic(out, write)
@@ -245,6 +248,19 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
             sys.stdout.flush()
     finally:
         con.close()
+
+
+def _os_error(e: Exception) -> OSError:
+    """DuckDB's IOException as the OSError it reports (its errno, where it names one)."""
+    import errno
+    import re
+
+    found = re.search(r'"errno"\s*:\s*"?(\d+)', str(e))
+    if found:
+        number = int(found.group(1))
+        return OSError(number, os.strerror(number))
+    text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return OSError(errno.EIO, text.removeprefix("IO Error: "))
 
 
 def _parquet_cannot_hold(kind: pa.DataType) -> bool:
@@ -314,30 +330,23 @@ def _text_out(text: str, out: Path | None) -> None:
 
 
 def _atomic(out: Path, write) -> None:
-    """``write(tmp)`` next to ``out``, then renamed onto it: never a half-written file.
+    """``write(tmp)``, then renamed onto ``out``: never a half-written file, through the one
+    writer of every output (:func:`irpo_data.base.outputs.write_file`).
 
-    ``out`` is a regular file or nothing yet: a device, FIFO, socket or folder there is refused
-    (a rename would replace it). A symlink is written through: its target is replaced, the link
-    stays. A failed write (a full disk, no permission) is one line, with the temporary removed."""
-    from irpo_data.base.errors import InvalidData
+    ``out`` is a regular file or nothing yet: a symlink (never written through), a device,
+    FIFO, socket or folder there is refused, and so is a path inside a store. A failed write
+    (a full disk, no permission) is one line, with the temporary removed."""
+    from irpo_data.base.outputs import write_file
 
-    out = output_target(Path(out))
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, out)
-    except OSError as e:
-        raise InvalidData(f"could not write {out}: {e.strerror or e}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_file(Path(out), write, "--out")
 
 
 def output_target(out: Path) -> Path:
-    """The regular file that ``--out`` names (a symlink's target), or one clear error
-    (:func:`irpo_data.base.fsutil.regular_output`, which plots use too)."""
-    from irpo_data.base.fsutil import regular_output
+    """The file that ``--out`` names, checked before any work
+    (:func:`irpo_data.base.outputs.check_file`), or one clear error."""
+    from irpo_data.base.outputs import check_file
 
-    return regular_output(Path(out))
+    return check_file(Path(out), "--out")
 
 
 def wrote(path: Path, rows: int) -> None:

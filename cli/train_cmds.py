@@ -525,12 +525,17 @@ def report(
     html: Annotated[str | None, typer.Option(
         "--html", help="Folder for the HTML report: index.html with its PNGs beside it, "
         "fetching nothing else (none unless given).", show_default=False)] = None,
+    overwrite: Annotated[bool, typer.Option(
+        "--overwrite", help="Write the page or plots into a folder that holds files irpo-data "
+        "did not write (they are kept; ones of the same name replaced). Without it such a "
+        "folder is refused; a folder of an earlier page is drawn again either way.")] = False,
     fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
     """Per iteration: demos (quantity, length, cells with a successful demo, coverage) and the
     success, return and length of π_k^0 and π_k*; for a version or a policy, the versions of
     its lineage. --html writes the whole page (lineage graph, coverage maps, difficulty,
     learning curves, evaluations, the commands that make it again)."""
+    from irpo_cli.output import output_target
     from irpo_data.base.errors import InvalidData
     from irpo_train.report import plot_report
     from irpo_train.report import report as build
@@ -543,19 +548,25 @@ def report(
     if html:
         from irpo_train.report_page import check_folder
 
-        check_folder(s, html)  # before any work
+        check_folder(s, html, overwrite)  # before any work
+    if plots:
+        from irpo_data.base.outputs import OutputFolder
+
+        OutputFolder(plots, "report plots", overwrite=overwrite, store=s.root)  # checked first
+    if out is not None:
+        output_target(s.refuse_inside(out, "report"))
     records = build(s, run)
     if fmt == Format.table:
         emit_rows(_report_rows(records), fmt, out, title=f"report of {run}")
     else:
         emit_rows(records, fmt, out)
     if plots:
-        for p in plot_report(s, target, records, s.refuse_inside(plots, "plots")):
+        for p in plot_report(s, target, records, plots, overwrite):
             notice(f"wrote {p}")
     if html:
         from irpo_train.report_page import html_report
 
-        notice(f"wrote {html_report(s, run, html)}")
+        notice(f"wrote {html_report(s, run, html, overwrite)}")
 
 
 def quickstart(store: StoreOpt = None) -> None:

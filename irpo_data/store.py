@@ -191,7 +191,9 @@ class Store(StoreCore):
         return export_minari(self.get(version), dataset_id, backend=backend, path=path,
                              overwrite=overwrite, drop_extra=drop_extra)
 
-    def export_parquet(self, version: str | Version, folder: str | os.PathLike) -> list[Path]:
+    def export_parquet(self, version: str | Version, folder: str | os.PathLike,
+                       overwrite: bool = False) -> list[Path]:
         from irpo_data.interop.parquet import export_parquet
 
-        return export_parquet(self.get(version), self.refuse_inside(folder, "export"))
+        return export_parquet(self.get(version), self.refuse_inside(folder, "export"),
+                              overwrite=overwrite)

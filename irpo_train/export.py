@@ -79,53 +79,61 @@ def load_policy(ref: str | os.PathLike, store: Any = None, device: str = "cpu") 
 
 def export_sb3(loaded: LoadedPolicy, out: str | os.PathLike, overwrite: bool = False) -> Path:
     """``out`` (a ``.zip``) as Stable-Baselines3's ``PPO.save`` writes it, from the policy's
-    weights and recipe, and the policy's card beside it (``<out>.card.json``)."""
+    weights and recipe, and the policy's card beside it (``<out>.card.json``). Both paths are
+    checked before any work and written whole through the one writer of every output
+    (:func:`irpo_data.base.outputs.write_file`: never through a link, never into a store)."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from irpo_data.base.fsutil import regular_output
+    from irpo_data.base.outputs import write_file
     from irpo_train.policy_io import policy_kwargs, policy_spec
 
     out = _target(out, ".zip", overwrite)
-    regular_output(out)
+    card = _target(out.with_name(out.name + CARD_SUFFIX), CARD_SUFFIX, overwrite)
     spec = policy_spec(loaded.policy)
     model = PPO(ActorCriticPolicy, env=None, _init_setup_model=False, device="cpu",
                 policy_kwargs=policy_kwargs(spec), use_sde=spec["use_sde"])
     model.observation_space = loaded.policy.observation_space
     model.action_space = loaded.policy.action_space
     model.policy, model.n_envs = loaded.policy, 1
-    tmp = out.with_name(f".tmp-{os.getpid()}-{out.name}")
-    try:
-        model.save(tmp)
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    shutil.copyfile(loaded.folder / "card.json", out.with_name(out.name + ".card.json"))
+
+    def save(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:  # a file object: SB3 adds no suffix of its own
+            model.save(fh)
+
+    write_file(out, save, "export")
+    write_file(card, lambda tmp: shutil.copyfile(loaded.folder / "card.json", tmp), "export")
     return out
 
 
 def export_weights(loaded: LoadedPolicy, out: str | os.PathLike,
                    overwrite: bool = False) -> Path:
-    """A folder of the policy's own files (weights, recipe, card; no pickle)."""
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise NameExists(f"{out} exists; pick a new path or pass --overwrite")
-    if out.exists() and not out.is_dir():
-        raise InvalidData(f"{out} is not a folder")
-    tmp = out.with_name(f".tmp-{os.getpid()}-{out.name}")
-    shutil.copytree(loaded.folder, tmp)
-    if out.exists():
-        shutil.rmtree(out)
-    os.replace(tmp, out)
-    return out
+    """A folder of the policy's own files (weights, recipe, card; no pickle): those its card
+    pins, and the card. A new or empty folder is written whole (staged beside it, then
+    renamed); an existing one only with ``overwrite``, and then only the policy's files are
+    replaced (files of others in it are kept; :class:`irpo_data.base.outputs.OutputFolder`)."""
+    from irpo_data.base.outputs import OutputFolder
+
+    names = sorted({*loaded.card.get("files", {}), "card.json"})
+    with OutputFolder(out, "policy export", overwrite=overwrite, reuse=False) as folder:
+        folder.check(names)
+        for name in names:
+            folder.write(name, lambda tmp, name=name: shutil.copyfile(loaded.folder / name, tmp))
+    return folder.path
+
+
+CARD_SUFFIX = ".card.json"
 
 
 def _target(out: str | os.PathLike, suffix: str, overwrite: bool) -> Path:
+    """``out`` checked as a new file of an export (:func:`irpo_data.base.outputs.check_file`;
+    an existing one only with ``overwrite``)."""
+    from irpo_data.base.outputs import check_file
+
     out = Path(out)
-    if out.suffix != suffix:
+    if not out.name.endswith(suffix):
         raise InvalidData(f"{out}: a Stable-Baselines3 file ends in {suffix}")
+    check_file(out, "export")
     if out.exists() and not overwrite:
         raise NameExists(f"{out} exists; pick a new path or pass --overwrite")
-    if not out.parent.is_dir():
-        raise InvalidData(f"the folder {out.parent} does not exist")
     return out

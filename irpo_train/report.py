@@ -74,17 +74,21 @@ def _record(store, k: int, dataset: str, eval_bc, eval_ppo) -> dict[str, Any]:
     return out
 
 
-def plot_report(store, run_id: str, records: list[dict[str, Any]], out: str | Path) -> list[Path]:
+def plot_report(store, run_id: str, records: list[dict[str, Any]], out: str | Path,
+                overwrite: bool = False) -> list[Path]:
     """demos.png (length and coverage by iteration, paper Fig. 3), policies.png (success, return
-    and length of π_k^0 and π_k*), lineage.png (the run's DAG)."""
+    and length of π_k^0 and π_k*), lineage.png (the run's DAG), in the folder ``out``: the
+    tool's own (:class:`irpo_data.base.outputs.OutputFolder`; one of other files only with
+    ``overwrite``)."""
+    from irpo_data.base.outputs import OutputFolder
     from irpo_data.views.lineage_graph import plot_lineage
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [plot_demos(records, out / "demos.png"), plot_policies(records, out / "policies.png")]
-    nodes = run_nodes(store, load_run(store, run_id))
-    paths.append(plot_lineage(nodes, out / "lineage.png", f"Lineage of {run_id}")[0])
-    return paths
+    with OutputFolder(out, "report plots", overwrite=overwrite, store=store.root) as folder:
+        plot_demos(records, folder.file("demos.png"))
+        plot_policies(records, folder.file("policies.png"))
+        nodes = run_nodes(store, load_run(store, run_id))
+        plot_lineage(nodes, folder.file("lineage.png"), f"Lineage of {run_id}")
+    return [folder.path / name for name in ("demos.png", "policies.png", "lineage.png")]
 
 
 def run_nodes(store, run: dict[str, Any]) -> dict[str, dict[str, Any]]:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from irpo_data.base.errors import InvalidData
+from irpo_data.base.outputs import OutputFolder
 from irpo_data.views import page
 from irpo_data.views.page import Column, Section, number
 from irpo_train.report import report, run_nodes
@@ -24,6 +25,7 @@ from irpo_train.report import report, run_nodes
 FIGURES = ("demos.png", "policies.png", "lineage.png", "coverage.png", "difficulty.png",
            "boosts.png", "curves.png")
 """The PNGs a page may have beside it."""
+PAGE = "index.html"
 
 
 def iteration_columns(run: bool) -> list[Column]:
@@ -57,44 +59,46 @@ def _below(value: Any) -> str:
     return {True: "<strong>yes: below its start</strong>", False: "no", None: ""}[value]
 
 
-def html_report(store, ref: str, out: str | os.PathLike) -> Path:
+def html_report(store, ref: str, out: str | os.PathLike, overwrite: bool = False) -> Path:
     """Write the page of ``ref`` (a run, a version or a policy) into the folder ``out``;
-    returns the page's path."""
+    returns the page's path. The folder is the tool's own (:func:`page_folder`): a page drawn
+    again replaces the files of the last one and removes the figures it no longer has."""
     kind, target = store.find(ref)
-    folder = page.prepare_folder(check_folder(store, out))
-    records = report(store, target)
-    if kind == "run":
-        parts = _run_parts(store, store.run(target), records, folder)
-        title = f"IRPO run {target}: {store.run(target)['config']['task']}"
-    else:
-        parts = _node_parts(store, target, records, folder)
-        title = f"{kind} {_label(store, target)}"
-    sections = [s for s in parts if s is not None]
-    intro = (f'<p class="note">Store <code>{page.esc(store.root)}</code>. Every figure below '
-             "is a PNG in this folder; the page fetches nothing else.</p>")
-    text = page.render(title, sections, intro)
-    for name in FIGURES:  # a figure an earlier page of this folder had, and this one has not
-        if f'src="{name}"' not in text and (folder / name).is_file():
-            (folder / name).unlink()
-    return page.write_page(folder, text)
+    with page_folder(store, out, overwrite) as folder:
+        records = report(store, target)
+        if kind == "run":
+            parts = _run_parts(store, store.run(target), records, folder)
+            title = f"IRPO run {target}: {store.run(target)['config']['task']}"
+        else:
+            parts = _node_parts(store, target, records, folder)
+            title = f"{kind} {_label(store, target)}"
+        sections = [s for s in parts if s is not None]
+        intro = (f'<p class="note">Store <code>{page.esc(store.root)}</code>. Every figure below '
+                 "is a PNG in this folder; the page fetches nothing else.</p>")
+        text = page.render(title, sections, intro)
+        folder.write(PAGE, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    return folder.path / PAGE
 
 
-def check_folder(store, out: str | os.PathLike) -> Path:
-    """``out`` as given, refused in one line when it lies inside the store (but for the
-    store's own ``reports/``, which holds no data: ``quickstart`` writes there), is a file, or
-    has no parent folder."""
-    real = Path(os.path.realpath(out))
-    reports = store.root / "reports"
-    if Path(os.path.realpath(reports)) not in (real, *real.parents):
-        store.refuse_inside(out, "report")
-    elif not reports.is_dir():
-        reports.mkdir()
-    folder = Path(out)
-    if folder.exists() and not folder.is_dir():
-        raise InvalidData(f"--html {folder} is not a folder")
-    if not folder.parent.is_dir():
-        raise InvalidData(f"cannot write {folder}: the folder {folder.parent} does not exist")
+def page_folder(store, out: str | os.PathLike, overwrite: bool = False) -> OutputFolder:
+    """The page's folder (:class:`irpo_data.base.outputs.OutputFolder`), refused in one line
+    when it lies inside a store (but for the store's own ``reports/``, which holds no data and
+    is made here on first use; ``quickstart`` writes there), is a link or a file, has no parent
+    folder, or holds files irpo-data did not write (unless ``overwrite``)."""
+    reports = Path(os.path.abspath(store.root)) / "reports"
+    if reports in Path(os.path.abspath(out)).parents:
+        if os.path.islink(reports) or (os.path.lexists(reports) and not reports.is_dir()):
+            raise InvalidData(f"refusing to write the report {out}: the store's {reports} is "
+                              "not a folder of its own (a link or a file)")
+        reports.mkdir(exist_ok=True)
+    folder = OutputFolder(out, "report page", overwrite=overwrite, store=store.root)
+    folder.check((*FIGURES, PAGE))  # a link at any of its names: refused before the work
     return folder
+
+
+def check_folder(store, out: str | os.PathLike, overwrite: bool = False) -> Path:
+    """:func:`page_folder`'s checks, before any work (the folder is not made)."""
+    return page_folder(store, out, overwrite).path
 
 
 def _label(store, node_id: str) -> str:
@@ -105,7 +109,7 @@ def _label(store, node_id: str) -> str:
 # -- a run --------------------------------------------------------------------------------
 
 
-def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder: Path
+def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder: OutputFolder
                ) -> list[Section | None]:
     from irpo_data.views.report_figures import plot_demos, plot_policies
 
@@ -121,9 +125,9 @@ def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder
     config = page.pre(json.dumps(run["config"], indent=2))
     figures = ""
     if records:
-        figures = (page.image(plot_demos(records, folder / "demos.png"),
+        figures = (page.image(plot_demos(records, folder.file("demos.png")),
                               "demo length and coverage by iteration")
-                   + page.image(plot_policies(records, folder / "policies.png"),
+                   + page.image(plot_policies(records, folder.file("policies.png")),
                                 "success, return and length of the policies by iteration"))
     nodes = run_nodes(store, run)
     policies = [r["ppo_policy"] for r in records if r.get("ppo_policy")]
@@ -146,7 +150,7 @@ def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder
 # -- a version or a policy ------------------------------------------------------------------
 
 
-def _node_parts(store, target: str, records: list[dict[str, Any]], folder: Path
+def _node_parts(store, target: str, records: list[dict[str, Any]], folder: OutputFolder
                 ) -> list[Section | None]:
     from irpo_data.ops.lineage import log
 
@@ -195,13 +199,13 @@ def anchor(node_id: str) -> str:
     return f"node-{node_id[:16]}"
 
 
-def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: Path, title: str
+def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: OutputFolder, title: str
                      ) -> Section | None:
     from irpo_data.views.lineage_graph import plot_lineage
 
     if not nodes:
         return None
-    path, boxes = plot_lineage(nodes, folder / "lineage.png", title)
+    path, boxes = plot_lineage(nodes, folder.file("lineage.png"), title)
     areas = [(anchor(b.id), b.label, (b.left, b.top, b.right, b.bottom)) for b in boxes]
     body = ('<div class="wide">'
             + page.image(path, "the lineage graph of the versions and policies", "lineage")
@@ -212,7 +216,7 @@ def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: Path, titl
     return Section("lineage", "Lineage", body)
 
 
-def _coverage_section(store, versions, folder: Path) -> Section | None:
+def _coverage_section(store, versions, folder: OutputFolder) -> Section | None:
     from irpo_data.views.report_figures import plot_coverage_by_iteration
 
     grid = versions[0][1].card.grid if versions and versions[0][1].card else None
@@ -221,35 +225,36 @@ def _coverage_section(store, versions, folder: Path) -> Section | None:
                        '<p class="note">The task has no goal grid.</p>') if versions else None
     cells = [(label, v.episodes().column("goal_key").drop_null().to_numpy())
              for label, v in versions]
-    path = plot_coverage_by_iteration(grid, cells, folder / "coverage.png")
+    path = plot_coverage_by_iteration(grid, cells, folder.file("coverage.png"))
     return Section("coverage", "Coverage of the goal grid", page.image(
         path, "goal cells with a demo per iteration, new cells in orange"))
 
 
-def _difficulty_section(versions, folder: Path) -> Section | None:
+def _difficulty_section(versions, folder: OutputFolder) -> Section | None:
     from irpo_data.views.plots import difficulty_chart
 
     if not versions:
         return None
-    path = difficulty_chart(versions, folder / "difficulty.png", size=(11, 4.5),
+    path = difficulty_chart(versions, folder.file("difficulty.png"), size=(11, 4.5),
                             title="Goal difficulty of the demos in D_k (paper Fig. 3)")
     body = (page.image(path, "histogram of goal difficulty per iteration") if path else
             '<p class="note">The task defines no goal difficulty.</p>')
     return Section("difficulty", "Goal difficulty", body)
 
 
-def _boost_section(store, boosts: list[tuple[int, str, str]], folder: Path) -> Section | None:
+def _boost_section(store, boosts: list[tuple[int, str, str]], folder: OutputFolder
+                   ) -> Section | None:
     from irpo_data.views.report_figures import cell_lengths, plot_boost_lengths
 
     if not boosts:
         return None
     pairs = [(k, cell_lengths(store.get(a)), cell_lengths(store.get(b))) for k, a, b in boosts]
-    path = plot_boost_lengths(pairs, folder / "boosts.png")
+    path = plot_boost_lengths(pairs, folder.file("boosts.png"))
     return Section("boosts", "Demo length per cell across each boost",
                    page.image(path, "demo length per cell before and after each boost"))
 
 
-def _curves_section(store, policies: list[str], folder: Path) -> Section | None:
+def _curves_section(store, policies: list[str], folder: OutputFolder) -> Section | None:
     from irpo_data.views.plots import REPORT_CURVE_PANELS, plot_curves
 
     curves = {}
@@ -267,7 +272,8 @@ def _curves_section(store, policies: list[str], folder: Path) -> Section | None:
         return None
     body = ""
     if curves:
-        path = plot_curves(curves, folder / "curves.png", panels=REPORT_CURVE_PANELS, columns=2)
+        path = plot_curves(curves, folder.file("curves.png"), panels=REPORT_CURVE_PANELS,
+                           columns=2)
         body += page.image(path, "PPO learning curves of every π_k*")
         rows = [{"policy": label, "chosen_timesteps": chosen, "checkpoints": len(points)}
                 for label, (points, chosen) in curves.items()]

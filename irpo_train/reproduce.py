@@ -20,6 +20,7 @@ The store that holds the history is only read.
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -112,7 +113,8 @@ def reproduce(store, target: str, *, scratch: str | Path | None = None,
         check_rebuildable(rec, hints)
     evals = eval_inputs(store, run) if run is not None else []
     folder, keep = _scratch_folder(store, scratch)
-    out = Reproduction(target, kind, scratch=str(folder) if keep else None)
+    out = Reproduction(target, kind, scratch=str(keep) if keep else None)
+    finished = False
     try:
         import irpo_data
 
@@ -133,8 +135,11 @@ def reproduce(store, target: str, *, scratch: str | Path | None = None,
             else:
                 _compare(check, record, rebuilder.evaluation(record), "eval")
             out.nodes.append(check)
+        finished = True
     finally:
-        if not keep:
+        if keep is not None and finished:
+            _publish(folder, keep)
+        else:  # a temporary store, or one that did not finish: nothing of it stays
             shutil.rmtree(folder, ignore_errors=True)
     return out
 
@@ -188,14 +193,42 @@ def _run_hints(run: dict[str, Any] | None) -> dict[str, Any]:
                              if s.get("kind") == "ppo" and s.get("output")}}
 
 
-def _scratch_folder(store, scratch: str | Path | None) -> tuple[Path, bool]:
-    """(the folder to rebuild in, whether it is kept): ``scratch`` (new or empty, outside the
-    store), else a temporary folder."""
+SCRATCH_PREFIX = "irpo-reproduce-"
+"""The temporary scratch stores' prefix (then the pid), in the system's temporary folder."""
+
+
+def _scratch_folder(store, scratch: str | Path | None) -> tuple[Path, Path | None]:
+    """(the folder to rebuild in, where it is kept at the end, or None: a temporary store).
+
+    A kept store (``scratch``: a new or empty folder outside every store) is rebuilt under a
+    staging name beside it and renamed into place when the rebuild ends, so a reproduce killed
+    midway leaves no half store under that name; the next one there removes what it left,
+    as it does a killed one's temporary store."""
+    from irpo_data.base import fsutil, outputs
+
     if scratch is None:
-        return Path(tempfile.mkdtemp(prefix="irpo-reproduce-")), False
-    folder = store.refuse_inside(scratch, "scratch store")
-    folder = Path(folder)
-    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
-        raise InvalidData(f"--scratch {folder} is not an empty folder; pick a new one")
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder, True
+        temp = Path(tempfile.gettempdir())
+        fsutil.remove_dead_temporaries(temp, SCRATCH_PREFIX)
+        return Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")), None
+    final = Path(store.refuse_inside(scratch, "scratch store"))
+    if final.is_symlink():
+        raise InvalidData(f"--scratch {final} is a symlink; a scratch store is made in a new "
+                          "folder of its own")
+    if final.exists() and (not final.is_dir() or any(final.iterdir())):
+        raise InvalidData(f"--scratch {final} is not an empty folder; pick a new one")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    outputs.refuse_in_store(final, "scratch store")  # its parents as they now resolve
+    outputs.clear_leftovers(final.parent)
+    stage = outputs.staging_path(final.parent, final.name)
+    stage.mkdir()
+    return stage, final
+
+
+def _publish(stage: Path, final: Path) -> None:
+    """The rebuilt store renamed from its staging name to ``final`` (new, or an empty folder)."""
+    try:
+        os.replace(stage, final)
+    except OSError as e:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise InvalidData(f"could not keep the rebuilt store at {final}: {e.strerror or e} "
+                          "(did something else fill it meanwhile?)") from None

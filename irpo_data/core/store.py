@@ -263,15 +263,12 @@ class StoreCore:
         return users
 
     def refuse_inside(self, path: str | os.PathLike, what: str = "output") -> Path:
-        """``path`` as given, unless it lies inside the store (where it could overwrite a
-        segment or a manifest): then one clear error."""
-        target = Path(path)
-        real = Path(os.path.realpath(target))
-        root = Path(os.path.realpath(self.root))
-        if real == root or root in real.parents:
-            raise InvalidData(f"refusing to write the {what} {target} inside the store {self.root};"
-                              " pick a path outside it")
-        return target
+        """``path`` as given, unless it resolves inside this store or any other (where it could
+        overwrite a segment or a manifest): then one clear error
+        (:func:`irpo_data.base.outputs.refuse_in_store`; the store's ``reports/`` takes pages)."""
+        from irpo_data.base.outputs import refuse_in_store
+
+        return refuse_in_store(path, what, self.root)
 
     # -- task cards kept in the store ---------------------------------------------------------
 

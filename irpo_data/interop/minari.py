@@ -471,12 +471,44 @@ def _write_namespaces(root: Path, dataset_id: str) -> None:
     namespace = parse_dataset_id(dataset_id)[0]
     if not namespace:
         return
+    from irpo_data.base.outputs import write_text
+
     parts = namespace.split("/")
     for i in range(1, len(parts) + 1):
         meta = root.joinpath(*parts[:i], NAMESPACE_METADATA_FILENAME)
         if not meta.exists():
             meta.parent.mkdir(parents=True, exist_ok=True)
-            meta.write_text("{}")
+            write_text(meta, "{}", "Minari dataset")  # never through a link planted there
+
+
+def _check_destination(root: Path, final: Path, overwrite: bool) -> None:
+    """Refuse, in one line and before any work, a dataset folder that an export may not write:
+    one reached through a link below the datasets root (a namespace folder linked elsewhere,
+    into a store say), one that resolves into a store, one that exists (unless ``overwrite``),
+    and, with ``overwrite``, anything there but a Minari dataset folder."""
+    from minari.namespace import NAMESPACE_METADATA_FILENAME
+
+    from irpo_data.base.outputs import refuse_in_store
+
+    folder = root
+    for part in final.relative_to(root).parts:
+        folder = folder / part
+        for path in (folder, folder.parent / NAMESPACE_METADATA_FILENAME):
+            if path.is_symlink() and path != root / NAMESPACE_METADATA_FILENAME:
+                raise InvalidData(f"refusing to write the Minari dataset {final}: {path} is a "
+                                  "symlink, and an export never writes through a link")
+        if folder.exists() and not folder.is_dir():
+            raise InvalidData(f"cannot write the Minari dataset {final}: {folder} is not a "
+                              "folder")
+    refuse_in_store(final, "Minari dataset")
+    if final.exists() and not overwrite:
+        raise NameExists(
+            f"Minari dataset {str(final.relative_to(root))!r} already exists at {final}; pick "
+            "another id (e.g. bump its -vN) or pass --overwrite"
+        )
+    if final.exists() and not (final / "data" / METADATA).is_file():
+        raise InvalidData(f"refusing to replace {final}: it is not a Minari dataset (no "
+                          f"data/{METADATA}); --overwrite replaces a Minari dataset only")
 
 
 def export_minari(
@@ -516,11 +548,7 @@ def export_minari(
                           "(or export parquet, which keeps them)")
     root = Path(path) if path is not None else minari_root()
     final = root / dataset_id
-    if final.exists() and not overwrite:
-        raise NameExists(
-            f"Minari dataset {dataset_id!r} already exists at {final}; pick another id "
-            "(e.g. bump its -vN) or pass --overwrite"
-        )
+    _check_destination(root, final, overwrite)
     final.parent.mkdir(parents=True, exist_ok=True)
     fsutil.remove_dead_temporaries(final.parent, EXPORT_TMP)  # of exports killed mid-write
     _check_space(version, final.parent)
@@ -559,7 +587,7 @@ def export_minari(
             _write_episodes(storage, version, layout, backend)
         _write_namespaces(root, dataset_id)
         if final.exists():
-            old = final.parent / f".tmp-irpo-old-{uuid.uuid4().hex[:12]}"
+            old = final.parent / f"{EXPORT_TMP}{os.getpid()}-old-{uuid.uuid4().hex[:12]}"
             os.replace(final, old)
             os.replace(tmp, final)
             shutil.rmtree(old, ignore_errors=True)

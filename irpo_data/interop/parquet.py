@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from irpo_data.base import fsutil
-from irpo_data.base.errors import InvalidData, NameExists
+from irpo_data.base.errors import InvalidData
 from irpo_data.core.episode import Episode
 from irpo_data.core.schema import column_to_numpy
 from irpo_data.task.card import list_tasks
@@ -75,26 +75,26 @@ def _episodes_out(version: Version) -> pa.Table:
     return eps.add_column(0, "episode_index", pa.array(np.arange(len(eps), dtype=np.int64)))
 
 
-def export_parquet(version: Version, folder: str | os.PathLike) -> list[Path]:
-    """Write ``version`` as ``steps.parquet`` and ``episodes.parquet`` in ``folder`` (new or
-    empty; a non-empty one is refused). Returns the two paths."""
-    folder = Path(folder)
-    if folder.is_dir() and not folder.is_symlink():
-        fsutil.remove_dead_temporaries(folder)  # an export killed mid-write left them
-    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
-        raise NameExists(f"{folder} exists and is not an empty folder; pick a new or empty one")
+def export_parquet(version: Version, folder: str | os.PathLike,
+                   overwrite: bool = False) -> list[Path]:
+    """Write ``version`` as ``steps.parquet`` and ``episodes.parquet`` in ``folder`` and return
+    the two paths. A new or empty folder is written whole: staged beside it and renamed into
+    place once both files are (a killed export leaves only a hidden staging folder, removed by
+    the next export there). A non-empty one is refused unless ``overwrite``; then only the two
+    files are replaced (:class:`irpo_data.base.outputs.OutputFolder`)."""
+    from irpo_data.base.outputs import OutputFolder
+
+    out = OutputFolder(folder, "parquet export", overwrite=overwrite, reuse=False)
+    out.check((STEPS, EPISODES))
     tables = ((STEPS, _steps_in_order(version)), (EPISODES, _episodes_out(version)))
-    folder.mkdir(parents=True, exist_ok=True)  # made once the version has read back whole
     meta = {META_KEY: json.dumps({"version": version.id, "name": version.name,
                                   "task": version.task, "spec": version.spec}).encode()}
-    out = []
-    for fname, table in tables:
-        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
-        tmp = fsutil.tmp_path(folder, ".parquet")
-        pq.write_table(table, tmp, compression="zstd")
-        fsutil.publish(tmp, folder / fname)
-        out.append(folder / fname)
-    return out
+    with out:  # made once the version has read back whole
+        for fname, table in tables:
+            table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
+            out.write(fname, lambda tmp, table=table: pq.write_table(table, tmp,
+                                                                     compression="zstd"))
+    return [out.path / fname for fname, _ in tables]
 
 
 # -- import --------------------------------------------------------------------------------------

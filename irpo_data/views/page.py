@@ -9,14 +9,10 @@ from __future__ import annotations
 
 import html
 import json
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-from irpo_data.base import fsutil
-from irpo_data.base.errors import InvalidData
 
 STYLE = """
 body { font-family: sans-serif; margin: 1.5em auto; max-width: 1240px; padding: 0 1em;
@@ -136,27 +132,3 @@ def render(title: str, sections: Sequence[Section], intro: str = "") -> str:
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
             f"<title>{esc(title)}</title><style>{STYLE}</style></head><body>"
             f"<h1>{esc(title)}</h1>{intro}<nav>{nav}</nav>{''.join(parts)}</body></html>\n")
-
-
-def write_page(folder: Path, text: str, name: str = "index.html") -> Path:
-    """``folder/name``, written whole or not at all."""
-    path = folder / name
-    if path.is_symlink() or (path.exists() and not path.is_file()):
-        raise InvalidData(f"cannot write {path}: something other than a file is there")
-    try:
-        fsutil.write_atomic(path, text.encode())
-    except OSError as e:
-        raise InvalidData(f"could not write {path}: {e.strerror or e}") from None
-    return path
-
-
-def prepare_folder(folder: str | os.PathLike) -> Path:
-    """The page's folder, made if missing (its parent must exist); a file there is refused."""
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise InvalidData(f"{folder} is not a folder")
-    try:
-        folder.mkdir(exist_ok=True)
-    except OSError as e:
-        raise InvalidData(f"cannot make the folder {folder}: {e.strerror or e}") from None
-    return folder

@@ -3,7 +3,6 @@ only when a plot is asked for)."""
 
 from __future__ import annotations
 
-import os
 from itertools import combinations
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -179,27 +178,18 @@ def _number(value) -> bool:
 
 
 def _save(fig, out: str | Path, layout: bool = True) -> Path:
+    """``fig`` as a PNG at ``out``, through the one writer of every output
+    (:func:`irpo_data.base.outputs.write_file`: whole or not at all, never through a link)."""
     import matplotlib.pyplot as plt
 
-    from irpo_data.base.fsutil import regular_output
+    from irpo_data.base.outputs import write_file
 
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     try:
-        target = regular_output(out)
-    except InvalidData:
-        plt.close(fig)
-        raise
-    if layout:
-        fig.tight_layout()
-    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}.png")
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, target)
-    except OSError as e:
-        raise InvalidData(f"could not write {out}: {e.strerror or e}") from None
+        if layout:
+            fig.tight_layout()
+        write_file(out, lambda tmp: fig.savefig(tmp, dpi=110, format="png"), "plot")
     finally:
-        tmp.unlink(missing_ok=True)
         plt.close(fig)
     return out
 

@@ -135,18 +135,20 @@ def test_out_onto_a_fifo_or_a_folder_is_refused(store, tmp_path, fmt):
     for target, kind in ((fifo, "a FIFO"), (tmp_path, "a folder")):
         out = run(store, "sql", "SELECT 1 AS x", "--format", fmt, "--out", str(target))
         assert out.exit_code == 6, out.output
-        assert f"it is {kind}, and --out writes (and replaces) regular files only" in out.output
+        assert f"it is {kind}, and an output is written (and replaced) as a regular file only" \
+            in out.output
     assert fifo.is_fifo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe"]  # no temporary left
 
 
-def test_out_through_a_symlink_writes_its_target_and_keeps_the_link(store, tmp_path):
+def test_out_through_a_symlink_is_refused_and_its_target_kept(store, tmp_path):
     target, link = tmp_path / "target.csv", tmp_path / "link.csv"
     target.write_text("old\n")
     link.symlink_to(target)
     out = run(store, "sql", "SELECT 7 AS x", "--format", "csv", "--out", str(link))
-    assert out.exit_code == 0, out.output
-    assert link.is_symlink() and target.read_text() == "x\n7\n"
+    assert out.exit_code == 6, out.output
+    assert "it is a symlink" in out.output and "never written through a link" in out.output
+    assert link.is_symlink() and target.read_text() == "old\n"
 
 
 def test_a_full_disk_during_a_write_is_one_line_and_leaves_no_temporary(tmp_path):

@@ -99,6 +99,7 @@ def test_refusals(store, tmp_path):
 
 def test_a_killed_export_s_temporary_does_not_block_the_next(store, tmp_path):
     from irpo_data.base.fsutil import TMP_PREFIX
+    from irpo_data.base.outputs import MARK
     from irpo_data.interop.parquet import export_parquet
     from tests.factories import reach_version
 
@@ -107,7 +108,7 @@ def test_a_killed_export_s_temporary_does_not_block_the_next(store, tmp_path):
     (out / f"{TMP_PREFIX}999999999-0123456789ab.parquet").write_bytes(b"half a file")
     v = reach_version(store, [(1, 4)])
     paths = export_parquet(v, out)
-    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in paths)
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARK, *(p.name for p in paths)])
 
 
 @pytest.mark.parametrize("writer", ["duckdb", "lists"])
