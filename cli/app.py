@@ -534,7 +534,8 @@ def sql(
     timeout: Annotated[float, typer.Option(
         "--timeout", help="Seconds before the query is stopped.")] = 60.0,
     memory_limit: Annotated[str, typer.Option(
-        "--memory-limit", help="DuckDB's memory for the query (nothing spills to disk).")] = "2GB",
+        "--memory-limit", help="DuckDB's memory for the query, and the most its result may "
+        "hold (nothing spills to disk).")] = "2GB",
     store: StoreOpt = None,
 ) -> None:
     """Read-only SQL: each version name is a schema with its episodes and steps

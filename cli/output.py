@@ -75,7 +75,8 @@ def format_option(*formats: Format):
 
 
 OutOpt = Annotated[Path | None, typer.Option(
-    "--out", help="Write the result to FILE instead of stdout.", show_default=False)]
+    "--out", help="Write the result to FILE instead of stdout, whole or not at all (a symlink "
+    "there, or a path inside a store, is refused).", show_default=False)]
 
 
 def short(vid: str | None) -> str:

@@ -189,33 +189,6 @@ def refuse_links(data: Path) -> None:
                           "is read from regular files only")
 
 
-def regular_output(out: Path) -> Path:
-    """The regular file an output path names (a symlink's target), or one clear error: a
-    device, FIFO, socket or folder there is refused (writing would replace or block on it), and
-    so is a missing parent folder."""
-    import stat
-
-    from irpo_data.base.errors import InvalidData
-
-    out = Path(out)
-    target = Path(os.path.realpath(out)) if out.is_symlink() else out
-    if not target.parent.is_dir():
-        raise InvalidData(f"cannot write {out}: the folder {target.parent} does not exist")
-    try:
-        mode = os.stat(target).st_mode
-    except FileNotFoundError:
-        return target
-    except OSError as e:
-        raise InvalidData(f"cannot write {out}: {e.strerror}") from None
-    if not stat.S_ISREG(mode):
-        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else
-                "a socket" if stat.S_ISSOCK(mode) else "a device" if
-                stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
-        raise InvalidData(f"refusing to write {out}: it is {kind}, and --out writes (and "
-                          "replaces) regular files only")
-    return target
-
-
 def remove_dead_temporaries(folder: Path, prefix: str = TMP_PREFIX) -> None:
     """Remove the files and folders named ``<prefix><pid>-…`` (as :func:`tmp_path` names them)
     in ``folder`` whose process is gone (killed mid-write): what is left there is then only
