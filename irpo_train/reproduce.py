@@ -210,12 +210,13 @@ def _scratch_folder(store, scratch: str | Path | None) -> tuple[Path, Path | Non
         temp = Path(tempfile.gettempdir())
         fsutil.remove_dead_temporaries(temp, SCRATCH_PREFIX)
         return Path(tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")), None
-    final = Path(store.refuse_inside(scratch, "scratch store"))
+    final = Path(scratch)
     if final.is_symlink():
         raise InvalidData(f"--scratch {final} is a symlink; a scratch store is made in a new "
                           "folder of its own")
     if final.exists() and (not final.is_dir() or any(final.iterdir())):
         raise InvalidData(f"--scratch {final} is not an empty folder; pick a new one")
+    store.refuse_inside(final, "scratch store")
     final.parent.mkdir(parents=True, exist_ok=True)
     outputs.refuse_in_store(final, "scratch store")  # its parents as they now resolve
     outputs.clear_leftovers(final.parent)
