@@ -241,12 +241,19 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
             _atomic(out, write)
             wrote(out, table.num_rows)
             return
-        with tempfile.TemporaryDirectory(prefix="irpo-out-") as tmp:
-            path = Path(tmp) / f"result.{fmt.value}"
-            write(path)
-            with open(path, encoding="utf-8") as fh:
-                shutil.copyfileobj(fh, sys.stdout, 1 << 20)
-            sys.stdout.flush()
+        try:
+            with tempfile.TemporaryDirectory(prefix="irpo-out-") as tmp:
+                path = Path(tmp) / f"result.{fmt.value}"
+                write(path)
+                with open(path, encoding="utf-8") as fh:
+                    shutil.copyfileobj(fh, sys.stdout, 1 << 20)
+                sys.stdout.flush()
+        except BrokenPipeError:  # the reader left (… | head): the app stops quietly
+            raise
+        except OSError as e:  # its temporary folder's disk is full, say
+            from irpo_data.base.errors import InvalidData
+
+            raise InvalidData(f"could not write the result: {e.strerror or e}") from None
     finally:
         con.close()
 

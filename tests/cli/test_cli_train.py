@@ -239,7 +239,7 @@ def test_cycle_then_report_as_table_json_and_plots(tmp_path):
     assert table.exit_code == 0, table.output
     assert records[0]["dataset"][:8] in table.output and "…" not in table.output
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
-        "demos.png", "lineage.png", "policies.png"]
+        ".irpo-data-output.json", "demos.png", "lineage.png", "policies.png"]  # and its mark
     _provenance_of_a_finished_cycle(store)
 
 

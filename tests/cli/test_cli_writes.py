@@ -357,6 +357,14 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(store, tmp_path, args):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rss.txt", "store"]
 
 
+def test_a_full_disk_under_stdout_s_temporary_is_one_line(store, tmp_path):
+    """csv and json on stdout are written by DuckDB into a temporary file first."""
+    done, _ = _process(tmp_path, "sql", "SELECT range AS i FROM range(5000)", "--format", "csv",
+                       "--store", str(store.root), fsize=300)
+    _one_line(done, 6, "could not write the result: File too large")
+    assert done.stdout == ""
+
+
 def _exported(store, folder: Path):
     """A lineage that reproduce rebuilds without a trainer: import (of an export), filter."""
     v = reach_version(store, [(1, 5), (2, 4)], seed=7)
