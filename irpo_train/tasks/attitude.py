@@ -42,7 +42,21 @@ from gymnasium import spaces
 from irpo_data.base.errors import InvalidData
 from irpo_data.task.card import load_task
 from irpo_data.task.rules import reward_from_errors, success_rule, velocity_angle
-from irpo_train.tasks.jsbsim_f16 import F16, FDM_HZ, FDMError, FlightState, wrap_deg
+from irpo_train.tasks.jsbsim_f16 import (
+    F16,
+    FDM_HZ,
+    FDMError,
+    FlightState,
+    Reading,
+    wrap_deg,
+)
+from irpo_train.tasks.scalar_rules import (
+    Direction,
+    angle_to,
+    clip_to_bounds,
+    goal_direction,
+    reward_of,
+)
 
 AGENT_HZ = 10
 FDM_STEPS = FDM_HZ // AGENT_HZ
@@ -70,6 +84,9 @@ _RAW_HIGH = np.array([180, 90, 180, 2 * SPEED_LIMITS[1], 90, 180, 2 * ROLL_RATE_
                       2 * ALTITUDE_LIMIT])
 GOAL_LOW = np.array([0.0, -90.0, -180.0])
 GOAL_HIGH = np.array([2 * SPEED_LIMITS[1], 90.0, 180.0])
+_OBS_TERMS = tuple(a.astype(np.float64).tolist() for a in (_RAW_LOW, _RAW_HIGH, OBS_OFFSET,
+                                                             OBS_SCALE))
+_GOAL_LOW, _GOAL_HIGH = GOAL_LOW.tolist(), GOAL_HIGH.tolist()
 
 
 def velocity_direction(mu: np.ndarray, chi: np.ndarray) -> np.ndarray:
@@ -91,8 +108,13 @@ def extreme_state(s: FlightState) -> bool:
     """True when the aircraft leaves the envelope the task is about: airspeed outside
     ``SPEED_LIMITS`` (m/s), |p| above ``ROLL_RATE_LIMIT`` (rad/s, a departure) or altitude above
     ``ALTITUDE_LIMIT`` (m)."""
-    return (not SPEED_LIMITS[0] <= s.v <= SPEED_LIMITS[1] or abs(s.p) > ROLL_RATE_LIMIT
-            or s.h > ALTITUDE_LIMIT)
+    return _leaves_envelope(s.v, s.p, s.h)
+
+
+def _leaves_envelope(v: float, p: float, h: float) -> bool:
+    """:func:`extreme_state` of the airspeed, roll rate and altitude."""
+    return not SPEED_LIMITS[0] <= v <= SPEED_LIMITS[1] or abs(p) > ROLL_RATE_LIMIT \
+        or h > ALTITUDE_LIMIT
 
 
 def raw_observation(s: FlightState) -> np.ndarray:
@@ -141,8 +163,12 @@ class AttitudeEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.f16 = F16()
         self.goal = np.array([START_SPEED, 0.0, 0.0])
-        self._state: FlightState | None = None
-        self._window: deque[tuple[float, float]] = deque(maxlen=SUCCESS_WINDOW)
+        self._reading: Reading | None = None
+        # the success window: |v - v_g| and the angle of the last SUCCESS_WINDOW steps
+        self._speed_errors: deque[float] = deque(maxlen=SUCCESS_WINDOW)
+        self._angles: deque[float] = deque(maxlen=SUCCESS_WINDOW)
+        self._goal_key = b""
+        self._goal_terms_: tuple[float, Direction] = (START_SPEED, (1.0, 0.0, 0.0))
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -158,38 +184,46 @@ class AttitudeEnv(gym.Env):
             goal = grid.centers(np.array([self.np_random.integers(grid.size)]))[0]
         self.goal = goal
         heading = float((options or {}).get("heading", 0.0))
-        self._state = self.f16.reset(h=self.start_altitude, v=self.start_speed, psi=heading)
-        self._window.clear()
+        self.f16.reset(h=self.start_altitude, v=self.start_speed, psi=heading)
+        self._reading = self.f16.read()
+        self._speed_errors.clear()
+        self._angles.clear()
         difficulty = self.card.difficulty(goal)
         info = {"is_success": False, "termination": None,
                 "difficulty": float(difficulty[0]) if difficulty is not None else None}
-        return self._obs(self._state), info
+        return self._obs(self._reading), info
 
     def step(self, action: np.ndarray
              ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        if self._state is None:
+        if self._reading is None:
             raise RuntimeError("AttitudeEnv.reset() must be called before step()")
-        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        # set_controls clips each command; clipping a[3] first would not change the throttle
+        a = np.asarray(action, np.float64).tolist()
         self.f16.set_controls(a[0], a[1], a[2], (a[3] + 1.0) / 2.0)
         termination = None
         try:
-            self._state = self.f16.run(FDM_STEPS)
+            reading = self._reading = self.f16.advance(FDM_STEPS)
         except FDMError:
             termination = "crash"  # keeps the last finite state for the observation
-        s = self._state
-        angle = float(velocity_angle(s.mu, s.chi, self.goal[1], self.goal[2]))
-        speed_error = abs(s.v - self.goal[0])
-        reward = float(reward_from_errors(angle, speed_error))  # = attitude_reward(state, goal)
-        self._window.append((speed_error, angle))
-        if termination is None and s.h < CRASH_ALTITUDE:
-            termination = "crash"
-        elif termination is None and extreme_state(s):
-            termination = "extreme_state"
-        elif termination is None and not self.free_flight and self._success():
-            termination = "success"
+            reading = self._reading
+        _, _, _, v, mu, chi, p, h = reading[:8]
+        goal_speed, direction = self._goal_terms()
+        angle = angle_to(mu, chi, direction)  # = velocity_angle(mu, chi, μ_g, χ_g)
+        speed_error = abs(v - goal_speed)
+        reward = reward_of(angle, speed_error)  # = attitude_reward(state, goal)
+        speed_error = np.float64(speed_error)  # the type |v - goal[0]| has
+        self._speed_errors.append(speed_error)
+        self._angles.append(angle)
+        if termination is None:
+            if h < CRASH_ALTITUDE:
+                termination = "crash"
+            elif _leaves_envelope(v, p, h):
+                termination = "extreme_state"
+            elif not self.free_flight and self._success():
+                termination = "success"
         info = {"is_success": termination == "success", "termination": termination,
                 "speed_error": speed_error, "angle": angle}
-        return self._obs(s), reward, termination is not None, False, info
+        return self._obs(reading), reward, termination is not None, False, info
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray,
                        info: Any = None) -> np.ndarray:
@@ -197,16 +231,31 @@ class AttitudeEnv(gym.Env):
         return attitude_reward(achieved_goal, desired_goal)
 
     def _success(self) -> bool:
-        if len(self._window) < SUCCESS_WINDOW:
+        if len(self._angles) < SUCCESS_WINDOW:
             return False
-        dv = sum(w[0] for w in self._window) / SUCCESS_WINDOW
-        angle = sum(w[1] for w in self._window) / SUCCESS_WINDOW
+        dv = sum(self._speed_errors) / SUCCESS_WINDOW
+        angle = sum(self._angles) / SUCCESS_WINDOW
         return dv < SUCCESS_SPEED_ERROR and angle < SUCCESS_ANGLE
 
-    def _obs(self, s: FlightState) -> dict[str, np.ndarray]:
-        achieved = np.clip([s.v, s.mu, s.chi], GOAL_LOW, GOAL_HIGH)
-        return {"observation": scale_observation(raw_observation(s)),
-                "achieved_goal": achieved.astype(np.float32),
+    def _goal_terms(self) -> tuple[float, Direction]:
+        """The goal's speed and direction (:func:`goal_direction`) as floats, computed again
+        whenever ``self.goal`` holds other values."""
+        key = self.goal.tobytes()
+        if key != self._goal_key:
+            v_g, mu_g, chi_g = self.goal.tolist()
+            self._goal_key, self._goal_terms_ = key, (v_g, goal_direction(mu_g, chi_g))
+        return self._goal_terms_
+
+    def _obs(self, reading: Reading) -> dict[str, np.ndarray]:
+        """``scale_observation(raw_observation(s))``, the clipped (v, μ, χ) and the goal of the
+        state ``s`` of ``reading``, with the same operations on Python floats (numpy's cost is
+        per call on arrays this small)."""
+        scaled = [(clip_to_bounds(x, low, high) - offset) / scale
+                  for x, low, high, offset, scale in zip(reading[:8], *_OBS_TERMS, strict=True)]
+        achieved = [clip_to_bounds(x, low, high)
+                    for x, low, high in zip(reading[3:6], _GOAL_LOW, _GOAL_HIGH, strict=True)]
+        return {"observation": np.array(scaled, np.float32),
+                "achieved_goal": np.array(achieved, np.float32),
                 "desired_goal": self.goal.astype(np.float32)}
 
 

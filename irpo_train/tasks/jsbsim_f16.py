@@ -16,8 +16,13 @@ Facts this module relies on (jsbsim 1.3.3, measured on this project's machines):
   ``fcs/throttle-cmd-norm``: a command of 0.5 is full military power, above it afterburner.
 - ``flight-path/psi-gt-rad`` is in [0, 2π); :meth:`F16.state` wraps it to χ in [-180, 180).
 
-A fresh ``FGFDMExec`` is built on every :meth:`F16.reset` (3–5 ms), so an episode never depends on
-the episodes flown before it.
+A fresh ``FGFDMExec`` is built on every :meth:`F16.reset` (about 40 ms here: 13 ms to load the
+model, 27 ms to trim), so an episode never depends on the episodes flown before it.
+
+Each reset looks the property nodes of the commands and of the state up once; every step then
+sets and reads them through the nodes (``FGPropertyNode.set_double_value`` and
+``get_double_value``), not through ``fdm["name"]``, which finds the node by its path each time.
+The values are the same: both set and read the one node.
 """
 
 from __future__ import annotations
@@ -26,7 +31,6 @@ import math
 from dataclasses import dataclass
 
 import jsbsim
-import numpy as np
 
 FT = 0.3048
 """Metres per foot."""
@@ -61,12 +65,47 @@ class FlightState:
 
     def is_finite(self) -> bool:
         values = (self.phi, self.theta, self.psi, self.v, self.mu, self.chi, self.p, self.h)
-        return all(math.isfinite(x) for x in values + self.v_ned)
+        return all(map(math.isfinite, values + self.v_ned))
+
+
+Reading = tuple[float, ...]
+"""A :class:`FlightState`'s values as one flat tuple, ``v_ned`` spread: (φ, θ, ψ, v, μ, χ, p, h,
+v_north, v_east, v_down). :meth:`F16.advance` returns it, so that the env's step builds no
+dataclass."""
+
+
+def flight_state(reading: Reading) -> FlightState:
+    """The :class:`FlightState` of a :data:`Reading`."""
+    return FlightState(*reading[:8], reading[8:])
 
 
 def wrap_deg(angle: float) -> float:
     """An angle in degrees wrapped to [-180, 180)."""
     return (angle + 180.0) % 360.0 - 180.0
+
+
+def clip(x: float, low: float, high: float) -> float:
+    """``float(np.clip(x, low, high))`` for one number and scalar bounds, without numpy's cost on
+    scalars (about 15 µs a call): NaN stays NaN, and a value equal to a bound stays itself (-0.0
+    within [0, 1] too), as numpy's."""
+    x = float(x)
+    if x != x:
+        return x
+    x = x if x >= low else low
+    return x if x <= high else high
+
+
+COMMANDS = ("fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm",
+            "fcs/throttle-cmd-norm")
+"""The four command properties :meth:`F16.set_controls` sets, in its arguments' order."""
+STATE = ("attitude/phi-deg", "attitude/theta-deg", "attitude/psi-deg", "velocities/vt-fps",
+         "flight-path/gamma-deg", "flight-path/psi-gt-rad", "velocities/p-rad_sec",
+         "position/h-sl-meters", "velocities/v-north-fps", "velocities/v-east-fps",
+         "velocities/v-down-fps")
+"""The properties :meth:`F16.state` reads, in the order it reads them."""
+
+
+NOT_RESET = "F16.reset() must be called before flying"
 
 
 class F16:
@@ -78,13 +117,15 @@ class F16:
     def __init__(self, root_dir: str | None = None) -> None:
         self._root_dir = root_dir
         self._fdm: jsbsim.FGFDMExec | None = None
+        self._set_commands: tuple = ()
+        self._read_state: tuple = ()
         # JSBSim prints a banner and per-model messages at the default debug level; 0 is silent.
         jsbsim.FGJSBBase().debug_lvl = 0
 
     @property
     def fdm(self) -> jsbsim.FGFDMExec:
         if self._fdm is None:
-            raise RuntimeError("F16.reset() must be called before flying")
+            raise RuntimeError(NOT_RESET)
         return self._fdm
 
     def reset(self, h: float = 5000.0, v: float = 200.0, psi: float = 0.0) -> FlightState:
@@ -110,6 +151,9 @@ class F16:
             raise FDMError(f"F-16 trim failed at h={h} m, v={v} m/s: {e}") from e
         if fdm["simulation/trim-completed"] != 1:
             raise FDMError(f"F-16 trim did not complete at h={h} m, v={v} m/s")
+        nodes = fdm.get_property_manager()
+        self._set_commands = tuple(nodes.get_node(p).set_double_value for p in COMMANDS)
+        self._read_state = tuple(nodes.get_node(p).get_double_value for p in STATE)
         self._fdm = fdm
         return self.state()
 
@@ -121,42 +165,41 @@ class F16:
         """Normalised commands: aileron, elevator, rudder in [-1, 1] (elevator negative = pull;
         the FCS clips it to [-1, 0.44]), throttle in [0, 1] (0.5 = military power, 1 = full
         afterburner). The trim's ``fcs/pitch-trim-cmd-norm`` is left as it is."""
-        fdm = self.fdm
-        fdm["fcs/aileron-cmd-norm"] = float(np.clip(aileron, -1.0, 1.0))
-        fdm["fcs/elevator-cmd-norm"] = float(np.clip(elevator, -1.0, 1.0))
-        fdm["fcs/rudder-cmd-norm"] = float(np.clip(rudder, -1.0, 1.0))
-        fdm["fcs/throttle-cmd-norm"] = float(np.clip(throttle, 0.0, 1.0))
+        if self._fdm is None:
+            raise RuntimeError(NOT_RESET)
+        set_aileron, set_elevator, set_rudder, set_throttle = self._set_commands
+        set_aileron(clip(aileron, -1.0, 1.0))
+        set_elevator(clip(elevator, -1.0, 1.0))
+        set_rudder(clip(rudder, -1.0, 1.0))
+        set_throttle(clip(throttle, 0.0, 1.0))
 
     def run(self, n: int) -> FlightState:
         """Advance the FDM ``n`` steps of 1/120 s and return the state; :class:`FDMError` if JSBSim
         stops or the state stops being finite."""
-        fdm = self.fdm
+        return flight_state(self.advance(n))
+
+    def advance(self, n: int) -> Reading:
+        """:meth:`run`, returning the state as a :data:`Reading`."""
+        run = self.fdm.run
         for _ in range(n):
-            if not fdm.run():
+            if not run():
                 raise FDMError("JSBSim run() returned False")
-        state = self.state()
-        if not state.is_finite():
+        reading = self.read()
+        if not all(map(math.isfinite, reading)):
             raise FDMError("the FDM state is not finite")
-        return state
+        return reading
 
     def state(self) -> FlightState:
         """The current state (see :class:`FlightState` for units)."""
-        fdm = self.fdm
-        return FlightState(
-            phi=wrap_deg(fdm["attitude/phi-deg"]),
-            theta=float(fdm["attitude/theta-deg"]),
-            psi=wrap_deg(fdm["attitude/psi-deg"]),
-            v=float(fdm["velocities/vt-fps"]) * FT,
-            mu=float(fdm["flight-path/gamma-deg"]),
-            chi=wrap_deg(math.degrees(fdm["flight-path/psi-gt-rad"])),
-            p=float(fdm["velocities/p-rad_sec"]),
-            h=float(fdm["position/h-sl-meters"]),
-            v_ned=(
-                float(fdm["velocities/v-north-fps"]) * FT,
-                float(fdm["velocities/v-east-fps"]) * FT,
-                float(fdm["velocities/v-down-fps"]) * FT,
-            ),
-        )
+        return flight_state(self.read())
+
+    def read(self) -> Reading:
+        """The current state as a :data:`Reading`."""
+        if self._fdm is None:
+            raise RuntimeError(NOT_RESET)
+        phi, theta, psi, vt, mu, psi_gt, p, h, v_n, v_e, v_d = [read() for read in self._read_state]
+        return (wrap_deg(phi), theta, wrap_deg(psi), vt * FT, mu, wrap_deg(math.degrees(psi_gt)),
+                p, h, v_n * FT, v_e * FT, v_d * FT)
 
     def sim_time(self) -> float:
         """Seconds flown since the last reset."""
