@@ -18,11 +18,18 @@ m. (The paper's App. C.2.2 swaps the two parameters' names: panda-gym's default 
   registered env truncates at 50 steps. An episode's length is the number of actions up to and
   including the one that reached the goal.
 
+The step is panda-gym's (``Panda.set_action``, ``PyBullet.step``, ``RobotTaskEnv._get_obs``), its
+PyBullet calls made straight through ``pybullet`` with this env's client, body and link: the same
+calls with the same arguments, without ``BulletClient``'s partial built on every attribute read
+and with one ``getLinkState`` for the end effector's position and velocity where panda-gym makes
+three. The numbers are panda-gym's, bit for bit (a test replays recorded episodes).
+
 :class:`ReachP` is the paper's demonstrator, Eq. 9 with η = 1.5.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium as gym
@@ -32,6 +39,7 @@ from irpo_data.base.errors import InvalidData
 from irpo_train.tasks.quiet import native_output_silenced
 
 with native_output_silenced():  # PyBullet prints its build time on import
+    import pybullet
     from panda_gym.envs.core import RobotTaskEnv
     from panda_gym.envs.robots.panda import Panda
     from panda_gym.envs.tasks.reach import Reach
@@ -40,6 +48,10 @@ with native_output_silenced():  # PyBullet prints its build time on import
 DISTANCE_THRESHOLD = 0.01
 GOAL_RANGE = 0.3
 ROBOT_BASE = np.array([-0.6, 0.0, 0.0])
+EE_DOWN = (1.0, 0.0, 0.0, 0.0)
+"""The end-effector orientation that panda-gym's ee control asks its IK for."""
+EE_MOVE = 0.05
+"""Metres of end-effector displacement per unit of action (panda-gym's)."""
 
 
 class ReachEnv(RobotTaskEnv):
@@ -62,9 +74,24 @@ class ReachEnv(RobotTaskEnv):
         task = Reach(sim, get_ee_position=robot.get_ee_position, reward_type=reward_type,
                      distance_threshold=distance_threshold, goal_range=goal_range)
         self._start_state: int | None = None  # before super().__init__, which resets
+        self._bind_pybullet(sim, robot)  # before super().__init__, whose reset reads the obs
         super().__init__(robot, task)
         # RobotTaskEnv mutates its class-level metadata; give this env its own copy.
         self.metadata = {**RobotTaskEnv.metadata, "render_fps": 1 / self.sim.dt}
+
+    def _bind_pybullet(self, sim: PyBullet, robot: Panda) -> None:
+        """The PyBullet functions the step calls, bound to this env's client, and their fixed
+        arguments: the robot's body, end-effector link, joints and forces."""
+        client = sim.physics_client._client
+        self._link_state = functools.partial(pybullet.getLinkState, physicsClientId=client)
+        self._ik = functools.partial(pybullet.calculateInverseKinematics, physicsClientId=client)
+        self._motors = functools.partial(pybullet.setJointMotorControlArray,
+                                         physicsClientId=client)
+        self._substep = functools.partial(pybullet.stepSimulation, physicsClientId=client)
+        self._body, self._ee = sim._bodies_idx[robot.body_name], robot.ee_link
+        self._joints, self._forces = robot.joint_indices.tolist(), robot.joint_forces.tolist()
+        self._substeps = range(sim.n_substeps)
+        self._action_low, self._action_high = robot.action_space.low, robot.action_space.high
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -108,9 +135,36 @@ class ReachEnv(RobotTaskEnv):
 
     def step(self, action: np.ndarray
              ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        observation, reward, terminated, truncated, info = super().step(
-            np.asarray(action, dtype=np.float32))
-        return observation, reward, terminated, truncated, {"is_success": bool(info["is_success"])}
+        """panda-gym's ``RobotTaskEnv.step`` (see the module docstring)."""
+        self._set_action(np.asarray(action, dtype=np.float32))
+        for _ in self._substeps:
+            self._substep()
+        observation = self._get_obs()
+        goal = self.task.get_goal()
+        terminated = bool(self.task.is_success(observation["achieved_goal"], goal))
+        info = {"is_success": terminated}
+        reward = float(self.task.compute_reward(observation["achieved_goal"], goal, info))
+        return observation, reward, terminated, False, info
+
+    def _set_action(self, action: np.ndarray) -> None:
+        """panda-gym's ``Panda.set_action`` for end-effector control with the gripper blocked:
+        the IK toward the end effector moved by the clipped action, fingers closed."""
+        dx, dy, dz = (np.clip(action, self._action_low, self._action_high)[:3] * EE_MOVE).tolist()
+        x, y, z = self._link_state(self._body, self._ee)[0]
+        z += dz
+        target = (x + dx, y + dy, 0.0 if z < 0.0 else z)  # np.max((0, z)): -0.0 and NaN stay
+        arm = self._ik(self._body, self._ee, target, EE_DOWN)
+        self._motors(self._body, self._joints, pybullet.POSITION_CONTROL,
+                     targetPositions=[*arm[:7], 0.0, 0.0], forces=self._forces)
+
+    def _get_obs(self) -> dict[str, np.ndarray]:
+        """panda-gym's observation (end-effector position and velocity, the position, the goal)
+        from one ``getLinkState``."""
+        state = self._link_state(self._body, self._ee, computeLinkVelocity=1)
+        position, velocity = state[0], state[6]
+        return {"observation": np.array(position + velocity, np.float32),
+                "achieved_goal": np.array(position, np.float32),
+                "desired_goal": self.task.get_goal().astype(np.float32)}
 
 
 class ReachP:
