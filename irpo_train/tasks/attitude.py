@@ -53,7 +53,6 @@ from irpo_train.tasks.jsbsim_f16 import (
 from irpo_train.tasks.scalar_rules import (
     Direction,
     angle_to,
-    clip_to_bounds,
     goal_direction,
     reward_of,
 )
@@ -168,7 +167,7 @@ class AttitudeEnv(gym.Env):
         self._speed_errors: deque[float] = deque(maxlen=SUCCESS_WINDOW)
         self._angles: deque[float] = deque(maxlen=SUCCESS_WINDOW)
         self._goal_key = b""
-        self._goal_terms_: tuple[float, Direction] = (START_SPEED, (1.0, 0.0, 0.0))
+        self._goal_terms_: tuple[float, Direction, list] = (START_SPEED, (1.0, 0.0, 0.0), [])
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -191,14 +190,18 @@ class AttitudeEnv(gym.Env):
         difficulty = self.card.difficulty(goal)
         info = {"is_success": False, "termination": None,
                 "difficulty": float(difficulty[0]) if difficulty is not None else None}
-        return self._obs(self._reading), info
+        return self._obs(self._reading, self._goal_terms()[2]), info
 
     def step(self, action: np.ndarray
              ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self._reading is None:
             raise RuntimeError("AttitudeEnv.reset() must be called before step()")
-        # set_controls clips each command; clipping a[3] first would not change the throttle
-        a = np.asarray(action, np.float64).tolist()
+        # set_controls clips each command; clipping a[3] first would not change the throttle.
+        # A float array's tolist() gives the floats np.asarray(action, np.float64) holds.
+        if type(action) is np.ndarray and action.dtype.kind == "f":
+            a = action.tolist()
+        else:
+            a = np.asarray(action, np.float64).tolist()
         self.f16.set_controls(a[0], a[1], a[2], (a[3] + 1.0) / 2.0)
         termination = None
         try:
@@ -207,7 +210,7 @@ class AttitudeEnv(gym.Env):
             termination = "crash"  # keeps the last finite state for the observation
             reading = self._reading
         _, _, _, v, mu, chi, p, h = reading[:8]
-        goal_speed, direction = self._goal_terms()
+        goal_speed, direction, goal = self._goal_terms()
         angle = angle_to(mu, chi, direction)  # = velocity_angle(mu, chi, μ_g, χ_g)
         speed_error = abs(v - goal_speed)
         reward = reward_of(angle, speed_error)  # = attitude_reward(state, goal)
@@ -223,7 +226,7 @@ class AttitudeEnv(gym.Env):
                 termination = "success"
         info = {"is_success": termination == "success", "termination": termination,
                 "speed_error": speed_error, "angle": angle}
-        return self._obs(reading), reward, termination is not None, False, info
+        return self._obs(reading, goal), reward, termination is not None, False, info
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray,
                        info: Any = None) -> np.ndarray:
@@ -237,26 +240,39 @@ class AttitudeEnv(gym.Env):
         angle = sum(self._angles) / SUCCESS_WINDOW
         return dv < SUCCESS_SPEED_ERROR and angle < SUCCESS_ANGLE
 
-    def _goal_terms(self) -> tuple[float, Direction]:
-        """The goal's speed and direction (:func:`goal_direction`) as floats, computed again
-        whenever ``self.goal`` holds other values."""
+    def _goal_terms(self) -> tuple[float, Direction, list]:
+        """The goal's speed, direction (:func:`goal_direction`) and values as floats, computed
+        again whenever ``self.goal`` holds other values."""
         key = self.goal.tobytes()
         if key != self._goal_key:
-            v_g, mu_g, chi_g = self.goal.tolist()
-            self._goal_key, self._goal_terms_ = key, (v_g, goal_direction(mu_g, chi_g))
+            values = self.goal.tolist()
+            v_g, mu_g, chi_g = values
+            self._goal_key = key
+            self._goal_terms_ = (v_g, goal_direction(mu_g, chi_g), values)
         return self._goal_terms_
 
-    def _obs(self, reading: Reading) -> dict[str, np.ndarray]:
-        """``scale_observation(raw_observation(s))``, the clipped (v, μ, χ) and the goal of the
-        state ``s`` of ``reading``, with the same operations on Python floats (numpy's cost is
-        per call on arrays this small)."""
-        scaled = [(clip_to_bounds(x, low, high) - offset) / scale
-                  for x, low, high, offset, scale in zip(reading[:8], *_OBS_TERMS, strict=True)]
-        achieved = [clip_to_bounds(x, low, high)
-                    for x, low, high in zip(reading[3:6], _GOAL_LOW, _GOAL_HIGH, strict=True)]
+    def _obs(self, reading: Reading, goal: list) -> dict[str, np.ndarray]:
+        """``scale_observation(raw_observation(s))``, ``np.clip([v, μ, χ], GOAL_LOW, GOAL_HIGH)``
+        and the goal (``self.goal.astype(np.float32)``), of the state ``s`` of ``reading``, as
+        float32: the same operations on Python floats (numpy's cost is per call on arrays this
+        small, most of it in the first call after the FDM's steps, where the caches are cold),
+        the three arrays made the same way."""
+        scaled, achieved = [], []
+        for x, low, high, offset, scale in zip(reading[:8], *_OBS_TERMS, strict=True):
+            # np.clip by arrays of bounds, inline (11 times a step): NaN stays NaN, a value
+            # equal to a bound gives the bound (-0.0 clipped to [0, ...] gives 0.0)
+            if x == x:
+                x = x if x > low else low
+                x = x if x < high else high
+            scaled.append((x - offset) / scale)
+        for x, low, high in zip(reading[3:6], _GOAL_LOW, _GOAL_HIGH, strict=True):
+            if x == x:
+                x = x if x > low else low
+                x = x if x < high else high
+            achieved.append(x)
         return {"observation": np.array(scaled, np.float32),
                 "achieved_goal": np.array(achieved, np.float32),
-                "desired_goal": self.goal.astype(np.float32)}
+                "desired_goal": np.array(goal, np.float32)}
 
 
 G0 = 9.80665

@@ -1,6 +1,5 @@
 """The attitude task's angle and reward of one state, as :mod:`irpo_data.task.rules` computes
-them, and the clip of its observation, as numpy's, bit for bit, at a fraction of numpy's cost on
-single numbers.
+them, bit for bit, at a fraction of numpy's cost on single numbers.
 
 The env computes both once per step on scalars, where numpy spends microseconds per call on
 dispatch. These functions make the same floating-point operations in the same order: products,
@@ -47,12 +46,3 @@ def reward_of(angle: float, speed_error: float) -> float:
     return (-0.5 * math.sqrt(angle / 180.0)
             - 0.5 * math.sqrt(min(abs(speed_error) / 100.0, 1.0)))
 
-
-def clip_to_bounds(x: float, low: float, high: float) -> float:
-    """One element of ``np.clip(values, lows, highs)`` with arrays of bounds: NaN stays NaN, and a
-    value equal to a bound gives the bound (-0.0 within [0, 1] gives 0.0, where numpy's clip of
-    a scalar by scalar bounds keeps -0.0)."""
-    if x != x:
-        return x
-    x = x if x > low else low
-    return x if x < high else high

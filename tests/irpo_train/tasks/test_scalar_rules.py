@@ -1,6 +1,7 @@
 """The attitude env's per-step arithmetic on floats gives the numpy functions' numbers bit for bit:
 the angle and the reward (:mod:`irpo_train.tasks.scalar_rules`), the clip of one command
-(:func:`irpo_train.tasks.jsbsim_f16.clip`) and the observation built from a reading."""
+(:func:`irpo_train.tasks.jsbsim_f16.clip`, numpy's clip by scalar bounds) and the observation
+built from a reading (numpy's clip by arrays of bounds, which treats ties otherwise)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from irpo_train.tasks.attitude import (
     scale_observation,
 )
 from irpo_train.tasks.jsbsim_f16 import clip, flight_state
-from irpo_train.tasks.scalar_rules import angle_to, clip_to_bounds, goal_direction, reward_of
+from irpo_train.tasks.scalar_rules import angle_to, goal_direction, reward_of
 
 
 def same_bits(a: float, b: float) -> bool:
@@ -62,14 +63,6 @@ def test_clip_is_numpys_on_one_number(low, high) -> None:
         assert same_bits(clip(x, low, high), float(np.clip(x, low, high))), x
 
 
-@pytest.mark.parametrize("low, high", BOUNDS)
-def test_clip_to_bounds_is_numpys_on_arrays_of_bounds(low, high) -> None:
-    values = np.array(CLIPPED, np.float64)
-    want = np.clip(values, np.full(len(values), low), np.full(len(values), high))
-    for x, w in zip(values.tolist(), want.tolist(), strict=True):
-        assert same_bits(clip_to_bounds(x, low, high), w), x
-
-
 def test_the_observation_of_a_reading_is_the_arrays_one(rng) -> None:
     """``_obs`` against ``scale_observation(raw_observation(s))`` and the clipped (v, μ, χ),
     the code it replaces, on readings inside and far outside the observation's bounds."""
@@ -79,16 +72,19 @@ def test_the_observation_of_a_reading_is_the_arrays_one(rng) -> None:
     for _ in range(2000):
         reading = tuple((rng.standard_normal(11) * scale * rng.choice([0.5, 3.0])).tolist())
         s = flight_state(reading)
-        obs = env._obs(reading)
+        obs = env._obs(reading, env.goal.tolist())
         want = scale_observation(raw_observation(s))
         achieved = np.clip([s.v, s.mu, s.chi], GOAL_LOW, GOAL_HIGH).astype(np.float32)
         assert obs["observation"].tobytes() == want.tobytes()
         assert obs["achieved_goal"].tobytes() == achieved.tobytes()
         assert obs["desired_goal"].tobytes() == env.goal.astype(np.float32).tobytes()
+    nan, inf = float("nan"), float("inf")
     for edge in [(180.0, 90.0, -180.0, 0.0, -90.0, 180.0, 4 * np.pi, 0.0, 0.0, 0.0, 0.0),
-                 (-0.0, -0.0, -0.0, -0.0, -0.0, -0.0, -0.0, -0.0, 0.0, 0.0, 0.0)]:
+                 (-0.0, -0.0, -0.0, -0.0, -0.0, -0.0, -0.0, -0.0, 0.0, 0.0, 0.0),
+                 (nan, inf, -inf, nan, inf, -inf, nan, -inf, nan, nan, nan),
+                 (-180.0, -90.0, 180.0, 1000.0, 90.0, -180.0, -4 * np.pi, 40000.0, 0.0, 0.0, 0.0)]:
         s = flight_state(edge)
-        obs = env._obs(edge)
+        obs = env._obs(edge, env.goal.tolist())
         achieved = np.clip([s.v, s.mu, s.chi], GOAL_LOW, GOAL_HIGH).astype(np.float32)
         assert obs["observation"].tobytes() == scale_observation(raw_observation(s)).tobytes()
         assert obs["achieved_goal"].tobytes() == achieved.tobytes()
