@@ -75,6 +75,7 @@ QUICK = {
                    "--repeat", "1"), "Minari's reading"),
     "demonstrators.py": (("--cells", "2",), "success"),
     "rollout.py": (("--goals", "2",), "x raw"),
+    "env_speed.py": (("--steps", "30", "--rounds", "2"), "env / bare"),
 }
 
 
@@ -193,3 +194,12 @@ def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
     arm = bench.fixed_arm(Store(), args)
     assert arm["policy"] == "pi" * 6
     assert seen == {"demos": 3, "ppo": 4, "eval": 3}
+
+
+@pytest.mark.parametrize("args, refusal", [(("--steps", "0"), "--steps and --rounds must be >= 1"),
+                                           (("--tasks", "reach,nope"), "unknown task(s) nope")])
+def test_env_speed_refuses_what_it_cannot_measure_in_one_line(args, refusal):
+    done = subprocess.run([sys.executable, str(BENCH / "env_speed.py"), *args],
+                          capture_output=True, text=True, cwd=BENCH.parent, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert refusal in done.stderr.splitlines()[-1]
