@@ -44,6 +44,7 @@ with native_output_silenced():  # PyBullet prints its build time on import
     from panda_gym.envs.robots.panda import Panda
     from panda_gym.envs.tasks.reach import Reach
     from panda_gym.pybullet import PyBullet
+    from panda_gym.utils import distance
 
 DISTANCE_THRESHOLD = 0.01
 GOAL_RANGE = 0.3
@@ -139,17 +140,22 @@ class ReachEnv(RobotTaskEnv):
         self._set_action(np.asarray(action, dtype=np.float32))
         for _ in self._substeps:
             self._substep()
-        observation = self._get_obs()
         goal = self.task.get_goal()
-        terminated = bool(self.task.is_success(observation["achieved_goal"], goal))
-        info = {"is_success": terminated}
-        reward = float(self.task.compute_reward(observation["achieved_goal"], goal, info))
-        return observation, reward, terminated, False, info
+        observation = self._observation(goal)
+        # panda-gym's Reach.is_success and Reach.compute_reward, from one distance
+        d = distance(observation["achieved_goal"], goal)
+        threshold = self.task.distance_threshold
+        terminated = bool(d < threshold)
+        if self.task.reward_type == "sparse":
+            reward = -1.0 if d > threshold else -0.0  # float(-np.array(d > threshold, float32))
+        else:
+            reward = float(-d.astype(np.float32))
+        return observation, reward, terminated, False, {"is_success": terminated}
 
     def _set_action(self, action: np.ndarray) -> None:
         """panda-gym's ``Panda.set_action`` for end-effector control with the gripper blocked:
         the IK toward the end effector moved by the clipped action, fingers closed."""
-        dx, dy, dz = (np.clip(action, self._action_low, self._action_high)[:3] * EE_MOVE).tolist()
+        dx, dy, dz = (action.clip(self._action_low, self._action_high)[:3] * EE_MOVE).tolist()
         x, y, z = self._link_state(self._body, self._ee)[0]
         z += dz
         target = (x + dx, y + dy, 0.0 if z < 0.0 else z)  # np.max((0, z)): -0.0 and NaN stay
@@ -158,13 +164,16 @@ class ReachEnv(RobotTaskEnv):
                      targetPositions=[*arm[:7], 0.0, 0.0], forces=self._forces)
 
     def _get_obs(self) -> dict[str, np.ndarray]:
-        """panda-gym's observation (end-effector position and velocity, the position, the goal)
-        from one ``getLinkState``."""
+        """panda-gym's observation: end-effector position and velocity, the position, the goal."""
+        return self._observation(self.task.get_goal())
+
+    def _observation(self, goal: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`_get_obs` with the goal given, from one ``getLinkState``."""
         state = self._link_state(self._body, self._ee, computeLinkVelocity=1)
         position, velocity = state[0], state[6]
         return {"observation": np.array(position + velocity, np.float32),
                 "achieved_goal": np.array(position, np.float32),
-                "desired_goal": self.task.get_goal().astype(np.float32)}
+                "desired_goal": goal.astype(np.float32)}
 
 
 class ReachP:

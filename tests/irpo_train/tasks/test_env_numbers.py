@@ -146,6 +146,37 @@ def test_seeded_episodes_give_the_recorded_numbers(task, reference) -> None:
             f"{np.flatnonzero(np.any((got != want).reshape(len(got), -1), axis=1))[:1]}"
 
 
+@pytest.mark.parametrize("reward_type, threshold", [("sparse", 0.01), ("dense", 0.05)])
+def test_a_reach_step_is_panda_gyms_own(reward_type, threshold) -> None:
+    """The fast step against panda-gym's own calls (``Panda.set_action``, ``PyBullet.step``,
+    ``RobotTaskEnv._get_obs``, ``Reach.is_success`` and ``compute_reward``) on a twin env, for
+    both reward types: the same observations, rewards and ends, bit for bit."""
+    from panda_gym.envs.core import RobotTaskEnv
+
+    from irpo_train.tasks.reach import ReachEnv
+
+    fast, twin = (ReachEnv(reward_type=reward_type, distance_threshold=threshold)
+                  for _ in range(2))
+    rng = np.random.default_rng(11)
+    for seed in range(3):
+        fast.reset(seed=seed)
+        twin.reset(seed=seed)
+        for _ in range(40):
+            action = rng.uniform(-1.3, 1.3, 3).astype(np.float32)
+            obs, reward, terminated, _, info = fast.step(action)
+            twin.robot.set_action(action)
+            twin.sim.step()
+            want = RobotTaskEnv._get_obs(twin)
+            goal = twin.task.get_goal()
+            assert all(obs[k].tobytes() == want[k].tobytes() for k in want)
+            assert terminated is info["is_success"] is bool(
+                twin.task.is_success(want["achieved_goal"], goal))
+            assert np.float64(reward).tobytes() == np.float64(float(
+                twin.task.compute_reward(want["achieved_goal"], goal, {}))).tobytes()
+    fast.close()
+    twin.close()
+
+
 def test_the_fixture_covers_every_ending(reference) -> None:
     """The recorded episodes end in each way the envs can end a flight or a reach."""
     endings = {k: str(reference[k][-1]) for k in reference if k.endswith("/info/termination")}
