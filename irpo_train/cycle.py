@@ -205,13 +205,13 @@ SELECT_GOALS_MAX = 256
 def quickstart_config() -> CycleConfig:
     """The README's main job: Reach, 3 iterations over 200 sampled goals, the ``authors``
     preset (8 envs on 2 processes, reward normalisation, a separate warm-up) at small budgets
-    (9 min on this 2-core machine with a niced run beside it; at 32k PPO steps PPO found no
-    checkpoint better than π_k^0 in any iteration). PPO trains on the cycle's 200 cells and
-    keeps its best checkpoint on them, by success (mean return on ties: the README promises
-    that no π_k* succeeds less often than its π_k^0; by return, a checkpoint that returns more
-    can succeed less); BC runs 200 epochs (on ~5k steps, the card's 10 leave σ near its initial
-    value, and the noisy policy then never reaches a 1 cm goal in training); the lr is 2e-5
-    (the README says what 1e-4 did)."""
+    (64k PPO steps per iteration: at 32k PPO found no checkpoint better than π_k^0 in any
+    iteration; docs/reproductions.md gives the run's figures and time). PPO trains on the
+    cycle's 200 cells and keeps its best checkpoint on them, by success (mean return on ties:
+    the README promises that no π_k* succeeds less often than its π_k^0; by return, a
+    checkpoint that returns more can succeed less); BC runs 200 epochs (on ~5k steps, the
+    card's 10 leave σ near its initial value, and the noisy policy then never reaches a 1 cm
+    goal in training); the lr is 2e-5 (docs/reproductions.md says what 1e-4 did)."""
     return CycleConfig(task="reach", iterations=3, goals="sample:200", preset="authors",
                        total_timesteps=65_536, value_warmup_steps=8_192, learning_rate=2e-5,
                        kl_coef=[0.1], bc_epochs=200, select_every=16_384,

@@ -138,7 +138,7 @@ def make_actor(task: Task, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
 
     from irpo_train.policy_io import load_policy
 
-    torch.set_num_threads(1)  # two threads make small MLPs slower on this machine
+    torch.set_num_threads(1)  # one per process: the worker processes already share the cores
     policy = load_policy(spec.ref)
     check_fits(policy, env, task.name)
     return PolicyActor(policy, spec.deterministic)

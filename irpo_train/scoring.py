@@ -37,7 +37,7 @@ def _worker_init(parent: int) -> None:
     from irpo_train.rollout import die_with_parent
 
     die_with_parent(parent)
-    torch.set_num_threads(1)  # two threads make small MLPs slower on this machine
+    torch.set_num_threads(1)  # one per process: the worker processes already share the cores
 
 
 def score_chunk(args: tuple) -> list:
