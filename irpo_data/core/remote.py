@@ -520,21 +520,21 @@ class RemoteChecks(FileChecks):
         self.remote = remote
         self._fetched_again: set[str] = set()
 
-    def problem(self, path: Path, sha: str, full: bool = False, known_only: bool = False
-                ) -> str | None:
+    def problem(self, path: Path, sha: str, full: bool = False, known_only: bool = False,
+                vouched_only: bool = False) -> str | None:
         key = self.remote.key_of(path)
-        if key is None:
-            return super().problem(path, sha, full, known_only)
+        if key is None:  # the cache's own derived files (Arrow copies, stamps)
+            return super().problem(path, sha, full, known_only, vouched_only)
         why = self.remote.ensure(key, fetch=not known_only)
         if known_only and not os.path.lexists(path) and self.remote.has(key):
             return None  # in the store, read (and checked) when first needed
-        local = super().problem(path, sha, full, known_only)
+        local = super().problem(path, sha, full, known_only, vouched_only)
         if local is not None and os.path.lexists(path) and not os.path.islink(path) and \
                 key not in self._fetched_again and self.remote.has(key):
             self._fetched_again.add(key)  # a torn copy, or an object repaired since: once
             self.remote.download(key, path)
             self.remote.index.flush()
-            local = super().problem(path, sha, full, known_only)
+            local = super().problem(path, sha, full, known_only, vouched_only)
         return local if local is not None or not full else why
 
 
