@@ -54,10 +54,10 @@ def cards(store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) 
     """Every task card known here: name, source (built-in, store, file, package), env id, goal
     cells and default f."""
     from irpo_data import open_store
-    from irpo_data.store import resolve_store_path
+    from irpo_data.store import store_named
     from irpo_data.task.card import SKIPPED, card_source, known_cards
 
-    if store is not None or (resolve_store_path() / "store.json").is_file():
+    if store_named(store):
         open_store(store)  # its cards join the list
     rows = [{"name": card.name, "source": card_source(card.name), "env_id": card.env_id,
              "cells": card.grid.size if card.grid is not None else 1,

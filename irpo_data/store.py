@@ -55,6 +55,14 @@ def open_store(path: str | os.PathLike | None = None) -> Store:
     return Store(check_store_folder(path))
 
 
+def store_named(path: str | os.PathLike | None = None) -> bool:
+    """Whether ``path`` (else ``IRPO_STORE``, else ``./irpo-store``) names a store to open: a
+    path given, a storage URL, or a folder that holds one."""
+    if path is not None or _store_url(None) is not None:
+        return True
+    return (resolve_store_path() / "store.json").is_file()
+
+
 def _store_url(path: str | os.PathLike | None) -> str | None:
     """The storage URL ``path`` (else ``IRPO_STORE``) names, or None for a folder."""
     from irpo_data.core.storage.base import storage_url
