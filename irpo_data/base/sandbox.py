@@ -12,6 +12,12 @@ Two layers, so that one mistake in either does not open the store:
 
 from __future__ import annotations
 
+import os
+import pickle
+import select
+import signal
+import struct
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -24,6 +30,7 @@ import duckdb
 from irpo_data.base.errors import InvalidData, QueryLimitExceeded, SqlRefused
 
 T = TypeVar("T")
+Warn = Callable[[str], None]
 
 
 @dataclass(frozen=True)
@@ -208,6 +215,146 @@ def run_bounded(con: duckdb.DuckDBPyConnection, work: Callable[[], T],
     if isinstance(error, BaseException):
         raise error
     return outcome["value"]  # type: ignore[return-value]
+
+
+GRACE_S = 1.0
+"""How long past its time limit a query's process may take to stop itself (an interrupt from
+:func:`run_bounded`, with its own line) before it is killed."""
+
+_FRAME = struct.Struct("!cQ")  # kind, payload length
+_child_fd: int | None = None  # in a process of run_apart: where its frames go
+
+
+def run_apart(job: Callable[[Warn], T], limits: QueryLimits | None = None,
+              what: str = "the query", warn: Warn | None = None) -> T:
+    """``job(warn)`` in a process of its own, killed at the time limit or at Ctrl-C.
+
+    DuckDB heeds ``con.interrupt()`` only while it executes: its parser and optimizer do not
+    look, and a predicate of 100 KB keeps the optimizer busy for minutes (a thread could only be
+    left running). The work therefore runs in a forked child: the child builds its connection,
+    parses, plans and executes, and sends back its result (or its error, an
+    :class:`~irpo_data.base.errors.IrpoError` as raised there) and every line it ``warn``-s;
+    the parent waits, and kills it at ``limits.timeout_s`` (plus :data:`GRACE_S`) counted from
+    the fork or from the child's :func:`clock_starts` (work before it, such as checking a
+    store's files, is not the query's), or at once on Ctrl-C, whose KeyboardInterrupt it then
+    raises. ``job``'s result must pickle. Where ``os.fork`` is missing, ``job`` runs here."""
+    limits = limits or DEFAULT_LIMITS
+    warn = warn or (lambda line: None)
+    if not hasattr(os, "fork") or _child_fd is not None:
+        return job(warn)
+    for stream in (sys.stdout, sys.stderr):  # what the child inherits unflushed, it would repeat
+        stream.flush()
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover (the child; coverage does not follow it)
+        _child(job, read_fd, write_fd)
+    os.close(write_fd)
+    child = _Child(pid)
+    try:
+        return _await_child(child, read_fd, limits, what, warn)
+    finally:  # done, failed, past its limit or Ctrl-C: the child is gone when this returns
+        os.close(read_fd)
+        child.end()
+
+
+def clock_starts() -> None:
+    """In a process of :func:`run_apart`: the query's time limit starts now."""
+    if _child_fd is not None:
+        _send(_child_fd, b"R", b"")
+
+
+def _child(job: Callable[[Warn], T], read_fd: int, write_fd: int) -> None:  # pragma: no cover
+    global _child_fd
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent answers Ctrl-C and kills it
+        os.close(read_fd)
+        _child_fd = write_fd
+        try:
+            outcome: tuple[str, object] = ("value", job(lambda line: _send(
+                write_fd, b"W", str(line).encode("utf-8", "replace"))))
+        except BaseException as e:  # handed to the parent, which raises it
+            outcome = ("error", e)
+        try:
+            data = pickle.dumps(outcome, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as e:  # an error that does not pickle: its type and line
+            error = outcome[1] if outcome[0] == "error" else e
+            data = pickle.dumps(("error", RuntimeError(f"{type(error).__name__}: {error}")))
+        _send(write_fd, b"D", data)
+    finally:
+        os._exit(0)
+
+
+def _send(fd: int, kind: bytes, payload: bytes) -> None:
+    view = memoryview(_FRAME.pack(kind, len(payload)) + payload)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+class _Child:
+    """A forked child of :func:`run_apart`, reaped exactly once."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.status = pid, None
+
+    def end(self) -> None:
+        """Kill the child if it still runs, and reap it."""
+        if self.status is None:
+            os.kill(self.pid, signal.SIGKILL)
+            self.wait()
+
+    def wait(self) -> str:
+        """Reap the child; how it ended, in words."""
+        if self.status is None:
+            self.status = os.waitpid(self.pid, 0)[1]
+        if os.WIFSIGNALED(self.status):
+            return f"its process was killed by signal {os.WTERMSIG(self.status)}"
+        return f"its process exited with status {os.waitstatus_to_exitcode(self.status)}"
+
+
+def _await_child(child: _Child, fd: int, limits: QueryLimits, what: str, warn: Warn):
+    """Read the child's frames until its result, within the time limit (Ctrl-C and the limit
+    leave the killing to the caller)."""
+    buf = bytearray()
+    deadline = time.monotonic() + limits.timeout_s + GRACE_S
+    receiving = False  # the result is on its way: the work is done, the limit no longer applies
+    while True:
+        while len(buf) >= _FRAME.size:
+            kind, size = _FRAME.unpack_from(buf)
+            if len(buf) < _FRAME.size + size:
+                receiving = kind == b"D"
+                break
+            payload = bytes(buf[_FRAME.size:_FRAME.size + size])
+            del buf[:_FRAME.size + size]
+            if kind == b"W":
+                warn(payload.decode("utf-8", "replace"))
+            elif kind == b"R":
+                deadline = time.monotonic() + limits.timeout_s + GRACE_S
+            elif kind == b"D":
+                status, value = pickle.loads(payload)
+                child.wait()
+                if status == "error":
+                    raise value  # type: ignore[misc]
+                return value
+        left = deadline - time.monotonic()
+        if not receiving and left <= 0:
+            raise QueryLimitExceeded(f"{what} was stopped at its time limit of "
+                                     f"{limits.timeout_s:g} s (--timeout)")
+        ready, _, _ = select.select([fd], [], [], 1.0 if receiving else left)
+        if ready:
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                raise QueryLimitExceeded(f"{what} ended without a result ({child.wait()}; "
+                                         "out of memory?)")
+            buf += chunk
+
+
+def shown(text: str, width: int = 80) -> str:
+    """``text`` (a predicate, an indicator) as an error line names it: quoted, and cut to about
+    ``width`` characters with its length told, so that one line stays short."""
+    quoted_text = repr(text)
+    if len(quoted_text) <= width:
+        return quoted_text
+    return f"{quoted_text[:width]}… ({len(text):,} characters)"
 
 
 def _first_line(e: Exception) -> str:

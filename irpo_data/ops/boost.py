@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from irpo_data.base.errors import InvalidData, SchemaMismatch
-from irpo_data.base.sandbox import lock_down, run_bounded, sql_path
+from irpo_data.base.sandbox import lock_down, run_apart, run_bounded, shown, sql_path
 from irpo_data.core.schema import compare_specs
 from irpo_data.task.indicators import f_input, indicator_sql
 
@@ -102,7 +102,14 @@ def choose(base: pa.Table | Path, new: pa.Table | Path, f: str = "neg_length",
     base and 1 for new, ``ord`` the row in that side's table, ordered by side then ord.
 
     ``base`` and ``new`` are episodes tables, or their Parquet files: DuckDB then reads only the
-    columns that the cell and f need."""
+    columns that the cell and f need. It runs in a process of its own, which the time limit
+    kills (:func:`~irpo_data.base.sandbox.run_apart`), planning included."""
+    return run_apart(lambda _warn: _choose_here(base, new, f, key),
+                     what=f"indicator {shown(f)}")
+
+
+def _choose_here(base: pa.Table | Path, new: pa.Table | Path, f: str, key: str) -> pa.Table:
+    """:func:`choose` in this process (run by it in one of its own)."""
     f_sql = indicator_sql(f)
     con = duckdb.connect(":memory:")
     readable = []
@@ -114,17 +121,17 @@ def choose(base: pa.Table | Path, new: pa.Table | Path, f: str = "neg_length",
             readable.append(source.parent)
         else:
             con.register(name, _with_order(source))
-    lock_down(con, readable=readable)
-    _refuse_missing_f(con, f_sql, f)
-    cell = "goal_key" if key == "goal" else "NULL"
-    query = BOOST_SQL.format(f=f_sql, cell=cell, base=f_input("base_episodes"),
-                             new=f_input("new_episodes"))
     try:
+        lock_down(con, readable=readable)
+        _refuse_missing_f(con, f_sql, f)
+        cell = "goal_key" if key == "goal" else "NULL"
+        query = BOOST_SQL.format(f=f_sql, cell=cell, base=f_input("base_episodes"),
+                                 new=f_input("new_episodes"))
         arrays = run_bounded(con, lambda: con.execute(query).fetchnumpy(),
-                             what=f"indicator {f!r}")
+                             what=f"indicator {shown(f)}")
         return pa.table({k: np.asarray(v) for k, v in arrays.items()})
     except duckdb.Error as e:
-        raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
+        raise InvalidData(f"indicator {shown(f)} failed: {str(e).splitlines()[0]}") from None
     finally:
         con.close()
 
@@ -169,9 +176,9 @@ def _refuse_missing_f(con: duckdb.DuckDBPyConnection, f_sql: str, f: str) -> Non
                  f"{f_input(side)}) WHERE f IS NULL OR isnan(f) LIMIT 1")
         try:
             row = run_bounded(con, lambda q=check: con.execute(q).fetchone(),
-                              what=f"indicator {f!r}")
+                              what=f"indicator {shown(f)}")
         except duckdb.Error as e:
-            raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
+            raise InvalidData(f"indicator {shown(f)} failed: {str(e).splitlines()[0]}") from None
         if row is not None:
             which = "base" if side == "base_episodes" else "new"
             raise InvalidData(f"indicator {f!r} is NULL or NaN for {which} episode {row[0]}")

@@ -22,7 +22,9 @@ from irpo_data.base.sandbox import (
     QueryLimits,
     check_query,
     lock_down,
+    run_apart,
     run_bounded,
+    shown,
     sql_path,
 )
 
@@ -55,25 +57,34 @@ def filter_version(store: StoreCore, version: str | Version, where: str, *,
 
 def matching_rows(v: Version, where: str, *, order_by: str | None = None,
                   limit: int | None = None, limits: QueryLimits = DEFAULT_LIMITS) -> np.ndarray:
-    """The rows (positions in ``v``'s episodes table) that the filter keeps, in its order."""
-    query = _query(where, order_by, limit)
+    """The rows (positions in ``v``'s episodes table) that the filter keeps, in its order.
+
+    Parsing, planning and running the predicate happen in a process of their own, within
+    ``limits`` (:func:`~irpo_data.base.sandbox.run_apart`): DuckDB's optimizer does not heed
+    an interrupt, and a long predicate keeps it busy for minutes."""
     path = v.episodes_file()  # checked against its checksum
-    con = duckdb.connect(":memory:")
-    try:
-        con.execute("CREATE VIEW episodes AS SELECT * EXCLUDE (file_row_number), "
-                    f"file_row_number AS __row FROM read_parquet({sql_path(path)}, "
-                    "file_row_number = true)")
-        lock_down(con, readable=[path.parent], limits=limits)
+    what = f"the filter {shown(where)}"
+
+    def job(_warn) -> np.ndarray:
+        query = _query(where, order_by, limit)
+        con = duckdb.connect(":memory:")
         try:
-            rows = run_bounded(con, lambda: con.execute(query).fetchnumpy()["__row"],
-                               limits, what=f"the filter {where!r}")
-        except duckdb.PermissionException as e:
-            raise SqlRefused(f"refused by the sandbox: {str(e).splitlines()[0]}") from None
-        except duckdb.Error as e:
-            raise SqlRefused(f"the filter {where!r} failed: {str(e).splitlines()[0]}") from None
-    finally:
-        con.close()
-    return np.asarray(rows, dtype=np.int64)
+            con.execute("CREATE VIEW episodes AS SELECT * EXCLUDE (file_row_number), "
+                        f"file_row_number AS __row FROM read_parquet({sql_path(path)}, "
+                        "file_row_number = true)")
+            lock_down(con, readable=[path.parent], limits=limits)
+            try:
+                rows = run_bounded(con, lambda: con.execute(query).fetchnumpy()["__row"],
+                                   limits, what=what)
+            except duckdb.PermissionException as e:
+                raise SqlRefused(f"refused by the sandbox: {str(e).splitlines()[0]}") from None
+            except duckdb.Error as e:
+                raise SqlRefused(f"{what} failed: {str(e).splitlines()[0]}") from None
+        finally:
+            con.close()
+        return np.asarray(rows, dtype=np.int64)
+
+    return run_apart(job, limits, what=what)
 
 
 def _query(where: str, order_by: str | None, limit: int | None) -> str:

@@ -8,8 +8,8 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 
-from irpo_data.base.errors import SchemaMismatch
-from irpo_data.base.sandbox import lock_down, run_bounded
+from irpo_data.base.errors import InvalidData, SchemaMismatch
+from irpo_data.base.sandbox import lock_down, run_apart, run_bounded, shown
 from irpo_data.task.indicators import f_input, indicator_sql
 
 if TYPE_CHECKING:
@@ -124,17 +124,13 @@ def diff_cells(a: Version, b: Version, f: str | None = None) -> pa.Table:
     """One row per goal cell of either version (one cell, ``goal_key`` null, for a task
     without a grid): ``change`` (added: only in b, removed: only in a, kept: the same episodes,
     replaced: other episodes), the episodes of each side there and the mean of f over them."""
-    con, f = _diff_connection(a, b, f)
-    try:
-        return _cells(con, f)
-    finally:
-        con.close()
+    return _on_both(a, b, f, _cells)
 
 
 def _cells(con: duckdb.DuckDBPyConnection, f: str) -> pa.Table:
     query = DIFF_CELLS_SQL.format(f=indicator_sql(f), a=f_input("a_episodes"),
                                   b=f_input("b_episodes"))
-    return run_bounded(con, lambda: con.sql(query).to_arrow_table(), what=f"indicator {f!r}")
+    return run_bounded(con, lambda: con.sql(query).to_arrow_table(), what=f"indicator {shown(f)}")
 
 
 def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
@@ -143,18 +139,9 @@ def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
     same episodes); episodes added (in b only), removed (in a only) and kept (in both, by
     ``episode_uid``); the mean of f over the shared cells before and after, and over each whole
     version. :func:`diff_cells` lists the cells."""
-    con, f = _diff_connection(a, b, f)  # both episodes tables read once, for every figure
-    try:
-        cells = _cells(con, f).to_pylist()
-        added, removed, kept = con.execute(DIFF_EPISODES_SQL).fetchone()
-        f_sql = indicator_sql(f)
-        means = {side: con.execute(f"SELECT avg({f_sql}), count(*) FROM "
-                                   f"{f_input(side + '_episodes')}").fetchone()
-                 for side in ("a", "b")}
-    finally:
-        con.close()
+    out: dict[str, Any] = {"a": a.id, "b": b.id}
+    cells, (added, removed, kept), means, out["f"] = _on_both(a, b, f, _figures)
     shared = [c for c in cells if c["change"] in ("kept", "replaced")]
-    out: dict[str, Any] = {"a": a.id, "b": b.id, "f": f}
     for change in ("added", "removed", "replaced", "kept"):
         out[f"cells_{change}"] = sum(c["change"] == change for c in cells)
     out |= {"episodes_added": added, "episodes_removed": removed, "episodes_kept": kept,
@@ -165,21 +152,46 @@ def diff(a: Version, b: Version, f: str | None = None) -> dict[str, Any]:
     return out
 
 
+def _figures(con: duckdb.DuckDBPyConnection, f: str):
+    """What :func:`diff` counts, from one connection holding both episodes tables."""
+    cells = _cells(con, f).to_pylist()
+    episodes = con.execute(DIFF_EPISODES_SQL).fetchone()
+    f_sql = indicator_sql(f)
+    means = {side: con.execute(f"SELECT avg({f_sql}), count(*) FROM "
+                               f"{f_input(side + '_episodes')}").fetchone()
+             for side in ("a", "b")}
+    return cells, episodes, means, f
+
+
 def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
-def _diff_connection(a: Version, b: Version, f: str | None):
-    """A locked-down connection with both episodes tables, and the f to compare (default: the
-    task card's); versions of other tasks or grids are refused."""
+def _on_both(a: Version, b: Version, f: str | None, work):
+    """``work(con, f)`` on a locked-down connection with both episodes tables, in a process of
+    its own within the query limits (:func:`~irpo_data.base.sandbox.run_apart`), with the f to
+    compare (default: the task card's). Versions of other tasks or grids are refused, and an
+    indicator that fails is one line naming it."""
     if a.task != b.task or a.manifest.get("grid") != b.manifest.get("grid"):
         raise SchemaMismatch(f"{a.label} is of task {a.task!r} and {b.label} of {b.task!r}: "
                              "their goal cells cannot be compared")
     card = b.card
     f = f or (card.default_f if card else "neg_length")
-    indicator_sql(f)  # an unknown f is refused before any work
-    con = duckdb.connect(":memory:")
-    con.register("a_episodes", a.episodes().drop_columns(["final_obs"]))
-    con.register("b_episodes", b.episodes().drop_columns(["final_obs"]))
-    lock_down(con, readable=[])
-    return con, f
+    if not f.startswith("sql:"):
+        indicator_sql(f)  # an unknown f is refused before any work; an expression is parsed
+        # with the work, within its time limit
+    tables = (a.episodes().drop_columns(["final_obs"]), b.episodes().drop_columns(["final_obs"]))
+
+    def job(_warn):
+        con = duckdb.connect(":memory:")
+        try:
+            con.register("a_episodes", tables[0])
+            con.register("b_episodes", tables[1])
+            lock_down(con, readable=[])
+            return work(con, f)
+        except duckdb.Error as e:
+            raise InvalidData(f"indicator {shown(f)} failed: {str(e).splitlines()[0]}") from None
+        finally:
+            con.close()
+
+    return run_apart(job, what=f"indicator {shown(f)}")

@@ -21,8 +21,10 @@ from irpo_data.base.sandbox import (
     DEFAULT_LIMITS,
     Preview,
     QueryLimits,
+    clock_starts,
     lock_down,
     quoted,
+    run_apart,
     run_preview,
     run_sandboxed,
     sql_path,
@@ -93,16 +95,25 @@ def preview_sql(store: StoreCore, query: str, rows: int, limits: QueryLimits = D
 
 
 def _run(store: StoreCore, query: str, limits: QueryLimits, warn: Warn | None, work):
-    con, skipped = connect(store, limits, warn)
-    try:
-        return work(con)
-    except SqlRefused as e:
-        for name, why in skipped.items():
-            if f"{name}.".lower() in query.lower() or f'"{name}"'.lower() in query.lower():
-                raise Corrupted(f"{name} cannot be queried: {why}") from None
-        raise SqlRefused(str(e) + _quoting_hint(query, store.refs())) from None
-    finally:
-        con.close()
+    """``work(con)`` on a connection to the store, in a process of its own
+    (:func:`~irpo_data.base.sandbox.run_apart`): parsing and planning, which DuckDB does not
+    interrupt, are bounded by the time limit as its execution is. The clock starts once the
+    store's files are checked and its views made."""
+
+    def job(child_warn: Warn):
+        con, skipped = connect(store, limits, child_warn)
+        clock_starts()
+        try:
+            return work(con)
+        except SqlRefused as e:
+            for name, why in skipped.items():
+                if f"{name}.".lower() in query.lower() or f'"{name}"'.lower() in query.lower():
+                    raise Corrupted(f"{name} cannot be queried: {why}") from None
+            raise SqlRefused(str(e) + _quoting_hint(query, store.refs())) from None
+        finally:
+            con.close()
+
+    return run_apart(job, limits, warn=warn or _warn)
 
 
 def _quoting_hint(query: str, names: dict[str, str]) -> str:

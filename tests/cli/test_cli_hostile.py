@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 from typer.testing import CliRunner
@@ -64,6 +68,9 @@ CASES = [
     (("boost", "v1", "v2", "--f", "no_such_f"), 6, ""),
     (("boost", "v1", "v2", "--key", "cell"), 6, "unknown key"),
     (("relabel", "v1"), 6, "has no success rule"),
+    (("diff", "v1", "v2", "--f", "sql: no_such_column"), 6, "indicator 'sql: no_such_column'"),
+    (("diff", "v1", "v2", "--cells", "--f", "sql: 'a' + 1"), 6, "failed: "),
+    (("diff", "v1", "v2", "--f", "sql: 1; SELECT 2"), 9, ""),
     # SQL
     (("sql", "DELETE FROM v1.episodes"), 9, "refused a DELETE statement"),
     (("sql", "SELECT 1; SELECT 2"), 9, "one SELECT statement expected"),
@@ -134,3 +141,57 @@ def test_damaged_records_leave_every_reading_command_working(world):
     finally:
         for p in planted:
             p.unlink()
+
+
+LONG_PREDICATE = " AND ".join(f"length <> {i}" for i in range(5300))
+"""About 100 KB of predicate: DuckDB's optimizer, which no interrupt reaches, spends minutes on
+it (its parser and execution take a fraction of a second)."""
+
+SLOW_TO_PLAN = [
+    ("filter", "v1", "--where", LONG_PREDICATE),
+    ("sql", f"SELECT * FROM v1.episodes WHERE {LONG_PREDICATE}"),
+]
+
+
+def _start(store, args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "irpo_cli.app", *args, "--store",
+                             str(store.root)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
+
+
+def _finish(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
+    """The command's stdout and stderr; a command still running after ``timeout`` seconds is
+    killed, and the test fails."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail(f"still running after {timeout} s")
+
+
+@pytest.mark.parametrize("args", SLOW_TO_PLAN, ids=["filter", "sql"])
+def test_the_timeout_bounds_planning_a_long_predicate(world, args):
+    store, _ = world
+    before = store_files(store)
+    started = time.monotonic()
+    proc = _start(store, [*args, "--timeout", "2"])
+    out, err = _finish(proc, 60)  # without the bound: minutes
+    assert time.monotonic() - started < 20, "start-up, 2 s of planning, then stopped"
+    assert proc.returncode == 11, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "time limit of 2 s" in lines[0] and len(lines[0]) < 300, err
+    assert store_files(store) == before
+
+
+@pytest.mark.parametrize("args", SLOW_TO_PLAN, ids=["filter", "sql"])
+def test_ctrl_c_while_a_long_predicate_is_planned_is_one_line(world, args):
+    store, _ = world
+    proc = _start(store, [*args, "--timeout", "300"])
+    time.sleep(4)  # start-up, then inside the optimizer
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = _finish(proc, 30)
+    assert time.monotonic() - sent < 2.5
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
