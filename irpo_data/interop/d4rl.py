@@ -31,6 +31,7 @@ from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData
 from irpo_data.base.fsutil import sha256_file
 from irpo_data.core.episode import Episode
+from irpo_data.interop.bounds import check_unpacked
 
 if TYPE_CHECKING:
     from irpo_data.core.store import StoreCore
@@ -144,7 +145,8 @@ def _skip_reason(name: str, dset: Any, n: int) -> str | None:
 
 def _check_sizes(path: Path, datasets: dict[str, Any]) -> None:
     """Refuse a dataset the file does not hold (declared larger than what is stored), and a
-    file whose arrays would not fit in memory, before any of it is read."""
+    file whose arrays unpack (gzip, chunks of fill values) to more than the import limit
+    (:mod:`irpo_data.interop.bounds`), before any of it is read."""
     total = 0
     for name, dset in datasets.items():
         nbytes = int(np.prod(dset.shape, dtype=np.int64)) * dset.dtype.itemsize
@@ -161,10 +163,7 @@ def _check_sizes(path: Path, datasets: dict[str, Any]) -> None:
             if have < want:
                 raise InvalidData(f"{path}: {name} declares {dset.shape} but the file stores "
                                   f"{have:,} of its {want:,} chunks; refused")
-    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    if total > 0.5 * memory:
-        raise InvalidData(f"{path}: its arrays need {total / 2**30:.1f} GiB, more than half of "
-                          f"this machine's {memory / 2**30:.1f} GiB; refused")
+    check_unpacked(total, f"{path}: its arrays")
 
 
 def _flags(values: np.ndarray, name: str, path: Path) -> np.ndarray:

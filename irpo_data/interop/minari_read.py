@@ -11,6 +11,7 @@ as string and binary columns, and infos as a struct whose fixed-size lists name 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
@@ -25,6 +26,7 @@ from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData
 from irpo_data.core.episode import Episode
 from irpo_data.core.ingest import plain
+from irpo_data.interop.bounds import check_unpacked, import_limit
 from irpo_data.interop.minari_frames import frames_of_arrow, frames_of_hdf5
 from irpo_data.interop.minari_spaces import (
     flat_key,
@@ -176,11 +178,14 @@ def _episodes_hdf5(data: Path, n: int, layout: Layout) -> Iterator[Episode]:
     path = data / HDF5_FILE
     if not h5py.is_hdf5(path):
         raise InvalidData(f"{path} is missing or not HDF5; the Minari dataset is incomplete")
+    declared = 0
     with h5py.File(path, "r") as f:
         for i in range(n):
             g = f"episode_{i}"
             if g not in f:
                 raise InvalidData(f"{path} has no {g} but its metadata says {n} episodes")
+            declared += _h5_declared(f[g])  # before its data is read (gzip unpacks it)
+            check_unpacked(declared, f"{path}: episodes 0 to {i}")
             infos = _h5_infos(f[g]["infos"]) if "infos" in f[g] else {}
             ok = infos.get("is_success")
             yield _with_infos(Episode(obs=_h5_side(f, g, "observations", layout),
@@ -190,6 +195,20 @@ def _episodes_hdf5(data: Path, n: int, layout: Layout) -> Iterator[Episode]:
                                       truncated=_h5_read(f.id, f"{g}/truncations"),
                                       success=None if ok is None or not ok.size
                                       else bool(np.asarray(ok[-1]).reshape(-1)[0])), infos)
+
+
+def _h5_declared(group: Any) -> int:
+    """The bytes that every dataset under ``group`` declares (its shape times its item size),
+    read from the file's headers alone."""
+    import h5py
+
+    total = 0
+    for obj in group.values():
+        if isinstance(obj, h5py.Group):
+            total += _h5_declared(obj)
+        elif isinstance(obj, h5py.Dataset):
+            total += math.prod(obj.shape or ()) * obj.dtype.itemsize
+    return total
 
 
 def _h5_infos(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
@@ -271,6 +290,9 @@ def _read_arrow_folder(folder: Path, fmt: str) -> pa.Table:
     if fmt == "parquet":
         import pyarrow.parquet as pq
 
+        from irpo_data.interop.parquet import unpacked_bytes
+
+        check_unpacked(sum(unpacked_bytes(f) for f in files), f"{folder}")
         tables = [pq.read_table(f) for f in files]
     else:
         import pyarrow.ipc as ipc
@@ -362,13 +384,14 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
     if present is not None and present != n:
         raise InvalidData(f"{data / METADATA} says total_episodes {n}, but the data holds "
                           f"{present} episodes; refused")
+    steps = _declared_steps(data, meta, n, layout)
     try:
         if fmt == "hdf5":
-            episodes = list(_episodes_hdf5(data, n, layout))
+            episodes = list(_bounded(_episodes_hdf5(data, n, layout), data, steps))
         elif fmt in ("arrow", "parquet"):
-            episodes = list(_episodes_arrow(data, n, layout, fmt))
+            episodes = list(_bounded(_episodes_arrow(data, n, layout, fmt), data, steps))
         else:
-            episodes = _episodes_other(data, n, fmt, meta)
+            episodes = list(_bounded(iter(_episodes_other(data, n, fmt, meta)), data, steps))
     except (ValueError, KeyError, TypeError, AttributeError, OSError, UnicodeDecodeError,
             pa.ArrowException) as e:
         raise InvalidData(f"{data}: the episodes do not match the metadata "
@@ -378,6 +401,62 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
     for ep, recorded in zip(episodes, _episode_metadata(data, len(episodes), meta), strict=True):
         ep.meta = recorded
     return episodes
+
+
+def _declared_steps(data: Path, meta: dict[str, Any], n: int, layout: Layout) -> int | None:
+    """The metadata's ``total_steps`` (None where it has none), refused when it is not a count
+    or when that many steps of the declared spaces would unpack past the import limit."""
+    if "total_steps" not in meta:
+        return None
+    steps = meta["total_steps"]
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+        raise InvalidData(f"{data / METADATA}: total_steps is {steps!r}, not a count")
+    check_unpacked((steps + n) * _step_bytes(layout),
+                   f"{data}: its {steps:,} steps (total_steps)")
+    return steps
+
+
+def _step_bytes(layout: Layout) -> int:
+    """The bytes of one step of the declared spaces (a reward, two flags and every numeric leaf;
+    strings and encoded frames count as they are read)."""
+    total = 8 + 2
+    for part in ("observations", "actions"):
+        for _, leaf in layout.leaves(part).values():
+            if not (isinstance(leaf, gym.spaces.Text) or is_encoded(leaf, layout.jpeg)):
+                total += math.prod(raw_shape(leaf, layout.jpeg)) * np.dtype(leaf.dtype).itemsize
+    return total
+
+
+def _bounded(episodes: Iterator[Episode], data: Path, steps: int | None) -> Iterator[Episode]:
+    """``episodes`` as read, stopped as soon as they hold more steps than ``total_steps``
+    declares or more bytes than the import limit; at the end, steps that fall short of
+    ``total_steps`` are refused too: a count that disagrees with the data is not kept."""
+    limit, seen, held = import_limit(), 0, 0
+    for ep in episodes:
+        seen += len(ep.reward)
+        held += _episode_bytes(ep)
+        if steps is not None and seen > steps:
+            raise InvalidData(f"{data / METADATA} says total_steps {steps:,}, but the data holds "
+                              "more steps; refused")
+        if held > limit:
+            check_unpacked(held, f"{data}: its episodes")
+        yield ep
+    if steps is not None and seen != steps:
+        raise InvalidData(f"{data / METADATA} says total_steps {steps:,}, but the data holds "
+                          f"{seen:,} steps; refused")
+
+
+def _episode_bytes(ep: Episode) -> int:
+    """The bytes an episode's arrays hold (strings and frames by their length)."""
+    def size(value: Any) -> int:
+        if isinstance(value, dict):
+            return sum(size(v) for v in value.values())
+        array = np.asarray(value)
+        if array.dtype.kind == "O":
+            return sum(len(x) if isinstance(x, bytes | str) else 8 for x in array.ravel())
+        return array.nbytes
+
+    return sum(size(v) for v in (ep.obs, ep.action, ep.reward, ep.extra))
 
 
 def _episode_metadata(data: Path, n: int, meta: dict[str, Any]) -> list[dict[str, Any] | None]:

@@ -31,6 +31,7 @@ from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData, NameExists
 from irpo_data.core.episode import Episode
 from irpo_data.core.schema import column_to_numpy
+from irpo_data.interop.bounds import check_unpacked
 from irpo_data.task.card import list_tasks
 
 if TYPE_CHECKING:
@@ -124,6 +125,26 @@ def _infer_spec(column: pa.ChunkedArray | pa.Array) -> dict[str, Any]:
     return {"shape": [], "dtype": str(np.dtype(kind.to_pandas_dtype()))}
 
 
+_WIDTH = {"BOOLEAN": 1, "INT32": 4, "INT64": 8, "INT96": 12, "FLOAT": 4, "DOUBLE": 8}
+"""Bytes per value once decoded, by Parquet physical type (booleans as numpy holds them)."""
+
+
+def unpacked_bytes(path: Path) -> int:
+    """What a Parquet file's columns take decoded, from its footer alone: per column chunk, its
+    values times their width (run-length and dictionary encodings store a run of a million
+    equal values in a few bytes, and zstd shrinks those again), or its uncompressed size where
+    that is larger (strings and binaries)."""
+    meta = pq.read_metadata(path)
+    total = 0
+    for g in range(meta.num_row_groups):
+        group = meta.row_group(g)
+        for c in range(group.num_columns):
+            chunk = group.column(c)
+            width = _WIDTH.get(chunk.physical_type, 0)
+            total += max(chunk.num_values * width, chunk.total_uncompressed_size)
+    return total
+
+
 def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
     paths = [folder / STEPS, folder / EPISODES]
     missing = [p.name for p in paths if not p.is_file()]
@@ -132,6 +153,7 @@ def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
             f"{folder} has no {' or '.join(missing)}; pass a folder written by export parquet"
         )
     try:
+        check_unpacked(sum(unpacked_bytes(p) for p in paths), f"{folder}")
         steps, eps = (pq.read_table(p) for p in paths)
     except (pa.ArrowInvalid, OSError) as e:
         raise InvalidData(f"{folder}: not readable Parquet ({e})") from None

@@ -135,6 +135,11 @@ def _edit_metadata(made, **changes):
     ({"total_episodes": 1}, "says total_episodes 1, but the data holds 3 episodes"),
     ({"total_episodes": "three"}, "total_episodes is 'three', not a count"),
     ({"data_format": "zarr"}, "data_format 'zarr' is not one Minari reads"),
+    ({"total_steps": 10**12}, "its 1,000,000,000,000 steps .total_steps. unpacks to .* more "
+                              "than the import limit of 1 GiB"),
+    ({"total_steps": 1000}, "says total_steps 1,000, but the data holds 2[0-9] steps"),
+    ({"total_steps": 1}, "says total_steps 1, but the data holds more steps"),
+    ({"total_steps": -1}, "total_steps is -1, not a count"),
 ])
 def test_minari_metadata_that_disagrees_is_refused(store, minari_home, backend, changes,
                                                    message):
@@ -372,3 +377,113 @@ def test_a_symlink_in_a_parquet_export_is_refused(store, tmp_path, linked):
     with pytest.raises(InvalidData, match="holds symlinks"):
         import_parquet(store, target)
     assert store_files(store) == before
+
+
+# -- compression bombs: every importer bounds what it unpacks, before reading --------------------
+
+_MEASURE = """
+import resource, sys
+import h5py, minari, pyarrow.parquet  # loaded before the peak is taken
+import irpo_data
+from irpo_data.base.errors import IrpoError
+from irpo_data.interop.d4rl import import_d4rl
+from irpo_data.interop.minari import import_minari
+from irpo_data.interop.parquet import import_parquet
+
+store = irpo_data.open_store(sys.argv[1])
+run = {"d4rl": import_d4rl, "parquet": import_parquet, "minari": import_minari}[sys.argv[2]]
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+try:
+    run(store, sys.argv[3])
+    print("imported")
+except IrpoError as e:
+    print(f"error: {e}")
+print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) // 1024)
+"""
+
+
+def _import_apart(store, fmt, source, limit="32MB"):
+    """Import ``source`` in a process of its own under ``IRPO_IMPORT_LIMIT=limit``: its one
+    line, and how many MiB its peak RSS grew by during the import."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _MEASURE, str(store.root), fmt, str(source)],
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "IRPO_IMPORT_LIMIT": limit,
+                               "PYTHONPATH": os.getcwd()})
+    assert done.returncode == 0, done.stderr
+    line, grew = done.stdout.strip().splitlines()
+    return line, int(grew)
+
+
+BOMB_ROWS, BOMB_WIDTH = 1_000_000, 64
+"""256 MB of float32 zeros, which gzip or zstd keep in a few hundred KB."""
+
+
+def _zeros_hdf5(group, name, rows=BOMB_ROWS, width=BOMB_WIDTH):
+    dset = group.create_dataset(name, (rows, width), "f4", chunks=(65536, width),
+                                compression="gzip", compression_opts=1)
+    block = np.zeros((65536, width), np.float32)
+    for lo in range(0, rows, 65536):
+        dset[lo:lo + 65536] = block[:rows - lo]
+
+
+def test_a_gzip_d4rl_bomb_is_refused_before_it_is_unpacked(store, tmp_path):
+    path = tmp_path / "bomb.hdf5"
+    n = BOMB_ROWS
+    with h5py.File(path, "w") as f:
+        _zeros_hdf5(f, "observations")
+        for name, dtype in (("actions", "f4"), ("rewards", "f4"), ("terminals", "?")):
+            shape = (n, 2) if name == "actions" else (n,)
+            f.create_dataset(name, data=np.zeros(shape, dtype), compression="gzip",
+                             chunks=(1 << 18, *shape[1:]))
+    assert path.stat().st_size < 2_000_000
+    line, grew = _import_apart(store, "d4rl", path)
+    assert line.startswith("error: ") and "more than the import limit of 30.52 MiB" in line, line
+    assert "IRPO_IMPORT_LIMIT" in line and grew < 64, (line, grew)
+    assert store.refs() == {}
+
+
+def test_a_zstd_parquet_bomb_is_refused_before_it_is_unpacked(store, exported):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    n = BOMB_ROWS
+    flat = pa.array(np.zeros(n * BOMB_WIDTH, np.float32))
+    steps = pa.table({
+        "episode_index": pa.array(np.zeros(n, np.int64)),
+        "obs": pa.FixedSizeListArray.from_arrays(flat, BOMB_WIDTH),
+        "action": pa.FixedSizeListArray.from_arrays(pa.array(np.zeros(2 * n, np.float32)), 2),
+        "reward": pa.array(np.zeros(n, np.float32)),
+        "terminated": pa.array(np.zeros(n, bool)), "truncated": pa.array(np.zeros(n, bool))})
+    pq.write_table(steps, exported / "steps.parquet", compression="zstd")
+    del steps, flat
+    assert (exported / "steps.parquet").stat().st_size < 2_000_000
+    before = store_files(store)
+    line, grew = _import_apart(store, "parquet", exported)
+    assert line.startswith("error: ") and "more than the import limit of 30.52 MiB" in line, line
+    assert grew < 64, (line, grew)
+    assert store_files(store) == before
+
+
+def test_a_gzip_minari_bomb_is_refused_before_it_is_unpacked(store, minari_home):
+    made = make_minari_dataset(minari_home, 2, backend="hdf5", obs_dim=BOMB_WIDTH)
+    with h5py.File(made.path / "data" / "main_data.hdf5", "a") as f:
+        del f["episode_0/observations"]
+        _zeros_hdf5(f["episode_0"], "observations")
+    line, grew = _import_apart(store, "minari", made.path)
+    assert line.startswith("error: ") and "episodes 0 to 0 unpacks to" in line, line
+    assert "more than the import limit of 30.52 MiB" in line and grew < 64, (line, grew)
+    assert store.refs() == {}
+
+
+def test_the_import_limit_is_a_size_or_one_line(store, tmp_path, monkeypatch):
+    monkeypatch.setenv("IRPO_IMPORT_LIMIT", "lots")
+    with pytest.raises(InvalidData, match="IRPO_IMPORT_LIMIT='lots' is not a size"):
+        import_d4rl(store, make_d4rl_file(tmp_path))
+    monkeypatch.setenv("IRPO_IMPORT_LIMIT", "100")
+    with pytest.raises(InvalidData, match="more than the import limit of 100 bytes"):
+        import_d4rl(store, make_d4rl_file(tmp_path))
+    monkeypatch.setenv("IRPO_IMPORT_LIMIT", "1MiB")
+    assert import_d4rl(store, make_d4rl_file(tmp_path)).manifest["steps"] == 16
