@@ -41,6 +41,7 @@ from torch.nn import functional as F
 from irpo_data.base.errors import InvalidData
 from irpo_train.policy_io import policy_kwargs, policy_spec
 from irpo_train.spaces import check_sorted
+from irpo_train.vec_env import MAX_ENVS
 
 KLSchedule = Literal["fixed", "annealed", "ema"]
 KLReduction = Literal["mean", "sum"]
@@ -661,7 +662,9 @@ class KLPPOConfig:
     """``linear``: from ``learning_rate`` to 0 over each phase (the authors' code wraps the lr
     in a linear schedule); ``constant``: ``learning_rate`` throughout."""
     n_envs: int = 1
-    """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps."""
+    """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most
+    :data:`MAX_ENVS`: each env holds its simulator, and a hundred thousand of them fill memory
+    before the first step."""
     env_processes: int = 1
     """Processes that step the ``n_envs`` environments (1: all in this process)."""
     normalize_reward: bool = False
@@ -740,7 +743,8 @@ class KLPPOConfig:
         check_update_threads(self.update_threads)
         check_fused_adam(self.fused_adam)
         checks = {
-            "n_envs must be >= 1": self.n_envs >= 1,
+            f"n_envs must be between 1 and {MAX_ENVS}, got {self.n_envs}":
+                1 <= self.n_envs <= MAX_ENVS,
             "env_processes must be between 1 and n_envs": 1 <= self.env_processes <= self.n_envs,
             "checkpoint_every must be >= 0": self.checkpoint_every >= 0,
             "total_timesteps must be >= 1": self.total_timesteps >= 1,

@@ -240,10 +240,12 @@ def read_policy_record(folder: str | Path) -> dict[str, Any]:
     """The parsed ``policy.json`` of an artifact (spec, meta, weights checksum)."""
     path = Path(folder) / META_FILE
     try:
-        record = fsutil.parse_json(path.read_text())
+        record = fsutil.parse_json(fsutil.read_regular(path, fsutil.JSON_MAX_BYTES))
     except FileNotFoundError:
         raise IntegrityError(f"{folder} is not a policy artifact: {META_FILE} is missing") from None
-    except (OSError, ValueError) as e:
+    except fsutil.NotRegular as e:
+        raise IntegrityError(f"{e}; refused") from None
+    except (OSError, ValueError, UnicodeDecodeError) as e:
         raise IntegrityError(f"{path} is unreadable: {e}") from None
     ok = isinstance(record, dict) and record.get("format") == FORMAT
     if (
@@ -271,8 +273,11 @@ def load_policy(folder: str | Path, device: str = "cpu") -> ActorCriticPolicy:
         check_policy_files(folder)
     record = read_policy_record(folder)
     path = folder / WEIGHTS_FILE
-    try:
-        data = path.read_bytes()
+    expected = record["weights"].get("bytes")
+    try:  # a FIFO, a device, or more bytes than policy.json records: refused before reading
+        data = fsutil.read_regular(path, expected if isinstance(expected, int) else None)
+    except fsutil.NotRegular as e:
+        raise IntegrityError(f"policy weights {e}; refused") from None
     except OSError as e:
         raise IntegrityError(f"policy weights {path} are unreadable: {e.strerror}") from None
     if hashlib.sha256(data).hexdigest() != record["weights"]["sha256"]:

@@ -358,16 +358,16 @@ def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str
     """:func:`evaluate_policy` of a policy folder outside any store (a stored policy's folder
     copied out: ``weights.pt``, ``policy.json``, ``card.json``), every file checked against its
     card first. Nothing is recorded."""
-    import json
     from pathlib import Path
 
+    from irpo_data.base import fsutil
     from irpo_data.core.policies import check_policy_files
 
     folder = Path(folder)
     if not folder.is_dir():
         raise PolicyNotFound(f"no policy folder {folder}")
-    check_policy_files(folder)
-    card = json.loads((folder / "card.json").read_text())
+    check_policy_files(folder)  # the card is a regular file, its files the ones it pins
+    card = fsutil.parse_json((folder / "card.json").read_bytes())
     task = Task.of_record(task, card.get("task"), f"policy {folder} was trained for")
     goals = goals or task.default_goals
     metrics = _deterministic_metrics(task, folder, card["id"], goals, seed, workers, reporter)

@@ -120,6 +120,12 @@ def task_env(task: Task | str, goals: np.ndarray | None = None,
     return Monitor(env)
 
 
+MAX_ENVS = 256
+"""The most parallel environments a PPO run may make (``n_envs``, ``--envs``; the authors' runs
+use 8): each holds its own simulator, and a hundred thousand of them fill memory before the
+first step."""
+
+
 def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
                       normalize_reward: bool = False, gamma: float = 0.99,
                       goals: np.ndarray | None = None,
@@ -130,6 +136,8 @@ def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
     ``max_episode_steps`` (None: the task's own limit), an episode that ends without success
     charged ``failure_penalty`` per step left, discounted by ``gamma`` (:class:`FailurePenalty`;
     None: not charged)."""
+    if not 1 <= n_envs <= MAX_ENVS:
+        raise InvalidData(f"the number of envs must be between 1 and {MAX_ENVS}, got {n_envs}")
     if not 1 <= processes <= n_envs:
         raise InvalidData(f"env processes must be between 1 and the number of envs ({n_envs}), "
                           f"got {processes}")

@@ -170,6 +170,46 @@ def env_seconds(name: str, default: float) -> float:
     return value
 
 
+class NotRegular(OSError):
+    """:func:`read_regular` found a FIFO, a device, a socket or a folder, or a file over its
+    bound; ``str(e)`` says which, in words."""
+
+
+def read_regular(path: Path, max_bytes: int | None = None) -> bytes:
+    """The bytes of ``path``, a regular file (a symlink's target) of at most ``max_bytes``.
+
+    It is opened without blocking and checked with ``fstat`` before a byte is read: a FIFO
+    (whose open or read waits for a writer forever), a device, a socket or a folder raises
+    :class:`NotRegular`, and so does a file larger than ``max_bytes`` (a sparse file of
+    gigabytes costs nothing on disk and everything to read). A missing file raises
+    ``FileNotFoundError`` as ``open`` does."""
+    import stat
+
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise NotRegular(f"{path} is {file_kind(st.st_mode)}, not a regular file")
+        if max_bytes is not None and st.st_size > max_bytes:
+            raise NotRegular(f"{path} holds {st.st_size:,} bytes, more than the {max_bytes:,} "
+                             "expected")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            return fh.read()
+    finally:
+        os.close(fd)
+
+
+def file_kind(mode: int) -> str:
+    """What a ``st_mode`` names, in words (``a FIFO``, ``a folder``, ``a device``, …)."""
+    import stat
+
+    return ("a regular file" if stat.S_ISREG(mode) else "a folder" if stat.S_ISDIR(mode)
+            else "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
+            else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "not a regular file")
+
+
 def refuse_links(data: Path) -> None:
     """Refuse a dataset (a folder or a file) that is a symlink or holds one, or any entry that is
     not a regular file or folder: a linked file is another dataset's episode or any file of the

@@ -109,9 +109,11 @@ class PolicyRegistry:
         if why is not None:
             return None, why
         try:
-            card = fsutil.parse_json(path.read_bytes())
+            card = fsutil.parse_json(fsutil.read_regular(path, fsutil.JSON_MAX_BYTES))
         except FileNotFoundError:
             return None, "missing"
+        except fsutil.NotRegular as e:
+            return None, str(e).removeprefix(f"{path} ")
         except (OSError, ValueError, UnicodeDecodeError):
             return None, "not JSON"
         why = _card_damage(card, pid)
@@ -206,6 +208,20 @@ def _card_damage(card: Any, pid: str) -> str | None:
     return None
 
 
+RECORD_FILE = "policy.json"
+"""The file of a policy folder that records its weights' file, checksum and size."""
+
+
+def _weights_size(record: Path) -> dict[str, int]:
+    """{weights file: bytes} as a policy's (checked) ``policy.json`` records it; empty where it
+    records none."""
+    try:
+        weights = fsutil.parse_json(record.read_bytes()).get("weights", {})
+        return {str(weights["file"]): int(weights["bytes"])}
+    except (OSError, ValueError, AttributeError, KeyError, TypeError):
+        return {}
+
+
 def check_policy_files(folder: str | Path) -> None:
     """Refuse (:class:`IntegrityError`, one line) a policy folder whose files are not the ones
     its card pins: the card must hash to the folder's name (the policy id) and every file it
@@ -214,9 +230,11 @@ def check_policy_files(folder: str | Path) -> None:
     folder = Path(folder)
     label = f"policies/{folder.name[:12]}…" if is_id(folder.name) else str(folder)
     try:
-        card = fsutil.parse_json((folder / "card.json").read_bytes())
+        card = fsutil.parse_json(fsutil.read_regular(folder / "card.json", fsutil.JSON_MAX_BYTES))
     except FileNotFoundError:
         raise IntegrityError(f"{label}: card.json is missing; refused") from None
+    except fsutil.NotRegular as e:
+        raise IntegrityError(f"{label}/card.json: {e}; refused") from None
     except (OSError, ValueError, UnicodeDecodeError):
         raise IntegrityError(f"{label}/card.json is not JSON; refused") from None
     # in a store the folder is named by the id; a policy copied out keeps its card's own id
@@ -225,14 +243,24 @@ def check_policy_files(folder: str | Path) -> None:
     why = _card_damage(card, str(pid))
     if why is not None:
         raise IntegrityError(f"{label}/card.json: {why}; refused")
-    for name, sha in sorted(card["files"].items()):
+    sizes: dict[str, int] = {}  # what the checked policy.json says the weights hold
+    for name, sha in sorted(card["files"].items(), key=lambda kv: kv[0] != RECORD_FILE):
         path = folder / name
         try:
             st = os.lstat(path)
         except OSError:
             raise IntegrityError(f"{label}/{name} is missing; refused") from None
         if not stat.S_ISREG(st.st_mode):
-            raise IntegrityError(f"{label}/{name} is not a plain file; refused")
+            raise IntegrityError(f"{label}/{name} is {fsutil.file_kind(st.st_mode)}, not a "
+                                 "plain file; refused")
+        if name == RECORD_FILE and st.st_size > fsutil.JSON_MAX_BYTES:
+            raise IntegrityError(f"{label}/{name} holds {st.st_size:,} bytes, more than a record "
+                                 f"may ({fsutil.JSON_MAX_BYTES:,}); refused")
+        if name in sizes and st.st_size != sizes[name]:
+            raise IntegrityError(f"{label}/{name} holds {st.st_size:,} bytes, its policy.json "
+                                 f"{sizes[name]:,}: the file is corrupt or was swapped; refused")
         if fsutil.sha256_file(path) != sha:
             raise IntegrityError(f"{label}/{name} does not match the sha256 its card pins: the "
                                  "file is corrupt or was swapped; refused")
+        if name == RECORD_FILE:
+            sizes = _weights_size(path)

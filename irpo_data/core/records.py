@@ -65,10 +65,7 @@ def eval_problem(record: Any, stem: str) -> str | None:
     seed = record.get("seed")
     if not _int(seed) or not INT64[0] <= seed <= INT64[1]:
         return f"its seed {str(seed)[:40]!r} is not a 64-bit integer"
-    metrics = record.get("metrics")
-    if not isinstance(metrics, dict) or not all(
-            v is None or isinstance(v, int | float) and not isinstance(v, bool)
-            or isinstance(v, str) for v in metrics.values()):
+    if not _metrics(record.get("metrics")):
         return "its metrics are not an object of numbers"
     core = {k: record.get(k) for k in ("policy", "task", "goals", "seed", "metrics", "run",
                                         "step")}
@@ -100,11 +97,26 @@ def run_problem(run: Any, stem: str) -> str | None:
             isinstance(st, dict) and _int(st.get("iteration")) and isinstance(st.get("kind"), str)
             for st in steps):
         return "its steps are not a list of step objects"
+    if not all(_metrics(st["metrics"]) for st in steps if "metrics" in st):
+        return "a step's metrics are not an object of numbers"
     return None
 
 
 def _int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+NAMED_IN_METRICS = ("policy", "task")
+"""The metrics' fields that hold text: a cycle's steps name the policy and task they scored."""
+
+
+def _metrics(value: Any) -> bool:
+    """Whether ``value`` is an evaluation's metrics: an object of numbers or nulls, besides the
+    policy and task it names (any other string there, such as ``"abc"`` for a success rate, is
+    what no writer of the store puts, and ``report`` would fail on it)."""
+    return isinstance(value, dict) and all(
+        v is None or isinstance(v, int | float) and not isinstance(v, bool)
+        or k in NAMED_IN_METRICS and isinstance(v, str) for k, v in value.items())
 
 
 def checkpoint_problem(state: Any, folder: Path) -> str | None:

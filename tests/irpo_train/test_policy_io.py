@@ -153,3 +153,71 @@ def test_meta_must_be_plain_json(tmp_path):
     with pytest.raises(InvalidData, match="JSON"):
         save_policy(policy, tmp_path / "pi", {"when": object()})
     assert not (tmp_path / "pi").exists()
+
+
+# -- files that are not what a policy folder holds: refused before a byte is read -------------
+
+
+def _saved(tmp_path):
+    policy, _ = bc_policy()
+    return save_policy(policy, tmp_path / "artifact")
+
+
+_LOAD = ("import sys; from irpo_data.base.errors import IrpoError\n"
+         "from irpo_train.policy_io import load_policy\n"
+         "try:\n    load_policy(sys.argv[1])\nexcept IrpoError as e:\n    print(e)\n")
+
+
+def _load_apart(folder) -> str:
+    """``load_policy(folder)``'s one line, from a process of its own that may not hang."""
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _LOAD, str(folder)], capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+@pytest.mark.parametrize("name", [WEIGHTS_FILE, META_FILE])
+def test_a_fifo_in_a_policy_folder_is_refused_without_blocking(tmp_path, name):
+    import os
+
+    folder = _saved(tmp_path)
+    (folder / name).unlink()
+    os.mkfifo(folder / name)
+    line = _load_apart(folder)
+    assert "is a FIFO, not a regular file; refused" in line, line
+
+
+def test_sparse_weights_larger_than_recorded_are_refused_before_reading(tmp_path):
+    import os
+    import time
+
+    folder = _saved(tmp_path)
+    os.truncate(folder / WEIGHTS_FILE, 4 << 30)  # 4 GiB that take no disk
+    started = time.monotonic()
+    with pytest.raises(IntegrityError, match="holds 4,294,967,296 bytes, more than the"):
+        load_policy(folder)
+    assert time.monotonic() - started < 2
+
+
+def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp_path):
+    import os
+    import shutil
+    import time
+
+    from irpo_data.core.policies import check_policy_files
+
+    folder = _saved(tmp_path)
+    staged = store.policies.staging()
+    for name in (WEIGHTS_FILE, META_FILE):
+        shutil.copy(folder / name, staged / name)
+    record = store.policies.commit(staged, {"algo": "bc", "task": "reach"}, "pol")
+    os.truncate(record.folder / WEIGHTS_FILE, 4 << 30)
+    started = time.monotonic()
+    with pytest.raises(IntegrityError, match="weights.pt holds 4,294,967,296 bytes, its "
+                                             "policy.json"):
+        check_policy_files(record.folder)
+    assert time.monotonic() - started < 2

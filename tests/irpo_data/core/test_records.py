@@ -113,6 +113,26 @@ def test_an_eval_record_is_checked_against_its_id():
     assert "64-bit" in eval_problem(good | {"seed": "abc"}, eid)
 
 
+@pytest.mark.parametrize("value", ["abc", "0.5", True, [1], {"a": 1}])
+def test_an_eval_record_with_a_metric_that_is_no_number_is_damaged(value):
+    import hashlib
+
+    core = {"policy": "p", "task": "reach", "goals": "grid", "seed": 1,
+            "metrics": {"success_rate": value, "return_mean": -3.0}, "run": None, "step": None}
+    eid = hashlib.sha256(json.dumps(core, sort_keys=True, default=str).encode()).hexdigest()
+    assert eval_problem({"id": eid, **core, "created": "now"}, eid) == \
+        "its metrics are not an object of numbers"
+
+
+def test_a_run_step_with_a_metric_that_is_no_number_is_damaged():
+    step = {"iteration": 1, "kind": "eval_bc", "output": None,
+            "metrics": {"success_rate": 0.5, "policy": "p" * 64, "task": "reach"}}
+    assert run_problem(RUN | {"steps": [step]}, "run-1") is None
+    step["metrics"] = step["metrics"] | {"return_mean": "lots"}
+    assert run_problem(RUN | {"steps": [step]}, "run-1") == \
+        "a step's metrics are not an object of numbers"
+
+
 @pytest.mark.parametrize("change, why", [
     ({"config": "x"}, "config is not an object"),
     ({"config": {"task": "reach", "iterations": "abc"}}, "iterations 'abc'"),
