@@ -81,7 +81,7 @@ def _demos(store) -> str:
 
 def _inits(store, seed: int) -> dict[str, str]:
     return {"bc": _policy(store, "ctl_bc", seed=seed + 1),
-            "scratch": _policy(store, "ctl_scratch", seed=seed + 1, epochs=0),
+            "scratch": _policy(store, "ctl_scratch", seed=seed + 1, epochs=0, untrained=True),
             "nosde": _policy(store, "ctl_bc_nosde", seed=seed + 1, use_sde=False)}
 
 

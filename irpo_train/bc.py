@@ -26,7 +26,7 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.policy_io import build_policy, new_spec
+from irpo_train.policy_io import build_policy, check_device, check_net_arch, new_spec
 from irpo_train.spaces import check_sorted
 
 
@@ -78,6 +78,8 @@ class BCConfig:
         for message, ok in checks.items():
             if not ok:
                 raise InvalidData(f"BCConfig: {message}")
+        check_net_arch([int(n) for n in self.net_arch])
+        check_device(self.device)
 
 
 @dataclass

@@ -179,7 +179,8 @@ def restore(model, folder: Path, extras: dict[str, Resumable]) -> int:
                              "does not load; refused") from None
     try:
         return _restore(model, values, tensors, extras)
-    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as e:
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError,
+            OverflowError) as e:  # OverflowError: an RNG state out of its range
         why = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
         raise IntegrityError(f"checkpoint {folder} does not fit this run ({why}); refused "
                              "(remove it to start the run afresh)") from None

@@ -155,6 +155,9 @@ class CycleConfig:
             raise InvalidData(f"--seed must be between 0 and {2**31 - 1}, got {self.seed}")
         if self.iterations < 1:
             raise InvalidData(f"--iterations must be at least 1, got {self.iterations}")
+        if self.bc_epochs is not None and self.bc_epochs < 1:
+            raise InvalidData(f"--bc-epochs must be at least 1 (0 trains nothing: π_k^0 would "
+                              f"keep its initial weights), got {self.bc_epochs}")
         if self.kl_coef is not None and len(self.kl_coef) not in (1, self.iterations):
             raise InvalidData(f"give one λ or one per iteration ({self.iterations}), "
                               f"got {len(self.kl_coef)}")

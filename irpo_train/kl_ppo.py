@@ -39,7 +39,7 @@ from torch.distributions import Normal
 from torch.nn import functional as F
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.policy_io import policy_kwargs, policy_spec
+from irpo_train.policy_io import check_device, policy_kwargs, policy_spec
 from irpo_train.spaces import check_sorted
 from irpo_train.vec_env import MAX_ENVS
 
@@ -742,6 +742,7 @@ class KLPPOConfig:
         check_log_std_floor(self.log_std_floor)
         check_update_threads(self.update_threads)
         check_fused_adam(self.fused_adam)
+        check_device(self.device)
         checks = {
             f"n_envs must be between 1 and {MAX_ENVS}, got {self.n_envs}":
                 1 <= self.n_envs <= MAX_ENVS,

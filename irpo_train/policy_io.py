@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import pickle
 from collections.abc import Sequence
@@ -183,8 +184,49 @@ def policy_kwargs(spec: dict[str, Any]) -> dict[str, Any]:
     return kwargs
 
 
+MAX_PARAMETERS = 50_000_000
+"""The most weights a policy may have (its MLPs, policy and value heads together): the paper's
+256×256 nets have about 140k; ``net_arch [15000, 15000]`` would have 450M, minutes to build and
+gigabytes to hold."""
+
+
+def check_net_arch(net_arch: Any, obs_dim: int | None = None, act_dim: int | None = None) -> None:
+    """Refuse hidden layer sizes that are not positive ints, or whose policy would have more
+    than :data:`MAX_PARAMETERS` weights (counted for the observation and action sizes where
+    given, else for the hidden layers alone), before anything is built."""
+    if not isinstance(net_arch, list | tuple) or not net_arch or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in net_arch):
+        raise InvalidData(f"net_arch must be a list of positive ints, got {net_arch!r}")
+    sizes = [obs_dim or 1, *net_arch]
+    hidden = sum((a + 1) * b for a, b in zip(sizes, sizes[1:], strict=False))
+    count = 2 * hidden + (net_arch[-1] + 1) * ((act_dim or 1) + 1)  # policy and value MLPs, heads
+    if count > MAX_PARAMETERS:
+        raise InvalidData(f"net_arch {list(net_arch)} gives a policy of {count:,} weights, more "
+                          f"than the {MAX_PARAMETERS:,} a policy may have; use smaller layers")
+
+
+def check_device(device: Any) -> None:
+    """Refuse a torch device that is not one (``bogus``) or not here (``cuda`` without CUDA),
+    in one line, before a run starts or is recorded."""
+    try:
+        where = th.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise InvalidData(f"unknown device {str(device)[:40]!r}; use cpu, cuda or cuda:N"
+                          ) from None
+    if where.type == "cuda" and not th.cuda.is_available():
+        raise InvalidData(f"device {device!r} needs CUDA, which this machine does not have; "
+                          "use cpu")
+    if where.type not in ("cpu", "cuda"):
+        raise InvalidData(f"device {device!r} is not one the trainers run on; use cpu or cuda")
+
+
 def build_policy(spec: dict[str, Any], lr: float = 1e-3, device: str = "cpu") -> ActorCriticPolicy:
-    """A fresh (randomly initialised) policy from a spec; its optimizer is Adam at ``lr``."""
+    """A fresh (randomly initialised) policy from a spec; its optimizer is Adam at ``lr``. Its
+    size is checked first (:func:`check_net_arch`)."""
+    net_arch = spec["net_arch"]
+    shape = spec["observation_space"]["shape"], spec["action_space"]["shape"]
+    for layers in (net_arch.values() if isinstance(net_arch, dict) else [net_arch]):
+        check_net_arch(layers, math.prod(shape[0]), math.prod(shape[1]))
     policy = ActorCriticPolicy(
         _box_from_json(spec["observation_space"]),
         _box_from_json(spec["action_space"]),

@@ -191,6 +191,7 @@ class Rebuilder:
         c = rec.record
         return train_bc_on(self.scratch, self._input(c["dataset"]), c["task"],
                            name=self._free_name(rec), reporter=self.reporter,
+                           untrained=c["hyperparameters"].get("epochs") == 0,  # as recorded
                            **c["hyperparameters"]).id
 
     def _kl_ppo(self, rec: Recorded) -> str:

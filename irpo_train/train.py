@@ -57,14 +57,20 @@ def train_bc_on(
     name: str | None = None,
     progress: Callable | None = None,
     reporter: Reporter | None = None,
+    untrained: bool = False,
     **overrides: Any,
 ) -> PolicyRecord:
     """BC (Eq. 6) on a pinned version; the card names the version by id. ``progress`` hears
-    each epoch's log; else ``reporter.epochs`` shows them."""
+    each epoch's log; else ``reporter.epochs`` shows them. 0 epochs would commit the initial
+    weights as if trained, and is refused unless ``untrained`` says that is the point (a start
+    for PPO from scratch)."""
     version = store.get(dataset)
     _check_trainable_version(version, f"version {dataset}")
     task = Task.of_record(task, version.task, f"version {dataset} is of")
     config = task.bc_config(**overrides)
+    if config.epochs == 0 and not untrained:
+        raise InvalidData("--epochs 0 trains nothing: the policy would keep its initial "
+                          "weights; give at least 1")
     store.check_writable()  # refused before training, not at the commit after it
     if name is not None:
         store.policies.refs_table.check_new(name)

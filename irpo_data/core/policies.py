@@ -13,6 +13,7 @@ checksums it, writes the card and publishes the folder and its name atomically.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -27,6 +28,7 @@ from irpo_data.base.errors import (
     AmbiguousPolicy,
     Corrupted,
     IntegrityError,
+    InvalidData,
     NameExists,
     PolicyNotFound,
 )
@@ -169,11 +171,26 @@ class PolicyRegistry:
                     os.replace(final, doomed)
                     shutil.rmtree(doomed, ignore_errors=True)
                 fsutil.publish(staged, final)
-            if taken is not None:
-                raise NameExists(f"{taken}; the policy is kept as {pid}: name it with "
-                                 f"`irpo-data tag {pid} NAME`")
+            if taken is not None:  # kept under a name of its own: gc removes unnamed policies
+                kept = None
+                with contextlib.suppress(NameExists, InvalidData):
+                    kept = self._kept_name(name, pid)
+                shown = f"{kept} ({pid})" if kept else pid
+                raise NameExists(f"{taken}; the policy is kept as {shown}: name it with "
+                                 f"`irpo-data tag {kept or pid} NAME`")
             fsutil.write_atomic(self.refs_dir / name, pid.encode())
         return self.get(name)  # the same weights and card trained again: one policy, two names
+
+    def _kept_name(self, name: str, pid: str) -> str:
+        """Under the naming lock: a name for policy ``pid`` whose own name a second writer took,
+        the names it has already if any, else ``<name>-<id prefix>``."""
+        scan = self.refs_table.scan()
+        if scan.index().get(pid):
+            return scan.index()[pid][0]
+        kept = f"{name[:54]}-{pid[:8]}"
+        self.refs_table.check_new(kept, scan)
+        fsutil.write_atomic(self.refs_dir / kept, pid.encode())
+        return kept
 
     def _intact(self, pid: str) -> bool:
         try:

@@ -448,16 +448,22 @@ class StoreCore:
 
     def _name_kept(self, name: str | None, vid: str, scan: RefScan) -> None:
         """:meth:`_name`; a name taken since the check before the work (a second writer) leaves
-        the version kept under its id, and the error says how to name it."""
+        the version kept, under the next v-name where it has no name yet (an unnamed version
+        is what gc removes), and the error says how to name it."""
         try:
             self._name(name, vid, scan)
         except NameExists as e:
-            raise NameExists(f"{e}; the episodes are kept as version {vid}: name them with "
-                             f"`irpo-data tag {vid} NAME`") from None
+            kept = (scan.index().get(vid) or [None])[0]
+            if kept is None:
+                with contextlib.suppress(NameExists):
+                    kept = self._name(None, vid, scan)
+            shown = f"{kept} ({vid})" if kept else vid
+            raise NameExists(f"{e}; the episodes are kept as version {shown}: name them with "
+                             f"`irpo-data tag {kept or vid} NAME`") from None
 
-    def _name(self, name: str | None, vid: str, scan: RefScan) -> None:
+    def _name(self, name: str | None, vid: str, scan: RefScan) -> str:
         """Under the naming lock (held by the caller, who read ``scan`` under it): ``name``,
-        else the next v-name."""
+        else the next v-name; returns the name given."""
         if name is None:
             name = self.version_refs.next_auto_name(scan)
             self.version_refs.check_new(name, scan, auto=True)
@@ -465,6 +471,7 @@ class StoreCore:
             self.version_refs.check_new(name, scan)
         self.root.joinpath("refs").mkdir(exist_ok=True)
         fsutil.write_atomic(self.root / "refs" / name, vid.encode())
+        return name
 
     def tag(self, ref: str | Version, name: str) -> Version:
         """Give version ``ref`` another name. Names are never moved."""

@@ -157,12 +157,12 @@ class Version:
 
     def episode_meta(self) -> list[dict[str, Any] | None]:
         """Each episode's metadata as its source kept it (Minari: seed, options), or None."""
-        import json
+        from irpo_data.base.fsutil import parse_json
 
         eps = self.episodes()
         if "episode_meta" not in eps.column_names:
             return [None] * eps.num_rows
-        return [None if m is None else json.loads(m) for m in eps.column("episode_meta")
+        return [None if m is None else parse_json(m) for m in eps.column("episode_meta")
                 .to_pylist()]
 
     def iter_episodes(self, columns: Sequence[str] | None = None) -> Iterator[Episode]:

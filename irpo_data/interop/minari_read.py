@@ -52,6 +52,13 @@ def read_metadata(data: Path) -> dict[str, Any]:
         ) from None
     if not isinstance(meta, dict) or "data_format" not in meta:
         raise InvalidData(f"{data / METADATA} has no data_format; it is not a Minari dataset")
+    spec = meta.get("env_spec")
+    if isinstance(spec, str) and spec:  # JSON inside JSON: bounded as the record is
+        try:
+            fsutil.parse_json(spec)
+        except ValueError as e:
+            if "nested" in str(e) or "more than" in str(e):
+                raise InvalidData(f"{data / METADATA}: its env_spec is {e}; refused") from None
     return meta
 
 

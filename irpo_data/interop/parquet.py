@@ -165,7 +165,7 @@ def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
         )
     raw = (steps.schema.metadata or {}).get(META_KEY)
     try:
-        meta = json.loads(raw) if raw else {}
+        meta = fsutil.parse_json(raw) if raw else {}
     except (ValueError, UnicodeDecodeError):
         raise InvalidData(f"{folder / STEPS}: its irpo_data metadata is not JSON; the file was "
                           "edited after export") from None
@@ -281,6 +281,10 @@ def _check_columns(steps: pa.Table, eps: pa.Table, where: Path) -> None:
         if _nulls(table.column(column)):
             raise InvalidData(f"{where}: {table_name}'s column {column} has null entries; an "
                               "episode's steps must be whole")
+    reward = steps.schema.field("reward").type
+    if not (pa.types.is_integer(reward) or pa.types.is_floating(reward)):
+        raise InvalidData(f"{where}: steps's column reward is {reward}, not numbers; refused "
+                          "rather than converted")
     for column in ("terminated", "truncated"):
         kind = steps.schema.field(column).type
         if pa.types.is_boolean(kind):

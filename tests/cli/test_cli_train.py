@@ -340,11 +340,33 @@ def test_rollout_and_eval_aim_at_goal_sets(trained):
      "the folder /missing does not exist"),
     (("eval", "--policy", "pi1_0", "--goals", "keys:1", "--workers", "100000"), 6,
      "--workers must be between 1 and"),
+    (("train", "ppo", "--init", "pi1_0", "--envs", "100000", "--steps", "512",
+      "--value-warmup", "256"), 6, "n_envs must be between 1 and 256, got 100000"),
+    (("train", "bc", "--dataset", "v1", "--epochs", "0"), 6, "--epochs 0 trains nothing"),
+    (("cycle", "--task", "reach", "--from", "v1", "--iterations", "1", "--goals", "keys:1",
+      "--bc-epochs", "0"), 6, "--bc-epochs must be at least 1"),
+    (("cycle", "--task", "reach", "--from", "v1", "--iterations", "1", "--goals", "keys:1",
+      "--envs", "100000"), 6, "n_envs must be between 1 and 256"),
 ])
 def test_a_command_refuses_its_settings_before_it_works(trained, args, code, message):
     out = run(trained, *args)
     one_error_line(out, code, message)
     assert "0/1 goals" not in out.output and "BC" not in out.output  # no work was started
+
+
+@pytest.mark.parametrize("device, message", [("bogus", "unknown device 'bogus'"),
+                                             ("cuda:0", "needs CUDA")])
+def test_a_cycle_on_a_device_that_is_not_here_is_refused_before_its_run_is_recorded(
+        trained, device, message):
+    import torch as th
+
+    if device.startswith("cuda") and th.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    runs = sorted((trained.root / "runs").glob("*.json"))
+    out = run(trained, "cycle", "--task", "reach", "--from", "v1", "--iterations", "1",
+              "--goals", "keys:1", "--device", device)
+    one_error_line(out, 6, message)
+    assert sorted((trained.root / "runs").glob("*.json")) == runs, "a run was recorded"
 
 
 @pytest.mark.parametrize("seed", ["-1", "9223372036854775808"])

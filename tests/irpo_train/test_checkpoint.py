@@ -122,6 +122,9 @@ def _rewrite_state(folder, **changes):
     ({"num_timesteps": 1000}, "claims 1,000 env steps"),
     ({"n_updates": "many"}, "a counter is missing or not a count"),
     ({"python_rng": [3, "x", None]}, "does not fit this run"),
+    ({"python_rng": [3, [2**64] * 625, None]}, "does not fit this run"),
+    ({"numpy_rng": {"name": "MT19937", "pos": 2**70, "has_gauss": 0,
+                    "cached_gaussian": 0.0}}, "does not fit this run"),
     ({"kl_history": None}, "does not fit this run"),
     ({"normalizer": {"ret_mean": 1}}, "does not fit this run"),
 ])

@@ -221,3 +221,19 @@ def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp
                                              "policy.json"):
         check_policy_files(record.folder)
     assert time.monotonic() - started < 2
+
+
+def test_a_net_arch_past_the_cap_is_refused_before_anything_is_built():
+    import time
+
+    from irpo_train.policy_io import MAX_PARAMETERS
+
+    started = time.monotonic()
+    with pytest.raises(InvalidData, match=f"450,120,002 weights, more than the "
+                                          f"{MAX_PARAMETERS:,}"):
+        BCConfig(net_arch=[15000, 15000])
+    spec = new_spec(OBS, ACT, net_arch=[15000, 15000], use_sde=True)
+    with pytest.raises(InvalidData, match="more than the"):
+        build_policy(spec)  # a policy.json naming such nets: refused, not built for minutes
+    assert time.monotonic() - started < 2
+    assert BCConfig(net_arch=[256, 256]).net_arch == [256, 256]

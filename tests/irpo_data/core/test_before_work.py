@@ -17,38 +17,48 @@ def store(tmp_path):
     return irpo_data.init_store(tmp_path / "s")
 
 
-def test_a_version_whose_name_was_taken_during_the_work_is_kept_under_its_id(store, monkeypatch):
+def test_a_version_whose_name_was_taken_during_the_work_is_kept_named_and_survives_gc(
+        store, monkeypatch):
     reach_version(store, [(1, 5)])
-    monkeypatch.setattr(type(store.version_refs), "check_new", _taken_under_the_lock)
+    monkeypatch.setattr(type(store.version_refs), "check_new", _taken_under_the_lock("late"))
     with pytest.raises(NameExists) as e:
         store.ingest([flat_episode(7)], task=None, op="import", name="late")
     message = str(e.value)
-    vid = message.split("kept as version ")[1].split(":")[0]
-    assert f"irpo-data tag {vid} NAME" in message and "\n" not in message
+    kept, vid = message.split("kept as version ")[1].split(":")[0].split()
+    assert kept == "v2" and vid.strip("()") == store.get("v2").id
+    assert "irpo-data tag v2 NAME" in message and "\n" not in message
     monkeypatch.undo()
-    assert store.tag(vid, "late").id == vid  # the paid-for episodes are there to name
+    store.gc()  # the losing writer's episodes are named: gc keeps them
+    assert store.tag("v2", "late").id == vid.strip("()")
     assert len(store.get("late")) == 1
 
 
-def test_a_policy_whose_name_was_taken_during_the_work_is_kept_under_its_id(store, monkeypatch):
+def test_a_policy_whose_name_was_taken_during_the_work_is_kept_named_and_survives_gc(
+        store, monkeypatch):
     registry = store.policies
     staged = registry.staging()
     (staged / "weights.bin").write_bytes(b"w")
     monkeypatch.setattr(type(registry.refs_table), "check_new", _taken_after_first_check())
     with pytest.raises(NameExists) as e:
         registry.commit(staged, {"algo": "bc", "task": "reach"}, "pi1_0")
-    pid = str(e.value).split("kept as ")[1].split(":")[0]
-    assert f"irpo-data tag {pid} NAME" in str(e.value)
+    kept, pid = str(e.value).split("kept as ")[1].split(":")[0].split()
+    pid = pid.strip("()")
+    assert kept == f"pi1_0-{pid[:8]}" and f"irpo-data tag {kept} NAME" in str(e.value)
     monkeypatch.undo()
+    store.gc()
     assert (registry.root / pid / "weights.bin").read_bytes() == b"w"
-    store.tag_any(pid, "pi1_0")
+    store.tag_any(kept, "pi1_0")
     assert store.policies.get("pi1_0").id == pid
 
 
-def _taken_under_the_lock(self, name, scan=None, auto=False):
-    """A version's name is checked again, with the ref scan, under the naming lock."""
-    if scan is not None:
-        raise NameExists(f"{name!r} already names something (taken meanwhile)")
+def _taken_under_the_lock(taken: str):
+    """A version's name is checked again, with the ref scan, under the naming lock: ``taken``
+    was given meanwhile."""
+    def check_new(self, name, scan=None, auto=False):
+        if scan is not None and name == taken:
+            raise NameExists(f"{name!r} already names something (taken meanwhile)")
+
+    return check_new
 
 
 def _taken_after_first_check():
@@ -56,7 +66,7 @@ def _taken_after_first_check():
 
     def check_new(self, name, *args, **kwargs):
         calls["n"] += 1
-        if calls["n"] > 1:
+        if calls["n"] == 2:
             raise NameExists(f"{name!r} already names something (taken meanwhile)")
 
     return check_new

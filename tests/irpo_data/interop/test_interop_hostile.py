@@ -140,6 +140,7 @@ def _edit_metadata(made, **changes):
     ({"total_steps": 1000}, "says total_steps 1,000, but the data holds 2[0-9] steps"),
     ({"total_steps": 1}, "says total_steps 1, but the data holds more steps"),
     ({"total_steps": -1}, "total_steps is -1, not a count"),
+    ({"env_spec": "[" * 100_000 + "]" * 100_000}, "its env_spec is JSON nested"),
 ])
 def test_minari_metadata_that_disagrees_is_refused(store, minari_home, backend, changes,
                                                    message):
@@ -221,6 +222,8 @@ def _rewrite(path, change_table=None, metadata=None):
     ("negative", "negative episode_index"),
     ("not_json", "metadata is not JSON"),
     ("extra", "step columns bonus differ"),
+    ("string_reward", "column reward is string, not numbers"),
+    ("deep_metadata", "metadata is not JSON"),
 ])
 def test_a_damaged_parquet_export_is_refused(store, exported, damage, message):
     import pyarrow as pa
@@ -235,6 +238,13 @@ def test_a_damaged_parquet_export_is_refused(store, exported, damage, message):
         _rewrite(steps, neg)
     elif damage == "not_json":
         _rewrite(steps, metadata={b"irpo_data": b"{not json"})
+    elif damage == "string_reward":
+        def text(t):
+            i = t.schema.get_field_index("reward")
+            return t.set_column(i, "reward", pa.array(["x"] * t.num_rows))
+        _rewrite(steps, text)
+    elif damage == "deep_metadata":
+        _rewrite(steps, metadata={b"irpo_data": b"[" * 100_000 + b"]" * 100_000})
     else:
         _rewrite(steps, lambda t: t.append_column("bonus", pa.array([1.0] * t.num_rows)))
     before = store_files(store)
