@@ -662,9 +662,8 @@ class KLPPOConfig:
     """``linear``: from ``learning_rate`` to 0 over each phase (the authors' code wraps the lr
     in a linear schedule); ``constant``: ``learning_rate`` throughout."""
     n_envs: int = 1
-    """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most
-    :data:`MAX_ENVS`: each env holds its simulator, and a hundred thousand of them fill memory
-    before the first step."""
+    """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most 256 (each
+    holds its own simulator; ``irpo_train.vec_env.MAX_ENVS``)."""
     env_processes: int = 1
     """Processes that step the ``n_envs`` environments (1: all in this process)."""
     normalize_reward: bool = False

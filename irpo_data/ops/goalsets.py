@@ -17,7 +17,7 @@ import duckdb
 import numpy as np
 
 from irpo_data.base.errors import InvalidData, SchemaMismatch
-from irpo_data.base.sandbox import lock_down, run_bounded
+from irpo_data.base.sandbox import lock_down, run_apart, run_bounded, shown
 from irpo_data.task.card import TaskCard
 from irpo_data.task.indicators import f_input, indicator_sql
 
@@ -83,13 +83,19 @@ def worst_keys(version: Version, n: int, f: str | None = None) -> np.ndarray:
     query = (f"SELECT goal_key FROM (SELECT goal_key, avg(CAST({indicator_sql(f)} AS DOUBLE)) "
              f"AS f FROM {f_input('eps')} WHERE goal_key IS NOT NULL GROUP BY goal_key) "
              f"ORDER BY f, goal_key LIMIT {int(n)}")
-    con = duckdb.connect(":memory:")
-    try:
-        con.register("eps", version.episodes().drop_columns(["final_obs"]))
-        lock_down(con, readable=[])
-        rows = run_bounded(con, lambda: con.execute(query).fetchall(), what=f"indicator {f!r}")
-    except duckdb.Error as e:
-        raise InvalidData(f"indicator {f!r} failed: {str(e).splitlines()[0]}") from None
-    finally:
-        con.close()
+    episodes = version.episodes().drop_columns(["final_obs"])
+
+    def job(_warn) -> list:
+        con = duckdb.connect(":memory:")
+        try:
+            con.register("eps", episodes)
+            lock_down(con, readable=[])
+            return run_bounded(con, lambda: con.execute(query).fetchall(),
+                               what=f"indicator {shown(f)}")
+        except duckdb.Error as e:
+            raise InvalidData(f"indicator {shown(f)} failed: {str(e).splitlines()[0]}") from None
+        finally:
+            con.close()
+
+    rows = run_apart(job, what=f"indicator {shown(f)}")  # planning too is bounded in time
     return np.sort(np.array([r[0] for r in rows], dtype=np.int64))

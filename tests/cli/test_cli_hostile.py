@@ -195,3 +195,44 @@ def test_ctrl_c_while_a_long_predicate_is_planned_is_one_line(world, args):
     assert time.monotonic() - sent < 2.5
     assert proc.returncode == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_run_record_with_string_metrics_is_one_line_from_report(world):
+    store, _ = world
+    v1, v3 = store.get("v1").id, store.get("v3").id
+    metrics = {"success_rate": "abc", "return_mean": "-1", "length_mean": 3.0}
+    run = {"id": "run-7", "status": "finished", "created": "today",
+           "config": {"task": "reach", "iterations": 1, "start": v1},
+           "steps": [{"iteration": 1, "kind": "boost", "output": v3},
+                     {"iteration": 1, "kind": "eval_bc", "policy": "p", "metrics": metrics},
+                     {"iteration": 1, "kind": "eval_ppo", "policy": "p",
+                      "metrics": {**metrics, "success_rate": 0.5}}]}
+    path = store.root / "runs" / "run-7.json"
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(run))
+    try:
+        out = runner.invoke(app, ["report", "run-7", "--store", str(store.root)])
+    finally:
+        path.unlink()
+    lines = [x for x in out.output.splitlines() if x.strip()]
+    assert out.exit_code != 0 and len(lines) == 1, out.output
+    assert "run-7.json is damaged (a step's metrics are not an object of numbers)" in lines[0]
+
+
+def test_a_string_reward_column_in_a_parquet_import_is_one_line(world, tmp_path):
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    store, root = world
+    folder = tmp_path / "export"
+    shutil.copytree(root / "export", folder)
+    steps = pq.read_table(folder / "steps.parquet")
+    i = steps.schema.get_field_index("reward")
+    steps = steps.set_column(i, "reward", pa.array(["x"] * steps.num_rows))
+    pq.write_table(steps, folder / "steps.parquet")
+    out = _case(world, ["import", "parquet", str(folder)])
+    lines = [x for x in out.output.splitlines() if x.strip()]
+    assert out.exit_code == 6 and len(lines) == 1, out.output
+    assert "column reward is string, not numbers" in lines[0]

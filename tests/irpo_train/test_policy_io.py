@@ -237,3 +237,33 @@ def test_a_net_arch_past_the_cap_is_refused_before_anything_is_built():
         build_policy(spec)  # a policy.json naming such nets: refused, not built for minutes
     assert time.monotonic() - started < 2
     assert BCConfig(net_arch=[256, 256]).net_arch == [256, 256]
+
+
+def test_a_fifo_card_is_refused_without_blocking(store, tmp_path):
+    import os
+    import shutil
+    import threading
+
+    from irpo_data.core.policies import check_policy_files
+
+    folder = _saved(tmp_path)
+    staged = store.policies.staging()
+    for name in (WEIGHTS_FILE, META_FILE):
+        shutil.copy(folder / name, staged / name)
+    record = store.policies.commit(staged, {"algo": "bc", "task": "reach"}, "pol")
+    copied = tmp_path / "copied"
+    shutil.copytree(record.folder, copied)
+    (copied / "card.json").unlink()
+    os.mkfifo(copied / "card.json")
+    heard: list[str] = []
+
+    def check() -> None:
+        try:
+            check_policy_files(copied)
+        except IntegrityError as e:
+            heard.append(str(e))
+
+    worker = threading.Thread(target=check, daemon=True)  # a blocked open stays in its thread
+    worker.start()
+    worker.join(10)
+    assert heard and "card.json" in heard[0] and "is a FIFO" in heard[0], heard
