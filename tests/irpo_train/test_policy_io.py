@@ -203,18 +203,24 @@ def test_sparse_weights_larger_than_recorded_are_refused_before_reading(tmp_path
     assert time.monotonic() - started < 2
 
 
-def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp_path):
-    import os
+def _stored(store, tmp_path):
+    """A saved policy committed to ``store`` (its card pins its files)."""
     import shutil
-    import time
-
-    from irpo_data.core.policies import check_policy_files
 
     folder = _saved(tmp_path)
     staged = store.policies.staging()
     for name in (WEIGHTS_FILE, META_FILE):
         shutil.copy(folder / name, staged / name)
-    record = store.policies.commit(staged, {"algo": "bc", "task": "reach"}, "pol")
+    return store.policies.commit(staged, {"algo": "bc", "task": "reach"}, "pol")
+
+
+def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp_path):
+    import os
+    import time
+
+    from irpo_data.core.policies import check_policy_files
+
+    record = _stored(store, tmp_path)
     os.truncate(record.folder / WEIGHTS_FILE, 4 << 30)
     started = time.monotonic()
     with pytest.raises(IntegrityError, match="weights.pt holds 4,294,967,296 bytes, its "
@@ -246,11 +252,7 @@ def test_a_fifo_card_is_refused_without_blocking(store, tmp_path):
 
     from irpo_data.core.policies import check_policy_files
 
-    folder = _saved(tmp_path)
-    staged = store.policies.staging()
-    for name in (WEIGHTS_FILE, META_FILE):
-        shutil.copy(folder / name, staged / name)
-    record = store.policies.commit(staged, {"algo": "bc", "task": "reach"}, "pol")
+    record = _stored(store, tmp_path)
     copied = tmp_path / "copied"
     shutil.copytree(record.folder, copied)
     (copied / "card.json").unlink()
