@@ -41,7 +41,6 @@ from torch.nn import functional as F
 from irpo_data.base.errors import InvalidData
 from irpo_train.policy_io import check_device, policy_kwargs, policy_spec
 from irpo_train.spaces import check_sorted
-from irpo_train.vec_env import MAX_ENVS
 
 KLSchedule = Literal["fixed", "annealed", "ema"]
 KLReduction = Literal["mean", "sum"]
@@ -632,6 +631,12 @@ class KLPPO(PPO):
         self.logger.record("train/value_warmup_steps", self.warmup_steps_done)
 
 
+MAX_ENVS = 256
+"""The most parallel environments a PPO run may make (``n_envs``, ``--envs``; the authors' runs
+use 8): each holds its own simulator, and a hundred thousand of them fill memory before the
+first step."""
+
+
 @dataclass
 class KLPPOConfig:
     """Arguments of :func:`make_kl_ppo`. The task cards' presets (``[ppo.paper]``,
@@ -663,7 +668,7 @@ class KLPPOConfig:
     in a linear schedule); ``constant``: ``learning_rate`` throughout."""
     n_envs: int = 1
     """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most 256 (each
-    holds its own simulator; ``irpo_train.vec_env.MAX_ENVS``)."""
+    holds its own simulator; ``irpo_train.kl_ppo.MAX_ENVS``)."""
     env_processes: int = 1
     """Processes that step the ``n_envs`` environments (1: all in this process)."""
     normalize_reward: bool = False

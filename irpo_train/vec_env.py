@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
 from irpo_data.base.errors import InvalidData
 from irpo_train.grouped_rollout import collect_group
+from irpo_train.kl_ppo import MAX_ENVS
 from irpo_train.task import Task
 
 
@@ -118,12 +119,6 @@ def task_env(task: Task | str, goals: np.ndarray | None = None,
         check_sorted(env.observation_space)
         env = gym.wrappers.FlattenObservation(env)
     return Monitor(env)
-
-
-MAX_ENVS = 256
-"""The most parallel environments a PPO run may make (``n_envs``, ``--envs``; the authors' runs
-use 8): each holds its own simulator, and a hundred thousand of them fill memory before the
-first step."""
 
 
 def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,

@@ -20,6 +20,7 @@ import struct
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -245,7 +246,9 @@ def run_apart(job: Callable[[Warn], T], limits: QueryLimits | None = None,
     for stream in (sys.stdout, sys.stderr):  # what the child inherits unflushed, it would repeat
         stream.flush()
     read_fd, write_fd = os.pipe()
-    pid = os.fork()
+    with warnings.catch_warnings():  # Python 3.12 warns of fork in a threaded process: the
+        warnings.simplefilter("ignore", DeprecationWarning)  # child runs only this job
+        pid = os.fork()
     if pid == 0:  # pragma: no cover (the child; coverage does not follow it)
         _child(job, read_fd, write_fd)
     os.close(write_fd)
