@@ -140,9 +140,20 @@ def unpacked_bytes(path: Path) -> int:
         group = meta.row_group(g)
         for c in range(group.num_columns):
             chunk = group.column(c)
-            width = _WIDTH.get(chunk.physical_type, 0)
-            total += max(chunk.num_values * width, chunk.total_uncompressed_size)
+            width = _WIDTH.get(chunk.physical_type)
+            if width is None:  # strings, binaries: an offset each, and their longest value
+                width = 4 + _longest(chunk)  # each time (a dictionary repeats one a million
+            total += max(chunk.num_values * width, chunk.total_uncompressed_size)  # times)
     return total
+
+
+def _longest(chunk: Any) -> int:
+    """The longest value of a string or binary column chunk, from its statistics (0 where it
+    has none: its uncompressed size then bounds it)."""
+    stats = chunk.statistics if chunk.is_stats_set else None
+    if stats is None or not stats.has_min_max:
+        return 0
+    return max(len(stats.min), len(stats.max)) if isinstance(stats.max, str | bytes) else 0
 
 
 def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
