@@ -39,7 +39,7 @@ from torch.distributions import Normal
 from torch.nn import functional as F
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.policy_io import policy_kwargs, policy_spec
+from irpo_train.policy_io import check_device, policy_kwargs, policy_spec
 from irpo_train.spaces import check_sorted
 
 KLSchedule = Literal["fixed", "annealed", "ema"]
@@ -631,6 +631,12 @@ class KLPPO(PPO):
         self.logger.record("train/value_warmup_steps", self.warmup_steps_done)
 
 
+MAX_ENVS = 256
+"""The most parallel environments a PPO run may make (``n_envs``, ``--envs``; the authors' runs
+use 8): each holds its own simulator, and a hundred thousand of them fill memory before the
+first step."""
+
+
 @dataclass
 class KLPPOConfig:
     """Arguments of :func:`make_kl_ppo`. The task cards' presets (``[ppo.paper]``,
@@ -661,7 +667,8 @@ class KLPPOConfig:
     """``linear``: from ``learning_rate`` to 0 over each phase (the authors' code wraps the lr
     in a linear schedule); ``constant``: ``learning_rate`` throughout."""
     n_envs: int = 1
-    """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps."""
+    """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most 256 (each
+    holds its own simulator; ``irpo_train.kl_ppo.MAX_ENVS``)."""
     env_processes: int = 1
     """Processes that step the ``n_envs`` environments (1: all in this process)."""
     normalize_reward: bool = False
@@ -739,8 +746,10 @@ class KLPPOConfig:
         check_log_std_floor(self.log_std_floor)
         check_update_threads(self.update_threads)
         check_fused_adam(self.fused_adam)
+        check_device(self.device)
         checks = {
-            "n_envs must be >= 1": self.n_envs >= 1,
+            f"n_envs must be between 1 and {MAX_ENVS}, got {self.n_envs}":
+                1 <= self.n_envs <= MAX_ENVS,
             "env_processes must be between 1 and n_envs": 1 <= self.env_processes <= self.n_envs,
             "checkpoint_every must be >= 0": self.checkpoint_every >= 0,
             "total_timesteps must be >= 1": self.total_timesteps >= 1,

@@ -399,7 +399,9 @@ class BC(PolicyOp):
         from irpo_train.train import train_bc_on
 
         return train_bc_on(replay.scratch, inputs[0], p.task, name=replay.free_name(rec),
-                           reporter=replay.reporter, **p.hyperparameters).id
+                           reporter=replay.reporter,
+                           untrained=p.hyperparameters.get("epochs") == 0,  # as recorded
+                           **p.hyperparameters).id
 
     def command(self, store, entry, name, task):
         from irpo_train.commands import command

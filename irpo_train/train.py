@@ -57,14 +57,20 @@ def train_bc_on(
     name: str | None = None,
     progress: Callable | None = None,
     reporter: Reporter | None = None,
+    untrained: bool = False,
     **overrides: Any,
 ) -> PolicyRecord:
     """BC (Eq. 6) on a pinned version; the card names the version by id. ``progress`` hears
-    each epoch's log; else ``reporter.epochs`` shows them."""
+    each epoch's log; else ``reporter.epochs`` shows them. 0 epochs would commit the initial
+    weights as if trained, and is refused unless ``untrained`` says that is the point (a start
+    for PPO from scratch)."""
     version = store.get(dataset)
     _check_trainable_version(version, f"version {dataset}")
     task = Task.of_record(task, version.task, f"version {dataset} is of").check_code()
     config = task.bc_config(**overrides)
+    if config.epochs == 0 and not untrained:
+        raise InvalidData("--epochs 0 trains nothing: the policy would keep its initial "
+                          "weights; give at least 1")
     store.check_writable()  # refused before training, not at the commit after it
     if name is not None:
         store.policies.refs_table.check_new(name)
@@ -358,16 +364,16 @@ def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str
     """:func:`evaluate_policy` of a policy folder outside any store (a stored policy's folder
     copied out: ``weights.pt``, ``policy.json``, ``card.json``), every file checked against its
     card first. Nothing is recorded."""
-    import json
     from pathlib import Path
 
+    from irpo_data.base import fsutil
     from irpo_data.core.policies import check_policy_files
 
     folder = Path(folder)
     if not folder.is_dir():
         raise PolicyNotFound(f"no policy folder {folder}")
-    check_policy_files(folder)
-    card = json.loads((folder / "card.json").read_text())
+    check_policy_files(folder)  # the card is a regular file, its files the ones it pins
+    card = fsutil.parse_json((folder / "card.json").read_bytes())
     task = Task.of_record(task, card.get("task"), f"policy {folder} was trained for")
     task.check_code()
     goals = goals or task.default_goals

@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
 from irpo_data.base.errors import InvalidData
 from irpo_train.grouped_rollout import collect_group
+from irpo_train.kl_ppo import MAX_ENVS
 from irpo_train.task import Task
 
 
@@ -130,6 +131,8 @@ def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
     ``max_episode_steps`` (None: the task's own limit), an episode that ends without success
     charged ``failure_penalty`` per step left, discounted by ``gamma`` (:class:`FailurePenalty`;
     None: not charged)."""
+    if not 1 <= n_envs <= MAX_ENVS:
+        raise InvalidData(f"the number of envs must be between 1 and {MAX_ENVS}, got {n_envs}")
     if not 1 <= processes <= n_envs:
         raise InvalidData(f"env processes must be between 1 and the number of envs ({n_envs}), "
                           f"got {processes}")

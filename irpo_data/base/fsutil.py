@@ -170,6 +170,52 @@ def env_seconds(name: str, default: float) -> float:
     return value
 
 
+class NotRegular(OSError):
+    """:func:`read_regular` found a FIFO, a device, a socket or a folder, or a file over its
+    bound; ``str(e)`` says which, in words."""
+
+
+def read_regular(path: Path, max_bytes: int | None = None, follow_links: bool = True) -> bytes:
+    """The bytes of ``path``, a regular file (a symlink's target) of at most ``max_bytes``.
+
+    It is opened without blocking and checked with ``fstat`` before a byte is read: a FIFO
+    (whose open or read waits for a writer forever), a device, a socket or a folder raises
+    :class:`NotRegular`, and so does a file larger than ``max_bytes`` (a sparse file of
+    gigabytes costs nothing on disk and everything to read) and, without ``follow_links``, a
+    symlink. A missing file raises ``FileNotFoundError`` as ``open`` does."""
+    import stat
+
+    flags = os.O_RDONLY | os.O_NONBLOCK | (0 if follow_links else os.O_NOFOLLOW)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        if not follow_links and os.path.islink(path):
+            raise NotRegular(f"{path} is a symlink, which is never followed here") from None
+        raise
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise NotRegular(f"{path} is {file_kind(st.st_mode)}, not a regular file")
+        if max_bytes is not None and st.st_size > max_bytes:
+            raise NotRegular(f"{path} holds {st.st_size:,} bytes, more than the {max_bytes:,} "
+                             "expected")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            return fh.read()
+    finally:
+        os.close(fd)
+
+
+def file_kind(mode: int) -> str:
+    """What a ``st_mode`` names, in words (``a FIFO``, ``a folder``, ``a device``, …)."""
+    import stat
+
+    return ("a regular file" if stat.S_ISREG(mode) else "a folder" if stat.S_ISDIR(mode)
+            else "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
+            else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "not a regular file")
+
+
 def refuse_links(data: Path) -> None:
     """Refuse a dataset (a folder or a file) that is a symlink or holds one, or any entry that is
     not a regular file or folder: a linked file is another dataset's episode or any file of the
@@ -187,43 +233,6 @@ def refuse_links(data: Path) -> None:
     if odd:
         raise InvalidData(f"{odd[0]} is not a regular file (a FIFO, socket or device); a dataset "
                           "is read from regular files only")
-
-
-def read_regular(path: Path, max_bytes: int, follow_links: bool = True) -> bytes:
-    """The bytes of the regular file at ``path``, read without blocking on what is not one: a
-    FIFO, socket or device is refused before any read (opening a FIFO to read waits for a
-    writer), so is a file over ``max_bytes`` (checked on the open file, before reading), and,
-    without ``follow_links``, a symlink. Refusals are ``InvalidData``; a missing or unreadable
-    file is ``OSError``."""
-    import stat
-
-    from irpo_data.base.errors import InvalidData
-
-    flags = os.O_RDONLY | os.O_NONBLOCK | (0 if follow_links else os.O_NOFOLLOW)
-    try:
-        fd = os.open(path, flags)
-    except OSError as e:
-        if not follow_links and os.path.islink(path):
-            raise InvalidData(f"{path} is a symlink; it is read from its own file only") from None
-        raise e
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise InvalidData(f"{path} is not a regular file (a FIFO, socket, device or "
-                              "folder); only regular files are read")
-        if st.st_size > max_bytes:
-            raise InvalidData(f"{path} holds {st.st_size:,} bytes, more than the "
-                              f"{max_bytes:,} such a file may have")
-        chunks, left = [], max_bytes + 1
-        while left > 0 and (block := os.read(fd, min(left, 1 << 20))):
-            chunks.append(block)
-            left -= len(block)
-        data = b"".join(chunks)
-        if len(data) > max_bytes:
-            raise InvalidData(f"{path} grew past the {max_bytes:,} bytes such a file may have")
-        return data
-    finally:
-        os.close(fd)
 
 
 def remove_dead_temporaries(folder: Path, prefix: str = TMP_PREFIX) -> None:

@@ -13,6 +13,7 @@ checksums it, writes the card and publishes the folder and its name atomically.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -27,6 +28,7 @@ from irpo_data.base.errors import (
     AmbiguousPolicy,
     Corrupted,
     IntegrityError,
+    InvalidData,
     NameExists,
     PolicyNotFound,
 )
@@ -112,9 +114,11 @@ class PolicyRegistry:
         if why is not None:
             return None, why
         try:
-            card = fsutil.parse_json(path.read_bytes())
+            card = fsutil.parse_json(fsutil.read_regular(path, fsutil.JSON_MAX_BYTES))
         except FileNotFoundError:
             return None, "missing"
+        except fsutil.NotRegular as e:
+            return None, str(e).removeprefix(f"{path} ")
         except (OSError, ValueError, UnicodeDecodeError):
             return None, "not JSON"
         why = _card_damage(card, pid)
@@ -172,15 +176,28 @@ class PolicyRegistry:
                     os.replace(final, doomed)
                     shutil.rmtree(doomed, ignore_errors=True)
                 fsutil.publish(staged, final)
-            if taken is not None:
-                raise NameExists(f"{taken}; the policy is kept as {pid}: name it with "
-                                 f"`irpo-data tag {pid} NAME`")
-            try:
-                self.refs_table.name_locked(name, pid, self.refs_table.scan())
-            except NameExists as e:  # taken on object storage by another writer meanwhile
-                raise NameExists(f"{e}; the policy is kept as {pid}: name it with "
-                                 f"`irpo-data tag {pid} NAME`") from None
+            if taken is None:
+                try:
+                    self.refs_table.name_locked(name, pid, self.refs_table.scan())
+                except NameExists as e:  # taken on object storage by another writer meanwhile
+                    taken = str(e)
+            if taken is not None:  # kept under a name of its own: gc removes unnamed policies
+                kept = None
+                with contextlib.suppress(NameExists, InvalidData):
+                    kept = self._kept_name(name, pid)
+                shown = f"{kept} ({pid})" if kept else pid
+                raise NameExists(f"{taken}; the policy is kept as {shown}: name it with "
+                                 f"`irpo-data tag {kept or pid} NAME`")
         return self.get(name)  # the same weights and card trained again: one policy, two names
+
+    def _kept_name(self, name: str, pid: str) -> str:
+        """Under the naming lock: a name for policy ``pid`` whose own name a second writer took,
+        the names it has already if any, else ``<name>-<id prefix>``."""
+        scan = self.refs_table.scan()
+        if scan.index().get(pid):
+            return scan.index()[pid][0]
+        kept = f"{name[:54]}-{pid[:8]}"
+        return self.refs_table.name_locked(kept, pid, scan)
 
     def _intact(self, pid: str) -> bool:
         try:
@@ -215,6 +232,20 @@ def _card_damage(card: Any, pid: str) -> str | None:
     return None
 
 
+RECORD_FILE = "policy.json"
+"""The file of a policy folder that records its weights' file, checksum and size."""
+
+
+def _weights_size(record: Path) -> dict[str, int]:
+    """{weights file: bytes} as a policy's (checked) ``policy.json`` records it; empty where it
+    records none."""
+    try:
+        weights = fsutil.parse_json(record.read_bytes()).get("weights", {})
+        return {str(weights["file"]): int(weights["bytes"])}
+    except (OSError, ValueError, AttributeError, KeyError, TypeError):
+        return {}
+
+
 def check_policy_files(folder: str | Path) -> None:
     """Refuse (:class:`IntegrityError`, one line) a policy folder whose files are not the ones
     its card pins: the card must hash to the folder's name (the policy id) and every file it
@@ -223,9 +254,11 @@ def check_policy_files(folder: str | Path) -> None:
     folder = Path(folder)
     label = f"policies/{folder.name[:12]}…" if is_id(folder.name) else str(folder)
     try:
-        card = fsutil.parse_json((folder / "card.json").read_bytes())
+        card = fsutil.parse_json(fsutil.read_regular(folder / "card.json", fsutil.JSON_MAX_BYTES))
     except FileNotFoundError:
         raise IntegrityError(f"{label}: card.json is missing; refused") from None
+    except fsutil.NotRegular as e:
+        raise IntegrityError(f"{label}/card.json: {e}; refused") from None
     except (OSError, ValueError, UnicodeDecodeError):
         raise IntegrityError(f"{label}/card.json is not JSON; refused") from None
     # in a store the folder is named by the id; a policy copied out keeps its card's own id
@@ -234,14 +267,24 @@ def check_policy_files(folder: str | Path) -> None:
     why = _card_damage(card, str(pid))
     if why is not None:
         raise IntegrityError(f"{label}/card.json: {why}; refused")
-    for name, sha in sorted(card["files"].items()):
+    sizes: dict[str, int] = {}  # what the checked policy.json says the weights hold
+    for name, sha in sorted(card["files"].items(), key=lambda kv: kv[0] != RECORD_FILE):
         path = folder / name
         try:
             st = os.lstat(path)
         except OSError:
             raise IntegrityError(f"{label}/{name} is missing; refused") from None
         if not stat.S_ISREG(st.st_mode):
-            raise IntegrityError(f"{label}/{name} is not a plain file; refused")
+            raise IntegrityError(f"{label}/{name} is {fsutil.file_kind(st.st_mode)}, not a "
+                                 "plain file; refused")
+        if name == RECORD_FILE and st.st_size > fsutil.JSON_MAX_BYTES:
+            raise IntegrityError(f"{label}/{name} holds {st.st_size:,} bytes, more than a record "
+                                 f"may ({fsutil.JSON_MAX_BYTES:,}); refused")
+        if name in sizes and st.st_size != sizes[name]:
+            raise IntegrityError(f"{label}/{name} holds {st.st_size:,} bytes, its policy.json "
+                                 f"{sizes[name]:,}: the file is corrupt or was swapped; refused")
         if fsutil.sha256_file(path) != sha:
             raise IntegrityError(f"{label}/{name} does not match the sha256 its card pins: the "
                                  "file is corrupt or was swapped; refused")
+        if name == RECORD_FILE:
+            sizes = _weights_size(path)

@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from irpo_data.base import fsutil
-from irpo_data.base.errors import InvalidData
 from irpo_data.core.manifest import code_version, now
 from irpo_data.core.refs import RefScan, merged_index, run_ids
 
@@ -68,10 +67,7 @@ def eval_problem(record: Any, stem: str) -> str | None:
     seed = record.get("seed")
     if not _int(seed) or not INT64[0] <= seed <= INT64[1]:
         return f"its seed {str(seed)[:40]!r} is not a 64-bit integer"
-    metrics = record.get("metrics")
-    if not isinstance(metrics, dict) or not all(
-            v is None or isinstance(v, int | float) and not isinstance(v, bool)
-            or isinstance(v, str) for v in metrics.values()):
+    if not _metrics(record.get("metrics")):
         return "its metrics are not an object of numbers"
     core = {k: record.get(k) for k in ("policy", "task", "goals", "seed", "metrics", "run",
                                         "step")}
@@ -103,11 +99,26 @@ def run_problem(run: Any, stem: str) -> str | None:
             isinstance(st, dict) and _int(st.get("iteration")) and isinstance(st.get("kind"), str)
             for st in steps):
         return "its steps are not a list of step objects"
+    if not all(_metrics(st["metrics"]) for st in steps if "metrics" in st):
+        return "a step's metrics are not an object of numbers"
     return None
 
 
 def _int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+NAMED_IN_METRICS = ("policy", "task")
+"""The metrics' fields that hold text: a cycle's steps name the policy and task they scored."""
+
+
+def _metrics(value: Any) -> bool:
+    """Whether ``value`` is an evaluation's metrics: an object of numbers or nulls, besides the
+    policy and task it names (any other string there, such as ``"abc"`` for a success rate, is
+    what no writer of the store puts, and ``report`` would fail on it)."""
+    return isinstance(value, dict) and all(
+        v is None or isinstance(v, int | float) and not isinstance(v, bool)
+        or k in NAMED_IN_METRICS and isinstance(v, str) for k, v in value.items())
 
 
 def checkpoint_problem(state: Any, folder: Path) -> str | None:
@@ -150,10 +161,10 @@ def damaged_records(store: StoreCore) -> list[tuple[str, str]]:
 def _problem(path: Path, check) -> str | None:
     try:
         record = fsutil.parse_json(fsutil.read_regular(path, fsutil.JSON_MAX_BYTES, False))
+    except fsutil.NotRegular as e:
+        return str(e).removeprefix(f"{path} ")
     except OSError as e:
         return f"unreadable ({e.strerror})"
-    except InvalidData as e:
-        return str(e).removeprefix(f"{path} ")
     except (ValueError, UnicodeDecodeError) as e:
         return f"not JSON ({str(e).splitlines()[0][:80]})"
     return check(record, path.stem)
@@ -209,7 +220,7 @@ def read_run(store: StoreCore, run_id: str) -> dict[str, Any]:
 def _read(path: Path) -> dict[str, Any] | None:
     try:
         data = fsutil.parse_json(fsutil.read_regular(path, fsutil.JSON_MAX_BYTES, False))
-    except (OSError, ValueError, UnicodeDecodeError, InvalidData):
+    except (OSError, ValueError, UnicodeDecodeError):
         return None
     return data if isinstance(data, dict) else None
 

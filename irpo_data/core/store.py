@@ -497,17 +497,23 @@ class StoreCore:
 
     def _name_kept(self, name: str | None, vid: str, scan: RefScan) -> None:
         """:meth:`_name`; a name taken since the check before the work (a second writer) leaves
-        the version kept under its id, and the error says how to name it."""
+        the version kept, under the next v-name where it has no name yet (an unnamed version
+        is what gc removes), and the error says how to name it."""
         try:
             self._name(name, vid, scan)
         except NameExists as e:
-            raise NameExists(f"{e}; the episodes are kept as version {vid}: name them with "
-                             f"`irpo-data tag {vid} NAME`") from None
+            kept = (scan.index().get(vid) or [None])[0]
+            if kept is None:
+                with contextlib.suppress(NameExists):
+                    kept = self._name(None, vid, scan)
+            shown = f"{kept} ({vid})" if kept else vid
+            raise NameExists(f"{e}; the episodes are kept as version {shown}: name them with "
+                             f"`irpo-data tag {kept or vid} NAME`") from None
 
-    def _name(self, name: str | None, vid: str, scan: RefScan) -> None:
+    def _name(self, name: str | None, vid: str, scan: RefScan) -> str:
         """Under the naming lock (held by the caller, who read ``scan`` under it): ``name``,
-        else the next v-name (:meth:`RefTable.name_locked`)."""
-        self.version_refs.name_locked(name, vid, scan)
+        else the next v-name (:meth:`RefTable.name_locked`); returns the name given."""
+        return self.version_refs.name_locked(name, vid, scan)
 
     def _published(self, kind: str, target: str) -> None:
         """On object storage, the objects of the version or policy ``target`` whole there (and

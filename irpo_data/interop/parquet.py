@@ -31,6 +31,7 @@ from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData
 from irpo_data.core.episode import Episode
 from irpo_data.core.schema import column_to_numpy
+from irpo_data.interop.bounds import check_unpacked
 from irpo_data.task.card import list_tasks
 
 if TYPE_CHECKING:
@@ -124,6 +125,37 @@ def _infer_spec(column: pa.ChunkedArray | pa.Array) -> dict[str, Any]:
     return {"shape": [], "dtype": str(np.dtype(kind.to_pandas_dtype()))}
 
 
+_WIDTH = {"BOOLEAN": 1, "INT32": 4, "INT64": 8, "INT96": 12, "FLOAT": 4, "DOUBLE": 8}
+"""Bytes per value once decoded, by Parquet physical type (booleans as numpy holds them)."""
+
+
+def unpacked_bytes(path: Path) -> int:
+    """What a Parquet file's columns take decoded, from its footer alone: per column chunk, its
+    values times their width (run-length and dictionary encodings store a run of a million
+    equal values in a few bytes, and zstd shrinks those again), or its uncompressed size where
+    that is larger (strings and binaries)."""
+    meta = pq.read_metadata(path)
+    total = 0
+    for g in range(meta.num_row_groups):
+        group = meta.row_group(g)
+        for c in range(group.num_columns):
+            chunk = group.column(c)
+            width = _WIDTH.get(chunk.physical_type)
+            if width is None:  # strings, binaries: an offset each, and their longest value
+                width = 4 + _longest(chunk)  # each time (a dictionary repeats one a million
+            total += max(chunk.num_values * width, chunk.total_uncompressed_size)  # times)
+    return total
+
+
+def _longest(chunk: Any) -> int:
+    """The longest value of a string or binary column chunk, from its statistics (0 where it
+    has none: its uncompressed size then bounds it)."""
+    stats = chunk.statistics if chunk.is_stats_set else None
+    if stats is None or not stats.has_min_max:
+        return 0
+    return max(len(stats.min), len(stats.max)) if isinstance(stats.max, str | bytes) else 0
+
+
 def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
     paths = [folder / STEPS, folder / EPISODES]
     missing = [p.name for p in paths if not p.is_file()]
@@ -132,6 +164,7 @@ def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
             f"{folder} has no {' or '.join(missing)}; pass a folder written by export parquet"
         )
     try:
+        check_unpacked(sum(unpacked_bytes(p) for p in paths), f"{folder}")
         steps, eps = (pq.read_table(p) for p in paths)
     except (pa.ArrowInvalid, OSError) as e:
         raise InvalidData(f"{folder}: not readable Parquet ({e})") from None
@@ -143,7 +176,7 @@ def _read(folder: Path) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
         )
     raw = (steps.schema.metadata or {}).get(META_KEY)
     try:
-        meta = json.loads(raw) if raw else {}
+        meta = fsutil.parse_json(raw) if raw else {}
     except (ValueError, UnicodeDecodeError):
         raise InvalidData(f"{folder / STEPS}: its irpo_data metadata is not JSON; the file was "
                           "edited after export") from None
@@ -259,6 +292,10 @@ def _check_columns(steps: pa.Table, eps: pa.Table, where: Path) -> None:
         if _nulls(table.column(column)):
             raise InvalidData(f"{where}: {table_name}'s column {column} has null entries; an "
                               "episode's steps must be whole")
+    reward = steps.schema.field("reward").type
+    if not (pa.types.is_integer(reward) or pa.types.is_floating(reward)):
+        raise InvalidData(f"{where}: steps's column reward is {reward}, not numbers; refused "
+                          "rather than converted")
     for column in ("terminated", "truncated"):
         kind = steps.schema.field(column).type
         if pa.types.is_boolean(kind):

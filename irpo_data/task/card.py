@@ -254,11 +254,11 @@ def read_card(path: str | os.PathLike, name: str | None = None,
 
 def read_card_bytes(path: str | os.PathLike, follow_links: bool = True) -> bytes:
     """The bytes of a card file (:func:`irpo_data.base.fsutil.read_regular`), or one line."""
-    from irpo_data.base.fsutil import read_regular
+    from irpo_data.base.fsutil import NotRegular, read_regular
 
     try:
         return read_regular(Path(path), CARD_MAX_BYTES, follow_links)
-    except InvalidData as e:
+    except NotRegular as e:
         raise InvalidData(f"task card {e}") from None
     except OSError as e:
         raise InvalidData(f"task card {path} cannot be read: {e.strerror or e}") from None

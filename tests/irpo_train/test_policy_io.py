@@ -153,3 +153,119 @@ def test_meta_must_be_plain_json(tmp_path):
     with pytest.raises(InvalidData, match="JSON"):
         save_policy(policy, tmp_path / "pi", {"when": object()})
     assert not (tmp_path / "pi").exists()
+
+
+# -- files that are not what a policy folder holds: refused before a byte is read -------------
+
+
+def _saved(tmp_path):
+    policy, _ = bc_policy()
+    return save_policy(policy, tmp_path / "artifact")
+
+
+_LOAD = ("import sys; from irpo_data.base.errors import IrpoError\n"
+         "from irpo_train.policy_io import load_policy\n"
+         "try:\n    load_policy(sys.argv[1])\nexcept IrpoError as e:\n    print(e)\n")
+
+
+def _load_apart(folder) -> str:
+    """``load_policy(folder)``'s one line, from a process of its own that may not hang."""
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _LOAD, str(folder)], capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+@pytest.mark.parametrize("name", [WEIGHTS_FILE, META_FILE])
+def test_a_fifo_in_a_policy_folder_is_refused_without_blocking(tmp_path, name):
+    import os
+
+    folder = _saved(tmp_path)
+    (folder / name).unlink()
+    os.mkfifo(folder / name)
+    line = _load_apart(folder)
+    assert "is a FIFO, not a regular file; refused" in line, line
+
+
+def test_sparse_weights_larger_than_recorded_are_refused_before_reading(tmp_path):
+    import os
+    import time
+
+    folder = _saved(tmp_path)
+    os.truncate(folder / WEIGHTS_FILE, 4 << 30)  # 4 GiB that take no disk
+    started = time.monotonic()
+    with pytest.raises(IntegrityError, match="holds 4,294,967,296 bytes, more than the"):
+        load_policy(folder)
+    assert time.monotonic() - started < 2
+
+
+def _stored(store, tmp_path):
+    """A saved policy committed to ``store`` (its card pins its files)."""
+    import shutil
+
+    folder = _saved(tmp_path)
+    staged = store.policies.staging()
+    for name in (WEIGHTS_FILE, META_FILE):
+        shutil.copy(folder / name, staged / name)
+    return store.policies.commit(staged, {"algo": "bc", "task": "reach"}, "pol")
+
+
+def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp_path):
+    import os
+    import time
+
+    from irpo_data.core.policies import check_policy_files
+
+    record = _stored(store, tmp_path)
+    os.truncate(record.folder / WEIGHTS_FILE, 4 << 30)
+    started = time.monotonic()
+    with pytest.raises(IntegrityError, match="weights.pt holds 4,294,967,296 bytes, its "
+                                             "policy.json"):
+        check_policy_files(record.folder)
+    assert time.monotonic() - started < 2
+
+
+def test_a_net_arch_past_the_cap_is_refused_before_anything_is_built():
+    import time
+
+    from irpo_train.policy_io import MAX_PARAMETERS
+
+    started = time.monotonic()
+    with pytest.raises(InvalidData, match=f"450,120,002 weights, more than the "
+                                          f"{MAX_PARAMETERS:,}"):
+        BCConfig(net_arch=[15000, 15000])
+    spec = new_spec(OBS, ACT, net_arch=[15000, 15000], use_sde=True)
+    with pytest.raises(InvalidData, match="more than the"):
+        build_policy(spec)  # a policy.json naming such nets: refused, not built for minutes
+    assert time.monotonic() - started < 2
+    assert BCConfig(net_arch=[256, 256]).net_arch == [256, 256]
+
+
+def test_a_fifo_card_is_refused_without_blocking(store, tmp_path):
+    import os
+    import shutil
+    import threading
+
+    from irpo_data.core.policies import check_policy_files
+
+    record = _stored(store, tmp_path)
+    copied = tmp_path / "copied"
+    shutil.copytree(record.folder, copied)
+    (copied / "card.json").unlink()
+    os.mkfifo(copied / "card.json")
+    heard: list[str] = []
+
+    def check() -> None:
+        try:
+            check_policy_files(copied)
+        except IntegrityError as e:
+            heard.append(str(e))
+
+    worker = threading.Thread(target=check, daemon=True)  # a blocked open stays in its thread
+    worker.start()
+    worker.join(10)
+    assert heard and "card.json" in heard[0] and "is a FIFO" in heard[0], heard
