@@ -14,12 +14,16 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 def test_the_cli_reference_is_generated_from_the_app(tmp_path):
     out = tmp_path / "cli.md"
-    subprocess.run([sys.executable, "-m", "typer", "irpo_cli.app", "utils", "docs", "--name",
-                    "irpo-data", "--output", str(out)], check=True, capture_output=True,
-                   cwd=ROOT)
+    subprocess.run([sys.executable, "-m", "irpo_cli.reference", str(out)], check=True,
+                   capture_output=True, cwd=ROOT)
     assert out.read_text() == (ROOT / "docs" / "cli.md").read_text(), (
-        "docs/cli.md is stale: typer irpo_cli.app utils docs --name irpo-data "
-        "--output docs/cli.md")
+        "docs/cli.md is stale: python -m irpo_cli.reference docs/cli.md")
+
+
+def test_the_cli_reference_is_plain_markdown_without_html_entities():
+    text = (ROOT / "docs" / "cli.md").read_text()
+    assert "--store" in text and "version's" in text
+    assert not re.findall(r"&(?:#x?[0-9a-fA-F]+|[a-z]+);", text)
 
 
 def test_every_relative_link_and_named_doc_exists():
