@@ -589,6 +589,15 @@ def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Pa
     err_console.print(f"wrote {_open(store).plot_coverage(version, out)}")
 
 
+@plot_app.command("returns")
+def plot_returns(versions: list[str],
+                 out: Annotated[Path, typer.Option("--out")] = Path("returns.png"),
+                 store: StoreOpt = None) -> None:
+    """The episodes' returns of each version side by side (the figure of a task of one cell,
+    measured by its return)."""
+    err_console.print(f"wrote {_open(store).plot_returns(versions, out)}")
+
+
 @plot_app.command("difficulty")
 def plot_difficulty(versions: list[str],
                     out: Annotated[Path, typer.Option("--out")] = Path("difficulty.png"),

@@ -64,13 +64,20 @@ def _open(store):
 
 
 @contextmanager
-def rollout_progress(total: int, label: str = "rollout"):
-    """A bar of goals done on stderr, with successes so far and steps/s."""
-    with bar(label, total, "goals") as b:
+def rollout_progress(total: int, label: str = "rollout", task=None):
+    """A bar of goals done on stderr, with successes so far and steps/s; of episodes where
+    ``task`` has one cell, and without successes where it defines none (its return is what
+    counts, and the result says it)."""
+    from irpo_data.task.rules import defines_success
+
+    card = None if task is None else task.card
+    unit = "episodes" if card is not None and card.grid is None else "goals"
+    successes = card is None or defines_success(card)
+    with bar(label, total, unit) as b:
 
         def update(stats) -> None:
-            b.update(stats.tried,
-                     f"succeeded {stats.succeeded}, {stats.steps_per_second:,.0f} steps/s")
+            rate = f"{stats.steps_per_second:,.0f} steps/s"
+            b.update(stats.tried, f"succeeded {stats.succeeded}, {rate}" if successes else rate)
 
         yield update
 
@@ -185,25 +192,48 @@ def rollout(
 train_app = typer.Typer(help="Train policies on pinned versions.", no_args_is_help=True)
 
 
+BC_DEFAULTS = "(default: the task card's bc table, else, as on a card derived from a dataset,"
+
+
 @train_app.command("bc")
 def train_bc(
     dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
     card: CardOpt = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
-    epochs: Annotated[int | None, typer.Option("--epochs", help="Override Table 7.")] = None,
+    epochs: Annotated[int | None, typer.Option(
+        "--epochs", min=0, help=f"Passes over the demos. {BC_DEFAULTS} 100)",
+        show_default=False)] = None,
+    patience: Annotated[int | None, typer.Option(
+        "--patience", min=0, help="Early stopping: end the run once the validation NLL has not "
+        "fallen for N epochs (the policy is the best epoch's either way); 0 runs every epoch. "
+        f"{BC_DEFAULTS} 10)", show_default=False)] = None,
+    sde: Annotated[bool | None, typer.Option(
+        "--sde/--no-sde", help="The policy's Gaussian: gSDE (σ a function of the state, as "
+        "the paper's PPO explores) or a plain one; PPO from this policy uses the same. "
+        "(default: the task card's, on the built-in tasks --sde; on a card without a bc "
+        "table, as one derived from a dataset, --no-sde)", show_default=False)] = None,
+    lr: Annotated[float | None, typer.Option(
+        "--lr", help="Adam's learning rate. (default: the card's, else "
+        "1e-3)", show_default=False)] = None,
+    batch_size: Annotated[int | None, typer.Option(
+        "--batch-size", min=1, help="State-action pairs per gradient step. (default: the "
+        "card's, else 256)", show_default=False)] = None,
     seed: TrainSeedOpt = 0, name: NameOpt = None, fmt: CreatedFormatOpt = "table",
     store: StoreOpt = None,
 ) -> None:
-    """Behaviour cloning (Eq. 6) with the task card's Table 7 values -> a policy (pi1_0, …)."""
+    """Behaviour cloning (Eq. 6) with the task card's Table 7 values -> a policy (pi1_0, …).
+    Says on stderr when the epoch it keeps (lowest validation NLL) is far below --epochs."""
     from irpo_train.train import train_bc_on
 
     rec = train_bc_on(_open(store), dataset, task, name=name, reporter=_Bars(), epochs=epochs,
-                      seed=seed)
+                      patience=patience, use_sde=sde, lr=lr, batch_size=batch_size, seed=seed)
     if fmt == "json":
         emit_record(policy_record(rec), "json")
-    else:
-        console.print(f"{rec.name} {rec.id}  (BC on {short(rec.card['dataset'])})")
+        return
+    m = rec.card["metrics"]
+    console.print(f"{rec.name} {rec.id}  (BC on {short(rec.card['dataset'])}, epoch "
+                  f"{m['best_epoch']} of {m['epochs_run']} run)")
 
 
 FloorOpt = Annotated[float | None, typer.Option(
@@ -301,9 +331,11 @@ def train_ppo(
     if fmt == "json":
         emit_record(policy_record(rec), "json")
         return
-    console.print(f"{rec.name} {rec.id}  (KL-PPO from {card['init'][:12]}, preset "
-                  f"{card.get('preset')}, λ={card['lambda']['value']} "
-                  f"({card['lambda']['reduction']} over action dims))")
+    preset = (f"preset {card['preset']}" if card.get("preset") else
+              "the trainer's default settings (the task card has no PPO preset)")
+    console.print(f"{rec.name} {rec.id}  (KL-PPO from {card['init'][:12]}, {preset}, "
+                  f"λ={card['lambda']['value']} ({card['lambda']['reduction']} over action "
+                  "dims))")
 
 
 def _ppo_bar(label: str = "PPO"):
@@ -333,14 +365,23 @@ def eval_(
             output_target(Path(out))
         result = evaluate_policy_folder(policy, goals, task=task, seed=seed, workers=workers,
                                         reporter=_Bars())
-        emit_record(result, fmt, out, title=f"eval of {policy}")
+        emit_record(_shown_metrics(result, fmt), fmt, out, title=f"eval of {policy}")
         return
     s = _open(store)
     if out is not None:  # refused before the episodes, not after them
         output_target(s.refuse_inside(out, "evaluation"))
     result = evaluate_policy(s, policy, task, goals, seed=seed, workers=workers,
                              reporter=_Bars())
-    emit_record(result, fmt, out, title=f"eval of {policy}")
+    emit_record(_shown_metrics(result, fmt), fmt, out, title=f"eval of {policy}")
+
+
+def _shown_metrics(result: dict, fmt: str) -> dict:
+    """An evaluation as a table shows it: without the success and failure rates where no
+    episode reported success (a task measured by its return), which the other formats give as
+    null."""
+    if fmt != Format.table or result.get("success_rate") is not None:
+        return result
+    return {k: v for k, v in result.items() if k not in ("success_rate", "failure_rate")}
 
 
 def policies(fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None) -> None:
@@ -372,22 +413,31 @@ def _parse_lambdas(text: str) -> list[float]:
 
 
 def _report_rows(records: list[dict]) -> list[dict]:
-    """The report's columns, formatted to fit a terminal."""
+    """The report's columns, formatted to fit a terminal; a task measured by its return (one
+    cell, no success rule) shows the demos' and the policies' returns, no cells or success."""
     def num(v, fmt):
         return "" if v is None else format(v, fmt)
 
     below = {True: "yes", False: "no", None: ""}
-    return [{"k": "" if r["iteration"] is None else r["iteration"],
-             "D_k": r.get("dataset_name") or "", "id": short(r["dataset"])[:8],
-             "demos": r["demos"],
-             "length": f"{r['demo_length_mean']:.2f}±{r['demo_length_std']:.1f}",
-             "cells succeeded": num(r.get("goals_succeeded"), "d"),
-             "BC success": num(r.get("bc_success"), ".2f"),
-             "BC return": num(r.get("bc_return"), ".1f"),
-             "π* success": num(r.get("ppo_success"), ".2f"),
-             "π* return": num(r.get("ppo_return"), ".1f"),
-             "π* below π^0": below[r.get("ppo_below_bc")]}
-            for r in records]
+    by_return = bool(records) and all(r.get("measure") == "return" for r in records)
+    rows = []
+    for r in records:
+        row = {"k": "" if r["iteration"] is None else r["iteration"],
+               "D_k": r.get("dataset_name") or "", "id": short(r["dataset"])[:8],
+               "demos": r["demos"]}
+        if by_return:
+            row["return"] = f"{r['demo_return_mean']:.1f}±{r['demo_return_std']:.1f}"
+        row["length"] = f"{r['demo_length_mean']:.2f}±{r['demo_length_std']:.1f}"
+        if not by_return:
+            row["cells succeeded"] = num(r.get("goals_succeeded"), "d")
+            row["BC success"] = num(r.get("bc_success"), ".2f")
+        row["BC return"] = num(r.get("bc_return"), ".1f")
+        if not by_return:
+            row["π* success"] = num(r.get("ppo_success"), ".2f")
+        row["π* return"] = num(r.get("ppo_return"), ".1f")
+        row["π* below π^0"] = below[r.get("ppo_below_bc")]
+        rows.append(row)
+    return rows
 
 
 def _notify(message: str) -> None:
@@ -398,8 +448,8 @@ class _Bars:
     """Progress on stderr (:class:`irpo_train.progress.Reporter`): bars on a terminal, a line
     every few seconds elsewhere."""
 
-    def rollout(self, label: str, total: int):
-        return rollout_progress(total, label)
+    def rollout(self, label: str, total: int, task=None):
+        return rollout_progress(total, label, task)
 
     def notice(self, line: str) -> None:
         notice(line)

@@ -159,6 +159,11 @@ class Store(StoreCore):
 
         return plot_coverage(self.get(version), self.refuse_inside(out, "plot"))
 
+    def plot_returns(self, versions: Sequence[str | Version], out: str | os.PathLike) -> Path:
+        from irpo_data.views.plots import plot_returns
+
+        return plot_returns([self.get(v) for v in versions], self.refuse_inside(out, "plot"))
+
     def plot_difficulty(self, versions: Sequence[str | Version], out: str | os.PathLike) -> Path:
         from irpo_data.views.plots import plot_difficulty
 

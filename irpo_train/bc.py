@@ -8,7 +8,13 @@ minimised per minibatch as (the loss of the ``imitation`` library's BC, which th
 
 θ is every parameter of the policy. The policy is the SB3 ``ActorCriticPolicy`` that PPO then
 fine-tunes (a Gaussian over actions, not squashed; gSDE when ``use_sde``), so its weights carry over
-unchanged. A held-out split picks the epoch whose validation −log-likelihood is lowest.
+unchanged. A held-out split picks the epoch whose validation −log-likelihood is lowest; with
+``patience`` the run stops once that many epochs have passed without a lower one (the policy is
+the best epoch's either way, so stopping early changes no weights, only the epochs run).
+
+A task card with a ``[bc]`` table (the paper's Table 7 values) sets the fields it names on top of
+:class:`BCConfig`'s defaults; a card without one (a task the paper never tuned, such as one
+derived from a dataset's env spec) starts from :data:`UNTUNED_DEFAULTS` instead.
 """
 
 from __future__ import annotations
@@ -55,6 +61,9 @@ class BCConfig:
     """Standardise observations with the training split's mean/std, frozen inside the policy."""
     val_fraction: float = 0.1
     """Share of state-action pairs held out to pick the best epoch; 0 keeps the last epoch."""
+    patience: int = 0
+    """Early stopping: stop once the validation NLL has not fallen for this many epochs (the
+    policy is the best epoch's either way); 0 runs every epoch."""
     seed: int = 0
     """Seeds the split, the shuffling and the network initialisation."""
     device: str = "cpu"
@@ -68,6 +77,9 @@ class BCConfig:
             "ent_weight must be >= 0": self.ent_weight >= 0,
             "batch_size must be >= 1": self.batch_size >= 1,
             "epochs must be >= 0": self.epochs >= 0,
+            "patience must be >= 0": self.patience >= 0,
+            "patience needs a validation split (val_fraction > 0)": (
+                self.patience == 0 or self.val_fraction > 0),
             "lr must be > 0": self.lr > 0,
             "val_fraction must be in [0, 1)": 0 <= self.val_fraction < 1,
             "net_arch must be a list of positive ints": all(
@@ -78,6 +90,19 @@ class BCConfig:
         for message, ok in checks.items():
             if not ok:
                 raise InvalidData(f"BCConfig: {message}")
+
+
+UNTUNED_DEFAULTS: dict[str, object] = {"use_sde": False, "epochs": 100, "patience": 10}
+"""BC's settings on a task whose card has no ``[bc]`` table (a card derived from a dataset's env
+spec, say), beside :class:`BCConfig`'s defaults. A plain Gaussian, not gSDE: with gSDE the
+action's σ is a function of the same features as its mean, and on Pendulum-v1 demos BC lowered
+the likelihood by shaping σ while the mean learnt nothing (deterministic actions uncorrelated
+with the demos', return -1188 against the demos' -145); without it, 100 epochs with early
+stopping (validation NLL, patience 10) clone the demos (bench/own_data_bc.py)."""
+
+SETTINGS_BEFORE: dict[str, object] = {"patience": 0}
+"""Settings added after BC policies were recorded, each at what those runs did (every epoch
+run): a card without one is rebuilt with that value."""
 
 
 @dataclass
@@ -102,11 +127,32 @@ class BCResult:
     history: list[EpochLog]
     best_epoch: int
     best_val_nll: float | None
+    epochs: int
+    """The epochs asked for (``config.epochs``)."""
+    epochs_run: int
+    """Epochs trained: ``epochs``, or fewer where early stopping ended the run."""
     n_train: int
     n_val: int
     actions_clipped: int
     """Rows whose action lay outside the action space and were clipped to it."""
     seconds: float
+
+    @property
+    def stopped_early(self) -> bool:
+        return self.epochs_run < self.epochs
+
+    def kept_note(self) -> str | None:
+        """One line when the kept epoch lies far below the epochs asked for (at most half of
+        them): which epoch the policy is, and why; None otherwise."""
+        if self.best_val_nll is None or self.best_epoch > self.epochs // 2:
+            return None
+        head = (f"BC kept epoch {self.best_epoch} of the {self.epochs} asked for: its "
+                "validation NLL was the lowest")
+        if self.stopped_early:
+            return (f"{head}, and early stopping ended the run at epoch {self.epochs_run} "
+                    f"after {self.epochs_run - self.best_epoch} epochs without a lower one")
+        return (f"{head}; the later epochs only raised it (the policy is epoch "
+                f"{self.best_epoch}'s; --patience N stops such a run early)")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -260,6 +306,8 @@ def train_bc(
             best_state = copy.deepcopy(policy.state_dict())
         if progress is not None:
             progress(log)
+        if config.patience and epoch - best_epoch >= config.patience:
+            break
 
     if best_state is not None:
         policy.load_state_dict(best_state)
@@ -268,6 +316,8 @@ def train_bc(
         history=history,
         best_epoch=best_epoch,
         best_val_nll=best_val,
+        epochs=config.epochs,
+        epochs_run=len(history),
         n_train=len(train_idx),
         n_val=n_val,
         actions_clipped=n_clipped,

@@ -383,7 +383,7 @@ class _Runner:
             return {"output": found, "name": name}
         c = self.config
         spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-        with self.progress.rollout("demos", self.goal_count()) as bar:
+        with self.progress.rollout("demos", self.goal_count(), self.task) as bar:
             version, stats = record(self.store, self.task, spec, c.goals, seed=c.seed,
                                     workers=c.workers, name=name, op="demos", progress=bar,
                                     executor=c.executor)
@@ -437,7 +437,7 @@ class _Runner:
         from irpo_train.train import evaluate_policy
 
         c = self.config
-        with self.progress.rollout("eval", self.goal_count()) as bar:
+        with self.progress.rollout("eval", self.goal_count(), self.task) as bar:
             result = evaluate_policy(self.store, policy, self.task, c.goals, seed=c.seed,
                                      workers=c.workers, progress=bar, run=self.run_file["id"],
                                      step=step)
@@ -495,7 +495,7 @@ class _Runner:
         # the kept checkpoint's episodes on the cycle's goals are this rollout's, when at hand
         ran = self.scored.get(k, (None, None))[1] if goals == c.goals and \
             c.rollout_steps is None else None
-        with self.progress.rollout(f"rollout {k}", total) as bar:
+        with self.progress.rollout(f"rollout {k}", total, self.task) as bar:
             version, stats, metrics = record_evaluated(
                 self.store, self.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,

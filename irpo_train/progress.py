@@ -20,9 +20,10 @@ class Reporter:
     """What shows the progress of rollouts, BC and PPO; this default shows nothing. The CLI
     passes one that draws bars on stderr (a line every few seconds off a terminal)."""
 
-    def rollout(self, label: str, total: int):
+    def rollout(self, label: str, total: int, task=None):
         """A context manager yielding a callback for :class:`~irpo_train.rollout.RolloutStats`
-        (or None), over ``total`` goals."""
+        (or None), over ``total`` goals (the episodes of one goal where ``task``, an
+        :class:`irpo_train.task.Task`, has one cell; successes counted where it defines them)."""
         return contextlib.nullcontext(None)
 
     def play(self, label: str, total: int):

@@ -66,9 +66,10 @@ class Rebuilder:
         from irpo_train.train import evaluate_policy
 
         policy = self.rebuilt[record["policy"]]
-        total = len(Task.of(record["task"]).goal_keys(record["goals"], record["seed"],
-                                                      self.scratch))
-        with self.reporter.rollout(f"eval {record.get('step') or ''}".strip(), total) as bar:
+        task = Task.of(record["task"])
+        total = len(task.goal_keys(record["goals"], record["seed"], self.scratch))
+        with self.reporter.rollout(f"eval {record.get('step') or ''}".strip(), total,
+                                   task) as bar:
             result = evaluate_policy(self.scratch, policy, record["task"], record["goals"],
                                      seed=record["seed"], workers=self.workers, progress=bar)
         metrics = {k: v for k, v in result.items() if k not in ("policy", "task")}
@@ -138,7 +139,7 @@ class Rebuilder:
         goals = self._goals(p["goals"])
         task = rec.record["task"]
         total = len(Task.of(task).goal_keys(goals, p["seed"], self.scratch))
-        with self.reporter.rollout(f"{rec.op} {rec.label}", total) as bar:
+        with self.reporter.rollout(f"{rec.op} {rec.label}", total, Task.of(task)) as bar:
             version, _ = record(self.scratch, task, spec, goals, seed=p["seed"],
                                 keep=p.get("keep", "successful"), workers=self.workers,
                                 name=self._free_name(rec), parents=parents, op=rec.op,
@@ -186,12 +187,13 @@ class Rebuilder:
     # -- policies
 
     def _bc(self, rec: Recorded) -> str:
+        from irpo_train.bc import SETTINGS_BEFORE
         from irpo_train.train import train_bc_on
 
         c = rec.record
+        hyper = {**SETTINGS_BEFORE, **c["hyperparameters"]}  # absent: what the run did
         return train_bc_on(self.scratch, self._input(c["dataset"]), c["task"],
-                           name=self._free_name(rec), reporter=self.reporter,
-                           **c["hyperparameters"]).id
+                           name=self._free_name(rec), reporter=self.reporter, **hyper).id
 
     def _kl_ppo(self, rec: Recorded) -> str:
         from irpo_train.kl_ppo import SETTINGS_BEFORE

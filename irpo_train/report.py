@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from irpo_data.ops.stats import stats
+from irpo_data.task.rules import measured_by_return
 from irpo_data.views.report_figures import plot_demos, plot_policies, ppo_below_bc
 from irpo_train.cycle import load_run
 
@@ -20,7 +21,9 @@ def report(store, ref: str) -> list[dict[str, Any]]:
     """For a run, one record per iteration (0 = D_0) with at least ``iteration``, ``dataset``,
     ``demos``, ``demo_length_mean``, ``coverage``, ``goals_succeeded``, ``bc_success``,
     ``ppo_success``, ``bc_return``, ``ppo_return`` and ``ppo_below_bc``; for a version or a
-    policy, one record per version of its lineage (``iteration`` None)."""
+    policy, one record per version of its lineage (``iteration`` None). ``measure`` says what
+    the task is measured by: ``success`` (goal cells or a success rule) or ``return`` (one cell,
+    no success rule: the coverage and success fields are None)."""
     kind, target = store.find(ref)
     if kind != "run":
         return lineage_records(store, target)
@@ -60,10 +63,12 @@ def _record(store, k: int, dataset: str, eval_bc, eval_ppo) -> dict[str, Any]:
     out = {"iteration": k, "dataset": dataset, "dataset_name": version.name,
            "demos": s["episodes"],
            "demo_length_mean": s["length_mean"], "demo_length_std": s["length_std"],
+           "demo_return_mean": s["return_mean"], "demo_return_std": s["return_std"],
            "smoothness_mean": s["smoothness_mean"], "smoothness_std": s["smoothness_std"],
-           "goals_covered": s["goals_covered"], "coverage": s["coverage"],
-           "goals_succeeded": s["goals_succeeded"], "goal_cells": s["goal_cells"],
-           "coverage_successful": s["coverage_successful"],
+           "measure": "return" if measured_by_return(version.card) else "success",
+           "goals_covered": s.get("goals_covered"), "coverage": s.get("coverage"),
+           "goals_succeeded": s.get("goals_succeeded"), "goal_cells": s.get("goal_cells"),
+           "coverage_successful": s.get("coverage_successful"),
            "difficulty_counts": (s.get("difficulty_histogram") or {}).get("counts")}
     for label, step in (("bc", eval_bc), ("ppo", eval_ppo)):
         m = (step or {}).get("metrics", {})

@@ -26,23 +26,32 @@ FIGURES = ("demos.png", "policies.png", "lineage.png", "coverage.png", "difficul
 """The PNGs a page may have beside it."""
 
 
-def iteration_columns(run: bool) -> list[Column]:
-    """The iteration table's columns: field, header, how it reads."""
+def iteration_columns(run: bool, by_return: bool = False) -> list[Column]:
+    """The iteration table's columns: field, header, how it reads. ``by_return``: a task
+    measured by its return (one cell, no success rule), shown by the demos' and the policies'
+    returns, without coverage or success."""
     demos = "demos of D_k" if run else "demos"
     cols = [Column("iteration", "iteration k", lambda v: "" if v is None else str(v))] if run \
         else []
     cols += [
         Column("dataset_name", "dataset D_k" if run else "version", _text, align_left=True),
-        Column("demos", "episodes", number("d"), group=demos),
+        Column("demos", "episodes", number("d"), group=demos)]
+    if by_return:
+        cols += [Column("demo_return_mean", "mean return", number(".2f"), group=demos),
+                 Column("demo_return_std", "± std", number(".2f"), group=demos)]
+    cols += [
         Column("demo_length_mean", "mean length (steps)", number(".2f"), group=demos),
-        Column("demo_length_std", "± std (steps)", number(".2f"), group=demos),
-        Column("goals_succeeded", "cells with a successful demo", number("d"), group=demos),
-        Column("goal_cells", "of the grid's cells", number("d"), group=demos),
-        Column("coverage_successful", "share of the grid", number(".2%"), group=demos)]
+        Column("demo_length_std", "± std (steps)", number(".2f"), group=demos)]
+    if not by_return:
+        cols += [
+            Column("goals_succeeded", "cells with a successful demo", number("d"), group=demos),
+            Column("goal_cells", "of the grid's cells", number("d"), group=demos),
+            Column("coverage_successful", "share of the grid", number(".2%"), group=demos)]
     if run:
         for key, group in (("bc", "π_k^0 (BC)"), ("ppo", "π_k* (KL-PPO)")):
-            cols += [Column(f"{key}_success", "success rate", number(".3f"), group=group),
-                     Column(f"{key}_return", "mean return", number(".2f"), group=group),
+            if not by_return:
+                cols.append(Column(f"{key}_success", "success rate", number(".3f"), group=group))
+            cols += [Column(f"{key}_return", "mean return", number(".2f"), group=group),
                      Column(f"{key}_length", "mean episode length (steps)", number(".2f"),
                             group=group)]
         cols.append(Column("ppo_below_bc", "π_k* below π_k^0", _below, align_left=True))
@@ -107,24 +116,31 @@ def _label(store, node_id: str) -> str:
 
 def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder: Path
                ) -> list[Section | None]:
-    from irpo_data.views.report_figures import plot_demos, plot_policies
+    from irpo_data.views.report_figures import by_return, plot_demos, plot_policies
 
     versions = [(f"D_{r['iteration']} ({r['dataset_name'] or r['dataset'][:8]})",
                  store.get(r["dataset"])) for r in records]
-    table = page.table(iteration_columns(True), records, row_class=lambda r: "below" if r.get(
-        "ppo_below_bc") else "", table_id="iterations")
+    returns = by_return(records)
+    table = page.table(iteration_columns(True, returns), records,
+                       row_class=lambda r: "below" if r.get("ppo_below_bc") else "",
+                       table_id="iterations")
     below = [r["iteration"] for r in records if r.get("ppo_below_bc")]
-    note = (f'<p class="note">Rows in red: π_k* below π_k^0 (a lower success rate, or the '
-            f"same and a lower mean return) in iteration{'s' * (len(below) > 1)} "
-            f"{', '.join(map(str, below))}.</p>" if below else
+    lower = ("a lower mean return" if returns else
+             "a lower success rate, or the same and a lower mean return")
+    note = (f'<p class="note">Rows in red: π_k* below π_k^0 ({lower}) in '
+            f"iteration{'s' * (len(below) > 1)} {', '.join(map(str, below))}.</p>" if below else
             '<p class="note">No iteration has π_k* below its π_k^0.</p>')
+    if returns:
+        note += ('<p class="note">The task has one cell and no success rule: it is measured by '
+                 "its return (f), so no coverage or success rate is shown.</p>")
     config = page.pre(json.dumps(run["config"], indent=2))
     figures = ""
     if records:
         figures = (page.image(plot_demos(records, folder / "demos.png"),
                               "demo length and coverage by iteration")
                    + page.image(plot_policies(records, folder / "policies.png"),
-                                "success, return and length of the policies by iteration"))
+                                ("return and length" if returns else
+                                 "success, return and length") + " of the policies by iteration"))
     nodes = run_nodes(store, run)
     policies = [r["ppo_policy"] for r in records if r.get("ppo_policy")]
     return [
@@ -137,7 +153,7 @@ def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder
         _boost_section(store, [(r["iteration"], records[n]["dataset"], r["dataset"])
                                for n, r in enumerate(records[1:])], folder),
         _curves_section(store, policies, folder),
-        _evals_section(store, lambda e: e.get("run") == run["id"]),
+        _evals_section(store, lambda e: e.get("run") == run["id"], returns),
         _commands_section(store, run=run),
         _nodes_section(store, nodes),
     ]
@@ -158,7 +174,10 @@ def _node_parts(store, target: str, records: list[dict[str, Any]], folder: Path
     ppo = [e["id"] for e in sorted(entries.values(), key=lambda e: -e["depth"])
            if e["kind"] == "policy" and e["op"] == "kl_ppo"]
     policies = {e["id"] for e in entries.values() if e["kind"] == "policy"}
-    table = page.table(iteration_columns(False), records, table_id="iterations")
+    from irpo_data.views.report_figures import by_return
+
+    returns = by_return(records)
+    table = page.table(iteration_columns(False, returns), records, table_id="iterations")
     return [
         Section("iterations", "Versions of its lineage", table),
         _lineage_section(store, entries, folder, f"Lineage of {_label(store, target)}"),
@@ -166,7 +185,7 @@ def _node_parts(store, target: str, records: list[dict[str, Any]], folder: Path
         _difficulty_section(versions[-6:], folder),
         _boost_section(store, boosts, folder),
         _curves_section(store, ppo, folder),
-        _evals_section(store, lambda e: e.get("policy") in policies),
+        _evals_section(store, lambda e: e.get("policy") in policies, returns),
         _commands_section(store, node=target),
         _nodes_section(store, entries),
     ]
@@ -216,9 +235,8 @@ def _coverage_section(store, versions, folder: Path) -> Section | None:
     from irpo_data.views.report_figures import plot_coverage_by_iteration
 
     grid = versions[0][1].card.grid if versions and versions[0][1].card else None
-    if grid is None:
-        return Section("coverage", "Coverage of the goal grid",
-                       '<p class="note">The task has no goal grid.</p>') if versions else None
+    if grid is None:  # one cell: nothing to cover
+        return None
     cells = [(label, v.episodes().column("goal_key").drop_null().to_numpy())
              for label, v in versions]
     path = plot_coverage_by_iteration(grid, cells, folder / "coverage.png")
@@ -229,8 +247,8 @@ def _coverage_section(store, versions, folder: Path) -> Section | None:
 def _difficulty_section(versions, folder: Path) -> Section | None:
     from irpo_data.views.plots import difficulty_chart
 
-    if not versions:
-        return None
+    if not versions or versions[0][1].card is None or versions[0][1].card.grid is None:
+        return None  # one cell: no goals to rank by difficulty
     path = difficulty_chart(versions, folder / "difficulty.png", size=(11, 4.5),
                             title="Goal difficulty of the demos in D_k (paper Fig. 3)")
     body = (page.image(path, "histogram of goal difficulty per iteration") if path else
@@ -239,14 +257,30 @@ def _difficulty_section(versions, folder: Path) -> Section | None:
 
 
 def _boost_section(store, boosts: list[tuple[int, str, str]], folder: Path) -> Section | None:
-    from irpo_data.views.report_figures import cell_lengths, plot_boost_lengths
+    """Demo length per cell across each boost; on a task measured by its return (one cell), the
+    episodes' returns before and after each boost."""
+    from irpo_data.task.rules import measured_by_return
+    from irpo_data.views.report_figures import (
+        cell_lengths,
+        plot_boost_lengths,
+        plot_boost_returns,
+    )
 
     if not boosts:
         return None
+    if measured_by_return(store.get(boosts[0][2]).card):
+        pairs = [(k, _returns(store.get(a)), _returns(store.get(b))) for k, a, b in boosts]
+        path = plot_boost_returns(pairs, folder / "boosts.png")
+        return Section("boosts", "Episode returns across each boost",
+                       page.image(path, "episode returns before and after each boost"))
     pairs = [(k, cell_lengths(store.get(a)), cell_lengths(store.get(b))) for k, a, b in boosts]
     path = plot_boost_lengths(pairs, folder / "boosts.png")
     return Section("boosts", "Demo length per cell across each boost",
                    page.image(path, "demo length per cell before and after each boost"))
+
+
+def _returns(version):
+    return version.episodes().column("return").to_numpy()
 
 
 def _curves_section(store, policies: list[str], folder: Path) -> Section | None:
@@ -281,7 +315,7 @@ def _curves_section(store, policies: list[str], folder: Path) -> Section | None:
     return Section("curves", "PPO learning curves", body)
 
 
-def _evals_section(store, keep) -> Section:
+def _evals_section(store, keep, by_return: bool = False) -> Section:
     index = store.name_index()
     rows = []
     for e in store.evals():
@@ -296,12 +330,13 @@ def _evals_section(store, keep) -> Section:
                      "episodes": m.get("episodes"), "created": (e.get("created") or "")[:19]})
     cols = [Column("step", "step", _text, align_left=True),
             Column("policy", "policy", _text, align_left=True),
-            Column("goals", "goals", _text, align_left=True), Column("seed", "seed", number("d")),
-            Column("success_rate", "success rate", number(".3f")),
-            Column("return_mean", "mean return", number(".2f")),
-            Column("length_mean", "mean episode length (steps)", number(".2f")),
-            Column("episodes", "episodes", number("d")),
-            Column("created", "when (UTC)", _text, align_left=True)]
+            Column("goals", "goals", _text, align_left=True), Column("seed", "seed", number("d"))]
+    if not by_return:
+        cols.append(Column("success_rate", "success rate", number(".3f")))
+    cols += [Column("return_mean", "mean return", number(".2f")),
+             Column("length_mean", "mean episode length (steps)", number(".2f")),
+             Column("episodes", "episodes", number("d")),
+             Column("created", "when (UTC)", _text, align_left=True)]
     body = (page.table(cols, rows, table_id="evals") if rows else
             '<p class="note">No evaluation is stored for it.</p>')
     return Section("evals", "Stored evaluations", body

@@ -104,7 +104,8 @@ class BestCheckpoint(BaseCallback):
                  **_last_update(self.model)}
         self.history.append(point)
         self.logger.record("select/return_mean", ret)
-        self.logger.record("select/success_rate", success)
+        if summary["success_rate"] is not None:  # a task without success logs none
+            self.logger.record("select/success_rate", success)
         if self.best is None or score > self.best:
             self.best, self.best_timesteps = score, point["timesteps"]
             self.best_state = copy.deepcopy(self.model.policy.state_dict())

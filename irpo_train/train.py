@@ -21,8 +21,32 @@ from irpo_train.task import Task
 
 
 def bc_config(task: Task | str, **overrides: Any):
-    """The task card's Table 7 values, with ``overrides`` (:meth:`Task.bc_config`)."""
-    return Task.of(task).bc_config(**overrides)
+    """BC's settings on ``task``: the card's ``[bc]`` table (Table 7's values; ``use_sde`` there
+    too), or on a card without one :data:`irpo_train.bc.UNTUNED_DEFAULTS`, with ``overrides``
+    (None values ignored) over either (:meth:`Task.bc_config`)."""
+    task = Task.of(task)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return task.bc_config(**{**_bc_defaults(task), **given})
+
+
+def _bc_defaults(task: Task) -> dict[str, Any]:
+    """What the card's own ``[bc]`` reading leaves out: the untuned defaults where the card has
+    no ``[bc]`` table (gSDE still where its ``[ppo]`` asks for it), and ``[bc] use_sde``, which
+    :meth:`Task.bc_config` reads from ``[ppo]`` only."""
+    from irpo_train.bc import UNTUNED_DEFAULTS
+
+    table = task.raw.get("bc")
+    if table is None:
+        defaults = dict(UNTUNED_DEFAULTS)
+        if "use_sde" in task.raw.get("ppo", {}):
+            defaults.pop("use_sde")
+        return defaults
+    if "use_sde" in table:
+        if not isinstance(table["use_sde"], bool):
+            raise InvalidData(f"task card {task.name!r}, [bc]: use_sde must be true or false, "
+                              f"not {table['use_sde']!r}")
+        return {"use_sde": table["use_sde"]}
+    return {}
 
 
 def ppo_presets(task: Task | str) -> list[str]:
@@ -64,14 +88,19 @@ def train_bc_on(
     version = store.get(dataset)
     _check_trainable_version(version, f"version {dataset}")
     task = Task.of_record(task, version.task, f"version {dataset} is of")
-    config = task.bc_config(**overrides)
+    config = bc_config(task, **overrides)
     store.check_writable()  # refused before training, not at the commit after it
     if name is not None:
         store.policies.refs_table.check_new(name)
     if progress is None and reporter is not None:
         with reporter.epochs("BC", config.epochs) as bar:
-            return _train_bc(store, version, task, config, name, bar)
-    return _train_bc(store, version, task, config, name, progress)
+            record = _train_bc(store, version, task, config, name, bar)
+    else:
+        record = _train_bc(store, version, task, config, name, progress)
+    note = record.card["metrics"].get("kept")
+    if note and reporter is not None:
+        reporter.notice(note)
+    return record
 
 
 def _check_trainable_version(version, what: str) -> None:
@@ -106,6 +135,8 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
         "algo": "bc", "task": task.name, "dataset": version.id, "init": None, "reference": None,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
         "metrics": {"best_epoch": result.best_epoch, "best_val_nll": result.best_val_nll,
+                    "epochs_run": result.epochs_run, "stopped_early": result.stopped_early,
+                    "kept": result.kept_note(),
                     "n_train": result.n_train, "n_val": result.n_val},
         "curve": [dataclasses.asdict(e) for e in result.history],
     }
@@ -193,15 +224,15 @@ def train_ppo_from(
     from irpo_train.spaces import check_trainable
     from irpo_train.vec_env import make_training_env, normalizer_state
 
+    notify = notify or (lambda message: None)
     record = store.policies.get(init)
     task = Task.of_record(task, record.task, f"policy {init} was trained for")
     check_trainable(*task.spaces()[:2], f"task {task.name!r}")
-    config = task.ppo_config(preset, **overrides)  # refuses bad values before any work
+    config = _ppo_settings(task, preset, record, overrides, notify)  # refused before any work
     log_formats = log_formats_of(log)
     store.check_writable()
     if name is not None:
         store.policies.refs_table.check_new(name)
-    notify = notify or (lambda message: None)
     check_select_by(select_by, select_every)
     init_policy = load_policy(record.folder, device=config.device)
     selector = None
@@ -250,8 +281,10 @@ def train_ppo_from(
     if selector is not None and on_selection is not None:
         on_selection(selector)
     if selector is not None and selector.kept_start():
-        notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on the "
-               f"{len(selector.keys)} selection goals: the policy keeps π^0's actor")
+        where = (f"the {len(selector.keys)} selection goals" if task.grid is not None else
+                 f"{len(selector.keys)} selection episodes of its one goal")
+        notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on {where}: "
+               "the policy keeps π^0's actor")
     card = {
         "algo": "kl_ppo", "task": task.name, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id, "preset": config.preset,
@@ -277,6 +310,25 @@ def train_ppo_from(
     if checkpointer is not None:
         checkpointer.discard()
     return committed
+
+
+def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
+                  overrides: dict[str, Any], notify: Callable[[str], None]):
+    """The card's preset with ``overrides``; gSDE or not as π^0 was trained unless ``use_sde``
+    is given (PPO fine-tunes π^0's own weights, so the two must agree: a BC policy without gSDE,
+    the default on a card without ``[bc]``, gets PPO without it)."""
+    from irpo_train.policy_io import read_policy_record
+
+    if overrides.get("use_sde") is not None:
+        return task.ppo_config(preset, **overrides)  # a mismatch is refused, saying why
+    init_sde = bool(read_policy_record(init.folder)["spec"].get("use_sde"))
+    config = task.ppo_config(preset, **{**overrides, "use_sde": init_sde})
+    if init_sde != task.ppo_config(preset).use_sde:
+        preset_words = f"preset {config.preset!r}" if config.preset else "default settings"
+        notify(f"PPO {'with' if init_sde else 'without'} gSDE, as π^0 "
+               f"({init.name or init.id[:12]}) was trained, where the {preset_words} would "
+               f"{'not ' if init_sde else ''}use it")
+    return config
 
 
 LOG_FORMATS = ("csv", "json", "tensorboard")
@@ -385,7 +437,7 @@ def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed:
     keys = task.goal_keys(goals, seed, store)
     check_workers(workers)
     spec = ActorSpec("policy", str(folder), f"policy:{policy_id}")
-    with _progress(reporter, progress, "eval", len(keys)) as bar:
+    with _progress(reporter, progress, "eval", len(keys), task) as bar:
         result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
     return summarise(result.episodes, result.stats.tried)
 
@@ -402,7 +454,7 @@ def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str 
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
-    with _progress(reporter, None, "rollout", total) as bar:
+    with _progress(reporter, None, "demos", total, task) as bar:
         return record(store, task, spec, goals, op="demos", progress=bar, **options)
 
 
@@ -419,7 +471,7 @@ def record_rollout(store, policy: str, task: Task | str | None = None, goals: st
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
-    with _progress(reporter, None, "rollout", total) as bar:
+    with _progress(reporter, None, "rollout", total, task) as bar:
         return record(store, task, spec, goals, parents=[rec.id], progress=bar, **options)
 
 
@@ -446,10 +498,12 @@ def _check_before_work(store, options: dict[str, Any]) -> None:
     check_workers(options.get("workers", 1))
 
 
-def _progress(reporter: Reporter | None, progress: Callable | None, label: str, total: int):
-    """``progress`` as it is, else the reporter's bar of ``total`` goals, else nothing."""
+def _progress(reporter: Reporter | None, progress: Callable | None, label: str, total: int,
+              task: Task | None = None):
+    """``progress`` as it is, else the reporter's bar of ``total`` goals (of ``task``), else
+    nothing."""
     import contextlib
 
     if progress is not None or reporter is None:
         return contextlib.nullcontext(progress)
-    return reporter.rollout(label, total)
+    return reporter.rollout(label, total, task)

@@ -10,6 +10,13 @@ def store(tmp_path):
     return irpo_data.init_store(tmp_path / "store")
 
 
+@pytest.fixture
+def minari_home(tmp_path, monkeypatch):
+    """``tmp_path``, with Minari's datasets folder (``$MINARI_DATASETS_PATH``) inside it."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    return tmp_path
+
+
 @pytest.fixture(autouse=True)
 def cards_of_this_test_only(monkeypatch):
     """Task cards added during a test (a --card file, a store's cards, one derived on import)

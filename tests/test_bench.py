@@ -6,6 +6,7 @@ that they run, print their ratios and leave bench/results/ alone is."""
 from __future__ import annotations
 
 import argparse
+import re
 import runpy
 import subprocess
 import sys
@@ -103,6 +104,15 @@ def test_attitude_reproduction_runs_a_tiny_budget(tmp_path):
     out = run_bench("reproduce_attitude.py", "--compare", result, result, "--store", store,
                     "--plot", str(png))
     assert "fixed KL, same PPO steps" in out and png.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_bc_on_one_s_own_pendulum_demos_reaches_the_bound():
+    """BC on 50 demos of a noisy swing-up heuristic, its card derived from the env: at least
+    0.8 of the demos' return, normalised between a random policy (0) and the demos (1)."""
+    out = run_bench("own_data_bc.py", "--envs", "Pendulum-v1", "--no-before", timeout=1800)
+    score = float(re.search(r"^score Pendulum-v1: (-?[\d.]+)$", out, re.M).group(1))
+    assert score >= 0.8, out
 
 
 @pytest.mark.parametrize("script, args, refusal", [

@@ -11,6 +11,7 @@ import pyarrow as pa
 from irpo_data.base.errors import SchemaMismatch
 from irpo_data.base.sandbox import lock_down, run_bounded
 from irpo_data.task.indicators import f_input, indicator_sql
+from irpo_data.task.rules import defines_success
 
 if TYPE_CHECKING:
     from irpo_data.core.version import Version
@@ -19,15 +20,16 @@ DIFFICULTY_BINS = 10
 
 
 def stats(version: Version) -> dict[str, Any]:
-    """Quantity, length/return/smoothness mean ± std, success rate (None where the task does not
-    define success), goal coverage (cells with any demo: ``goals_covered``, ``coverage``; cells
-    with a successful one: ``goals_succeeded``, ``coverage_successful``) and, where the task
-    defines it, a histogram of goal difficulty (paper Eq. 11)."""
+    """Quantity, length/return/smoothness mean ± std (and the return's range), the success rate
+    where the task defines success, goal coverage where it has goal cells (cells with any demo:
+    ``goals_covered``, ``coverage``; cells with a successful one: ``goals_succeeded``,
+    ``coverage_successful``) and, where the task defines it, a histogram of goal difficulty
+    (paper Eq. 11). A task of one cell without a success rule (f the return) has neither: its
+    figures are the return's and the length's."""
     eps = version.episodes()
     length = eps.column("length").to_numpy().astype(np.float64)
     ret = eps.column("return").to_numpy()
     smooth = eps.column("smoothness").to_numpy()
-    keys = eps.column("goal_key").drop_null().to_numpy()
     card = version.card
     out: dict[str, Any] = {
         "version": version.id,
@@ -39,17 +41,21 @@ def stats(version: Version) -> dict[str, Any]:
         "length_std": float(length.std()),
         "return_mean": float(ret.mean()),
         "return_std": float(ret.std()),
+        "return_min": float(ret.min()) if ret.size else float("nan"),
+        "return_max": float(ret.max()) if ret.size else float("nan"),
         "smoothness_mean": float(smooth.mean()),
         "smoothness_std": float(smooth.std()),
-        "success_rate": (float(np.mean(eps.column("success").to_numpy(zero_copy_only=False)))
-                         if _success_defined(card) else None),
-        "goals_covered": int(np.unique(keys).size),
-        "goals_succeeded": _cells_with_success(eps),
-        "goal_cells": card.grid.size if card is not None and card.grid is not None else None,
     }
-    out["coverage"] = (out["goals_covered"] / out["goal_cells"]) if out["goal_cells"] else None
-    out["coverage_successful"] = (out["goals_succeeded"] / out["goal_cells"]
-                                  if out["goal_cells"] else None)
+    if defines_success(card):
+        out["success_rate"] = float(np.mean(eps.column("success").to_numpy(
+            zero_copy_only=False)))
+    if card is None or card.grid is not None:  # goal cells (a version without a card: its keys)
+        keys = eps.column("goal_key").drop_null().to_numpy()
+        cells = card.grid.size if card is not None else None
+        out |= {"goals_covered": int(np.unique(keys).size),
+                "goals_succeeded": _cells_with_success(eps), "goal_cells": cells}
+        out["coverage"] = out["goals_covered"] / cells if cells else None
+        out["coverage_successful"] = out["goals_succeeded"] / cells if cells else None
     op = version.manifest["op"]
     if op.get("kind") == "relabel":  # play data turned into demos: how much play gave how many
         params = op.get("params", {})
@@ -59,12 +65,6 @@ def stats(version: Version) -> dict[str, Any]:
     if hist is not None:
         out["difficulty_histogram"] = hist
     return out
-
-
-def _success_defined(card) -> bool:
-    """Whether the task says what success is (goal cells, or a ``[success]`` rule): where it
-    does not (the MuJoCo tasks), the stored False means "undefined" and no rate is given."""
-    return card is not None and (card.grid is not None or "success" in card.raw)
 
 
 def _cells_with_success(eps) -> int:

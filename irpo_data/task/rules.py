@@ -30,6 +30,21 @@ from irpo_data.base.errors import InvalidData
 RULES = ("velocity_vector",)
 
 
+def defines_success(card) -> bool:
+    """Whether the task (a :class:`~irpo_data.task.card.TaskCard`, or None) says what success
+    is: a goal grid (its env reports reaching each goal) or a ``[success]`` rule. Where it does
+    not (the MuJoCo tasks, a card derived from a dataset's env), a stored False means
+    "undefined", and no success rate is reported."""
+    return card is not None and (card.grid is not None or "success" in card.raw)
+
+
+def measured_by_return(card) -> bool:
+    """Whether the task's own measure is the return: one cell (no grid) and no success rule,
+    as the MuJoCo tasks and every card derived from a dataset's env. Such a task is reported by
+    its return; goal coverage and success rates do not apply to it."""
+    return card is not None and card.grid is None and not defines_success(card)
+
+
 def velocity_angle(mu: np.ndarray, chi: np.ndarray, mu_g: np.ndarray, chi_g: np.ndarray
                    ) -> np.ndarray:
     """Angle in degrees between the directions (μ, χ) and (μ_g, χ_g) (flight-path angle and

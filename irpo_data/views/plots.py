@@ -30,7 +30,8 @@ def plot_coverage(version: Version, out: str | Path) -> Path:
     pair of goal axes, each pixel the mean length over the cells behind it; blank = uncovered."""
     card = version.card
     if card is None or card.grid is None:
-        raise InvalidData(f"version {version.label} has no goal grid to plot")
+        raise InvalidData(f"version {version.label} has no goal grid to plot: its task has one "
+                          "cell (`irpo-data plot returns` draws its episodes' returns)")
     grid = card.grid
     eps = version.episodes()
     keys = eps.column("goal_key").to_numpy()
@@ -54,6 +55,35 @@ def plot_coverage(version: Version, out: str | Path) -> Path:
         fig.colorbar(im, ax=ax, label="mean demo length")
     covered = int(np.unique(keys).size)
     fig.suptitle(f"{version.label}: {covered} of {grid.size} cells covered")
+    return _save(fig, out)
+
+
+def plot_returns(versions: list[Version], out: str | Path) -> Path:
+    """The episodes' returns of each version side by side: every episode a dot, a box over its
+    quartiles and the mean marked and printed. The figure of a task measured by its return (one
+    cell: nothing to cover), and of any other task's returns."""
+    if not versions:
+        raise InvalidData("plot returns needs at least one version")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.6 * len(versions) + 2.5), 4.4))
+    rng = np.random.default_rng(0)  # the dots' jitter: the same figure every time
+    labels = []
+    for x, version in enumerate(versions):
+        returns = version.episodes().column("return").to_numpy().astype(np.float64)
+        labels.append(f"{version.label}\n({returns.size} episodes)")
+        if returns.size == 0:
+            continue
+        ax.boxplot([returns], positions=[x], widths=0.5, showfliers=False,
+                   medianprops={"color": "#4878a8"})
+        ax.plot(x + rng.uniform(-0.18, 0.18, returns.size), returns, "o", ms=3, alpha=0.6,
+                color="#e8702a")
+        mean = float(returns.mean())
+        ax.plot([x - 0.3, x + 0.3], [mean, mean], color="black", lw=2)
+        ax.annotate(f"mean {mean:.1f}", (x + 0.32, mean), fontsize=9, va="center")
+    ax.set_xticks(range(len(versions)), labels)
+    ax.set_xlim(-0.6, len(versions) - 0.1)
+    ax.set(ylabel="episode return", title="Episode returns (box: quartiles; bar: the mean)")
+    ax.grid(alpha=0.3, axis="y")
     return _save(fig, out)
 
 

@@ -34,12 +34,31 @@ def _integer_iterations(ax, ks: list[int]) -> None:
     ax.set_xlabel("iteration k")
 
 
+def by_return(records: list[dict[str, Any]]) -> bool:
+    """Whether the records are of a task measured by its return (``measure``: one cell, no
+    success rule), whose figures then show returns, not coverage or success."""
+    return bool(records) and all(r.get("measure") == "return" for r in records)
+
+
 def plot_demos(records: list[dict[str, Any]], out: str | Path) -> Path:
     """D_k by iteration: demo length (mean ± std, steps) and cells of the grid with a demo and
-    with a successful demo (counts on an axis from 0, so a constant coverage reads flat)."""
+    with a successful demo (counts on an axis from 0, so a constant coverage reads flat); for a
+    task measured by its return, the demos' return (mean ± std) beside their length."""
     plt = _pyplot()
     ks = [r["iteration"] for r in records]
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    if by_return(records):
+        a.errorbar(ks, [r["demo_return_mean"] for r in records],
+                   yerr=[r["demo_return_std"] for r in records], marker="o", capsize=4)
+        a.set(ylabel="demo return (mean ± std)", title="Demo return of D_k")
+        b.errorbar(ks, [r["demo_length_mean"] for r in records],
+                   yerr=[r["demo_length_std"] for r in records], marker="o", capsize=4)
+        b.set(ylabel="demo length (steps, mean ± std)", title="Demo length of D_k")
+        b.set_ylim(bottom=0)
+        for ax in (a, b):
+            ax.grid(alpha=0.3)
+            _integer_iterations(ax, ks)
+        return _save(fig, out)
     a.errorbar(ks, [r["demo_length_mean"] for r in records],
                yerr=[r["demo_length_std"] for r in records], marker="o", capsize=4)
     a.set(ylabel="demo length (steps, mean ± std)", title="Demo length of D_k")
@@ -62,15 +81,18 @@ def plot_demos(records: list[dict[str, Any]], out: str | Path) -> Path:
 
 
 def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
-    """π_k^0 and π_k* by iteration: success rate, mean return and mean episode length; an
-    iteration whose π_k* is below its π_k^0 (:func:`ppo_below_bc`) is ringed in red."""
+    """π_k^0 and π_k* by iteration: success rate (not on a task measured by its return), mean
+    return and mean episode length; an iteration whose π_k* is below its π_k^0
+    (:func:`ppo_below_bc`) is ringed in red."""
     plt = _pyplot()
     pol = [r for r in records if r["iteration"] and r["iteration"] > 0]
     ks = [r["iteration"] for r in pol]
-    fig, axes = plt.subplots(1, 3, figsize=(11.3, 3.8))
     panels = (("success", "success rate (fraction of goals)", "Success"),
               ("return", "mean return", "Return"),
               ("length", "mean episode length (steps)", "Episode length"))
+    if by_return(records):  # no success to draw
+        panels = panels[1:]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.77 * len(panels), 3.8))
     for ax, (field_name, ylabel, title) in zip(axes, panels, strict=True):
         for label, style in (("bc", BC_STYLE), ("ppo", PPO_STYLE)):
             ys = [r.get(f"{label}_{field_name}") for r in pol]
@@ -92,9 +114,12 @@ def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
 
 def ppo_below_bc(record: dict[str, Any]) -> bool | None:
     """Whether π_k* is below its π_k^0 on the cycle's goals: a lower success rate, or the same
-    one and a lower mean return. None where either was not evaluated."""
+    one and a lower mean return; on a task without success (neither has a rate), a lower mean
+    return. None where either was not evaluated."""
     bc = (record.get("bc_success"), record.get("bc_return"))
     ppo = (record.get("ppo_success"), record.get("ppo_return"))
+    if bc[0] is None and ppo[0] is None and None not in (bc[1], ppo[1]):
+        return ppo[1] < bc[1]
     if None in bc or None in ppo:
         return None
     return ppo[0] < bc[0] or (ppo[0] == bc[0] and ppo[1] < bc[1])
@@ -201,4 +226,34 @@ def plot_boost_lengths(boosts: list[tuple[int, dict[int, float], dict[int, float
         ax.grid(alpha=0.3)
     axes[0][0].legend(loc="upper left", fontsize=8)
     fig.suptitle("Demo length per goal cell before and after each boost")
+    return _save(fig, out)
+
+
+def plot_boost_returns(boosts: list[tuple[int, np.ndarray, np.ndarray]], out: str | Path
+                       ) -> Path | None:
+    """The episode returns of D_{k-1} and D_k side by side for each boost (``boosts``: k,
+    returns before, returns after) on a task measured by its return, whose one cell makes a
+    per-cell view a single point: every episode a dot, the means marked and in the title."""
+    if not boosts:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(boosts), figsize=(min(4.2 * len(boosts), 10.8) + 0.5, 4.4),
+                             squeeze=False)
+    rng = np.random.default_rng(0)  # the dots' jitter: the same figure every time
+    for ax, (k, before, after) in zip(axes[0], boosts, strict=True):
+        means = []
+        for x, values, colour in ((0, before, "#9a9a9a"), (1, after, "#e8702a")):
+            values = np.asarray(values, dtype=np.float64)
+            ax.plot(x + rng.uniform(-0.18, 0.18, values.size), values, "o", ms=3.5,
+                    color=colour, alpha=0.7)
+            mean = float(values.mean()) if values.size else float("nan")
+            means.append(mean)
+            ax.plot([x - 0.3, x + 0.3], [mean, mean], color="black", lw=2)
+        ax.set_xticks([0, 1], [f"D_{k - 1} ({len(before)})", f"D_{k} ({len(after)})"])
+        ax.set_xlim(-0.6, 1.6)
+        ax.set(ylabel="episode return")
+        ax.set_title(f"Boost {k}: mean return {means[0]:.1f} → {means[1]:.1f}", fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle("Episode returns before and after each boost (bar: the mean; in brackets: "
+                 "episodes)")
     return _save(fig, out)

@@ -20,12 +20,6 @@ runner = CliRunner()
 POINT = Path(__file__).resolve().parents[1] / "cards" / "point.toml"
 
 
-@pytest.fixture
-def minari_home(tmp_path, monkeypatch):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    return tmp_path
-
-
 def run(store, *args):
     out = runner.invoke(app, [*args, "--store", str(store.root)])
     assert out.exit_code == 0, out.output

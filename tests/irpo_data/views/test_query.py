@@ -276,7 +276,9 @@ def test_a_success_rate_is_given_only_where_the_task_defines_success(store):
     cheetah = store.ingest([flat_episode(5), flat_episode(6, seed=1)], task="halfcheetah",
                            op="import")
     reach = reach_version(store, [(1, 4), (2, 5)])
-    assert store.stats(cheetah)["success_rate"] is None
+    one_cell = store.stats(cheetah)  # measured by its return: no success, no cells
+    assert not {"success_rate", "goals_covered", "goals_succeeded", "coverage"} & set(one_cell)
+    assert one_cell["return_min"] <= one_cell["return_mean"] <= one_cell["return_max"]
     assert store.stats(reach)["success_rate"] == 1.0
     got = store.stats(reach)
     assert (got["goals_covered"], got["goals_succeeded"]) == (2, 2)
