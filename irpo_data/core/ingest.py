@@ -22,6 +22,7 @@ from irpo_data.core.schema import (
     check_same_spec,
     episode_uid,
     fixed_list,
+    leaf_array,
     leaves,
     normalise,
     obs_array,
@@ -109,10 +110,26 @@ def _steps_table(eps: list[Episode], uids: list[str]) -> pa.Table:
         "terminated": pa.array(cat(lambda ep: ep.terminated)),
         "truncated": pa.array(cat(lambda ep: ep.truncated)),
     }
-    for k in eps[0].extra:
-        a = cat(lambda ep, k=k: ep.extra[k])
-        cols[k] = fixed_list(a) if a.ndim > 1 else pa.array(a)
+    for k in dict.fromkeys(k for ep in eps for k in ep.extra):  # the first episode's order
+        if all(k in ep.extra for ep in eps):
+            a = cat(lambda ep, k=k: ep.extra[k])
+            cols[k] = fixed_list(a) if a.ndim > 1 else pa.array(a)
+        else:
+            cols[k] = _with_nulls([ep.extra.get(k) for ep in eps], [ep.length for ep in eps])
     return pa.table(cols)
+
+
+def _column_of(a: np.ndarray) -> pa.Array:
+    return fixed_list(a) if a.ndim > 1 else pa.array(a)
+
+
+def _with_nulls(parts: list[np.ndarray | None], lengths: list[int],
+                column=_column_of) -> pa.Array:
+    """One column of the episodes' ``parts`` (``column`` makes each), ``lengths`` rows each; a
+    missing part (None: the episode lacks the column) as nulls of the others' type."""
+    kind = column(next(np.asarray(p) for p in parts if p is not None)).type
+    return pa.concat_arrays([pa.nulls(n, kind) if p is None else column(np.asarray(p))
+                             for p, n in zip(parts, lengths, strict=True)])
 
 
 def _episode_rows(
@@ -147,11 +164,15 @@ def _episode_rows(
     )
     table = table.append_column("final_obs", final)
     if any(ep.info0 for ep in eps):
-        keys = sorted(eps[0].info0 or {})
-        if any(sorted(ep.info0 or {}) != keys for ep in eps):
-            raise InvalidData("episodes differ in the keys of their reset infos")
-        table = table.append_column("info0", obs_array(
-            {k: np.stack([np.asarray(ep.info0[k]).reshape(-1) for ep in eps]) for k in keys}))
+        keys = sorted({k for ep in eps for k in ep.info0 or {}})
+        if all(sorted(ep.info0 or {}) == keys for ep in eps):
+            table = table.append_column("info0", obs_array(
+                {k: np.stack([np.asarray(ep.info0[k]).reshape(-1) for ep in eps]) for k in keys}))
+        else:  # a key some episodes lack: null there, as their steps are
+            table = table.append_column("info0", pa.StructArray.from_arrays(
+                [_with_nulls([None if k not in (ep.info0 or {}) else
+                              np.stack([np.asarray(ep.info0[k]).reshape(-1)]) for ep in eps],
+                             [1] * n, leaf_array) for k in keys], names=keys))
     if any(ep.meta for ep in eps):
         table = table.append_column("episode_meta", pa.array(
             [json.dumps(plain(ep.meta), sort_keys=True) if ep.meta else None

@@ -130,10 +130,14 @@ def action_array(action: np.ndarray | dict[str, np.ndarray]) -> pa.Array:
 
 
 def column_to_numpy(col: pa.Array | pa.ChunkedArray, spec: dict[str, Any]) -> np.ndarray:
-    """A fixed_size_list (or scalar) column back to an (N, *shape) array, without a copy."""
+    """A fixed_size_list (or scalar) column back to an (N, *shape) array, without a copy; its
+    nulls (the steps of episodes that lack an extra column) as zeros (:func:`null_free`)."""
     if isinstance(col, pa.ChunkedArray):
         # combine_chunks copies even a single chunk; a segment's Arrow copy has one.
         col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
+    if col.null_count and not pa.types.is_list(col.type) and not pa.types.is_large_list(
+            col.type):
+        col = null_free(col)
     if pa.types.is_fixed_size_list(col.type):
         flat = col.flatten().to_numpy(zero_copy_only=False)  # flatten() honours the offset
         return flat.reshape((len(col), *spec["shape"]))
@@ -147,6 +151,26 @@ def column_to_numpy(col: pa.Array | pa.ChunkedArray, spec: dict[str, Any]) -> np
         flat = col.flatten().to_numpy(zero_copy_only=False)
         return flat.reshape((len(col), *spec["shape"]))
     return col.to_numpy(zero_copy_only=False)
+
+
+def null_free(col: pa.Array) -> pa.Array:
+    """``col`` with its nulls as zeros of its type (False for flags, "" for strings), where an
+    array must have a value: the steps of an episode that lacks an extra column, which SQL sees
+    as null and the episode's metadata names (a Minari import's ``infos_absent``)."""
+    import pyarrow.compute as pc
+
+    if pa.types.is_fixed_size_list(col.type):
+        width = col.type.list_size
+        child = col.values.slice(col.offset * width, len(col) * width)
+        return pa.FixedSizeListArray.from_arrays(null_free(child) if child.null_count else child,
+                                                 width)
+    if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
+        fill = ""
+    elif pa.types.is_boolean(col.type):
+        fill = False
+    else:
+        fill = 0
+    return pc.fill_null(col, pa.scalar(fill, col.type))
 
 
 def _as_float(a: Any, what: str, keep_int: bool = False) -> np.ndarray:
@@ -232,12 +256,21 @@ def normalise(ep: Episode, index: int) -> Episode:
 
 
 def check_same_spec(episodes: Sequence[Episode]) -> dict[str, Any]:
-    """All episodes of one ingest share one step schema; return it."""
+    """All episodes of one ingest share one step schema; return it. An extra step column may be
+    absent from some episodes (a Minari dataset whose info keys differ between episodes): those
+    episodes' steps hold nulls there. Where present, a column has one shape and dtype."""
     spec = step_spec(episodes[0])
+    extra = dict(spec["extra"])
     for i, ep in enumerate(episodes[1:], 1):
         other = step_spec(ep)
-        if other != spec:
+        if {k: v for k, v in other.items() if k != "extra"} != {
+                k: v for k, v in spec.items() if k != "extra"}:
             raise SchemaMismatch(f"episode {i} has step schema {other}, episode 0 has {spec}")
+        for key, column in other["extra"].items():
+            if extra.setdefault(key, column) != column:
+                raise SchemaMismatch(f"episode {i} has step column {key!r} of {column}, an "
+                                     f"earlier episode has it of {extra[key]}")
+    spec["extra"] = dict(sorted(extra.items()))
     check_extra_names(spec)
     return spec
 

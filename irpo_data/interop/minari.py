@@ -42,7 +42,16 @@ from irpo_data.base.fsutil import sha256_file
 from irpo_data.core.episode import Episode
 from irpo_data.core.schema import OBJECT_DTYPES
 from irpo_data.interop.minari_frames import Patch, placeholder, put_frames
-from irpo_data.interop.minari_read import METADATA, Layout, read_episodes, read_metadata
+from irpo_data.interop.minari_read import (
+    INFOS_ABSENT,
+    INFOS_EMPTY,
+    METADATA,
+    RECORDED,
+    Layout,
+    read_episodes,
+    read_metadata,
+    untagged,
+)
 from irpo_data.interop.minari_spaces import is_encoded, is_nested, leaf_out, nest, space_spec
 from irpo_data.task.card import add_card, derived_card, list_tasks, load_task
 
@@ -378,11 +387,20 @@ def _buffers(version: Version, layout: Layout, backend: str) -> Iterator[tuple[A
         obs, obs_frames = _side_out(layout, "observations", ep.obs)
         actions, action_frames = _side_out(layout, "actions", ep.action)
         meta = ep.meta or {}
+        absent = {f"infos_{key}" for key in meta.get(INFOS_ABSENT, [])}
+        infos = _infos_out(ep, [c for c in info_columns if c not in absent], backend)
         yield EpisodeBuffer(observations=obs, actions=actions, rewards=ep.reward,
                             terminations=ep.terminated, truncations=ep.truncated,
-                            infos=_infos_out(ep, info_columns, backend) or None,
+                            infos=infos or ({} if meta.get(INFOS_EMPTY) else None),
                             seed=meta.get("seed"), options=meta.get("options")), \
             obs_frames + action_frames
+
+
+def episode_metadata_out(version: Version) -> list[dict[str, Any]]:
+    """Each episode's metadata that a custom ``EpisodeMetadataCallback`` of its Minari source
+    added (:data:`~irpo_data.interop.minari_read.RECORDED`), as that source stored it: what an
+    export writes beside the reward statistics."""
+    return [untagged((meta or {}).get(RECORDED, {})) for meta in version.episode_meta()]
 
 
 def _info_order(version: Version, columns: list[str]) -> list[str]:
@@ -459,7 +477,9 @@ def _write_episodes(storage, version: Version, layout: Layout, backend: str) -> 
             put_frames(storage.data_path, backend, i, patches)
     else:
         storage.update_episodes(buffer for buffer, _ in buffers())
-    storage.update_episode_metadata(stats, range(len(stats)))
+    added = episode_metadata_out(version)
+    storage.update_episode_metadata([a | s for a, s in zip(added, stats, strict=True)],
+                                    range(len(stats)))
     storage.update_metadata({"dataset_size": storage.get_size()})
 
 

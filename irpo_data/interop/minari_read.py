@@ -40,6 +40,20 @@ from irpo_data.interop.minari_spaces import leaves as space_leaves
 METADATA = "metadata.json"
 HDF5_FILE = "main_data.hdf5"
 
+INFOS_EMPTY = "infos_empty"
+"""Episode metadata: the hdf5 episode had an ``infos`` group with no step columns (an env whose
+infos are ``{}``), which Minari reads back as ``{}``; without the group it reads None."""
+INFOS_ABSENT = "infos_absent"
+"""Episode metadata: the info keys other episodes have and this one lacks (its steps hold nulls
+there), which an export leaves out of this episode as Minari wrote it."""
+RECORDED = "metadata"
+"""Episode metadata: what the dataset's ``EpisodeMetadataCallback`` added beside Minari's own
+keys (``id``, ``total_steps``, ``seed``, ``options``, the reward statistics), numpy values
+tagged with their dtype (:func:`tagged`)."""
+MINARI_KEYS = frozenset({"id", "total_steps", "seed", "options", "rewards_sum", "rewards_mean",
+                         "rewards_std", "rewards_max", "rewards_min"})
+"""The episode metadata Minari writes itself (an export writes them anew)."""
+
 
 def read_metadata(data: Path) -> dict[str, Any]:
     try:
@@ -183,13 +197,16 @@ def _episodes_hdf5(data: Path, n: int, layout: Layout) -> Iterator[Episode]:
                 raise InvalidData(f"{path} has no {g} but its metadata says {n} episodes")
             infos = _h5_infos(f[g]["infos"]) if "infos" in f[g] else {}
             ok = infos.get("is_success")
-            yield _with_infos(Episode(obs=_h5_side(f, g, "observations", layout),
-                                      action=_h5_side(f, g, "actions", layout),
-                                      reward=_h5_read(f.id, f"{g}/rewards"),
-                                      terminated=_h5_read(f.id, f"{g}/terminations"),
-                                      truncated=_h5_read(f.id, f"{g}/truncations"),
-                                      success=None if ok is None or not ok.size
-                                      else bool(np.asarray(ok[-1]).reshape(-1)[0])), infos)
+            ep = _with_infos(Episode(obs=_h5_side(f, g, "observations", layout),
+                                     action=_h5_side(f, g, "actions", layout),
+                                     reward=_h5_read(f.id, f"{g}/rewards"),
+                                     terminated=_h5_read(f.id, f"{g}/terminations"),
+                                     truncated=_h5_read(f.id, f"{g}/truncations"),
+                                     success=None if ok is None or not ok.size
+                                     else bool(np.asarray(ok[-1]).reshape(-1)[0])), infos)
+            if "infos" in f[g] and not infos:  # an env whose infos are {}: Minari reads {}
+                ep.meta = {INFOS_EMPTY: True}  # back, where no infos group reads as None
+            yield ep
 
 
 def _h5_infos(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
@@ -375,13 +392,25 @@ def read_episodes(data: Path, meta: dict[str, Any] | None = None) -> list[Episod
                           f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
     for i, ep in enumerate(episodes):
         _check_shapes(ep, i, layout)
+    _mark_absent_infos(episodes)
     for ep, recorded in zip(episodes, _episode_metadata(data, len(episodes), meta), strict=True):
-        ep.meta = recorded
+        ep.meta = {**(ep.meta or {}), **(recorded or {})} or None
     return episodes
 
 
+def _mark_absent_infos(episodes: list[Episode]) -> None:
+    """Name, in each episode's metadata, the info keys other episodes have and it lacks (the
+    store holds nulls there; Minari reads such a dataset, each episode with its own keys)."""
+    columns = {c for ep in episodes for c in ep.extra if c.startswith("infos_")}
+    for ep in episodes:
+        absent = sorted(c[len("infos_"):] for c in columns - set(ep.extra))
+        if absent:
+            ep.meta = {**(ep.meta or {}), INFOS_ABSENT: absent}
+
+
 def _episode_metadata(data: Path, n: int, meta: dict[str, Any]) -> list[dict[str, Any] | None]:
-    """Each episode's seed and reset options as Minari recorded them (None where neither)."""
+    """Each episode's seed and reset options as Minari recorded them, and the keys a custom
+    ``EpisodeMetadataCallback`` added (:data:`RECORDED`); None where there are none."""
     try:
         records = list(_minari_storage(data, meta).get_episode_metadata(range(n)))
     except Exception:  # noqa: BLE001 - a dataset without per-episode metadata
@@ -389,8 +418,28 @@ def _episode_metadata(data: Path, n: int, meta: dict[str, Any]) -> list[dict[str
     out = []
     for r in records:
         kept = {k: r[k] for k in ("seed", "options") if r.get(k) is not None}
-        out.append(plain(kept) or None)
+        added = {k: tagged(v) for k, v in r.items() if k not in MINARI_KEYS}
+        out.append({**plain(kept), **({RECORDED: added} if added else {})} or None)
     return out
+
+
+def tagged(value: Any) -> Any:
+    """An episode-metadata value as JSON that :func:`untagged` gives back with its type: numpy
+    arrays and scalars as ``{"numpy": dtype, "value": …}``, dicts key by key."""
+    if isinstance(value, dict):
+        return {str(k): tagged(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray | np.generic):
+        return {"numpy": str(value.dtype), "value": value.tolist()}
+    return plain(value)
+
+
+def untagged(value: Any) -> Any:
+    """:func:`tagged`'s value back: numpy values with their dtype and shape."""
+    if isinstance(value, dict) and set(value) == {"numpy", "value"}:
+        return np.asarray(value["value"], dtype=np.dtype(value["numpy"]))[()]
+    if isinstance(value, dict):
+        return {k: untagged(v) for k, v in value.items()}
+    return value
 
 
 def _episodes_present(data: Path, fmt: Any) -> int | None:
