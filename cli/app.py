@@ -163,19 +163,26 @@ def init(store: StoreOpt = None) -> None:
 @app.command("list")
 def list_(store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
     """A table of versions: name, id, task, episodes, steps, op, parents, created (broken
-    versions too, marked BROKEN, with the reason on stderr)."""
+    versions too, marked BROKEN, with the reason on stderr); in json, csv and parquet the names
+    and parents are lists."""
     s = _open(store)
     index = s.name_index()
     versions, broken = s.scan_versions()
+    table = Format(fmt) is Format.table  # a table joins the lists; the other formats keep them
+
+    def names(values: list[str], sep: str) -> str | list[str]:
+        return sep.join(values) if table else list(values)
+
     rows = [
-        {"name": ", ".join(v.names), "id": _id(v.id, fmt), "task": v.task, "episodes": len(v),
-         "steps": v.manifest["steps"], "op": v.manifest["op"]["kind"],
-         "parents": " ".join(_label(index, p) for p in v.parents),
+        {"name": names(v.names, ", "), "id": _id(v.id, fmt), "task": v.task,
+         "episodes": len(v), "steps": v.manifest["steps"], "op": v.manifest["op"]["kind"],
+         "parents": names([_label(index, p) for p in v.parents], " "),
          "created": v.manifest.get("created", "")[:19]}
         for v in versions
     ]
-    rows += [{"name": ", ".join(b.names), "id": _id(b.id, fmt), "task": None, "episodes": None,
-              "steps": None, "op": "BROKEN", "parents": "", "created": ""} for b in broken]
+    rows += [{"name": names(b.names, ", "), "id": _id(b.id, fmt), "task": None,
+              "episodes": None, "steps": None, "op": "BROKEN", "parents": names([], " "),
+              "created": ""} for b in broken]
     emit_rows(rows, fmt, out)
     for b in broken:
         err_console.print(f"broken: {b.problem}")

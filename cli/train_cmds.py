@@ -351,12 +351,18 @@ def eval_(
     card: CardOpt = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
-    goals: GoalsOpt = None, workers: WorkersOpt = 1, seed: SeedOpt = 0,
+    goals: Annotated[str | None, typer.Option(
+        "--goals", help=GOALS_HELP + " (default: every cell of a grid of at most 256, else "
+        "sample:256, seeded by --seed, which it says on stderr: Reach's 4,096 cells are "
+        "sampled; a task of one cell: sample:10, ten episodes of its goal)",
+        show_default=False)] = None,
+    workers: WorkersOpt = 1, seed: SeedOpt = 0,
     fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = None,
 ) -> None:
     """Deterministic rollouts: success rate, failure rate (episodes that ended without success
     before the time limit, such as a crash), return and length (mean ± std), kept in the store
-    as an evaluation record (`sql "SELECT * FROM evals"`)."""
+    as an evaluation record (`sql "SELECT * FROM evals"`); on a task without success (one cell,
+    measured by its return), the return and length."""
     from irpo_cli.output import output_target
     from irpo_train.train import evaluate_policy, evaluate_policy_folder
 
@@ -615,12 +621,15 @@ def quickstart(store: StoreOpt = None) -> None:
     from irpo_train.cycle import new_run, quickstart_config, resume
     from irpo_train.report import report as build
     from irpo_train.report_page import html_report
+    from irpo_train.task import Task
 
     s = init_store(store)
     config = quickstart_config()
     run_id = new_run(s, config)
+    warmup, steps = config.ppo_env_steps(1, Task.of(config.task))
     notice(f"store {s.root}; run {run_id}: Reach, {config.iterations} iterations, "
-           f"goals {config.goals}, {config.total_timesteps} PPO steps each")
+           f"goals {config.goals}; PPO {steps:,} env steps each ({warmup:,} of value warm-up, "
+           f"then {config.total_timesteps:,})")
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
     emit_rows(_report_rows(records), "table", title=f"report of {run_id}")

@@ -143,6 +143,17 @@ class CycleConfig:
         """The KL-PPO settings of iteration ``k``: the preset with this cycle's overrides."""
         return task.ppo_config(self.preset, **self.ppo_overrides(k))
 
+    def ppo_env_steps(self, k: int, task: Task) -> tuple[int, int]:
+        """Iteration ``k``'s PPO in env steps: (value warm-up, all of ``learn()``), as its
+        progress counts them (a ``separate`` warm-up comes on top of the PPO steps)."""
+        from irpo_train.kl_ppo import learn_timesteps, warmup_timesteps
+
+        ppo = self.ppo_config(k, task)
+        rollout = ppo.n_steps * ppo.n_envs
+        return (warmup_timesteps(ppo.value_warmup_steps, rollout),
+                learn_timesteps(ppo.total_timesteps, ppo.value_warmup_steps, rollout,
+                                ppo.warmup_mode))
+
     def lam(self, k: int) -> float | None:
         """λ_k as given (None: the preset's; :meth:`ppo_config` resolves it)."""
         if self.kl_coef is None:
@@ -441,6 +452,7 @@ class _Runner:
             result = evaluate_policy(self.store, policy, self.task, c.goals, seed=c.seed,
                                      workers=c.workers, progress=bar, run=self.run_file["id"],
                                      step=step)
+        result.pop("goals")  # the run's config names them
         return {"policy": policy, "metrics": result}
 
     def keep_scores(self, k: int, selection) -> None:

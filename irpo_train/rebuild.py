@@ -72,7 +72,7 @@ class Rebuilder:
                                    task) as bar:
             result = evaluate_policy(self.scratch, policy, record["task"], record["goals"],
                                      seed=record["seed"], workers=self.workers, progress=bar)
-        metrics = {k: v for k, v in result.items() if k not in ("policy", "task")}
+        metrics = {k: v for k, v in result.items() if k not in ("policy", "task", "goals")}
         return self.scratch.record_eval(policy=policy, task=record["task"],
                                         goals=record["goals"], seed=record["seed"],
                                         metrics=metrics, run=record.get("run"),

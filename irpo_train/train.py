@@ -384,12 +384,13 @@ def evaluate_policy(
     workers: int = 1, progress: Callable | None = None, run: str | None = None,
     step: str | None = None, reporter: Reporter | None = None,
 ) -> dict[str, Any]:
-    """Success rate, return and length (mean ± std) of deterministic rollouts over goals, kept
-    in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from).
+    """Success rate, return and length (mean ± std) of deterministic rollouts over goals (None:
+    :func:`default_eval_goals`), kept in the store as an evaluation record (``evals`` in sql;
+    ``run``/``step`` say where from).
     ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
     record = store.policies.get(policy)
     task = Task.of_record(task, record.task, f"policy {policy} was trained for")
-    goals = goals or task.default_goals
+    goals = goals or _default_eval_goals(task, reporter)
     metrics = _deterministic_metrics(task, record.folder, record.id, goals, seed, workers,
                                      reporter, progress, store)
     try:
@@ -401,7 +402,7 @@ def evaluate_policy(
                             f"({e.strerror or e})")
         elif run is not None:  # a cycle cannot go on without its records
             raise
-    return metrics | {"policy": record.id, "task": task.name}
+    return metrics | {"policy": record.id, "task": task.name, "goals": goals}
 
 
 def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str | None = None,
@@ -421,9 +422,31 @@ def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str
     check_policy_files(folder)
     card = json.loads((folder / "card.json").read_text())
     task = Task.of_record(task, card.get("task"), f"policy {folder} was trained for")
-    goals = goals or task.default_goals
+    goals = goals or _default_eval_goals(task, reporter)
     metrics = _deterministic_metrics(task, folder, card["id"], goals, seed, workers, reporter)
-    return metrics | {"policy": card["id"], "task": task.name}
+    return metrics | {"policy": card["id"], "task": task.name, "goals": goals}
+
+
+EVAL_GOALS = 256
+"""The most cells an evaluation told no goals runs: a grid of more (Reach's 4,096) is sampled."""
+
+
+def default_eval_goals(task: Task | str) -> str:
+    """What ``eval`` runs when told no goals: every cell of a grid of at most
+    :data:`EVAL_GOALS` cells, a seeded ``sample:256`` of a larger one, and on a task of one
+    cell :data:`~irpo_train.task.SINGLE_GOAL_EPISODES` episodes of its goal."""
+    task = Task.of(task)
+    if task.grid is None or task.grid.size <= EVAL_GOALS:
+        return task.default_goals
+    return f"sample:{EVAL_GOALS}"
+
+
+def _default_eval_goals(task: Task, reporter: Reporter | None) -> str:
+    goals = default_eval_goals(task)
+    if reporter is not None and task.grid is not None and goals != "grid":
+        reporter.notice(f"eval on {goals} of the grid's {task.grid.size:,} cells (the default; "
+                        "--goals grid runs them all)")
+    return goals
 
 
 def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed: int,

@@ -200,7 +200,35 @@ class Version:
             )
 
     def __len__(self) -> int:
+        """The number of episodes."""
         return int(self.manifest["episodes"])
+
+    def to_pandas(self, steps: bool = False):
+        """The version as a ``pandas.DataFrame``: one row per episode (:meth:`episodes`: length,
+        return, success, goal, goal_key, source, …), or with ``steps`` one row per step in
+        episode order (``episode_uid``, ``t``, ``obs``, ``action``, ``reward``, the flags and
+        the extra columns; an array-valued column holds one numpy array per row). Needs pandas
+        (``pip install pandas``)."""
+        try:
+            import pandas  # noqa: F401
+        except ImportError:
+            raise InvalidData("Version.to_pandas needs pandas: pip install pandas") from None
+        return (self._steps_table() if steps else self.episodes()).to_pandas()
+
+    def _steps_table(self) -> pa.Table:
+        """Every step of the version in episode order, as its segments store them."""
+        eps = self.episodes().select(["segment", "row_start", "length"]).to_pylist()
+        runs: list[list] = []  # [segment, start, length], contiguous episodes merged
+        for e in eps:
+            last = runs[-1] if runs else None
+            if last and last[0] == e["segment"] and last[1] + last[2] == e["row_start"]:
+                last[2] += e["length"]
+            else:
+                runs.append([e["segment"], e["row_start"], e["length"]])
+        tables = {seg: self.store.segment_table(seg) for seg in dict.fromkeys(r[0] for r in runs)}
+        if not runs:
+            return next(iter(tables.values()), pa.table({})).slice(0, 0)
+        return pa.concat_tables([tables[seg].slice(start, n) for seg, start, n in runs])
 
     def columns(self) -> list[str]:
         """Step columns ``to_numpy`` accepts: obs (or obs.<key>), action (or action.<key>),

@@ -56,12 +56,25 @@ def test_init_list_show_log_tag(tmp_path):
     store = irpo_data.open_store(root)
     reach_version(store, [(1, 4)])
     out = run(store, "list", "--format", "json")
-    assert out.exit_code == 0 and json.loads(out.output)[0]["name"] == "v1"
+    assert out.exit_code == 0 and json.loads(out.output)[0]["name"] == ["v1"]
     assert run(store, "show", "v1").exit_code == 0
     assert run(store, "tag", "v1", "best").exit_code == 0
     assert "best" in run(store, "list").output
     log = run(store, "log", "best", "--format", "json")
     assert json.loads(log.output)[0]["op"] == "test"
+
+
+def test_list_gives_names_and_parents_as_arrays_outside_a_table(store):
+    reach_version(store, [(1, 4)])
+    reach_version(store, [(1, 3)], seed=1)
+    assert run(store, "boost", "v1", "v2").exit_code == 0
+    assert run(store, "tag", "v3", "best").exit_code == 0
+    rows = {r["id"][:12]: r for r in json.loads(run(store, "list", "--format", "json").output)}
+    boosted = rows[store.get("v3").id[:12]]
+    assert boosted["name"] == ["v3", "best"] and boosted["parents"] == ["v1", "v2"]
+    assert rows[store.get("v1").id[:12]]["parents"] == []
+    table = run(store, "list").output
+    assert "v3, best" in table and "v1 v2" in table  # a table joins them
 
 
 @pytest.mark.parametrize("f", ["neg_length", "return", "neg_smoothness", "none",

@@ -479,6 +479,16 @@ def test_a_policy_exported_for_sb3_reproduces_its_evaluation_in_a_fresh_process(
     env.close()
 
 
+def test_eval_told_no_goals_runs_a_bounded_sample_of_a_large_grid_and_says_so(trained):
+    from irpo_train.train import default_eval_goals
+
+    out = run(trained, "eval", "--policy", "pi1_0", "--format", "json")
+    got = json.loads(out.stdout)
+    assert got["goals"] == "sample:256" and got["tried"] == 256  # not all 4,096 cells
+    assert "eval on sample:256 of the grid's 4,096 cells (the default" in out.stderr
+    assert default_eval_goals("reach") == "sample:256"
+
+
 def test_training_can_be_watched_its_log_kept_and_its_curve_shown(trained, monkeypatch):
     from irpo_train.progress import ProgressCallback
     from irpo_train.train import train_ppo_from

@@ -152,6 +152,25 @@ def test_to_numpy_is_contiguous_in_episode_order(store):
     np.testing.assert_array_equal(np.array(final, np.float32), np.stack([e.obs[-1] for e in eps]))
 
 
+def test_a_version_is_a_pandas_frame_of_its_episodes_or_of_its_steps(store):
+    a = reach_version(store, [(1, 4), (2, 3)])
+    b = reach_version(store, [(1, 2), (3, 5)], seed=1)
+    boosted = store.boost(a, b, f="neg_length")  # episodes from two segments, not in order
+    assert len(boosted) == 3 and len(a) == 2
+    episodes = boosted.to_pandas()
+    assert list(episodes["length"]) == boosted.episodes().column("length").to_pylist()
+    assert {"return", "success", "goal_key", "source"} <= set(episodes.columns)
+    steps = boosted.to_pandas(steps=True)
+    assert len(steps) == boosted.manifest["steps"] == sum(episodes["length"])
+    uids = [u for u, n in zip(episodes["episode_uid"], episodes["length"], strict=True)
+            for _ in range(n)]
+    assert list(steps["episode_uid"]) == uids  # in episode order
+    np.testing.assert_array_equal(steps["reward"].to_numpy(),
+                                  boosted.to_numpy(["reward"])["reward"])
+    np.testing.assert_array_equal(np.stack(steps["action"]),
+                                  boosted.to_numpy(["action"])["action"])
+
+
 def test_to_numpy_rebuilds_a_dropped_cache(store):
     v = reach_version(store, [(1, 4), (2, 3)])
     before = v.to_numpy(["obs"])

@@ -437,3 +437,16 @@ def test_a_tiny_attitude_cycle_from_relabelled_play(store):
     pi1 = store.policies.get(by[(1, "bc")]["output"])
     assert pi1.card["dataset"] == demos.id and demos.parents == [flights.id]
     assert by[(1, "boost")]["base"] == demos.id
+
+
+def test_a_cycle_counts_its_ppo_in_the_env_steps_its_progress_shows():
+    """The quickstart's header says what PPO's bar counts to: a separate warm-up comes on top
+    of the PPO steps (65,536 + 8,192), one inside the budget does not."""
+    from irpo_train.cycle import quickstart_config
+    from irpo_train.task import Task
+
+    reach = Task.of("reach")
+    assert quickstart_config().ppo_env_steps(1, reach) == (8_192, 73_728)
+    inside = CycleConfig(task="reach", preset="paper", total_timesteps=4096,
+                         value_warmup_steps=1000)
+    assert inside.ppo_env_steps(1, reach) == (1024, 4096)  # whole rollouts of 256
