@@ -102,11 +102,33 @@ def _plain(value: Any) -> str:
     return str(value)
 
 
+class _Table(Table):
+    """A rich table that, off a terminal (piped, or into ``--out``), where no width limit
+    applies, draws no outer frame and pads no line past its content: one long cell (a manifest
+    in ``show``) would otherwise pad every row, and the frame's rules, to its width."""
+
+    def __rich_console__(self, console, options):
+        from rich.segment import Segment
+
+        if console.is_terminal:
+            yield from super().__rich_console__(console, options)
+            return
+        self.show_edge, self.title_justify = False, "left"
+        for line in Segment.split_lines(super().__rich_console__(console, options)):
+            while line and not line[-1].text.rstrip():
+                line.pop()
+            if line:
+                last = line[-1]
+                line[-1] = Segment(last.text.rstrip(), last.style, last.control)
+            yield from line
+            yield Segment.line()
+
+
 def rows_table(rows: list[dict[str, Any]], title: str | None = None,
                columns: list[str] | None = None) -> Table:
     """A rich table of ``rows``: every cell literal text, wrapped rather than cut; its
     ``columns`` (default: the first row's keys) are shown even when there are no rows."""
-    table = Table(title=printable(title) if title else None)
+    table = _Table(title=printable(title) if title else None)
     columns = columns if columns is not None else list(rows[0]) if rows else []
     for c in columns:
         table.add_column(Text(printable(c)), overflow="fold")
@@ -178,7 +200,7 @@ def emit_record(record: dict[str, Any], fmt: str, out: Path | None = None,
         text = json.dumps(_finite(record), indent=2, default=str, allow_nan=False) + "\n"
         _text_out(text, out)
     elif fmt is Format.table:
-        table = Table(title=printable(title) if title else None, show_header=False)
+        table = _Table(title=printable(title) if title else None, show_header=False)
         table.add_column("key", style="bold")
         table.add_column("value", overflow="fold")
         for k, v in record.items():

@@ -4,6 +4,7 @@ alone; data printed literally; numbers at full precision."""
 import csv
 import io
 import json
+import re
 
 import pyarrow.parquet as pq
 import pytest
@@ -103,8 +104,21 @@ def test_tables_off_a_terminal_are_never_cut(store):
 def test_long_tables_say_how_many_rows_are_not_shown(store):
     result = run(store, "sql", "SELECT range AS i FROM range(1000)")
     assert result.exit_code == 0
-    assert "950 more rows not shown" in result.output and "│ 49 " in result.stdout
-    assert "│ 50 " not in result.stdout
+    assert "950 more rows not shown" in result.output
+    assert re.search(r"^ 49$", result.stdout, re.M) and not re.search(r"^ 50$", result.stdout,
+                                                                       re.M)
+
+
+def test_a_piped_table_pads_no_line_past_its_content(store):
+    """One long cell (the manifest in ``show``) widens its column, not every line: off a
+    terminal a table has no outer frame and no trailing padding."""
+    shown = run(store, "show", "v3").stdout.splitlines()
+    assert max(map(len, shown)) > 250  # the op row of the manifest, whole
+    assert not [line for line in shown if line != line.rstrip()]
+    short = [line for line in shown if line.lstrip().startswith(("kind", "names"))]
+    assert short and all(len(line) < 100 for line in short), short
+    listed = run(store, "list").stdout.splitlines()
+    assert listed and not [line for line in listed if line != line.rstrip()]
 
 
 def test_show_is_one_json_object(store):
