@@ -237,7 +237,7 @@ def plot_boost_returns(boosts: list[tuple[int, np.ndarray, np.ndarray]], out: st
     if not boosts:
         return None
     plt = _pyplot()
-    fig, axes = plt.subplots(1, len(boosts), figsize=(min(4.2 * len(boosts), 10.8) + 0.5, 4.4),
+    fig, axes = plt.subplots(1, len(boosts), figsize=(min(4.2 * len(boosts), 10.8) + 1.5, 4.4),
                              squeeze=False)
     rng = np.random.default_rng(0)  # the dots' jitter: the same figure every time
     for ax, (k, before, after) in zip(axes[0], boosts, strict=True):
@@ -254,6 +254,6 @@ def plot_boost_returns(boosts: list[tuple[int, np.ndarray, np.ndarray]], out: st
         ax.set(ylabel="episode return")
         ax.set_title(f"Boost {k}: mean return {means[0]:.1f} → {means[1]:.1f}", fontsize=10)
         ax.grid(alpha=0.3, axis="y")
-    fig.suptitle("Episode returns before and after each boost (bar: the mean; in brackets: "
-                 "episodes)")
+    fig.suptitle("Episode returns before and after each boost\n(bar: the mean; in brackets: "
+                 "episodes)", fontsize=11)
     return _save(fig, out)
