@@ -143,6 +143,17 @@ class CycleConfig:
         """The KL-PPO settings of iteration ``k``: the preset with this cycle's overrides."""
         return task.ppo_config(self.preset, **self.ppo_overrides(k))
 
+    def ppo_env_steps(self, k: int, task: Task) -> tuple[int, int]:
+        """Iteration ``k``'s PPO in env steps: (value warm-up, all of ``learn()``), as its
+        progress counts them (a ``separate`` warm-up comes on top of the PPO steps)."""
+        from irpo_train.kl_ppo import learn_timesteps, warmup_timesteps
+
+        ppo = self.ppo_config(k, task)
+        rollout = ppo.n_steps * ppo.n_envs
+        return (warmup_timesteps(ppo.value_warmup_steps, rollout),
+                learn_timesteps(ppo.total_timesteps, ppo.value_warmup_steps, rollout,
+                                ppo.warmup_mode))
+
     def lam(self, k: int) -> float | None:
         """λ_k as given (None: the preset's; :meth:`ppo_config` resolves it)."""
         if self.kl_coef is None:
@@ -404,7 +415,7 @@ class _Runner:
             return {"output": found, "name": name}
         c = self.config
         spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-        with self.progress.rollout("demos", self.goal_count()) as bar:
+        with self.progress.rollout("demos", self.goal_count(), self.task) as bar:
             version, stats = record(self.store, self.task, spec, c.goals, seed=c.seed,
                                     workers=c.workers, name=name, op="demos", progress=bar,
                                     executor=c.executor)
@@ -458,10 +469,11 @@ class _Runner:
         from irpo_train.train import evaluate_policy
 
         c = self.config
-        with self.progress.rollout("eval", self.goal_count()) as bar:
+        with self.progress.rollout("eval", self.goal_count(), self.task) as bar:
             result = evaluate_policy(self.store, policy, self.task, c.goals, seed=c.seed,
                                      workers=c.workers, progress=bar, run=self.run_file["id"],
                                      step=step)
+        result.pop("goals")  # the run's config names them
         return {"policy": policy, "metrics": result}
 
     def keep_scores(self, k: int, selection) -> None:
@@ -516,7 +528,7 @@ class _Runner:
         # the kept checkpoint's episodes on the cycle's goals are this rollout's, when at hand
         ran = self.scored.get(k, (None, None))[1] if goals == c.goals and \
             c.rollout_steps is None else None
-        with self.progress.rollout(f"rollout {k}", total) as bar:
+        with self.progress.rollout(f"rollout {k}", total, self.task) as bar:
             version, stats, metrics = record_evaluated(
                 self.store, self.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,

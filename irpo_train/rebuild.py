@@ -57,12 +57,13 @@ class Rebuilder:
         from irpo_train.train import evaluate_policy
 
         policy = self.rebuilt[record["policy"]]
-        total = len(Task.of(record["task"]).goal_keys(record["goals"], record["seed"],
-                                                      self.scratch))
-        with self.reporter.rollout(f"eval {record.get('step') or ''}".strip(), total) as bar:
+        task = Task.of(record["task"])
+        total = len(task.goal_keys(record["goals"], record["seed"], self.scratch))
+        with self.reporter.rollout(f"eval {record.get('step') or ''}".strip(), total,
+                                   task) as bar:
             result = evaluate_policy(self.scratch, policy, record["task"], record["goals"],
                                      seed=record["seed"], workers=self.workers, progress=bar)
-        metrics = {k: v for k, v in result.items() if k not in ("policy", "task")}
+        metrics = {k: v for k, v in result.items() if k not in ("policy", "task", "goals")}
         return self.scratch.record_eval(policy=policy, task=record["task"],
                                         goals=record["goals"], seed=record["seed"],
                                         metrics=metrics, run=record.get("run"),

@@ -224,7 +224,7 @@ class Rollout(Op):
         goals = replay.goals(p.goals)
         task = rec.record["task"]
         total = len(Task.of(task).goal_keys(goals, p.seed, replay.scratch))
-        with replay.reporter.rollout(f"{rec.op} {rec.label}", total) as bar:
+        with replay.reporter.rollout(f"{rec.op} {rec.label}", total, Task.of(task)) as bar:
             version, _ = record(replay.scratch, task, spec, goals, seed=p.seed, keep=p.keep,
                                 workers=replay.workers, name=replay.free_name(rec),
                                 parents=parents, op=rec.op, progress=bar,
@@ -396,12 +396,14 @@ class BC(PolicyOp):
         dataset: str = _opt()
 
     def run(self, replay, rec, p, inputs):
+        from irpo_train.bc import SETTINGS_BEFORE
         from irpo_train.train import train_bc_on
 
+        hyper = {**SETTINGS_BEFORE, **p.hyperparameters}  # absent: what the run did
         return train_bc_on(replay.scratch, inputs[0], p.task, name=replay.free_name(rec),
                            reporter=replay.reporter,
-                           untrained=p.hyperparameters.get("epochs") == 0,  # as recorded
-                           **p.hyperparameters).id
+                           untrained=hyper.get("epochs") == 0,  # as recorded
+                           **hyper).id
 
     def command(self, store, entry, name, task):
         from irpo_train.commands import command

@@ -21,8 +21,32 @@ from irpo_train.task import Task
 
 
 def bc_config(task: Task | str, **overrides: Any):
-    """The task card's Table 7 values, with ``overrides`` (:meth:`Task.bc_config`)."""
-    return Task.of(task).bc_config(**overrides)
+    """BC's settings on ``task``: the card's ``[bc]`` table (Table 7's values; ``use_sde`` there
+    too), or on a card without one :data:`irpo_train.bc.UNTUNED_DEFAULTS`, with ``overrides``
+    (None values ignored) over either (:meth:`Task.bc_config`)."""
+    task = Task.of(task)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return task.bc_config(**{**_bc_defaults(task), **given})
+
+
+def _bc_defaults(task: Task) -> dict[str, Any]:
+    """What the card's own ``[bc]`` reading leaves out: the untuned defaults where the card has
+    no ``[bc]`` table (gSDE still where its ``[ppo]`` asks for it), and ``[bc] use_sde``, which
+    :meth:`Task.bc_config` reads from ``[ppo]`` only."""
+    from irpo_train.bc import UNTUNED_DEFAULTS
+
+    table = task.raw.get("bc")
+    if table is None:
+        defaults = dict(UNTUNED_DEFAULTS)
+        if "use_sde" in task.raw.get("ppo", {}):
+            defaults.pop("use_sde")
+        return defaults
+    if "use_sde" in table:
+        if not isinstance(table["use_sde"], bool):
+            raise InvalidData(f"task card {task.name!r}, [bc]: use_sde must be true or false, "
+                              f"not {table['use_sde']!r}")
+        return {"use_sde": table["use_sde"]}
+    return {}
 
 
 def ppo_presets(task: Task | str) -> list[str]:
@@ -67,7 +91,7 @@ def train_bc_on(
     version = store.get(dataset)
     _check_trainable_version(version, f"version {dataset}")
     task = Task.of_record(task, version.task, f"version {dataset} is of").check_code()
-    config = task.bc_config(**overrides)
+    config = bc_config(task, **overrides)
     if config.epochs == 0 and not untrained:
         raise InvalidData("--epochs 0 trains nothing: the policy would keep its initial "
                           "weights; give at least 1")
@@ -76,8 +100,13 @@ def train_bc_on(
         store.policies.refs_table.check_new(name)
     if progress is None and reporter is not None:
         with reporter.epochs("BC", config.epochs) as bar:
-            return _train_bc(store, version, task, config, name, bar)
-    return _train_bc(store, version, task, config, name, progress)
+            record = _train_bc(store, version, task, config, name, bar)
+    else:
+        record = _train_bc(store, version, task, config, name, progress)
+    note = record.card["metrics"].get("kept")
+    if note and reporter is not None:
+        reporter.notice(note)
+    return record
 
 
 def _check_trainable_version(version, what: str) -> None:
@@ -112,6 +141,8 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
         "algo": "bc", "task": task.name, "dataset": version.id, "init": None, "reference": None,
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
         "metrics": {"best_epoch": result.best_epoch, "best_val_nll": result.best_val_nll,
+                    "epochs_run": result.epochs_run, "stopped_early": result.stopped_early,
+                    "kept": result.kept_note(),
                     "n_train": result.n_train, "n_val": result.n_val},
         "curve": [dataclasses.asdict(e) for e in result.history],
     }
@@ -199,15 +230,15 @@ def train_ppo_from(
     from irpo_train.spaces import check_trainable
     from irpo_train.vec_env import make_training_env, normalizer_state
 
+    notify = notify or (lambda message: None)
     record = store.policies.get(init)
     task = Task.of_record(task, record.task, f"policy {init} was trained for").check_code()
     check_trainable(*task.spaces()[:2], f"task {task.name!r}")
-    config = task.ppo_config(preset, **overrides)  # refuses bad values before any work
+    config = _ppo_settings(task, preset, record, overrides, notify)  # refused before any work
     log_formats = log_formats_of(log)
     store.check_writable()
     if name is not None:
         store.policies.refs_table.check_new(name)
-    notify = notify or (lambda message: None)
     check_select_by(select_by, select_every)
     init_policy = load_policy(record.folder, device=config.device)
     selector = None
@@ -256,8 +287,10 @@ def train_ppo_from(
     if selector is not None and on_selection is not None:
         on_selection(selector)
     if selector is not None and selector.kept_start():
-        notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on the "
-               f"{len(selector.keys)} selection goals: the policy keeps π^0's actor")
+        where = (f"the {len(selector.keys)} selection goals" if task.grid is not None else
+                 f"{len(selector.keys)} selection episodes of its one goal")
+        notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on {where}: "
+               "the policy keeps π^0's actor")
     card = {
         "algo": "kl_ppo", "task": task.name, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id, "preset": config.preset,
@@ -283,6 +316,25 @@ def train_ppo_from(
     if checkpointer is not None:
         checkpointer.discard()
     return committed
+
+
+def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
+                  overrides: dict[str, Any], notify: Callable[[str], None]):
+    """The card's preset with ``overrides``; gSDE or not as π^0 was trained unless ``use_sde``
+    is given (PPO fine-tunes π^0's own weights, so the two must agree: a BC policy without gSDE,
+    the default on a card without ``[bc]``, gets PPO without it)."""
+    from irpo_train.policy_io import read_policy_record
+
+    if overrides.get("use_sde") is not None:
+        return task.ppo_config(preset, **overrides)  # a mismatch is refused, saying why
+    init_sde = bool(read_policy_record(init.folder)["spec"].get("use_sde"))
+    config = task.ppo_config(preset, **{**overrides, "use_sde": init_sde})
+    if init_sde != task.ppo_config(preset).use_sde:
+        preset_words = f"preset {config.preset!r}" if config.preset else "default settings"
+        notify(f"PPO {'with' if init_sde else 'without'} gSDE, as π^0 "
+               f"({init.name or init.id[:12]}) was trained, where the {preset_words} would "
+               f"{'not ' if init_sde else ''}use it")
+    return config
 
 
 LOG_FORMATS = ("csv", "json", "tensorboard")
@@ -338,12 +390,13 @@ def evaluate_policy(
     workers: int = 1, progress: Callable | None = None, run: str | None = None,
     step: str | None = None, reporter: Reporter | None = None,
 ) -> dict[str, Any]:
-    """Success rate, return and length (mean ± std) of deterministic rollouts over goals, kept
-    in the store as an evaluation record (``evals`` in sql; ``run``/``step`` say where from).
+    """Success rate, return and length (mean ± std) of deterministic rollouts over goals (None:
+    :func:`default_eval_goals`), kept in the store as an evaluation record (``evals`` in sql;
+    ``run``/``step`` say where from).
     ``progress`` hears each goal's stats; else ``reporter.rollout`` shows them."""
     record = store.policies.get(policy)
     task = Task.of_record(task, record.task, f"policy {policy} was trained for").check_code()
-    goals = goals or task.default_goals
+    goals = goals or _default_eval_goals(task, reporter)
     metrics = _deterministic_metrics(task, record.folder, record.id, goals, seed, workers,
                                      reporter, progress, store)
     try:
@@ -355,7 +408,7 @@ def evaluate_policy(
                             f"({e.strerror or e})")
         elif run is not None:  # a cycle cannot go on without its records
             raise
-    return metrics | {"policy": record.id, "task": task.name}
+    return metrics | {"policy": record.id, "task": task.name, "goals": goals}
 
 
 def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str | None = None,
@@ -376,9 +429,31 @@ def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str
     card = fsutil.parse_json((folder / "card.json").read_bytes())
     task = Task.of_record(task, card.get("task"), f"policy {folder} was trained for")
     task.check_code()
-    goals = goals or task.default_goals
+    goals = goals or _default_eval_goals(task, reporter)
     metrics = _deterministic_metrics(task, folder, card["id"], goals, seed, workers, reporter)
-    return metrics | {"policy": card["id"], "task": task.name}
+    return metrics | {"policy": card["id"], "task": task.name, "goals": goals}
+
+
+EVAL_GOALS = 256
+"""The most cells an evaluation told no goals runs: a grid of more (Reach's 4,096) is sampled."""
+
+
+def default_eval_goals(task: Task | str) -> str:
+    """What ``eval`` runs when told no goals: every cell of a grid of at most
+    :data:`EVAL_GOALS` cells, a seeded ``sample:256`` of a larger one, and on a task of one
+    cell :data:`~irpo_train.task.SINGLE_GOAL_EPISODES` episodes of its goal."""
+    task = Task.of(task)
+    if task.grid is None or task.grid.size <= EVAL_GOALS:
+        return task.default_goals
+    return f"sample:{EVAL_GOALS}"
+
+
+def _default_eval_goals(task: Task, reporter: Reporter | None) -> str:
+    goals = default_eval_goals(task)
+    if reporter is not None and task.grid is not None and goals != "grid":
+        reporter.notice(f"eval on {goals} of the grid's {task.grid.size:,} cells (the default; "
+                        "--goals grid runs them all)")
+    return goals
 
 
 def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed: int,
@@ -392,7 +467,7 @@ def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed:
     keys = task.goal_keys(goals, seed, store)
     check_workers(workers)
     spec = ActorSpec("policy", str(folder), f"policy:{policy_id}")
-    with _progress(reporter, progress, "eval", len(keys)) as bar:
+    with _progress(reporter, progress, "eval", len(keys), task) as bar:
         result = rollout(task, spec, keys, seed=seed, keep="all", workers=workers, progress=bar)
     return summarise(result.episodes, result.stats.tried)
 
@@ -409,7 +484,7 @@ def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str 
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("demonstrator", demonstrator, f"demonstrator:{demonstrator}")
-    with _progress(reporter, None, "rollout", total) as bar:
+    with _progress(reporter, None, "demos", total, task) as bar:
         return record(store, task, spec, goals, op="demos", progress=bar, **options)
 
 
@@ -426,7 +501,7 @@ def record_rollout(store, policy: str, task: Task | str | None = None, goals: st
     total = len(task.goal_keys(goals, options.get("seed", 0), store))
     _check_before_work(store, options)
     spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
-    with _progress(reporter, None, "rollout", total) as bar:
+    with _progress(reporter, None, "rollout", total, task) as bar:
         return record(store, task, spec, goals, parents=[rec.id], progress=bar, **options)
 
 
@@ -454,10 +529,12 @@ def _check_before_work(store, options: dict[str, Any]) -> None:
     check_workers(options.get("workers", 1))
 
 
-def _progress(reporter: Reporter | None, progress: Callable | None, label: str, total: int):
-    """``progress`` as it is, else the reporter's bar of ``total`` goals, else nothing."""
+def _progress(reporter: Reporter | None, progress: Callable | None, label: str, total: int,
+              task: Task | None = None):
+    """``progress`` as it is, else the reporter's bar of ``total`` goals (of ``task``), else
+    nothing."""
     import contextlib
 
     if progress is not None or reporter is None:
         return contextlib.nullcontext(progress)
-    return reporter.rollout(label, total)
+    return reporter.rollout(label, total, task)
