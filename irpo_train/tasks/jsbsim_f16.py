@@ -16,7 +16,7 @@ Facts this module relies on (jsbsim 1.3.3, measured on this project's machines):
   ``fcs/throttle-cmd-norm``: a command of 0.5 is full military power, above it afterburner.
 - ``flight-path/psi-gt-rad`` is in [0, 2π); :meth:`F16.state` wraps it to χ in [-180, 180).
 
-A fresh ``FGFDMExec`` is built on every :meth:`F16.reset` (about 40 ms here: 13 ms to load the
+A fresh ``FGFDMExec`` is built on every :meth:`F16.reset` (40 ms or more here: 13 ms to load the
 model, 27 ms to trim), so an episode never depends on the episodes flown before it.
 
 Each reset looks the property nodes of the commands and of the state up once; every step then
