@@ -55,6 +55,9 @@ CycleSeedOpt = Annotated[int, typer.Option(
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
 FormatOpt = format_option(*ALL)
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
+PPOExecutorOpt = Annotated[str, typer.Option(
+    "--executor", help="Where the env groups step: local (processes) or ray (one actor per "
+    "--env-processes group; a local Ray, or the cluster RAY_ADDRESS names).")]
 
 
 def _open(store):
@@ -272,10 +275,12 @@ def train_ppo(
         "--log", help="Write Stable-Baselines3's training log into the policy's folder: csv, "
         "json or tensorboard (tensorboard needs the tensorboard package), or several: csv,json.",
         show_default=False)] = None,
+    executor: PPOExecutorOpt = "local",
     seed: TrainSeedOpt = 0, name: NameOpt = None, fmt: CreatedFormatOpt = "table",
     store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
+    from irpo_train.ray_cluster import WorkerLost
     from irpo_train.train import train_ppo_from
 
     s = _open(store)
@@ -290,13 +295,14 @@ def train_ppo(
                                  s, init, task),
                              log_std_floor=log_std_floor, select_workers=workers,
                              resume=resume, notify=lambda m: err_console.print(m),
-                             train_goals=train_goals, log=log,
+                             train_goals=train_goals, log=log, executor=executor,
                              callback=_ppo_bar())
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, WorkerLost) as stop:
         again = " ".join(["irpo-data", *(shlex.quote(a) for a in sys.argv[1:] if a != "--resume")])
-        sys.stderr.write(f"interrupted; continue from the last checkpoint with: {again} "
-                         "--resume\n")
-        raise SystemExit(130) from None
+        lost = isinstance(stop, WorkerLost)
+        sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; continue from the last "
+                         f"checkpoint with: {again} --resume\n")
+        raise SystemExit(stop.exit_code if lost else 130) from None
     card = rec.card
     if fmt == "json":
         emit_record(policy_record(rec), "json")
@@ -479,6 +485,7 @@ def cycle(
     """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
     from irpo_data.base.errors import InvalidData
     from irpo_train.cycle import CycleConfig, new_run, resume
+    from irpo_train.ray_cluster import WorkerLost
 
     s = _open(store)
     if resume_run is None:
@@ -502,10 +509,12 @@ def cycle(
     notice(f"run {run_id}")
     try:
         resume(s, run_id, notify=_notify, progress=_Bars())
-    except KeyboardInterrupt:
-        sys.stderr.write(f"interrupted; continue with: irpo-data cycle --resume {run_id}"
+    except (KeyboardInterrupt, WorkerLost) as stop:
+        lost = isinstance(stop, WorkerLost)
+        sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; continue with: "
+                         f"irpo-data cycle --resume {run_id}"
                          + (f" --store {shlex.quote(str(s.root))}" if store else "") + "\n")
-        raise SystemExit(130) from None
+        raise SystemExit(stop.exit_code if lost else 130) from None
     if fmt == "json":
         run = s.run(run_id)
         emit_record({"kind": "run", "id": run_id, "status": run.get("status"),

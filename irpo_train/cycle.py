@@ -108,7 +108,8 @@ class CycleConfig:
     device: str = "cpu"
     """Torch device of the trainers."""
     executor: str = "local"
-    """Where rollouts run: local processes or ray."""
+    """Where rollouts and PPO's env groups run: ``local`` processes, or ``ray`` (rollouts as
+    Ray tasks, each env group an actor; a local Ray, or the cluster ``RAY_ADDRESS`` names)."""
 
     @classmethod
     def from_record(cls, values: dict[str, Any]) -> CycleConfig:
@@ -420,7 +421,8 @@ class _Runner:
                                    on_selection=lambda sel, k=k: self.keep_scores(k, sel),
                                    callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
-                                   notify=self.notify, **c.ppo_overrides(k)).id
+                                   notify=self.notify, executor=c.executor,
+                                   **c.ppo_overrides(k)).id
         return {"output": found, "name": name, "init": init,
                 "lambda": c.ppo_config(k, self.task).kl_coef}
 

@@ -286,18 +286,15 @@ def _execute(jobs: list, workers: int, executor: str, worker: Callable | None = 
     may stop early (an env-step budget): the jobs not yet started are then cancelled."""
     worker = worker or _chunk_worker
     if executor == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise InvalidData("--executor ray needs Ray: pip install 'irpo-data[ray]'") from None
-        if not ray.is_initialized():
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(worker)
+        from irpo_train.ray_cluster import connect, get
+
+        ray = connect(workers)  # a local Ray of `workers` CPUs, or the cluster of RAY_ADDRESS
+        remote = ray.remote(worker)  # Ray reruns a task lost with its node: it writes nothing
         refs = [remote.remote(job) for job in jobs]
         got = 0
         try:
             for ref in refs:
-                yield ray.get(ref)
+                yield get(ray, ref, "a rollout task")
                 got += 1
         finally:  # cancel only what has not finished: Ray aborts on cancelling a done task
             rest = refs[got:]

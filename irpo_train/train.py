@@ -168,6 +168,7 @@ def train_ppo_from(
     resume: bool = False,
     notify: Callable[[str], None] | None = None,
     log: str | None = None,
+    executor: str = "local",
     **overrides: Any,
 ) -> PolicyRecord:
     """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen.
@@ -186,7 +187,9 @@ def train_ppo_from(
     folder under ``<store>/checkpoints/`` named by the run's inputs); ``resume`` continues from
     it, else a checkpoint left there is discarded. The checkpoint is removed once the policy is
     committed. ``log`` (``csv``, ``json``, ``tensorboard``, or several, comma-separated): SB3's
-    training log, written into the policy's folder (``progress.csv``, …)."""
+    training log, written into the policy's folder (``progress.csv``, …). ``executor``:
+    where the env groups step, ``local`` processes or ``ray`` actors (the same numbers;
+    :mod:`irpo_train.ray_envs`)."""
     from irpo_train.checkpoint import Checkpointer
     from irpo_train.kl_ppo import make_kl_ppo
     from irpo_train.policy_io import load_policy, save_policy
@@ -197,6 +200,7 @@ def train_ppo_from(
     task = Task.of_record(task, record.task, f"policy {init} was trained for")
     check_trainable(*task.spaces()[:2], f"task {task.name!r}")
     config = task.ppo_config(preset, **overrides)  # refuses bad values before any work
+    check_executor(executor)
     log_formats = log_formats_of(log)
     store.check_writable()
     if name is not None:
@@ -215,7 +219,7 @@ def train_ppo_from(
     env = make_training_env(task, config.n_envs, config.env_processes,
                             normalize_reward=config.normalize_reward, gamma=config.gamma,
                             goals=goals, max_episode_steps=config.train_max_episode_steps,
-                            failure_penalty=config.failure_penalty)
+                            failure_penalty=config.failure_penalty, executor=executor)
     log_dir = _training_log(log_formats)
     try:
         model = make_kl_ppo(env, init_policy, config)
@@ -277,6 +281,18 @@ def train_ppo_from(
     if checkpointer is not None:
         checkpointer.discard()
     return committed
+
+
+def check_executor(executor: str) -> None:
+    """Refuse an executor that is neither ``local`` nor ``ray``, and ``ray`` without Ray."""
+    from irpo_train.rollout import EXECUTORS
+
+    if executor not in EXECUTORS:
+        raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")
+    if executor == "ray":
+        from irpo_train.ray_cluster import import_ray
+
+        import_ray()
 
 
 LOG_FORMATS = ("csv", "json", "tensorboard")

@@ -124,8 +124,9 @@ def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
                       normalize_reward: bool = False, gamma: float = 0.99,
                       goals: np.ndarray | None = None,
                       max_episode_steps: int | None = None,
-                      failure_penalty: float | None = None) -> VecEnv:
-    """``n_envs`` envs of ``task`` over ``processes`` processes, rewards optionally normalised,
+                      failure_penalty: float | None = None, executor: str = "local") -> VecEnv:
+    """``n_envs`` envs of ``task`` over ``processes`` processes (``executor="ray"``: as many Ray
+    actors, :class:`irpo_train.ray_envs.RayGroupVecEnv`), rewards optionally normalised,
     goals optionally drawn from ``goals`` (:class:`GoalSet`), episodes truncated at
     ``max_episode_steps`` (None: the task's own limit), an episode that ends without success
     charged ``failure_penalty`` per step left, discounted by ``gamma`` (:class:`FailurePenalty`;
@@ -136,7 +137,14 @@ def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
     penalty = None if failure_penalty is None else (float(failure_penalty), float(gamma))
     fns = [functools.partial(task_env, task, goals, max_episode_steps, penalty)
            for _ in range(n_envs)]
-    venv: VecEnv = DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)
+    if executor == "ray":
+        from irpo_train.ray_envs import RayGroupVecEnv
+
+        venv: VecEnv = RayGroupVecEnv(fns, processes)
+    elif executor == "local":
+        venv = DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)
+    else:
+        raise InvalidData(f"unknown executor {executor!r}; use local or ray")
     if normalize_reward:
         venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
     return venv
@@ -237,13 +245,55 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, oversubscribed: 
         remote.close()
 
 
-def _concat(parts: list) -> Any:
+def concat_obs(parts: list) -> Any:
+    """The groups' observations side by side, in env order."""
     if isinstance(parts[0], dict):
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return np.concatenate(parts)
 
 
-class ProcessGroupVecEnv(VecEnv):
+def env_groups(n_envs: int, groups: int) -> list[range]:
+    """``n_envs`` envs split into ``groups`` contiguous ranges, ``n // groups`` (or one more)
+    each: the layout of process groups and of Ray actors alike."""
+    bounds = np.linspace(0, n_envs, groups + 1).round().astype(int)
+    return [range(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def group_noise(noise: np.ndarray, group: range, sde: bool) -> np.ndarray:
+    """A group's part of a rollout's noise: gSDE's matrices are per env, else per step and env."""
+    return noise[group.start:group.stop] if sde else noise[:, group.start:group.stop]
+
+
+class GroupedEnvs:
+    """What a VecEnv whose envs are in groups does the same way wherever the groups are: SB3's
+    env queries, each through the class's ``_ask(cmd, make, indices)`` (which asks every group
+    holding one of ``indices`` with ``make(its indices)`` and answers in env order), and the
+    end of a reset."""
+
+    _ask: Callable[..., list]
+
+    def _joined_reset(self, results: list) -> Any:
+        """Every group's reset answer ``(obs, infos)``, in env order, as one reset's."""
+        self.reset_infos = [info for r in results for info in r[1]]
+        self._reset_seeds()  # type: ignore[attr-defined]
+        self._reset_options()  # type: ignore[attr-defined]
+        return concat_obs([r[0] for r in results])
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        return self._ask("get_attr", lambda mine: (attr_name, mine), indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        self._ask("set_attr", lambda mine: (attr_name, value, mine), indices)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
+        return self._ask("env_method",
+                         lambda mine: (method_name, method_args, method_kwargs, mine), indices)
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return self._ask("is_wrapped", lambda mine: (wrapper_class, mine), indices)
+
+
+class ProcessGroupVecEnv(GroupedEnvs, VecEnv):
     """N envs in P processes, ``N // P`` (or one more) per process: the first group steps in
     this process while the other P − 1 step in worker processes.
 
@@ -253,8 +303,7 @@ class ProcessGroupVecEnv(VecEnv):
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], processes: int,
                  start_method: str = "forkserver") -> None:
         n = len(env_fns)
-        bounds = np.linspace(0, n, processes + 1).round().astype(int)
-        self.groups = [range(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        self.groups = env_groups(n, processes)
         ctx = mp.get_context(start_method)
         self.remotes, self.processes = [], []
         self.closed = False
@@ -294,7 +343,7 @@ class ProcessGroupVecEnv(VecEnv):
     def step_wait(self):
         self.local.step_async(self._local_actions)
         results = [self.local.step_wait(), *self._gather()]
-        obs = _concat([r[0] for r in results])
+        obs = concat_obs([r[0] for r in results])
         rewards = np.concatenate([r[1] for r in results])
         dones = np.concatenate([r[2] for r in results])
         infos = [info for r in results for info in r[3]]
@@ -304,15 +353,12 @@ class ProcessGroupVecEnv(VecEnv):
         """Every group's ``n_steps`` steps, each where its envs are, the local group's here
         while the workers step theirs (:func:`irpo_train.grouped_rollout.collect_group`; gSDE
         ``noise`` is per env, else per step and env)."""
-        def mine(group: range) -> np.ndarray:
-            return noise[group.start:group.stop] if policy.sde else noise[:, group.start:group.stop]
-
         for remote, group in zip(self.remotes, self.groups[1:], strict=True):
-            remote.send(("rollout", (policy, last_obs[group.start:group.stop], mine(group),
-                                     n_steps)))
+            remote.send(("rollout", (policy, last_obs[group.start:group.stop],
+                                     group_noise(noise, group, policy.sde), n_steps)))
         local = self.groups[0]
-        here = collect_group(self.local, policy, last_obs[local.start:local.stop], mine(local),
-                             n_steps)
+        here = collect_group(self.local, policy, last_obs[local.start:local.stop],
+                             group_noise(noise, local, policy.sde), n_steps)
         return [here, *self._gather()]
 
     def reset(self):
@@ -323,10 +369,7 @@ class ProcessGroupVecEnv(VecEnv):
         self.local._seeds = [self._seeds[i] for i in local]
         self.local._options = [self._options[i] for i in local]
         results = [(self.local.reset(), self.local.reset_infos), *self._gather()]
-        self.reset_infos = [info for r in results for info in r[1]]
-        self._reset_seeds()
-        self._reset_options()
-        return _concat([r[0] for r in results])
+        return self._joined_reset(results)
 
     def _ask(self, cmd: str, make: Callable[[list[int]], tuple], indices) -> list:
         """``cmd`` on every group that holds one of ``indices``, results in env order."""
@@ -349,19 +392,6 @@ class ProcessGroupVecEnv(VecEnv):
             return self.local.env_method(name, *args, indices=indices, **kwargs)
         method = self.local.env_is_wrapped if cmd == "is_wrapped" else getattr(self.local, cmd)
         return method(*data)
-
-    def get_attr(self, attr_name: str, indices=None) -> list:
-        return self._ask("get_attr", lambda local: (attr_name, local), indices)
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        self._ask("set_attr", lambda local: (attr_name, value, local), indices)
-
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
-        return self._ask("env_method",
-                         lambda local: (method_name, method_args, method_kwargs, local), indices)
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return self._ask("is_wrapped", lambda local: (wrapper_class, local), indices)
 
     def close(self) -> None:
         if self.closed:
