@@ -18,6 +18,10 @@ The two arms can run as two processes (one core each), then be compared::
     python bench/reproduce_reach.py --part fixed --json fixed.json &
     wait; python bench/reproduce_reach.py --compare irpo.json fixed.json
 
+The arms are the library's (:mod:`irpo_train.sweep`; ``irpo-data sweep`` runs a grid of them
+as Ray tasks): their runs are named by a key of the settings, so a ``--store`` given again with
+the same settings finds the finished ones and resumes the others.
+
 BC is deterministic, so the fixed arm's π_1^0, trained in its own store, is the IRPO arm's
 (the printed policy ids show it). The README's runs (``--ppo-steps 500000 --ppo-lr 2e-5``, and
 ``--ppo-steps 1000000`` at Table 8's lr) are in ``bench/results/``; ``--compare`` reprints them.
@@ -31,107 +35,51 @@ import json
 import shutil
 import tempfile
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import irpo_data
-from irpo_data.base.errors import IrpoError
-from irpo_train.cycle import CycleConfig, load_run, resume, run_cycle
-from irpo_train.report import report
-from irpo_train.rollout import ActorSpec, record
-from irpo_train.task import Task
-from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train import sweep
+from irpo_train.sweep import RunPoint, SweepConfig
 
 PAPER = {"bc": -42.68, "fixed": -10.39, "irpo": -5.32, "demos": 2621, "length": 43.03}
 AUTHORS = {"reached": 3971, "length": 5.93}  # their iteration-3 policy (docs/reproductions.md)
 TARGET = -25.0
 
 
-def _config(args) -> CycleConfig:
-    """The IRPO arm's cycle (``args.task``, default reach; ``args.lambdas``, default [--lam];
-    ``args.start``, D_0 when it is not the demonstrator's)."""
-    return CycleConfig(task=getattr(args, "task", "reach"), iterations=args.iterations,
-                       goals=args.goals, start=getattr(args, "start", None),
-                       preset=args.preset, total_timesteps=args.ppo_steps,
-                       kl_coef=getattr(args, "lambdas", None) or [args.lam],
-                       learning_rate=args.ppo_lr, value_warmup_steps=args.value_warmup,
-                       envs=args.envs, env_processes=args.env_processes, workers=args.workers,
-                       select_every=args.select_every,
-                       select_goals=getattr(args, "select_goals", "sample:128"),
-                       log_std_floor=args.log_std_floor,
-                       bc_epochs=getattr(args, "bc_epochs", None), seed=args.seed)
+def _point(args, arm: str) -> RunPoint:
+    """The run of ``arm`` as the library's sweep runs it (:mod:`irpo_train.sweep`): a grid of
+    one seed and one λ (``args.task``, default reach; ``args.lambdas``, IRPO's λ_k per
+    iteration, default --lam at each; ``args.start``, D_0 when it is not the demonstrator's)."""
+    config = SweepConfig(task=getattr(args, "task", "reach"), seeds=[args.seed],
+                         lambdas=[args.lam], arms=[arm], iterations=args.iterations,
+                         goals=args.goals, ppo_steps=args.ppo_steps,
+                         value_warmup_steps=args.value_warmup, preset=args.preset,
+                         learning_rate=args.ppo_lr, envs=args.envs,
+                         env_processes=args.env_processes, select_every=args.select_every,
+                         select_goals=getattr(args, "select_goals", "sample:128"),
+                         log_std_floor=args.log_std_floor,
+                         bc_epochs=getattr(args, "bc_epochs", None),
+                         start=getattr(args, "start", None),
+                         fixed_train_goals=getattr(args, "fixed_train_goals", None),
+                         irpo_lambdas=getattr(args, "lambdas", None), workers=args.workers)
+    return config.points()[0]
 
 
-def _fixed_steps(args) -> int:
-    """The fixed-KL arm's PPO budget: IRPO's PPO steps in all, each iteration's warm-up
-    included when the preset's warm-up is separate (so both arms step the envs as often)."""
-    from irpo_train.kl_ppo import warmup_timesteps
-
-    config = _config(args)
-    config = config.ppo_config(1, Task.of(config.task))
-    steps = args.ppo_steps * args.iterations
-    if config.warmup_mode == "separate":  # IRPO warms up K times, the fixed arm once
-        rollout = config.n_steps * config.n_envs
-        steps += (args.iterations - 1) * warmup_timesteps(config.value_warmup_steps, rollout)
-    return steps
-
-
-def _same_config(run: dict, config: CycleConfig) -> bool:
-    """Whether ``run`` ran ``config``: every value it gives (a None is filled in by the run)."""
-    recorded = asdict(CycleConfig.from_record(run["config"]))
-    return all(recorded[k] == v for k, v in asdict(config).items() if v is not None)
+def _say(message: str) -> None:
+    print(f"  {message}", flush=True)
 
 
 def irpo_arm(store, args) -> dict:
-    """Algorithm 1 as the cycle runs it; the report's records, one per iteration."""
-    runs = sorted((store.root / "runs").glob("run-*.json"))
-    notify = lambda m: print(f"  {m}", flush=True)  # noqa: E731
-    last = load_run(store, runs[-1].stem) if runs else None
-    if last is not None and last["status"] != "finished":
-        print(f"  resuming {runs[-1].stem}", flush=True)
-        run = resume(store, runs[-1].stem, notify=notify)
-    elif last is not None and _same_config(last, _config(args)):
-        print(f"  {last['id']} is this arm's run, finished", flush=True)  # report it again
-        run = last
-    else:
-        run = run_cycle(store, _config(args), notify=notify)
-    bc = next(s for s in run["steps"] if s["kind"] == "bc" and s["iteration"] == 1)
-    return {"part": "irpo", "run": run["id"], "bc": bc["output"],
-            "records": report(store, run["id"])}
+    """Algorithm 1 as the cycle runs it (:func:`irpo_train.sweep.irpo_arm`: the run of these
+    settings, found by its tag and resumed, or started); the report's records per iteration."""
+    return sweep.irpo_arm(store, _point(args, "irpo"), notify=_say)
 
 
 def fixed_arm(store, args, bc: str | None = None) -> dict:
     """π_1^0 (BC on D_0, as the cycle trains it unless given), then one KL-PPO run of
-    iterations × ppo-steps steps with λ fixed, evaluated like the cycle's policies."""
-    config = _config(args)
-    if bc is None:
-        try:
-            bc = store.policies.get("fixed_bc").id  # a resumed fixed arm
-        except IrpoError:
-            spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-            d0, _ = record(store, config.task, spec, args.goals, seed=config.seed,
-                           workers=args.workers, op="demos")
-            bc = train_bc_on(store, d0.id, config.task, seed=config.seed + 1,
-                             epochs=config.bc_epochs, name="fixed_bc").id
-            print(f"  fixed arm: D_0 {d0.id[:12]}, π_1^0 {bc[:12]}", flush=True)
-    task = Task.of(config.task)
-    ppo = config.ppo_config(1, task)
-    folder = store.root / "checkpoints" / "fixed_kl"
-    fixed = train_ppo_from(store, bc, task, name="fixed_kl", preset=args.preset,
-                           train_goals=getattr(args, "fixed_train_goals", None),
-                           select_goals=config.select_keys(task),
-                           kl_coef=args.lam, learning_rate=args.ppo_lr,
-                           total_timesteps=_fixed_steps(args),
-                           value_warmup_steps=ppo.value_warmup_steps, n_envs=ppo.n_envs,
-                           env_processes=ppo.env_processes, select_every=args.select_every,
-                           seed=config.seed + 1, log_std_floor=args.log_std_floor,
-                           checkpoint_dir=folder, resume=(folder / "state.json").is_file(),
-                           notify=lambda m: print(f"  fixed arm: {m}", flush=True))
-    metrics = evaluate_policy(store, fixed.id, config.task, args.goals, seed=config.seed,
-                              workers=args.workers)  # the cells and episodes the cycle evaluates
-    selection = fixed.card.get("selection") or {}
-    return {"part": "fixed", "bc": bc, "policy": fixed.id, "metrics": metrics,
-            "chosen_timesteps": selection.get("chosen_timesteps")}
+    iterations × ppo-steps steps with λ fixed, evaluated like the cycle's policies
+    (:func:`irpo_train.sweep.fixed_arm`)."""
+    return sweep.fixed_arm(store, _point(args, "fixed"), notify=_say, bc=bc)
 
 
 ARM_KEYS = {"irpo": ("run", "bc", "records", "args"),

@@ -626,12 +626,13 @@ def main() -> None:
 def _more_commands() -> dict:
     """The training, card and reproduce commands, as click commands (:class:`_Group` adds them
     lazily)."""
-    from irpo_cli import card_cmds, reproduce_cmd, train_cmds
+    from irpo_cli import card_cmds, reproduce_cmd, sweep_cmd, train_cmds
 
     more = typer.Typer()
     train_cmds.register(more)
     card_cmds.register(more)
     more.command()(reproduce_cmd.reproduce)
+    more.command()(sweep_cmd.sweep)
     return typer.main.get_group(more).commands
 
 if __name__ == "__main__":

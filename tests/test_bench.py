@@ -156,7 +156,8 @@ def test_ppo_speed_refuses_a_setting_that_measures_nothing_in_one_line(args):
 def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
     """The fixed arm draws D_0, trains and evaluates on the cells of ``--seed``, as the IRPO arm
     does: a ``sample:N`` evaluated with another seed would score other cells."""
-    from irpo_data.base.errors import IrpoError
+    from irpo_data.base.errors import PolicyNotFound, VersionNotFound
+    from irpo_train import rollout, train
 
     monkeypatch.syspath_prepend(str(BENCH))
     import reproduce_reach as bench
@@ -165,10 +166,13 @@ def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
 
     class Policies:
         def get(self, name):
-            raise IrpoError(f"no policy {name!r}")
+            raise PolicyNotFound(f"no policy {name!r}")
 
     class Store:
         root, policies = tmp_path, Policies()
+
+        def get(self, name):
+            raise VersionNotFound(f"no version {name!r}")
 
     def record(store, task, spec, goals, *, seed, **_):
         seen["demos"] = seed
@@ -182,10 +186,10 @@ def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
         seen["eval"] = seed
         return {}
 
-    monkeypatch.setattr(bench, "record", record)
-    monkeypatch.setattr(bench, "train_bc_on", lambda *a, **k: argparse.Namespace(id="bc" * 6))
-    monkeypatch.setattr(bench, "train_ppo_from", train_ppo_from)
-    monkeypatch.setattr(bench, "evaluate_policy", evaluate_policy)
+    monkeypatch.setattr(rollout, "record", record)  # where the library's fixed arm finds them
+    monkeypatch.setattr(train, "train_bc_on", lambda *a, **k: argparse.Namespace(id="bc" * 6))
+    monkeypatch.setattr(train, "train_ppo_from", train_ppo_from)
+    monkeypatch.setattr(train, "evaluate_policy", evaluate_policy)
     args = argparse.Namespace(goals="sample:8", ppo_steps=4096, iterations=2, lam=0.1,
                               ppo_lr=None, preset=None, value_warmup=0, envs=None,
                               env_processes=None, select_every=0, log_std_floor=None, seed=3,
