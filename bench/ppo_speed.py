@@ -88,10 +88,12 @@ def steps_per_second(n_envs: int, processes: int, steps: int, clock: Clock | Non
     return steps / seconds
 
 
-def started_model(n_envs: int, processes: int, grouped: bool, update_threads: int | None):
-    """The benched KL-PPO model on Reach, after one rollout and update (the processes started,
-    the first reset done)."""
-    env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98)
+def started_model(n_envs: int, processes: int, grouped: bool, update_threads: int | None,
+                  executor: str = "local"):
+    """The benched KL-PPO model on Reach, after one rollout and update (the processes, or with
+    ``executor="ray"`` the actors, started, the first reset done)."""
+    env = make_training_env("reach", n_envs, processes, normalize_reward=True, gamma=0.98,
+                            executor=executor)
     th.manual_seed(0)
     init = build_policy(new_spec(env.observation_space, env.action_space, net_arch=[256, 256],
                                  use_sde=True))

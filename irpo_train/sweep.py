@@ -103,6 +103,10 @@ class SweepConfig:
         for what, values in (("--seeds", self.seeds), ("--lambdas", self.lambdas)):
             if not values or len(set(values)) != len(values):
                 raise InvalidData(f"{what} needs one or more values, each once, not {values}")
+        if any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= 2**31 - 1
+               for s in self.seeds):
+            raise InvalidData(f"--seeds must be whole numbers between 0 and {2**31 - 1}, not "
+                              f"{self.seeds}")
         if not NAME.fullmatch(self.prefix() + "-fixed-s0-l0.1-pi1_0"):
             raise InvalidData(f"--name {self.name!r} cannot prefix run names: a letter, then "
                               "letters, digits, '_', '.' or '-', 50 characters at most")
