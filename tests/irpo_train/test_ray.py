@@ -248,3 +248,27 @@ def test_a_sweep_runs_its_grid_as_tasks_and_prints_the_table(cluster, tmp_path):
     assert again.exit_code == 0, again.output
     assert json.loads(again.stdout) == rows
     assert len(list((store.root / "runs").glob("run-*.json"))) == 1
+
+
+@pytest.mark.slow
+def test_a_cycle_steps_its_ppo_envs_in_actors_on_the_cluster(cluster, tmp_path, monkeypatch):
+    import irpo_data
+    from irpo_train import ray_envs
+
+    made = []
+    original = ray_envs.RayGroupVecEnv.__init__
+
+    def counted(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        made.append(len(self.actors))
+
+    monkeypatch.setattr(ray_envs.RayGroupVecEnv, "__init__", counted)
+    store = irpo_data.init_store(tmp_path / "store")
+    out = runner.invoke(app, ["cycle", "--task", "reach", "--iterations", "1", "--goals",
+                              "keys:1000,1300,1600,1900", "--ppo-steps", "1024",
+                              "--value-warmup", "256", "--bc-epochs", "2", "--preset", "paper",
+                              "--envs", "2", "--env-processes", "2", "--select-every", "0",
+                              "--executor", "ray", "--store", str(store.root)])
+    assert out.exit_code == 0, out.output
+    assert "run run-1 finished" in out.output
+    assert made == [2]  # PPO's two env groups were two actors
