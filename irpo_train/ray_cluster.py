@@ -19,6 +19,7 @@ Workers never write to the store through this process: each opens it from its lo
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import socket
@@ -112,7 +113,7 @@ def connect(cpus: int = 1):
     address = ray_address()
     if address is None:
         ray.init(num_cpus=max(1, int(cpus)), include_dashboard=False, log_to_driver=False,
-                 namespace=NAMESPACE)
+                 namespace=NAMESPACE, logging_level=logging.WARNING)
         _started_here = True
         return ray
     hostport = check_address(address)
@@ -120,7 +121,7 @@ def connect(cpus: int = 1):
         _probe(*hostport, address)
     try:
         ray.init(address=address, runtime_env=project_runtime_env(), log_to_driver=False,
-                 namespace=NAMESPACE)
+                 namespace=NAMESPACE, logging_level=logging.WARNING)
     except (ConnectionError, ValueError, RuntimeError, TimeoutError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
         raise InvalidData(f"cannot join the Ray cluster at {ADDRESS_VARIABLE}={address} "
