@@ -129,7 +129,8 @@ def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
             raise InvalidData("--format parquet needs --out FILE (Parquet is not written to a "
                               "terminal)")
         table = _as_text(table, _parquet_cannot_hold, "Parquet cannot hold")
-        _atomic(out, lambda path: pq.write_table(table, path))
+        # row groups of 65,536 rows: the writer encodes one at a time, not the whole result
+        _atomic(out, lambda path: pq.write_table(table, path, row_group_size=1 << 16))
         wrote(out, table.num_rows)
     elif fmt is Format.table:
         shown = _as_text(table.slice(0, TABLE_ROWS), _python_cannot_show, None)
@@ -226,6 +227,9 @@ def _duckdb_write(table: pa.Table, fmt: Format, out: Path | None) -> None:
         return
     con = duckdb.connect(":memory:")
     try:
+        # one thread: DuckDB's writer then holds a chunk at a time beside the result (each
+        # thread of a parallel COPY buffers its own: twice the result again on two cores)
+        con.execute("SET threads = 1")
         con.register("source", table)
         select = _json_safe_select(table) if fmt is Format.json else "SELECT * FROM source"
         con.execute(f"CREATE VIEW result AS {select}")
