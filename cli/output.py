@@ -142,19 +142,25 @@ def emit_table(table: pa.Table, fmt: str, out: Path | None = None,
 def _print_shown(rendered: Table, total: int, out: Path | None) -> None:
     """A rendered table of the first :data:`TABLE_ROWS` of ``total`` rows, to stdout or ``out``,
     with a note of the rows left out."""
-    if out is None:
-        console.print(rendered)
-    else:
-        def write(path: Path) -> None:
-            with open(path, "w", encoding="utf-8") as fh:
-                Console(file=fh, width=1_000_000, markup=False, highlight=False).print(rendered)
-
-        _atomic(out, write)
+    _print_to(rendered, out)
     if total > TABLE_ROWS:
         err_console.print(f"… {total - TABLE_ROWS:,} more rows not shown; "
                           "--format csv, json or parquet (with --out FILE) gives them all")
     if out is not None:
         wrote(out, min(total, TABLE_ROWS))
+
+
+def _print_to(rendered: Table, out: Path | None) -> None:
+    """A rendered table on stdout, or written whole into ``out``."""
+    if out is None:
+        console.print(rendered)
+        return
+
+    def write(path: Path) -> None:
+        with open(path, "w", encoding="utf-8") as fh:
+            Console(file=fh, width=1_000_000, markup=False, highlight=False).print(rendered)
+
+    _atomic(out, write)
 
 
 def emit_rows(rows: list[dict[str, Any]], fmt: str, out: Path | None = None,
@@ -185,7 +191,9 @@ def emit_record(record: dict[str, Any], fmt: str, out: Path | None = None,
         table.add_column("value", overflow="fold")
         for k, v in record.items():
             table.add_row(Text(printable(k)), Text(printable(v)))
-        console.print(table)
+        _print_to(table, out)
+        if out is not None:
+            wrote(out, 1)
     else:
         emit_table(_from_rows([{k: _flat(v) for k, v in record.items()}]), fmt, out)
 

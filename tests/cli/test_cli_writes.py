@@ -110,6 +110,7 @@ TARGETS = ("segment", "outside")
     ("sql", "SELECT 1 AS x"),
     ("list",),
     ("stats", "v1", "--format", "json"),
+    ("stats", "v1"),
     ("report", "v1", "--format", "csv"),
     ("plot", "coverage", "v1"),
 ], ids=lambda a: " ".join(a[:3]))
@@ -117,6 +118,13 @@ def test_an_out_symlink_is_never_written_through(world, kind, args):
     link = _fresh(world, f"out-{kind}") / "result"
     line = _refused_through_a_link(world, link, kind, *args, "--out", str(link))
     assert "symlink" in line or "inside the store" in line
+
+
+def test_a_record_shown_as_a_table_goes_to_out_not_to_stdout(world):
+    out = _fresh(world, "record") / "stats.txt"
+    done = _run(world, "stats", "v1", "--out", str(out))
+    assert done.exit_code == 0, done.output
+    assert "stats of v1" in out.read_text() and "stats of v1" not in done.stdout
 
 
 @pytest.mark.parametrize("kind", TARGETS)
