@@ -137,10 +137,12 @@ def _closed_port() -> int:
     ("garbage", "RAY_ADDRESS='garbage' is not a Ray address"),
     ("http://head:8265", "is not a Ray address"),
     ("head:99999", "is not a Ray address"),
-    (f"127.0.0.1:{_closed_port()}", "no Ray cluster answers at RAY_ADDRESS=127.0.0.1:"),
+    ("127.0.0.1:{closed}", "no Ray cluster answers at RAY_ADDRESS=127.0.0.1:"),
 ])
 def test_a_bad_RAY_ADDRESS_is_one_line(address, message, tmp_path):
     import irpo_data
+
+    address = address.format(closed=_closed_port())  # found here: the same test on every worker
 
     store = irpo_data.init_store(tmp_path / "store")
     rc, _, err = finished(["demos", "--task", "reach", "--goals", "keys:1", "--executor", "ray",
