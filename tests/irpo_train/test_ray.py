@@ -218,7 +218,7 @@ def test_an_actor_killed_mid_rollout_ends_the_run_in_one_line_and_resume_continu
         time.sleep(0.01)
     _, err = proc.communicate(timeout=120)
     assert killed is not None, err
-    last = one_error_line(err, 12, proc.returncode, "the Ray actor of env group 1 (envs 2-3) "
+    last = one_error_line(err, 13, proc.returncode, "the Ray actor of env group 1 (envs 2-3) "
                           "died")
     assert last.endswith("--resume") and "irpo-data train ppo --init pi1_0" in last, last
     assert "killed" not in trained.policies.refs()
