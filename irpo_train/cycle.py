@@ -155,9 +155,6 @@ class CycleConfig:
             raise InvalidData(f"--seed must be between 0 and {2**31 - 1}, got {self.seed}")
         if self.iterations < 1:
             raise InvalidData(f"--iterations must be at least 1, got {self.iterations}")
-        if self.bc_epochs is not None and self.bc_epochs < 1:
-            raise InvalidData(f"--bc-epochs must be at least 1 (0 trains nothing: π_k^0 would "
-                              f"keep its initial weights), got {self.bc_epochs}")
         if self.kl_coef is not None and len(self.kl_coef) not in (1, self.iterations):
             raise InvalidData(f"give one λ or one per iteration ({self.iterations}), "
                               f"got {len(self.kl_coef)}")
@@ -182,6 +179,10 @@ class CycleConfig:
 
         check_log_std_floor(self.log_std_floor)
         task = Task.of(self.task)
+        bc = task.bc_config(epochs=self.bc_epochs, device=self.device)  # its net, its device
+        if bc.epochs < 1:
+            raise InvalidData(f"--bc-epochs must be at least 1 (0 trains nothing: π_k^0 would "
+                              f"keep its initial weights), got {bc.epochs}")
         for k in range(1, self.iterations + 1):  # refuses bad PPO settings (a budget that is
             self.ppo_config(k, task)               # all warm-up, a λ_k that is not finite, …)
         if self.rollout_goals not in ("cycle", "uncovered") and not prefix:

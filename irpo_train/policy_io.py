@@ -194,12 +194,12 @@ def check_net_arch(net_arch: Any, obs_dim: int | None = None, act_dim: int | Non
     """Refuse hidden layer sizes that are not positive ints, or whose policy would have more
     than :data:`MAX_PARAMETERS` weights (counted for the observation and action sizes where
     given, else for the hidden layers alone), before anything is built."""
-    if not isinstance(net_arch, list | tuple) or not net_arch or not all(
+    if not isinstance(net_arch, list | tuple) or not all(
             isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in net_arch):
         raise InvalidData(f"net_arch must be a list of positive ints, got {net_arch!r}")
-    sizes = [obs_dim or 1, *net_arch]
+    sizes = [obs_dim or 1, *net_arch]  # [] is a linear policy: the heads on the observation
     hidden = sum((a + 1) * b for a, b in zip(sizes, sizes[1:], strict=False))
-    count = 2 * hidden + (net_arch[-1] + 1) * ((act_dim or 1) + 1)  # policy and value MLPs, heads
+    count = 2 * hidden + (sizes[-1] + 1) * ((act_dim or 1) + 1)  # policy and value MLPs, heads
     if count > MAX_PARAMETERS:
         raise InvalidData(f"net_arch {list(net_arch)} gives a policy of {count:,} weights, more "
                           f"than the {MAX_PARAMETERS:,} a policy may have; use smaller layers")

@@ -274,8 +274,10 @@ def check_policy_files(folder: str | Path) -> None:
             raise IntegrityError(f"{label}/{name} holds {st.st_size:,} bytes, more than a record "
                                  f"may ({fsutil.JSON_MAX_BYTES:,}); refused")
         if name in sizes and st.st_size != sizes[name]:
-            raise IntegrityError(f"{label}/{name} holds {st.st_size:,} bytes, its policy.json "
-                                 f"{sizes[name]:,}: the file is corrupt or was swapped; refused")
+            gap = st.st_size - sizes[name]
+            raise IntegrityError(f"{label}/{name} holds {abs(gap):,} bytes "
+                                 f"{'more' if gap > 0 else 'less'} than its policy.json records: "
+                                 "the file is corrupt or was swapped; refused")
         if fsutil.sha256_file(path) != sha:
             raise IntegrityError(f"{label}/{name} does not match the sha256 its card pins: the "
                                  "file is corrupt or was swapped; refused")

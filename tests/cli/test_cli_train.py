@@ -394,7 +394,7 @@ def test_a_policy_folder_copied_out_evaluates_without_the_store(trained, tmp_pat
                                        "keys:1"]), 3, f"no policy folder {tmp_path / 'nope'}")
     (folder / "weights.pt").write_bytes((folder / "weights.pt").read_bytes()[:-8])
     one_error_line(runner.invoke(app, ["eval", "--policy", str(folder), "--goals", "keys:1"]),
-                   10, "does not match the sha256 its card pins")
+                   10, "holds 8 bytes less than its policy.json records: the file is corrupt")
 
 
 def test_a_rollout_of_content_already_in_the_store_says_so(trained):

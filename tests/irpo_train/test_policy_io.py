@@ -223,8 +223,8 @@ def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp
     record = _stored(store, tmp_path)
     os.truncate(record.folder / WEIGHTS_FILE, 4 << 30)
     started = time.monotonic()
-    with pytest.raises(IntegrityError, match="weights.pt holds 4,294,967,296 bytes, its "
-                                             "policy.json"):
+    with pytest.raises(IntegrityError, match="weights.pt holds [0-9,]+ bytes more than its "
+                                             "policy.json records"):
         check_policy_files(record.folder)
     assert time.monotonic() - started < 2
 
