@@ -351,7 +351,7 @@ def test_memory_limit_bounds_what_the_writer_holds(store, tmp_path, fmt):
 @pytest.mark.parametrize("args", [
     ("sql", "SELECT range AS i, repeat('x', 50) AS s FROM range(2000)", "--format", "csv"),
     ("sql", "SELECT range AS i, repeat('x', 50) AS s FROM range(2000)", "--format", "json"),
-    ("sql", "SELECT range AS i FROM range(2000)"),
+    ("sql", "SELECT range AS i, repeat('x', 50) AS s FROM range(2000)"),  # a table of 50 rows
     ("list",),
     ("list", "--format", "csv"),
 ], ids=lambda a: " ".join(a[:1] + a[-2:]))
