@@ -67,6 +67,7 @@ def test_pi0s_evaluation_is_its_first_checkpoint_score_and_equals_a_fresh_evalua
         step = steps[(k, "eval_bc")]
         assert step["episodes_of"] == "selection"
         again = evaluate_policy(store, steps[(k, "bc")]["output"], "reach", GOALS, seed=0)
+        assert again.pop("goals") == GOALS  # the run's config names them
         assert step["metrics"] == again
         ppo = store.policies.get(steps[(k, "ppo")]["output"])
         first = ppo.card["selection"]["curve"][0]
