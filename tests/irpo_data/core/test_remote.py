@@ -109,7 +109,7 @@ def test_the_cli_works_on_s3(s3_bucket, tmp_path, monkeypatch):
     assert r.exit_code == 0 and f"store ready at {url}" in r.output
     reach_version(irpo_data.open_store(url), [(0, 3), (17, 5)])
     r = runner.invoke(app, ["list", "--store", url, "--format", "csv"])
-    assert r.exit_code == 0 and r.output.count("\n") == 2 and "v1," in r.output
+    assert r.exit_code == 0 and r.output.count("\n") == 2 and "[v1]," in r.output
     monkeypatch.setenv("IRPO_STORE", url)
     r = runner.invoke(app, ["tag", "v1", "first"])
     assert r.exit_code == 0, r.output
@@ -278,12 +278,13 @@ def test_two_writers_one_name_exactly_one_wins(memory_url, tmp_path):
     message = str(lost[0])
     assert "'best' was just taken by another writer" in message
     assert "the episodes are kept as version " in message
-    kept = message.split("kept as version ")[1].split(":")[0]
-    assert f"`irpo-data tag {kept} NAME`" in message
-    assert kept != won[0].id
+    kept, vid = message.split("kept as version ")[1].split(":")[0].split(" ")
+    assert f"`irpo-data tag {kept} NAME`" in message  # a v-name of its own, so gc keeps it
+    assert vid.strip("()") != won[0].id
     loser.tag(kept, "second")  # as the message says
     reader = machine(memory_url, tmp_path / "reader")
-    assert reader.refs()["best"] == won[0].id and reader.refs()["second"] == kept
+    assert reader.refs()["best"] == won[0].id and reader.refs()["second"] == vid.strip("()")
+    assert reader.refs()[kept] == vid.strip("()")
     assert reader.verify().problems == []
 
 
