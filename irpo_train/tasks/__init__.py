@@ -65,8 +65,10 @@ def registered_card(task: str) -> TaskCard:
     its env registered on first use when the card defines it (``entry_point``)."""
     card = load_task(task)
     if card.entry_point and card.env_id not in gym.registry:
-        env_class = card_class(card, "env", card.entry_point, "env")
-        gym.register(card.env_id, entry_point=env_class,
+        card_class(card, "env", card.entry_point, "env")  # trusted, imported and of its kind
+        # by name, as the shipped cards register (an env spec holding a class does not
+        # serialise); gym.make finds the module already imported
+        gym.register(card.env_id, entry_point=card.entry_point,
                      max_episode_steps=card.max_episode_steps)
     return card
 
