@@ -112,8 +112,10 @@ def connect(cpus: int = 1):
         ray.shutdown()
     address = ray_address()
     if address is None:
-        ray.init(num_cpus=max(1, int(cpus)), include_dashboard=False, log_to_driver=False,
-                 namespace=NAMESPACE, logging_level=logging.WARNING)
+        # address="local": a Ray of this process's own, never one that another process
+        # started on this machine (ray.init would join it, and refuse num_cpus)
+        ray.init(address="local", num_cpus=max(1, int(cpus)), include_dashboard=False,
+                 log_to_driver=False, namespace=NAMESPACE, logging_level=logging.WARNING)
         _started_here = True
         return ray
     hostport = check_address(address)
