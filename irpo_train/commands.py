@@ -8,11 +8,11 @@ makes the same id, and the next command finds it by that id.
 
 from __future__ import annotations
 
-import shlex
 from typing import Any
 
 from irpo_data.ops.lineage import log
 from irpo_train.cycle import CycleConfig
+from irpo_train.shell import command
 
 CYCLE_FLAGS = (
     ("task", "--task"), ("iterations", "--iterations"), ("start", "--from"), ("f", "--f"),
@@ -25,30 +25,6 @@ CYCLE_FLAGS = (
     ("rollout_steps", "--rollout-steps"), ("workers", "--workers"), ("seed", "--seed"),
     ("device", "--device"), ("executor", "--executor"), ("select_by", "--select-by"))
 """CycleConfig's fields and the ``cycle`` options that set them."""
-
-
-def command(*words: Any) -> str:
-    """``irpo-data`` and ``words``, quoted for a POSIX shell; None-valued options dropped."""
-    out = ["irpo-data"]
-    items = list(words)
-    n = 0
-    while n < len(items):
-        word = items[n]
-        if isinstance(word, str) and word.startswith("--") and n + 1 < len(items):
-            value = items[n + 1]
-            if value is not None:
-                out += [word, _text(value)]
-            n += 2
-            continue
-        out.append(_text(word))
-        n += 1
-    return " ".join(shlex.quote(w) for w in out)
-
-
-def _text(value: Any) -> str:
-    if isinstance(value, list):
-        return ",".join(_text(v) for v in value)
-    return repr(value) if isinstance(value, float) else str(value)
 
 
 def cycle_command(config: dict[str, Any]) -> str:

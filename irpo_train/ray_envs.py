@@ -24,9 +24,9 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
+from irpo_train.env_groups import GroupedEnvs, concat_obs, env_groups, group_noise
 from irpo_train.grouped_rollout import GroupRollout, collect_group
 from irpo_train.ray_cluster import WorkerLost, check_cpus, connect, get
-from irpo_train.vec_env import GroupedEnvs, concat_obs, env_groups, group_noise
 
 _NAMES = itertools.count()
 

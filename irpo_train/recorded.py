@@ -3,8 +3,9 @@
 A node is read as it lies in the store (``versions/<id>/manifest.json``, ``policies/<id>/
 card.json``), whether or not its content still hashes to its id: an edited record is rebuilt
 from what it now says (:mod:`irpo_train.rebuild`), and its rebuilt id then shows the edit.
-:func:`lineage` orders the nodes parents first; :func:`check_rebuildable` refuses, before any
-work, a node that cannot be rebuilt; :func:`first_difference` names the first field where a
+:func:`lineage` orders the nodes parents first;
+:func:`irpo_train.registry.check_rebuildable` refuses, before any work, a node that cannot be
+rebuilt; :func:`first_difference` names the first field where a
 rebuilt record differs, the node's inputs looked at first.
 """
 
@@ -16,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from irpo_data.base import fsutil
-from irpo_data.base.errors import Corrupted, InvalidData, NotFound
+from irpo_data.base.errors import Corrupted, NotFound
 from irpo_data.core.manifest import core_of, is_id, version_id
 from irpo_data.core.policies import VOLATILE as POLICY_VOLATILE
 from irpo_data.core.policies import policy_id
@@ -168,22 +169,6 @@ def run_targets(run: dict[str, Any]) -> list[str]:
 def eval_inputs(store, run: dict[str, Any]) -> list[dict[str, Any]]:
     """The evaluation records of ``run``, oldest first."""
     return [r for r in store.evals() if r.get("run") == run["id"]]
-
-
-def check_rebuildable(rec: Recorded, hints: dict[str, Any]) -> None:
-    """Refuse, before any work, a node that cannot be rebuilt: an op without an entry in
-    :data:`irpo_train.registry.OPS`, a record that names fewer inputs than its op takes, and
-    what the op's own check refuses (an import whose source is missing or changed, a PPO card
-    that does not say how its checkpoint was selected)."""
-    from irpo_train.registry import op_of
-
-    op = op_of(rec)
-    wanted = op.needs(rec)
-    have = len(op.inputs(rec))
-    if have < wanted:
-        raise InvalidData(f"{rec.kind} {rec.label} ({rec.op}) names {have} of the "
-                          f"{wanted} inputs its op takes; it cannot be rebuilt")
-    op.check(rec, hints)
 
 
 def select_goals(rec: Recorded, hints: dict[str, Any]) -> str | None | bool:

@@ -25,8 +25,11 @@ from typing import TYPE_CHECKING, Any, ClassVar
 from irpo_data.base.errors import InvalidData
 
 if TYPE_CHECKING:
-    from irpo_train.rebuild import Rebuilder
     from irpo_train.recorded import Recorded
+
+Rebuilder = Any
+"""The replay an op's ``run`` is handed (:class:`irpo_train.rebuild.Rebuilder`: the scratch
+store, the ids rebuilt so far, the names to give, the progress bars)."""
 
 
 class _Absent:
@@ -129,6 +132,19 @@ def op_of(rec: Recorded) -> Op:
     return entry
 
 
+def check_rebuildable(rec: Recorded, hints: dict[str, Any]) -> None:
+    """Refuse, before any work, a node that cannot be rebuilt: an op without an entry here, a
+    record that names fewer inputs than its op takes, and what the op's own check refuses (an
+    import whose source is missing or changed, a PPO card that does not say how its checkpoint
+    was selected)."""
+    op = op_of(rec)
+    wanted, have = op.needs(rec), len(op.inputs(rec))
+    if have < wanted:
+        raise InvalidData(f"{rec.kind} {rec.label} ({rec.op}) names {have} of the "
+                          f"{wanted} inputs its op takes; it cannot be rebuilt")
+    op.check(rec, hints)
+
+
 def summary(op: str | None, params: dict[str, Any]) -> str:
     """``log``'s line for a node of ``op`` (a damaged or missing node: its problem)."""
     if "problem" in params:
@@ -183,7 +199,7 @@ class Import(Op):
                                     allow_nan=True).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         if p.format not in ("d4rl", "minari", "parquet"):
@@ -233,7 +249,7 @@ class Rollout(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         if p.actor not in ("demonstrator", "policy"):
@@ -270,7 +286,7 @@ class Play(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("rollout", "--actor", "play", "--task", task, "--episodes", p.episodes,
@@ -294,7 +310,7 @@ class Relabel(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("relabel", p.get("play"), "--task", task, "--name", name)]
@@ -323,7 +339,7 @@ class Boost(Op):
         return boost(replay.scratch, base, new, f=p.f, key=p.key, name=replay.free_name(rec)).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("boost", p.get("base"), p.get("new"), "--f", p.f, "--key", p.key,
@@ -352,7 +368,7 @@ class Filter(Op):
                               limit=p.limit, name=replay.free_name(rec)).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("filter", p.get("source"), "--where", p.get("where"),
@@ -406,7 +422,7 @@ class BC(PolicyOp):
                            **hyper).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(store.policies.get(entry["id"]).card)
         hp = p.hyperparameters
@@ -464,7 +480,7 @@ class KLPPO(PolicyOp):
                               log=log_of(rec.record), **hyper).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.commands import command
+        from irpo_train.shell import command
 
         p = self.Params.of(store.policies.get(entry["id"]).card)
         hp, selection = p.hyperparameters, p.selection or {}

@@ -34,12 +34,12 @@ from irpo_train.progress import Reporter
 from irpo_train.rebuild import Rebuilder
 from irpo_train.recorded import (
     Recorded,
-    check_rebuildable,
     eval_inputs,
     first_difference,
     lineage,
     run_targets,
 )
+from irpo_train.registry import check_rebuildable
 
 
 @dataclass
