@@ -61,7 +61,7 @@ def test_the_same_ids_and_answers(both):
     stores, _, _ = both
     seen = {}
     for kind, where in stores.items():
-        versions = [(v["name"], v["id"]) for v in _json(where, "list")]
+        versions = [(", ".join(v["name"]), v["id"]) for v in _json(where, "list")]  # names: arrays
         policies = sorted((p["name"], p["id"]) for p in _json(where, "policies"))
         diff = _json(where, "diff", "demo", "boosted")
         stats = _json(where, "stats", "boosted")
