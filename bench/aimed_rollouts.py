@@ -23,9 +23,9 @@ import time
 from pathlib import Path
 
 import irpo_data
-from irpo_train.cycle import CycleConfig, run_cycle
-from irpo_train.report import report
-from irpo_train.rollout import ActorSpec, record
+from irpo_train.loop.cycle import CycleConfig, run_cycle
+from irpo_train.report.report import report
+from irpo_train.rollouts.rollout import ActorSpec, record
 
 
 def arm(store, d0: str, rollout_goals: str, args) -> dict:

@@ -1,6 +1,6 @@
 """What the KL term of Eq. 7 costs: PPO throughput (env steps/s) with and without it.
 
-Runs SB3's ``PPO`` and :class:`irpo_train.kl_ppo.KLPPO` (λ = 0.1, fixed) in the same process,
+Runs SB3's ``PPO`` and :class:`irpo_train.algos.kl_ppo.KLPPO` (λ = 0.1, fixed) in the same process,
 alternating, from the same initial weights, with the reach hyperparameters of Table 8 and the
 paper's 256×256 tanh MLP, on ``Pendulum-v1``, one torch thread. Prints each run and the median of
 the per-pair ratios
@@ -23,8 +23,8 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3 import PPO
 
-from irpo_train.kl_ppo import KLPPO, KLPPOConfig, ppo_kwargs, quiet_logger
-from irpo_train.policy_io import build_policy, new_spec, policy_kwargs, policy_spec
+from irpo_train.algos.kl_ppo import KLPPO, KLPPOConfig, ppo_kwargs, quiet_logger
+from irpo_train.policy.policy_io import build_policy, new_spec, policy_kwargs, policy_spec
 
 ANCHOR = 0.9
 

@@ -4,7 +4,7 @@ A user's data, as a Minari user makes it: a seeded noisy heuristic drives the en
 ``--episodes`` episodes, ``minari.create_dataset_from_buffers`` writes them as a local Minari
 dataset, ``import_minari`` imports it (the task card derived from its env spec: one cell, f the
 return) and ``train_bc_on`` clones it with the defaults of a card without a ``[bc]`` table
-(:data:`irpo_train.bc.UNTUNED_DEFAULTS`). The policy is then evaluated deterministically on
+(:data:`irpo_train.algos.bc.UNTUNED_DEFAULTS`). The policy is then evaluated deterministically on
 ``--eval-episodes`` episodes, and so is a uniformly random policy on the same episode seeds.
 The figure is BC's return normalised between the two:
 
@@ -112,7 +112,7 @@ def random_returns(env_id: str, episodes: int, seed: int) -> list[float]:
 
 def clone(store, version: str, eval_episodes: int, eval_seed: int, **settings) -> dict:
     """BC on ``version`` with ``settings`` over the card's, evaluated deterministically."""
-    from irpo_train.train import evaluate_policy, train_bc_on
+    from irpo_train.loop.train import evaluate_policy, train_bc_on
 
     started = time.perf_counter()
     policy = train_bc_on(store, version, **settings)

@@ -26,8 +26,8 @@ from reproduce_attitude import play_demos  # bench/ is on sys.path when run as a
 
 import irpo_data
 from irpo_data.base.errors import NotFound
-from irpo_train.task import keys_goals
-from irpo_train.train import evaluate_policy, train_bc_on
+from irpo_train.loop.train import evaluate_policy, train_bc_on
+from irpo_train.task.task import keys_goals
 
 
 def main() -> None:

@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 
 import irpo_data
-from irpo_train.rollout import ActorSpec, record
-from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train.loop.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train.rollouts.rollout import ActorSpec, record
 
 
 def _parse_variant(text: str, args) -> tuple[str, dict]:

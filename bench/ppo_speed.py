@@ -45,9 +45,9 @@ import time
 import numpy as np
 import torch as th
 
-from irpo_train.kl_ppo import ADAM_KWARGS, KLPPOConfig, make_kl_ppo, torch_threads
-from irpo_train.policy_io import build_policy, new_spec
-from irpo_train.vec_env import make_training_env
+from irpo_train.algos.kl_ppo import ADAM_KWARGS, KLPPOConfig, make_kl_ppo, torch_threads
+from irpo_train.envs.vec_env import make_training_env
+from irpo_train.policy.policy_io import build_policy, new_spec
 
 
 class Clock:
@@ -107,7 +107,7 @@ def started_model(n_envs: int, processes: int, grouped: bool, update_threads: in
 
 def _bare_envs(n_envs: int, seed: int) -> list:
     """``n_envs`` envs of Reach, reset with seeds ``seed``, ``seed + 1``, … (actions too)."""
-    from irpo_train.vec_env import task_env
+    from irpo_train.envs.vec_env import task_env
 
     envs = [task_env("reach") for _ in range(n_envs)]
     for i, env in enumerate(envs):
@@ -224,7 +224,7 @@ def update_floor_seconds(minibatches: int, batch: int = 256, calls: int = 100,
     minibatch one forward pass of the actor and the critic on ``batch`` observations, a loss
     of both outputs, one backward pass and one step of the trainer's Adam (no π_ref, no
     clipping, no logging), on ``threads`` torch threads (None: as set)."""
-    from irpo_train.vec_env import task_env
+    from irpo_train.envs.vec_env import task_env
 
     env = task_env("reach")
     th.manual_seed(0)
@@ -320,7 +320,7 @@ def print_interleaved(args, layouts: list[tuple[str, bool]]) -> None:
 
 def card_update_threads() -> int | None:
     """``update_threads`` of the Reach card's default PPO preset."""
-    from irpo_train.task import Task
+    from irpo_train.task.task import Task
 
     return Task.of("reach").ppo_config().update_threads
 

@@ -3,8 +3,8 @@ process groups of the same layout, side by side in one run (slow-ish).
 
 Both train the policy of ``bench/ppo_speed.py`` (a fresh 256×256 tanh net with gSDE; rollouts
 of 256 steps per env, minibatch 256, 5 epochs, no warm-up) on ``--envs`` envs in ``--groups``
-groups: local process groups (:class:`irpo_train.vec_env.ProcessGroupVecEnv`, the first group
-in this process) and Ray actors (:class:`irpo_train.ray_envs.RayGroupVecEnv`, every group in an
+groups: local process groups (:class:`irpo_train.envs.vec_env.ProcessGroupVecEnv`, the first group
+in this process) and Ray actors (:class:`irpo_train.envs.ray_envs.RayGroupVecEnv`, every group in an
 actor). Both stay alive side by side and take turns, one rollout and update (envs × 256 env
 steps) each, ``--pairs`` times: each pair's ratio (Ray / local) is of two measurements seconds
 apart, which this machine's drifting rates need. Printed: the median rate of each, and the
@@ -86,7 +86,7 @@ def main() -> None:
     import ray
     from ray.cluster_utils import Cluster
 
-    from irpo_train import ray_cluster
+    from irpo_train.envs import ray_cluster
 
     layout = (f"KL-PPO on Reach, {args.envs} envs in {args.groups} groups, rollouts of 256 "
               f"steps per env, minibatch 256, 5 epochs, {args.update_threads} update threads; "

@@ -39,14 +39,14 @@ import numpy as np
 
 import irpo_data
 from irpo_data.base.errors import IrpoError
-from irpo_train.rollout import ActorSpec, record
-from irpo_train.train import (
+from irpo_train.loop.train import (
     evaluate_policy,
     ppo_checkpoint_dir,
     ppo_config,
     train_bc_on,
     train_ppo_from,
 )
+from irpo_train.rollouts.rollout import ActorSpec, record
 
 CONTROLS: dict[str, dict] = {
     "kl_copyV": {"value_init": "copy"},
@@ -89,8 +89,8 @@ def _sigma_floor(store, policy: str, sigma: float) -> float:
     """The log σ floor that puts π's median σ on the demos' states at ``sigma``."""
     import torch as th
 
-    from irpo_train.policy_io import load_policy
-    from irpo_train.spaces import flatten_obs
+    from irpo_train.policy.policy_io import load_policy
+    from irpo_train.policy.spaces import flatten_obs
 
     model = load_policy(store.policies.get(policy).folder)
     arrays = store.get("d0").to_numpy(["obs"])

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import irpo_data
 from irpo_data.ops.stats import stats
-from irpo_train.rollout import ActorSpec, record
-from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train.loop.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train.rollouts.rollout import ActorSpec, record
 
 
 def _demos_and_bc(root: Path, args):

@@ -41,7 +41,7 @@ from reproduce_reach import fixed_arm, irpo_arm, read_arm  # bench/ is on sys.pa
 
 import irpo_data
 from irpo_data.base.errors import IrpoError, PolicyNotFound
-from irpo_train.task import Task
+from irpo_train.task.task import Task
 
 TABLE4 = {"play": {1: (613, "143.71±23.91", "0.29±0.02"), 2: (21014, "133.96±51.57", "0.36±0.03")},
           "pid": {1: (10184, "281.83±149.48", "0.38±0.02"), 2: (24924, "124.64±53.07",
@@ -75,7 +75,7 @@ def plot_arms(irpo: dict, fixed: dict | None, irpo_store, fixed_store, out: str)
     """Success, return, σ and the KL at every scored checkpoint, on one axis of env steps: IRPO's
     π_k* curves end to end (iteration k starts where k − 1's budget ended), fixed KL's beside."""
     from irpo_data.views.plots import plot_curves, selection_curve
-    from irpo_train.cycle import load_run
+    from irpo_train.loop.cycle import load_run
 
     curves: dict[str, tuple[list[dict], int | None]] = {}
     offset = 0
@@ -98,7 +98,7 @@ def plot_arms(irpo: dict, fixed: dict | None, irpo_store, fixed_store, out: str)
 def play_demos(store, args) -> dict:
     """D_0 from play: record the free flights (version ``play``) and relabel them
     (``play_demos``); a resumed run finds both by name."""
-    from irpo_train.rollout import record_play
+    from irpo_train.rollouts.rollout import record_play
 
     try:
         flights = store.get("play")
@@ -139,7 +139,7 @@ def _select_keys(args) -> str:
     arms score their checkpoints on."""
     import numpy as np
 
-    from irpo_train.task import keys_goals
+    from irpo_train.task.task import keys_goals
 
     keys = Task.of("attitude").goal_keys(args.goals, args.seed)
     if len(keys) > args.select_cells:

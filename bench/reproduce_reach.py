@@ -18,7 +18,7 @@ The two arms can run as two processes (one core each), then be compared::
     python bench/reproduce_reach.py --part fixed --json fixed.json &
     wait; python bench/reproduce_reach.py --compare irpo.json fixed.json
 
-The arms are the library's (:mod:`irpo_train.sweep`; ``irpo-data sweep`` runs a grid of them
+The arms are the library's (:mod:`irpo_train.studies.sweep`; ``irpo-data sweep`` runs a grid of them
 as Ray tasks): their runs are named by a key of the settings, so a ``--store`` given again with
 the same settings finds the finished ones and resumes the others.
 
@@ -38,8 +38,8 @@ import time
 from pathlib import Path
 
 import irpo_data
-from irpo_train import sweep
-from irpo_train.sweep import RunPoint, SweepConfig
+from irpo_train.studies import sweep
+from irpo_train.studies.sweep import RunPoint, SweepConfig
 
 PAPER = {"bc": -42.68, "fixed": -10.39, "irpo": -5.32, "demos": 2621, "length": 43.03}
 AUTHORS = {"reached": 3971, "length": 5.93}  # their iteration-3 policy (docs/reproductions.md)
@@ -47,8 +47,8 @@ TARGET = -25.0
 
 
 def _point(args, arm: str) -> RunPoint:
-    """The run of ``arm`` as the library's sweep runs it (:mod:`irpo_train.sweep`): a grid of
-    one seed and one λ (``args.task``, default reach; ``args.lambdas``, IRPO's λ_k per
+    """The run of ``arm`` as the library's sweep runs it (:mod:`irpo_train.studies.sweep`): a grid
+    of one seed and one λ (``args.task``, default reach; ``args.lambdas``, IRPO's λ_k per
     iteration, default --lam at each; ``args.start``, D_0 when it is not the demonstrator's)."""
     config = SweepConfig(task=getattr(args, "task", "reach"), seeds=[args.seed],
                          lambdas=[args.lam], arms=[arm], iterations=args.iterations,
@@ -70,7 +70,7 @@ def _say(message: str) -> None:
 
 
 def irpo_arm(store, args) -> dict:
-    """Algorithm 1 as the cycle runs it (:func:`irpo_train.sweep.irpo_arm`: the run of these
+    """Algorithm 1 as the cycle runs it (:func:`irpo_train.studies.sweep.irpo_arm`: the run of these
     settings, found by its tag and resumed, or started); the report's records per iteration."""
     return sweep.irpo_arm(store, _point(args, "irpo"), notify=_say)
 
@@ -78,7 +78,7 @@ def irpo_arm(store, args) -> dict:
 def fixed_arm(store, args, bc: str | None = None) -> dict:
     """π_1^0 (BC on D_0, as the cycle trains it unless given), then one KL-PPO run of
     iterations × ppo-steps steps with λ fixed, evaluated like the cycle's policies
-    (:func:`irpo_train.sweep.fixed_arm`)."""
+    (:func:`irpo_train.studies.sweep.fixed_arm`)."""
     return sweep.fixed_arm(store, _point(args, "fixed"), notify=_say, bc=bc)
 
 

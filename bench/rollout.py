@@ -19,8 +19,8 @@ import numpy as np
 
 import irpo_data
 from irpo_data.task.card import load_task
-from irpo_train.rollout import ActorSpec, record
-from irpo_train.task import choose_goals
+from irpo_train.rollouts.rollout import ActorSpec, record
+from irpo_train.task.task import choose_goals
 from irpo_train.tasks import make_demonstrator, make_env
 
 

@@ -269,7 +269,7 @@ def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name,
                    for st in s.run(target).get("steps", [])], fmt, out)
         return
     entries = s.log_of(target)
-    from irpo_train.registry import summary
+    from irpo_train.replay.registry import summary
 
     if fmt != Format.table:
         emit_rows([{**e, "params": json.dumps(e["params"], default=str)} for e in entries],
@@ -412,7 +412,7 @@ def export_policy(
     """A policy for other tools: a zip that Stable-Baselines3 loads with PPO.load (its predict
     takes FlattenObservation's vector of the env's observation), with the card beside it as
     OUT.zip.card.json; or, with --weights-only, the policy's own files."""
-    from irpo_train.export import export_sb3, export_weights, load_policy
+    from irpo_train.report.export import export_sb3, export_weights, load_policy
 
     s = _open(store)
     loaded = load_policy(policy, s)

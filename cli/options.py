@@ -1,8 +1,8 @@
 """Options defined once: a flag's help and default come from the config dataclass it sets.
 
-``cycle``'s flags set :class:`irpo_train.cycle.CycleConfig` and ``train ppo``'s the fields of
-:class:`irpo_train.kl_ppo.KLPPOConfig`; their help is the field's docstring and their default the
-field's default (or, for ``train ppo``, the task card's preset, named in the help). The classes
+``cycle``'s flags set :class:`irpo_train.loop.cycle.CycleConfig` and ``train ppo``'s the fields of
+:class:`irpo_train.algos.kl_ppo.KLPPOConfig`; their help is the field's docstring and their default
+the field's default (or, for ``train ppo``, the task card's preset, named in the help). The classes
 are read from their source, not imported: that would import torch at start-up.
 """
 
@@ -100,8 +100,8 @@ def _clean(doc: str) -> str:
     return re.sub(r"\s+", " ", text).strip()
 
 
-CYCLE = ("irpo_train.cycle", "CycleConfig")
-PPO = ("irpo_train.kl_ppo", "KLPPOConfig")
+CYCLE = ("irpo_train.loop.cycle", "CycleConfig")
+PPO = ("irpo_train.algos.kl_ppo", "KLPPOConfig")
 
 
 def default(of: tuple[str, str], name: str) -> Any:

@@ -1,5 +1,5 @@
 """``irpo-data reproduce TARGET [--check]``: rebuild a version, a policy or a run from its
-lineage in a scratch store and compare every id (:func:`irpo_train.reproduce.reproduce`)."""
+lineage in a scratch store and compare every id (:func:`irpo_train.replay.reproduce.reproduce`)."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def reproduce(
     """Rebuild TARGET and its whole lineage from the recorded ops, parameters and seeds (imports
     from their source files), in a scratch store; the store is only read."""
     from irpo_cli.train_cmds import _Bars, _open
-    from irpo_train.reproduce import reproduce as rebuild
+    from irpo_train.replay.reproduce import reproduce as rebuild
 
     s = _open(store)
 

@@ -1,5 +1,5 @@
 """``irpo-data sweep``: a grid of whole runs (seeds × λ × arm) as Ray tasks into one store, then
-their comparison table (:func:`irpo_train.sweep.sweep`)."""
+their comparison table (:func:`irpo_train.studies.sweep.sweep`)."""
 
 from __future__ import annotations
 
@@ -81,8 +81,8 @@ def sweep(
     resume), then print their comparison table: a row per run and the mean over seeds."""
     from irpo_cli.output import output_target
     from irpo_cli.train_cmds import _open
-    from irpo_train.sweep import SweepConfig
-    from irpo_train.sweep import sweep as run_sweep
+    from irpo_train.studies.sweep import SweepConfig
+    from irpo_train.studies.sweep import sweep as run_sweep
 
     config = SweepConfig(task=task, seeds=_list(seeds, int, "--seeds"),
                          lambdas=_list(lambdas, float, "--lambdas"),

@@ -141,7 +141,7 @@ def demos(
     fmt: CreatedFormatOpt = "table", store: StoreOpt = None,
 ) -> None:
     """Run the task's imperfect demonstrator over goals of the grid -> a new version (D_E)."""
-    from irpo_train.train import record_demos
+    from irpo_train.loop.train import record_demos
 
     version, stats = record_demos(_open(store), task, demonstrator, goals, reporter=_Bars(),
                                   seed=seed, keep=keep, workers=workers, name=name,
@@ -179,7 +179,7 @@ def rollout(
     with --actor play, record free flights of the task's play actor (relabel turns them into
     demonstrations)."""
     from irpo_data.base.errors import InvalidData
-    from irpo_train.train import record_play, record_rollout
+    from irpo_train.loop.train import record_play, record_rollout
 
     if actor == "play":
         extra = [f for f, v in (("--policy", policy), ("--goals", goals), ("--keep", keep))
@@ -239,7 +239,7 @@ def train_bc(
 ) -> None:
     """Behaviour cloning (Eq. 6) with the task card's Table 7 values -> a policy (pi1_0, …).
     Says on stderr when the epoch it keeps (lowest validation NLL) is far below --epochs."""
-    from irpo_train.train import train_bc_on
+    from irpo_train.loop.train import train_bc_on
 
     rec = train_bc_on(_open(store), dataset, task, name=name, reporter=_Bars(), epochs=epochs,
                       patience=patience, use_sde=sde, lr=lr, batch_size=batch_size, seed=seed)
@@ -323,8 +323,8 @@ def train_ppo(
     store: StoreOpt = None,
 ) -> None:
     """KL-regularised PPO (Eq. 7) from a BC policy -> a policy (pi1_star, …)."""
-    from irpo_train.ray_cluster import WorkerLost
-    from irpo_train.train import train_ppo_from
+    from irpo_train.envs.ray_cluster import WorkerLost
+    from irpo_train.loop.train import train_ppo_from
 
     s = _open(store)
     try:
@@ -358,7 +358,7 @@ def train_ppo(
 
 
 def _ppo_bar(label: str = "PPO"):
-    from irpo_train.progress import ProgressCallback
+    from irpo_train.base.progress import ProgressCallback
 
     return ProgressCallback(lambda total: open_bar(label, total, "steps"))
 
@@ -384,7 +384,7 @@ def eval_(
     as an evaluation record (`sql "SELECT * FROM evals"`); on a task without success (one cell,
     measured by its return), the return and length."""
     from irpo_cli.output import output_target
-    from irpo_train.train import evaluate_policy, evaluate_policy_folder
+    from irpo_train.loop.train import evaluate_policy, evaluate_policy_folder
 
     if "/" in policy or Path(policy).is_dir():  # a policy folder outside the store
         if out is not None:
@@ -471,7 +471,7 @@ def _notify(message: str) -> None:
 
 
 class _Bars:
-    """Progress on stderr (:class:`irpo_train.progress.Reporter`): bars on a terminal, a line
+    """Progress on stderr (:class:`irpo_train.base.progress.Reporter`): bars on a terminal, a line
     every few seconds elsewhere."""
 
     def rollout(self, label: str, total: int, task=None):
@@ -555,8 +555,8 @@ def cycle(
 ) -> None:
     """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
     from irpo_data.base.errors import InvalidData
-    from irpo_train.cycle import CycleConfig, new_run, resume
-    from irpo_train.ray_cluster import WorkerLost
+    from irpo_train.envs.ray_cluster import WorkerLost
+    from irpo_train.loop.cycle import CycleConfig, new_run, resume
 
     s = _open(store)
     if resume_run is None:
@@ -617,8 +617,8 @@ def report(
     learning curves, evaluations, the commands that make it again)."""
     from irpo_cli.output import output_target
     from irpo_data.base.errors import InvalidData
-    from irpo_train.report import plot_report
-    from irpo_train.report import report as build
+    from irpo_train.report.report import plot_report
+    from irpo_train.report.report import report as build
 
     s = _open(store)
     kind, target = s.find(run)
@@ -626,7 +626,7 @@ def report(
         raise InvalidData(f"--plots draws a run's iterations; {run!r} is a {kind} (--html "
                           "draws its lineage)")
     if html:
-        from irpo_train.report_page import check_folder
+        from irpo_train.report.report_page import check_folder
 
         check_folder(s, html, overwrite)  # before any work
     if plots:
@@ -644,7 +644,7 @@ def report(
         for p in plot_report(s, target, records, plots, overwrite):
             notice(f"wrote {p}")
     if html:
-        from irpo_train.report_page import html_report
+        from irpo_train.report.report_page import html_report
 
         notice(f"wrote {html_report(s, run, html, overwrite)}")
 
@@ -653,10 +653,10 @@ def quickstart(store: StoreOpt = None) -> None:
     """The README's main job: a small IRPO cycle on Reach, then its report table, plots and
     HTML page (in the store's reports/RUN/)."""
     from irpo_data import init_store
-    from irpo_train.cycle import new_run, quickstart_config, resume
-    from irpo_train.report import report as build
-    from irpo_train.report_page import html_report
-    from irpo_train.task import Task
+    from irpo_train.loop.cycle import new_run, quickstart_config, resume
+    from irpo_train.report.report import report as build
+    from irpo_train.report.report_page import html_report
+    from irpo_train.task.task import Task
 
     s = init_store(store)
     config = quickstart_config()
@@ -676,7 +676,7 @@ def quickstart(store: StoreOpt = None) -> None:
 
 def _select_default(store, init: str, task: str | None) -> str:
     """``sample:32`` (twice the authors' 16), or every cell of a grid that has fewer."""
-    from irpo_train.task import Task
+    from irpo_train.task.task import Task
 
     grid = Task.of(task or store.policies.get(init).task).grid
     return "grid" if grid is not None and grid.size <= 32 else "sample:32"

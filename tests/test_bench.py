@@ -169,7 +169,8 @@ def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
     """The fixed arm draws D_0, trains and evaluates on the cells of ``--seed``, as the IRPO arm
     does: a ``sample:N`` evaluated with another seed would score other cells."""
     from irpo_data.base.errors import PolicyNotFound, VersionNotFound
-    from irpo_train import rollout, train
+    from irpo_train.loop import train
+    from irpo_train.rollouts import rollout
 
     monkeypatch.syspath_prepend(str(BENCH))
     import reproduce_reach as bench

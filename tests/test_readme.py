@@ -108,7 +108,7 @@ def test_the_whole_readme_runs_as_written_and_every_ppo_example_keeps_its_start(
     ran = run_readme(tmp_path, training=True)
     assert any(c.startswith("irpo-data cycle") for c in ran)
     import irpo_data
-    from irpo_train.train import evaluate_policy
+    from irpo_train.loop.train import evaluate_policy
 
     store = irpo_data.open_store(tmp_path / "work" / "irpo-store")
     trained = [r for r in store.policies.list() if r.card["algo"] == "kl_ppo"]

@@ -32,8 +32,8 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.policy_io import build_policy, check_device, check_net_arch, new_spec
-from irpo_train.spaces import check_sorted
+from irpo_train.policy.policy_io import build_policy, check_device, check_net_arch, new_spec
+from irpo_train.policy.spaces import check_sorted
 
 
 @dataclass
@@ -232,9 +232,9 @@ def train_bc(
 ) -> tuple[ActorCriticPolicy, BCResult]:
     """Fit an ``ActorCriticPolicy`` to state-action pairs by Eq. 6; return the best epoch's policy.
 
-    ``obs`` is ``(N, d)`` float32 in the project's flat layout (:mod:`irpo_train.spaces`; a Dict
-    ``observation_space`` is flattened the same way), ``actions`` is ``(N, a)`` in the action space
-    (rows outside it are clipped and counted). ``progress`` is called after every epoch.
+    ``obs`` is ``(N, d)`` float32 in the project's flat layout (:mod:`irpo_train.policy.spaces`; a
+    Dict ``observation_space`` is flattened the same way), ``actions`` is ``(N, a)`` in the action
+    space (rows outside it are clipped and counted). ``progress`` is called after every epoch.
     """
     config = config or BCConfig()
     started = time.perf_counter()

@@ -117,7 +117,7 @@ def _set_numpy_rng(values: dict[str, Any], keys: th.Tensor) -> None:
 
 def save(model, folder: Path, index: int, extras: dict[str, Resumable]) -> None:
     """Write the checkpoint of ``model`` (see the module docstring)."""
-    from irpo_train.vec_env import normalizer_state
+    from irpo_train.envs.vec_env import normalizer_state
 
     np_values, np_keys = _numpy_rng()
     tensors: dict[str, Any] = {
@@ -188,7 +188,7 @@ def restore(model, folder: Path, extras: dict[str, Resumable]) -> int:
 
 def _restore(model, values: dict[str, Any], tensors: dict[str, Any],
              extras: dict[str, Resumable]) -> int:
-    from irpo_train.vec_env import restore_normalizer
+    from irpo_train.envs.vec_env import restore_normalizer
 
     counters = ("num_timesteps", "n_updates", "episode_num", "warmup_steps_done", "index")
     if not all(isinstance(values.get(k), int) and not isinstance(values.get(k), bool)

@@ -39,8 +39,8 @@ from torch.distributions import Normal
 from torch.nn import functional as F
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.policy_io import check_device, policy_kwargs, policy_spec
-from irpo_train.spaces import check_sorted
+from irpo_train.policy.policy_io import check_device, policy_kwargs, policy_spec
+from irpo_train.policy.spaces import check_sorted
 
 KLSchedule = Literal["fixed", "annealed", "ema"]
 KLReduction = Literal["mean", "sum"]
@@ -242,7 +242,7 @@ class KLPPO(PPO):
         learn the state (every gradient of its weights is a product of near-zero weights), so
         the value warm-up fits one number and the explained variance stays 0.
     :param rollout_in_groups: collect each rollout where the envs step, one message per
-        process and rollout (:mod:`irpo_train.grouped_rollout`); False, or an env stack or
+        process and rollout (:mod:`irpo_train.policy.grouped_rollout`); False, or an env stack or
         policy that path does not cover: SB3's rollout, one round trip per env step.
     :param update_threads: torch's threads during each update, while the env processes wait
         for the next rollout (None: as many as the rest of the run uses).
@@ -301,7 +301,7 @@ class KLPPO(PPO):
         self.warmup_steps_done = 0
         self.kl_history: list[dict[str, Any]] = []
         self.after_update: Callable[[KLPPO], None] | None = None
-        """Called after every update (the checkpointer of :mod:`irpo_train.checkpoint`)."""
+        """Called after every update (the checkpointer of :mod:`irpo_train.algos.checkpoint`)."""
         self._run_end = 0
         super().__init__(policy, env, **ppo_kwargs)
         if init_policy is not None:
@@ -356,9 +356,9 @@ class KLPPO(PPO):
     def collect_rollouts(self, env: VecEnv, callback, rollout_buffer, n_rollout_steps: int
                          ) -> bool:
         """SB3's rollout, collected in groups where the envs step when ``rollout_in_groups``
-        (:func:`irpo_train.grouped_rollout.collect_grouped`)."""
+        (:func:`irpo_train.policy.grouped_rollout.collect_grouped`)."""
         if self.rollout_in_groups:
-            from irpo_train.grouped_rollout import collect_grouped
+            from irpo_train.policy.grouped_rollout import collect_grouped
 
             done = collect_grouped(self, env, callback, rollout_buffer, n_rollout_steps)
             if done is not None:
@@ -668,7 +668,7 @@ class KLPPOConfig:
     in a linear schedule); ``constant``: ``learning_rate`` throughout."""
     n_envs: int = 1
     """Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most 256 (each
-    holds its own simulator; ``irpo_train.kl_ppo.MAX_ENVS``)."""
+    holds its own simulator; ``irpo_train.algos.kl_ppo.MAX_ENVS``)."""
     env_processes: int = 1
     """Processes that step the ``n_envs`` environments (1: all in this process)."""
     normalize_reward: bool = False
@@ -696,9 +696,9 @@ class KLPPOConfig:
     failure_penalty: float | None = None
     """None: a training episode that ends without success (a crash) ends with its step reward.
     A negative number r: it is also charged r for every step left to the episode limit,
-    discounted by ``gamma`` (:class:`irpo_train.vec_env.FailurePenalty`), so that crashing early
-    never beats flying on; the authors' attitude env does this with r = −1, its worst step reward.
-    Evaluations and selection keep the task's reward."""
+    discounted by ``gamma`` (:class:`irpo_train.envs.vec_env.FailurePenalty`), so that crashing
+    early never beats flying on; the authors' attitude env does this with r = −1, its worst step
+    reward. Evaluations and selection keep the task's reward."""
     log_std_floor: float | None = None
     """None: π starts with the BC policy's σ (the paper). A number: PPO first raises π's log σ
     parameters so their median is at least this (:func:`raise_log_std`); π_ref keeps BC's σ."""
@@ -724,7 +724,7 @@ class KLPPOConfig:
     """``torch.set_num_threads`` for the run (two threads make SB3 10–15× slower on 2 cores)."""
     rollout_in_groups: bool = True
     """Collect each rollout where the envs step, with a NumPy copy of the policy, one message
-    per process and rollout (:mod:`irpo_train.grouped_rollout`). False: SB3's rollout, which
+    per process and rollout (:mod:`irpo_train.policy.grouped_rollout`). False: SB3's rollout, which
     waits for the main process at every env step."""
     update_threads: int | None = None
     """torch's threads in PPO's update, while the env processes wait for the next rollout
@@ -792,7 +792,7 @@ def make_kl_ppo(
     """A :class:`KLPPO` starting from ``init_policy`` (the BC policy), ready to ``learn()``.
 
     A ``gym.Env`` with dict observations is wrapped in ``FlattenObservation`` (the project's one
-    layout, :mod:`irpo_train.spaces`); a ``VecEnv`` must already give flat observations.
+    layout, :mod:`irpo_train.policy.spaces`); a ``VecEnv`` must already give flat observations.
     """
     config = config or KLPPOConfig()
     th.set_num_threads(config.num_threads)

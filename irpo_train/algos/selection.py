@@ -20,7 +20,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.task import Task
+from irpo_train.task.task import Task
 
 
 class BestCheckpoint(BaseCallback):
@@ -33,7 +33,7 @@ class BestCheckpoint(BaseCallback):
     :param goals: ``sample:N``, ``grid`` or ``keys:…`` of the task's grid.
     :param seed: seeds the goal sample and each episode.
     :param workers: processes that run the scoring episodes (1: this process; more: a
-        :class:`irpo_train.scoring.ScorePool`, the same scores).
+        :class:`irpo_train.rollouts.scoring.ScorePool`, the same scores).
     :param rank: ``return`` or ``success``; None: the task card's ``[ppo] select_by``.
     """
 
@@ -43,11 +43,11 @@ class BestCheckpoint(BaseCallback):
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         self.task, self.every, self.seed = Task.of(task), int(every), int(seed)
-        from irpo_train.task import check_rank
+        from irpo_train.task.task import check_rank
 
         self.rank = (self.task.selection_rank if rank is None
                      else check_rank(rank, "checkpoint selection's rank"))
-        from irpo_train.rollout import check_workers
+        from irpo_train.rollouts.rollout import check_workers
 
         check_workers(workers)
         self.goals, self.workers = goals, int(workers)
@@ -64,15 +64,16 @@ class BestCheckpoint(BaseCallback):
         """The kept checkpoint's ``(key, episode or None)`` of each goal, when it was scored in
         this process (not before a resume)."""
         self.start_metrics: dict[str, Any] | None = None
-        """The first candidate's :func:`irpo_train.metrics.summarise` when its actor is π_ref's
-        (the warm-up trains only V and σ): an evaluation of π^0 on ``keys`` with ``seed``."""
+        """The first candidate's :func:`irpo_train.rollouts.metrics.summarise` when its actor is
+        π_ref's (the warm-up trains only V and σ): an evaluation of π^0 on ``keys`` with
+        ``seed``."""
 
     def _runs(self) -> list:
         """The policy's deterministic ``(key, episode or None)`` of each selection goal."""
-        from irpo_train.rollout import PolicyActor, run_goals
+        from irpo_train.rollouts.rollout import PolicyActor, run_goals
 
         if self.workers > 1:
-            from irpo_train.scoring import ScorePool
+            from irpo_train.rollouts.scoring import ScorePool
 
             self._pool = self._pool or ScorePool(self.task, self.workers)
             runs = self._pool.run(self.model.policy, self.keys, self.seed)
@@ -84,7 +85,7 @@ class BestCheckpoint(BaseCallback):
         return runs
 
     def _score(self) -> None:
-        from irpo_train.metrics import summarise
+        from irpo_train.rollouts.metrics import summarise
 
         runs = self._runs()
         episodes = [ep for _, ep in runs]
@@ -160,9 +161,9 @@ class BestCheckpoint(BaseCallback):
         self._probe = None if probe is None else probe.numpy().astype(np.float32, copy=False)
 
     def best_rollout(self):
-        """The kept checkpoint's episodes as :func:`irpo_train.rollout.rollout` with
+        """The kept checkpoint's episodes as :func:`irpo_train.rollouts.rollout.rollout` with
         ``keep="all"`` gives them for ``keys`` and ``seed`` (None: not scored in this process)."""
-        from irpo_train.rollout import RolloutResult, RolloutStats
+        from irpo_train.rollouts.rollout import RolloutResult, RolloutStats
 
         if self.best_runs is None:
             return None
@@ -215,7 +216,7 @@ def ranked(summary: dict[str, Any]) -> tuple[float, float]:
 def probe_states(episodes) -> np.ndarray:
     """The flat observations the episodes visited (their final ones excluded), at most
     :data:`PROBE_STATES` of them, evenly spaced: the states σ, |μ| and the KL are measured on."""
-    from irpo_train.spaces import flatten_obs
+    from irpo_train.policy.spaces import flatten_obs
 
     rows = [flatten_obs(ep.obs) if isinstance(ep.obs, dict) else np.asarray(ep.obs)
             for ep in episodes]
@@ -235,7 +236,7 @@ def policy_statistics(model, states: np.ndarray) -> dict[str, Any]:
         kl_coef           λ in effect now
         entropy           mean entropy of π(·|s) (nats, summed over dimensions)
     """
-    from irpo_train.kl_ppo import gaussian_kl
+    from irpo_train.algos.kl_ppo import gaussian_kl
 
     if not len(states):
         return {k: None for k in ("sigma_median", "mu_abs_mean", "kl_to_ref",
@@ -256,7 +257,7 @@ def policy_statistics(model, states: np.ndarray) -> dict[str, Any]:
 
 def _actor_is_reference(model) -> bool:
     """Whether π's deterministic actions are π_ref's: every weight but V(s)'s and log σ equal."""
-    from irpo_train.kl_ppo import is_value_param
+    from irpo_train.algos.kl_ppo import is_value_param
 
     ref = model.ref_policy.state_dict()
     return all(th.equal(v, ref[k]) for k, v in model.policy.state_dict().items()

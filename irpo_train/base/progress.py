@@ -21,15 +21,16 @@ class Reporter:
     passes one that draws bars on stderr (a line every few seconds off a terminal)."""
 
     def rollout(self, label: str, total: int, task=None):
-        """A context manager yielding a callback for :class:`~irpo_train.rollout.RolloutStats`
-        (or None), over ``total`` goals (the episodes of one goal where ``task``, an
-        :class:`irpo_train.task.Task`, has one cell; successes counted where it defines them)."""
+        """A context manager yielding a callback for
+        :class:`~irpo_train.rollouts.rollout.RolloutStats` (or None), over ``total`` goals (the
+        episodes of one goal where ``task``, an :class:`irpo_train.task.task.Task`, has one cell;
+        successes counted where it defines them)."""
         return contextlib.nullcontext(None)
 
     def play(self, label: str, total: int):
         """A context manager yielding a callback for the
-        :class:`~irpo_train.rollout.RolloutStats` of play recordings (or None), over ``total``
-        flights."""
+        :class:`~irpo_train.rollouts.rollout.RolloutStats` of play recordings (or None), over
+        ``total`` flights."""
         return contextlib.nullcontext(None)
 
     def epochs(self, label: str, total: int):

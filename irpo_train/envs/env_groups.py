@@ -1,5 +1,5 @@
-"""What env groups share wherever they step (worker processes, :mod:`irpo_train.vec_env`; Ray
-actors, :mod:`irpo_train.ray_envs`): the layout of envs in groups, the groups' observations and
+"""What env groups share wherever they step (worker processes, :mod:`irpo_train.envs.vec_env`; Ray
+actors, :mod:`irpo_train.envs.ray_envs`): the layout of envs in groups, the groups' observations and
 noise put together, and SB3's env queries asked of every group."""
 
 from __future__ import annotations

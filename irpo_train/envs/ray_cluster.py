@@ -26,6 +26,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
+import irpo_data
 from irpo_data.base.errors import InvalidData, IrpoError
 
 ADDRESS_VARIABLE = "RAY_ADDRESS"
@@ -82,10 +83,8 @@ def _probe(host: str, port: int, address: str) -> None:
 def project_runtime_env() -> dict[str, Any]:
     """The runtime environment a joined cluster's workers get: the project's packages of this
     checkout as ``py_modules`` (bytecode caches left out), one torch thread per worker."""
-    import irpo_data
-    import irpo_train
-
-    folders = [str(Path(m.__file__).parent) for m in (irpo_data, irpo_train)]
+    folders = [str(Path(irpo_data.__file__).parent),
+               str(Path(__file__).parents[1])]  # irpo_train, the package of this module's room
     return {"py_modules": folders, "excludes": ["__pycache__", "*.pyc"],
             "env_vars": {"OMP_NUM_THREADS": "1"}}
 

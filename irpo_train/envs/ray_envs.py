@@ -1,15 +1,15 @@
 """KL-PPO's env groups as Ray actors: N envs in A actors, one actor per group, one call per
 rollout (``--executor ray`` of ``train ppo`` and ``cycle``).
 
-:class:`RayGroupVecEnv` is :class:`irpo_train.vec_env.ProcessGroupVecEnv` with every group in an
-actor instead of a worker process (the calling process steps none: on a cluster it may be a
+:class:`RayGroupVecEnv` is :class:`irpo_train.envs.vec_env.ProcessGroupVecEnv` with every group in
+an actor instead of a worker process (the calling process steps none: on a cluster it may be a
 laptop). The groups are the same contiguous ranges of envs, env i is seeded ``seed + i`` by SB3
 whichever actor holds it, and each rollout is one call per actor that runs the group's whole
-rollout with the NumPy policy (:func:`irpo_train.grouped_rollout.collect_group`), so a run gives
-the same numbers as with local process groups, for any number of actors.
+rollout with the NumPy policy (:func:`irpo_train.policy.grouped_rollout.collect_group`), so a run
+gives the same numbers as with local process groups, for any number of actors.
 
 An actor is never restarted: a lost one (its node gone, its process killed) ends the run with
-:class:`irpo_train.ray_cluster.WorkerLost`, and the run resumes from its last checkpoint.
+:class:`irpo_train.envs.ray_cluster.WorkerLost`, and the run resumes from its last checkpoint.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
-from irpo_train.env_groups import GroupedEnvs, concat_obs, env_groups, group_noise
-from irpo_train.grouped_rollout import GroupRollout, collect_group
-from irpo_train.ray_cluster import WorkerLost, check_cpus, connect, get
+from irpo_train.envs.env_groups import GroupedEnvs, concat_obs, env_groups, group_noise
+from irpo_train.envs.ray_cluster import WorkerLost, check_cpus, connect, get
+from irpo_train.policy.grouped_rollout import GroupRollout, collect_group
 
 _NAMES = itertools.count()
 
@@ -90,7 +90,7 @@ def _writable(part: GroupRollout) -> GroupRollout:
 
 class RayGroupVecEnv(GroupedEnvs, VecEnv):
     """N envs in A Ray actors, ``N // A`` (or one more) per actor, the groups of
-    :class:`irpo_train.vec_env.ProcessGroupVecEnv`. Each actor takes one CPU; the actors are
+    :class:`irpo_train.envs.vec_env.ProcessGroupVecEnv`. Each actor takes one CPU; the actors are
     spread over the cluster's nodes where they fit (Ray's ``SPREAD``)."""
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], actors: int) -> None:
@@ -144,8 +144,8 @@ class RayGroupVecEnv(GroupedEnvs, VecEnv):
 
     def rollout(self, policy, last_obs: np.ndarray, noise: np.ndarray, n_steps: int) -> list:
         """Every group's ``n_steps`` steps, one call to each actor, the policy sent once
-        (:func:`irpo_train.grouped_rollout.collect_group`; gSDE ``noise`` is per env, else per
-        step and env)."""
+        (:func:`irpo_train.policy.grouped_rollout.collect_group`; gSDE ``noise`` is per env, else
+        per step and env)."""
         shared = self.ray.put(policy)
         refs = [a.rollout.remote(shared, last_obs[g.start:g.stop],
                                  group_noise(noise, g, policy.sde), n_steps)

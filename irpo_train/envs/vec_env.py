@@ -28,10 +28,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, 
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.env_groups import GroupedEnvs, concat_obs, env_groups, group_noise
-from irpo_train.grouped_rollout import collect_group
-from irpo_train.kl_ppo import MAX_ENVS
-from irpo_train.task import Task
+from irpo_train.algos.kl_ppo import MAX_ENVS
+from irpo_train.envs.env_groups import GroupedEnvs, concat_obs, env_groups, group_noise
+from irpo_train.policy.grouped_rollout import collect_group
+from irpo_train.task.task import Task
 
 
 class GoalSet(gym.Wrapper):
@@ -103,7 +103,7 @@ def task_env(task: Task | str, goals: np.ndarray | None = None,
     draw their goal from them (:class:`GoalSet`); ``max_episode_steps`` replaces the task's
     episode limit (None: keep it); ``failure_penalty = (r, γ)`` charges an episode that ends
     without success for its steps left (:class:`FailurePenalty`; None: no charge)."""
-    from irpo_train.spaces import check_sorted
+    from irpo_train.policy.spaces import check_sorted
     task = Task.of(task)
     env = task.make_env() if max_episode_steps is None else \
         task.make_env(max_episode_steps=int(max_episode_steps))
@@ -128,7 +128,7 @@ def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
                       max_episode_steps: int | None = None,
                       failure_penalty: float | None = None, executor: str = "local") -> VecEnv:
     """``n_envs`` envs of ``task`` over ``processes`` processes (``executor="ray"``: as many Ray
-    actors, :class:`irpo_train.ray_envs.RayGroupVecEnv`), rewards optionally normalised,
+    actors, :class:`irpo_train.envs.ray_envs.RayGroupVecEnv`), rewards optionally normalised,
     goals optionally drawn from ``goals`` (:class:`GoalSet`), episodes truncated at
     ``max_episode_steps`` (None: the task's own limit), an episode that ends without success
     charged ``failure_penalty`` per step left, discounted by ``gamma`` (:class:`FailurePenalty`;
@@ -142,7 +142,7 @@ def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
     fns = [functools.partial(task_env, task, goals, max_episode_steps, penalty)
            for _ in range(n_envs)]
     if executor == "ray":
-        from irpo_train.ray_envs import RayGroupVecEnv
+        from irpo_train.envs.ray_envs import RayGroupVecEnv
 
         venv: VecEnv = RayGroupVecEnv(fns, processes)
     elif executor == "local":
@@ -307,7 +307,7 @@ class ProcessGroupVecEnv(GroupedEnvs, VecEnv):
 
     def rollout(self, policy, last_obs: np.ndarray, noise: np.ndarray, n_steps: int) -> list:
         """Every group's ``n_steps`` steps, each where its envs are, the local group's here
-        while the workers step theirs (:func:`irpo_train.grouped_rollout.collect_group`; gSDE
+        while the workers step theirs (:func:`irpo_train.policy.grouped_rollout.collect_group`; gSDE
         ``noise`` is per env, else per step and env)."""
         for remote, group in zip(self.remotes, self.groups[1:], strict=True):
             remote.send(("rollout", (policy, last_obs[group.start:group.stop],

@@ -27,8 +27,8 @@ import numpy as np
 from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
 from irpo_data.core.refs import check_run_id, next_run_id, run_ids
-from irpo_train.progress import Reporter
-from irpo_train.task import Task, keys_goals
+from irpo_train.base.progress import Reporter
+from irpo_train.task.task import Task, keys_goals
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
@@ -147,7 +147,7 @@ class CycleConfig:
     def ppo_env_steps(self, k: int, task: Task) -> tuple[int, int]:
         """Iteration ``k``'s PPO in env steps: (value warm-up, all of ``learn()``), as its
         progress counts them (a ``separate`` warm-up comes on top of the PPO steps)."""
-        from irpo_train.kl_ppo import learn_timesteps, warmup_timesteps
+        from irpo_train.algos.kl_ppo import learn_timesteps, warmup_timesteps
 
         ppo = self.ppo_config(k, task)
         rollout = ppo.n_steps * ppo.n_envs
@@ -174,7 +174,7 @@ class CycleConfig:
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
-        from irpo_train.train import check_select_by
+        from irpo_train.loop.train import check_select_by
 
         check_select_by(self.select_by, self.select_every)
         if self.rollout_steps is not None and self.rollout_steps < 1:
@@ -186,8 +186,8 @@ class CycleConfig:
             raise InvalidData(f"--rollout-goals takes cycle, uncovered, uncovered:N, worst:N "
                               f"(N >= 1) or goals, not {self.rollout_goals!r}")
         from irpo_data.task.indicators import indicator_sql
-        from irpo_train.kl_ppo import check_log_std_floor
-        from irpo_train.rollout import EXECUTORS
+        from irpo_train.algos.kl_ppo import check_log_std_floor
+        from irpo_train.rollouts.rollout import EXECUTORS
 
         check_log_std_floor(self.log_std_floor)
         task = Task.of(self.task)
@@ -409,7 +409,7 @@ class _Runner:
     # -- the steps: each returns what the run file records ----------------------------------
 
     def demos(self) -> dict[str, Any]:
-        from irpo_train.rollout import ActorSpec, record
+        from irpo_train.rollouts.rollout import ActorSpec, record
 
         name = self.name(0, "demos")
         found = self.existing_version(name)
@@ -427,7 +427,7 @@ class _Runner:
                 "succeeded": stats.succeeded}
 
     def bc(self, k: int, dataset: str) -> dict[str, Any]:
-        from irpo_train.train import train_bc_on
+        from irpo_train.loop.train import train_bc_on
 
         name = self.name(k, "bc")
         found = self.existing_policy(name)
@@ -438,7 +438,7 @@ class _Runner:
         return {"output": found, "name": name, "dataset": dataset}
 
     def ppo(self, k: int, init: str) -> dict[str, Any]:
-        from irpo_train.train import train_ppo_from
+        from irpo_train.loop.train import train_ppo_from
 
         name = self.name(k, "ppo")
         found = self.existing_policy(name)
@@ -469,7 +469,7 @@ class _Runner:
         return self.task.pinned_goals(c.goals, c.seed)
 
     def evaluate(self, policy: str, step: str) -> dict[str, Any]:
-        from irpo_train.train import evaluate_policy
+        from irpo_train.loop.train import evaluate_policy
 
         c = self.config
         with self.progress.rollout("eval", self.goal_count(), self.task) as bar:
@@ -514,7 +514,7 @@ class _Runner:
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass
         over the goals."""
-        from irpo_train.rollout import ActorSpec, record_evaluated
+        from irpo_train.rollouts.rollout import ActorSpec, record_evaluated
 
         name = self.name(k, "rollout")
         found = self.existing_version(name)

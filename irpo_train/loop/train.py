@@ -16,13 +16,13 @@ import numpy as np
 
 from irpo_data.base.errors import InvalidData, PolicyNotFound
 from irpo_data.core.policies import PolicyRecord
-from irpo_train.progress import Reporter
-from irpo_train.task import Task
+from irpo_train.base.progress import Reporter
+from irpo_train.task.task import Task
 
 
 def bc_config(task: Task | str, **overrides: Any):
     """BC's settings on ``task``: the card's ``[bc]`` table (Table 7's values; ``use_sde`` there
-    too), or on a card without one :data:`irpo_train.bc.UNTUNED_DEFAULTS`, with ``overrides``
+    too), or on a card without one :data:`irpo_train.algos.bc.UNTUNED_DEFAULTS`, with ``overrides``
     (None values ignored) over either (:meth:`Task.bc_config`)."""
     task = Task.of(task)
     given = {k: v for k, v in overrides.items() if v is not None}
@@ -33,7 +33,7 @@ def _bc_defaults(task: Task) -> dict[str, Any]:
     """What the card's own ``[bc]`` reading leaves out: the untuned defaults where the card has
     no ``[bc]`` table (gSDE still where its ``[ppo]`` asks for it), and ``[bc] use_sde``, which
     :meth:`Task.bc_config` reads from ``[ppo]`` only."""
-    from irpo_train.bc import UNTUNED_DEFAULTS
+    from irpo_train.algos.bc import UNTUNED_DEFAULTS
 
     table = task.raw.get("bc")
     if table is None:
@@ -113,7 +113,7 @@ def _check_trainable_version(version, what: str) -> None:
     """Refuse a version BC cannot train on, by its columns and, where it came from Minari, by
     the spaces it was imported with (a MultiDiscrete is stored as integers, as a Box of them)."""
     from irpo_data.interop.minari import minari_source
-    from irpo_train.spaces import check_trainable, check_trainable_columns
+    from irpo_train.policy.spaces import check_trainable, check_trainable_columns
 
     check_trainable_columns(version.spec, what)
     found = minari_source(version)
@@ -125,9 +125,9 @@ def _check_trainable_version(version, what: str) -> None:
 
 
 def _train_bc(store, version, task: Task, config, name: str | None, progress) -> PolicyRecord:
-    from irpo_train.bc import train_bc
-    from irpo_train.policy_io import save_policy
-    from irpo_train.spaces import flatten_obs
+    from irpo_train.algos.bc import train_bc
+    from irpo_train.policy.policy_io import save_policy
+    from irpo_train.policy.spaces import flatten_obs
 
     obs_space, act_space, _ = task.spaces()
     arrays = version.to_numpy(["obs", "action"])
@@ -154,7 +154,7 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
 
 def check_select_by(select_by: str | None, select_every: int) -> None:
     """Refuse a selection rank that is not one, or one given with selection off."""
-    from irpo_train.task import check_rank
+    from irpo_train.task.task import check_rank
 
     if select_by is None:
         return
@@ -169,8 +169,8 @@ def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_eve
                        select_by: str | None = None):
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings); ``select_by``
     None: the task card's rank."""
-    from irpo_train.checkpoint import config_key
-    from irpo_train.kl_ppo import SETTINGS_BEFORE
+    from irpo_train.algos.checkpoint import config_key
+    from irpo_train.algos.kl_ppo import SETTINGS_BEFORE
 
     task = Task.of(task)
     settings = {k: v for k, v in dataclasses.asdict(config).items()
@@ -214,7 +214,7 @@ def train_ppo_from(
     ``train_goals`` (``sample:N``, ``grid``, ``keys:…``): training episodes draw their goals
     from those cells' centres; None: from the env's own goal distribution.
     ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
-    ``select_goals`` (:class:`irpo_train.selection.BestCheckpoint`), ranked by ``select_by``
+    ``select_goals`` (:class:`irpo_train.algos.selection.BestCheckpoint`), ranked by ``select_by``
     (``return`` or ``success``; None: the task card's ``[ppo] select_by``), its episodes seeded
     by ``select_seed`` (None: the run's seed) and run in ``select_workers`` processes; 0 keeps
     the last. ``on_selection`` is handed the selection at the end (its ``start_metrics``, an
@@ -226,12 +226,12 @@ def train_ppo_from(
     committed. ``log`` (``csv``, ``json``, ``tensorboard``, or several, comma-separated): SB3's
     training log, written into the policy's folder (``progress.csv``, …). ``executor``:
     where the env groups step, ``local`` processes or ``ray`` actors (the same numbers;
-    :mod:`irpo_train.ray_envs`)."""
-    from irpo_train.checkpoint import Checkpointer
-    from irpo_train.kl_ppo import make_kl_ppo
-    from irpo_train.policy_io import load_policy, save_policy
-    from irpo_train.spaces import check_trainable
-    from irpo_train.vec_env import make_training_env, normalizer_state
+    :mod:`irpo_train.envs.ray_envs`)."""
+    from irpo_train.algos.checkpoint import Checkpointer
+    from irpo_train.algos.kl_ppo import make_kl_ppo
+    from irpo_train.envs.vec_env import make_training_env, normalizer_state
+    from irpo_train.policy.policy_io import load_policy, save_policy
+    from irpo_train.policy.spaces import check_trainable
 
     notify = notify or (lambda message: None)
     record = store.policies.get(init)
@@ -247,7 +247,7 @@ def train_ppo_from(
     init_policy = load_policy(record.folder, device=config.device)
     selector = None
     if select_every:
-        from irpo_train.selection import BestCheckpoint
+        from irpo_train.algos.selection import BestCheckpoint
 
         seed = (config.seed or 0) if select_seed is None else select_seed
         selector = BestCheckpoint(task, select_every, select_goals, seed=seed,
@@ -327,7 +327,7 @@ def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
     """The card's preset with ``overrides``; gSDE or not as π^0 was trained unless ``use_sde``
     is given (PPO fine-tunes π^0's own weights, so the two must agree: a BC policy without gSDE,
     the default on a card without ``[bc]``, gets PPO without it)."""
-    from irpo_train.policy_io import read_policy_record
+    from irpo_train.policy.policy_io import read_policy_record
 
     if overrides.get("use_sde") is not None:
         return task.ppo_config(preset, **overrides)  # a mismatch is refused, saying why
@@ -343,12 +343,12 @@ def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
 
 def check_executor(executor: str) -> None:
     """Refuse an executor that is neither ``local`` nor ``ray``, and ``ray`` without Ray."""
-    from irpo_train.rollout import EXECUTORS
+    from irpo_train.rollouts.rollout import EXECUTORS
 
     if executor not in EXECUTORS:
         raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")
     if executor == "ray":
-        from irpo_train.ray_cluster import import_ray
+        from irpo_train.envs.ray_cluster import import_ray
 
         import_ray()
 
@@ -457,7 +457,7 @@ EVAL_GOALS = 256
 def default_eval_goals(task: Task | str) -> str:
     """What ``eval`` runs when told no goals: every cell of a grid of at most
     :data:`EVAL_GOALS` cells, a seeded ``sample:256`` of a larger one, and on a task of one
-    cell :data:`~irpo_train.task.SINGLE_GOAL_EPISODES` episodes of its goal."""
+    cell :data:`~irpo_train.task.task.SINGLE_GOAL_EPISODES` episodes of its goal."""
     task = Task.of(task)
     if task.grid is None or task.grid.size <= EVAL_GOALS:
         return task.default_goals
@@ -475,10 +475,10 @@ def _default_eval_goals(task: Task, reporter: Reporter | None) -> str:
 def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed: int,
                            workers: int, reporter: Reporter | None,
                            progress: Callable | None = None, store=None) -> dict[str, Any]:
-    """:func:`irpo_train.metrics.summarise` of the policy in ``folder`` on ``goals``, one
+    """:func:`irpo_train.rollouts.metrics.summarise` of the policy in ``folder`` on ``goals``, one
     deterministic episode per goal (the one body of both evaluations above)."""
-    from irpo_train.metrics import summarise
-    from irpo_train.rollout import ActorSpec, check_workers, rollout
+    from irpo_train.rollouts.metrics import summarise
+    from irpo_train.rollouts.rollout import ActorSpec, check_workers, rollout
 
     keys = task.goal_keys(goals, seed, store)
     check_workers(workers)
@@ -491,9 +491,9 @@ def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed:
 def record_demos(store, task: Task | str, demonstrator: str = "pid", goals: str | None = None, *,
                  reporter: Reporter | None = None, **options: Any):
     """Run the task's imperfect demonstrator over ``goals`` -> a new version (D_E), or None when
-    no episode is kept. ``options``: :func:`irpo_train.rollout.record_evaluated`'s (seed, keep,
-    workers, name, executor). Returns ``(version or None, stats)``."""
-    from irpo_train.rollout import ActorSpec, record
+    no episode is kept. ``options``: :func:`irpo_train.rollouts.rollout.record_evaluated`'s (seed,
+    keep, workers, name, executor). Returns ``(version or None, stats)``."""
+    from irpo_train.rollouts.rollout import ActorSpec, record
 
     task = Task.of(task).check_code(demonstrator=demonstrator)
     goals = goals or task.default_goals
@@ -509,7 +509,7 @@ def record_rollout(store, policy: str, task: Task | str | None = None, goals: st
                    reporter: Reporter | None = None, **options: Any):
     """Roll out a stored policy over ``goals`` -> a new version (D'_k) with lineage to the
     policy. Returns ``(version or None, stats)``."""
-    from irpo_train.rollout import ActorSpec, record
+    from irpo_train.rollouts.rollout import ActorSpec, record
 
     rec = store.policies.get(policy)
     task = Task.of_record(task, rec.task, f"policy {rec.name} was trained for").check_code()
@@ -524,11 +524,11 @@ def record_rollout(store, policy: str, task: Task | str | None = None, goals: st
 def record_play(store, task: Task | str, episodes: int, seconds: float, *,
                 reporter: Reporter | None = None, **options: Any):
     """Free flights of the task's play actor -> a new version, for ``relabel``. ``options``:
-    :func:`irpo_train.rollout.record_play`'s (seed, workers, name). Returns ``(version or None,
-    stats)``."""
+    :func:`irpo_train.rollouts.rollout.record_play`'s (seed, workers, name). Returns ``(version or
+    None, stats)``."""
     import contextlib
 
-    from irpo_train.rollout import record_play as record
+    from irpo_train.rollouts.rollout import record_play as record
 
     task = Task.of(task).check_code(play=True)
     bars = contextlib.nullcontext(None) if reporter is None else reporter.play("play", episodes)
@@ -538,7 +538,7 @@ def record_play(store, task: Task | str, episodes: int, seconds: float, *,
 
 def _check_before_work(store, options: dict[str, Any]) -> None:
     """A recording's name and worker count, refused before its progress bar and its episodes."""
-    from irpo_train.rollout import check_workers
+    from irpo_train.rollouts.rollout import check_workers
 
     store.check_writable()
     store.check_new_name(options.get("name"))

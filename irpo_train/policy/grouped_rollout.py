@@ -106,7 +106,7 @@ class NumpyPolicy:
         """The policy's NumPy copy, or None when it has parts this form does not cover (a
         features extractor other than flattening or the project's observation normaliser,
         separate extractors, a squashed or non-Gaussian action distribution)."""
-        from irpo_train.policy_io import ObsNormalizer
+        from irpo_train.policy.policy_io import ObsNormalizer
 
         dist = policy.action_dist
         extractor = policy.features_extractor
@@ -251,7 +251,7 @@ def grouped_env(env: VecEnv) -> tuple[VecEnv, VecNormalize | None] | None:
     normalises rewards only. None for any other stack (SB3's own rollout then runs).
 
     A process group is any VecEnv with a ``rollout(policy, last_obs, noise, n_steps)`` method
-    (:class:`irpo_train.vec_env.ProcessGroupVecEnv`), which this module does not import."""
+    (:class:`irpo_train.envs.vec_env.ProcessGroupVecEnv`), which this module does not import."""
     norm = env if isinstance(env, VecNormalize) else None
     base = env.venv if norm is not None else env
     if norm is not None and norm.norm_obs:

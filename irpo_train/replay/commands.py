@@ -11,8 +11,8 @@ from __future__ import annotations
 from typing import Any
 
 from irpo_data.ops.lineage import log
-from irpo_train.cycle import CycleConfig
-from irpo_train.shell import command
+from irpo_train.base.shell import command
+from irpo_train.loop.cycle import CycleConfig
 
 CYCLE_FLAGS = (
     ("task", "--task"), ("iterations", "--iterations"), ("start", "--from"), ("f", "--f"),
@@ -106,8 +106,8 @@ def _name(entry: dict[str, Any]) -> str | None:
 
 def node_command(store, entry: dict[str, Any]) -> list[str]:
     """The command that made one lineage node: its op's entry in
-    :data:`irpo_train.registry.OPS`, from the node's recorded parameters."""
-    from irpo_train.registry import OPS, no_command
+    :data:`irpo_train.replay.registry.OPS`, from the node's recorded parameters."""
+    from irpo_train.replay.registry import OPS, no_command
 
     op = OPS.get(entry.get("op") or "")
     if op is None or op.kind != entry.get("kind"):

@@ -1,9 +1,9 @@
-"""The replay of a lineage's nodes into a scratch store (:mod:`irpo_train.recorded` reads the
-records, :mod:`irpo_train.reproduce` walks them and compares the ids).
+"""The replay of a lineage's nodes into a scratch store (:mod:`irpo_train.replay.recorded` reads the
+records, :mod:`irpo_train.replay.reproduce` walks them and compares the ids).
 
-Each node is made again by its op's entry in :data:`irpo_train.registry.OPS`, with the recorded
-parameters, on the rebuilt inputs; :class:`Rebuilder` holds what the entries share: the scratch
-store, the ids rebuilt so far, the names to give, the progress bars.
+Each node is made again by its op's entry in :data:`irpo_train.replay.registry.OPS`, with the
+recorded parameters, on the rebuilt inputs; :class:`Rebuilder` holds what the entries share: the
+scratch store, the ids rebuilt so far, the names to give, the progress bars.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from typing import Any
 from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData, NameExists
 from irpo_data.core.manifest import is_id
-from irpo_train.progress import Reporter
-from irpo_train.recorded import Recorded, goal_set_ref
-from irpo_train.task import Task
+from irpo_train.base.progress import Reporter
+from irpo_train.replay.recorded import Recorded, goal_set_ref
+from irpo_train.task.task import Task
 
 
 class Rebuilder:
@@ -33,7 +33,7 @@ class Rebuilder:
     def rebuild(self, rec: Recorded) -> str | None:
         """Rebuild ``rec`` (its inputs rebuilt before) by its op's entry; its rebuilt id, or
         None."""
-        from irpo_train.registry import op_of
+        from irpo_train.replay.registry import op_of
 
         self.rebuilt[rec.id] = None
         op = op_of(rec)
@@ -54,7 +54,7 @@ class Rebuilder:
 
     def evaluation(self, record: dict[str, Any]) -> dict[str, Any]:
         """The evaluation ``record`` (of a run) done again on the rebuilt policy."""
-        from irpo_train.train import evaluate_policy
+        from irpo_train.loop.train import evaluate_policy
 
         policy = self.rebuilt[record["policy"]]
         task = Task.of(record["task"])

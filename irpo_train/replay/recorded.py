@@ -2,9 +2,9 @@
 
 A node is read as it lies in the store (``versions/<id>/manifest.json``, ``policies/<id>/
 card.json``), whether or not its content still hashes to its id: an edited record is rebuilt
-from what it now says (:mod:`irpo_train.rebuild`), and its rebuilt id then shows the edit.
+from what it now says (:mod:`irpo_train.replay.rebuild`), and its rebuilt id then shows the edit.
 :func:`lineage` orders the nodes parents first;
-:func:`irpo_train.registry.check_rebuildable` refuses, before any work, a node that cannot be
+:func:`irpo_train.replay.registry.check_rebuildable` refuses, before any work, a node that cannot be
 rebuilt; :func:`first_difference` names the first field where a
 rebuilt record differs, the node's inputs looked at first.
 """

@@ -8,7 +8,7 @@ Each op is one entry of :data:`OPS`:
   not name kept in ``extra``, and ``params.record()`` gives the same dict back;
 - ``inputs(rec)``: the recorded ids it was made from, in the order ``run`` takes them;
 - ``run(replay, rec, params, inputs)``: the op again, on the rebuilt inputs, with the recorded
-  parameters (:class:`irpo_train.rebuild.Rebuilder` is the replay);
+  parameters (:class:`irpo_train.replay.rebuild.Rebuilder` is the replay);
 - ``command(store, entry, name, task)``: the ``irpo-data`` command that made it;
 - ``summary``: the parameters that ``log`` shows on one line.
 
@@ -25,10 +25,10 @@ from typing import TYPE_CHECKING, Any, ClassVar
 from irpo_data.base.errors import InvalidData
 
 if TYPE_CHECKING:
-    from irpo_train.recorded import Recorded
+    from irpo_train.replay.recorded import Recorded
 
 Rebuilder = Any
-"""The replay an op's ``run`` is handed (:class:`irpo_train.rebuild.Rebuilder`: the scratch
+"""The replay an op's ``run`` is handed (:class:`irpo_train.replay.rebuild.Rebuilder`: the scratch
 store, the ids rebuilt so far, the names to give, the progress bars)."""
 
 
@@ -199,7 +199,7 @@ class Import(Op):
                                     allow_nan=True).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         if p.format not in ("d4rl", "minari", "parquet"):
@@ -227,8 +227,8 @@ class Rollout(Op):
         return 1 if rec.params.get("actor") == "policy" else 0
 
     def run(self, replay, rec, p, inputs):
-        from irpo_train.rollout import ActorSpec, record
-        from irpo_train.task import Task
+        from irpo_train.rollouts.rollout import ActorSpec, record
+        from irpo_train.task.task import Task
 
         if p.actor == "demonstrator":
             ref = str(p.actor_ref).partition(":")[2]
@@ -249,7 +249,7 @@ class Rollout(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         if p.actor not in ("demonstrator", "policy"):
@@ -278,7 +278,7 @@ class Play(Op):
         seed: int = 0
 
     def run(self, replay, rec, p, inputs):
-        from irpo_train.rollout import record_play
+        from irpo_train.rollouts.rollout import record_play
 
         version, _ = record_play(replay.scratch, rec.record["task"], p.episodes, p.seconds,
                                  seed=p.seed, workers=replay.workers,
@@ -286,7 +286,7 @@ class Play(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("rollout", "--actor", "play", "--task", task, "--episodes", p.episodes,
@@ -310,7 +310,7 @@ class Relabel(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("relabel", p.get("play"), "--task", task, "--name", name)]
@@ -339,7 +339,7 @@ class Boost(Op):
         return boost(replay.scratch, base, new, f=p.f, key=p.key, name=replay.free_name(rec)).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("boost", p.get("base"), p.get("new"), "--f", p.f, "--key", p.key,
@@ -368,7 +368,7 @@ class Filter(Op):
                               limit=p.limit, name=replay.free_name(rec)).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(entry.get("params") or {})
         return [command("filter", p.get("source"), "--where", p.get("where"),
@@ -412,8 +412,8 @@ class BC(PolicyOp):
         dataset: str = _opt()
 
     def run(self, replay, rec, p, inputs):
-        from irpo_train.bc import SETTINGS_BEFORE
-        from irpo_train.train import train_bc_on
+        from irpo_train.algos.bc import SETTINGS_BEFORE
+        from irpo_train.loop.train import train_bc_on
 
         hyper = {**SETTINGS_BEFORE, **p.hyperparameters}  # absent: what the run did
         return train_bc_on(replay.scratch, inputs[0], p.task, name=replay.free_name(rec),
@@ -422,7 +422,7 @@ class BC(PolicyOp):
                            **hyper).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(store.policies.get(entry["id"]).card)
         hp = p.hyperparameters
@@ -451,7 +451,7 @@ class KLPPO(PolicyOp):
             return selection.get("rank") if selection.get("every") else None
 
     def check(self, rec, hints):
-        from irpo_train.recorded import select_goals
+        from irpo_train.replay.recorded import select_goals
 
         if select_goals(rec, hints) is False:
             raise InvalidData(f"policy {rec.label}: its card does not record the goals that "
@@ -459,9 +459,9 @@ class KLPPO(PolicyOp):
                               "reproduce the run that trained it instead")
 
     def run(self, replay, rec, p, inputs):
-        from irpo_train.kl_ppo import SETTINGS_BEFORE
-        from irpo_train.recorded import select_goals
-        from irpo_train.train import train_ppo_from
+        from irpo_train.algos.kl_ppo import SETTINGS_BEFORE
+        from irpo_train.loop.train import train_ppo_from
+        from irpo_train.replay.recorded import select_goals
 
         hyper = dict(p.hyperparameters)
         for setting, before in SETTINGS_BEFORE.items():  # absent: the card predates it, and
@@ -480,7 +480,7 @@ class KLPPO(PolicyOp):
                               log=log_of(rec.record), **hyper).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.shell import command
+        from irpo_train.base.shell import command
 
         p = self.Params.of(store.policies.get(entry["id"]).card)
         hp, selection = p.hyperparameters, p.selection or {}

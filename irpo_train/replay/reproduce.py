@@ -12,8 +12,8 @@ content (with the checksums of their files). So a history can be replayed::
 Imports read their recorded source files again (refused, before anything is rebuilt, when one is
 missing or changed: :mod:`irpo_data.interop.sources`); demonstrator and policy rollouts, play,
 BC, KL-PPO, boosts, relabels and filters run again with the recorded settings
-(each by its op's entry in :mod:`irpo_train.registry`, on the records that
-:mod:`irpo_train.recorded` reads). A node whose
+(each by its op's entry in :mod:`irpo_train.replay.registry`, on the records that
+:mod:`irpo_train.replay.recorded` reads). A node whose
 rebuilt id differs names the first field of its record that differs; every node below it then
 differs too, since its inputs do. A run's evaluations are replayed and compared the same way.
 The store that holds the history is only read.
@@ -30,16 +30,16 @@ from pathlib import Path
 from typing import Any
 
 from irpo_data.base.errors import InvalidData, IrpoError
-from irpo_train.progress import Reporter
-from irpo_train.rebuild import Rebuilder
-from irpo_train.recorded import (
+from irpo_train.base.progress import Reporter
+from irpo_train.replay.rebuild import Rebuilder
+from irpo_train.replay.recorded import (
     Recorded,
     eval_inputs,
     first_difference,
     lineage,
     run_targets,
 )
-from irpo_train.registry import check_rebuildable
+from irpo_train.replay.registry import check_rebuildable
 
 
 @dataclass
@@ -96,7 +96,7 @@ def reproduce(store, target: str, *, scratch: str | Path | None = None,
     rebuilds in a temporary folder that is removed. ``progress(done, total, node)`` hears of
     each node before it is rebuilt (``done`` nodes finished); ``reporter`` shows the
     trainers' and rollouts' own progress. Nothing is written to ``store``."""
-    from irpo_train.rollout import check_workers
+    from irpo_train.rollouts.rollout import check_workers
 
     check_workers(workers)
     kind, target_id = store.find(target)
@@ -185,7 +185,7 @@ def _run_hints(run: dict[str, Any] | None) -> dict[str, Any]:
     recorded do not: the goals that scored each π_k*'s checkpoints."""
     if run is None:
         return {}
-    from irpo_train.cycle import CycleConfig
+    from irpo_train.loop.cycle import CycleConfig
 
     config = CycleConfig.from_record(run["config"])
     task = config.check()

@@ -3,7 +3,7 @@ read.
 
 ``load_policy(ref, store=...)`` gives a :class:`LoadedPolicy` whose ``predict`` takes the env's
 observation as the env returns it (a dict, flattened here in the project's one layout:
-:mod:`irpo_train.spaces`; or a flat array), with the Gymnasium id to run it in.
+:mod:`irpo_train.policy.spaces`; or a flat array), with the Gymnasium id to run it in.
 ``export_sb3`` writes a zip that Stable-Baselines3 reads with ``PPO.load`` (the same weights;
 its ``predict`` takes the flattened observation, what ``FlattenObservation`` of the env gives),
 and ``export_weights`` a folder of the policy's own files (weights, recipe, card; no pickle), which
@@ -44,15 +44,15 @@ class LoadedPolicy:
         return registered_card(self.task).env_id  # a card's own env is registered here
 
     def make_env(self, **kwargs: Any):
-        """The task's env (:meth:`irpo_train.task.Task.make_env`)."""
-        from irpo_train.task import Task
+        """The task's env (:meth:`irpo_train.task.task.Task.make_env`)."""
+        from irpo_train.task.task import Task
 
         return Task.of(self.task).make_env(**kwargs)
 
     def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """SB3's ``predict``, on a dict observation (one, or a batch of arrays) or a flat one."""
-        from irpo_train.spaces import flatten_obs
+        from irpo_train.policy.spaces import flatten_obs
 
         flat = flatten_obs(obs) if isinstance(obs, dict) else obs
         return self.policy.predict(flat, state, episode_start, deterministic)
@@ -64,7 +64,7 @@ def load_policy(ref: str | os.PathLike, store: Any = None, device: str = "cpu") 
     against its card first."""
     import json
 
-    from irpo_train.policy_io import load_policy as load_folder
+    from irpo_train.policy.policy_io import load_policy as load_folder
 
     folder = Path(ref)
     if not (folder.is_dir() and (folder / "card.json").is_file()):
@@ -86,7 +86,7 @@ def export_sb3(loaded: LoadedPolicy, out: str | os.PathLike, overwrite: bool = F
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     from irpo_data.base.outputs import write_file
-    from irpo_train.policy_io import policy_kwargs, policy_spec
+    from irpo_train.policy.policy_io import policy_kwargs, policy_spec
 
     out = _target(out, ".zip", overwrite)
     card = _target(out.with_name(out.name + CARD_SUFFIX), CARD_SUFFIX, overwrite)

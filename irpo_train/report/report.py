@@ -1,5 +1,5 @@
 """A cycle's report: per iteration the paper's columns, as records, PNG plots and (in
-:mod:`irpo_train.report_page`) an HTML page.
+:mod:`irpo_train.report.report_page`) an HTML page.
 
 Demonstrations (quantity, length mean ± std, smoothness, coverage of the grid) come from
 :func:`irpo_data.ops.stats.stats` of the versions the run names; policy figures from its eval steps.
@@ -14,7 +14,7 @@ from typing import Any
 from irpo_data.ops.stats import stats
 from irpo_data.task.rules import measured_by_return
 from irpo_data.views.report_figures import plot_demos, plot_policies, ppo_below_bc
-from irpo_train.cycle import load_run
+from irpo_train.loop.cycle import load_run
 
 
 def report(store, ref: str) -> list[dict[str, Any]]:

@@ -1,7 +1,7 @@
 """``report REF --html DIR``: one page of a run (or of a version or a policy and its lineage),
 ``DIR/index.html`` with its PNGs beside it, nothing fetched from anywhere else.
 
-Sections: the iteration table (the records of :func:`irpo_train.report.report`, each cell
+Sections: the iteration table (the records of :func:`irpo_train.report.report.report`, each cell
 holding its exact value), demos and policies by iteration, the lineage graph (each box links to
 its node's details, as ``show`` gives them), coverage of the goal grid per iteration (cells new
 in D_k in another colour), goal difficulty (paper Fig. 3), demo length per cell across each
@@ -20,7 +20,7 @@ from irpo_data.base.errors import InvalidData
 from irpo_data.base.outputs import OutputFolder
 from irpo_data.views import page
 from irpo_data.views.page import Column, Section, number
-from irpo_train.report import report, run_nodes
+from irpo_train.report.report import report, run_nodes
 
 FIGURES = ("demos.png", "policies.png", "lineage.png", "coverage.png", "difficulty.png",
            "boosts.png", "curves.png")
@@ -352,7 +352,7 @@ def _evals_section(store, keep, by_return: bool = False) -> Section:
 
 def _commands_section(store, run: dict[str, Any] | None = None, node: str | None = None
                       ) -> Section:
-    from irpo_train.commands import lineage_commands, run_commands
+    from irpo_train.replay.commands import lineage_commands, run_commands
 
     lines = ["irpo-data init --store fresh-store", "export IRPO_STORE=fresh-store"]
     lines += run_commands(store, run) if run is not None else lineage_commands(store, node)

@@ -1,8 +1,8 @@
 """Evaluate a policy: success rate, return and length over goals × seeds.
 
 One episode per (goal, seed) pair, goals outermost, run by the rollout recorder's episode loop
-(:func:`irpo_train.rollout.run_episode`): ``env.reset(seed=seed, options={"goal": goal})`` (no
-options when ``goals`` is None), then steps until the environment terminates or truncates.
+(:func:`irpo_train.rollouts.rollout.run_episode`): ``env.reset(seed=seed, options={"goal": goal})``
+(no options when ``goals`` is None), then steps until the environment terminates or truncates.
 Success is the ``is_success`` entry of the final step's ``info``, as SB3's ``evaluate_policy`` and
 Monitor read it.
 """
@@ -18,9 +18,9 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.metrics import summarise
-from irpo_train.rollout import PolicyActor, run_episode
-from irpo_train.spaces import check_sorted
+from irpo_train.policy.spaces import check_sorted
+from irpo_train.rollouts.metrics import summarise
+from irpo_train.rollouts.rollout import PolicyActor, run_episode
 
 Policy = BasePolicy | Callable[[Any], np.ndarray]
 
@@ -35,8 +35,8 @@ def evaluate(
 ) -> dict[str, Any]:
     """Roll out ``policy`` once per (goal, seed) and summarise.
 
-    :param policy: an SB3 policy (fed the flattened observation, :mod:`irpo_train.spaces`) or any
-        callable from the environment's raw observation to an action (a demonstrator, say).
+    :param policy: an SB3 policy (fed the flattened observation, :mod:`irpo_train.policy.spaces`) or
+        any callable from the environment's raw observation to an action (a demonstrator, say).
     :param env_factory: makes the environment; called once, closed at the end.
     :param goals: ``(G, goal_dim)`` goals passed as ``options={"goal": g}``, or None.
     :param seeds: reset seeds; every goal is run with every seed.

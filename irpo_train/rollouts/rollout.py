@@ -22,7 +22,7 @@ import numpy as np
 from irpo_data import Episode
 from irpo_data.base.errors import InvalidData, SchemaMismatch
 from irpo_data.task.card import TaskCard
-from irpo_train.task import Task
+from irpo_train.task.task import Task
 
 Progress = Callable[["RolloutStats"], None]
 
@@ -73,7 +73,7 @@ class RolloutResult:
 
 class PolicyActor:
     """obs -> action of an SB3 policy, fed the project's flat observation layout
-    (:mod:`irpo_train.spaces`); ``reset()`` draws new gSDE noise for stochastic actions."""
+    (:mod:`irpo_train.policy.spaces`); ``reset()`` draws new gSDE noise for stochastic actions."""
 
     def __init__(self, policy, deterministic: bool = True):
         self.policy = policy
@@ -85,7 +85,7 @@ class PolicyActor:
             self.policy.reset_noise()
 
     def __call__(self, obs: Any) -> np.ndarray:
-        from irpo_train.spaces import flatten_obs
+        from irpo_train.policy.spaces import flatten_obs
 
         flat = flatten_obs(obs) if isinstance(obs, dict) else obs
         if self._mean_only:
@@ -136,7 +136,7 @@ def make_actor(task: Task, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:
         return task.demonstrator(spec.ref)
     import torch
 
-    from irpo_train.policy_io import load_policy
+    from irpo_train.policy.policy_io import load_policy
 
     torch.set_num_threads(1)  # one per process: the worker processes already share the cores
     policy = load_policy(spec.ref)
@@ -286,7 +286,7 @@ def _execute(jobs: list, workers: int, executor: str, worker: Callable | None = 
     may stop early (an env-step budget): the jobs not yet started are then cancelled."""
     worker = worker or _chunk_worker
     if executor == "ray":
-        from irpo_train.ray_cluster import connect, get
+        from irpo_train.envs.ray_cluster import connect, get
 
         ray = connect(workers)  # a local Ray of `workers` CPUs, or the cluster of RAY_ADDRESS
         remote = ray.remote(worker)  # Ray reruns a task lost with its node: it writes nothing
@@ -521,7 +521,7 @@ def record_evaluated(
     ran: RolloutResult | None = None,
 ):
     """Roll out ``spec`` on the goals, commit the kept episodes as a new version, and (with
-    ``evaluate``) summarise every episode (``irpo_train.metrics.summarise``: success rate,
+    ``evaluate``) summarise every episode (``irpo_train.rollouts.metrics.summarise``: success rate,
     return and length): the cycle's D'_k and its evaluation of π_k* are one pass.
 
     ``like``: a version's step schema (``Version.spec``) whose dtypes the episodes take, so that
@@ -533,11 +533,11 @@ def record_evaluated(
     the goals tried.
 
     ``ran``: these goals' episodes, already run by the same deterministic actor with the same
-    seed (:meth:`irpo_train.selection.BestCheckpoint.best_rollout`, as :func:`rollout` with
+    seed (:meth:`irpo_train.algos.selection.BestCheckpoint.best_rollout`, as :func:`rollout` with
     ``keep="all"`` gives them): committed as they are instead of being run again.
 
     Returns ``(version or None, stats, metrics or None)``."""
-    from irpo_train.metrics import summarise
+    from irpo_train.rollouts.metrics import summarise
 
     store.check_new_name(name)  # a taken name is refused before the rollout, not after it
     task = Task.of(task)

@@ -3,7 +3,7 @@
 Scoring a PPO checkpoint runs one deterministic episode per selection goal. In the training
 process that is one core's work while PPO's env processes wait; a :class:`ScorePool` runs the
 goals in ``workers`` processes instead, each with its own environment and a copy of the
-policy's weights. Each episode is the one :func:`irpo_train.rollout.run_goals` runs in the
+policy's weights. Each episode is the one :func:`irpo_train.rollouts.rollout.run_goals` runs in the
 training process (same reset seed, same weights, deterministic actions), so the scores do not
 depend on the number of workers.
 """
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from irpo_train.task import Task
+from irpo_train.task.task import Task
 
 CHUNKS_PER_WORKER = 4
 """Goals are sent in this many chunks per worker, so that long episodes do not leave a worker
@@ -34,7 +34,7 @@ _ENVS: dict[str, Any] = {}
 def _worker_init(parent: int) -> None:
     import torch
 
-    from irpo_train.rollout import die_with_parent
+    from irpo_train.rollouts.rollout import die_with_parent
 
     die_with_parent(parent)
     torch.set_num_threads(1)  # one per process: the worker processes already share the cores
@@ -45,8 +45,8 @@ def score_chunk(args: tuple) -> list:
     ``[(key, episode or None), …]`` in the order of ``keys``."""
     import torch
 
-    from irpo_train.policy_io import build_policy
-    from irpo_train.rollout import PolicyActor, run_goals
+    from irpo_train.policy.policy_io import build_policy
+    from irpo_train.rollouts.rollout import PolicyActor, run_goals
 
     task, spec_json, weights, keys, seed = args
     if spec_json not in _POLICIES:
@@ -73,8 +73,8 @@ class ScorePool:
 
     def run(self, policy, keys, seed: int) -> list:
         """Each key's episode (None if it diverged) under ``policy``'s deterministic actions,
-        in the order of ``keys``, as :func:`irpo_train.rollout.run_goals` gives them."""
-        from irpo_train.policy_io import policy_spec
+        in the order of ``keys``, as :func:`irpo_train.rollouts.rollout.run_goals` gives them."""
+        from irpo_train.policy.policy_io import policy_spec
 
         if self._pool is None:
             # forked, as the rollouts' workers are: a fresh interpreter would import torch,

@@ -40,7 +40,7 @@ Notify = Callable[[str], None]
 @dataclass
 class SweepConfig:
     """A sweep: the grid (``seeds`` × ``lambdas`` × ``arms``) and the settings every run of it
-    shares (the cycle's, :class:`irpo_train.cycle.CycleConfig`)."""
+    shares (the cycle's, :class:`irpo_train.loop.cycle.CycleConfig`)."""
 
     task: str = "reach"
     seeds: list[int] = field(default_factory=lambda: [0])
@@ -129,7 +129,7 @@ class RunPoint:
 
     def cycle_config(self):
         """The IRPO arm's cycle (the fixed arm takes its D_0, BC and PPO settings from it)."""
-        from irpo_train.cycle import CycleConfig
+        from irpo_train.loop.cycle import CycleConfig
 
         s = self.sweep
         return CycleConfig(task=s.task, iterations=s.iterations, goals=s.goals, start=s.start,
@@ -142,7 +142,7 @@ class RunPoint:
 
     def env_processes(self) -> int:
         """The processes its PPO steps in (the CPUs its Ray task asks for)."""
-        from irpo_train.task import Task
+        from irpo_train.task.task import Task
 
         config = self.cycle_config()
         return config.ppo_config(1, Task.of(config.task)).env_processes
@@ -164,8 +164,8 @@ def irpo_arm(store, point: RunPoint, notify: Notify | None = None) -> dict[str, 
     started and tagged. Returns ``{"part": "irpo", "run", "bc", "records"}`` (the report's
     records, one per iteration)."""
     from irpo_data.base.errors import RunNotFound
-    from irpo_train.cycle import load_run, new_run, resume
-    from irpo_train.report import report
+    from irpo_train.loop.cycle import load_run, new_run, resume
+    from irpo_train.report.report import report
 
     notify = notify or (lambda message: None)
     try:
@@ -184,8 +184,8 @@ def irpo_arm(store, point: RunPoint, notify: Notify | None = None) -> dict[str, 
 def fixed_steps(point: RunPoint) -> int:
     """The fixed-KL arm's PPO budget: IRPO's PPO steps in all, each iteration's warm-up
     included when the preset's warm-up is separate (so both arms step the envs as often)."""
-    from irpo_train.kl_ppo import warmup_timesteps
-    from irpo_train.task import Task
+    from irpo_train.algos.kl_ppo import warmup_timesteps
+    from irpo_train.task.task import Task
 
     cycle = point.cycle_config()
     config = cycle.ppo_config(1, Task.of(cycle.task))
@@ -203,14 +203,14 @@ def fixed_arm(store, point: RunPoint, notify: Notify | None = None,
     :func:`fixed_steps` steps with λ fixed (resumed from its checkpoint), evaluated like the
     cycle's policies. Returns ``{"part": "fixed", "bc", "policy", "metrics",
     "chosen_timesteps"}``."""
-    from irpo_train.rollout import ActorSpec, record
-    from irpo_train.task import Task
-    from irpo_train.train import (
+    from irpo_train.loop.train import (
         evaluate_policy,
         ppo_checkpoint_dir,
         train_bc_on,
         train_ppo_from,
     )
+    from irpo_train.rollouts.rollout import ActorSpec, record
+    from irpo_train.task.task import Task
 
     notify = notify or (lambda message: None)
     config = point.cycle_config()
@@ -365,7 +365,7 @@ def sweep(store, config: SweepConfig, *, executor: str = "ray",
           notify: Notify | None = None) -> SweepResult:
     """Run every point of ``config``'s grid (finished ones are found, the others run or
     resume), as Ray tasks or here one after another, into ``store``."""
-    from irpo_train.rollout import EXECUTORS
+    from irpo_train.rollouts.rollout import EXECUTORS
 
     config.check()
     if executor not in EXECUTORS:
@@ -390,7 +390,7 @@ def _on_ray(points: list[RunPoint], location: str, notify: Notify) -> list[dict[
     resumes it)."""
     import os
 
-    from irpo_train.ray_cluster import WorkerLost, connect, get
+    from irpo_train.envs.ray_cluster import WorkerLost, connect, get
 
     cpus = [p.env_processes() for p in points]
     ray = connect(min(sum(cpus), os.cpu_count() or 1))

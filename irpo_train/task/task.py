@@ -23,8 +23,8 @@ from irpo_data.task.card import GoalGrid, TaskCard, load_task
 if TYPE_CHECKING:
     import gymnasium as gym
 
-    from irpo_train.bc import BCConfig
-    from irpo_train.kl_ppo import KLPPOConfig
+    from irpo_train.algos.bc import BCConfig
+    from irpo_train.algos.kl_ppo import KLPPOConfig
     from irpo_train.tasks import Demonstrator
 
 
@@ -168,7 +168,7 @@ class Task:
 
     def bc_config(self, **overrides: Any) -> BCConfig:
         """The card's Table 7 values (``[bc]``), with ``overrides`` (None values ignored)."""
-        from irpo_train.bc import BCConfig
+        from irpo_train.algos.bc import BCConfig
 
         names = {f.name for f in dataclasses.fields(BCConfig)}
         values = dict(self.raw.get("bc", {}))
@@ -196,7 +196,7 @@ class Task:
         """The card's PPO preset (``[ppo.<preset>]``; None: the card's ``[ppo] preset``), with
         ``overrides`` (None values ignored). A key the config does not have is refused, naming
         it."""
-        from irpo_train.kl_ppo import KLPPOConfig
+        from irpo_train.algos.kl_ppo import KLPPOConfig
 
         raw = self.raw.get("ppo", {})
         presets = self.ppo_presets()

@@ -6,8 +6,8 @@ import typer.main
 
 from irpo_cli.app import app
 from irpo_cli.options import CYCLE, PPO, fields_of
-from irpo_train.cycle import CycleConfig
-from irpo_train.kl_ppo import KLPPOConfig
+from irpo_train.algos.kl_ppo import KLPPOConfig
+from irpo_train.loop.cycle import CycleConfig
 
 
 def _command(*path: str):

@@ -75,8 +75,8 @@ def test_the_card_s_bc_table_sets_bc_and_a_card_without_one_gets_the_untuned_def
         tmp_path):
     from irpo_data.base.errors import InvalidData
     from irpo_data.task.card import derived_card, read_card
-    from irpo_train.task import Task
-    from irpo_train.train import bc_config
+    from irpo_train.loop.train import bc_config
+    from irpo_train.task.task import Task
 
     def point_with(table: str) -> Task:
         text = POINT.read_text()
@@ -103,7 +103,7 @@ def test_the_card_s_bc_table_sets_bc_and_a_card_without_one_gets_the_untuned_def
 
 def test_ppo_from_a_bc_without_gsde_runs_without_it_and_says_so(store, minari_home):
     from irpo_data.base.errors import InvalidData
-    from irpo_train.train import train_ppo_from
+    from irpo_train.loop.train import train_ppo_from
 
     pendulum(store, minari_home)
     run(store, "train", "bc", "--dataset", "v1", "--epochs", "1")

@@ -171,7 +171,7 @@ def test_bad_report_targets_are_one_line(cycled, tmp_path, args, message):
 
 def test_quickstart_ends_with_the_path_of_its_page(tmp_path, monkeypatch):
     """The README's main job, at a tiny budget: its last line is the page it wrote."""
-    from irpo_train import cycle
+    from irpo_train.loop import cycle
 
     tiny = cycle.CycleConfig(task="reach", iterations=1, goals=GOALS, preset="paper",
                              total_timesteps=512, value_warmup_steps=256, bc_epochs=2,

@@ -426,7 +426,7 @@ def test_eval_on_a_read_only_store_prints_its_metrics_and_warns(trained, monkeyp
 def test_a_taken_name_is_refused_in_under_2_s_before_any_env_is_made(trained, monkeypatch):
     import time
 
-    from irpo_train.task import Task
+    from irpo_train.task.task import Task
 
     made: list[str] = []
     monkeypatch.setattr(Task, "make_env", lambda self, **kwargs: made.append(self.name))
@@ -502,7 +502,7 @@ def test_a_policy_exported_for_sb3_reproduces_its_evaluation_in_a_fresh_process(
 
 
 def test_eval_told_no_goals_runs_a_bounded_sample_of_a_large_grid_and_says_so(trained):
-    from irpo_train.train import default_eval_goals
+    from irpo_train.loop.train import default_eval_goals
 
     out = run(trained, "eval", "--policy", "pi1_0", "--format", "json")
     got = json.loads(out.stdout)
@@ -512,8 +512,8 @@ def test_eval_told_no_goals_runs_a_bounded_sample_of_a_large_grid_and_says_so(tr
 
 
 def test_training_can_be_watched_its_log_kept_and_its_curve_shown(trained, monkeypatch):
-    from irpo_train.progress import ProgressCallback
-    from irpo_train.train import train_ppo_from
+    from irpo_train.base.progress import ProgressCallback
+    from irpo_train.loop.train import train_ppo_from
 
     shown: list[str] = []
 

@@ -42,7 +42,7 @@ def one_error_line(out, codes=(4, 6), message: str = "") -> str:
 def world(tmp_path_factory):
     """A store with two versions and their boost, an import and its filter, demos and a BC
     policy on them, and a file of the user's."""
-    from irpo_train.train import train_bc_on
+    from irpo_train.loop.train import train_bc_on
 
     root = tmp_path_factory.mktemp("writes")
     store = irpo_data.init_store(root / "store")
@@ -405,7 +405,7 @@ def test_a_killed_reproduce_leaves_no_half_store(store, tmp_path):
     out.mkdir()
     done, _ = _process(tmp_path, "reproduce", "kept", "--scratch", str(out / "scratch"),
                        "--store", str(store.root),
-                       kill_at="irpo_train.rebuild:Rebuilder.rebuild:2")
+                       kill_at="irpo_train.replay.rebuild:Rebuilder.rebuild:2")
     assert done.returncode == -9, done.stderr
     assert [p.name.startswith(STAGE_PREFIX) for p in out.iterdir()] == [True]
     done, _ = _process(tmp_path, "reproduce", "kept", "--scratch", str(out / "scratch"),

@@ -83,7 +83,7 @@ def test_ops_on_s3_give_the_ids_of_the_same_ops_on_a_local_store(s3_bucket, tmp_
 
 
 def test_bc_on_s3_gives_the_policy_id_of_bc_on_a_local_store(s3_bucket, tmp_path):
-    from irpo_train.train import train_bc_on
+    from irpo_train.loop.train import train_bc_on
     from tests.factories import goal_episode, reach_cell_goal
 
     demos = [goal_episode(reach_cell_goal(c), n, seed=c, obs_dim=6, action_dim=3)
@@ -299,7 +299,7 @@ def test_automatic_names_never_collide(memory_url, tmp_path):
 
 
 def test_runs_take_the_next_free_number_and_updates_are_compared(memory_url, tmp_path):
-    from irpo_train import cycle
+    from irpo_train.loop import cycle
 
     irpo_data.init_store(memory_url)
     a, b = machine(memory_url, tmp_path / "a"), machine(memory_url, tmp_path / "b")

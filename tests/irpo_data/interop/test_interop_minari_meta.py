@@ -183,7 +183,7 @@ def test_trainers_refuse_discrete_actions_in_one_line(store, minari_home):
     import gymnasium as gym
 
     from irpo_data.base.errors import InvalidData
-    from irpo_train.train import train_bc_on
+    from irpo_train.loop.train import train_bc_on
 
     _nested_dataset("nested/train-v0", "hdf5", gym.spaces.Discrete(4))
     v = import_minari(store, "nested/train-v0")

@@ -50,7 +50,7 @@ def test_bad_goal_sets_are_one_line(store, demos, goals, error, message):
 
 def test_rollout_and_eval_take_goal_sets(store, demos):
     pytest.importorskip("pybullet")
-    from irpo_train.task import choose_goals
+    from irpo_train.task.task import choose_goals
 
     keys = choose_goals(REACH, "worst:2:v1", 0, store)
     assert np.array_equal(keys, goal_set_keys(store, REACH, "worst:2:v1"))

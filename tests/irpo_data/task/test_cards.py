@@ -56,7 +56,7 @@ def test_a_malformed_card_is_refused_naming_the_key(cards, edit, message):
 
 def test_a_misspelt_trainer_key_is_refused(cards):
     pytest.importorskip("torch")
-    from irpo_train.train import bc_config, ppo_config
+    from irpo_train.loop.train import bc_config, ppo_config
 
     path = cards / "reach.toml"
     text = path.read_text()
@@ -78,7 +78,7 @@ def test_a_misspelt_trainer_key_is_refused(cards):
 ])
 def test_a_trainer_value_of_the_wrong_type_is_refused_in_one_line(cards, table, line, message):
     pytest.importorskip("torch")
-    from irpo_train.train import bc_config, ppo_config
+    from irpo_train.loop.train import bc_config, ppo_config
 
     path = cards / "reach.toml"
     text = path.read_text()
@@ -92,7 +92,7 @@ def test_a_trainer_value_of_the_wrong_type_is_refused_in_one_line(cards, table, 
 
 def test_a_value_the_trainer_refuses_names_the_cards_table(cards):
     pytest.importorskip("torch")
-    from irpo_train.train import bc_config, ppo_config
+    from irpo_train.loop.train import bc_config, ppo_config
 
     path = cards / "reach.toml"
     text = path.read_text()

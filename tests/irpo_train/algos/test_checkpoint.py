@@ -11,10 +11,10 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from irpo_data.base.errors import IntegrityError
-from irpo_train.checkpoint import TENSORS_FILE, Checkpointer, episode_seed
-from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
-from irpo_train.policy_io import build_policy, new_spec
-from irpo_train.vec_env import normalizer_state
+from irpo_train.algos.checkpoint import TENSORS_FILE, Checkpointer, episode_seed
+from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
+from irpo_train.envs.vec_env import normalizer_state
+from irpo_train.policy.policy_io import build_policy, new_spec
 
 CONFIG = KLPPOConfig(total_timesteps=1536, value_warmup_steps=256, warmup_mode="separate",
                      n_steps=128, batch_size=64, n_envs=2, normalize_reward=True,
@@ -106,7 +106,7 @@ def _interrupted(tmp_path):
 def _rewrite_state(folder, **changes):
     import json
 
-    from irpo_train.checkpoint import STATE_FILE
+    from irpo_train.algos.checkpoint import STATE_FILE
 
     values = json.loads((folder / STATE_FILE).read_text())
     for key, value in changes.items():
@@ -142,7 +142,7 @@ def test_a_checkpoint_of_other_shapes_or_not_only_tensors_is_one_line(tmp_path):
     import pickle
 
     from irpo_data.base import fsutil
-    from irpo_train.checkpoint import STATE_FILE
+    from irpo_train.algos.checkpoint import STATE_FILE
 
     folder = _interrupted(tmp_path)
     tensors = th.load(folder / TENSORS_FILE, weights_only=True)
@@ -167,8 +167,8 @@ def test_checkpoint_folder_is_the_same_for_a_task_and_its_name(tmp_path):
     run found by one and written by the other would start again from zero)."""
     from types import SimpleNamespace
 
-    from irpo_train.task import Task
-    from irpo_train.train import ppo_checkpoint_dir, ppo_config
+    from irpo_train.loop.train import ppo_checkpoint_dir, ppo_config
+    from irpo_train.task.task import Task
 
     store = SimpleNamespace(root=tmp_path)
     config = ppo_config("reach", "tuned", total_timesteps=4096)
@@ -185,7 +185,7 @@ def test_a_run_checkpointed_before_fused_adam_resumes_with_it_off(tmp_path):
     import dataclasses
     from types import SimpleNamespace
 
-    from irpo_train.train import ppo_checkpoint_dir, ppo_config
+    from irpo_train.loop.train import ppo_checkpoint_dir, ppo_config
 
     store = SimpleNamespace(root=tmp_path)
     config = ppo_config("reach", "tuned", total_timesteps=4096)

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.kl_ppo import (
+from irpo_train.algos.kl_ppo import (
     KLPPO,
     KLPPOConfig,
     gaussian_kl,
@@ -23,7 +23,7 @@ from irpo_train.kl_ppo import (
     raise_log_std,
     train_kl_ppo,
 )
-from irpo_train.policy_io import build_policy, new_spec
+from irpo_train.policy.policy_io import build_policy, new_spec
 
 PENDULUM = gym.make("Pendulum-v1")
 
@@ -382,8 +382,8 @@ def test_the_config_defaults_to_the_authors_mean_reduction():
 def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
     from stable_baselines3 import PPO
 
-    from irpo_train.kl_ppo import ppo_kwargs, with_fused_adam
-    from irpo_train.policy_io import policy_kwargs, policy_spec
+    from irpo_train.algos.kl_ppo import ppo_kwargs, with_fused_adam
+    from irpo_train.policy.policy_io import policy_kwargs, policy_spec
 
     init = pendulum_policy(use_sde)
     # V(s) copied, a constant lr and SB3's rollout loop: the three places where KLPPO departs
@@ -407,7 +407,7 @@ def test_lambda_zero_is_sb3_ppo_bit_for_bit(use_sde):
 
 
 def test_the_policy_steps_with_fused_adam_at_sb3s_eps_unless_told_otherwise():
-    from irpo_train.kl_ppo import with_fused_adam
+    from irpo_train.algos.kl_ppo import with_fused_adam
 
     model = make_kl_ppo(PENDULUM, pendulum_policy(), small_config())
     group = model.policy.optimizer.param_groups[0]
@@ -474,8 +474,8 @@ def test_value_function_starts_fresh_unless_copied_from_the_bc_head():
     import gymnasium as gym
     import numpy as np
 
-    from irpo_train.bc import BCConfig, train_bc
-    from irpo_train.kl_ppo import KLPPOConfig, is_value_param, make_kl_ppo
+    from irpo_train.algos.bc import BCConfig, train_bc
+    from irpo_train.algos.kl_ppo import KLPPOConfig, is_value_param, make_kl_ppo
 
     env = gym.make("Pendulum-v1")
     rng = np.random.default_rng(0)
@@ -496,7 +496,7 @@ def test_value_function_starts_fresh_unless_copied_from_the_bc_head():
 
 
 def test_training_episodes_can_be_longer_than_the_task_s():
-    from irpo_train.vec_env import make_training_env
+    from irpo_train.envs.vec_env import make_training_env
 
     venv = make_training_env("reach", 1, max_episode_steps=100)
     assert venv.envs[0].spec.max_episode_steps == 100  # the Monitor's env spec
@@ -529,7 +529,7 @@ def test_a_minibatch_larger_than_the_rollout_is_refused_naming_both():
 
 def test_every_card_preset_holds_a_minibatch_per_rollout():
     from irpo_data.task.card import list_tasks
-    from irpo_train.train import ppo_config, ppo_presets
+    from irpo_train.loop.train import ppo_config, ppo_presets
 
     for task in list_tasks():
         for preset in ppo_presets(task):

@@ -6,9 +6,9 @@ import pytest
 
 import irpo_data
 from irpo_data.base.errors import InvalidData
-from irpo_train.rollout import ActorSpec, record
-from irpo_train.selection import BestCheckpoint
-from irpo_train.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train.algos.selection import BestCheckpoint
+from irpo_train.loop.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train.rollouts.rollout import ActorSpec, record
 
 GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))
 SCORED = "keys:1300,2200,3100"
@@ -54,8 +54,8 @@ def test_selection_needs_a_positive_interval():
 def test_every_curve_point_has_the_record_and_agrees_with_a_direct_evaluation(bc_policy):
     import numpy as np
 
-    from irpo_train.policy_io import load_policy
-    from irpo_train.selection import CURVE_FIELDS, policy_statistics, probe_states
+    from irpo_train.algos.selection import CURVE_FIELDS, policy_statistics, probe_states
+    from irpo_train.policy.policy_io import load_policy
 
     store, bc = bc_policy
     star = train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1536,
@@ -76,8 +76,8 @@ def test_every_curve_point_has_the_record_and_agrees_with_a_direct_evaluation(bc
     # σ, |μ| and the KL on the probe states (π^0's episodes on the scored goals) of the kept
     # weights, measured again outside the run
     from irpo_data.task.card import load_task
-    from irpo_train.rollout import PolicyActor, run_goals
-    from irpo_train.task import choose_goals
+    from irpo_train.rollouts.rollout import PolicyActor, run_goals
+    from irpo_train.task.task import choose_goals
     from irpo_train.tasks import make_env
 
     start = load_policy(store.policies.get(bc).folder)
@@ -132,7 +132,7 @@ def test_selection_never_returns_a_policy_scored_below_pi0_and_says_when_it_kept
 def test_scores_in_worker_processes_equal_the_scores_in_this_process(bc_policy):
     import torch
 
-    from irpo_train.policy_io import load_policy
+    from irpo_train.policy.policy_io import load_policy
 
     store, bc = bc_policy
     runs = [train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1024,
@@ -152,7 +152,7 @@ def test_scoring_workers_out_of_range_are_refused():
 
 
 def test_the_rank_orders_return_and_success_as_named():
-    from irpo_train.selection import selection_score
+    from irpo_train.algos.selection import selection_score
 
     steady = {"return_mean": -30.0, "success_rate": 0.9}   # succeeds more, slower
     quick = {"return_mean": -20.0, "success_rate": 0.6}    # higher return, fails more
@@ -176,7 +176,7 @@ def test_selection_by_success_keeps_the_best_success_rate_and_the_card_says_so(b
 
 
 def test_a_bad_rank_is_refused(tmp_path, monkeypatch):
-    from irpo_train.task import Task
+    from irpo_train.task.task import Task
 
     refusal = "selection's rank must be one of return, success, not 'length'"
     with pytest.raises(InvalidData, match=refusal):
@@ -188,7 +188,7 @@ def test_a_bad_rank_is_refused(tmp_path, monkeypatch):
 
 
 def test_attitude_selects_by_success_and_charges_failures_as_the_authors_code_does():
-    from irpo_train.task import Task
+    from irpo_train.task.task import Task
 
     attitude = Task.of("attitude")
     assert attitude.selection_rank == "success" and Task.of("reach").selection_rank == "return"

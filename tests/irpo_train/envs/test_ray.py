@@ -37,7 +37,7 @@ def cluster(tmp_path_factory):
     through RAY_ADDRESS (as a command joins a cluster)."""
     from ray.cluster_utils import Cluster
 
-    from irpo_train import ray_cluster
+    from irpo_train.envs import ray_cluster
 
     assert not ray.is_initialized(), "another test left Ray running"
     with pytest.MonkeyPatch.context() as mp:
@@ -92,11 +92,11 @@ def one_error_line(err: str, code: int, rc: int, message: str) -> str:
 
 
 def test_the_nodes_run_this_checkouts_code_shipped_with_the_job(cluster, tmp_path):
-    script = ("import hashlib, irpo_train.ray_envs as m\n"
-              "from irpo_train import ray_cluster\n"
+    script = ("import hashlib, irpo_train.envs.ray_envs as m\n"
+              "from irpo_train.envs import ray_cluster\n"
               "ray = ray_cluster.connect()\n"
               "def where():\n"
-              "    import hashlib, irpo_train.ray_envs as m\n"
+              "    import hashlib, irpo_train.envs.ray_envs as m\n"
               "    return m.__file__, hashlib.sha256(open(m.__file__, 'rb').read()).hexdigest()\n"
               "task = ray.remote(num_cpus=1)(where).options(scheduling_strategy='SPREAD')\n"
               "print(repr(ray.get([task.remote() for _ in range(2)])))\n")
@@ -104,7 +104,7 @@ def test_the_nodes_run_this_checkouts_code_shipped_with_the_job(cluster, tmp_pat
     out = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, text=True,
                          capture_output=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    from irpo_train import ray_envs
+    from irpo_train.envs import ray_envs
 
     mine = hashlib.sha256(Path(ray_envs.__file__).read_bytes()).hexdigest()
     for path, digest in eval(out.stdout.strip().splitlines()[-1]):  # noqa: S307 - our output
@@ -154,8 +154,8 @@ def test_a_bad_RAY_ADDRESS_is_one_line(address, message, tmp_path):
 def _buffers(processes: int, executor: str) -> dict[str, np.ndarray]:
     """One update of KL-PPO on 4 Reach envs in ``processes`` groups: the rollout buffer, the
     returns and the weights after it."""
-    from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
-    from irpo_train.vec_env import make_training_env
+    from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo
+    from irpo_train.envs.vec_env import make_training_env
     from tests.irpo_train.test_grouped_rollout import policy_of
 
     env = make_training_env("reach", 4, processes, normalize_reward=True, gamma=0.98,
@@ -255,7 +255,7 @@ def test_a_sweep_runs_its_grid_as_tasks_and_prints_the_table(cluster, tmp_path):
 @pytest.mark.slow
 def test_a_cycle_steps_its_ppo_envs_in_actors_on_the_cluster(cluster, tmp_path, monkeypatch):
     import irpo_data
-    from irpo_train import ray_envs
+    from irpo_train.envs import ray_envs
 
     made = []
     original = ray_envs.RayGroupVecEnv.__init__

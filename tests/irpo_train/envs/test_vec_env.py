@@ -14,14 +14,14 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
-from irpo_train.policy_io import build_policy, new_spec
-from irpo_train.vec_env import (
+from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
+from irpo_train.envs.vec_env import (
     ProcessGroupVecEnv,
     make_training_env,
     normalizer_state,
     restore_normalizer,
 )
+from irpo_train.policy.policy_io import build_policy, new_spec
 
 
 def pendulum() -> gym.Env:
@@ -112,7 +112,7 @@ def test_bad_process_counts_are_refused():
 
 def test_training_goals_come_from_the_goal_set_and_follow_the_seed():
     from irpo_data.task.card import load_task
-    from irpo_train.vec_env import task_env
+    from irpo_train.envs.vec_env import task_env
 
     centres = load_task("reach").grid.centers(np.array([5, 700, 4000])).astype(np.float32)
     env = task_env("reach", centres)
@@ -128,7 +128,7 @@ def test_training_goals_come_from_the_goal_set_and_follow_the_seed():
 
 def test_training_goals_are_refused_for_a_single_goal_task(tmp_path):
     import irpo_data
-    from irpo_train.task import Task
+    from irpo_train.task.task import Task
 
     irpo_data.init_store(tmp_path / "s")
     with pytest.raises(InvalidData, match="one goal"):
@@ -158,7 +158,7 @@ class Ends(gym.Env):
 def test_a_failure_is_charged_for_its_steps_left_and_nothing_else_is():
     from gymnasium.wrappers import TimeLimit
 
-    from irpo_train.vec_env import FailurePenalty
+    from irpo_train.envs.vec_env import FailurePenalty
 
     def rewards(env) -> list[float]:
         env.reset()
@@ -185,7 +185,7 @@ def test_a_failure_is_charged_for_its_steps_left_and_nothing_else_is():
 
 
 def test_the_failure_penalty_reaches_every_training_env_with_the_runs_gamma():
-    from irpo_train.vec_env import FailurePenalty
+    from irpo_train.envs.vec_env import FailurePenalty
 
     venv = make_training_env("reach", 3, 2, gamma=0.95, failure_penalty=-1.0)
     try:

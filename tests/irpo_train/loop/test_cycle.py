@@ -12,9 +12,9 @@ import pytest
 
 from irpo_data.base.errors import InvalidData, RunNotFound, SchemaMismatch
 from irpo_data.ops.stats import stats
-from irpo_train.cycle import CycleConfig, load_run, new_run, resume, run_cycle
-from irpo_train.progress import Reporter
-from irpo_train.report import plot_report, report
+from irpo_train.base.progress import Reporter
+from irpo_train.loop.cycle import CycleConfig, load_run, new_run, resume, run_cycle
+from irpo_train.report.report import plot_report, report
 
 REPO = Path(__file__).resolve().parents[2]
 GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))  # 11 goals
@@ -59,7 +59,7 @@ def test_the_cycle_leaves_linked_lineage(finished):
 
 
 def test_pi0s_evaluation_is_its_first_checkpoint_score_and_equals_a_fresh_evaluation(finished):
-    from irpo_train.train import evaluate_policy
+    from irpo_train.loop.train import evaluate_policy
 
     store, run = finished
     steps = {(s["iteration"], s["kind"]): s for s in run["steps"]}
@@ -78,7 +78,7 @@ def test_pi0s_evaluation_is_its_first_checkpoint_score_and_equals_a_fresh_evalua
 def test_the_rollout_of_pi_star_is_its_kept_checkpoints_episodes_and_equals_a_fresh_one(
         finished, tmp_path):
     import irpo_data
-    from irpo_train.rollout import ActorSpec, record_evaluated
+    from irpo_train.rollouts.rollout import ActorSpec, record_evaluated
 
     store, run = finished
     steps = {(s["iteration"], s["kind"]): s for s in run["steps"]}
@@ -101,8 +101,8 @@ def test_the_rollout_of_pi_star_is_its_kept_checkpoints_episodes_and_equals_a_fr
 
 
 def test_ppo_trains_on_the_cycles_own_sampled_cells(store):
-    from irpo_train.cycle import _Runner
-    from irpo_train.task import Task
+    from irpo_train.loop.cycle import _Runner
+    from irpo_train.task.task import Task
 
     config = tiny(goals="sample:7", seed=3)
     runner = _Runner(store, {"id": "run-9", "steps": []}, config, lambda m: None, Reporter())
@@ -171,7 +171,7 @@ KILLER = textwrap.dedent("""
     import irpo_data
     from irpo_data.core.policies import PolicyRegistry
     from irpo_data.store import Store
-    from irpo_train.cycle import resume
+    from irpo_train.loop.cycle import resume
 
     store_root, run_id, target, when = sys.argv[1:5]
 
@@ -312,7 +312,7 @@ def test_the_quickstart_shows_both_halves_working(tmp_path):
     goals (by more than 0.03 success), and the last iteration's better policy is clearly better
     than the first BC (+0.05 success)."""
     import irpo_data
-    from irpo_train.cycle import quickstart_config
+    from irpo_train.loop.cycle import quickstart_config
 
     store = irpo_data.init_store(tmp_path / "store")
     run = run_cycle(store, quickstart_config())
@@ -338,7 +338,7 @@ def test_a_run_is_resumed_by_one_process_at_a_time(store):
 def test_without_lambda_each_iteration_takes_its_presets():
     """No λ given: every PPO run takes its preset's λ (reach tuned 0.03, authors 0.1), as
     `train ppo` does; a λ given replaces it."""
-    from irpo_train.task import Task
+    from irpo_train.task.task import Task
 
     task = Task.of("reach")
     for preset in ("tuned", "authors"):
@@ -426,7 +426,7 @@ def test_a_cycle_spends_a_step_budget_on_each_rollout(store):
 def test_a_tiny_attitude_cycle_from_relabelled_play(store):
     """Table 4's loop: play -> relabel -> D_0 of the cycle; lineage runs back to the play."""
     pytest.importorskip("jsbsim")
-    from irpo_train.rollout import record_play
+    from irpo_train.rollouts.rollout import record_play
 
     flights, _ = record_play(store, "attitude", 1, 60.0, name="play")
     demos, _ = store.relabel(flights, name="play_demos")
@@ -443,8 +443,8 @@ def test_a_tiny_attitude_cycle_from_relabelled_play(store):
 def test_a_cycle_counts_its_ppo_in_the_env_steps_its_progress_shows():
     """The quickstart's header says what PPO's bar counts to: a separate warm-up comes on top
     of the PPO steps (65,536 + 8,192), one inside the budget does not."""
-    from irpo_train.cycle import quickstart_config
-    from irpo_train.task import Task
+    from irpo_train.loop.cycle import quickstart_config
+    from irpo_train.task.task import Task
 
     reach = Task.of("reach")
     assert quickstart_config().ppo_env_steps(1, reach) == (8_192, 73_728)

@@ -14,9 +14,9 @@ import torch as th
 from gymnasium import spaces
 
 from irpo_data.base.errors import IntegrityError, InvalidData
-from irpo_train.bc import BCConfig, train_bc
-from irpo_train.kl_ppo import KLPPOConfig, make_kl_ppo
-from irpo_train.policy_io import (
+from irpo_train.algos.bc import BCConfig, train_bc
+from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.policy.policy_io import (
     META_FILE,
     WEIGHTS_FILE,
     build_policy,
@@ -164,7 +164,7 @@ def _saved(tmp_path):
 
 
 _LOAD = ("import sys; from irpo_data.base.errors import IrpoError\n"
-         "from irpo_train.policy_io import load_policy\n"
+         "from irpo_train.policy.policy_io import load_policy\n"
          "try:\n    load_policy(sys.argv[1])\nexcept IrpoError as e:\n    print(e)\n")
 
 
@@ -232,7 +232,7 @@ def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp
 def test_a_net_arch_past_the_cap_is_refused_before_anything_is_built():
     import time
 
-    from irpo_train.policy_io import MAX_PARAMETERS
+    from irpo_train.policy.policy_io import MAX_PARAMETERS
 
     started = time.monotonic()
     with pytest.raises(InvalidData, match=f"450,120,002 weights, more than the "

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.spaces import check_sorted, flatten_obs
+from irpo_train.policy.spaces import check_sorted, flatten_obs
 
 KEYS = ["observation", "desired_goal", "achieved_goal", "extra"]
 
@@ -100,7 +100,7 @@ TRAINABLE_BY_PPO = {"image-obs"}  # an image Box is a Box for PPO; its JPEG fram
 
 @pytest.mark.parametrize("case", sorted(set(UNTRAINABLE) - TRAINABLE_BY_PPO))
 def test_ppo_refuses_each_space_it_cannot_train_on(case):
-    from irpo_train.spaces import check_trainable
+    from irpo_train.policy.spaces import check_trainable
 
     obs_space, act_space = UNTRAINABLE[case]
     with pytest.raises(InvalidData) as e:
@@ -109,7 +109,7 @@ def test_ppo_refuses_each_space_it_cannot_train_on(case):
 
 
 def test_ppo_takes_box_and_dict_of_box_observations_with_float_box_actions():
-    from irpo_train.spaces import check_trainable
+    from irpo_train.policy.spaces import check_trainable
 
     check_trainable(BOX, BOX, "task 'x'")
     check_trainable(spaces.Dict({"a": BOX, "b": spaces.Box(0, 255, (3,), np.uint8)}), BOX, "x")

@@ -10,9 +10,9 @@ import pytest
 from typer.testing import CliRunner
 
 from irpo_cli.app import app
-from irpo_train import cycle as cycle_module
-from irpo_train.commands import command, cycle_command
-from irpo_train.cycle import CycleConfig
+from irpo_train.loop import cycle as cycle_module
+from irpo_train.loop.cycle import CycleConfig
+from irpo_train.replay.commands import command, cycle_command
 
 
 @pytest.mark.parametrize("config", [
@@ -56,7 +56,7 @@ def test_a_command_quotes_what_a_shell_would_split():
 def test_a_ppo_command_names_the_goals_that_selected_its_checkpoint(selection, spelled):
     from types import SimpleNamespace
 
-    from irpo_train.registry import OPS
+    from irpo_train.replay.registry import OPS
 
     card = {"algo": "kl_ppo", "init": "pi1_0", "preset": "paper", "seed": 3,
             "hyperparameters": {"kl_coef": 0.1, "total_timesteps": 8192}, "selection": selection}

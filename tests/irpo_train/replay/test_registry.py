@@ -7,15 +7,15 @@ from __future__ import annotations
 import pytest
 
 import irpo_data
-from irpo_train.recorded import lineage
-from irpo_train.registry import OPS, op_of
-from irpo_train.reproduce import reproduce
+from irpo_train.replay.recorded import lineage
+from irpo_train.replay.registry import OPS, op_of
+from irpo_train.replay.reproduce import reproduce
 from tests.factories import reach_version
 from tests.irpo_train.test_cycle import tiny
 
 
 def _cycle(store, tmp_path):
-    from irpo_train.cycle import run_cycle
+    from irpo_train.loop.cycle import run_cycle
 
     run = run_cycle(store, tiny(iterations=1, select_every=256, select_goals="sample:4"))
     return run["id"]
@@ -30,7 +30,7 @@ def _import(store, tmp_path):
 
 def _play(store, tmp_path):
     pytest.importorskip("jsbsim")
-    from irpo_train.rollout import record_play
+    from irpo_train.rollouts.rollout import record_play
 
     flights, _ = record_play(store, "attitude", 1, 60.0, name="play")
     return store.relabel(flights, name="play_demos")[0].id
@@ -89,7 +89,7 @@ def test_each_op_s_parameters_are_exactly_its_record(maker, made):
 
 
 def test_log_s_summary_comes_from_the_op_s_entry():
-    from irpo_train.registry import summary
+    from irpo_train.replay.registry import summary
 
     assert summary("boost", {"f": "neg_length", "key": "goal", "added": 2, "base": "x"}) == \
         "f=neg_length key=goal added=2"

@@ -11,8 +11,8 @@ import pytest
 
 import irpo_data
 from irpo_data.base.errors import InvalidData
-from irpo_train.cycle import run_cycle
-from irpo_train.reproduce import reproduce
+from irpo_train.loop.cycle import run_cycle
+from irpo_train.replay.reproduce import reproduce
 from tests.factories import reach_version, store_files
 from tests.irpo_train.test_cycle import tiny
 
@@ -135,7 +135,7 @@ def test_a_rebuild_its_op_refuses_differs_there_and_below(tmp_path):
 
 
 def test_the_first_difference_looks_at_inputs_first_and_tells_absent_from_null():
-    from irpo_train.recorded import first_difference
+    from irpo_train.replay.recorded import first_difference
 
     recorded = {"id": "a", "files": {"weights.pt": "1"}, "dataset": "d1", "metrics": {"x": 1}}
     rebuilt = {"id": "b", "files": {"weights.pt": "2"}, "dataset": "d2", "metrics": {"x": 2}}
@@ -151,7 +151,7 @@ def test_the_first_difference_looks_at_inputs_first_and_tells_absent_from_null()
 
 def test_play_relabel_and_an_ordered_filter_are_rebuilt(tmp_path):
     pytest.importorskip("jsbsim")
-    from irpo_train.rollout import record_play
+    from irpo_train.rollouts.rollout import record_play
 
     store = irpo_data.init_store(tmp_path / "store")
     flights, _ = record_play(store, "attitude", 1, 60.0, name="play")
@@ -187,8 +187,8 @@ def test_a_ppo_card_from_before_two_settings_rebuilds_with_the_recipe_it_ran(cyc
     the fused Adam of today's runs. Here the card of such a run has the two fields taken out
     (its id stays that of the full card): the rebuild gives that card and those weights again,
     and with the preset's values instead, it would not."""
-    from irpo_train import kl_ppo
-    from irpo_train.train import train_ppo_from
+    from irpo_train.algos import kl_ppo
+    from irpo_train.loop.train import train_ppo_from
 
     store, run = cycle
     copy = tmp_path / "copy"
@@ -238,7 +238,7 @@ def test_the_commands_a_report_prints_make_the_same_ids_in_a_fresh_store(by_succ
     from typer.testing import CliRunner
 
     from irpo_cli.app import app
-    from irpo_train.commands import run_commands
+    from irpo_train.replay.commands import run_commands
 
     store, run = by_success
     fresh = irpo_data.init_store(tmp_path / "fresh")
@@ -259,7 +259,7 @@ def test_a_boost_of_two_imports_with_derived_cards_is_rebuilt_and_remade(tmp_pat
 
     from irpo_cli.app import app
     from irpo_data.task import card as cards
-    from irpo_train.commands import lineage_commands
+    from irpo_train.replay.commands import lineage_commands
     from tests.irpo_data.interop.interop_factories import make_minari_dataset
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))

@@ -9,9 +9,9 @@ import re
 import pytest
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.commands import lineage_commands
-from irpo_train.report import report
-from irpo_train.report_page import html_report
+from irpo_train.replay.commands import lineage_commands
+from irpo_train.report.report import report
+from irpo_train.report.report_page import html_report
 from tests.factories import reach_version
 
 

@@ -9,8 +9,8 @@ import torch as th
 from gymnasium import spaces
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.evaluate import evaluate
-from irpo_train.policy_io import build_policy, new_spec
+from irpo_train.policy.policy_io import build_policy, new_spec
+from irpo_train.rollouts.evaluate import evaluate
 
 
 class PointGoalEnv(gym.Env):
@@ -108,7 +108,7 @@ def test_the_summary_tells_failures_from_time_limits():
     import numpy as np
 
     from irpo_data import Episode
-    from irpo_train.metrics import summarise
+    from irpo_train.rollouts.metrics import summarise
 
     def episode(steps: int, terminated: bool, success: bool | None) -> Episode:
         ends = np.zeros(steps, bool)

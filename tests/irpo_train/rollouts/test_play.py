@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.rollout import play, record_play
+from irpo_train.rollouts.rollout import play, record_play
 from irpo_train.tasks.attitude import AGENT_HZ, AttitudePlay, PlayScript
 from tests.factories import store_files
 

@@ -8,8 +8,8 @@ import pytest
 
 from irpo_data.base.errors import InvalidData
 from irpo_data.task.card import load_task
-from irpo_train.rollout import ActorSpec, record, rollout, run_episode
-from irpo_train.task import choose_goals
+from irpo_train.rollouts.rollout import ActorSpec, record, rollout, run_episode
+from irpo_train.task.task import choose_goals
 from tests.factories import store_files
 
 PID = ActorSpec("demonstrator", "pid", "demonstrator:pid")
@@ -120,8 +120,8 @@ def test_ray_executor_gives_the_same_episodes():
 
 def test_a_policy_whose_spaces_do_not_fit_the_task():
     from irpo_data.base.errors import SchemaMismatch
-    from irpo_train.policy_io import build_policy, new_spec
-    from irpo_train.rollout import check_fits
+    from irpo_train.policy.policy_io import build_policy, new_spec
+    from irpo_train.rollouts.rollout import check_fits
     from irpo_train.tasks import make_env
 
     box = gym.spaces.Box(-1, 1, (5,), np.float32)
@@ -136,7 +136,7 @@ def test_a_policy_whose_spaces_do_not_fit_the_task():
 
 
 def test_budget_prefix_pays_while_steps_remain():
-    from irpo_train.rollout import budget_prefix
+    from irpo_train.rollouts.rollout import budget_prefix
 
     assert budget_prefix([10, 10, 10], 25) == 3  # 20 < 25: the third runs and crosses it
     assert budget_prefix([10, 10, 10], 20) == 2
@@ -164,7 +164,7 @@ def test_a_step_budget_tries_a_prefix_of_the_goals(workers):
 
 
 def test_a_budgeted_recording_shuffles_its_goals_and_says_what_it_spent(store):
-    from irpo_train.rollout import record_evaluated
+    from irpo_train.rollouts.rollout import record_evaluated
 
     v, stats, metrics = record_evaluated(store, "reach", PID, "sample:64", seed=5,
                                          max_steps=300)
@@ -178,7 +178,7 @@ def test_a_budgeted_recording_shuffles_its_goals_and_says_what_it_spent(store):
 
 
 def test_a_diverged_goal_inside_the_budget_counts_as_tried(monkeypatch):
-    import irpo_train.rollout as ro
+    import irpo_train.rollouts.rollout as ro
 
     keys = list(range(0, 4096, 97))[:12]
     real = ro.run_goals
@@ -202,8 +202,8 @@ def test_a_diverged_goal_inside_the_budget_counts_as_tried(monkeypatch):
 def test_the_deterministic_actor_equals_sb3_predict_bit_for_bit(use_sde, normalized):
     import torch
 
-    from irpo_train.policy_io import build_policy, new_spec
-    from irpo_train.rollout import PolicyActor, _plain_mean
+    from irpo_train.policy.policy_io import build_policy, new_spec
+    from irpo_train.rollouts.rollout import PolicyActor, _plain_mean
 
     obs_space = gym.spaces.Box(-5.0, 5.0, (9,), np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -240,7 +240,7 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path):
     script = textwrap.dedent(f"""
         import os, time
         from concurrent.futures import ProcessPoolExecutor
-        from irpo_train.rollout import die_with_parent
+        from irpo_train.rollouts.rollout import die_with_parent
         pool = ProcessPoolExecutor(2, initializer=die_with_parent, initargs=(os.getpid(),))
         workers = [pool.submit(os.getpid).result() for _ in range(4)]
         open({str(pids)!r}, "w").write(" ".join(map(str, set(workers))))

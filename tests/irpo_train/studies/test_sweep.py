@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.sweep import SweepConfig, SweepFailed, SweepResult, fixed_steps
+from irpo_train.studies.sweep import SweepConfig, SweepFailed, SweepResult, fixed_steps
 
 
 def test_the_grid_is_seeds_then_lambdas_then_arms_each_named_by_the_sweep():
