@@ -156,7 +156,7 @@ def _buffers(processes: int, executor: str) -> dict[str, np.ndarray]:
     returns and the weights after it."""
     from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo
     from irpo_train.envs.vec_env import make_training_env
-    from tests.irpo_train.test_grouped_rollout import policy_of
+    from tests.irpo_train.policy.test_grouped_rollout import policy_of
 
     env = make_training_env("reach", 4, processes, normalize_reward=True, gamma=0.98,
                             executor=executor)

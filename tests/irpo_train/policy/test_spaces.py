@@ -67,7 +67,7 @@ def test_unsorted_dict_space_is_refused():
 
 
 def test_flatten_observation_wrapper_agrees():
-    from tests.irpo_train.test_evaluate import PointGoalEnv
+    from tests.irpo_train.rollouts.test_evaluate import PointGoalEnv
 
     env = PointGoalEnv()
     wrapped = FlattenObservation(PointGoalEnv())

@@ -11,7 +11,7 @@ from irpo_train.replay.recorded import lineage
 from irpo_train.replay.registry import OPS, op_of
 from irpo_train.replay.reproduce import reproduce
 from tests.factories import reach_version
-from tests.irpo_train.test_cycle import tiny
+from tests.irpo_train.loop.test_cycle import tiny
 
 
 def _cycle(store, tmp_path):

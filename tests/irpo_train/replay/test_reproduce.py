@@ -14,7 +14,7 @@ from irpo_data.base.errors import InvalidData
 from irpo_train.loop.cycle import run_cycle
 from irpo_train.replay.reproduce import reproduce
 from tests.factories import reach_version, store_files
-from tests.irpo_train.test_cycle import tiny
+from tests.irpo_train.loop.test_cycle import tiny
 
 
 @pytest.fixture(scope="module")
