@@ -23,9 +23,10 @@ import time
 from pathlib import Path
 
 import irpo_data
-from irpo_train.loop.cycle import CycleConfig, run_cycle
+from irpo_train.loop.cycle import run_cycle
 from irpo_train.report.report import report
 from irpo_train.rollouts.rollout import ActorSpec, record
+from irpo_train.task.cycle_config import CycleConfig
 
 
 def arm(store, d0: str, rollout_goals: str, args) -> dict:

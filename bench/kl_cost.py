@@ -23,8 +23,9 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3 import PPO
 
-from irpo_train.algos.kl_ppo import KLPPO, KLPPOConfig, ppo_kwargs, quiet_logger
+from irpo_train.algos.kl_ppo import KLPPO, ppo_kwargs, quiet_logger
 from irpo_train.policy.policy_io import build_policy, new_spec, policy_kwargs, policy_spec
+from irpo_train.task.ppo_config import KLPPOConfig
 
 ANCHOR = 0.9
 

@@ -4,8 +4,8 @@ A user's data, as a Minari user makes it: a seeded noisy heuristic drives the en
 ``--episodes`` episodes, ``minari.create_dataset_from_buffers`` writes them as a local Minari
 dataset, ``import_minari`` imports it (the task card derived from its env spec: one cell, f the
 return) and ``train_bc_on`` clones it with the defaults of a card without a ``[bc]`` table
-(:data:`irpo_train.algos.bc.UNTUNED_DEFAULTS`). The policy is then evaluated deterministically on
-``--eval-episodes`` episodes, and so is a uniformly random policy on the same episode seeds.
+(:data:`irpo_train.task.bc_config.UNTUNED_DEFAULTS`). The policy is then evaluated deterministically
+on ``--eval-episodes`` episodes, and so is a uniformly random policy on the same episode seeds.
 The figure is BC's return normalised between the two:
 
     score = (R_bc - R_random) / (R_demos - R_random)

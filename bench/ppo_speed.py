@@ -45,9 +45,10 @@ import time
 import numpy as np
 import torch as th
 
-from irpo_train.algos.kl_ppo import ADAM_KWARGS, KLPPOConfig, make_kl_ppo, torch_threads
+from irpo_train.algos.kl_ppo import ADAM_KWARGS, make_kl_ppo, torch_threads
 from irpo_train.envs.vec_env import make_training_env
 from irpo_train.policy.policy_io import build_policy, new_spec
+from irpo_train.task.ppo_config import KLPPOConfig
 
 
 class Clock:

@@ -1,15 +1,15 @@
 """Options defined once: a flag's help and default come from the config dataclass it sets.
 
-``cycle``'s flags set :class:`irpo_train.loop.cycle.CycleConfig` and ``train ppo``'s the fields of
-:class:`irpo_train.algos.kl_ppo.KLPPOConfig`; their help is the field's docstring and their default
-the field's default (or, for ``train ppo``, the task card's preset, named in the help). The classes
-are read from their source, not imported: that would import torch at start-up.
+``cycle``'s flags set :class:`irpo_train.task.cycle_config.CycleConfig` and ``train ppo``'s the
+fields of :class:`irpo_train.task.ppo_config.KLPPOConfig`; their help is the field's help (its
+metadata, :func:`irpo_train.base.settings.help_of`) and their default the field's default (or,
+for ``train ppo``, the task card's preset, named in the help). The config modules import neither
+torch nor numpy, so reading the classes costs the CLI's start-up nothing.
 """
 
 from __future__ import annotations
 
-import ast
-import importlib.util
+import dataclasses
 import re
 from dataclasses import dataclass
 from functools import cache
@@ -17,6 +17,10 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
+from irpo_train.base.settings import help_of
+from irpo_train.task.cycle_config import CycleConfig
+from irpo_train.task.ppo_config import KLPPOConfig
 
 MISSING = object()
 
@@ -61,36 +65,15 @@ class FieldDoc:
 
 
 @cache
-def fields_of(module: str, cls: str) -> dict[str, FieldDoc]:
-    """The fields of dataclass ``module.cls``: literal default (or MISSING) and docstring."""
-    spec = importlib.util.find_spec(module)
-    tree = ast.parse(open(spec.origin, encoding="utf-8").read())
-    node = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == cls)
+def fields_of(config: type) -> dict[str, FieldDoc]:
+    """The fields of the dataclass ``config``: default (MISSING where it has none) and help."""
+    docs = help_of(config)
     out: dict[str, FieldDoc] = {}
-    body = node.body
-    for i, stmt in enumerate(body):
-        if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)):
-            continue
-        doc = ""
-        if i + 1 < len(body) and isinstance(body[i + 1], ast.Expr) and isinstance(
-                getattr(body[i + 1], "value", None), ast.Constant):
-            doc = str(body[i + 1].value.value)
-        out[stmt.target.id] = FieldDoc(stmt.target.id, _default(stmt.value), _clean(doc))
+    for f in dataclasses.fields(config):
+        value = f.default_factory() if f.default_factory is not dataclasses.MISSING else (
+            MISSING if f.default is dataclasses.MISSING else f.default)
+        out[f.name] = FieldDoc(f.name, value, _clean(docs[f.name]))
     return out
-
-
-def _default(value: ast.expr | None) -> Any:
-    if value is None:
-        return MISSING
-    if isinstance(value, ast.Call) and getattr(value.func, "id", "") == "field":
-        for kw in value.keywords:
-            if kw.arg == "default_factory" and isinstance(kw.value, ast.Lambda):
-                return ast.literal_eval(kw.value.body)
-        return MISSING
-    try:
-        return ast.literal_eval(value)
-    except ValueError:
-        return MISSING
 
 
 def _clean(doc: str) -> str:
@@ -100,22 +83,22 @@ def _clean(doc: str) -> str:
     return re.sub(r"\s+", " ", text).strip()
 
 
-CYCLE = ("irpo_train.loop.cycle", "CycleConfig")
-PPO = ("irpo_train.algos.kl_ppo", "KLPPOConfig")
+CYCLE = CycleConfig
+PPO = KLPPOConfig
 
 
-def default(of: tuple[str, str], name: str) -> Any:
+def default(of: type, name: str) -> Any:
     """The dataclass's default of field ``name``: the CLI's default is the library's."""
-    value = fields_of(*of)[name].default
+    value = fields_of(of)[name].default
     if value is MISSING:
-        raise KeyError(f"{of[1]}.{name} has no literal default")
+        raise KeyError(f"{of.__name__}.{name} has no default")
     return value
 
 
-def option(of: tuple[str, str], name: str, *flags: str, note: str = "",
+def option(of: type, name: str, *flags: str, note: str = "",
            show_default: bool = True) -> Any:
-    """A typer option for field ``name`` of ``of``, with its docstring as help (and ``note``)."""
-    doc = fields_of(*of)[name].doc
+    """A typer option for field ``name`` of ``of``, with its help (and ``note``)."""
+    doc = fields_of(of)[name].doc
     text = f"{doc} {note}".strip()
     return typer.Option(*flags, help=text, show_default=show_default)
 
@@ -141,7 +124,7 @@ def preset_note(name: str, task: str = "reach") -> str:
     raw = _card_ppo(task)
     if not raw:
         return ""
-    base = fields_of(*PPO)[name].default
+    base = fields_of(PPO)[name].default
     values = [f"{preset}: {_shown(table.get(name, base))}" for preset, table in raw.items()
               if isinstance(table, dict)]
     return f"(default: the preset's; {task} " + ", ".join(values) + ")" if values else ""

@@ -556,7 +556,8 @@ def cycle(
     """Algorithm 1: K × (BC → KL-PPO → rollout → boost), each step a pinned artifact."""
     from irpo_data.base.errors import InvalidData
     from irpo_train.envs.ray_cluster import WorkerLost
-    from irpo_train.loop.cycle import CycleConfig, new_run, resume
+    from irpo_train.loop.cycle import new_run, resume
+    from irpo_train.task.cycle_config import CycleConfig
 
     s = _open(store)
     if resume_run is None:

@@ -20,10 +20,9 @@ derived from a dataset's env spec) starts from :data:`UNTUNED_DEFAULTS` instead.
 from __future__ import annotations
 
 import copy
-import numbers
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -32,79 +31,9 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.policy.policy_io import build_policy, check_device, check_net_arch, new_spec
+from irpo_train.policy.policy_io import build_policy, new_spec
 from irpo_train.policy.spaces import check_sorted
-
-
-@dataclass
-class BCConfig:
-    """Arguments of :func:`train_bc`. Defaults: the reach task (paper Table 7b, App. D)."""
-
-    l2_weight: float = 1e-4
-    """Weight of the L2 penalty ½‖θ‖² (``imitation``'s convention, so Table 7's values apply)."""
-    ent_weight: float = 1e-2
-    """Weight of the entropy bonus: the loss subtracts ``ent_weight · H[π(·|s)]``."""
-    batch_size: int = 256
-    """Minibatch size (state-action pairs per gradient step)."""
-    epochs: int = 10
-    """Passes over the training split. 0 trains nothing: the policy keeps its initial weights
-    (with the data's observation normaliser), a start for PPO from scratch."""
-    lr: float = 1e-3
-    """Adam learning rate."""
-    net_arch: list[int] = field(default_factory=lambda: [256, 256])
-    """Hidden layer sizes of the policy and value MLPs (paper: 256×256; attitude 128×128 first)."""
-    activation: str = "Tanh"
-    """Activation of the MLPs, a ``torch.nn`` class name (paper: Tanh throughout)."""
-    use_sde: bool = True
-    """gSDE Gaussian as PPO uses (Table 8); must match PPO's ``use_sde`` for the weights to fit."""
-    normalize_obs: bool = True
-    """Standardise observations with the training split's mean/std, frozen inside the policy."""
-    val_fraction: float = 0.1
-    """Share of state-action pairs held out to pick the best epoch; 0 keeps the last epoch."""
-    patience: int = 0
-    """Early stopping: stop once the validation NLL has not fallen for this many epochs (the
-    policy is the best epoch's either way); 0 runs every epoch."""
-    seed: int = 0
-    """Seeds the split, the shuffling and the network initialisation."""
-    device: str = "cpu"
-    """Torch device."""
-    num_threads: int = 1
-    """``torch.set_num_threads`` for the run (more threads make small MLPs slower on few cores)."""
-
-    def __post_init__(self) -> None:
-        checks = {
-            "l2_weight must be >= 0": self.l2_weight >= 0,
-            "ent_weight must be >= 0": self.ent_weight >= 0,
-            "batch_size must be >= 1": self.batch_size >= 1,
-            "epochs must be >= 0": self.epochs >= 0,
-            "patience must be >= 0": self.patience >= 0,
-            "patience needs a validation split (val_fraction > 0)": (
-                self.patience == 0 or self.val_fraction > 0),
-            "lr must be > 0": self.lr > 0,
-            "val_fraction must be in [0, 1)": 0 <= self.val_fraction < 1,
-            "net_arch must be a list of positive ints": all(
-                isinstance(n, numbers.Integral) and n > 0 for n in self.net_arch
-            ),
-            "num_threads must be >= 1": self.num_threads >= 1,
-        }
-        for message, ok in checks.items():
-            if not ok:
-                raise InvalidData(f"BCConfig: {message}")
-        check_net_arch([int(n) for n in self.net_arch])
-        check_device(self.device)
-
-
-UNTUNED_DEFAULTS: dict[str, object] = {"use_sde": False, "epochs": 100, "patience": 10}
-"""BC's settings on a task whose card has no ``[bc]`` table (a card derived from a dataset's env
-spec, say), beside :class:`BCConfig`'s defaults. A plain Gaussian, not gSDE: with gSDE the
-action's σ is a function of the same features as its mean, and on Pendulum-v1 demos BC lowered
-the likelihood by shaping σ while the mean learnt nothing (deterministic actions uncorrelated
-with the demos', return -1188 against the demos' -145); without it, 100 epochs with early
-stopping (validation NLL, patience 10) clone the demos (bench/own_data_bc.py)."""
-
-SETTINGS_BEFORE: dict[str, object] = {"patience": 0}
-"""Settings added after BC policies were recorded, each at what those runs did (every epoch
-run): a card without one is rebuilt with that value."""
+from irpo_train.task.bc_config import BCConfig
 
 
 @dataclass

@@ -28,9 +28,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, 
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.algos.kl_ppo import MAX_ENVS
 from irpo_train.envs.env_groups import GroupedEnvs, concat_obs, env_groups, group_noise
 from irpo_train.policy.grouped_rollout import collect_group
+from irpo_train.task.ppo_config import MAX_ENVS
 from irpo_train.task.task import Task
 
 

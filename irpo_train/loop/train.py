@@ -17,13 +17,13 @@ import numpy as np
 from irpo_data.base.errors import InvalidData, PolicyNotFound
 from irpo_data.core.policies import PolicyRecord
 from irpo_train.base.progress import Reporter
-from irpo_train.task.task import Task
+from irpo_train.task.task import Task, check_select_by
 
 
 def bc_config(task: Task | str, **overrides: Any):
     """BC's settings on ``task``: the card's ``[bc]`` table (Table 7's values; ``use_sde`` there
-    too), or on a card without one :data:`irpo_train.algos.bc.UNTUNED_DEFAULTS`, with ``overrides``
-    (None values ignored) over either (:meth:`Task.bc_config`)."""
+    too), or on a card without one :data:`irpo_train.task.bc_config.UNTUNED_DEFAULTS`, with
+    ``overrides`` (None values ignored) over either (:meth:`Task.bc_config`)."""
     task = Task.of(task)
     given = {k: v for k, v in overrides.items() if v is not None}
     return task.bc_config(**{**_bc_defaults(task), **given})
@@ -33,7 +33,7 @@ def _bc_defaults(task: Task) -> dict[str, Any]:
     """What the card's own ``[bc]`` reading leaves out: the untuned defaults where the card has
     no ``[bc]`` table (gSDE still where its ``[ppo]`` asks for it), and ``[bc] use_sde``, which
     :meth:`Task.bc_config` reads from ``[ppo]`` only."""
-    from irpo_train.algos.bc import UNTUNED_DEFAULTS
+    from irpo_train.task.bc_config import UNTUNED_DEFAULTS
 
     table = task.raw.get("bc")
     if table is None:
@@ -152,25 +152,13 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
         return store.policies.commit(staged, card, name or _next_bc_name(store))
 
 
-def check_select_by(select_by: str | None, select_every: int) -> None:
-    """Refuse a selection rank that is not one, or one given with selection off."""
-    from irpo_train.task.task import check_rank
-
-    if select_by is None:
-        return
-    check_rank(select_by, "--select-by")
-    if not select_every:
-        raise InvalidData("--select-by ranks checkpoint selection, which --select-every 0 "
-                          "turns off")
-
-
 def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_every: int,
                        select_goals: str, train_goals: str | None = None,
                        select_by: str | None = None):
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings); ``select_by``
     None: the task card's rank."""
     from irpo_train.algos.checkpoint import config_key
-    from irpo_train.algos.kl_ppo import SETTINGS_BEFORE
+    from irpo_train.task.ppo_config import SETTINGS_BEFORE
 
     task = Task.of(task)
     settings = {k: v for k, v in dataclasses.asdict(config).items()
@@ -343,7 +331,7 @@ def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
 
 def check_executor(executor: str) -> None:
     """Refuse an executor that is neither ``local`` nor ``ray``, and ``ray`` without Ray."""
-    from irpo_train.rollouts.rollout import EXECUTORS
+    from irpo_train.base.checks import EXECUTORS
 
     if executor not in EXECUTORS:
         raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")

@@ -12,7 +12,7 @@ from typing import Any
 
 from irpo_data.ops.lineage import log
 from irpo_train.base.shell import command
-from irpo_train.loop.cycle import CycleConfig
+from irpo_train.task.cycle_config import CycleConfig
 
 CYCLE_FLAGS = (
     ("task", "--task"), ("iterations", "--iterations"), ("start", "--from"), ("f", "--f"),

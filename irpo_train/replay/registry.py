@@ -412,8 +412,8 @@ class BC(PolicyOp):
         dataset: str = _opt()
 
     def run(self, replay, rec, p, inputs):
-        from irpo_train.algos.bc import SETTINGS_BEFORE
         from irpo_train.loop.train import train_bc_on
+        from irpo_train.task.bc_config import SETTINGS_BEFORE
 
         hyper = {**SETTINGS_BEFORE, **p.hyperparameters}  # absent: what the run did
         return train_bc_on(replay.scratch, inputs[0], p.task, name=replay.free_name(rec),
@@ -459,9 +459,9 @@ class KLPPO(PolicyOp):
                               "reproduce the run that trained it instead")
 
     def run(self, replay, rec, p, inputs):
-        from irpo_train.algos.kl_ppo import SETTINGS_BEFORE
         from irpo_train.loop.train import train_ppo_from
         from irpo_train.replay.recorded import select_goals
+        from irpo_train.task.ppo_config import SETTINGS_BEFORE
 
         hyper = dict(p.hyperparameters)
         for setting, before in SETTINGS_BEFORE.items():  # absent: the card predates it, and

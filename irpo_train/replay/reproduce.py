@@ -185,7 +185,7 @@ def _run_hints(run: dict[str, Any] | None) -> dict[str, Any]:
     recorded do not: the goals that scored each π_k*'s checkpoints."""
     if run is None:
         return {}
-    from irpo_train.loop.cycle import CycleConfig
+    from irpo_train.task.cycle_config import CycleConfig
 
     config = CycleConfig.from_record(run["config"])
     task = config.check()

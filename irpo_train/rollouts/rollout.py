@@ -22,6 +22,7 @@ import numpy as np
 from irpo_data import Episode
 from irpo_data.base.errors import InvalidData, SchemaMismatch
 from irpo_data.task.card import TaskCard
+from irpo_train.base.checks import EXECUTORS
 from irpo_train.task.task import Task
 
 Progress = Callable[["RolloutStats"], None]
@@ -256,9 +257,6 @@ def _chunk_worker(args) -> tuple[list[tuple[int, Episode]], RolloutStats]:
     out = [(key, ep) for key, ep in runs if keep == "budget" or (
         ep is not None and (keep == "all" or ep.success))]
     return out, RolloutStats.of(runs)
-
-
-EXECUTORS = ("local", "ray")
 
 
 def die_with_parent(parent: int) -> None:

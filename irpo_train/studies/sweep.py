@@ -40,7 +40,7 @@ Notify = Callable[[str], None]
 @dataclass
 class SweepConfig:
     """A sweep: the grid (``seeds`` × ``lambdas`` × ``arms``) and the settings every run of it
-    shares (the cycle's, :class:`irpo_train.loop.cycle.CycleConfig`)."""
+    shares (the cycle's, :class:`irpo_train.task.cycle_config.CycleConfig`)."""
 
     task: str = "reach"
     seeds: list[int] = field(default_factory=lambda: [0])
@@ -129,7 +129,7 @@ class RunPoint:
 
     def cycle_config(self):
         """The IRPO arm's cycle (the fixed arm takes its D_0, BC and PPO settings from it)."""
-        from irpo_train.loop.cycle import CycleConfig
+        from irpo_train.task.cycle_config import CycleConfig
 
         s = self.sweep
         return CycleConfig(task=s.task, iterations=s.iterations, goals=s.goals, start=s.start,
@@ -184,7 +184,7 @@ def irpo_arm(store, point: RunPoint, notify: Notify | None = None) -> dict[str, 
 def fixed_steps(point: RunPoint) -> int:
     """The fixed-KL arm's PPO budget: IRPO's PPO steps in all, each iteration's warm-up
     included when the preset's warm-up is separate (so both arms step the envs as often)."""
-    from irpo_train.algos.kl_ppo import warmup_timesteps
+    from irpo_train.task.ppo_config import warmup_timesteps
     from irpo_train.task.task import Task
 
     cycle = point.cycle_config()
@@ -365,7 +365,7 @@ def sweep(store, config: SweepConfig, *, executor: str = "ray",
           notify: Notify | None = None) -> SweepResult:
     """Run every point of ``config``'s grid (finished ones are found, the others run or
     resume), as Ray tasks or here one after another, into ``store``."""
-    from irpo_train.rollouts.rollout import EXECUTORS
+    from irpo_train.base.checks import EXECUTORS
 
     config.check()
     if executor not in EXECUTORS:

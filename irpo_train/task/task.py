@@ -19,12 +19,12 @@ import numpy as np
 
 from irpo_data.base.errors import InvalidData, SchemaMismatch
 from irpo_data.task.card import GoalGrid, TaskCard, load_task
+from irpo_train.task.bc_config import BCConfig
+from irpo_train.task.ppo_config import KLPPOConfig
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
-    from irpo_train.algos.bc import BCConfig
-    from irpo_train.algos.kl_ppo import KLPPOConfig
     from irpo_train.tasks import Demonstrator
 
 
@@ -38,6 +38,16 @@ def check_rank(rank: object, what: str) -> str:
     if rank not in SELECTION_RANKS:
         raise InvalidData(f"{what} must be one of {', '.join(SELECTION_RANKS)}, not {rank!r}")
     return rank
+
+
+def check_select_by(select_by: str | None, select_every: int) -> None:
+    """Refuse a selection rank that is not one, or one given with selection off."""
+    if select_by is None:
+        return
+    check_rank(select_by, "--select-by")
+    if not select_every:
+        raise InvalidData("--select-by ranks checkpoint selection, which --select-every 0 "
+                          "turns off")
 
 
 SINGLE_GOAL_EPISODES = 10
@@ -168,8 +178,6 @@ class Task:
 
     def bc_config(self, **overrides: Any) -> BCConfig:
         """The card's Table 7 values (``[bc]``), with ``overrides`` (None values ignored)."""
-        from irpo_train.algos.bc import BCConfig
-
         names = {f.name for f in dataclasses.fields(BCConfig)}
         values = dict(self.raw.get("bc", {}))
         unknown = sorted(set(values) - names)
@@ -196,8 +204,6 @@ class Task:
         """The card's PPO preset (``[ppo.<preset>]``; None: the card's ``[ppo] preset``), with
         ``overrides`` (None values ignored). A key the config does not have is refused, naming
         it."""
-        from irpo_train.algos.kl_ppo import KLPPOConfig
-
         raw = self.raw.get("ppo", {})
         presets = self.ppo_presets()
         stray = sorted(k for k in raw if k not in ("preset", "use_sde", "select_by")

@@ -6,8 +6,9 @@ import typer.main
 
 from irpo_cli.app import app
 from irpo_cli.options import CYCLE, PPO, fields_of
-from irpo_train.algos.kl_ppo import KLPPOConfig
-from irpo_train.loop.cycle import CycleConfig
+from irpo_train.task.bc_config import BCConfig
+from irpo_train.task.cycle_config import CycleConfig
+from irpo_train.task.ppo_config import KLPPOConfig
 
 
 def _command(*path: str):
@@ -37,18 +38,22 @@ def test_cycle_defaults_are_the_configs():
     assert checked >= 20
 
 
-def test_docstrings_are_read_from_the_source_as_the_classes_define_them():
-    for of, cls in ((CYCLE, CycleConfig), (PPO, KLPPOConfig)):
-        docs = fields_of(*of)
+def test_every_field_has_help_that_the_cli_reads_from_the_class():
+    assert (CYCLE, PPO) == (CycleConfig, KLPPOConfig)
+    for cls in (CycleConfig, KLPPOConfig, BCConfig):
+        docs = fields_of(cls)
         assert set(docs) == {f.name for f in dataclasses.fields(cls)}
         for f in dataclasses.fields(cls):
-            if f.default is not dataclasses.MISSING:
-                assert docs[f.name].default == f.default, f.name
+            assert docs[f.name].doc, f"{cls.__name__}.{f.name} has no help"
+            want = f.default_factory() if f.default is dataclasses.MISSING else f.default
+            assert docs[f.name].default == want, f.name
+    assert fields_of(KLPPOConfig)["gamma"].doc == "Discount factor γ."
+    assert fields_of(BCConfig)["net_arch"].default == [256, 256]
 
 
 def test_train_ppo_help_is_the_fields_docstring_and_the_cards_presets():
     params = {p.name: p for p in _command("train", "ppo").params}
-    assert params["steps"].help.startswith(fields_of(*PPO)["total_timesteps"].doc)
+    assert params["steps"].help.startswith(fields_of(PPO)["total_timesteps"].doc)
     assert "reach paper: 1,250,000, authors: 10,000,000" in params["steps"].help
     assert params["kl_schedule"].default == KLPPOConfig.kl_schedule
 

@@ -10,9 +10,10 @@ import torch as th
 from gymnasium import spaces
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.algos.bc import BCConfig, bc_loss, train_bc
+from irpo_train.algos.bc import bc_loss, train_bc
 from irpo_train.policy.policy_io import ObsNormalizer, build_policy, new_spec
 from irpo_train.policy.spaces import flatten_obs
+from irpo_train.task.bc_config import BCConfig
 
 OBS = spaces.Box(-np.inf, np.inf, (3,), np.float32)
 ACT = spaces.Box(-1.0, 1.0, (2,), np.float32)

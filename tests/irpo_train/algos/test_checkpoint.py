@@ -12,9 +12,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from irpo_data.base.errors import IntegrityError
 from irpo_train.algos.checkpoint import TENSORS_FILE, Checkpointer, episode_seed
-from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
+from irpo_train.algos.kl_ppo import make_kl_ppo, quiet_logger
 from irpo_train.envs.vec_env import normalizer_state
 from irpo_train.policy.policy_io import build_policy, new_spec
+from irpo_train.task.ppo_config import KLPPOConfig
 
 CONFIG = KLPPOConfig(total_timesteps=1536, value_warmup_steps=256, warmup_mode="separate",
                      n_steps=128, batch_size=64, n_envs=2, normalize_reward=True,

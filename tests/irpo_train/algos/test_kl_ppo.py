@@ -474,8 +474,10 @@ def test_value_function_starts_fresh_unless_copied_from_the_bc_head():
     import gymnasium as gym
     import numpy as np
 
-    from irpo_train.algos.bc import BCConfig, train_bc
-    from irpo_train.algos.kl_ppo import KLPPOConfig, is_value_param, make_kl_ppo
+    from irpo_train.algos.bc import train_bc
+    from irpo_train.algos.kl_ppo import is_value_param, make_kl_ppo
+    from irpo_train.task.bc_config import BCConfig
+    from irpo_train.task.ppo_config import KLPPOConfig
 
     env = gym.make("Pendulum-v1")
     rng = np.random.default_rng(0)

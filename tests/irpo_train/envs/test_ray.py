@@ -154,8 +154,9 @@ def test_a_bad_RAY_ADDRESS_is_one_line(address, message, tmp_path):
 def _buffers(processes: int, executor: str) -> dict[str, np.ndarray]:
     """One update of KL-PPO on 4 Reach envs in ``processes`` groups: the rollout buffer, the
     returns and the weights after it."""
-    from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo
+    from irpo_train.algos.kl_ppo import make_kl_ppo
     from irpo_train.envs.vec_env import make_training_env
+    from irpo_train.task.ppo_config import KLPPOConfig
     from tests.irpo_train.policy.test_grouped_rollout import policy_of
 
     env = make_training_env("reach", 4, processes, normalize_reward=True, gamma=0.98,

@@ -14,7 +14,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo, quiet_logger
+from irpo_train.algos.kl_ppo import make_kl_ppo, quiet_logger
 from irpo_train.envs.vec_env import (
     ProcessGroupVecEnv,
     make_training_env,
@@ -22,6 +22,7 @@ from irpo_train.envs.vec_env import (
     restore_normalizer,
 )
 from irpo_train.policy.policy_io import build_policy, new_spec
+from irpo_train.task.ppo_config import KLPPOConfig
 
 
 def pendulum() -> gym.Env:

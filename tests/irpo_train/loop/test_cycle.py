@@ -13,8 +13,9 @@ import pytest
 from irpo_data.base.errors import InvalidData, RunNotFound, SchemaMismatch
 from irpo_data.ops.stats import stats
 from irpo_train.base.progress import Reporter
-from irpo_train.loop.cycle import CycleConfig, load_run, new_run, resume, run_cycle
+from irpo_train.loop.cycle import load_run, new_run, resume, run_cycle
 from irpo_train.report.report import plot_report, report
+from irpo_train.task.cycle_config import CycleConfig
 
 REPO = Path(__file__).resolve().parents[2]
 GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))  # 11 goals

@@ -10,10 +10,11 @@ import torch as th
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.algos.kl_ppo import make_kl_ppo
 from irpo_train.envs.vec_env import make_training_env
 from irpo_train.policy.grouped_rollout import NumpyPolicy, grouped_env, step_group
 from irpo_train.policy.policy_io import build_policy, new_spec
+from irpo_train.task.ppo_config import KLPPOConfig
 
 PENDULUM = gym.make("Pendulum-v1")
 

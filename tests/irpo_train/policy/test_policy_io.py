@@ -14,8 +14,8 @@ import torch as th
 from gymnasium import spaces
 
 from irpo_data.base.errors import IntegrityError, InvalidData
-from irpo_train.algos.bc import BCConfig, train_bc
-from irpo_train.algos.kl_ppo import KLPPOConfig, make_kl_ppo
+from irpo_train.algos.bc import train_bc
+from irpo_train.algos.kl_ppo import make_kl_ppo
 from irpo_train.policy.policy_io import (
     META_FILE,
     WEIGHTS_FILE,
@@ -26,6 +26,8 @@ from irpo_train.policy.policy_io import (
     read_policy_record,
     save_policy,
 )
+from irpo_train.task.bc_config import BCConfig
+from irpo_train.task.ppo_config import KLPPOConfig
 
 OBS = spaces.Box(-np.inf, np.inf, (4,), np.float32)
 ACT = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -232,7 +234,7 @@ def test_sparse_weights_of_a_stored_policy_are_refused_before_hashing(store, tmp
 def test_a_net_arch_past_the_cap_is_refused_before_anything_is_built():
     import time
 
-    from irpo_train.policy.policy_io import MAX_PARAMETERS
+    from irpo_train.base.checks import MAX_PARAMETERS
 
     started = time.monotonic()
     with pytest.raises(InvalidData, match=f"450,120,002 weights, more than the "

@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 from irpo_cli.app import app
 from irpo_train.loop import cycle as cycle_module
-from irpo_train.loop.cycle import CycleConfig
 from irpo_train.replay.commands import command, cycle_command
+from irpo_train.task.cycle_config import CycleConfig
 
 
 @pytest.mark.parametrize("config", [

@@ -187,8 +187,8 @@ def test_a_ppo_card_from_before_two_settings_rebuilds_with_the_recipe_it_ran(cyc
     the fused Adam of today's runs. Here the card of such a run has the two fields taken out
     (its id stays that of the full card): the rebuild gives that card and those weights again,
     and with the preset's values instead, it would not."""
-    from irpo_train.algos import kl_ppo
     from irpo_train.loop.train import train_ppo_from
+    from irpo_train.task import ppo_config
 
     store, run = cycle
     copy = tmp_path / "copy"
@@ -207,7 +207,7 @@ def test_a_ppo_card_from_before_two_settings_rebuilds_with_the_recipe_it_ran(cyc
     rebuilt = irpo_data.open_store(result.scratch).policies.get("old")
     assert rebuilt.card["files"] == card["files"]  # the same weights, byte for byte
 
-    monkeypatch.setattr(kl_ppo, "SETTINGS_BEFORE", {})  # the preset's values instead
+    monkeypatch.setattr(ppo_config, "SETTINGS_BEFORE", {})  # the preset's values instead
     result = reproduce(irpo_data.open_store(copy), "old", scratch=tmp_path / "preset")
     node = {n.label: n for n in result.nodes}["old"]
     assert node.status == "differs"
