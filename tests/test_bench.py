@@ -170,7 +170,7 @@ def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
     does: a ``sample:N`` evaluated with another seed would score other cells."""
     from irpo_data.base.errors import PolicyNotFound, VersionNotFound
     from irpo_train.loop import train
-    from irpo_train.rollouts import rollout
+    from irpo_train.studies import sweep
 
     monkeypatch.syspath_prepend(str(BENCH))
     import reproduce_reach as bench
@@ -199,7 +199,7 @@ def test_the_fixed_arm_evaluates_on_the_runs_own_seed(tmp_path, monkeypatch):
         seen["eval"] = seed
         return {}
 
-    monkeypatch.setattr(rollout, "record", record)  # where the library's fixed arm finds them
+    monkeypatch.setattr(sweep, "record", record)  # where the library's fixed arm finds them
     monkeypatch.setattr(train, "train_bc_on", lambda *a, **k: argparse.Namespace(id="bc" * 6))
     monkeypatch.setattr(train, "train_ppo_from", train_ppo_from)
     monkeypatch.setattr(train, "evaluate_policy", evaluate_policy)

@@ -33,6 +33,7 @@ import torch as th
 
 from irpo_data.base import fsutil
 from irpo_data.base.errors import IntegrityError, InvalidData
+from irpo_train.envs.vec_env import normalizer_state, restore_normalizer
 
 STATE_FILE = "state.json"
 TENSORS_FILE = "tensors.pt"
@@ -117,8 +118,6 @@ def _set_numpy_rng(values: dict[str, Any], keys: th.Tensor) -> None:
 
 def save(model, folder: Path, index: int, extras: dict[str, Resumable]) -> None:
     """Write the checkpoint of ``model`` (see the module docstring)."""
-    from irpo_train.envs.vec_env import normalizer_state
-
     np_values, np_keys = _numpy_rng()
     tensors: dict[str, Any] = {
         "policy": model.policy.state_dict(), "ref_policy": model.ref_policy.state_dict(),
@@ -188,8 +187,6 @@ def restore(model, folder: Path, extras: dict[str, Resumable]) -> int:
 
 def _restore(model, values: dict[str, Any], tensors: dict[str, Any],
              extras: dict[str, Resumable]) -> int:
-    from irpo_train.envs.vec_env import restore_normalizer
-
     counters = ("num_timesteps", "n_updates", "episode_num", "warmup_steps_done", "index")
     if not all(isinstance(values.get(k), int) and not isinstance(values.get(k), bool)
                and values[k] >= 0 for k in counters):

@@ -20,6 +20,7 @@ on-policy rollouts, so the first policy gradients use a value function that know
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -31,6 +32,7 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.logger import HumanOutputFormat, Logger
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.utils import LinearSchedule, explained_variance, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
@@ -38,6 +40,7 @@ from torch.distributions import Normal
 from torch.nn import functional as F
 
 from irpo_data.base.errors import InvalidData
+from irpo_train.policy.grouped_rollout import collect_grouped
 from irpo_train.policy.policy_io import policy_kwargs, policy_spec
 from irpo_train.policy.spaces import check_sorted
 from irpo_train.task.ppo_config import (
@@ -293,8 +296,6 @@ class KLPPO(PPO):
         """SB3's rollout, collected in groups where the envs step when ``rollout_in_groups``
         (:func:`irpo_train.policy.grouped_rollout.collect_grouped`)."""
         if self.rollout_in_groups:
-            from irpo_train.policy.grouped_rollout import collect_grouped
-
             done = collect_grouped(self, env, callback, rollout_buffer, n_rollout_steps)
             if done is not None:
                 return done
@@ -605,9 +606,6 @@ def make_kl_ppo(
 def quiet_logger(verbose: int = 0):
     """SB3's logger writing nowhere (or to stdout with ``verbose``): SB3's own default makes an
     empty ``SB3-<time>`` folder in the temp directory at every ``learn()``."""
-    import sys
-
-    from stable_baselines3.common.logger import HumanOutputFormat, Logger
 
     return Logger(None, [HumanOutputFormat(sys.stdout)] if verbose >= 1 else [])
 

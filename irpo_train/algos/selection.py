@@ -18,9 +18,21 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from torch.distributions import Normal
 
 from irpo_data.base.errors import InvalidData
-from irpo_train.task.task import Task
+from irpo_train.algos.kl_ppo import gaussian_kl, is_value_param
+from irpo_train.policy.spaces import flatten_obs
+from irpo_train.rollouts.metrics import summarise
+from irpo_train.rollouts.rollout import (
+    PolicyActor,
+    RolloutResult,
+    RolloutStats,
+    check_workers,
+    run_goals,
+)
+from irpo_train.rollouts.scoring import ScorePool
+from irpo_train.task.task import Task, check_rank
 
 
 class BestCheckpoint(BaseCallback):
@@ -43,12 +55,8 @@ class BestCheckpoint(BaseCallback):
         if every < 1:
             raise InvalidData(f"checkpoint selection needs every >= 1 env steps, got {every}")
         self.task, self.every, self.seed = Task.of(task), int(every), int(seed)
-        from irpo_train.task.task import check_rank
-
         self.rank = (self.task.selection_rank if rank is None
                      else check_rank(rank, "checkpoint selection's rank"))
-        from irpo_train.rollouts.rollout import check_workers
-
         check_workers(workers)
         self.goals, self.workers = goals, int(workers)
         self.keys = self.task.goal_keys(goals, seed)
@@ -70,11 +78,7 @@ class BestCheckpoint(BaseCallback):
 
     def _runs(self) -> list:
         """The policy's deterministic ``(key, episode or None)`` of each selection goal."""
-        from irpo_train.rollouts.rollout import PolicyActor, run_goals
-
         if self.workers > 1:
-            from irpo_train.rollouts.scoring import ScorePool
-
             self._pool = self._pool or ScorePool(self.task, self.workers)
             runs = self._pool.run(self.model.policy, self.keys, self.seed)
         else:
@@ -85,8 +89,6 @@ class BestCheckpoint(BaseCallback):
         return runs
 
     def _score(self) -> None:
-        from irpo_train.rollouts.metrics import summarise
-
         runs = self._runs()
         episodes = [ep for _, ep in runs]
         kept = [ep for ep in episodes if ep is not None]
@@ -163,8 +165,6 @@ class BestCheckpoint(BaseCallback):
     def best_rollout(self):
         """The kept checkpoint's episodes as :func:`irpo_train.rollouts.rollout.rollout` with
         ``keep="all"`` gives them for ``keys`` and ``seed`` (None: not scored in this process)."""
-        from irpo_train.rollouts.rollout import RolloutResult, RolloutStats
-
         if self.best_runs is None:
             return None
         kept = [(k, ep) for k, ep in self.best_runs if ep is not None]
@@ -216,8 +216,6 @@ def ranked(summary: dict[str, Any]) -> tuple[float, float]:
 def probe_states(episodes) -> np.ndarray:
     """The flat observations the episodes visited (their final ones excluded), at most
     :data:`PROBE_STATES` of them, evenly spaced: the states σ, |μ| and the KL are measured on."""
-    from irpo_train.policy.spaces import flatten_obs
-
     rows = [flatten_obs(ep.obs) if isinstance(ep.obs, dict) else np.asarray(ep.obs)
             for ep in episodes]
     states = np.concatenate([r[:-1] for r in rows if len(r) > 1]) if rows else np.zeros((0, 0))
@@ -236,8 +234,6 @@ def policy_statistics(model, states: np.ndarray) -> dict[str, Any]:
         kl_coef           λ in effect now
         entropy           mean entropy of π(·|s) (nats, summed over dimensions)
     """
-    from irpo_train.algos.kl_ppo import gaussian_kl
-
     if not len(states):
         return {k: None for k in ("sigma_median", "mu_abs_mean", "kl_to_ref",
                                   "kl_to_ref_per_dim", "kl_coef", "entropy")}
@@ -257,16 +253,12 @@ def policy_statistics(model, states: np.ndarray) -> dict[str, Any]:
 
 def _actor_is_reference(model) -> bool:
     """Whether π's deterministic actions are π_ref's: every weight but V(s)'s and log σ equal."""
-    from irpo_train.algos.kl_ppo import is_value_param
-
     ref = model.ref_policy.state_dict()
     return all(th.equal(v, ref[k]) for k, v in model.policy.state_dict().items()
                if not is_value_param(k) and k != "log_std")
 
 
 def _dim(dist, i: int):
-    from torch.distributions import Normal
-
     return Normal(dist.loc[..., i:i + 1], dist.scale[..., i:i + 1])
 
 

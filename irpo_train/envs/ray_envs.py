@@ -21,6 +21,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
@@ -36,8 +37,6 @@ class EnvGroup:
     group's worker answers."""
 
     def __init__(self, env_fns: CloudpickleWrapper) -> None:
-        import torch
-
         torch.set_num_threads(1)
         self.venv = DummyVecEnv(env_fns.var)
 

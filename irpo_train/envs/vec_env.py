@@ -29,7 +29,9 @@ from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
 from irpo_data.base.errors import InvalidData
 from irpo_train.envs.env_groups import GroupedEnvs, concat_obs, env_groups, group_noise
+from irpo_train.envs.ray_envs import RayGroupVecEnv
 from irpo_train.policy.grouped_rollout import collect_group
+from irpo_train.policy.spaces import check_sorted
 from irpo_train.task.ppo_config import MAX_ENVS
 from irpo_train.task.task import Task
 
@@ -103,7 +105,6 @@ def task_env(task: Task | str, goals: np.ndarray | None = None,
     draw their goal from them (:class:`GoalSet`); ``max_episode_steps`` replaces the task's
     episode limit (None: keep it); ``failure_penalty = (r, γ)`` charges an episode that ends
     without success for its steps left (:class:`FailurePenalty`; None: no charge)."""
-    from irpo_train.policy.spaces import check_sorted
     task = Task.of(task)
     env = task.make_env() if max_episode_steps is None else \
         task.make_env(max_episode_steps=int(max_episode_steps))
@@ -142,8 +143,6 @@ def make_training_env(task: Task | str, n_envs: int = 1, processes: int = 1, *,
     fns = [functools.partial(task_env, task, goals, max_episode_steps, penalty)
            for _ in range(n_envs)]
     if executor == "ray":
-        from irpo_train.envs.ray_envs import RayGroupVecEnv
-
         venv: VecEnv = RayGroupVecEnv(fns, processes)
     elif executor == "local":
         venv = DummyVecEnv(fns) if processes == 1 else ProcessGroupVecEnv(fns, processes)

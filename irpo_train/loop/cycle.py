@@ -23,9 +23,14 @@ from dataclasses import asdict
 from typing import Any
 
 from irpo_data.base import fsutil
-from irpo_data.base.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch
+from irpo_data.base.errors import InvalidData, NotFound, RunNotFound, SchemaMismatch, StoreLocked
+from irpo_data.core.manifest import now
+from irpo_data.core.records import run_problem
 from irpo_data.core.refs import check_run_id, next_run_id, run_ids
+from irpo_data.core.storage.base import AlreadyExists
 from irpo_train.base.progress import Reporter
+from irpo_train.loop.train import evaluate_policy, train_bc_on, train_ppo_from
+from irpo_train.rollouts.rollout import ActorSpec, record_evaluated
 from irpo_train.task.cycle_config import CycleConfig
 from irpo_train.task.task import Task
 
@@ -53,8 +58,6 @@ def quickstart_config() -> CycleConfig:
 
 def new_run(store, config: CycleConfig) -> str:
     """Create ``runs/run-N.json`` for ``config``; returns the run id."""
-    from irpo_data.core.manifest import now
-
     task = config.check()
     store.check_writable()
     # the card's code is checked before the run is recorded (a refusal leaves no run behind)
@@ -80,8 +83,6 @@ def new_run(store, config: CycleConfig) -> str:
 def _new_run(store, record: dict[str, Any]) -> str:
     """Record the next ``run-N``; on object storage ``runs/run-N.json`` is created there
     create-only, and a number that another writer took is followed by the next free one."""
-    from irpo_data.core.storage.base import AlreadyExists
-
     while True:
         run_id = next_run_id(store.root / "runs")
         try:
@@ -98,8 +99,6 @@ def load_run(store, run_id: str) -> dict[str, Any]:
     path = store.root / "runs" / f"{check_run_id(run_id, known)}.json"
     if not path.is_file() or path.is_symlink():
         raise RunNotFound(f"no run {run_id!r}; known runs: {', '.join(known) or 'none'}")
-    from irpo_data.core.records import run_problem
-
     try:
         run = fsutil.parse_json(path.read_bytes())
     except (OSError, ValueError, UnicodeDecodeError):
@@ -130,8 +129,6 @@ def resume(store, run_id: str, notify: Notify | None = None,
 
     One process at a time: a second ``resume`` of the same run is refused in one line naming
     the process that holds it (two would each redo the unfinished step)."""
-    from irpo_data.base.errors import StoreLocked
-
     load_run(store, run_id)  # an unknown run is named before any lock file is made
     path = store.root / "runs" / f"{run_id}.lock"
     with contextlib.ExitStack() as stack:
@@ -244,8 +241,6 @@ class _Runner:
                 "succeeded": stats.succeeded}
 
     def bc(self, k: int, dataset: str) -> dict[str, Any]:
-        from irpo_train.loop.train import train_bc_on
-
         name = self.name(k, "bc")
         found = self.existing_policy(name)
         if found is None:
@@ -255,8 +250,6 @@ class _Runner:
         return {"output": found, "name": name, "dataset": dataset}
 
     def ppo(self, k: int, init: str) -> dict[str, Any]:
-        from irpo_train.loop.train import train_ppo_from
-
         name = self.name(k, "ppo")
         found = self.existing_policy(name)
         c = self.config
@@ -286,8 +279,6 @@ class _Runner:
         return self.task.pinned_goals(c.goals, c.seed)
 
     def evaluate(self, policy: str, step: str) -> dict[str, Any]:
-        from irpo_train.loop.train import evaluate_policy
-
         c = self.config
         with self.progress.rollout("eval", self.goal_count(), self.task) as bar:
             result = evaluate_policy(self.store, policy, self.task, c.goals, seed=c.seed,
@@ -331,8 +322,6 @@ class _Runner:
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass
         over the goals."""
-        from irpo_train.rollouts.rollout import ActorSpec, record_evaluated
-
         name = self.name(k, "rollout")
         found = self.existing_version(name)
         c = self.config

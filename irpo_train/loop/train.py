@@ -7,16 +7,35 @@ Each reads data only through ``Version.to_numpy`` and writes only through the po
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import re
+import shutil
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.logger import configure
 
+from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData, PolicyNotFound
-from irpo_data.core.policies import PolicyRecord
+from irpo_data.core.policies import PolicyRecord, check_policy_files
+from irpo_train.algos.bc import train_bc
+from irpo_train.algos.checkpoint import Checkpointer, config_key
+from irpo_train.algos.kl_ppo import make_kl_ppo
+from irpo_train.algos.selection import BestCheckpoint
+from irpo_train.base.checks import EXECUTORS
 from irpo_train.base.progress import Reporter
+from irpo_train.envs.ray_cluster import import_ray
+from irpo_train.envs.vec_env import make_training_env, normalizer_state
+from irpo_train.policy.policy_io import load_policy, read_policy_record, save_policy
+from irpo_train.policy.spaces import check_trainable, check_trainable_columns, flatten_obs
+from irpo_train.rollouts.metrics import summarise
+from irpo_train.rollouts.rollout import ActorSpec, check_workers, rollout
+from irpo_train.task.bc_config import UNTUNED_DEFAULTS
+from irpo_train.task.ppo_config import SETTINGS_BEFORE
 from irpo_train.task.task import Task, check_select_by
 
 
@@ -33,8 +52,6 @@ def _bc_defaults(task: Task) -> dict[str, Any]:
     """What the card's own ``[bc]`` reading leaves out: the untuned defaults where the card has
     no ``[bc]`` table (gSDE still where its ``[ppo]`` asks for it), and ``[bc] use_sde``, which
     :meth:`Task.bc_config` reads from ``[ppo]`` only."""
-    from irpo_train.task.bc_config import UNTUNED_DEFAULTS
-
     table = task.raw.get("bc")
     if table is None:
         defaults = dict(UNTUNED_DEFAULTS)
@@ -113,7 +130,6 @@ def _check_trainable_version(version, what: str) -> None:
     """Refuse a version BC cannot train on, by its columns and, where it came from Minari, by
     the spaces it was imported with (a MultiDiscrete is stored as integers, as a Box of them)."""
     from irpo_data.interop.minari import minari_source
-    from irpo_train.policy.spaces import check_trainable, check_trainable_columns
 
     check_trainable_columns(version.spec, what)
     found = minari_source(version)
@@ -125,10 +141,6 @@ def _check_trainable_version(version, what: str) -> None:
 
 
 def _train_bc(store, version, task: Task, config, name: str | None, progress) -> PolicyRecord:
-    from irpo_train.algos.bc import train_bc
-    from irpo_train.policy.policy_io import save_policy
-    from irpo_train.policy.spaces import flatten_obs
-
     obs_space, act_space, _ = task.spaces()
     arrays = version.to_numpy(["obs", "action"])
     obs_keys = [k for k in arrays if k.startswith("obs")]
@@ -157,9 +169,6 @@ def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_eve
                        select_by: str | None = None):
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings); ``select_by``
     None: the task card's rank."""
-    from irpo_train.algos.checkpoint import config_key
-    from irpo_train.task.ppo_config import SETTINGS_BEFORE
-
     task = Task.of(task)
     settings = {k: v for k, v in dataclasses.asdict(config).items()
                 if k not in ("device", "verbose", "num_threads", "update_threads",
@@ -215,12 +224,6 @@ def train_ppo_from(
     training log, written into the policy's folder (``progress.csv``, …). ``executor``:
     where the env groups step, ``local`` processes or ``ray`` actors (the same numbers;
     :mod:`irpo_train.envs.ray_envs`)."""
-    from irpo_train.algos.checkpoint import Checkpointer
-    from irpo_train.algos.kl_ppo import make_kl_ppo
-    from irpo_train.envs.vec_env import make_training_env, normalizer_state
-    from irpo_train.policy.policy_io import load_policy, save_policy
-    from irpo_train.policy.spaces import check_trainable
-
     notify = notify or (lambda message: None)
     record = store.policies.get(init)
     task = Task.of_record(task, record.task, f"policy {init} was trained for").check_code()
@@ -235,8 +238,6 @@ def train_ppo_from(
     init_policy = load_policy(record.folder, device=config.device)
     selector = None
     if select_every:
-        from irpo_train.algos.selection import BestCheckpoint
-
         seed = (config.seed or 0) if select_seed is None else select_seed
         selector = BestCheckpoint(task, select_every, select_goals, seed=seed,
                                   workers=select_workers, rank=select_by)
@@ -249,8 +250,6 @@ def train_ppo_from(
     try:
         model = make_kl_ppo(env, init_policy, config)
         if log_dir is not None:
-            from stable_baselines3.common.logger import configure
-
             model.set_logger(configure(str(log_dir), log_formats))
         learn_steps = model.learn_timesteps(config.total_timesteps)  # refuses a warm-up-only run
         checkpointer = None
@@ -315,8 +314,6 @@ def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
     """The card's preset with ``overrides``; gSDE or not as π^0 was trained unless ``use_sde``
     is given (PPO fine-tunes π^0's own weights, so the two must agree: a BC policy without gSDE,
     the default on a card without ``[bc]``, gets PPO without it)."""
-    from irpo_train.policy.policy_io import read_policy_record
-
     if overrides.get("use_sde") is not None:
         return task.ppo_config(preset, **overrides)  # a mismatch is refused, saying why
     init_sde = bool(read_policy_record(init.folder)["spec"].get("use_sde"))
@@ -331,13 +328,9 @@ def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
 
 def check_executor(executor: str) -> None:
     """Refuse an executor that is neither ``local`` nor ``ray``, and ``ray`` without Ray."""
-    from irpo_train.base.checks import EXECUTORS
-
     if executor not in EXECUTORS:
         raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")
     if executor == "ray":
-        from irpo_train.envs.ray_cluster import import_ray
-
         import_ray()
 
 
@@ -364,16 +357,11 @@ def log_formats_of(log: str | None) -> list[str]:
 
 
 def _training_log(formats: list[str]):
-    import tempfile
-    from pathlib import Path
-
     return Path(tempfile.mkdtemp(prefix="irpo-ppo-log-")) if formats else None
 
 
 def _keep_training_log(log_dir, staged) -> None:
     """The log's files into the policy's folder (checksummed in its card like the weights)."""
-    import shutil
-
     if log_dir is None:
         return
     for path in sorted(log_dir.rglob("*")):
@@ -421,10 +409,6 @@ def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str
     """:func:`evaluate_policy` of a policy folder outside any store (a stored policy's folder
     copied out: ``weights.pt``, ``policy.json``, ``card.json``), every file checked against its
     card first. Nothing is recorded."""
-    from pathlib import Path
-
-    from irpo_data.base import fsutil
-    from irpo_data.core.policies import check_policy_files
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -465,9 +449,6 @@ def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed:
                            progress: Callable | None = None, store=None) -> dict[str, Any]:
     """:func:`irpo_train.rollouts.metrics.summarise` of the policy in ``folder`` on ``goals``, one
     deterministic episode per goal (the one body of both evaluations above)."""
-    from irpo_train.rollouts.metrics import summarise
-    from irpo_train.rollouts.rollout import ActorSpec, check_workers, rollout
-
     keys = task.goal_keys(goals, seed, store)
     check_workers(workers)
     spec = ActorSpec("policy", str(folder), f"policy:{policy_id}")
@@ -514,8 +495,6 @@ def record_play(store, task: Task | str, episodes: int, seconds: float, *,
     """Free flights of the task's play actor -> a new version, for ``relabel``. ``options``:
     :func:`irpo_train.rollouts.rollout.record_play`'s (seed, workers, name). Returns ``(version or
     None, stats)``."""
-    import contextlib
-
     from irpo_train.rollouts.rollout import record_play as record
 
     task = Task.of(task).check_code(play=True)
@@ -526,8 +505,6 @@ def record_play(store, task: Task | str, episodes: int, seconds: float, *,
 
 def _check_before_work(store, options: dict[str, Any]) -> None:
     """A recording's name and worker count, refused before its progress bar and its episodes."""
-    from irpo_train.rollouts.rollout import check_workers
-
     store.check_writable()
     store.check_new_name(options.get("name"))
     check_workers(options.get("workers", 1))
@@ -537,8 +514,6 @@ def _progress(reporter: Reporter | None, progress: Callable | None, label: str, 
               task: Task | None = None):
     """``progress`` as it is, else the reporter's bar of ``total`` goals (of ``task``), else
     nothing."""
-    import contextlib
-
     if progress is not None or reporter is None:
         return contextlib.nullcontext(progress)
     return reporter.rollout(label, total, task)

@@ -33,8 +33,11 @@ from stable_baselines3.common.distributions import (
 )
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 from torch import nn
+
+from irpo_train.policy.policy_io import ObsNormalizer
 
 
 def _relu(x: np.ndarray) -> np.ndarray:
@@ -106,8 +109,6 @@ class NumpyPolicy:
         """The policy's NumPy copy, or None when it has parts this form does not cover (a
         features extractor other than flattening or the project's observation normaliser,
         separate extractors, a squashed or non-Gaussian action distribution)."""
-        from irpo_train.policy.policy_io import ObsNormalizer
-
         dist = policy.action_dist
         extractor = policy.features_extractor
         if not policy.share_features_extractor or policy.squash_output:
@@ -295,8 +296,6 @@ def collect_grouped(model, env: VecEnv, callback, rollout_buffer, n_rollout_step
     envs are (:func:`collect_group`), then replayed in order into the buffer and the callbacks.
     Returns what SB3's returns (False: a callback stopped the run), or None when the env stack
     or the policy is not one this path covers (:func:`grouped_env`, :meth:`NumpyPolicy.of`)."""
-    from stable_baselines3.common.utils import obs_as_tensor
-
     stack = grouped_env(env)
     policy = NumpyPolicy.of(model.policy)
     if stack is None or policy is None or (model.use_sde and model.sde_sample_freq > 0) \

@@ -40,6 +40,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 
 from irpo_data.base import fsutil
 from irpo_data.base.errors import IntegrityError, InvalidData
+from irpo_data.core.policies import check_policy_files
 from irpo_train.base.checks import check_net_arch
 
 FORMAT = "irpo-policy/1"
@@ -273,8 +274,6 @@ def load_policy(folder: str | Path, device: str = "cpu") -> ActorCriticPolicy:
     """Rebuild the policy saved in ``folder``, in eval mode. A stored policy (a folder with a
     card) has every file checked against its card first
     (:func:`irpo_data.core.policies.check_policy_files`); then the weights' sha256 is checked."""
-    from irpo_data.core.policies import check_policy_files
-
     folder = Path(folder)
     if (folder / "card.json").exists() or os.path.islink(folder / "card.json"):
         check_policy_files(folder)

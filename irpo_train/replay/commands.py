@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from irpo_data.core.refs import run_ids
 from irpo_data.ops.lineage import log
 from irpo_train.base.shell import command
+from irpo_train.replay.registry import OPS, no_command
 from irpo_train.task.cycle_config import CycleConfig
 
 CYCLE_FLAGS = (
@@ -67,8 +69,6 @@ def _run_lines(store, run: dict[str, Any], lines: list[str], runs_made: list[str
 
 def _run_that_made(store, version_id: str, exclude: str) -> dict[str, Any] | None:
     """The earliest other run of the store whose steps wrote ``version_id``."""
-    from irpo_data.core.refs import run_ids
-
     for rid in run_ids(store.root / "runs"):
         if rid == exclude:
             continue
@@ -107,8 +107,6 @@ def _name(entry: dict[str, Any]) -> str | None:
 def node_command(store, entry: dict[str, Any]) -> list[str]:
     """The command that made one lineage node: its op's entry in
     :data:`irpo_train.replay.registry.OPS`, from the node's recorded parameters."""
-    from irpo_train.replay.registry import OPS, no_command
-
     op = OPS.get(entry.get("op") or "")
     if op is None or op.kind != entry.get("kind"):
         return no_command(entry)

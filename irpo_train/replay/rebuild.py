@@ -13,8 +13,12 @@ from typing import Any
 from irpo_data.base import fsutil
 from irpo_data.base.errors import InvalidData, NameExists
 from irpo_data.core.manifest import is_id
+from irpo_data.core.refs import LOOKS_AUTO
+from irpo_data.task.card import is_derived, read_card
 from irpo_train.base.progress import Reporter
+from irpo_train.loop.train import evaluate_policy
 from irpo_train.replay.recorded import Recorded, goal_set_ref
+from irpo_train.replay.registry import op_of
 from irpo_train.task.task import Task
 
 
@@ -33,8 +37,6 @@ class Rebuilder:
     def rebuild(self, rec: Recorded) -> str | None:
         """Rebuild ``rec`` (its inputs rebuilt before) by its op's entry; its rebuilt id, or
         None."""
-        from irpo_train.replay.registry import op_of
-
         self.rebuilt[rec.id] = None
         op = op_of(rec)
         try:
@@ -54,8 +56,6 @@ class Rebuilder:
 
     def evaluation(self, record: dict[str, Any]) -> dict[str, Any]:
         """The evaluation ``record`` (of a run) done again on the rebuilt policy."""
-        from irpo_train.loop.train import evaluate_policy
-
         policy = self.rebuilt[record["policy"]]
         task = Task.of(record["task"])
         total = len(task.goal_keys(record["goals"], record["seed"], self.scratch))
@@ -74,8 +74,6 @@ class Rebuilder:
     def free_name(self, rec: Recorded) -> str | None:
         """The record's first name that is not an automatic one and is free in the scratch
         store (None: the store picks one)."""
-        from irpo_data.core.refs import LOOKS_AUTO
-
         table = (self.scratch.version_refs if rec.kind == "version"
                  else self.scratch.policies.refs_table)
         taken = {n.lower() for n in table.scan().names}
@@ -83,8 +81,6 @@ class Rebuilder:
                      and n.lower() not in taken), None)
 
     def _name_like(self, rec: Recorded, rebuilt: str) -> None:
-        from irpo_data.core.refs import LOOKS_AUTO
-
         table = (self.scratch.version_refs if rec.kind == "version"
                  else self.scratch.policies.refs_table)
         for name in rec.names:
@@ -105,8 +101,6 @@ def _keep_cards(source, scratch) -> None:
     """The task cards kept in ``source`` (``irpo-data card add``) kept in ``scratch`` too; a
     card that an import derived from its dataset's env spec is left for that import's rebuild
     to derive again (kept before it, the import would find it and record another op)."""
-    from irpo_data.task.card import is_derived, read_card
-
     folder, bad = source.root / "cards", getattr(source, "card_problems", {})
     if folder.is_dir() and not folder.is_symlink():
         for path in sorted(folder.glob("*.toml")):

@@ -23,6 +23,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from irpo_data.base.errors import InvalidData
+from irpo_data.interop.sources import check_source
+from irpo_train.base.shell import command
+from irpo_train.replay.recorded import select_goals
 
 if TYPE_CHECKING:
     from irpo_train.replay.recorded import Recorded
@@ -176,8 +179,6 @@ class Import(Op):
             return {"d4rl": self.file, "parquet": self.folder}.get(self.format, self.dataset)
 
     def check(self, rec: Recorded, hints: dict[str, Any]) -> None:
-        from irpo_data.interop.sources import check_source
-
         check_source(rec.params, f"version {rec.label}")
 
     def _task_found(self, p: Import.Params) -> bool:
@@ -199,8 +200,6 @@ class Import(Op):
                                     allow_nan=True).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(entry.get("params") or {})
         if p.format not in ("d4rl", "minari", "parquet"):
             return super().command(store, entry, name, task)
@@ -249,8 +248,6 @@ class Rollout(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(entry.get("params") or {})
         if p.actor not in ("demonstrator", "policy"):
             return super().command(store, entry, name, task)
@@ -286,8 +283,6 @@ class Play(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(entry.get("params") or {})
         return [command("rollout", "--actor", "play", "--task", task, "--episodes", p.episodes,
                         "--seconds", p.seconds, "--seed", p.seed, "--name", name)]
@@ -310,8 +305,6 @@ class Relabel(Op):
         return None if version is None else version.id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(entry.get("params") or {})
         return [command("relabel", p.get("play"), "--task", task, "--name", name)]
 
@@ -339,8 +332,6 @@ class Boost(Op):
         return boost(replay.scratch, base, new, f=p.f, key=p.key, name=replay.free_name(rec)).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(entry.get("params") or {})
         return [command("boost", p.get("base"), p.get("new"), "--f", p.f, "--key", p.key,
                         "--name", name)]
@@ -368,8 +359,6 @@ class Filter(Op):
                               limit=p.limit, name=replay.free_name(rec)).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(entry.get("params") or {})
         return [command("filter", p.get("source"), "--where", p.get("where"),
                         "--order-by", p.order_by, "--limit", p.limit, "--name", name)]
@@ -422,8 +411,6 @@ class BC(PolicyOp):
                            **hyper).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(store.policies.get(entry["id"]).card)
         hp = p.hyperparameters
         return [command("train", "bc", "--dataset", p.get("dataset"), "--task", task,
@@ -451,8 +438,6 @@ class KLPPO(PolicyOp):
             return selection.get("rank") if selection.get("every") else None
 
     def check(self, rec, hints):
-        from irpo_train.replay.recorded import select_goals
-
         if select_goals(rec, hints) is False:
             raise InvalidData(f"policy {rec.label}: its card does not record the goals that "
                               "selected its checkpoint (cards before select_goals was recorded); "
@@ -460,7 +445,6 @@ class KLPPO(PolicyOp):
 
     def run(self, replay, rec, p, inputs):
         from irpo_train.loop.train import train_ppo_from
-        from irpo_train.replay.recorded import select_goals
         from irpo_train.task.ppo_config import SETTINGS_BEFORE
 
         hyper = dict(p.hyperparameters)
@@ -480,8 +464,6 @@ class KLPPO(PolicyOp):
                               log=log_of(rec.record), **hyper).id
 
     def command(self, store, entry, name, task):
-        from irpo_train.base.shell import command
-
         p = self.Params.of(store.policies.get(entry["id"]).card)
         hp, selection = p.hyperparameters, p.selection or {}
         lines = [command("train", "ppo", "--init", p.get("init"), "--task", task,

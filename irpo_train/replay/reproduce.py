@@ -29,7 +29,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import irpo_data
+from irpo_data.base import fsutil, outputs
 from irpo_data.base.errors import InvalidData, IrpoError
+from irpo_data.core.records import read_run
 from irpo_train.base.progress import Reporter
 from irpo_train.replay.rebuild import Rebuilder
 from irpo_train.replay.recorded import (
@@ -40,6 +43,8 @@ from irpo_train.replay.recorded import (
     run_targets,
 )
 from irpo_train.replay.registry import check_rebuildable
+from irpo_train.rollouts.rollout import check_workers
+from irpo_train.task.cycle_config import CycleConfig
 
 
 @dataclass
@@ -96,14 +101,10 @@ def reproduce(store, target: str, *, scratch: str | Path | None = None,
     rebuilds in a temporary folder that is removed. ``progress(done, total, node)`` hears of
     each node before it is rebuilt (``done`` nodes finished); ``reporter`` shows the
     trainers' and rollouts' own progress. Nothing is written to ``store``."""
-    from irpo_train.rollouts.rollout import check_workers
-
     check_workers(workers)
     kind, target_id = store.find(target)
     run = None
     if kind == "run":
-        from irpo_data.core.records import read_run
-
         run = read_run(store, target_id)
         heads = run_targets(run)
     else:
@@ -117,8 +118,6 @@ def reproduce(store, target: str, *, scratch: str | Path | None = None,
     out = Reproduction(target, kind, scratch=str(keep) if keep else None)
     finished = False
     try:
-        import irpo_data
-
         rebuilder = Rebuilder(store, irpo_data.init_store(folder), reporter, hints, workers)
         total = len(nodes) + len(evals)
         for i, rec in enumerate(nodes):
@@ -185,8 +184,6 @@ def _run_hints(run: dict[str, Any] | None) -> dict[str, Any]:
     recorded do not: the goals that scored each π_k*'s checkpoints."""
     if run is None:
         return {}
-    from irpo_train.task.cycle_config import CycleConfig
-
     config = CycleConfig.from_record(run["config"])
     task = config.check()
     select = config.select_keys(task) if config.select_every else None
@@ -205,8 +202,6 @@ def _scratch_folder(store, scratch: str | Path | None) -> tuple[Path, Path | Non
     staging name beside it and renamed into place when the rebuild ends, so a reproduce killed
     midway leaves no half store under that name; the next one there removes what it left,
     as it does a killed one's temporary store."""
-    from irpo_data.base import fsutil, outputs
-
     if scratch is None:
         temp = Path(tempfile.gettempdir())
         fsutil.remove_dead_temporaries(temp, SCRATCH_PREFIX)

@@ -12,6 +12,7 @@ and ``export_weights`` a folder of the policy's own files (weights, recipe, card
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from dataclasses import dataclass
@@ -19,8 +20,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
 
+import irpo_data
 from irpo_data.base.errors import InvalidData, NameExists
+from irpo_data.base.outputs import OutputFolder, check_file, write_file
+from irpo_train.policy.policy_io import load_policy as load_folder
+from irpo_train.policy.policy_io import policy_kwargs, policy_spec
+from irpo_train.policy.spaces import flatten_obs
+from irpo_train.task.task import Task
+from irpo_train.tasks import registered_card
 
 
 @dataclass
@@ -39,21 +49,15 @@ class LoadedPolicy:
     @property
     def env_id(self) -> str:
         """The Gymnasium id of the task's env: ``gym.make(policy.env_id)`` runs it."""
-        from irpo_train.tasks import registered_card
-
         return registered_card(self.task).env_id  # a card's own env is registered here
 
     def make_env(self, **kwargs: Any):
         """The task's env (:meth:`irpo_train.task.task.Task.make_env`)."""
-        from irpo_train.task.task import Task
-
         return Task.of(self.task).make_env(**kwargs)
 
     def predict(self, obs: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """SB3's ``predict``, on a dict observation (one, or a batch of arrays) or a flat one."""
-        from irpo_train.policy.spaces import flatten_obs
-
         flat = flatten_obs(obs) if isinstance(obs, dict) else obs
         return self.policy.predict(flat, state, episode_start, deterministic)
 
@@ -62,14 +66,8 @@ def load_policy(ref: str | os.PathLike, store: Any = None, device: str = "cpu") 
     """The policy ``ref`` names: a name, id or id prefix in ``store`` (a :class:`Store` or its
     path; default ``$IRPO_STORE``, else ./irpo-store), or a policy folder. Every file is checked
     against its card first."""
-    import json
-
-    from irpo_train.policy.policy_io import load_policy as load_folder
-
     folder = Path(ref)
     if not (folder.is_dir() and (folder / "card.json").is_file()):
-        import irpo_data
-
         if store is None or isinstance(store, str | os.PathLike):
             store = irpo_data.open_store(store)
         folder = store.policies.get(str(ref)).folder
@@ -82,11 +80,6 @@ def export_sb3(loaded: LoadedPolicy, out: str | os.PathLike, overwrite: bool = F
     weights and recipe, and the policy's card beside it (``<out>.card.json``). Both paths are
     checked before any work and written whole through the one writer of every output
     (:func:`irpo_data.base.outputs.write_file`: never through a link, never into a store)."""
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.policies import ActorCriticPolicy
-
-    from irpo_data.base.outputs import write_file
-    from irpo_train.policy.policy_io import policy_kwargs, policy_spec
 
     out = _target(out, ".zip", overwrite)
     card = _target(out.with_name(out.name + CARD_SUFFIX), CARD_SUFFIX, overwrite)
@@ -112,8 +105,6 @@ def export_weights(loaded: LoadedPolicy, out: str | os.PathLike,
     pins, and the card. A new or empty folder is written whole (staged beside it, then
     renamed); an existing one only with ``overwrite``, and then only the policy's files are
     replaced (files of others in it are kept; :class:`irpo_data.base.outputs.OutputFolder`)."""
-    from irpo_data.base.outputs import OutputFolder
-
     names = sorted({*loaded.card.get("files", {}), "card.json"})
     with OutputFolder(out, "policy export", overwrite=overwrite, reuse=False) as folder:
         folder.check(names)
@@ -128,8 +119,6 @@ CARD_SUFFIX = ".card.json"
 def _target(out: str | os.PathLike, suffix: str, overwrite: bool) -> Path:
     """``out`` checked as a new file of an export (:func:`irpo_data.base.outputs.check_file`;
     an existing one only with ``overwrite``)."""
-    from irpo_data.base.outputs import check_file
-
     out = Path(out)
     if not out.name.endswith(suffix):
         raise InvalidData(f"{out}: a Stable-Baselines3 file ends in {suffix}")

@@ -11,8 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from irpo_data.base.outputs import OutputFolder
+from irpo_data.ops.lineage import log
 from irpo_data.ops.stats import stats
 from irpo_data.task.rules import measured_by_return
+from irpo_data.views.lineage_graph import plot_lineage
 from irpo_data.views.report_figures import plot_demos, plot_policies, ppo_below_bc
 from irpo_train.loop.cycle import load_run
 
@@ -85,9 +88,6 @@ def plot_report(store, run_id: str, records: list[dict[str, Any]], out: str | Pa
     and length of π_k^0 and π_k*), lineage.png (the run's DAG), in the folder ``out``: the
     tool's own (:class:`irpo_data.base.outputs.OutputFolder`; one of other files only with
     ``overwrite``)."""
-    from irpo_data.base.outputs import OutputFolder
-    from irpo_data.views.lineage_graph import plot_lineage
-
     with OutputFolder(out, "report plots", overwrite=overwrite, store=store.root) as folder:
         plot_demos(records, folder.file("demos.png"))
         plot_policies(records, folder.file("policies.png"))
@@ -99,8 +99,6 @@ def plot_report(store, run_id: str, records: list[dict[str, Any]], out: str | Pa
 def run_nodes(store, run: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Every version and policy a run wrote or started from, with their ancestors (id →
     :func:`irpo_data.ops.lineage.node`)."""
-    from irpo_data.ops.lineage import log
-
     index = store.name_index()
     nodes: dict[str, dict[str, Any]] = {}
     outputs = [run["config"].get("start")] + [s.get("output") for s in run["steps"]

@@ -18,8 +18,19 @@ from typing import Any
 
 from irpo_data.base.errors import InvalidData
 from irpo_data.base.outputs import OutputFolder
+from irpo_data.ops.lineage import log
+from irpo_data.task.rules import measured_by_return
 from irpo_data.views import page
+from irpo_data.views.lineage_graph import plot_lineage
 from irpo_data.views.page import Column, Section, number
+from irpo_data.views.plots import REPORT_CURVE_PANELS, difficulty_chart, plot_curves
+from irpo_data.views.report_figures import (
+    cell_lengths,
+    plot_boost_lengths,
+    plot_boost_returns,
+    plot_coverage_by_iteration,
+)
+from irpo_train.replay.commands import lineage_commands, run_commands
 from irpo_train.report.report import report, run_nodes
 
 FIGURES = ("demos.png", "policies.png", "lineage.png", "coverage.png", "difficulty.png",
@@ -168,8 +179,6 @@ def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder
 
 def _node_parts(store, target: str, records: list[dict[str, Any]], folder: OutputFolder
                 ) -> list[Section | None]:
-    from irpo_data.ops.lineage import log
-
     entries = {e["id"]: e for e in log(store, target)}
     versions = [(_label(store, vid), store.get(vid)) for vid in _chain(entries, target)]
     boosts = [(n + 1, e["params"].get("base"), e["id"]) for n, e in enumerate(
@@ -220,8 +229,6 @@ def anchor(node_id: str) -> str:
 
 def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: OutputFolder, title: str
                      ) -> Section | None:
-    from irpo_data.views.lineage_graph import plot_lineage
-
     if not nodes:
         return None
     path, boxes = plot_lineage(nodes, folder.file("lineage.png"), title)
@@ -236,8 +243,6 @@ def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: OutputFold
 
 
 def _coverage_section(store, versions, folder: OutputFolder) -> Section | None:
-    from irpo_data.views.report_figures import plot_coverage_by_iteration
-
     grid = versions[0][1].card.grid if versions and versions[0][1].card else None
     if grid is None:  # one cell: nothing to cover
         return None
@@ -249,8 +254,6 @@ def _coverage_section(store, versions, folder: OutputFolder) -> Section | None:
 
 
 def _difficulty_section(versions, folder: OutputFolder) -> Section | None:
-    from irpo_data.views.plots import difficulty_chart
-
     if not versions or versions[0][1].card is None or versions[0][1].card.grid is None:
         return None  # one cell: no goals to rank by difficulty
     path = difficulty_chart(versions, folder.file("difficulty.png"), size=(11, 4.5),
@@ -264,13 +267,6 @@ def _boost_section(store, boosts: list[tuple[int, str, str]], folder: OutputFold
                    ) -> Section | None:
     """Demo length per cell across each boost; on a task measured by its return (one cell), the
     episodes' returns before and after each boost."""
-    from irpo_data.task.rules import measured_by_return
-    from irpo_data.views.report_figures import (
-        cell_lengths,
-        plot_boost_lengths,
-        plot_boost_returns,
-    )
-
     if not boosts:
         return None
     if measured_by_return(store.get(boosts[0][2]).card):
@@ -289,8 +285,6 @@ def _returns(version):
 
 
 def _curves_section(store, policies: list[str], folder: OutputFolder) -> Section | None:
-    from irpo_data.views.plots import REPORT_CURVE_PANELS, plot_curves
-
     curves = {}
     without = []
     for pid in policies:
@@ -352,8 +346,6 @@ def _evals_section(store, keep, by_return: bool = False) -> Section:
 
 def _commands_section(store, run: dict[str, Any] | None = None, node: str | None = None
                       ) -> Section:
-    from irpo_train.replay.commands import lineage_commands, run_commands
-
     lines = ["irpo-data init --store fresh-store", "export IRPO_STORE=fresh-store"]
     lines += run_commands(store, run) if run is not None else lineage_commands(store, node)
     return Section("commands", "Commands that make it again", page.pre("\n".join(lines), "commands")

@@ -9,8 +9,11 @@ A demonstrator that diverges (a non-finite observation) has its episode dropped 
 from __future__ import annotations
 
 import copy
+import ctypes
 import math
 import os
+import signal
+import sys
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -23,6 +26,8 @@ from irpo_data import Episode
 from irpo_data.base.errors import InvalidData, SchemaMismatch
 from irpo_data.task.card import TaskCard
 from irpo_train.base.checks import EXECUTORS
+from irpo_train.envs.ray_cluster import connect, get
+from irpo_train.rollouts.metrics import summarise
 from irpo_train.task.task import Task
 
 Progress = Callable[["RolloutStats"], None]
@@ -264,10 +269,6 @@ def die_with_parent(parent: int) -> None:
     when that process dies, however it dies
     (Linux; elsewhere a no-op). A pool's workers otherwise outlive a parent killed by a
     signal, each holding its own copy of the parent's end of the task queue."""
-    import ctypes
-    import signal
-    import sys
-
     if not sys.platform.startswith("linux"):
         return
     try:
@@ -284,8 +285,6 @@ def _execute(jobs: list, workers: int, executor: str, worker: Callable | None = 
     may stop early (an env-step budget): the jobs not yet started are then cancelled."""
     worker = worker or _chunk_worker
     if executor == "ray":
-        from irpo_train.envs.ray_cluster import connect, get
-
         ray = connect(workers)  # a local Ray of `workers` CPUs, or the cluster of RAY_ADDRESS
         remote = ray.remote(worker)  # Ray reruns a task lost with its node: it writes nothing
         refs = [remote.remote(job) for job in jobs]
@@ -535,8 +534,6 @@ def record_evaluated(
     ``keep="all"`` gives them): committed as they are instead of being run again.
 
     Returns ``(version or None, stats, metrics or None)``."""
-    from irpo_train.rollouts.metrics import summarise
-
     store.check_new_name(name)  # a taken name is refused before the rollout, not after it
     task = Task.of(task)
     goals = goals or task.default_goals

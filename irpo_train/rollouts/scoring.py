@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from irpo_train.rollouts.rollout import PolicyActor, die_with_parent, run_goals
 from irpo_train.task.task import Task
 
 CHUNKS_PER_WORKER = 4
@@ -34,8 +35,6 @@ _ENVS: dict[str, Any] = {}
 def _worker_init(parent: int) -> None:
     import torch
 
-    from irpo_train.rollouts.rollout import die_with_parent
-
     die_with_parent(parent)
     torch.set_num_threads(1)  # one per process: the worker processes already share the cores
 
@@ -46,7 +45,6 @@ def score_chunk(args: tuple) -> list:
     import torch
 
     from irpo_train.policy.policy_io import build_policy
-    from irpo_train.rollouts.rollout import PolicyActor, run_goals
 
     task, spec_json, weights, keys, seed = args
     if spec_json not in _POLICIES:

@@ -25,13 +25,22 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from irpo_data.base.errors import InvalidData, IrpoError, NotFound
+import irpo_data
+from irpo_data.base.errors import InvalidData, IrpoError, NotFound, RunNotFound
+from irpo_data.core.refs import NAME
+from irpo_train.base.checks import EXECUTORS
+from irpo_train.envs.ray_cluster import WorkerLost, connect, get
+from irpo_train.rollouts.rollout import ActorSpec, record
+from irpo_train.task.cycle_config import CycleConfig
+from irpo_train.task.ppo_config import warmup_timesteps
+from irpo_train.task.task import Task
 
 ARMS = ("irpo", "fixed")
 Notify = Callable[[str], None]
@@ -94,8 +103,6 @@ class SweepConfig:
 
     def check(self) -> None:
         """Refuse a grid or settings that cannot run, before any run starts."""
-        from irpo_data.core.refs import NAME
-
         bad_arms = [a for a in self.arms if a not in ARMS]
         if bad_arms or not self.arms or len(set(self.arms)) != len(self.arms):
             raise InvalidData(f"--arms takes {' and/or '.join(ARMS)}, each once, not "
@@ -129,8 +136,6 @@ class RunPoint:
 
     def cycle_config(self):
         """The IRPO arm's cycle (the fixed arm takes its D_0, BC and PPO settings from it)."""
-        from irpo_train.task.cycle_config import CycleConfig
-
         s = self.sweep
         return CycleConfig(task=s.task, iterations=s.iterations, goals=s.goals, start=s.start,
                            preset=s.preset, total_timesteps=s.ppo_steps,
@@ -142,8 +147,6 @@ class RunPoint:
 
     def env_processes(self) -> int:
         """The processes its PPO steps in (the CPUs its Ray task asks for)."""
-        from irpo_train.task.task import Task
-
         config = self.cycle_config()
         return config.ppo_config(1, Task.of(config.task)).env_processes
 
@@ -163,7 +166,6 @@ def irpo_arm(store, point: RunPoint, notify: Notify | None = None) -> dict[str, 
     """The IRPO run of ``point``: found by its tag (finished: reported again; else resumed) or
     started and tagged. Returns ``{"part": "irpo", "run", "bc", "records"}`` (the report's
     records, one per iteration)."""
-    from irpo_data.base.errors import RunNotFound
     from irpo_train.loop.cycle import load_run, new_run, resume
     from irpo_train.report.report import report
 
@@ -184,9 +186,6 @@ def irpo_arm(store, point: RunPoint, notify: Notify | None = None) -> dict[str, 
 def fixed_steps(point: RunPoint) -> int:
     """The fixed-KL arm's PPO budget: IRPO's PPO steps in all, each iteration's warm-up
     included when the preset's warm-up is separate (so both arms step the envs as often)."""
-    from irpo_train.task.ppo_config import warmup_timesteps
-    from irpo_train.task.task import Task
-
     cycle = point.cycle_config()
     config = cycle.ppo_config(1, Task.of(cycle.task))
     steps = cycle.total_timesteps * cycle.iterations
@@ -209,8 +208,6 @@ def fixed_arm(store, point: RunPoint, notify: Notify | None = None,
         train_bc_on,
         train_ppo_from,
     )
-    from irpo_train.rollouts.rollout import ActorSpec, record
-    from irpo_train.task.task import Task
 
     notify = notify or (lambda message: None)
     config = point.cycle_config()
@@ -274,8 +271,6 @@ def run_point(location: str, point: dict[str, Any]) -> dict[str, Any]:
     ``location`` and run the point's arm there. Returns the arm's result with the point and
     the PPO env steps it spent; a project error is returned as ``{"error": its line}``."""
     import torch
-
-    import irpo_data
 
     torch.set_num_threads(1)
     run = RunPoint.from_dict(point)
@@ -365,8 +360,6 @@ def sweep(store, config: SweepConfig, *, executor: str = "ray",
           notify: Notify | None = None) -> SweepResult:
     """Run every point of ``config``'s grid (finished ones are found, the others run or
     resume), as Ray tasks or here one after another, into ``store``."""
-    from irpo_train.base.checks import EXECUTORS
-
     config.check()
     if executor not in EXECUTORS:
         raise InvalidData(f"unknown executor {executor!r}; use {' or '.join(EXECUTORS)}")
@@ -388,9 +381,6 @@ def _on_ray(points: list[RunPoint], location: str, notify: Notify) -> list[dict[
     """Each point as a Ray task of its PPO's CPUs, results in the grid's order; a task lost
     with its worker is a row saying so (never silently run again: the sweep given again
     resumes it)."""
-    import os
-
-    from irpo_train.envs.ray_cluster import WorkerLost, connect, get
 
     cpus = [p.env_processes() for p in points]
     ray = connect(min(sum(cpus), os.cpu_count() or 1))

@@ -29,6 +29,8 @@ import sys
 from collections.abc import Iterator
 from typing import Literal
 
+import gymnasium as gym
+
 from irpo_data.base.errors import InvalidData
 from irpo_data.task.card import TaskCard, card_package, card_source
 
@@ -88,8 +90,6 @@ def _check_kind(card: TaskCard, label: str, target: str, found: object, kind: Ki
         raise InvalidData(f"task {card.name!r}: its {label} {target} is not a class "
                           f"({type(found).__name__}); refused")
     if kind == "env":
-        import gymnasium as gym
-
         if not issubclass(found, gym.Env):
             raise InvalidData(f"task {card.name!r}: its {label} {target} is not a "
                               "gymnasium.Env class; refused")
