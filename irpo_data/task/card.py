@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 TASK_NAME = re.compile(r"[a-z][a-z0-9_\-]{0,63}")
 # The card's own keys; [bc] and [ppo] belong to the trainers, which check theirs when they read
-# them (irpo_train.train.bc_config, ppo_config).
+# them (irpo_train.loop.train.bc_config, ppo_config).
 CARD_KEYS: dict[str, type | tuple[type, ...]] = {
     "name": str, "env_id": str, "description": str, "goal_field": str, "default_f": str,
     "default_key": str, "max_episode_steps": int, "entry_point": str, "demonstrator": str,

@@ -59,23 +59,25 @@ def import_graph(package: Path, top: str) -> dict[str, set[str]]:
     return graph
 
 
-def room_of(module: str) -> str:
+def room_of(module: str, front: tuple[str, ...] = FRONT) -> str:
     """``irpo_data.core.refs`` -> ``core``; the front door's modules -> ``""``."""
     parts = module.split(".")
-    return "" if module in FRONT else parts[1]
+    return "" if module in front else parts[1]
 
 
-def layer_problems(graph: dict[str, set[str]]) -> list[str]:
-    """Each import that reaches beside or above its own room, and each module outside a room."""
+def layer_problems(graph: dict[str, set[str]], rank: dict[str, int] = RANK,
+                   front: tuple[str, ...] = FRONT) -> list[str]:
+    """Each import that reaches beside or above its own room, and each module outside a room
+    (``rank``: room -> its floor, the front door ``""`` on top; irpo_data's by default)."""
     problems = []
     for name, targets in sorted(graph.items()):
-        room = room_of(name)
-        if room not in RANK:
-            problems.append(f"{name} lies in no room of {sorted(r for r in RANK if r)}")
+        room = room_of(name, front)
+        if room not in rank:
+            problems.append(f"{name} lies in no room of {sorted(r for r in rank if r)}")
             continue
         for target in sorted(targets):
-            other = room_of(target)
-            if other != room and RANK.get(other, 99) >= RANK[room]:
+            other = room_of(target, front)
+            if other != room and rank.get(other, 99) >= rank[room]:
                 problems.append(f"{name} ({room or 'front door'}) imports {target} "
                                 f"({other or 'front door'}), a room not below it")
     return problems
