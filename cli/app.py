@@ -126,6 +126,7 @@ FormatOpt = format_option(*ALL)
 AllowNanOpt = Annotated[
     bool, typer.Option("--allow-nan", help="Accept NaN/inf in observations, actions, rewards.")
 ]
+PngOpt = Annotated[Path, typer.Option("--out", help="The PNG file to write.")]
 
 
 def _open(store: str | None):
@@ -607,7 +608,7 @@ def diff(a: str, b: str,
 
 
 @plot_app.command("coverage")
-def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Path("coverage.png"),
+def plot_coverage(version: str, out: PngOpt = Path("coverage.png"),
                   store: StoreOpt = None) -> None:
     """Covered cells over the grid, shaded by mean demo length (paper Fig. 10)."""
     err_console.print(f"wrote {_open(store).plot_coverage(version, out)}")
@@ -615,7 +616,7 @@ def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Pa
 
 @plot_app.command("returns")
 def plot_returns(versions: list[str],
-                 out: Annotated[Path, typer.Option("--out")] = Path("returns.png"),
+                 out: PngOpt = Path("returns.png"),
                  store: StoreOpt = None) -> None:
     """The episodes' returns of each version side by side (the figure of a task of one cell,
     measured by its return)."""
@@ -624,7 +625,7 @@ def plot_returns(versions: list[str],
 
 @plot_app.command("difficulty")
 def plot_difficulty(versions: list[str],
-                    out: Annotated[Path, typer.Option("--out")] = Path("difficulty.png"),
+                    out: PngOpt = Path("difficulty.png"),
                     store: StoreOpt = None) -> None:
     """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a)."""
     err_console.print(f"wrote {_open(store).plot_difficulty(versions, out)}")
@@ -633,7 +634,7 @@ def plot_difficulty(versions: list[str],
 @plot_app.command("curves")
 def plot_curves(policies: Annotated[list[str], typer.Argument(
                     help="PPO policies (names, ids or id prefixes) drawn side by side.")],
-                out: Annotated[Path, typer.Option("--out")] = Path("curves.png"),
+                out: PngOpt = Path("curves.png"),
                 store: StoreOpt = None) -> None:
     """PPO learning curves: success, return, length, σ, |μ|, KL to π_ref, λ, entropy and the
     explained variance of V(s) at every scored checkpoint (train ppo --select-every N)."""

@@ -54,10 +54,11 @@ def test_train_ppo_help_is_the_fields_docstring_and_the_cards_presets():
 
 
 def _leaves(group, prefix=()):
-    import click
-
-    for name, cmd in group.commands.items():
-        if isinstance(cmd, click.Group):
+    """Every command below ``group``, the ones the app adds on first need among them."""
+    ctx = group.context_class(group)
+    for name in group.list_commands(ctx):
+        cmd = group.get_command(ctx, name)
+        if hasattr(cmd, "list_commands"):  # a group (typer's own click, not click's class)
             yield from _leaves(cmd, (*prefix, name))
         else:
             yield (*prefix, name), cmd
