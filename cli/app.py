@@ -15,12 +15,13 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup
 
-from irpo_cli.options import CardOpt
+from irpo_cli.options import CardOpt, StoreOpt
+from irpo_cli.options import open_named as _open
 from irpo_cli.output import (
-    ALL,
     TABLE_ROWS,
     CreatedFormatOpt,
     Format,
+    FormatOpt,
     OutOpt,
     console,
     emit_preview,
@@ -28,8 +29,8 @@ from irpo_cli.output import (
     emit_rows,
     emit_table,
     err_console,
-    format_option,
     short,
+    silence_stdout,
     version_record,
 )
 from irpo_data.base.errors import InvalidData, IrpoError
@@ -65,15 +66,8 @@ class _Group(TyperGroup):
         except IrpoError as e:
             typer.echo(f"error: {e}", err=True)
             ctx.exit(e.exit_code)
-        except KeyboardInterrupt:  # typer would exit 130 without a word
-            typer.echo("interrupted; committed versions are unchanged (`irpo-data gc` tidies)",
-                       err=True)
-            ctx.exit(130)
-        except BrokenPipeError:  # the reader of stdout left (… | head): not an error
-            import os
-
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            ctx.exit(0)
+        except (KeyboardInterrupt, BrokenPipeError) as stop:  # before OSError (a broken pipe is)
+            ctx.exit(_stopped(stop))
         except OSError as e:  # a path the user named: missing folder, no permission, …
             typer.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
             ctx.exit(1)
@@ -111,28 +105,16 @@ app.add_typer(import_app, name="import")
 app.add_typer(export_app, name="export")
 app.add_typer(plot_app, name="plot")
 
-StoreOpt = Annotated[
-    str | None,
-    typer.Option("--store", help="Store folder or s3://bucket/prefix (else $IRPO_STORE, else "
-                 "./irpo-store).", show_default=False),
-]
 NameOpt = Annotated[
     str | None, typer.Option("--name", help="Name of the new version (else the next vN).")
 ]
 TaskOpt = Annotated[
     str | None, typer.Option("--task", help="Task card (datasets/<task>.toml) that keys goals.")
 ]
-FormatOpt = format_option(*ALL)
 AllowNanOpt = Annotated[
     bool, typer.Option("--allow-nan", help="Accept NaN/inf in observations, actions, rewards.")
 ]
 PngOpt = Annotated[Path, typer.Option("--out", help="The PNG file to write.")]
-
-
-def _open(store: str | None):
-    from irpo_data import open_store
-
-    return open_store(store)
 
 
 def _created(version, fmt: str = "table", **extra) -> None:
@@ -647,14 +629,19 @@ def main() -> None:
     """Entry point (library errors are mapped in :class:`_Group`)."""
     try:
         app()
-    except BrokenPipeError:  # `irpo-data show v1 | head -1`: stop quietly, as cat does
-        import os
+    except (KeyboardInterrupt, BrokenPipeError) as stop:  # outside a command (start-up, exit)
+        sys.exit(_stopped(stop))
 
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        sys.exit(0)
-    except KeyboardInterrupt:
-        sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
-        sys.exit(130)
+
+def _stopped(stop: KeyboardInterrupt | BrokenPipeError) -> int:
+    """The exit code of a command stopped from outside, in :class:`_Group` or around it: Ctrl-C
+    is one line on stderr and 130 (typer's own would say nothing); stdout's reader leaving
+    (``irpo-data show v1 | head -1``) is a quiet success, as for ``cat``."""
+    if isinstance(stop, BrokenPipeError):
+        silence_stdout()
+        return 0
+    sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
+    return 130
 
 
 def _more_commands() -> dict:

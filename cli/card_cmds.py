@@ -12,20 +12,18 @@ from typing import Annotated
 
 import typer
 
+from irpo_cli.options import StoreOpt, open_named
 from irpo_cli.output import (
-    ALL,
     CreatedFormatOpt,
+    FormatOpt,
     OutOpt,
     console,
     emit_record,
     emit_rows,
-    format_option,
     notice,
 )
 
 card_app = typer.Typer(help="Task cards of your own, kept in the store.", no_args_is_help=True)
-StoreOpt = Annotated[Path | None, typer.Option(
-    "--store", help="Store folder (else $IRPO_STORE, else ./irpo-store).", show_default=False)]
 
 
 @card_app.command("add")
@@ -35,9 +33,7 @@ def card_add(path: Annotated[Path, typer.Argument(help="The card: a TOML file.",
     """Keep the task card at PATH in the store (cards/<name>.toml): every command on this store
     then knows its task. Checked like a built-in card (one line naming the field that is
     wrong); a card of that name with other content is refused."""
-    from irpo_data import open_store
-
-    card = open_store(store).add_card(path)
+    card = open_named(store).add_card(path)
     cells = card.grid.size if card.grid is not None else 1
     if fmt == "json":
         emit_record({"kind": "card", "name": card.name, "env_id": card.env_id, "cells": cells,
@@ -47,18 +43,14 @@ def card_add(path: Annotated[Path, typer.Argument(help="The card: a TOML file.",
                       f"f = {card.default_f}")
 
 
-FormatOpt = format_option(*ALL)
-
-
 def cards(store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
     """Every task card known here: name, source (built-in, store, file, package), env id, goal
     cells and default f."""
-    from irpo_data import open_store
     from irpo_data.store import store_named
     from irpo_data.task.card import SKIPPED, card_source, known_cards
 
     if store_named(store):
-        open_store(store)  # its cards join the list
+        open_named(store)  # its cards join the list
     rows = [{"name": card.name, "source": card_source(card.name), "env_id": card.env_id,
              "cells": card.grid.size if card.grid is not None else 1,
              "default_f": card.default_f} for card in known_cards()]

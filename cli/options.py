@@ -14,11 +14,33 @@ import re
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+if TYPE_CHECKING:
+    from irpo_data.store import Store
+
 MISSING = object()
+
+
+def store_option(role: str = "") -> Any:
+    """The ``--store`` option of every command; ``role`` says what the command does with it
+    (``sweep``: every run writes into it)."""
+    what = f"Store folder or s3://bucket/prefix{' ' + role if role else ''}"
+    return typer.Option("--store", help=f"{what} (else $IRPO_STORE, else ./irpo-store).",
+                        show_default=False)
+
+
+StoreOpt = Annotated[str | None, store_option()]
+
+
+def open_named(store: str | None) -> Store:
+    """The store that ``--store`` names (else ``$IRPO_STORE``, else ``./irpo-store``); irpo_data
+    is imported here, not at start-up."""
+    from irpo_data import open_store
+
+    return open_store(store)
 
 
 def use_card(path: Path | None) -> Path | None:

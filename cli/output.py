@@ -43,10 +43,16 @@ console = Console(markup=False, highlight=False, emoji=False,
                   width=None if sys.stdout.isatty() else 1_000_000)
 
 
-def _reader_left() -> None:
-    """stdout's reader went away (``… | head``): stop quietly with success, as ``cat`` does,
-    instead of rich's silent exit 1."""
+def silence_stdout() -> None:
+    """stdout's reader went away (``… | head``): point stdout at /dev/null, so that no later
+    write or the exit's flush fails again."""
     os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
+def _reader_left() -> None:
+    """stdout's reader went away: stop quietly with success, as ``cat`` does, instead of rich's
+    silent exit 1."""
+    silence_stdout()
     raise SystemExit(0)
 
 
@@ -493,8 +499,11 @@ def bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
         b.close()
 
 
+FormatOpt = format_option(*ALL)
+"""``--format`` of a command that prints rows or a record: every format."""
 CreatedFormatOpt = format_option(Format.table, Format.json)
-"""``--format`` of a command that creates a version or a policy: a line, or its JSON record."""
+"""``--format`` of a command that prints a line or a table, or one JSON record (one that creates
+a version or a policy, say)."""
 
 
 def version_record(version, **extra: Any) -> dict[str, Any]:

@@ -8,10 +8,8 @@ from typing import Annotated, Any
 
 import typer
 
-from irpo_cli.options import TrustOpt
-from irpo_cli.output import Format, emit_record, emit_rows, format_option, notice, short
-
-FormatOpt = format_option(Format.table, Format.json)
+from irpo_cli.options import StoreOpt, TrustOpt, open_named
+from irpo_cli.output import CreatedFormatOpt, Format, emit_record, emit_rows, notice, short
 
 
 def reproduce(
@@ -25,17 +23,15 @@ def reproduce(
         "store, removed at the end).", show_default=False)] = None,
     workers: Annotated[int, typer.Option("--workers", help="Environment processes.")] = 1,
     trust: TrustOpt = False,
-    fmt: FormatOpt = "table",
-    store: Annotated[str | None, typer.Option(
-        "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",
-        show_default=False)] = None,
+    fmt: CreatedFormatOpt = "table",
+    store: StoreOpt = None,
 ) -> None:
     """Rebuild TARGET and its whole lineage from the recorded ops, parameters and seeds (imports
     from their source files), in a scratch store; the store is only read."""
-    from irpo_cli.train_cmds import _Bars, _open
+    from irpo_cli.train_cmds import _Bars
     from irpo_train.reproduce import reproduce as rebuild
 
-    s = _open(store)
+    s = open_named(store)
 
     def progress(done: int, total: int, node) -> None:
         notice(f"reproduce {done + 1}/{total}: {node.kind} {node.label} ({node.op})")

@@ -7,9 +7,8 @@ from typing import Annotated
 
 import typer
 
-from irpo_cli.output import ALL, OutOpt, emit_rows, format_option, notice
-
-FormatOpt = format_option(*ALL)
+from irpo_cli.options import open_named, store_option
+from irpo_cli.output import FormatOpt, OutOpt, emit_rows, notice
 
 
 def _list(text: str, kind: type, what: str) -> list:
@@ -73,14 +72,12 @@ def sweep(
         "names) or local (one after another here).")] = "ray",
     fmt: FormatOpt = "table",
     out: OutOpt = None,
-    store: Annotated[str | None, typer.Option(
-        "--store", help="Store folder every run writes into: one every node sees. (default: "
-        "$IRPO_STORE, else ./irpo-store)", show_default=False)] = None,
+    store: Annotated[str | None, store_option("that every run writes into: one every node "
+                                              "sees")] = None,
 ) -> None:
     """Run seeds × λ × arm whole runs into one store (finished ones are found, unfinished ones
     resume), then print their comparison table: a row per run and the mean over seeds."""
     from irpo_cli.output import output_target
-    from irpo_cli.train_cmds import _open
     from irpo_train.sweep import SweepConfig
     from irpo_train.sweep import sweep as run_sweep
 
@@ -91,7 +88,7 @@ def sweep(
                          learning_rate=ppo_lr, envs=envs, env_processes=env_processes,
                          select_every=select_every, select_goals=select_goals,
                          bc_epochs=bc_epochs, workers=workers, name=name)
-    s = _open(store)
+    s = open_named(store)
     if out is not None:  # refused before the runs, not after them
         output_target(s.refuse_inside(out, "sweep table"))
     result = run_sweep(s, config, executor=executor, notify=notice)

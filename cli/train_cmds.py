@@ -17,23 +17,24 @@ from irpo_cli.options import (
     CYCLE,
     PPO,
     CardOpt,
+    StoreOpt,
     TrustOpt,
     default,
     option,
     ppo_option,
     preset_note,
 )
+from irpo_cli.options import open_named as _open
 from irpo_cli.output import (
-    ALL,
     CreatedFormatOpt,
     Format,
+    FormatOpt,
     OutOpt,
     bar,
     console,
     emit_record,
     emit_rows,
     err_console,
-    format_option,
     lazy_bar,
     notice,
     open_bar,
@@ -42,9 +43,6 @@ from irpo_cli.output import (
     version_record,
 )
 
-StoreOpt = Annotated[str | None, typer.Option(
-    "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",
-    show_default=False)]
 NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
 GOALS_HELP = ("grid, sample:N, keys:a,b,…, uncovered:VERSION (the cells VERSION has no demo "
               "for) or worst:N:VERSION (its N covered cells of lowest f).")
@@ -62,17 +60,10 @@ CycleSeedOpt = Annotated[int, typer.Option(
     "--seed", min=0, max=SEED_MAX,
     help="Seeds goal sampling, episodes and the trainers (iteration k: seed + k).")]
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
-FormatOpt = format_option(*ALL)
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
 PPOExecutorOpt = Annotated[str, typer.Option(
     "--executor", help="Where the env groups step: local (processes) or ray (one actor per "
     "--env-processes group; a local Ray, or the cluster RAY_ADDRESS names).")]
-
-
-def _open(store):
-    from irpo_data import open_store
-
-    return open_store(store)
 
 
 @contextmanager

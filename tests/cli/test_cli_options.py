@@ -82,3 +82,20 @@ def test_version_prints_the_package_version():
 
     out = CliRunner().invoke(app, ["--version"])
     assert out.exit_code == 0 and out.output.strip() == f"irpo-data {version('irpo-data')}"
+
+
+def test_every_command_takes_the_one_store_option():
+    """``--store`` is one definition: the same help everywhere (but for sweep's note of what its
+    runs do with it) and text, so that a URL such as s3://bucket/prefix arrives whole."""
+    from irpo_cli.options import StoreOpt
+
+    want = StoreOpt.__metadata__[0].help
+    stores = {" ".join(path): p for path, cmd in _leaves(typer.main.get_command(app))
+              for p in cmd.params if getattr(p, "opts", None) == ["--store"]}
+    assert len(stores) >= 30 and "card add" in stores and "reproduce" in stores
+    for path, p in stores.items():
+        assert p.type_descriptor.annotation is str, (path, p.type_descriptor)
+        if path == "sweep":
+            assert p.help.startswith(want.split(" (")[0] + " that every run writes into"), p.help
+        else:
+            assert p.help == want, (path, p.help)
