@@ -429,34 +429,6 @@ def _parse_lambdas(text: str) -> list[float]:
         raise InvalidData(f"--lambda takes numbers separated by commas, not {text!r}") from None
 
 
-def _report_rows(records: list[dict]) -> list[dict]:
-    """The report's columns, formatted to fit a terminal; a task measured by its return (one
-    cell, no success rule) shows the demos' and the policies' returns, no cells or success."""
-    def num(v, fmt):
-        return "" if v is None else format(v, fmt)
-
-    below = {True: "yes", False: "no", None: ""}
-    by_return = bool(records) and all(r.get("measure") == "return" for r in records)
-    rows = []
-    for r in records:
-        row = {"k": "" if r["iteration"] is None else r["iteration"],
-               "D_k": r.get("dataset_name") or "", "id": short(r["dataset"])[:8],
-               "demos": r["demos"]}
-        if by_return:
-            row["return"] = f"{r['demo_return_mean']:.1f}±{r['demo_return_std']:.1f}"
-        row["length"] = f"{r['demo_length_mean']:.2f}±{r['demo_length_std']:.1f}"
-        if not by_return:
-            row["cells succeeded"] = num(r.get("goals_succeeded"), "d")
-            row["BC success"] = num(r.get("bc_success"), ".2f")
-        row["BC return"] = num(r.get("bc_return"), ".1f")
-        if not by_return:
-            row["π* success"] = num(r.get("ppo_success"), ".2f")
-        row["π* return"] = num(r.get("ppo_return"), ".1f")
-        row["π* below π^0"] = below[r.get("ppo_below_bc")]
-        rows.append(row)
-    return rows
-
-
 def _notify(message: str) -> None:
     notice(f"-- {message}")
 
@@ -608,7 +580,7 @@ def report(
     learning curves, evaluations, the commands that make it again)."""
     from irpo_cli.output import output_target
     from irpo_data.base.errors import InvalidData
-    from irpo_train.report import plot_report
+    from irpo_train.report import plot_report, terminal_rows
     from irpo_train.report import report as build
 
     s = _open(store)
@@ -628,7 +600,7 @@ def report(
         output_target(s.refuse_inside(out, "report"))
     records = build(s, run)
     if fmt == Format.table:
-        emit_rows(_report_rows(records), fmt, out, title=f"report of {run}")
+        emit_rows(terminal_rows(records), fmt, out, title=f"report of {run}")
     else:
         emit_rows(records, fmt, out)
     if plots:
@@ -646,6 +618,7 @@ def quickstart(store: StoreOpt = None) -> None:
     from irpo_data import init_store
     from irpo_train.cycle import new_run, quickstart_config, resume
     from irpo_train.report import report as build
+    from irpo_train.report import terminal_rows
     from irpo_train.report_page import html_report
     from irpo_train.task import Task
 
@@ -658,7 +631,7 @@ def quickstart(store: StoreOpt = None) -> None:
            f"then {config.total_timesteps:,})")
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
-    emit_rows(_report_rows(records), "table", title=f"report of {run_id}")
+    emit_rows(terminal_rows(records), "table", title=f"report of {run_id}")
     page = html_report(s, run_id, s.root / "reports" / run_id)
     for png in sorted(page.parent.glob("*.png")):
         notice(f"wrote {png}")

@@ -8,12 +8,13 @@ A version or a policy is reported as the versions of its lineage, oldest first.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from irpo_data.ops.stats import stats
 from irpo_data.task.rules import measured_by_return
-from irpo_data.views.report_figures import plot_demos, plot_policies, ppo_below_bc
+from irpo_data.views.report_figures import by_return, plot_demos, plot_policies, ppo_below_bc
 from irpo_train.cycle import load_run
 
 
@@ -111,3 +112,95 @@ def run_nodes(store, run: dict[str, Any]) -> dict[str, dict[str, Any]]:
             for entry in log(store, output, index):
                 nodes.setdefault(entry["id"], entry)
     return nodes
+
+
+@dataclass(frozen=True)
+class ReportColumn:
+    """A column of the iteration table, which the page (:mod:`irpo_train.report_page`) and the
+    terminal (``irpo-data report``) both draw from :data:`ITERATION_COLUMNS`: the record's
+    field, how the page heads and writes it, and how a terminal, which has less room, does."""
+
+    field: str
+    header: str | None
+    """The page's header (None: the terminal's column only)."""
+    short: str | None
+    """The terminal's header (None: the page's column only)."""
+    spec: str = ""
+    """How a value is written (``format``'s spec); None is an empty cell."""
+    short_spec: str | None = None
+    """The terminal's spec, where it is not ``spec``."""
+    kind: str = "number"
+    """``number``, ``text`` (left-aligned) or ``verdict`` (yes, no or empty)."""
+    group: str = ""
+    """The page's header over it: ``demos``, ``bc`` or ``ppo``."""
+    measure: str = ""
+    """``success`` or ``return``: shown only for a task measured so ("" for either)."""
+    run_only: bool = False
+    """The page shows it only for a run (a terminal always has every column)."""
+    std: str | None = None
+    """The field of this mean's ± std, which a terminal writes in the same cell."""
+    lineage_header: str | None = None
+    """The page's header in the report of a version or a policy, where it is not ``header``."""
+
+
+ITERATION_COLUMNS: tuple[ReportColumn, ...] = (
+    ReportColumn("iteration", "iteration k", "k", run_only=True),
+    ReportColumn("dataset_name", "dataset D_k", "D_k", kind="text", lineage_header="version"),
+    ReportColumn("dataset", None, "id", ".8s"),
+    ReportColumn("demos", "episodes", "demos", "d", group="demos"),
+    ReportColumn("demo_return_mean", "mean return", "return", ".2f", ".1f", group="demos",
+                 measure="return", std="demo_return_std"),
+    ReportColumn("demo_return_std", "± std", None, ".2f", group="demos", measure="return"),
+    ReportColumn("demo_length_mean", "mean length (steps)", "length", ".2f", group="demos",
+                 std="demo_length_std"),
+    ReportColumn("demo_length_std", "± std (steps)", None, ".2f", group="demos"),
+    ReportColumn("goals_succeeded", "cells with a successful demo", "cells succeeded", "d",
+                 group="demos", measure="success"),
+    ReportColumn("goal_cells", "of the grid's cells", None, "d", group="demos",
+                 measure="success"),
+    ReportColumn("coverage_successful", "share of the grid", None, ".2%", group="demos",
+                 measure="success"),
+    *(column for key, label in (("bc", "BC"), ("ppo", "π*")) for column in (
+        ReportColumn(f"{key}_success", "success rate", f"{label} success", ".3f", ".2f",
+                     group=key, measure="success", run_only=True),
+        ReportColumn(f"{key}_return", "mean return", f"{label} return", ".2f", ".1f",
+                     group=key, run_only=True),
+        ReportColumn(f"{key}_length", "mean episode length (steps)", None, ".2f", group=key,
+                     run_only=True))),
+    ReportColumn("ppo_below_bc", "π_k* below π_k^0", "π* below π^0", kind="verdict",
+                 run_only=True),
+)
+"""The iteration table's columns, in order: the one definition of the page's and the
+terminal's."""
+STD_SPEC = ".1f"
+"""How a terminal writes the ± std beside a mean."""
+
+
+def iteration_columns(run: bool, returns: bool = False, terminal: bool = False
+                      ) -> list[ReportColumn]:
+    """The columns of a run's (``run``) or of a lineage's table, on the page or (``terminal``)
+    in a terminal; ``returns``: a task measured by its return (one cell, no success rule),
+    shown by the demos' and the policies' returns, without coverage or success."""
+    skip = "success" if returns else "return"
+    return [c for c in ITERATION_COLUMNS
+            if c.measure != skip and (c.short if terminal else c.header) is not None
+            and (terminal or run or not c.run_only)]
+
+
+def terminal_rows(records: list[dict[str, Any]]) -> list[dict[str, str]]:
+    """:func:`report`'s records as a terminal's table shows them: short headers, a mean and
+    its ± std in one cell, numbers rounded to fit."""
+    columns = iteration_columns(True, by_return(records), terminal=True)
+    return [{c.short: _terminal_cell(c, r) for c in columns} for r in records]
+
+
+def _terminal_cell(column: ReportColumn, record: dict[str, Any]) -> str:
+    value = record.get(column.field)
+    if value is None:
+        return ""
+    if column.kind == "verdict":
+        return "yes" if value else "no"
+    text = format(value, column.short_spec or column.spec)
+    if column.std is not None and record.get(column.std) is not None:
+        text += f"±{record[column.std]:{STD_SPEC}}"
+    return text

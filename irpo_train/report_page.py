@@ -20,6 +20,7 @@ from irpo_data.base.errors import InvalidData
 from irpo_data.base.outputs import OutputFolder
 from irpo_data.views import page
 from irpo_data.views.page import Column, Section, number
+from irpo_train.report import iteration_columns as report_columns
 from irpo_train.report import report, run_nodes
 
 FIGURES = ("demos.png", "policies.png", "lineage.png", "coverage.png", "difficulty.png",
@@ -29,35 +30,17 @@ PAGE = "index.html"
 
 
 def iteration_columns(run: bool, by_return: bool = False) -> list[Column]:
-    """The iteration table's columns: field, header, how it reads. ``by_return``: a task
+    """The iteration table's columns on the page (:data:`irpo_train.report.ITERATION_COLUMNS`,
+    which the terminal's table shows too): field, header, how it reads. ``by_return``: a task
     measured by its return (one cell, no success rule), shown by the demos' and the policies'
     returns, without coverage or success."""
-    demos = "demos of D_k" if run else "demos"
-    cols = [Column("iteration", "iteration k", lambda v: "" if v is None else str(v))] if run \
-        else []
-    cols += [
-        Column("dataset_name", "dataset D_k" if run else "version", _text, align_left=True),
-        Column("demos", "episodes", number("d"), group=demos)]
-    if by_return:
-        cols += [Column("demo_return_mean", "mean return", number(".2f"), group=demos),
-                 Column("demo_return_std", "± std", number(".2f"), group=demos)]
-    cols += [
-        Column("demo_length_mean", "mean length (steps)", number(".2f"), group=demos),
-        Column("demo_length_std", "± std (steps)", number(".2f"), group=demos)]
-    if not by_return:
-        cols += [
-            Column("goals_succeeded", "cells with a successful demo", number("d"), group=demos),
-            Column("goal_cells", "of the grid's cells", number("d"), group=demos),
-            Column("coverage_successful", "share of the grid", number(".2%"), group=demos)]
-    if run:
-        for key, group in (("bc", "π_k^0 (BC)"), ("ppo", "π_k* (KL-PPO)")):
-            if not by_return:
-                cols.append(Column(f"{key}_success", "success rate", number(".3f"), group=group))
-            cols += [Column(f"{key}_return", "mean return", number(".2f"), group=group),
-                     Column(f"{key}_length", "mean episode length (steps)", number(".2f"),
-                            group=group)]
-        cols.append(Column("ppo_below_bc", "π_k* below π_k^0", _below, align_left=True))
-    return cols
+    groups = {"demos": "demos of D_k" if run else "demos", "bc": "π_k^0 (BC)",
+              "ppo": "π_k* (KL-PPO)"}
+    cells = {"text": _text, "verdict": _below}
+    return [Column(c.field, c.header if run else c.lineage_header or c.header,
+                   cells.get(c.kind) or number(c.spec), align_left=c.kind != "number",
+                   group=groups.get(c.group, ""))
+            for c in report_columns(run, by_return)]
 
 
 def _text(value: Any) -> str:

@@ -64,3 +64,51 @@ def test_a_page_that_cannot_be_written_is_refused_whole(filtered, tmp_path):
     with pytest.raises(InvalidData, match="inside the store"):
         html_report(store, "short", store.root / "versions")
     assert (tmp_path / "file").read_text() == "x"
+
+
+def _run_record(**fields):
+    record = {"iteration": 1, "dataset": "ab" * 32, "dataset_name": "v3", "demos": 4,
+              "demo_length_mean": 6.75, "demo_length_std": 2.2776, "demo_return_mean": -6.75,
+              "demo_return_std": 2.2776, "goals_succeeded": 4, "goal_cells": 4096,
+              "coverage_successful": 0.001, "bc_success": 0.5, "bc_return": -12.345,
+              "bc_length": 17.25, "ppo_success": 0.25, "ppo_return": -10.0, "ppo_length": 20.5,
+              "ppo_below_bc": True, "measure": "success"}
+    return record | fields
+
+
+@pytest.mark.parametrize("measure", ["success", "return"])
+def test_the_terminal_and_the_page_draw_the_one_column_list(measure):
+    from irpo_train.report import terminal_rows
+    from irpo_train.report_page import iteration_columns
+
+    returns = measure == "return"
+    page = [c.key for c in iteration_columns(True, returns)]
+    shown = terminal_rows([_run_record(measure=measure)])[0]
+    fields = {"k": "iteration", "D_k": "dataset_name", "id": "dataset", "demos": "demos",
+              "return": "demo_return_mean", "length": "demo_length_mean",
+              "cells succeeded": "goals_succeeded", "BC success": "bc_success",
+              "BC return": "bc_return", "π* success": "ppo_success",
+              "π* return": "ppo_return", "π* below π^0": "ppo_below_bc"}
+    on_page = [fields[h] for h in shown if h != "id"]
+    assert on_page == [k for k in page if k in on_page]  # the page's order, fewer columns
+    assert ("goals_succeeded" in page) is not returns and ("bc_success" in page) is not returns
+    assert ("demo_return_mean" in page) is returns and ("return" in shown) is returns
+    assert shown["id"] == "abababab" and shown["length"] == "6.75±2.3"
+    assert shown["BC return"] == "-12.3" and shown["π* below π^0"] == "yes"
+    if not returns:
+        assert shown["BC success"] == "0.50" and shown["cells succeeded"] == "4"
+    else:
+        assert shown["return"] == "-6.8±2.3"
+
+
+def test_a_lineage_s_page_has_no_policy_columns_and_its_terminal_rows_leave_them_empty():
+    from irpo_train.report import terminal_rows
+    from irpo_train.report_page import iteration_columns
+
+    page = iteration_columns(False)
+    assert [c.header for c in page[:2]] == ["version", "episodes"]
+    assert not any(c.key.startswith(("bc_", "ppo_")) or c.key == "iteration" for c in page)
+    lineage = {k: None for k in ("iteration", "bc_success", "bc_return", "ppo_success",
+                                 "ppo_return", "ppo_below_bc")}
+    row = terminal_rows([_run_record(**lineage)])[0]
+    assert [row[h] for h in ("k", "BC success", "π* return", "π* below π^0")] == [""] * 4
