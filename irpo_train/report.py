@@ -14,7 +14,7 @@ from typing import Any
 
 from irpo_data.ops.stats import stats
 from irpo_data.task.rules import measured_by_return
-from irpo_data.views.report_figures import by_return, plot_demos, plot_policies, ppo_below_bc
+from irpo_data.views.report_figures import by_return, plot_demos, plot_policies
 from irpo_train.cycle import load_run
 
 
@@ -78,6 +78,20 @@ def _record(store, k: int, dataset: str, eval_bc, eval_ppo) -> dict[str, Any]:
         out[f"{label}_length"] = m.get("length_mean")
     out["ppo_below_bc"] = ppo_below_bc(out)
     return out
+
+
+def ppo_below_bc(record: dict[str, Any]) -> bool | None:
+    """The cycle's verdict on iteration k: whether π_k* is below its π_k^0 on the cycle's
+    goals, a lower success rate, or the same one and a lower mean return; on a task without
+    success (neither has a rate), a lower mean return. None where either was not evaluated.
+    The report's table and figures show it from the record (``ppo_below_bc``)."""
+    bc = (record.get("bc_success"), record.get("bc_return"))
+    ppo = (record.get("ppo_success"), record.get("ppo_return"))
+    if bc[0] is None and ppo[0] is None and None not in (bc[1], ppo[1]):
+        return ppo[1] < bc[1]
+    if None in bc or None in ppo:
+        return None
+    return ppo[0] < bc[0] or (ppo[0] == bc[0] and ppo[1] < bc[1])
 
 
 def plot_report(store, run_id: str, records: list[dict[str, Any]], out: str | Path,

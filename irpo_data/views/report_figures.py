@@ -82,8 +82,9 @@ def plot_demos(records: list[dict[str, Any]], out: str | Path) -> Path:
 
 def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
     """π_k^0 and π_k* by iteration: success rate (not on a task measured by its return), mean
-    return and mean episode length; an iteration whose π_k* is below its π_k^0
-    (:func:`ppo_below_bc`) is ringed in red."""
+    return and mean episode length; an iteration whose π_k* is below its π_k^0 (the record's
+    ``ppo_below_bc``, the verdict of :func:`irpo_train.report.ppo_below_bc`) is ringed in
+    red."""
     plt = _pyplot()
     pol = [r for r in records if r["iteration"] and r["iteration"] > 0]
     ks = [r["iteration"] for r in pol]
@@ -110,19 +111,6 @@ def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
             _integer_iterations(ax, ks)
     axes[0].legend(loc="best")
     return _save(fig, out)
-
-
-def ppo_below_bc(record: dict[str, Any]) -> bool | None:
-    """Whether π_k* is below its π_k^0 on the cycle's goals: a lower success rate, or the same
-    one and a lower mean return; on a task without success (neither has a rate), a lower mean
-    return. None where either was not evaluated."""
-    bc = (record.get("bc_success"), record.get("bc_return"))
-    ppo = (record.get("ppo_success"), record.get("ppo_return"))
-    if bc[0] is None and ppo[0] is None and None not in (bc[1], ppo[1]):
-        return ppo[1] < bc[1]
-    if None in bc or None in ppo:
-        return None
-    return ppo[0] < bc[0] or (ppo[0] == bc[0] and ppo[1] < bc[1])
 
 
 def _projection(grid: GoalGrid, keys: np.ndarray, i: int, j: int) -> np.ndarray:

@@ -112,3 +112,21 @@ def test_a_lineage_s_page_has_no_policy_columns_and_its_terminal_rows_leave_them
                                  "ppo_return", "ppo_below_bc")}
     row = terminal_rows([_run_record(**lineage)])[0]
     assert [row[h] for h in ("k", "BC success", "π* return", "π* below π^0")] == [""] * 4
+
+
+@pytest.mark.parametrize("bc, ppo, below", [
+    ((0.5, -10.0), (0.25, -5.0), True),    # a lower success rate, whatever the return
+    ((0.5, -10.0), (0.75, -20.0), False),  # a higher one
+    ((0.5, -10.0), (0.5, -12.0), True),    # the same rate and a lower mean return
+    ((0.5, -10.0), (0.5, -10.0), False),   # the same on both: not below
+    ((None, -10.0), (None, -12.0), True),  # a task without success: the return alone
+    ((None, -10.0), (None, -8.0), False),
+    ((0.5, -10.0), (None, None), None),    # π_k* not evaluated: no verdict
+    ((None, None), (0.5, -1.0), None),
+])
+def test_the_verdict_ppo_below_bc(bc, ppo, below):
+    from irpo_train.report import ppo_below_bc
+
+    record = {"bc_success": bc[0], "bc_return": bc[1], "ppo_success": ppo[0],
+              "ppo_return": ppo[1]}
+    assert ppo_below_bc(record) is below
