@@ -1,112 +1,106 @@
-"""evaluate(): episodes over goals × seeds, success from info, SB3 policies and plain callables."""
+"""evaluate_policy(): one deterministic episode per goal of a stored policy, fed the flattened
+observation; a task without success; what is kept in the store; the summary's figures."""
 
 from __future__ import annotations
 
-import gymnasium as gym
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
 
-from irpo_data.base.errors import InvalidData
-from irpo_train.evaluate import evaluate
-from irpo_train.policy_io import build_policy, new_spec
+from irpo_data.base.errors import InvalidData, PolicyNotFound
+from irpo_data.task.card import use_card_file
+from irpo_train.policy_io import META_FILE, WEIGHTS_FILE, build_policy, new_spec, save_policy
+from irpo_train.tasks.card_code import trust_card_code
+from irpo_train.train import evaluate_policy, evaluate_policy_folder, record_demos
+
+POINT = Path(__file__).resolve().parents[1] / "cards" / "point.toml"
 
 
-class PointGoalEnv(gym.Env):
-    """A point on a line moves by 0.1·a toward a goal; success within 0.05; 10 steps at most."""
-
-    def __init__(self, max_steps: int = 10):
-        box = spaces.Box(-2, 2, (1,), np.float32)
-        self.observation_space = spaces.Dict(
-            {"observation": box, "achieved_goal": box, "desired_goal": box}
-        )
-        self.action_space = spaces.Box(-1, 1, (1,), np.float32)
-        self.max_steps = max_steps
-
-    def _obs(self):
-        pos = np.array([self.pos], np.float32)
-        return {
-            "observation": pos,
-            "achieved_goal": pos.copy(),
-            "desired_goal": np.array([self.goal], np.float32),
-        }
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.pos = float(self.np_random.uniform(-0.01, 0.01))
-        self.goal = float((options or {}).get("goal", [1.0])[0])
-        self.t = 0
-        return self._obs(), {}
-
-    def step(self, action):
-        self.pos += 0.1 * float(np.clip(action, -1, 1)[0])
-        self.t += 1
-        success = abs(self.pos - self.goal) < 0.05
-        info = {"is_success": success}
-        return self._obs(), -abs(self.pos - self.goal), success, self.t >= self.max_steps, info
+def _stored(store, tmp_path, policy, task: str):
+    """``policy`` saved and committed to ``store`` as a policy of ``task``."""
+    folder = save_policy(policy, tmp_path / "saved")
+    staged = store.policies.staging()
+    for name in (WEIGHTS_FILE, META_FILE):
+        shutil.copy(folder / name, staged / name)
+    return store.policies.commit(staged, {"algo": "bc", "task": task}, "pol")
 
 
-def p_controller(obs):
-    return np.clip(5.0 * (obs["desired_goal"] - obs["achieved_goal"]), -1, 1)
-
-
-def test_callable_over_goals_and_seeds():
-    goals = np.array([[0.5], [-0.3], [1.9]], np.float32)  # 1.9 is out of reach in 10 steps
-    result = evaluate(p_controller, PointGoalEnv, goals, seeds=[0, 1])
-    assert result["episodes"] == 6
-    assert result["successes"] == [True, True, True, True, False, False]
-    assert result["success_rate"] == pytest.approx(4 / 6)
-    assert result["lengths"] == [5, 5, 4, 4, 10, 10]
-    assert result["length_mean"] == pytest.approx(np.mean(result["lengths"]))
-    assert result["return_std"] == pytest.approx(np.std(result["returns"]))
-
-
-def test_sb3_policy_sees_the_flattened_observation():
-    env = PointGoalEnv()
-    flat = spaces.flatten_space(env.observation_space)  # achieved_goal, desired_goal, observation
-    th.manual_seed(0)
-    policy = build_policy(new_spec(flat, env.action_space, net_arch=[], use_sde=False))
-    with th.no_grad():  # the policy's mean action = 5 · (desired_goal − achieved_goal)
-        policy.action_net.weight.copy_(th.tensor([[-5.0, 5.0, 0.0]]))
+@pytest.fixture
+def point(store, tmp_path):
+    """The test card's point task, and a stored linear policy that is its demonstrator, the P
+    controller clip(2 · (desired_goal − achieved_goal)), on the flattened observation
+    (achieved_goal, desired_goal, observation: the keys sorted)."""
+    use_card_file(POINT)
+    trust_card_code()
+    box = spaces.Box(-np.inf, np.inf, (9,), np.float32)
+    policy = build_policy(new_spec(box, spaces.Box(-1, 1, (3,), np.float32), net_arch=[],
+                                   use_sde=False))
+    with th.no_grad():
+        eye = th.eye(3)
+        policy.action_net.weight.copy_(th.cat([-2 * eye, 2 * eye, 0 * eye], dim=1))
         policy.action_net.bias.zero_()
-    goals = np.array([[0.5], [-0.3]], np.float32)
-    result = evaluate(policy, PointGoalEnv, goals, seeds=[0])
-    assert result["success_rate"] == 1.0
-    by_hand = evaluate(p_controller, PointGoalEnv, goals, seeds=[0])
-    assert result["lengths"] == by_hand["lengths"]
-    assert result["returns"] == pytest.approx(by_hand["returns"], rel=1e-6)
+    return _stored(store, tmp_path, policy, "point")
 
 
-def test_pendulum_without_goals_or_success():
-    env = gym.make("Pendulum-v1")
+def test_a_stored_policy_scores_as_the_controller_it_computes(store, point):
+    result = evaluate_policy(store, point.id, goals="grid", seed=3)
+    demos, stats = record_demos(store, "point", "pid", "grid", seed=3, keep="all")
+    rows = demos.episodes().to_pylist()
+    assert result["episodes"] == result["tried"] == len(rows) == 27  # one per cell
+    assert result["success_rate"] == pytest.approx(np.mean([r["success"] for r in rows]))
+    assert result["length_mean"] == pytest.approx(np.mean([r["length"] for r in rows]))
+    assert result["return_mean"] == pytest.approx(np.mean([r["return"] for r in rows]))
+    lengths = [r["length"] for r in rows]
+    assert result["length_std"] == pytest.approx(np.std(lengths)) and np.std(lengths) > 0
+    assert (result["policy"], result["task"], result["goals"]) == (point.id, "point", "grid")
+
+
+def test_an_evaluation_is_kept_and_a_second_one_repeats_it(store, point):
+    first = evaluate_policy(store, point.id, goals="sample:5", seed=1)
+    again = evaluate_policy(store, point.id, goals="sample:5", seed=1)
+    other = evaluate_policy(store, point.id, goals="sample:5", seed=2)
+    assert first == again and other["goals"] == "sample:5"
+    kept = [e for e in store.evals() if e["policy"] == point.id]
+    assert sorted((e["goals"], e["seed"]) for e in kept) == [("sample:5", 1), ("sample:5", 2)]
+    same = next(e for e in kept if e["seed"] == 1)  # named by its content: kept once
+    assert same["metrics"]["length_mean"] == first["length_mean"]
+
+
+def test_a_policy_folder_out_of_the_store_scores_as_the_stored_policy(store, point):
+    assert (evaluate_policy_folder(point.folder, "grid", seed=3)
+            == evaluate_policy(store, point.id, goals="grid", seed=3))
+
+
+def test_a_task_without_success_has_its_return_and_length(store, tmp_path):
     th.manual_seed(0)
-    policy = build_policy(
-        new_spec(env.observation_space, env.action_space, net_arch=[8], use_sde=True)
-    )
-    result = evaluate(policy, lambda: gym.make("Pendulum-v1"), None, seeds=[0, 1, 2])
-    assert result["episodes"] == 3 and result["success_rate"] is None
-    assert result["length_mean"] == 200 and result["length_std"] == 0
-    again = evaluate(policy, lambda: gym.make("Pendulum-v1"), None, seeds=[0, 1, 2])
-    assert again["returns"] == result["returns"]  # deterministic actions, seeded resets
-    noisy = evaluate(policy, lambda: gym.make("Pendulum-v1"), None, seeds=[0], deterministic=False)
-    assert noisy["returns"] != result["returns"][:1]
+    box = spaces.Box(-np.inf, np.inf, (11,), np.float32)
+    policy = build_policy(new_spec(box, spaces.Box(-1, 1, (3,), np.float32), net_arch=[8],
+                                   use_sde=True))
+    record = _stored(store, tmp_path, policy, "hopper")
+    result = evaluate_policy(store, record.id)
+    assert result["goals"] == "sample:10" and result["episodes"] == 10
+    assert result["success_rate"] is None and result["failure_rate"] is None
+    assert np.isfinite(result["return_mean"]) and result["length_mean"] > 0
+    assert evaluate_policy(store, record.id) == result  # deterministic actions, seeded resets
 
 
-def test_max_steps_caps_episodes():
-    result = evaluate(lambda obs: np.zeros(1), PointGoalEnv, None, seeds=[0], max_steps=7)
-    assert result["lengths"] == [7]
-
-
-@pytest.mark.parametrize("goals, seeds", [(None, []), (np.zeros((0, 1)), [0]), (np.zeros(3), [0])])
-def test_bad_arguments_raise_invalid_data(goals, seeds):
+@pytest.mark.parametrize("goals", ["sample:0", "keys:99", "everything"])
+def test_bad_goals_raise_invalid_data_and_keep_nothing(store, point, goals):
     with pytest.raises(InvalidData):
-        evaluate(p_controller, PointGoalEnv, goals, seeds)
+        evaluate_policy(store, point.id, goals=goals)
+    assert store.evals() == []
+
+
+def test_an_unknown_policy_is_refused(store):
+    with pytest.raises(PolicyNotFound):
+        evaluate_policy(store, "nosuchpolicy")
 
 
 def test_the_summary_tells_failures_from_time_limits():
-    import numpy as np
-
     from irpo_data import Episode
     from irpo_train.metrics import summarise
 

@@ -67,12 +67,12 @@ def test_unsorted_dict_space_is_refused():
 
 
 def test_flatten_observation_wrapper_agrees():
-    from tests.irpo_train.test_evaluate import PointGoalEnv
+    from tests.cards.point_env import PointEnv
 
-    env = PointGoalEnv()
-    wrapped = FlattenObservation(PointGoalEnv())
-    obs, _ = env.reset(seed=3, options={"goal": [0.4]})
-    flat, _ = wrapped.reset(seed=3, options={"goal": [0.4]})
+    env = PointEnv()
+    wrapped = FlattenObservation(PointEnv())
+    obs, _ = env.reset(seed=3, options={"goal": [0.4, -0.2, 0.1]})
+    flat, _ = wrapped.reset(seed=3, options={"goal": [0.4, -0.2, 0.1]})
     np.testing.assert_array_equal(flatten_obs(obs), flat)
 
 
