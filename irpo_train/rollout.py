@@ -113,7 +113,11 @@ def _plain_mean(policy) -> bool:
 def _mean_action(policy, obs: np.ndarray) -> np.ndarray:
     """``policy.predict(obs, deterministic=True)[0]`` for one observation, bit for bit, by the
     same operations (features, actor latent, action net, clip) without building the action
-    distribution, which costs more than the network here."""
+    distribution, which costs more than the network here.
+
+    It stays in torch: the NumPy forward pass (:class:`irpo_train.grouped_rollout.NumpyPolicy`)
+    agrees with torch's only to float32 rounding, and a recorded episode's actions, so its
+    version's id, must be the ones ``predict`` gives."""
     import torch as th
     from stable_baselines3.common.policies import BaseModel
 

@@ -53,6 +53,73 @@ def test_the_numpy_policy_acts_as_the_torch_policy(use_sde, spec):
         assert numpy_policy.value(obs[i]) == pytest.approx(values[i].item(), abs=1e-5)
 
 
+ARCHES = [[], [16], [64, 64], {"pi": [32, 16], "vf": [8]}]
+
+
+@pytest.mark.parametrize("net_arch", ARCHES, ids=["linear", "16", "64x64", "pi-vf"])
+@pytest.mark.parametrize("activation", ["Tanh", "ReLU", "ELU", "LeakyReLU"])
+@pytest.mark.parametrize("use_sde", [True, False], ids=["sde", "plain"])
+@pytest.mark.parametrize("normalized", [True, False], ids=["normalized", "raw"])
+def test_the_numpy_mean_action_is_torch_s_to_1e_6(net_arch, activation, use_sde, normalized):
+    """The NumPy forward pass with no noise is π's mean: SB3's mode() of the distribution, and
+    clipped to the action space, what predict(deterministic=True) acts."""
+    box = gym.spaces.Box(-5.0, 5.0, (7,), np.float32)
+    act = gym.spaces.Box(np.array([-0.2, -0.5, 0], np.float32),
+                         np.array([0.2, 0.5, 0.1], np.float32))
+    rng = np.random.default_rng(1)
+    stats = {"obs_mean": rng.normal(size=7), "obs_std": rng.uniform(0.2, 2, 7)} if normalized \
+        else {}
+    th.manual_seed(2)
+    policy = build_policy(new_spec(box, act, net_arch=net_arch, use_sde=use_sde,
+                                   activation=activation, log_std_init=-0.5, **stats))
+    with th.no_grad():  # larger means, so that some actions are clipped
+        policy.action_net.weight.mul_(20)
+    numpy_policy = NumpyPolicy.of(policy)
+    assert numpy_policy is not None
+    obs = rng.uniform(-5, 5, (64, 7)).astype(np.float32)
+    noise = np.zeros((policy.mlp_extractor.latent_dim_pi, 3) if use_sde else 3, np.float32)
+    means = np.stack([numpy_policy.act(o, noise)[0] for o in obs])
+    with th.no_grad():
+        mode = policy.get_distribution(th.as_tensor(obs)).mode().numpy()
+    predicted = policy.predict(obs, deterministic=True)[0]
+    np.testing.assert_allclose(means, mode, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.clip(means, act.low, act.high), predicted, rtol=1e-6,
+                               atol=1e-6)
+    assert (predicted == act.high).any() and (predicted < act.high).any()  # clipped and not
+
+
+def test_a_dict_observation_flattened_acts_as_the_rollout_s_actor():
+    """A goal env's dict observation goes through the NumPy pass as the rollouts' actor feeds
+    torch: flattened, keys sorted (:func:`irpo_train.spaces.flatten_obs`)."""
+    from irpo_train.rollout import PolicyActor
+    from irpo_train.spaces import flatten_obs
+    from tests.cards.point_env import PointEnv
+
+    env = PointEnv()
+    flat = gym.spaces.flatten_space(env.observation_space)
+    th.manual_seed(3)
+    policy = build_policy(new_spec(flat, env.action_space, net_arch=[32, 32], use_sde=True))
+    numpy_policy, actor = NumpyPolicy.of(policy), PolicyActor(policy, deterministic=True)
+    noise = np.zeros((32, 3), np.float32)
+    for seed in range(20):
+        obs, _ = env.reset(seed=seed)
+        mean = numpy_policy.act(flatten_obs(obs), noise)[0]
+        np.testing.assert_allclose(np.clip(mean, -1, 1), actor(obs), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("change", ["GELU", "SiLU", "squashed"])
+def test_a_policy_the_numpy_pass_does_not_cover_keeps_torch_s(change):
+    """Activations without a NumPy form here, and a tanh-squashed gSDE policy, get no NumPy copy:
+    the rollouts then step SB3's torch policy (:func:`collect_grouped` returns None)."""
+    box = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    if change == "squashed":
+        spec = new_spec(box, box, net_arch=[8], use_sde=True)
+        spec["squash_output"] = True
+    else:
+        spec = new_spec(box, box, net_arch=[8], use_sde=False, activation=change)
+    assert NumpyPolicy.of(build_policy(spec)) is None
+
+
 def reach_buffer(processes: int, use_sde: bool) -> dict[str, np.ndarray]:
     env = make_training_env("reach", 4, processes, normalize_reward=True, gamma=0.98)
     try:
