@@ -15,7 +15,7 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup
 
-from irpo_cli.options import CardOpt, StoreOpt
+from irpo_cli.options import CardOpt, StoreOpt, ref_argument
 from irpo_cli.options import open_named as _open
 from irpo_cli.output import (
     TABLE_ROWS,
@@ -29,6 +29,7 @@ from irpo_cli.output import (
     emit_rows,
     emit_table,
     err_console,
+    print_created,
     short,
     silence_stdout,
     version_record,
@@ -122,13 +123,8 @@ def _created(version, fmt: str = "table", **extra) -> None:
     with ``fmt`` json, its record (``extra`` added)."""
     if fmt == "json":
         emit_record(version_record(version, **extra), "json")
-        return
-    size = f"({len(version)} episodes, {version.manifest['steps']} steps)"
-    if version.reused:
-        console.print(f"{version.name} {version.id}  {size}: already in the store as "
-                      f"{', '.join(version.names)}; nothing new written")
     else:
-        console.print(f"{version.name} {version.id}  {size}")
+        print_created(version)
 
 
 # -- the store ------------------------------------------------------------------------------
@@ -189,8 +185,7 @@ def _label(index: dict[str, list[str]], node_id: str) -> str:
 
 
 @app.command()
-def show(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
-                                            metavar="NAME")],
+def show(ref: Annotated[str, ref_argument("NAME")],
          curve: Annotated[bool, typer.Option(
              "--curve", help="A policy's learning curve as a table, one row per checkpoint "
              "scored (env steps, return, success, length, σ, KL, …; BC: one row per epoch).")
@@ -232,14 +227,11 @@ def show(ref: Annotated[str, typer.Argument(help="A version, policy or run: name
     steps = record.pop("steps", None)
     emit_record(record, "table", title=f"{kind} {ref}")
     if steps:
-        emit_rows([{"iteration": st.get("iteration"), "kind": st.get("kind"),
-                    "name": st.get("name"), "output": st.get("output")} for st in steps],
-                  "table", title="steps")
+        emit_rows(_step_rows(steps), "table", title="steps")
 
 
 @app.command()
-def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
-                                           metavar="NAME")],
+def log(ref: Annotated[str, ref_argument("NAME")],
         store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
     """Lineage of a version or a policy back to its imports (datasets and policies, each with
     its operation); for a run, its steps in order."""
@@ -247,9 +239,7 @@ def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name,
     kind, target = s.find(ref)
     index = s.name_index()
     if kind == "run":
-        emit_rows([{"iteration": st.get("iteration"), "kind": st.get("kind"),
-                    "name": st.get("name"), "output": st.get("output")}
-                   for st in s.run(target).get("steps", [])], fmt, out)
+        emit_rows(_step_rows(s.run(target).get("steps", [])), fmt, out)
         return
     entries = s.log_of(target)
     from irpo_train.registry import summary
@@ -266,9 +256,14 @@ def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name,
 
 
 
+def _step_rows(steps: list[dict]) -> list[dict]:
+    """A run's steps as rows: iteration, kind, name and output (``show`` and ``log`` of a run)."""
+    return [{"iteration": st.get("iteration"), "kind": st.get("kind"), "name": st.get("name"),
+             "output": st.get("output")} for st in steps]
+
+
 @app.command()
-def tag(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
-                                           metavar="TARGET")],
+def tag(ref: Annotated[str, ref_argument("TARGET")],
         name: str, fmt: CreatedFormatOpt = "table", store: StoreOpt = None) -> None:
     """Give a version, a policy or a run another name. Names are never moved."""
     kind, target = _open(store).tag_any(ref, name)

@@ -35,6 +35,11 @@ def store_option(role: str = "") -> Any:
 StoreOpt = Annotated[str | None, store_option()]
 
 
+def ref_argument(metavar: str) -> Any:
+    """The argument of a command that takes any of a version, a policy or a run."""
+    return typer.Argument(help="A version, policy or run: name, id or prefix.", metavar=metavar)
+
+
 def open_named(store: str | None) -> Store:
     """The store that ``--store`` names (else ``$IRPO_STORE``, else ``./irpo-store``); irpo_data
     is imported here, not at start-up."""

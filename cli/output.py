@@ -506,6 +506,23 @@ CreatedFormatOpt = format_option(Format.table, Format.json)
 a version or a policy, say)."""
 
 
+def count(n: int, unit: str) -> str:
+    """``1 episode``, ``2 episodes``."""
+    return f"{n} {unit}{'s' * (n != 1)}"
+
+
+def print_created(version, unit: str = "episode") -> None:
+    """The line of a command that made a version, or found its content already stored: its
+    name, id and size in ``unit`` (an episode, a flight), and for content already in the
+    store the names it has there."""
+    size = f"({count(len(version), unit)}, {version.manifest['steps']} steps)"
+    if version.reused:
+        console.print(f"{version.name} {version.id}  {size}: already in the store as "
+                      f"{', '.join(version.names)}; nothing new written")
+    else:
+        console.print(f"{version.name} {version.id}  {size}")
+
+
 def version_record(version, **extra: Any) -> dict[str, Any]:
     """What a command that made (or found) a version prints with ``--format json``."""
     return {"kind": "version", "name": version.name, "id": version.id, "names": version.names,

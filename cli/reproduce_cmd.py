@@ -8,13 +8,12 @@ from typing import Annotated, Any
 
 import typer
 
-from irpo_cli.options import StoreOpt, TrustOpt, open_named
+from irpo_cli.options import StoreOpt, TrustOpt, open_named, ref_argument
 from irpo_cli.output import CreatedFormatOpt, Format, emit_record, emit_rows, notice, short
 
 
 def reproduce(
-    target: Annotated[str, typer.Argument(
-        help="A version, policy or run: name, id or prefix.", metavar="TARGET")],
+    target: Annotated[str, ref_argument("TARGET")],
     check: Annotated[bool, typer.Option(
         "--check", help="Print per node same or differs, with the first field that differs; "
         "exit 1 when any node differs.")] = False,

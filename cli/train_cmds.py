@@ -32,6 +32,7 @@ from irpo_cli.output import (
     OutOpt,
     bar,
     console,
+    count,
     emit_record,
     emit_rows,
     err_console,
@@ -39,6 +40,7 @@ from irpo_cli.output import (
     notice,
     open_bar,
     policy_record,
+    print_created,
     short,
     version_record,
 )
@@ -59,6 +61,8 @@ TrainSeedOpt = Annotated[int, typer.Option(
 CycleSeedOpt = Annotated[int, typer.Option(
     "--seed", min=0, max=SEED_MAX,
     help="Seeds goal sampling, episodes and the trainers (iteration k: seed + k).")]
+PolicyTaskOpt = Annotated[str | None, typer.Option(
+    "--task", help="Task (default: the policy's or dataset's).", show_default=False)]
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
 PPOExecutorOpt = Annotated[str, typer.Option(
@@ -92,14 +96,10 @@ def play_progress(total: int, label: str = "play"):
         yield lambda stats: b.update(stats.tried, f"{stats.steps_per_second:,.0f} steps/s")
 
 
-def _count(n: int, unit: str) -> str:
-    return f"{n} {unit}{'s' * (n != 1)}"
-
-
 def _report(version, stats, play: bool = False, fmt: str = "table") -> None:
     """What a rollout (or, with ``play``, a play recording) tried and wrote: a line, or (``fmt``
     json) the version's record with the rollout's counts."""
-    head = (f"flew {_count(stats.tried, 'flight')}, {stats.steps} steps" if play
+    head = (f"flew {count(stats.tried, 'flight')}, {stats.steps} steps" if play
             else f"tried {stats.tried} goals, {stats.succeeded} succeeded")
     notice(head + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
            + f"; {stats.steps_per_second:,.0f} steps/s")
@@ -111,13 +111,8 @@ def _report(version, stats, play: bool = False, fmt: str = "table") -> None:
                     {"kind": "version", "id": None, "written": False, **counts}, "json")
     elif version is None:
         console.print(f"no {unit} kept: nothing written")
-    elif version.reused:
-        console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
-                      f"{version.manifest['steps']} steps): already in the store as "
-                      f"{', '.join(version.names)}; nothing new written")
     else:
-        console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
-                      f"{version.manifest['steps']} steps)")
+        print_created(version, unit)
 
 
 def demos(
@@ -149,8 +144,7 @@ def rollout(
         "aimed at no goal: a stand-in for human play data, for `relabel`).")] = "policy",
     card: CardOpt = None,
     trust: TrustOpt = False,
-    task: Annotated[str | None, typer.Option(
-        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
+    task: PolicyTaskOpt = None,
     goals: Annotated[str | None, typer.Option(
         "--goals", help="With --actor policy: " + GOALS_HELP + " (default: grid)",
         show_default=False)] = None,
@@ -205,8 +199,7 @@ def train_bc(
     dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
     card: CardOpt = None,
     trust: TrustOpt = False,
-    task: Annotated[str | None, typer.Option(
-        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
+    task: PolicyTaskOpt = None,
     epochs: Annotated[int | None, typer.Option(
         "--epochs", min=0, help=f"Passes over the demos. {BC_DEFAULTS} 100)",
         show_default=False)] = None,
@@ -360,8 +353,7 @@ def eval_(
                                         "(evaluated without a store; nothing recorded).")],
     card: CardOpt = None,
     trust: TrustOpt = False,
-    task: Annotated[str | None, typer.Option(
-        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
+    task: PolicyTaskOpt = None,
     goals: Annotated[str | None, typer.Option(
         "--goals", help=GOALS_HELP + " (default: every cell of a grid of at most 256, else "
         "sample:256, seeded by --seed, which it says on stderr: Reach's 4,096 cells are "

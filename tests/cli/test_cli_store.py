@@ -95,6 +95,13 @@ def test_the_same_boost_twice_names_the_version_that_has_it(two):
     assert sorted(store.refs()) == ["merged", "v1", "v2", "v3"]
 
 
+def test_a_version_of_one_episode_says_one_episode(two):
+    store, *_ = two
+    kept = run(store, "filter", "v1", "--where", "length = 4")
+    assert kept.exit_code == 0, kept.output
+    assert kept.output.startswith("v3 ") and "(1 episode, 4 steps)" in kept.output
+
+
 def test_tag_and_untag(two):
     store, a, _ = two
     _one_line_error(run(store, "tag", "v1", a.id[:8]), 6, "reads as an id prefix")
