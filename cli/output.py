@@ -20,8 +20,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import closing
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -480,23 +479,14 @@ class _LazyBar:
             self.bar.close()
 
 
-@contextmanager
-def lazy_bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
+def lazy_bar(label: str, total: int | None, unit: str) -> closing[Any]:
     """:func:`bar`, shown from its first update on."""
-    b = _LazyBar(label, total, unit)
-    try:
-        yield b
-    finally:
-        b.close()
+    return closing(_LazyBar(label, total, unit))
 
 
-@contextmanager
-def bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
-    b = open_bar(label, total, unit)
-    try:
-        yield b
-    finally:
-        b.close()
+def bar(label: str, total: int | None, unit: str) -> closing[Any]:
+    """:func:`open_bar` as a context: closed at its end, whatever ends it."""
+    return closing(open_bar(label, total, unit))
 
 
 FormatOpt = format_option(*ALL)

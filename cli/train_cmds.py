@@ -9,7 +9,7 @@ import shlex
 import sys
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 
@@ -326,10 +326,7 @@ def train_ppo(
                              callback=_ppo_bar())
     except (KeyboardInterrupt, WorkerLost) as stop:
         again = " ".join(["irpo-data", *(shlex.quote(a) for a in sys.argv[1:] if a != "--resume")])
-        lost = isinstance(stop, WorkerLost)
-        sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; continue from the last "
-                         f"checkpoint with: {again} --resume\n")
-        raise SystemExit(stop.exit_code if lost else 130) from None
+        _stopped(stop, f"continue from the last checkpoint with: {again} --resume")
     card = rec.card
     if fmt == "json":
         emit_record(policy_record(rec), "json")
@@ -339,6 +336,16 @@ def train_ppo(
     console.print(f"{rec.name} {rec.id}  (KL-PPO from {card['init'][:12]}, {preset}, "
                   f"λ={card['lambda']['value']} ({card['lambda']['reduction']} over action "
                   "dims))")
+
+
+def _stopped(stop: BaseException, resume_with: str) -> NoReturn:
+    """A training stopped by Ctrl-C (exit 130) or by a Ray worker lost (its exit code): one line
+    on stderr that says which and how to continue, ``resume_with``."""
+    from irpo_train.ray_cluster import WorkerLost
+
+    lost = isinstance(stop, WorkerLost)
+    sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; {resume_with}\n")
+    raise SystemExit(stop.exit_code if lost else 130) from None
 
 
 def _ppo_bar(label: str = "PPO"):
@@ -536,11 +543,8 @@ def cycle(
     try:
         resume(s, run_id, notify=_notify, progress=_Bars())
     except (KeyboardInterrupt, WorkerLost) as stop:
-        lost = isinstance(stop, WorkerLost)
-        sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; continue with: "
-                         f"irpo-data cycle --resume {run_id}"
-                         + (f" --store {shlex.quote(s.location)}" if store else "") + "\n")
-        raise SystemExit(stop.exit_code if lost else 130) from None
+        _stopped(stop, f"continue with: irpo-data cycle --resume {run_id}"
+                 + (f" --store {shlex.quote(s.location)}" if store else ""))
     if fmt == "json":
         run = s.run(run_id)
         emit_record({"kind": "run", "id": run_id, "status": run.get("status"),
