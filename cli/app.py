@@ -15,12 +15,13 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup
 
-from irpo_cli.options import CardOpt
+from irpo_cli.options import CardOpt, StoreOpt, ref_argument
+from irpo_cli.options import open_named as _open
 from irpo_cli.output import (
-    ALL,
     TABLE_ROWS,
     CreatedFormatOpt,
     Format,
+    FormatOpt,
     OutOpt,
     console,
     emit_preview,
@@ -28,8 +29,9 @@ from irpo_cli.output import (
     emit_rows,
     emit_table,
     err_console,
-    format_option,
+    print_created,
     short,
+    silence_stdout,
     version_record,
 )
 from irpo_data.base.errors import InvalidData, IrpoError
@@ -65,15 +67,8 @@ class _Group(TyperGroup):
         except IrpoError as e:
             typer.echo(f"error: {e}", err=True)
             ctx.exit(e.exit_code)
-        except KeyboardInterrupt:  # typer would exit 130 without a word
-            typer.echo("interrupted; committed versions are unchanged (`irpo-data gc` tidies)",
-                       err=True)
-            ctx.exit(130)
-        except BrokenPipeError:  # the reader of stdout left (… | head): not an error
-            import os
-
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            ctx.exit(0)
+        except (KeyboardInterrupt, BrokenPipeError) as stop:  # before OSError (a broken pipe is)
+            ctx.exit(_stopped(stop))
         except OSError as e:  # a path the user named: missing folder, no permission, …
             typer.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
             ctx.exit(1)
@@ -111,27 +106,16 @@ app.add_typer(import_app, name="import")
 app.add_typer(export_app, name="export")
 app.add_typer(plot_app, name="plot")
 
-StoreOpt = Annotated[
-    str | None,
-    typer.Option("--store", help="Store folder or s3://bucket/prefix (else $IRPO_STORE, else "
-                 "./irpo-store).", show_default=False),
-]
 NameOpt = Annotated[
     str | None, typer.Option("--name", help="Name of the new version (else the next vN).")
 ]
 TaskOpt = Annotated[
     str | None, typer.Option("--task", help="Task card (datasets/<task>.toml) that keys goals.")
 ]
-FormatOpt = format_option(*ALL)
 AllowNanOpt = Annotated[
     bool, typer.Option("--allow-nan", help="Accept NaN/inf in observations, actions, rewards.")
 ]
-
-
-def _open(store: str | None):
-    from irpo_data import open_store
-
-    return open_store(store)
+PngOpt = Annotated[Path, typer.Option("--out", help="The PNG file to write.")]
 
 
 def _created(version, fmt: str = "table", **extra) -> None:
@@ -139,13 +123,8 @@ def _created(version, fmt: str = "table", **extra) -> None:
     with ``fmt`` json, its record (``extra`` added)."""
     if fmt == "json":
         emit_record(version_record(version, **extra), "json")
-        return
-    size = f"({len(version)} episodes, {version.manifest['steps']} steps)"
-    if version.reused:
-        console.print(f"{version.name} {version.id}  {size}: already in the store as "
-                      f"{', '.join(version.names)}; nothing new written")
     else:
-        console.print(f"{version.name} {version.id}  {size}")
+        print_created(version)
 
 
 # -- the store ------------------------------------------------------------------------------
@@ -206,8 +185,7 @@ def _label(index: dict[str, list[str]], node_id: str) -> str:
 
 
 @app.command()
-def show(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
-                                            metavar="NAME")],
+def show(ref: Annotated[str, ref_argument("NAME")],
          curve: Annotated[bool, typer.Option(
              "--curve", help="A policy's learning curve as a table, one row per checkpoint "
              "scored (env steps, return, success, length, σ, KL, …; BC: one row per epoch).")
@@ -249,14 +227,11 @@ def show(ref: Annotated[str, typer.Argument(help="A version, policy or run: name
     steps = record.pop("steps", None)
     emit_record(record, "table", title=f"{kind} {ref}")
     if steps:
-        emit_rows([{"iteration": st.get("iteration"), "kind": st.get("kind"),
-                    "name": st.get("name"), "output": st.get("output")} for st in steps],
-                  "table", title="steps")
+        emit_rows(_step_rows(steps), "table", title="steps")
 
 
 @app.command()
-def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
-                                           metavar="NAME")],
+def log(ref: Annotated[str, ref_argument("NAME")],
         store: StoreOpt = None, fmt: FormatOpt = "table", out: OutOpt = None) -> None:
     """Lineage of a version or a policy back to its imports (datasets and policies, each with
     its operation); for a run, its steps in order."""
@@ -264,9 +239,7 @@ def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name,
     kind, target = s.find(ref)
     index = s.name_index()
     if kind == "run":
-        emit_rows([{"iteration": st.get("iteration"), "kind": st.get("kind"),
-                    "name": st.get("name"), "output": st.get("output")}
-                   for st in s.run(target).get("steps", [])], fmt, out)
+        emit_rows(_step_rows(s.run(target).get("steps", [])), fmt, out)
         return
     entries = s.log_of(target)
     from irpo_train.replay.registry import summary
@@ -283,9 +256,14 @@ def log(ref: Annotated[str, typer.Argument(help="A version, policy or run: name,
 
 
 
+def _step_rows(steps: list[dict]) -> list[dict]:
+    """A run's steps as rows: iteration, kind, name and output (``show`` and ``log`` of a run)."""
+    return [{"iteration": st.get("iteration"), "kind": st.get("kind"), "name": st.get("name"),
+             "output": st.get("output")} for st in steps]
+
+
 @app.command()
-def tag(ref: Annotated[str, typer.Argument(help="A version, policy or run: name, id or prefix.",
-                                           metavar="TARGET")],
+def tag(ref: Annotated[str, ref_argument("TARGET")],
         name: str, fmt: CreatedFormatOpt = "table", store: StoreOpt = None) -> None:
     """Give a version, a policy or a run another name. Names are never moved."""
     kind, target = _open(store).tag_any(ref, name)
@@ -607,7 +585,7 @@ def diff(a: str, b: str,
 
 
 @plot_app.command("coverage")
-def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Path("coverage.png"),
+def plot_coverage(version: str, out: PngOpt = Path("coverage.png"),
                   store: StoreOpt = None) -> None:
     """Covered cells over the grid, shaded by mean demo length (paper Fig. 10)."""
     err_console.print(f"wrote {_open(store).plot_coverage(version, out)}")
@@ -615,7 +593,7 @@ def plot_coverage(version: str, out: Annotated[Path, typer.Option("--out")] = Pa
 
 @plot_app.command("returns")
 def plot_returns(versions: list[str],
-                 out: Annotated[Path, typer.Option("--out")] = Path("returns.png"),
+                 out: PngOpt = Path("returns.png"),
                  store: StoreOpt = None) -> None:
     """The episodes' returns of each version side by side (the figure of a task of one cell,
     measured by its return)."""
@@ -624,7 +602,7 @@ def plot_returns(versions: list[str],
 
 @plot_app.command("difficulty")
 def plot_difficulty(versions: list[str],
-                    out: Annotated[Path, typer.Option("--out")] = Path("difficulty.png"),
+                    out: PngOpt = Path("difficulty.png"),
                     store: StoreOpt = None) -> None:
     """Histogram of the versions' goals over goal difficulty (paper Eq. 11, Fig. 3a)."""
     err_console.print(f"wrote {_open(store).plot_difficulty(versions, out)}")
@@ -633,7 +611,7 @@ def plot_difficulty(versions: list[str],
 @plot_app.command("curves")
 def plot_curves(policies: Annotated[list[str], typer.Argument(
                     help="PPO policies (names, ids or id prefixes) drawn side by side.")],
-                out: Annotated[Path, typer.Option("--out")] = Path("curves.png"),
+                out: PngOpt = Path("curves.png"),
                 store: StoreOpt = None) -> None:
     """PPO learning curves: success, return, length, σ, |μ|, KL to π_ref, λ, entropy and the
     explained variance of V(s) at every scored checkpoint (train ppo --select-every N)."""
@@ -646,14 +624,19 @@ def main() -> None:
     """Entry point (library errors are mapped in :class:`_Group`)."""
     try:
         app()
-    except BrokenPipeError:  # `irpo-data show v1 | head -1`: stop quietly, as cat does
-        import os
+    except (KeyboardInterrupt, BrokenPipeError) as stop:  # outside a command (start-up, exit)
+        sys.exit(_stopped(stop))
 
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        sys.exit(0)
-    except KeyboardInterrupt:
-        sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
-        sys.exit(130)
+
+def _stopped(stop: KeyboardInterrupt | BrokenPipeError) -> int:
+    """The exit code of a command stopped from outside, in :class:`_Group` or around it: Ctrl-C
+    is one line on stderr and 130 (typer's own would say nothing); stdout's reader leaving
+    (``irpo-data show v1 | head -1``) is a quiet success, as for ``cat``."""
+    if isinstance(stop, BrokenPipeError):
+        silence_stdout()
+        return 0
+    sys.stderr.write("interrupted; committed versions are unchanged (`irpo-data gc` tidies)\n")
+    return 130
 
 
 def _more_commands() -> dict:

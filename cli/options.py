@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -22,7 +22,34 @@ from irpo_train.base.settings import help_of
 from irpo_train.task.cycle_config import CycleConfig
 from irpo_train.task.ppo_config import KLPPOConfig
 
+if TYPE_CHECKING:
+    from irpo_data.store import Store
+
 MISSING = object()
+
+
+def store_option(role: str = "") -> Any:
+    """The ``--store`` option of every command; ``role`` says what the command does with it
+    (``sweep``: every run writes into it)."""
+    what = f"Store folder or s3://bucket/prefix{' ' + role if role else ''}"
+    return typer.Option("--store", help=f"{what} (else $IRPO_STORE, else ./irpo-store).",
+                        show_default=False)
+
+
+StoreOpt = Annotated[str | None, store_option()]
+
+
+def ref_argument(metavar: str) -> Any:
+    """The argument of a command that takes any of a version, a policy or a run."""
+    return typer.Argument(help="A version, policy or run: name, id or prefix.", metavar=metavar)
+
+
+def open_named(store: str | None) -> Store:
+    """The store that ``--store`` names (else ``$IRPO_STORE``, else ``./irpo-store``); irpo_data
+    is imported here, not at start-up."""
+    from irpo_data import open_store
+
+    return open_store(store)
 
 
 def use_card(path: Path | None) -> Path | None:

@@ -20,8 +20,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import closing
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -43,10 +42,16 @@ console = Console(markup=False, highlight=False, emoji=False,
                   width=None if sys.stdout.isatty() else 1_000_000)
 
 
-def _reader_left() -> None:
-    """stdout's reader went away (``… | head``): stop quietly with success, as ``cat`` does,
-    instead of rich's silent exit 1."""
+def silence_stdout() -> None:
+    """stdout's reader went away (``… | head``): point stdout at /dev/null, so that no later
+    write or the exit's flush fails again."""
     os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
+def _reader_left() -> None:
+    """stdout's reader went away: stop quietly with success, as ``cat`` does, instead of rich's
+    silent exit 1."""
+    silence_stdout()
     raise SystemExit(0)
 
 
@@ -474,27 +479,38 @@ class _LazyBar:
             self.bar.close()
 
 
-@contextmanager
-def lazy_bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
+def lazy_bar(label: str, total: int | None, unit: str) -> closing[Any]:
     """:func:`bar`, shown from its first update on."""
-    b = _LazyBar(label, total, unit)
-    try:
-        yield b
-    finally:
-        b.close()
+    return closing(_LazyBar(label, total, unit))
 
 
-@contextmanager
-def bar(label: str, total: int | None, unit: str) -> Iterator[Any]:
-    b = open_bar(label, total, unit)
-    try:
-        yield b
-    finally:
-        b.close()
+def bar(label: str, total: int | None, unit: str) -> closing[Any]:
+    """:func:`open_bar` as a context: closed at its end, whatever ends it."""
+    return closing(open_bar(label, total, unit))
 
 
+FormatOpt = format_option(*ALL)
+"""``--format`` of a command that prints rows or a record: every format."""
 CreatedFormatOpt = format_option(Format.table, Format.json)
-"""``--format`` of a command that creates a version or a policy: a line, or its JSON record."""
+"""``--format`` of a command that prints a line or a table, or one JSON record (one that creates
+a version or a policy, say)."""
+
+
+def count(n: int, unit: str) -> str:
+    """``1 episode``, ``2 episodes``."""
+    return f"{n} {unit}{'s' * (n != 1)}"
+
+
+def print_created(version, unit: str = "episode") -> None:
+    """The line of a command that made a version, or found its content already stored: its
+    name, id and size in ``unit`` (an episode, a flight), and for content already in the
+    store the names it has there."""
+    size = f"({count(len(version), unit)}, {version.manifest['steps']} steps)"
+    if version.reused:
+        console.print(f"{version.name} {version.id}  {size}: already in the store as "
+                      f"{', '.join(version.names)}; nothing new written")
+    else:
+        console.print(f"{version.name} {version.id}  {size}")
 
 
 def version_record(version, **extra: Any) -> dict[str, Any]:

@@ -9,7 +9,7 @@ import shlex
 import sys
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 
@@ -17,34 +17,34 @@ from irpo_cli.options import (
     CYCLE,
     PPO,
     CardOpt,
+    StoreOpt,
     TrustOpt,
     default,
     option,
     ppo_option,
     preset_note,
 )
+from irpo_cli.options import open_named as _open
 from irpo_cli.output import (
-    ALL,
     CreatedFormatOpt,
     Format,
+    FormatOpt,
     OutOpt,
     bar,
     console,
+    count,
     emit_record,
     emit_rows,
     err_console,
-    format_option,
     lazy_bar,
     notice,
     open_bar,
     policy_record,
+    print_created,
     short,
     version_record,
 )
 
-StoreOpt = Annotated[str | None, typer.Option(
-    "--store", help="Store folder. (default: $IRPO_STORE, else ./irpo-store)",
-    show_default=False)]
 NameOpt = Annotated[str | None, typer.Option("--name", help="Name of what this writes.")]
 GOALS_HELP = ("grid, sample:N, keys:a,b,…, uncovered:VERSION (the cells VERSION has no demo "
               "for) or worst:N:VERSION (its N covered cells of lowest f).")
@@ -61,18 +61,13 @@ TrainSeedOpt = Annotated[int, typer.Option(
 CycleSeedOpt = Annotated[int, typer.Option(
     "--seed", min=0, max=SEED_MAX,
     help="Seeds goal sampling, episodes and the trainers (iteration k: seed + k).")]
+PolicyTaskOpt = Annotated[str | None, typer.Option(
+    "--task", help="Task (default: the policy's or dataset's).", show_default=False)]
 KeepOpt = Annotated[str, typer.Option("--keep", help="successful (as the paper's D_E) or all.")]
-FormatOpt = format_option(*ALL)
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="local (processes) or ray.")]
 PPOExecutorOpt = Annotated[str, typer.Option(
     "--executor", help="Where the env groups step: local (processes) or ray (one actor per "
     "--env-processes group; a local Ray, or the cluster RAY_ADDRESS names).")]
-
-
-def _open(store):
-    from irpo_data import open_store
-
-    return open_store(store)
 
 
 @contextmanager
@@ -101,14 +96,10 @@ def play_progress(total: int, label: str = "play"):
         yield lambda stats: b.update(stats.tried, f"{stats.steps_per_second:,.0f} steps/s")
 
 
-def _count(n: int, unit: str) -> str:
-    return f"{n} {unit}{'s' * (n != 1)}"
-
-
 def _report(version, stats, play: bool = False, fmt: str = "table") -> None:
     """What a rollout (or, with ``play``, a play recording) tried and wrote: a line, or (``fmt``
     json) the version's record with the rollout's counts."""
-    head = (f"flew {_count(stats.tried, 'flight')}, {stats.steps} steps" if play
+    head = (f"flew {count(stats.tried, 'flight')}, {stats.steps} steps" if play
             else f"tried {stats.tried} goals, {stats.succeeded} succeeded")
     notice(head + (f", {stats.diverged} diverged (dropped)" if stats.diverged else "")
            + f"; {stats.steps_per_second:,.0f} steps/s")
@@ -120,13 +111,8 @@ def _report(version, stats, play: bool = False, fmt: str = "table") -> None:
                     {"kind": "version", "id": None, "written": False, **counts}, "json")
     elif version is None:
         console.print(f"no {unit} kept: nothing written")
-    elif version.reused:
-        console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
-                      f"{version.manifest['steps']} steps): already in the store as "
-                      f"{', '.join(version.names)}; nothing new written")
     else:
-        console.print(f"{version.name} {version.id}  ({_count(len(version), unit)}, "
-                      f"{version.manifest['steps']} steps)")
+        print_created(version, unit)
 
 
 def demos(
@@ -158,8 +144,7 @@ def rollout(
         "aimed at no goal: a stand-in for human play data, for `relabel`).")] = "policy",
     card: CardOpt = None,
     trust: TrustOpt = False,
-    task: Annotated[str | None, typer.Option(
-        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
+    task: PolicyTaskOpt = None,
     goals: Annotated[str | None, typer.Option(
         "--goals", help="With --actor policy: " + GOALS_HELP + " (default: grid)",
         show_default=False)] = None,
@@ -214,8 +199,7 @@ def train_bc(
     dataset: Annotated[str, typer.Option("--dataset", help="Version to clone.")],
     card: CardOpt = None,
     trust: TrustOpt = False,
-    task: Annotated[str | None, typer.Option(
-        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
+    task: PolicyTaskOpt = None,
     epochs: Annotated[int | None, typer.Option(
         "--epochs", min=0, help=f"Passes over the demos. {BC_DEFAULTS} 100)",
         show_default=False)] = None,
@@ -342,10 +326,7 @@ def train_ppo(
                              callback=_ppo_bar())
     except (KeyboardInterrupt, WorkerLost) as stop:
         again = " ".join(["irpo-data", *(shlex.quote(a) for a in sys.argv[1:] if a != "--resume")])
-        lost = isinstance(stop, WorkerLost)
-        sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; continue from the last "
-                         f"checkpoint with: {again} --resume\n")
-        raise SystemExit(stop.exit_code if lost else 130) from None
+        _stopped(stop, f"continue from the last checkpoint with: {again} --resume")
     card = rec.card
     if fmt == "json":
         emit_record(policy_record(rec), "json")
@@ -355,6 +336,16 @@ def train_ppo(
     console.print(f"{rec.name} {rec.id}  (KL-PPO from {card['init'][:12]}, {preset}, "
                   f"λ={card['lambda']['value']} ({card['lambda']['reduction']} over action "
                   "dims))")
+
+
+def _stopped(stop: BaseException, resume_with: str) -> NoReturn:
+    """A training stopped by Ctrl-C (exit 130) or by a Ray worker lost (its exit code): one line
+    on stderr that says which and how to continue, ``resume_with``."""
+    from irpo_train.envs.ray_cluster import WorkerLost
+
+    lost = isinstance(stop, WorkerLost)
+    sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; {resume_with}\n")
+    raise SystemExit(stop.exit_code if lost else 130) from None
 
 
 def _ppo_bar(label: str = "PPO"):
@@ -369,8 +360,7 @@ def eval_(
                                         "(evaluated without a store; nothing recorded).")],
     card: CardOpt = None,
     trust: TrustOpt = False,
-    task: Annotated[str | None, typer.Option(
-        "--task", help="Task (default: the policy's or dataset's).", show_default=False)] = None,
+    task: PolicyTaskOpt = None,
     goals: Annotated[str | None, typer.Option(
         "--goals", help=GOALS_HELP + " (default: every cell of a grid of at most 256, else "
         "sample:256, seeded by --seed, which it says on stderr: Reach's 4,096 cells are "
@@ -436,34 +426,6 @@ def _parse_lambdas(text: str) -> list[float]:
         return [float(x) for x in items]
     except ValueError:
         raise InvalidData(f"--lambda takes numbers separated by commas, not {text!r}") from None
-
-
-def _report_rows(records: list[dict]) -> list[dict]:
-    """The report's columns, formatted to fit a terminal; a task measured by its return (one
-    cell, no success rule) shows the demos' and the policies' returns, no cells or success."""
-    def num(v, fmt):
-        return "" if v is None else format(v, fmt)
-
-    below = {True: "yes", False: "no", None: ""}
-    by_return = bool(records) and all(r.get("measure") == "return" for r in records)
-    rows = []
-    for r in records:
-        row = {"k": "" if r["iteration"] is None else r["iteration"],
-               "D_k": r.get("dataset_name") or "", "id": short(r["dataset"])[:8],
-               "demos": r["demos"]}
-        if by_return:
-            row["return"] = f"{r['demo_return_mean']:.1f}±{r['demo_return_std']:.1f}"
-        row["length"] = f"{r['demo_length_mean']:.2f}±{r['demo_length_std']:.1f}"
-        if not by_return:
-            row["cells succeeded"] = num(r.get("goals_succeeded"), "d")
-            row["BC success"] = num(r.get("bc_success"), ".2f")
-        row["BC return"] = num(r.get("bc_return"), ".1f")
-        if not by_return:
-            row["π* success"] = num(r.get("ppo_success"), ".2f")
-        row["π* return"] = num(r.get("ppo_return"), ".1f")
-        row["π* below π^0"] = below[r.get("ppo_below_bc")]
-        rows.append(row)
-    return rows
 
 
 def _notify(message: str) -> None:
@@ -582,11 +544,8 @@ def cycle(
     try:
         resume(s, run_id, notify=_notify, progress=_Bars())
     except (KeyboardInterrupt, WorkerLost) as stop:
-        lost = isinstance(stop, WorkerLost)
-        sys.stderr.write(f"{f'error: {stop}' if lost else 'interrupted'}; continue with: "
-                         f"irpo-data cycle --resume {run_id}"
-                         + (f" --store {shlex.quote(s.location)}" if store else "") + "\n")
-        raise SystemExit(stop.exit_code if lost else 130) from None
+        _stopped(stop, f"continue with: irpo-data cycle --resume {run_id}"
+                 + (f" --store {shlex.quote(s.location)}" if store else ""))
     if fmt == "json":
         run = s.run(run_id)
         emit_record({"kind": "run", "id": run_id, "status": run.get("status"),
@@ -618,7 +577,7 @@ def report(
     learning curves, evaluations, the commands that make it again)."""
     from irpo_cli.output import output_target
     from irpo_data.base.errors import InvalidData
-    from irpo_train.report.report import plot_report
+    from irpo_train.report.report import plot_report, terminal_rows
     from irpo_train.report.report import report as build
 
     s = _open(store)
@@ -638,7 +597,7 @@ def report(
         output_target(s.refuse_inside(out, "report"))
     records = build(s, run)
     if fmt == Format.table:
-        emit_rows(_report_rows(records), fmt, out, title=f"report of {run}")
+        emit_rows(terminal_rows(records), fmt, out, title=f"report of {run}")
     else:
         emit_rows(records, fmt, out)
     if plots:
@@ -656,6 +615,7 @@ def quickstart(store: StoreOpt = None) -> None:
     from irpo_data import init_store
     from irpo_train.loop.cycle import new_run, quickstart_config, resume
     from irpo_train.report.report import report as build
+    from irpo_train.report.report import terminal_rows
     from irpo_train.report.report_page import html_report
     from irpo_train.task.task import Task
 
@@ -668,7 +628,7 @@ def quickstart(store: StoreOpt = None) -> None:
            f"then {config.total_timesteps:,})")
     resume(s, run_id, notify=_notify, progress=_Bars())
     records = build(s, run_id)
-    emit_rows(_report_rows(records), "table", title=f"report of {run_id}")
+    emit_rows(terminal_rows(records), "table", title=f"report of {run_id}")
     page = html_report(s, run_id, s.root / "reports" / run_id)
     for png in sorted(page.parent.glob("*.png")):
         notice(f"wrote {png}")

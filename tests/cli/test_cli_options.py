@@ -59,10 +59,11 @@ def test_train_ppo_help_is_the_fields_docstring_and_the_cards_presets():
 
 
 def _leaves(group, prefix=()):
-    import click
-
-    for name, cmd in group.commands.items():
-        if isinstance(cmd, click.Group):
+    """Every command below ``group``, the ones the app adds on first need among them."""
+    ctx = group.context_class(group)
+    for name in group.list_commands(ctx):
+        cmd = group.get_command(ctx, name)
+        if hasattr(cmd, "list_commands"):  # a group (typer's own click, not click's class)
             yield from _leaves(cmd, (*prefix, name))
         else:
             yield (*prefix, name), cmd
@@ -86,3 +87,20 @@ def test_version_prints_the_package_version():
 
     out = CliRunner().invoke(app, ["--version"])
     assert out.exit_code == 0 and out.output.strip() == f"irpo-data {version('irpo-data')}"
+
+
+def test_every_command_takes_the_one_store_option():
+    """``--store`` is one definition: the same help everywhere (but for sweep's note of what its
+    runs do with it) and text, so that a URL such as s3://bucket/prefix arrives whole."""
+    from irpo_cli.options import StoreOpt
+
+    want = StoreOpt.__metadata__[0].help
+    stores = {" ".join(path): p for path, cmd in _leaves(typer.main.get_command(app))
+              for p in cmd.params if getattr(p, "opts", None) == ["--store"]}
+    assert len(stores) >= 30 and "card add" in stores and "reproduce" in stores
+    for path, p in stores.items():
+        assert p.type_descriptor.annotation is str, (path, p.type_descriptor)
+        if path == "sweep":
+            assert p.help.startswith(want.split(" (")[0] + " that every run writes into"), p.help
+        else:
+            assert p.help == want, (path, p.help)
