@@ -61,7 +61,8 @@ def _point(args, arm: str) -> RunPoint:
                          bc_epochs=getattr(args, "bc_epochs", None),
                          start=getattr(args, "start", None),
                          fixed_train_goals=getattr(args, "fixed_train_goals", None),
-                         irpo_lambdas=getattr(args, "lambdas", None), workers=args.workers)
+                         irpo_lambdas=getattr(args, "lambdas", None),
+                         ppo_start=getattr(args, "ppo_start", "restart"), workers=args.workers)
     return config.points()[0]
 
 
@@ -112,7 +113,8 @@ def compare(irpo: dict, fixed: dict, args) -> None:
           f"steps, preset {getattr(args, 'preset', None) or 'paper'} "
           f"(value warm-up {args.value_warmup}, lr {args.ppo_lr or '1e-4 (Table 8)'} "
           f"decayed linearly, λ {args.lam}, best checkpoint every {args.select_every} steps, "
-          f"log σ floor {getattr(args, 'log_std_floor', None)})")
+          f"log σ floor {getattr(args, 'log_std_floor', None)}, PPO start "
+          f"{getattr(args, 'ppo_start', 'restart')})")
     if irpo["bc"] != fixed["bc"]:
         print(f"warning: the arms' π_1^0 differ ({irpo['bc'][:12]} vs {fixed['bc'][:12]})")
     print("iter  demos  length  coverage   BC success/return   PPO success/return")
@@ -182,6 +184,9 @@ def main() -> None:
     parser.add_argument("--log-std-floor", type=float, default=None,
                         help="raise the median log σ of each PPO start to this (default: BC's σ)")
     parser.add_argument("--seed", type=int, default=0, help="the cycle's seed (both arms)")
+    parser.add_argument("--ppo-start", choices=("restart", "continue"), default="restart",
+                        help="IRPO's PPO from iteration 2 on: a fresh V(s) (the paper) or V(s) "
+                        "from the previous π* (default: %(default)s)")
     parser.add_argument("--workers", type=int, default=2,
                         help="env processes for rollouts, evaluations and the IRPO arm's "
                         "checkpoint scores (default: %(default)s)")

@@ -62,6 +62,9 @@ def sweep(
     bc_epochs: Annotated[int | None, typer.Option(
         "--bc-epochs", help="BC epochs. (default: the task card's)", show_default=False)
         ] = None,
+    ppo_start: Annotated[str, typer.Option(
+        "--ppo-start", help="IRPO's PPO from iteration 2 on: restart (the paper: a fresh "
+        "V(s)) or continue (V(s) from the previous iteration's π*).")] = "restart",
     workers: Annotated[int, typer.Option(
         "--workers", help="Env processes of each run's rollouts and evaluations.")] = 1,
     name: Annotated[str | None, typer.Option(
@@ -90,7 +93,7 @@ def sweep(
                          ppo_steps=ppo_steps, value_warmup_steps=value_warmup, preset=preset,
                          learning_rate=ppo_lr, envs=envs, env_processes=env_processes,
                          select_every=select_every, select_goals=select_goals,
-                         bc_epochs=bc_epochs, workers=workers, name=name)
+                         bc_epochs=bc_epochs, ppo_start=ppo_start, workers=workers, name=name)
     s = _open(store)
     if out is not None:  # refused before the runs, not after them
         output_target(s.refuse_inside(out, "sweep table"))

@@ -319,6 +319,11 @@ def train_ppo(
         "json or tensorboard (tensorboard needs the tensorboard package), or several: csv,json.",
         show_default=False)] = None,
     executor: PPOExecutorOpt = "local",
+    value_from: Annotated[str | None, typer.Option(
+        "--value-from", help="A policy of the same task and architecture (name, id or prefix) "
+        "whose V(s) PPO starts from, such as the previous iteration's π*, instead of a fresh "
+        "critic; the actor and π_ref stay --init's. (default: a fresh V(s), the paper's "
+        "restart)", show_default=False)] = None,
     seed: TrainSeedOpt = 0, name: NameOpt = None, fmt: CreatedFormatOpt = "table",
     store: StoreOpt = None,
 ) -> None:
@@ -339,7 +344,7 @@ def train_ppo(
                              log_std_floor=log_std_floor, select_workers=workers,
                              resume=resume, notify=lambda m: err_console.print(m),
                              train_goals=train_goals, log=log, executor=executor,
-                             callback=_ppo_bar())
+                             value_from=value_from, callback=_ppo_bar())
     except (KeyboardInterrupt, WorkerLost) as stop:
         again = " ".join(["irpo-data", *(shlex.quote(a) for a in sys.argv[1:] if a != "--resume")])
         lost = isinstance(stop, WorkerLost)
@@ -534,6 +539,7 @@ def cycle(
                          ] = None,
     log_std_floor: Annotated[float | None, _c("log_std_floor", "--log-std-floor",
                                               show_default=False)] = None,
+    ppo_start: Annotated[str, _c("ppo_start", "--ppo-start")] = default(CYCLE, "ppo_start"),
     bc_epochs: Annotated[int | None, _c("bc_epochs", "--bc-epochs", note="(reach: 10)",
                                         show_default=False)] = None,
     goals: Annotated[str, _c("goals", "--goals", note="grid, sample:N or keys:a,b,…")
@@ -571,7 +577,8 @@ def cycle(
                              value_warmup_steps=value_warmup, learning_rate=ppo_lr,
                              bc_epochs=bc_epochs,
                              select_every=select_every, select_goals=select_goals,
-                             select_by=select_by, log_std_floor=log_std_floor, goals=goals,
+                             select_by=select_by, log_std_floor=log_std_floor,
+                             ppo_start=ppo_start, goals=goals,
                              rollout_goals=rollout_goals, rollout_steps=rollout_steps,
                              workers=workers, seed=seed, device=device, executor=executor)
         run_id = new_run(s, config)

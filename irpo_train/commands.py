@@ -21,7 +21,8 @@ CYCLE_FLAGS = (
     ("envs", "--envs"), ("env_processes", "--env-processes"), ("ppo_goals", "--ppo-goals"),
     ("checkpoint_every", "--checkpoint-every"), ("select_every", "--select-every"),
     ("select_goals", "--select-goals"), ("log_std_floor", "--log-std-floor"),
-    ("bc_epochs", "--bc-epochs"), ("goals", "--goals"), ("rollout_goals", "--rollout-goals"),
+    ("ppo_start", "--ppo-start"), ("bc_epochs", "--bc-epochs"), ("goals", "--goals"),
+    ("rollout_goals", "--rollout-goals"),
     ("rollout_steps", "--rollout-steps"), ("workers", "--workers"), ("seed", "--seed"),
     ("device", "--device"), ("executor", "--executor"), ("select_by", "--select-by"))
 """CycleConfig's fields and the ``cycle`` options that set them."""

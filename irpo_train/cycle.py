@@ -31,6 +31,8 @@ from irpo_train.progress import Reporter
 from irpo_train.task import Task, keys_goals
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
+PPO_STARTS = ("restart", "continue")
+"""How iteration k ≥ 2's PPO starts V(s) (:attr:`CycleConfig.ppo_start`)."""
 
 
 RENAMED = {"lambdas": "kl_coef", "ppo_steps": "total_timesteps",
@@ -88,6 +90,10 @@ class CycleConfig:
     log_std_floor: float | None = None
     """None: each PPO starts with π_k^0's σ (the paper). A number: PPO first raises the median
     of π's log σ parameters to at least this (π_ref keeps BC's σ), see ``raise_log_std``."""
+    ppo_start: str = "restart"
+    """How the PPO of iteration k ≥ 2 starts its critic: ``restart`` (the paper: V(s) afresh,
+    as at k = 1) or ``continue`` (V(s) from π_{k-1}*, what the last iteration learned). The
+    actor and π_ref are π_k^0 either way."""
     bc_epochs: int | None = None
     """BC epochs (default: the task card's)."""
     goals: str = "sample:256"
@@ -174,6 +180,12 @@ class CycleConfig:
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
+        if self.ppo_start not in PPO_STARTS:
+            raise InvalidData(f"--ppo-start must be {' or '.join(PPO_STARTS)}, not "
+                              f"{self.ppo_start!r}")
+        if self.ppo_start == "continue" and self.iterations < 2:
+            raise InvalidData("--ppo-start continue carries V(s) from one iteration to the "
+                              "next: it needs --iterations 2 or more")
         from irpo_train.train import check_select_by
 
         check_select_by(self.select_by, self.select_every)
@@ -455,9 +467,16 @@ class _Runner:
                                    callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
                                    notify=self.notify, executor=c.executor,
-                                   **c.ppo_overrides(k)).id
+                                   value_from=self.value_from(k), **c.ppo_overrides(k)).id
         return {"output": found, "name": name, "init": init,
                 "lambda": c.ppo_config(k, self.task).kl_coef}
+
+    def value_from(self, k: int) -> str | None:
+        """The policy whose V(s) iteration ``k``'s PPO starts from: π_{k-1}* when the cycle
+        continues the critic (``ppo_start`` ``continue``), else none (a fresh V(s))."""
+        if self.config.ppo_start != "continue" or k < 2:
+            return None
+        return self.done[(k - 1, "ppo")]["output"]
 
     def train_goals(self) -> str | None:
         """PPO's training goals: the cycle's cells, unless ``ppo_goals`` is ``env`` or the task

@@ -396,6 +396,18 @@ class KLPPO(PPO):
             self.policy.load_state_dict(fresh, strict=False)
         self.ref_policy = _frozen_copy(self.policy)
 
+    def take_value_from(self, policy: ActorCriticPolicy) -> None:
+        """V(s) ← ``policy``'s value function: PPO continues the critic an earlier run learned
+        (the previous iteration's π*) instead of starting one afresh; the actor and π_ref stay
+        π_k^0's. Refused in one line when that policy's value layers are shaped otherwise."""
+        mine = {k: v for k, v in self.policy.state_dict().items() if is_value_param(k)}
+        theirs = {k: v for k, v in policy.state_dict().items() if is_value_param(k)}
+        if {k: tuple(v.shape) for k, v in mine.items()} != {
+                k: tuple(v.shape) for k, v in theirs.items()}:
+            raise InvalidData("the policy to take V(s) from has value layers of another shape "
+                              "than this PPO's (another net_arch)")
+        self.policy.load_state_dict(theirs, strict=False)
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "after_update"]
 
@@ -788,8 +800,11 @@ def make_kl_ppo(
     env: gym.Env | VecEnv,
     init_policy: ActorCriticPolicy,
     config: KLPPOConfig | None = None,
+    value_policy: ActorCriticPolicy | None = None,
 ) -> KLPPO:
-    """A :class:`KLPPO` starting from ``init_policy`` (the BC policy), ready to ``learn()``.
+    """A :class:`KLPPO` starting from ``init_policy`` (the BC policy), ready to ``learn()``;
+    with ``value_policy``, V(s) starts from that policy's value function
+    (:meth:`KLPPO.take_value_from`) instead of ``config.value_init``'s.
 
     A ``gym.Env`` with dict observations is wrapped in ``FlattenObservation`` (the project's one
     layout, :mod:`irpo_train.spaces`); a ``VecEnv`` must already give flat observations.
@@ -816,6 +831,8 @@ def make_kl_ppo(
         fused_adam=config.fused_adam,
         **ppo_kwargs(config),
     )
+    if value_policy is not None:
+        model.take_value_from(value_policy)
     model.set_logger(quiet_logger(config.verbose))
     return model
 

@@ -443,12 +443,17 @@ class KLPPO(PolicyOp):
         train_goals: str | None = None
         selection: dict | None = None
         log: list | None = _opt()
+        value_from: str | None = None
 
         @property
         def rank(self) -> str | None:
             """What checkpoint selection ranked by (None: no selection)."""
             selection = self.selection or {}
             return selection.get("rank") if selection.get("every") else None
+
+    def inputs(self, rec):
+        """π^0, then the policy V(s) started from where the card names one."""
+        return [*super().inputs(rec), *[i for i in [rec.record.get("value_from")] if i]]
 
     def check(self, rec, hints):
         from irpo_train.recorded import select_goals
@@ -477,6 +482,7 @@ class KLPPO(PolicyOp):
                               select_seed=selection.get("seed"),
                               select_by=p.rank if select else None, checkpoint_dir=folder,
                               callback=replay.reporter.ppo(f"PPO {rec.label}"),
+                              value_from=inputs[1] if p.value_from else None,
                               log=log_of(rec.record), **hyper).id
 
     def command(self, store, entry, name, task):
@@ -497,6 +503,7 @@ class KLPPO(PolicyOp):
                          "--select-goals", selection.get("select_goals"),
                          "--select-by", p.rank,
                          "--log-std-floor", hp.get("log_std_floor"),
+                         "--value-from", p.value_from,
                          "--seed", p.get("seed", hp.get("seed")), "--name", name)]
         if selection and not selection.get("select_goals"):  # a card from before it was kept
             lines.append("# the checkpoints were scored on goals the card does not spell out: "

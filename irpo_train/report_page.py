@@ -137,6 +137,7 @@ def _run_parts(store, run: dict[str, Any], records: list[dict[str, Any]], folder
     if returns:
         note += ('<p class="note">The task has one cell and no success rule: it is measured by '
                  "its return (f), so no coverage or success rate is shown.</p>")
+    note += _ppo_start_note(run["config"])
     config = page.pre(json.dumps(run["config"], indent=2))
     figures = ""
     if records:
@@ -216,6 +217,15 @@ def _chain(entries: dict[str, dict[str, Any]], target: str) -> list[str]:
 
 def anchor(node_id: str) -> str:
     return f"node-{node_id[:16]}"
+
+
+def _ppo_start_note(config: dict[str, Any]) -> str:
+    """Which start each iteration's PPO took: the paper's restart, or V(s) carried on."""
+    if config.get("ppo_start", "restart") == "continue":
+        return ('<p class="note">PPO start: <b>continue</b>: from iteration 2 on, V(s) started '
+                "from π_{k-1}*'s (the actor and π_ref from π_k^0).</p>")
+    return ('<p class="note">PPO start: <b>restart</b> (the paper): each iteration\'s PPO '
+            "started V(s) afresh.</p>")
 
 
 def _lineage_section(store, nodes: dict[str, dict[str, Any]], folder: OutputFolder, title: str

@@ -69,6 +69,9 @@ class SweepConfig:
     irpo_lambdas: list[float] | None = None
     """λ_k of each IRPO iteration instead of the point's λ at every one (the paper's attitude
     schedule, 1e-3 first); the fixed arm keeps the point's λ."""
+    ppo_start: str = "restart"
+    """IRPO's PPO start from iteration 2 on (:attr:`CycleConfig.ppo_start`): ``restart`` (the
+    paper) or ``continue`` (V(s) from π_{k-1}*)."""
     workers: int = 1
     """Env processes of each run's rollouts, evaluations and checkpoint scores."""
     name: str | None = None
@@ -79,7 +82,10 @@ class SweepConfig:
         """What every run shares and what names them: all but the grid, the name and the
         worker count (which change no number)."""
         skip = ("seeds", "lambdas", "arms", "name", "workers")
-        return {k: v for k, v in dataclasses.asdict(self).items() if k not in skip}
+        settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in skip}
+        if settings["ppo_start"] == "restart":  # the sweeps from before it name their runs so
+            del settings["ppo_start"]
+        return settings
 
     def prefix(self) -> str:
         if self.name is not None:
@@ -138,7 +144,8 @@ class RunPoint:
                            learning_rate=s.learning_rate, value_warmup_steps=s.value_warmup_steps,
                            envs=s.envs, env_processes=s.env_processes, workers=s.workers,
                            select_every=s.select_every, select_goals=s.select_goals,
-                           log_std_floor=s.log_std_floor, bc_epochs=s.bc_epochs, seed=self.seed)
+                           log_std_floor=s.log_std_floor, bc_epochs=s.bc_epochs,
+                           ppo_start=s.ppo_start, seed=self.seed)
 
     def env_processes(self) -> int:
         """The processes its PPO steps in (the CPUs its Ray task asks for)."""

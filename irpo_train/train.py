@@ -166,9 +166,9 @@ def check_select_by(select_by: str | None, select_every: int) -> None:
 
 def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_every: int,
                        select_goals: str, train_goals: str | None = None,
-                       select_by: str | None = None):
-    """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings); ``select_by``
-    None: the task card's rank."""
+                       select_by: str | None = None, value_from: str | None = None):
+    """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings, the policy V(s)
+    starts from); ``select_by`` None: the task card's rank."""
     from irpo_train.checkpoint import config_key
     from irpo_train.kl_ppo import SETTINGS_BEFORE
 
@@ -183,6 +183,8 @@ def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_eve
     rank = select_by or task.selection_rank
     if select_every and rank != "return":
         keyed["select_by"] = rank
+    if value_from is not None:
+        keyed["value_from"] = value_from
     return store.root / "checkpoints" / f"ppo-{config_key(keyed)}"
 
 
@@ -206,6 +208,7 @@ def train_ppo_from(
     notify: Callable[[str], None] | None = None,
     log: str | None = None,
     executor: str = "local",
+    value_from: str | None = None,
     **overrides: Any,
 ) -> PolicyRecord:
     """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen.
@@ -226,7 +229,10 @@ def train_ppo_from(
     committed. ``log`` (``csv``, ``json``, ``tensorboard``, or several, comma-separated): SB3's
     training log, written into the policy's folder (``progress.csv``, …). ``executor``:
     where the env groups step, ``local`` processes or ``ray`` actors (the same numbers;
-    :mod:`irpo_train.ray_envs`)."""
+    :mod:`irpo_train.ray_envs`). ``value_from``: a stored policy of the same task and
+    architecture whose V(s) PPO starts from (the previous iteration's π*, so that an iteration
+    continues the critic the last one learned instead of restarting it); None: V(s) as the
+    preset's ``value_init`` says. The card records it, so the run replays."""
     from irpo_train.checkpoint import Checkpointer
     from irpo_train.kl_ppo import make_kl_ppo
     from irpo_train.policy_io import load_policy, save_policy
@@ -245,6 +251,7 @@ def train_ppo_from(
         store.policies.refs_table.check_new(name)
     check_select_by(select_by, select_every)
     init_policy = load_policy(record.folder, device=config.device)
+    value_from, value_policy = _value_policy(store, value_from, task, config.device)
     selector = None
     if select_every:
         from irpo_train.selection import BestCheckpoint
@@ -259,7 +266,7 @@ def train_ppo_from(
                             failure_penalty=config.failure_penalty, executor=executor)
     log_dir = _training_log(log_formats)
     try:
-        model = make_kl_ppo(env, init_policy, config)
+        model = make_kl_ppo(env, init_policy, config, value_policy=value_policy)
         if log_dir is not None:
             from stable_baselines3.common.logger import configure
 
@@ -269,7 +276,7 @@ def train_ppo_from(
         if config.checkpoint_every:
             folder = checkpoint_dir or ppo_checkpoint_dir(store, record.id, task, config,
                                                           select_every, select_goals,
-                                                          train_goals, select_by)
+                                                          train_goals, select_by, value_from)
             extras = {"selection": selector} if selector else {}
             checkpointer = Checkpointer(folder, config.checkpoint_every, extras)
             model.after_update = checkpointer
@@ -309,6 +316,8 @@ def train_ppo_from(
         "curve": list(model.kl_history),
         "selection": selector.card() if selector else None,
     }
+    if value_from is not None:  # absent on a card whose V(s) started as value_init says
+        card["value_from"] = value_from
     if log_formats:  # what rebuilding it needs (the log's files are in the policy's folder)
         card["log"] = log_formats
     with store.writing():
@@ -320,6 +329,20 @@ def train_ppo_from(
     if checkpointer is not None:
         checkpointer.discard()
     return committed
+
+
+def _value_policy(store, value_from: str | None, task: Task, device: str):
+    """(its whole id, the policy) whose V(s) PPO starts from ((None, None): none), refused in
+    one line when it is of another task."""
+    if value_from is None:
+        return None, None
+    from irpo_train.policy_io import load_policy
+
+    source = store.policies.get(value_from)
+    if source.task != task.name:
+        raise InvalidData(f"--value-from {value_from}: a policy of task {source.task!r}, not "
+                          f"{task.name!r}")
+    return source.id, load_policy(source.folder, device=device)
 
 
 def _ppo_settings(task: Task, preset: str | None, init: PolicyRecord,
