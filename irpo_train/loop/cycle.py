@@ -265,9 +265,16 @@ class _Runner:
                                    callback=callback, checkpoint_dir=folder,
                                    resume=(folder / "state.json").is_file(),
                                    notify=self.notify, executor=c.executor,
-                                   **c.ppo_overrides(k)).id
+                                   value_from=self.value_from(k), **c.ppo_overrides(k)).id
         return {"output": found, "name": name, "init": init,
                 "lambda": c.ppo_config(k, self.task).kl_coef}
+
+    def value_from(self, k: int) -> str | None:
+        """The policy whose V(s) iteration ``k``'s PPO starts from: π_{k-1}* when the cycle
+        continues the critic (``ppo_start`` ``continue``), else none (a fresh V(s))."""
+        if self.config.ppo_start != "continue" or k < 2:
+            return None
+        return self.done[(k - 1, "ppo")]["output"]
 
     def train_goals(self) -> str | None:
         """PPO's training goals: the cycle's cells, unless ``ppo_goals`` is ``env`` or the task

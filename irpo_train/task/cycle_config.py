@@ -23,6 +23,9 @@ RENAMED = {"lambdas": "kl_coef", "ppo_steps": "total_timesteps",
            "value_warmup": "value_warmup_steps", "ppo_lr": "learning_rate"}
 """A cycle's old field names -> today's (KLPPOConfig's and the cards')."""
 
+PPO_STARTS = ("restart", "continue")
+"""How iteration k ≥ 2's PPO starts V(s) (:attr:`CycleConfig.ppo_start`)."""
+
 
 @dataclass
 class CycleConfig:
@@ -74,6 +77,10 @@ class CycleConfig:
     log_std_floor: float | None = setting(None, """
         None: each PPO starts with π_k^0's σ (the paper). A number: PPO first raises the median
         of π's log σ parameters to at least this (π_ref keeps BC's σ), see ``raise_log_std``.""")
+    ppo_start: str = setting("restart", """
+        How the PPO of iteration k ≥ 2 starts its critic: ``restart`` (the paper: V(s) afresh,
+        as at k = 1) or ``continue`` (V(s) from π_{k-1}*, what the last iteration learned).
+        The actor and π_ref are π_k^0 either way.""")
     bc_epochs: int | None = setting(None, """
         BC epochs (default: the task card's).""")
     goals: str = setting("sample:256", """
@@ -162,6 +169,12 @@ class CycleConfig:
             raise InvalidData(f"--ppo-goals must be cycle or env, not {self.ppo_goals!r}")
         if self.select_every < 0:
             raise InvalidData(f"--select-every must be >= 0, got {self.select_every}")
+        if self.ppo_start not in PPO_STARTS:
+            raise InvalidData(f"--ppo-start must be {' or '.join(PPO_STARTS)}, not "
+                              f"{self.ppo_start!r}")
+        if self.ppo_start == "continue" and self.iterations < 2:
+            raise InvalidData("--ppo-start continue carries V(s) from one iteration to the "
+                              "next: it needs --iterations 2 or more")
         from irpo_train.task.task import Task, check_select_by
 
         check_select_by(self.select_by, self.select_every)
