@@ -15,6 +15,7 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup
 
+from irpo_cli import help_text
 from irpo_cli.options import CardOpt
 from irpo_cli.output import (
     ALL,
@@ -78,6 +79,8 @@ class _Group(TyperGroup):
             typer.echo(f"error: {e.strerror or e}: {e.filename or ''}".rstrip(": "), err=True)
             ctx.exit(1)
 
+
+help_text.install()  # --help rewrapped: no word left alone on a line
 
 app = typer.Typer(
     cls=_Group,
