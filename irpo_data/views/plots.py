@@ -82,6 +82,7 @@ def plot_returns(versions: list[Version], out: str | Path) -> Path:
     ax.set_xticks(range(len(versions)), labels)
     ax.set_xlim(-0.6, len(versions) - 0.1)
     ax.set(ylabel="episode return", title="Episode returns (box: quartiles; bar: the mean)")
+    from_zero(ax)
     ax.grid(alpha=0.3, axis="y")
     return _save(fig, out)
 
@@ -165,7 +166,7 @@ def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Pat
                 panels: tuple[tuple[str, str], ...] = CURVE_PANELS, columns: int = 3) -> Path:
     """One panel per quantity of ``panels`` (:data:`CURVE_PANELS`) that some curve records, env
     steps on x, one line per policy (``curves``: label → (points, the env step that selection
-    chose, ringed))."""
+    chose, ringed)); each y axis as :func:`scale_axis` sets it."""
     from matplotlib.lines import Line2D
 
     plt = _pyplot()
@@ -188,6 +189,7 @@ def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Pat
             if chosen in xs:
                 ax.plot([chosen], [ys[xs.index(chosen)]], "o", ms=9, mfc="none",
                         color=line.get_color())
+        scale_axis(ax, field_name)
         ax.set_title(title)
         ax.set_xlabel("env steps")
         ax.set_ylabel(title)
@@ -201,6 +203,33 @@ def plot_curves(curves: dict[str, tuple[list[dict], int | None]], out: str | Pat
     fig.suptitle("PPO learning curves (circle: the checkpoint selection kept)")
     fig.tight_layout(rect=(0, 0.6 / (3.5 * rows + 0.8), 1, 0.97))
     return _save(fig, out, layout=False)
+
+
+RATE_LIMITS = (-0.03, 1.05)
+"""The y range of a rate (success, failure): the whole of [0, 1], a little room at both ends."""
+
+FROM_ZERO = frozenset({"return_mean", "length_mean", "sigma_median", "mu_abs_mean",
+                       "kl_to_ref", "kl_coef"})
+"""Curve quantities whose axis reaches 0: lengths, returns and sizes (σ, |μ|, KL, λ)."""
+
+
+def from_zero(ax) -> None:
+    """Stretch ``ax``'s y axis to reach 0: lengths and sizes from their baseline, a return to
+    0 (the best of a task that charges each step, the origin of the others). Autoscaled, a
+    change of 2 steps on 45 fills the axis and reads as a collapse or a leap; from 0 it reads
+    as what it is. Call it after the last plot of the axis."""
+    low, high = ax.get_ylim()
+    ax.set_ylim(min(low, 0.0), max(high, 0.0))
+
+
+def scale_axis(ax, quantity: str) -> None:
+    """The y range a quantity's axis shows: a rate's whole [0, 1], from 0 for
+    :data:`FROM_ZERO`, the data's own range for the rest (entropy, explained variance:
+    quantities with no baseline of their own)."""
+    if quantity in ("success_rate", "failure_rate"):
+        ax.set_ylim(*RATE_LIMITS)
+    elif quantity in FROM_ZERO:
+        from_zero(ax)
 
 
 def _number(value) -> bool:

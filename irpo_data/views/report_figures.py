@@ -3,7 +3,8 @@ when a report is drawn): demonstrations and policies per iteration, coverage of 
 goal difficulty, demo length per cell across a boost.
 
 Every function takes the figures' data and a PNG path, and returns the path. Iterations are
-integers on every axis that shows them.
+integers on every axis that shows them; rates span [0, 1], and lengths, counts and returns reach
+0 (:func:`irpo_data.views.plots.from_zero`).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from irpo_data.views.plots import _pyplot, _save
+from irpo_data.views.plots import RATE_LIMITS, _pyplot, _save, from_zero
 
 if TYPE_CHECKING:
     from irpo_data.core.version import Version
@@ -51,6 +52,7 @@ def plot_demos(records: list[dict[str, Any]], out: str | Path) -> Path:
         a.errorbar(ks, [r["demo_return_mean"] for r in records],
                    yerr=[r["demo_return_std"] for r in records], marker="o", capsize=4)
         a.set(ylabel="demo return (mean ± std)", title="Demo return of D_k")
+        from_zero(a)
         b.errorbar(ks, [r["demo_length_mean"] for r in records],
                    yerr=[r["demo_length_std"] for r in records], marker="o", capsize=4)
         b.set(ylabel="demo length (steps, mean ± std)", title="Demo length of D_k")
@@ -82,7 +84,7 @@ def plot_demos(records: list[dict[str, Any]], out: str | Path) -> Path:
 
 def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
     """π_k^0 and π_k* by iteration: success rate (not on a task measured by its return), mean
-    return and mean episode length; an iteration whose π_k* is below its π_k^0
+    return and mean episode length (both on axes from 0); an iteration whose π_k* is below its π_k^0
     (:func:`ppo_below_bc`) is ringed in red."""
     plt = _pyplot()
     pol = [r for r in records if r["iteration"] and r["iteration"] > 0]
@@ -103,7 +105,9 @@ def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
                     [r.get(f"ppo_{field_name}") for r in below], "o", ms=14, mfc="none",
                     mec="red", mew=2, ls="none", label="π_k* below π_k^0")
         if field_name == "success":
-            ax.set_ylim(-0.03, 1.05)
+            ax.set_ylim(*RATE_LIMITS)
+        else:  # a return and a length from 0: a 2-step change on 45 reads as that
+            from_zero(ax)
         ax.set(ylabel=ylabel, title=f"{title} of π_k^0 and π_k*")
         ax.grid(alpha=0.3)
         if ks:
@@ -252,6 +256,7 @@ def plot_boost_returns(boosts: list[tuple[int, np.ndarray, np.ndarray]], out: st
         ax.set_xticks([0, 1], [f"D_{k - 1} ({len(before)})", f"D_{k} ({len(after)})"])
         ax.set_xlim(-0.6, 1.6)
         ax.set(ylabel="episode return")
+        from_zero(ax)
         ax.set_title(f"Boost {k}: mean return {means[0]:.1f} → {means[1]:.1f}", fontsize=10)
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle("Episode returns before and after each boost\n(bar: the mean; in brackets: "
