@@ -1,18 +1,17 @@
 """The README runs as written: every ```bash and ```python block, in order, in a fresh folder.
 
-Where a block needs what a hub would give (``minari download``, a D4RL file, a local Minari
-dataset), small stand-ins written by the real libraries take its place; ``pip install`` and the
-test suite itself are skipped. ```console blocks are full-size runs (hours), shown, not run, and
-so is a block whose first line is ``# needs …`` (Spark, S3).
-The blocks that train (demos, train, eval, rollout, cycle, report, quickstart) run in the slow
-test only.
+The data commands make their own datasets (the P controller's demos, exported to Minari and
+imported back), so nothing stands in for them; a hub download and a D4RL file are comments
+there. ``pip install`` and the test suite itself are skipped. ```console blocks are full-size
+runs (hours), shown, not run, and so is a block whose first line is ``# needs …`` (Spark, S3).
+The blocks that train (train, eval, rollout, cycle, report, quickstart) run in the slow test
+only; it checks that every PPO policy they make is better than the BC policy it started from.
 """
 
 from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +19,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TRAINING = re.compile(r"irpo-data (demos|train|eval|rollout|cycle|runs|report|quickstart"
+TRAINING = re.compile(r"irpo-data (train|eval|rollout|cycle|runs|report|quickstart"
                       r"|plot curves)\b")
 SKIPPED = ("pip install", "minari download", "python -m pytest")
 
@@ -44,40 +43,12 @@ def commands(block: str) -> list[str]:
     return out
 
 
-def stand_ins(folder: Path, env: dict[str, str]) -> None:
-    """The local datasets the README's commands name, written by minari and h5py."""
-    sys.path.insert(0, str(ROOT))
-    from tests.factories import reach_cell_goal
-    from tests.irpo_data.interop.interop_factories import make_d4rl_file, make_minari_dataset
-
-    os.environ["MINARI_DATASETS_PATH"] = env["MINARI_DATASETS_PATH"]
-    for name, seed in (("reach-demos", 0), ("reach-more", 1)):
-        made = make_minari_dataset(folder, 12, dict_obs=True, seed=seed, obs_dim=6,
-                                   action_dim=3, dataset_id=f"local/{name}-v0",
-                                   goal_of=lambda i, s=seed: reach_cell_goal(100 + 7 * i + s))
-        shutil.copytree(made.path, folder / name)
-    make_minari_dataset(folder, 4, seed=2, obs_dim=17, action_dim=6,
-                        dataset_id="mujoco/halfcheetah/medium-v0")
-    make_d4rl_file(folder, (20, 30, 25), obs_dim=17, action_dim=6,
-                   name="halfcheetah_medium-v2.hdf5")
-
-
 def run_readme(tmp_path: Path, training: bool) -> list[str]:
     work = tmp_path / "work"
     work.mkdir()
     env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari"),
            "IRPO_STORE": "", "PYTHONPATH": str(ROOT)}
     env.pop("IRPO_STORE")
-    saved = os.environ.get("MINARI_DATASETS_PATH")
-    try:
-        stand_ins(tmp_path, env)
-    finally:
-        if saved is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = saved
-    for name in ("reach-demos", "reach-more", "halfcheetah_medium-v2.hdf5"):
-        shutil.move(str(tmp_path / name), work / name)
     ran = []
     for kind, block in blocks():
         if block.startswith("# needs "):
@@ -99,6 +70,9 @@ def run_readme(tmp_path: Path, training: bool) -> list[str]:
 def test_the_readme_data_blocks_run_as_written(tmp_path):
     ran = run_readme(tmp_path, training=False)
     assert any(c.startswith("irpo-data boost") for c in ran)
+    made = [c for c in ran if c.startswith(("irpo-data demos", "irpo-data export minari p-",
+                                             "irpo-data import minari local/"))]
+    assert len(made) == 6, ran  # the datasets it imports are the ones it made
     assert "<python block>" in ran
     assert not any(TRAINING.search(c) for c in ran)
 
