@@ -290,11 +290,16 @@ def train_ppo_from(
             selector.close()
     if selector is not None and on_selection is not None:
         on_selection(selector)
-    if selector is not None and selector.kept_start():
+    if selector is not None and selector.history:
         where = (f"the {len(selector.keys)} selection goals" if task.grid is not None else
                  f"{len(selector.keys)} selection episodes of its one goal")
-        notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on {where}: "
-               "the policy keeps π^0's actor")
+        if selector.kept_start():
+            notify(f"no checkpoint scored above π^0 ({record.name or record.id[:12]}) on "
+                   f"{where}: the policy keeps π^0's actor")
+        else:  # what selection ranked, as the command's one line of what PPO gained
+            kept = next(p for p in selector.history if p["timesteps"] == selector.best_timesteps)
+            notify(f"π^0 → π* on {where}: {_scores(selector.history[0], kept)} (the "
+                   f"checkpoint at {kept['timesteps']:,} env steps)")
     card = {
         "algo": "kl_ppo", "task": task.name, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id, "preset": config.preset,
@@ -392,6 +397,14 @@ def _keep_training_log(log_dir, staged) -> None:
         if path.is_file():
             shutil.copyfile(path, staged / path.name)
     shutil.rmtree(log_dir, ignore_errors=True)
+
+
+def _scores(start: dict[str, Any], kept: dict[str, Any]) -> str:
+    """``success 0.59 → 0.66, return -44.66 → -40.12``: two selection points side by side
+    (the success rate only where the task defines one)."""
+    parts = [] if start.get("success_rate") is None else [
+        f"success {start['success_rate']:.3f} → {kept['success_rate']:.3f}"]
+    return ", ".join([*parts, f"return {start['return_mean']:.2f} → {kept['return_mean']:.2f}"])
 
 
 def _lambda_meaning(reduction: str) -> str:

@@ -129,6 +129,24 @@ def test_selection_never_returns_a_policy_scored_below_pi0_and_says_when_it_kept
     assert any("no checkpoint scored above π^0" in m for m in heard) == selection["kept_start"]
 
 
+def test_selection_says_what_the_kept_checkpoint_gained_over_pi0(bc_policy):
+    """A checkpoint above π^0: the run's one line names π^0's and π*'s scores on the
+    selection goals, as the card's curve holds them."""
+    store, bc = bc_policy
+    heard: list[str] = []
+    star = train_ppo_from(store, bc, "reach", preset="paper", total_timesteps=1536,
+                          value_warmup_steps=256, learning_rate=3e-4, select_every=512,
+                          select_goals=SCORED, notify=heard.append)
+    selection = star.card["selection"]
+    assert not selection["kept_start"]  # at lr 3e-4 the checkpoint at 768 steps beats π^0
+    start = selection["curve"][0]
+    kept = next(p for p in selection["curve"] if p["timesteps"] == selection["chosen_timesteps"])
+    line = (f"π^0 → π* on the 3 selection goals: success {start['success_rate']:.3f} → "
+            f"{kept['success_rate']:.3f}, return {start['return_mean']:.2f} → "
+            f"{kept['return_mean']:.2f} (the checkpoint at {kept['timesteps']:,} env steps)")
+    assert line in heard and not any("no checkpoint scored above" in m for m in heard)
+
+
 def test_scores_in_worker_processes_equal_the_scores_in_this_process(bc_policy):
     import torch
 
