@@ -85,8 +85,8 @@ def plot_demos(records: list[dict[str, Any]], out: str | Path) -> Path:
 def plot_policies(records: list[dict[str, Any]], out: str | Path) -> Path:
     """π_k^0 and π_k* by iteration: success rate (not on a task measured by its return), mean
     return and mean episode length (both on axes from 0); an iteration whose π_k* is below its
-    π_k^0 (the record's ``ppo_below_bc``, the verdict of
-    :func:`irpo_train.report.report.ppo_below_bc`) is ringed in red."""
+    π_k^0 (the record's ``ppo_below_bc``, a verdict the training layer gives) is ringed in
+    red."""
     plt = _pyplot()
     pol = [r for r in records if r["iteration"] and r["iteration"] > 0]
     ks = [r["iteration"] for r in pol]
