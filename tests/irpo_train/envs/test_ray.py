@@ -26,7 +26,7 @@ from irpo_cli.app import app
 
 ray = pytest.importorskip("ray")
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))
 runner = CliRunner()
 

@@ -17,7 +17,7 @@ from irpo_train.loop.cycle import load_run, new_run, resume, run_cycle
 from irpo_train.report.report import plot_report, report
 from irpo_train.task.cycle_config import CycleConfig
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 GOALS = "keys:" + ",".join(str(k) for k in range(1000, 4096, 300))  # 11 goals
 
 
