@@ -42,6 +42,7 @@ def test_the_second_ppo_names_the_first_ones_policy_as_its_value_start(continued
     assert "--ppo-start continue" in cycle_command(run["config"])
 
 
+@pytest.mark.slow
 def test_a_continued_cycle_replays_every_node_to_its_id(continued):
     store, run = continued
     result = reproduce(store, run["id"])

@@ -60,7 +60,8 @@ ARCHES = [[], [16], [64, 64], {"pi": [32, 16], "vf": [8]}]
 @pytest.mark.parametrize("net_arch", ARCHES, ids=["linear", "16", "64x64", "pi-vf"])
 @pytest.mark.parametrize("activation", ["Tanh", "ReLU", "ELU", "LeakyReLU"])
 @pytest.mark.parametrize("use_sde", [True, False], ids=["sde", "plain"])
-@pytest.mark.parametrize("normalized", [True, False], ids=["normalized", "raw"])
+@pytest.mark.parametrize("normalized", [True, pytest.param(False, marks=pytest.mark.slow)],
+                         ids=["normalized", "raw"])
 def test_the_numpy_mean_action_is_torch_s_to_1e_6(net_arch, activation, use_sde, normalized):
     """The NumPy forward pass with no noise is π's mean: SB3's mode() of the distribution, and
     clipped to the action space, what predict(deterministic=True) acts."""
@@ -91,9 +92,9 @@ def test_the_numpy_mean_action_is_torch_s_to_1e_6(net_arch, activation, use_sde,
 
 def test_a_dict_observation_flattened_acts_as_the_rollout_s_actor():
     """A goal env's dict observation goes through the NumPy pass as the rollouts' actor feeds
-    torch: flattened, keys sorted (:func:`irpo_train.spaces.flatten_obs`)."""
+    torch: flattened, keys sorted (:func:`irpo_train.policy.spaces.flatten_obs`)."""
+    from irpo_train.policy.spaces import flatten_obs
     from irpo_train.rollouts.rollout import PolicyActor
-    from irpo_train.spaces import flatten_obs
     from tests.cards.point_env import PointEnv
 
     env = PointEnv()
@@ -139,7 +140,7 @@ def reach_buffer(processes: int, use_sde: bool) -> dict[str, np.ndarray]:
         env.close()
 
 
-@pytest.mark.parametrize("use_sde", [True, False])
+@pytest.mark.parametrize("use_sde", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_a_grouped_run_gives_the_same_numbers_for_1_and_2_processes(use_sde):
     one, two = reach_buffer(1, use_sde), reach_buffer(2, use_sde)
     for name in one:
