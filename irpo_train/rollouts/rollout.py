@@ -121,9 +121,10 @@ def _mean_action(policy, obs: np.ndarray) -> np.ndarray:
     same operations (features, actor latent, action net, clip) without building the action
     distribution, which costs more than the network here.
 
-    It stays in torch: the NumPy forward pass (:class:`irpo_train.policy.grouped_rollout.NumpyPolicy`)
-    agrees with torch's only to float32 rounding, and a recorded episode's actions, so its
-    version's id, must be the ones ``predict`` gives."""
+    It stays in torch: the NumPy forward pass
+    (:class:`irpo_train.policy.grouped_rollout.NumpyPolicy`) agrees with torch's only to float32
+    rounding, and a recorded episode's actions, so its version's id, must be the ones
+    ``predict`` gives."""
     import torch as th
     from stable_baselines3.common.policies import BaseModel
 
