@@ -78,7 +78,7 @@ def _run_record(**fields):
 
 @pytest.mark.parametrize("measure", ["success", "return"])
 def test_the_terminal_and_the_page_draw_the_one_column_list(measure):
-    from irpo_train.report import terminal_rows
+    from irpo_train.report.report import terminal_rows
     from irpo_train.report.report_page import iteration_columns
 
     returns = measure == "return"
@@ -102,7 +102,7 @@ def test_the_terminal_and_the_page_draw_the_one_column_list(measure):
 
 
 def test_a_lineage_s_page_has_no_policy_columns_and_its_terminal_rows_leave_them_empty():
-    from irpo_train.report import terminal_rows
+    from irpo_train.report.report import terminal_rows
     from irpo_train.report.report_page import iteration_columns
 
     page = iteration_columns(False)
@@ -125,7 +125,7 @@ def test_a_lineage_s_page_has_no_policy_columns_and_its_terminal_rows_leave_them
     ((None, None), (0.5, -1.0), None),
 ])
 def test_the_verdict_ppo_below_bc(bc, ppo, below):
-    from irpo_train.report import ppo_below_bc
+    from irpo_train.report.report import ppo_below_bc
 
     record = {"bc_success": bc[0], "bc_return": bc[1], "ppo_success": ppo[0],
               "ppo_return": ppo[1]}
