@@ -430,7 +430,7 @@ class KLPPO(PolicyOp):
         train_goals: str | None = None
         selection: dict | None = None
         log: list | None = _opt()
-        value_from: str | None = None
+        value_from: str | None = _opt()
 
         @property
         def rank(self) -> str | None:
@@ -466,7 +466,7 @@ class KLPPO(PolicyOp):
                               select_seed=selection.get("seed"),
                               select_by=p.rank if select else None, checkpoint_dir=folder,
                               callback=replay.reporter.ppo(f"PPO {rec.label}"),
-                              value_from=inputs[1] if p.value_from else None,
+                              value_from=inputs[1] if p.get("value_from") else None,
                               log=log_of(rec.record), **hyper).id
 
     def command(self, store, entry, name, task):
@@ -485,7 +485,7 @@ class KLPPO(PolicyOp):
                          "--select-goals", selection.get("select_goals"),
                          "--select-by", p.rank,
                          "--log-std-floor", hp.get("log_std_floor"),
-                         "--value-from", p.value_from,
+                         "--value-from", p.get("value_from"),
                          "--seed", p.get("seed", hp.get("seed")), "--name", name)]
         if selection and not selection.get("select_goals"):  # a card from before it was kept
             lines.append("# the checkpoints were scored on goals the card does not spell out: "
