@@ -131,8 +131,8 @@ class KLPPOConfig:
         ``linear``: from ``learning_rate`` to 0 over each phase (the authors' code wraps the lr
         in a linear schedule); ``constant``: ``learning_rate`` throughout.""")
     n_envs: int = setting(1, """
-        Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most 256 (each
-        holds its own simulator; ``irpo_train.task.ppo_config.MAX_ENVS``).""")
+        Parallel environments; a rollout is ``n_steps`` × ``n_envs`` steps. At most 256
+        (:data:`MAX_ENVS`: each holds its own simulator).""")
     env_processes: int = setting(1, """
         Processes that step the ``n_envs`` environments (1: all in this process).""")
     normalize_reward: bool = setting(False, """
