@@ -323,8 +323,7 @@ def train_ppo(
                              learning_rate=lr, n_envs=envs, env_processes=env_processes,
                              checkpoint_every=checkpoint_every, seed=seed,
                              select_every=select_every, select_by=select_by,
-                             select_goals=select_goals or train_goals or _select_default(
-                                 s, init, task),
+                             select_goals=select_goals or train_goals,
                              log_std_floor=log_std_floor, select_workers=workers,
                              resume=resume, notify=lambda m: err_console.print(m),
                              train_goals=train_goals, log=log, executor=executor,
@@ -544,12 +543,13 @@ def cycle(
                              ppo_start=ppo_start, goals=goals,
                              rollout_goals=rollout_goals, rollout_steps=rollout_steps,
                              workers=workers, seed=seed, device=device, executor=executor)
-        run_id = new_run(s, config)
+        plan = config.check()
+        run_id = new_run(s, config, plan)
     else:
-        run_id = resume_run
+        run_id, plan = resume_run, None  # its record is checked as it is read
     notice(f"run {run_id}")
     try:
-        resume(s, run_id, notify=_notify, progress=_Bars())
+        resume(s, run_id, notify=_notify, progress=_Bars(), plan=plan)
     except (KeyboardInterrupt, WorkerLost) as stop:
         _stopped(stop, f"continue with: irpo-data cycle --resume {run_id}"
                  + (f" --store {shlex.quote(s.location)}" if store else ""))
@@ -624,30 +624,22 @@ def quickstart(store: StoreOpt = None) -> None:
     from irpo_train.report.report import report as build
     from irpo_train.report.report import terminal_rows
     from irpo_train.report.report_page import html_report
-    from irpo_train.task.task import Task
 
     s = init_store(store)
     config = quickstart_config()
-    run_id = new_run(s, config)
-    warmup, steps = config.ppo_env_steps(1, Task.of(config.task))
+    plan = config.check()
+    run_id = new_run(s, config, plan)
+    warmup, steps = config.ppo_env_steps(1, plan.task)
     notice(f"store {s.location}; run {run_id}: Reach, {config.iterations} iterations, "
            f"goals {config.goals}; PPO {steps:,} env steps each ({warmup:,} of value warm-up, "
            f"then {config.total_timesteps:,})")
-    resume(s, run_id, notify=_notify, progress=_Bars())
+    resume(s, run_id, notify=_notify, progress=_Bars(), plan=plan)
     records = build(s, run_id)
     emit_rows(terminal_rows(records), "table", title=f"report of {run_id}")
     page = html_report(s, run_id, s.root / "reports" / run_id)
     for png in sorted(page.parent.glob("*.png")):
         notice(f"wrote {png}")
     console.print(f"report: {page}")
-
-
-def _select_default(store, init: str, task: str | None) -> str:
-    """``sample:32`` (twice the authors' 16), or every cell of a grid that has fewer."""
-    from irpo_train.task.task import Task
-
-    grid = Task.of(task or store.policies.get(init).task).grid
-    return "grid" if grid is not None and grid.size <= 32 else "sample:32"
 
 
 def register(app: typer.Typer) -> None:

@@ -32,7 +32,7 @@ from irpo_train.rollouts.rollout import (
     run_goals,
 )
 from irpo_train.rollouts.scoring import ScorePool
-from irpo_train.task.task import Task, check_rank
+from irpo_train.task.task import GoalSet, Task, check_rank, goals_spec
 
 
 class BestCheckpoint(BaseCallback):
@@ -42,14 +42,15 @@ class BestCheckpoint(BaseCallback):
 
     :param task: the task whose environment and goal grid the episodes use.
     :param every: env steps between evaluations (≥ 1).
-    :param goals: ``sample:N``, ``grid`` or ``keys:…`` of the task's grid.
+    :param goals: ``sample:N``, ``grid`` or ``keys:…`` of the task's grid, or a goal set the
+        caller resolved (the card records its spec).
     :param seed: seeds the goal sample and each episode.
     :param workers: processes that run the scoring episodes (1: this process; more: a
         :class:`irpo_train.rollouts.scoring.ScorePool`, the same scores).
     :param rank: ``return`` or ``success``; None: the task card's ``[ppo] select_by``.
     """
 
-    def __init__(self, task: Task | str, every: int, goals: str = "sample:128",
+    def __init__(self, task: Task | str, every: int, goals: str | GoalSet = "sample:128",
                  seed: int = 0, workers: int = 1, rank: str | None = None) -> None:
         super().__init__()
         if every < 1:
@@ -58,7 +59,7 @@ class BestCheckpoint(BaseCallback):
         self.rank = (self.task.selection_rank if rank is None
                      else check_rank(rank, "checkpoint selection's rank"))
         check_workers(workers)
-        self.goals, self.workers = goals, int(workers)
+        self.goals, self.workers = goals_spec(goals), int(workers)
         self.keys = self.task.goal_keys(goals, seed)
         self.history: list[dict[str, Any]] = []
         self.best: tuple[float, float] | None = None

@@ -31,8 +31,8 @@ from irpo_data.core.storage.base import AlreadyExists
 from irpo_train.base.progress import Reporter
 from irpo_train.loop.train import evaluate_policy, train_bc_on, train_ppo_from
 from irpo_train.rollouts.rollout import ActorSpec, record_evaluated
-from irpo_train.task.cycle_config import CycleConfig
-from irpo_train.task.task import Task
+from irpo_train.task.cycle_config import CycleConfig, CyclePlan
+from irpo_train.task.task import GoalSet
 
 STEP_KINDS = ("bc", "ppo", "eval_bc", "eval_ppo", "rollout", "boost")
 
@@ -56,9 +56,10 @@ def quickstart_config() -> CycleConfig:
                        select_goals="cycle", select_by="success", workers=2)
 
 
-def new_run(store, config: CycleConfig) -> str:
-    """Create ``runs/run-N.json`` for ``config``; returns the run id."""
-    task = config.check()
+def new_run(store, config: CycleConfig, plan: CyclePlan | None = None) -> str:
+    """Create ``runs/run-N.json`` for ``config``; returns the run id. ``plan``: the config's
+    :meth:`~irpo_train.task.cycle_config.CycleConfig.check`, when the caller holds it."""
+    task = (plan or config.check()).task
     store.check_writable()
     # the card's code is checked before the run is recorded (a refusal leaves no run behind)
     task.check_code(demonstrator="pid" if config.start is None else None)
@@ -93,6 +94,15 @@ def _new_run(store, record: dict[str, Any]) -> str:
 
 
 def load_run(store, run_id: str) -> dict[str, Any]:
+    """The record of ``run_id`` (an id or a tag), its config checked; a damaged one is refused
+    in one line."""
+    return _load_run(store, run_id)[0]
+
+
+def _load_run(store, run_id: str, plan: CyclePlan | None = None
+              ) -> tuple[dict[str, Any], CyclePlan]:
+    """The run's record and its checked config's plan (``plan`` itself when it is of the
+    config the record holds: checked already)."""
     known = run_ids(store.root / "runs")
     with contextlib.suppress(RunNotFound):
         run_id = store.resolve_run(run_id)  # a run's tag names it too
@@ -106,12 +116,13 @@ def load_run(store, run_id: str) -> dict[str, Any]:
     why = "not JSON" if run is None else run_problem(run, run_id)
     if why is None:
         try:  # every key known, every value of its type
-            CycleConfig.from_record(run["config"]).check()
+            config = CycleConfig.from_record(run["config"])
+            plan = plan if plan is not None and plan.config == config else config.check()
         except (TypeError, ValueError, KeyError, AttributeError, InvalidData) as e:
             why = f"its config does not load ({str(e).splitlines()[0][:120] if str(e) else e})"
     if why is not None:
         raise InvalidData(f"runs/{run_id}.json is damaged ({why}); it cannot be read or resumed")
-    return run
+    return run, plan
 
 
 def _write(store, run: dict[str, Any], new: bool = False) -> None:
@@ -124,12 +135,15 @@ def _write(store, run: dict[str, Any], new: bool = False) -> None:
 
 
 def resume(store, run_id: str, notify: Notify | None = None,
-           progress: Reporter | None = None) -> dict[str, Any]:
-    """Run (or continue) ``run_id`` to its end; finished steps are skipped.
+           progress: Reporter | None = None, plan: CyclePlan | None = None) -> dict[str, Any]:
+    """Run (or continue) ``run_id`` to its end; finished steps are skipped. ``plan``: the
+    run's checked config, when the caller has just made it (:func:`new_run`); else the run's
+    record is checked here.
 
     One process at a time: a second ``resume`` of the same run is refused in one line naming
     the process that holds it (two would each redo the unfinished step)."""
-    load_run(store, run_id)  # an unknown run is named before any lock file is made
+    if plan is None:
+        plan = _load_run(store, run_id)[1]  # an unknown run is named before any lock file
     path = store.root / "runs" / f"{run_id}.lock"
     with contextlib.ExitStack() as stack:
         try:
@@ -138,17 +152,16 @@ def resume(store, run_id: str, notify: Notify | None = None,
             raise StoreLocked(f"run {run_id} is being run by another process"
                               f"{fsutil.lock_holders(path)}; wait for it or stop it first"
                               ) from None
-        return _resume_locked(store, run_id, notify, progress)
+        return _resume_locked(store, run_id, plan, notify, progress)
 
 
-def _resume_locked(store, run_id: str, notify: Notify | None,
+def _resume_locked(store, run_id: str, plan: CyclePlan, notify: Notify | None,
                    progress: Reporter | None) -> dict[str, Any]:
-    run = load_run(store, run_id)  # read again under the lock
+    run, plan = _load_run(store, run_id, plan)  # read again under the lock
     if run["status"] == "finished":
         raise InvalidData(f"run {run_id} is finished; start a new one with `irpo-data cycle`")
-    config = CycleConfig.from_record(run["config"])
     notify = notify or (lambda message: None)
-    runner = _Runner(store, run, config, notify, progress or Reporter())
+    runner = _Runner(store, run, plan, notify, progress or Reporter())
     runner.run()
     run["status"] = "finished"
     _write(store, run)
@@ -157,13 +170,17 @@ def _resume_locked(store, run_id: str, notify: Notify | None,
 
 def run_cycle(store, config: CycleConfig, notify: Notify | None = None,
               progress: Reporter | None = None) -> dict[str, Any]:
-    return resume(store, new_run(store, config), notify, progress)
+    """A new run of ``config`` (:func:`new_run`), run to its end (:func:`resume`); the config is
+    checked, and its task and goals resolved, once."""
+    plan = config.check()
+    return resume(store, new_run(store, config, plan), notify, progress, plan)
 
 
 class _Runner:
-    def __init__(self, store, run, config: CycleConfig, notify: Notify, progress: Reporter):
-        self.store, self.run_file, self.config = store, run, config
-        self.task = Task.of(config.task)  # resolved once, passed to every step
+    def __init__(self, store, run, plan: CyclePlan, notify: Notify, progress: Reporter):
+        self.store, self.run_file, self.config = store, run, plan.config
+        self.task, self.goals = plan.task, plan.goals  # resolved once, passed to every step
+        self.select = plan.select
         self.notify, self.progress = notify, progress
         self.done = {(s["iteration"], s["kind"]): s for s in run["steps"]}
         self.scored: dict[int, tuple[dict[str, Any] | None, Any]] = {}
@@ -185,9 +202,6 @@ class _Runner:
         self.done[(k, kind)] = record
         _write(self.store, self.run_file)
         return record
-
-    def goal_count(self) -> int:
-        return len(self.task.goal_keys(self.config.goals, self.config.seed))
 
     def existing_version(self, name: str) -> str | None:
         try:
@@ -231,8 +245,8 @@ class _Runner:
             return {"output": found, "name": name}
         c = self.config
         spec = ActorSpec("demonstrator", "pid", "demonstrator:pid")
-        with self.progress.rollout("demos", self.goal_count(), self.task) as bar:
-            version, stats = record(self.store, self.task, spec, c.goals, seed=c.seed,
+        with self.progress.rollout("demos", len(self.goals), self.task) as bar:
+            version, stats = record(self.store, self.task, spec, self.goals, seed=c.seed,
                                     workers=c.workers, name=name, op="demos", progress=bar,
                                     executor=c.executor)
         if version is None:
@@ -258,7 +272,7 @@ class _Runner:
             folder = self.store.root / "runs" / f"{self.run_file['id']}.ckpt" / f"ppo-{k}"
             found = train_ppo_from(self.store, init, self.task, name=name, preset=c.preset,
                                    train_goals=self.train_goals(), select_every=c.select_every,
-                                   select_goals=c.select_keys(self.task),
+                                   select_goals=self.select,
                                    select_by=c.select_by,
                                    select_workers=c.workers, select_seed=c.seed,
                                    on_selection=lambda sel, k=k: self.keep_scores(k, sel),
@@ -276,19 +290,19 @@ class _Runner:
             return None
         return self.done[(k - 1, "ppo")]["output"]
 
-    def train_goals(self) -> str | None:
+    def train_goals(self) -> GoalSet | None:
         """PPO's training goals: the cycle's cells, unless ``ppo_goals`` is ``env`` or the task
         has one goal. A sample is named by its keys: PPO would draw ``sample:N`` again with its
         own seed (the cycle's seed + k), other cells than the cycle's."""
         c = self.config
         if c.ppo_goals != "cycle" or self.task.grid is None:
             return None
-        return self.task.pinned_goals(c.goals, c.seed)
+        return self.goals.pinned()
 
     def evaluate(self, policy: str, step: str) -> dict[str, Any]:
         c = self.config
-        with self.progress.rollout("eval", self.goal_count(), self.task) as bar:
-            result = evaluate_policy(self.store, policy, self.task, c.goals, seed=c.seed,
+        with self.progress.rollout("eval", len(self.goals), self.task) as bar:
+            result = evaluate_policy(self.store, policy, self.task, self.goals, seed=c.seed,
                                      workers=c.workers, progress=bar, run=self.run_file["id"],
                                      step=step)
         result.pop("goals")  # the run's config names them
@@ -297,9 +311,8 @@ class _Runner:
     def keep_scores(self, k: int, selection) -> None:
         """Keep what PPO's selection ran, when it ran on the cycle's own goals in their order
         with the cycle's seed (deterministic actions, as the evaluations and rollouts)."""
-        c = self.config
-        cells = [int(x) for x in self.task.goal_keys(c.goals, c.seed)]
-        if selection.seed == c.seed and [int(x) for x in selection.keys] == cells:
+        cells = [int(x) for x in self.goals.keys]
+        if selection.seed == self.config.seed and [int(x) for x in selection.keys] == cells:
             self.scored[k] = (selection.start_metrics, selection.best_rollout())
 
     def evaluate_start(self, k: int, policy: str) -> dict[str, Any]:
@@ -316,15 +329,15 @@ class _Runner:
         return {"policy": policy, "metrics": metrics | {"policy": policy, "task": c.task},
                 "episodes_of": "selection"}
 
-    def rollout_goals(self, k: int, dataset: str) -> str:
+    def rollout_goals(self, k: int, dataset: str) -> GoalSet:
         """The goals of D'_k: the cycle's, a goal set of D_{k-1} (:mod:`irpo_data.ops.goalsets`),
         or goals of their own (``sample:N`` drawn anew each iteration, with seed + k)."""
         c = self.config
         if c.rollout_goals == "cycle":
-            return c.goals
-        if c.rollout_goals.startswith(("uncovered", "worst:")):
-            return f"{c.rollout_goals}:{dataset}"  # uncovered[:N], worst:N
-        return self.task.pinned_goals(c.rollout_goals, c.seed + k)  # grid, keys:…, sample:N
+            return self.goals
+        if c.rollout_goals.startswith(("uncovered", "worst:")):  # uncovered[:N], worst:N
+            return self.task.goal_set(f"{c.rollout_goals}:{dataset}", c.seed, self.store)
+        return self.task.goal_set(c.rollout_goals, c.seed + k).pinned()  # grid, keys, sample
 
     def rollout(self, k: int, policy: str, dataset: str) -> dict[str, Any]:
         """D'_k and (on the cycle's goals) the evaluation of π_k*, from one deterministic pass
@@ -340,17 +353,16 @@ class _Runner:
         spec = ActorSpec("policy", str(rec.folder), f"policy:{rec.id}")
         # single-goal tasks report no success: their D'_k is every episode, boosted by return
         keep = "successful" if self.task.grid is not None else "all"
-        total = len(self.task.goal_keys(goals, c.seed, self.store))
         # the kept checkpoint's episodes on the cycle's goals are this rollout's, when at hand
-        ran = self.scored.get(k, (None, None))[1] if goals == c.goals and \
-            c.rollout_steps is None else None
-        with self.progress.rollout(f"rollout {k}", total, self.task) as bar:
+        on_cycle = goals is self.goals and c.rollout_steps is None
+        ran = self.scored.get(k, (None, None))[1] if on_cycle else None
+        with self.progress.rollout(f"rollout {k}", len(goals), self.task) as bar:
             version, stats, metrics = record_evaluated(
                 self.store, self.task, spec, goals, seed=c.seed, workers=c.workers, name=name,
                 parents=[rec.id], keep=keep, progress=bar, executor=c.executor,
                 like=self.store.get(dataset).spec, max_steps=c.rollout_steps,
                 order_seed=c.seed + k, ran=ran)
-        if goals == c.goals and c.rollout_steps is None:  # else eval_ppo evaluates apart
+        if on_cycle:  # else eval_ppo evaluates apart
             self.store.record_eval(policy=rec.id, task=c.task, goals=c.goals, seed=c.seed,
                                    metrics=metrics, run=self.run_file["id"],
                                    step=f"eval_ppo {k}")

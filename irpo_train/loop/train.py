@@ -36,7 +36,7 @@ from irpo_train.rollouts.metrics import summarise
 from irpo_train.rollouts.rollout import ActorSpec, check_workers, rollout
 from irpo_train.task.bc_config import UNTUNED_DEFAULTS
 from irpo_train.task.ppo_config import SETTINGS_BEFORE
-from irpo_train.task.task import Task, check_select_by
+from irpo_train.task.task import GoalSet, Task, check_select_by, goals_spec
 
 
 def bc_config(task: Task | str, **overrides: Any):
@@ -165,7 +165,7 @@ def _train_bc(store, version, task: Task, config, name: str | None, progress) ->
 
 
 def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_every: int,
-                       select_goals: str, train_goals: str | None = None,
+                       select_goals: str | GoalSet, train_goals: str | GoalSet | None = None,
                        select_by: str | None = None, value_from: str | None = None):
     """Where a PPO run's checkpoint lives: one folder per (π^0, task, settings, the policy V(s)
     starts from); ``select_by`` None: the task card's rank."""
@@ -175,8 +175,8 @@ def ppo_checkpoint_dir(store, init_id: str, task: Task | str, config, select_eve
                               "checkpoint_every")
                 and not (k in SETTINGS_BEFORE and v == SETTINGS_BEFORE[k])}
     keyed = {"init": init_id, "task": task.name, "config": settings,
-             "select_every": select_every, "select_goals": select_goals,
-             "train_goals": train_goals}
+             "select_every": select_every, "select_goals": goals_spec(select_goals),
+             "train_goals": goals_spec(train_goals)}
     rank = select_by or task.selection_rank
     if select_every and rank != "return":
         keyed["select_by"] = rank
@@ -193,13 +193,13 @@ def train_ppo_from(
     name: str | None = None,
     callback=None,
     select_every: int = 0,
-    select_goals: str = "sample:128",
+    select_goals: str | GoalSet | None = "sample:128",
     select_workers: int = 1,
     select_seed: int | None = None,
     select_by: str | None = None,
     on_selection: Callable[[Any], None] | None = None,
     preset: str | None = None,
-    train_goals: str | None = None,
+    train_goals: str | GoalSet | None = None,
     checkpoint_dir=None,
     resume: bool = False,
     notify: Callable[[str], None] | None = None,
@@ -211,10 +211,12 @@ def train_ppo_from(
     """KL-regularised PPO (Eq. 7) from a stored policy, KL to that policy frozen.
 
     The settings are the task card's ``preset`` with ``overrides`` (:func:`ppo_config`).
-    ``train_goals`` (``sample:N``, ``grid``, ``keys:…``): training episodes draw their goals
-    from those cells' centres; None: from the env's own goal distribution.
+    ``train_goals`` (``sample:N``, ``grid``, ``keys:…``, or a goal set the caller resolved):
+    training episodes draw their goals from those cells' centres; None: from the env's own goal
+    distribution.
     ``select_every`` > 0 keeps the best checkpoint, scored every that many env steps on
-    ``select_goals`` (:class:`irpo_train.algos.selection.BestCheckpoint`), ranked by ``select_by``
+    ``select_goals`` (:class:`irpo_train.algos.selection.BestCheckpoint`; None:
+    :func:`default_select_goals`), ranked by ``select_by``
     (``return`` or ``success``; None: the task card's ``[ppo] select_by``), its episodes seeded
     by ``select_seed`` (None: the run's seed) and run in ``select_workers`` processes; 0 keeps
     the last. ``on_selection`` is handed the selection at the end (its ``start_metrics``, an
@@ -241,6 +243,7 @@ def train_ppo_from(
     if name is not None:
         store.policies.refs_table.check_new(name)
     check_select_by(select_by, select_every)
+    select_goals = select_goals or default_select_goals(task)
     init_policy = load_policy(record.folder, device=config.device)
     value_from, value_policy = _value_policy(store, value_from, task, config.device)
     selector = None
@@ -297,7 +300,7 @@ def train_ppo_from(
     card = {
         "algo": "kl_ppo", "task": task.name, "dataset": record.card.get("dataset"),
         "init": record.id, "reference": record.id, "preset": config.preset,
-        "train_goals": train_goals,
+        "train_goals": goals_spec(train_goals),
         "hyperparameters": dataclasses.asdict(config), "seed": config.seed,
         "lambda": {"value": config.kl_coef, "reduction": config.kl_reduction,
                    "meaning": _lambda_meaning(config.kl_reduction)},
@@ -321,6 +324,17 @@ def train_ppo_from(
     if checkpointer is not None:
         checkpointer.discard()
     return committed
+
+
+SELECT_GOALS = 32
+"""The cells ``train ppo`` scores its checkpoints on by default: twice the authors' 16."""
+
+
+def default_select_goals(task: Task) -> str:
+    """``sample:32`` (:data:`SELECT_GOALS`), or every cell of a grid that has no more."""
+    if task.grid is not None and task.grid.size <= SELECT_GOALS:
+        return "grid"
+    return f"sample:{SELECT_GOALS}"
 
 
 def _value_policy(store, value_from: str | None, task: Task, device: str):
@@ -411,7 +425,7 @@ def _lambda_meaning(reduction: str) -> str:
 
 
 def evaluate_policy(
-    store, policy: str, task: Task | str | None = None, goals: str | None = None, *,
+    store, policy: str, task: Task | str | None = None, goals: str | GoalSet | None = None, *,
     seed: int = 0,
     workers: int = 1, progress: Callable | None = None, run: str | None = None,
     step: str | None = None, reporter: Reporter | None = None,
@@ -426,15 +440,15 @@ def evaluate_policy(
     metrics = _deterministic_metrics(task, record.folder, record.id, goals, seed, workers,
                                      reporter, progress, store)
     try:
-        store.record_eval(policy=record.id, task=task.name, goals=goals, seed=seed, metrics=metrics,
-                          run=run, step=step)
+        store.record_eval(policy=record.id, task=task.name, goals=goals_spec(goals), seed=seed,
+                          metrics=metrics, run=run, step=step)
     except OSError as e:  # a read-only store: the metrics are still the caller's
         if reporter is not None:
             reporter.notice(f"warning: the evaluation was not kept in the store "
                             f"({e.strerror or e})")
         elif run is not None:  # a cycle cannot go on without its records
             raise
-    return metrics | {"policy": record.id, "task": task.name, "goals": goals}
+    return metrics | {"policy": record.id, "task": task.name, "goals": goals_spec(goals)}
 
 
 def evaluate_policy_folder(folder, goals: str | None = None, *, task: Task | str | None = None,
@@ -478,7 +492,7 @@ def _default_eval_goals(task: Task, reporter: Reporter | None) -> str:
     return goals
 
 
-def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str, seed: int,
+def _deterministic_metrics(task: Task, folder, policy_id: str, goals: str | GoalSet, seed: int,
                            workers: int, reporter: Reporter | None,
                            progress: Callable | None = None, store=None) -> dict[str, Any]:
     """:func:`irpo_train.rollouts.metrics.summarise` of the policy in ``folder`` on ``goals``, one

@@ -58,10 +58,10 @@ class Rebuilder:
         """The evaluation ``record`` (of a run) done again on the rebuilt policy."""
         policy = self.rebuilt[record["policy"]]
         task = Task.of(record["task"])
-        total = len(task.goal_keys(record["goals"], record["seed"], self.scratch))
-        with self.reporter.rollout(f"eval {record.get('step') or ''}".strip(), total,
+        goals = task.goal_set(record["goals"], record["seed"], self.scratch)
+        with self.reporter.rollout(f"eval {record.get('step') or ''}".strip(), len(goals),
                                    task) as bar:
-            result = evaluate_policy(self.scratch, policy, record["task"], record["goals"],
+            result = evaluate_policy(self.scratch, policy, task, goals,
                                      seed=record["seed"], workers=self.workers, progress=bar)
         metrics = {k: v for k, v in result.items() if k not in ("policy", "task", "goals")}
         return self.scratch.record_eval(policy=policy, task=record["task"],

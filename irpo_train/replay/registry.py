@@ -236,10 +236,9 @@ class Rollout(Op):
             policy = replay.scratch.policies.get(inputs[0])
             spec = ActorSpec("policy", str(policy.folder), f"policy:{policy.id}")
             parents = [policy.id]
-        goals = replay.goals(p.goals)
-        task = rec.record["task"]
-        total = len(Task.of(task).goal_keys(goals, p.seed, replay.scratch))
-        with replay.reporter.rollout(f"{rec.op} {rec.label}", total, Task.of(task)) as bar:
+        task = Task.of(rec.record["task"])  # resolved once: the bar and the rollout take it
+        goals = task.goal_set(replay.goals(p.goals), p.seed, replay.scratch)
+        with replay.reporter.rollout(f"{rec.op} {rec.label}", len(goals), task) as bar:
             version, _ = record(replay.scratch, task, spec, goals, seed=p.seed, keep=p.keep,
                                 workers=replay.workers, name=replay.free_name(rec),
                                 parents=parents, op=rec.op, progress=bar,

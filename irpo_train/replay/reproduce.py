@@ -185,8 +185,8 @@ def _run_hints(run: dict[str, Any] | None) -> dict[str, Any]:
     if run is None:
         return {}
     config = CycleConfig.from_record(run["config"])
-    task = config.check()
-    select = config.select_keys(task) if config.select_every else None
+    plan = config.check()
+    select = plan.select.spec if plan.select is not None else None
     return {"select_goals": {s["output"]: select for s in run["steps"]
                              if s.get("kind") == "ppo" and s.get("output")}}
 

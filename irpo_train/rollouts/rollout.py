@@ -28,7 +28,7 @@ from irpo_data.task.card import TaskCard
 from irpo_train.base.checks import EXECUTORS
 from irpo_train.envs.ray_cluster import connect, get
 from irpo_train.rollouts.metrics import summarise
-from irpo_train.task.task import Task
+from irpo_train.task.task import GoalSet, Task
 
 Progress = Callable[["RolloutStats"], None]
 
@@ -490,7 +490,7 @@ def _cast_like(ep: Episode, spec: dict[str, Any]) -> Episode:
                    truncated=ep.truncated, success=ep.success, goal=ep.goal, extra=ep.extra)
 
 
-def record(store, task: Task | str, spec: ActorSpec, goals: str | None = None,
+def record(store, task: Task | str, spec: ActorSpec, goals: str | GoalSet | None = None,
            **options: Any):
     """Roll out and commit the kept episodes as a new version (``source`` = the actor).
 
@@ -506,7 +506,7 @@ def record_evaluated(
     store,
     task: Task | str,
     spec: ActorSpec,
-    goals: str | None = None,
+    goals: str | GoalSet | None = None,
     *,
     seed: int = 0,
     keep: str = "successful",
@@ -526,6 +526,9 @@ def record_evaluated(
     ``evaluate``) summarise every episode (``irpo_train.rollouts.metrics.summarise``: success rate,
     return and length): the cycle's D'_k and its evaluation of π_k* are one pass.
 
+    ``goals``: a spec, or a :class:`~irpo_train.task.task.GoalSet` the caller resolved (its
+    spec is what the manifest records); None: the task's default goals.
+
     ``like``: a version's step schema (``Version.spec``) whose dtypes the episodes take, so that
     the result can be boosted into that version (a D4RL import keeps float32 observations where
     a MuJoCo environment gives float64).
@@ -541,8 +544,8 @@ def record_evaluated(
     Returns ``(version or None, stats, metrics or None)``."""
     store.check_new_name(name)  # a taken name is refused before the rollout, not after it
     task = Task.of(task)
-    goals = goals or task.default_goals
-    keys = task.goal_keys(goals, seed, store)
+    goals = task.goal_set(goals or task.default_goals, seed, store)
+    keys = goals.keys
     if max_steps is not None:
         keys = np.random.default_rng(seed if order_seed is None else order_seed).permutation(keys)
     if ran is None:
@@ -562,7 +565,7 @@ def record_evaluated(
         return None, result.stats, metrics
     if like is not None:
         result.episodes = [_cast_like(ep, like) for ep in result.episodes]
-    params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals, "seed": seed,
+    params = {"actor": spec.kind, "actor_ref": spec.label, "goals": goals.spec, "seed": seed,
               "keep": keep, "tried": result.stats.tried, "succeeded": result.stats.succeeded,
               "diverged": result.stats.diverged, "env_steps": result.stats.steps}
     if max_steps is not None:  # the order the goals were tried in, so that it can be rerun

@@ -177,15 +177,18 @@ def irpo_arm(store, point: RunPoint, notify: Notify | None = None) -> dict[str, 
     from irpo_train.report.report import report
 
     notify = notify or (lambda message: None)
+    plan = None  # a new run's checked config, handed on; a resumed one is checked as read
     try:
         run = load_run(store, point.name)
         run_id = run["id"]
     except RunNotFound:
-        run, run_id = None, new_run(store, point.cycle_config())
+        config = point.cycle_config()
+        plan = config.check()
+        run, run_id = None, new_run(store, config, plan)
         store.run_refs.create(point.name, run_id)
     if run is None or run["status"] != "finished":
         notify(f"{point.name}: {'resuming' if run else 'running'} {run_id}")
-        run = resume(store, run_id, notify=lambda m: notify(f"{point.name}: {m}"))
+        run = resume(store, run_id, notify=lambda m: notify(f"{point.name}: {m}"), plan=plan)
     bc = next(s for s in run["steps"] if s["kind"] == "bc" and s["iteration"] == 1)
     return {"part": "irpo", "run": run_id, "bc": bc["output"], "records": report(store, run_id)}
 

@@ -17,7 +17,7 @@ from irpo_train.base.settings import setting
 from irpo_train.task.ppo_config import check_log_std_floor, learn_timesteps, warmup_timesteps
 
 if TYPE_CHECKING:
-    from irpo_train.task.task import Task
+    from irpo_train.task.task import GoalSet, Task
 
 RENAMED = {"lambdas": "kl_coef", "ppo_steps": "total_timesteps",
            "value_warmup": "value_warmup_steps", "ppo_lr": "learning_rate"}
@@ -112,21 +112,26 @@ class CycleConfig:
         return cls(**values)
 
     def select_keys(self, task: Task) -> str:
-        """``select_goals`` as PPO's selection takes it: ``cycle`` becomes the cycle's cells, at
-        most :data:`SELECT_GOALS_MAX` of them (a sample seeded by the cycle's seed)."""
+        """``select_goals`` as PPO's selection takes it (:meth:`select_set`'s spec)."""
+        return self.select_set(task, task.goal_set(self.goals, self.seed)).spec
+
+    def select_set(self, task: Task, goals: GoalSet) -> GoalSet:
+        """PPO's selection goals: ``select_goals``, or for ``cycle`` the cycle's cells
+        (``goals``), at most :data:`SELECT_GOALS_MAX` of them (a sample seeded by the cycle's
+        seed), named by their keys."""
         import numpy as np  # here, not above: the CLI reads this module's class at start-up
 
-        from irpo_train.task.task import keys_goals
+        from irpo_train.task.task import GoalSet, keys_goals
 
         if self.select_goals != "cycle":
-            return self.select_goals
+            return task.goal_set(self.select_goals, self.seed)
         if task.grid is None:  # one goal: its episodes, as many as the cycle's
-            return self.goals
-        keys = np.asarray(task.goal_keys(self.goals, self.seed))
+            return goals
+        keys = np.asarray(goals.keys)
         if len(keys) > SELECT_GOALS_MAX:  # a seeded sample of them: scoring stays cheap
             keys = np.sort(np.random.default_rng(self.seed).choice(keys, SELECT_GOALS_MAX,
                                                                    replace=False))
-        return keys_goals(keys)
+        return GoalSet(keys_goals(keys), self.seed, keys)
 
     def ppo_overrides(self, k: int) -> dict[str, Any]:
         """This cycle's overrides of the preset's KL-PPO settings for iteration ``k``."""
@@ -156,8 +161,9 @@ class CycleConfig:
             return None
         return self.kl_coef[0] if len(self.kl_coef) == 1 else self.kl_coef[k - 1]
 
-    def check(self) -> Task:
-        """Refuse bad settings before any work; returns the cycle's task."""
+    def check(self) -> CyclePlan:
+        """Refuse bad settings before any work; returns the cycle's task and goal sets,
+        resolved once for every step of the run."""
         if not isinstance(self.seed, int) or not 0 <= self.seed <= 2**31 - 1:
             raise InvalidData(f"--seed must be between 0 and {2**31 - 1}, got {self.seed}")
         if self.iterations < 1:
@@ -201,14 +207,25 @@ class CycleConfig:
         if self.rollout_goals != "cycle" and task.grid is None:
             raise InvalidData(f"--rollout-goals {self.rollout_goals} needs goal cells; task "
                               f"{self.task!r} has a single goal")
-        task.goal_keys(self.goals, self.seed)
-        if self.select_every:
-            task.goal_keys(self.select_keys(task), self.seed)
+        goals = task.goal_set(self.goals, self.seed)
+        select = self.select_set(task, goals) if self.select_every else None
         if self.f is not None:
             indicator_sql(self.f)
         if self.executor not in EXECUTORS:
             raise InvalidData(f"unknown executor {self.executor!r}; use {' or '.join(EXECUTORS)}")
-        return task
+        return CyclePlan(self, task, goals, select)
+
+
+@dataclass(frozen=True)
+class CyclePlan:
+    """A checked cycle's task and goal sets, resolved once and passed to every step."""
+
+    config: CycleConfig
+    task: Task
+    goals: GoalSet
+    """The cycle's cells: the demonstrator's, the evaluations' and (by default) D'_k's."""
+    select: GoalSet | None
+    """What PPO's checkpoint selection scores on (None: selection is off)."""
 
 
 SELECT_GOALS_MAX = 256

@@ -55,6 +55,38 @@ SINGLE_GOAL_EPISODES = 10
 
 
 @dataclass(frozen=True, eq=False)
+class GoalSet:
+    """The cells a goals spec names, resolved once per command and passed down.
+
+    ``spec`` is the spec as given (what manifests, cards and evaluations record), ``seed`` the
+    seed a ``sample:N`` was drawn with, ``keys`` the cells in order (:func:`choose_goals`)."""
+
+    spec: str
+    seed: int
+    keys: np.ndarray
+
+    def __post_init__(self) -> None:
+        keys = np.array(self.keys, dtype=np.int64)  # its own copy, read-only: passed down as
+        keys.flags.writeable = False                 # resolved, never changed on the way
+        object.__setattr__(self, "keys", keys)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def pinned(self) -> GoalSet:
+        """The same cells under a spec any seed reads as them: a ``sample:N`` becomes its
+        keys (:func:`keys_goals`); the other specs name the same cells at every seed."""
+        if not self.spec.startswith("sample:"):
+            return self
+        return GoalSet(keys_goals(self.keys), self.seed, self.keys)
+
+
+def goals_spec(goals: str | GoalSet | None) -> str | None:
+    """The spec a record keeps: ``goals`` itself, or the spec a goal set was resolved from."""
+    return goals.spec if isinstance(goals, GoalSet) else goals
+
+
+@dataclass(frozen=True, eq=False)
 class Task:
     """A task card and the objects built from it."""
 
@@ -153,19 +185,24 @@ class Task:
 
     # -- goals ---------------------------------------------------------------------------------
 
-    def goal_keys(self, goals: str, seed: int = 0, store=None) -> np.ndarray:
-        """The cells ``goals`` names (:func:`choose_goals`)."""
-        return choose_goals(self.card, goals, seed, store)
+    def goal_set(self, goals: str | GoalSet, seed: int = 0, store=None) -> GoalSet:
+        """The cells ``goals`` names, drawn with ``seed`` (:func:`choose_goals`; a store for
+        the specs that name a version); a goal set already resolved is returned as it is."""
+        if isinstance(goals, GoalSet):
+            return goals
+        return GoalSet(goals, seed, choose_goals(self.card, goals, seed, store))
+
+    def goal_keys(self, goals: str | GoalSet, seed: int = 0, store=None) -> np.ndarray:
+        """The cells ``goals`` names (:meth:`goal_set`)."""
+        return self.goal_set(goals, seed, store).keys
 
     def pinned_goals(self, goals: str, seed: int) -> str:
-        """``goals`` as any other seed reads them: ``sample:N`` becomes the keys of the cells it
-        draws with ``seed`` (:func:`keys_goals`); the other specs name the same cells at every
-        seed and are returned as they are."""
+        """``goals`` as any other seed reads them (:meth:`GoalSet.pinned`)."""
         if not goals.startswith("sample:"):
             return goals
-        return keys_goals(self.goal_keys(goals, seed))
+        return self.goal_set(goals, seed).pinned().spec
 
-    def goal_centres(self, goals: str | None, seed: int) -> np.ndarray | None:
+    def goal_centres(self, goals: str | GoalSet | None, seed: int) -> np.ndarray | None:
         """The centres of the cells ``goals`` names (float32), or None (the env draws its own
         goals)."""
         if goals is None:

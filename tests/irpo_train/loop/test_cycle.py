@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -27,13 +28,39 @@ def tiny(**overrides) -> CycleConfig:
     return CycleConfig(**(values | overrides))
 
 
+RESOLVED: Counter = Counter()
+"""What the finished cycle resolved in this process: card loads and goal specs, by name."""
+
+
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     import irpo_data
+    import irpo_train.task.task as task_module
+
+    load_task, choose_goals = task_module.load_task, task_module.choose_goals
+
+    def counted_load(name, *args, **kwargs):
+        RESOLVED[("card", name)] += 1
+        return load_task(name, *args, **kwargs)
+
+    def counted_choose(card, goals, seed=0, store=None):
+        RESOLVED[("goals", goals, seed)] += 1
+        return choose_goals(card, goals, seed, store)
 
     store = irpo_data.init_store(tmp_path_factory.mktemp("cycle") / "store")
-    run = run_cycle(store, tiny())
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(task_module, "load_task", counted_load)
+        patch.setattr(task_module, "choose_goals", counted_choose)
+        run = run_cycle(store, tiny())
     return store, run
+
+
+def test_the_task_and_its_goals_are_resolved_once_for_the_whole_cycle(finished):
+    """The cycle checks its config once and hands the task and the goal set to every step
+    (the demos, both iterations' BC, PPO and its selection, the evaluations, the rollouts)."""
+    store, run = finished
+    assert len(run["steps"]) == 13  # demos, then six steps in each of two iterations
+    assert RESOLVED == Counter({("card", "reach"): 1, ("goals", GOALS, 0): 1})
 
 
 def test_the_cycle_leaves_linked_lineage(finished):
@@ -106,14 +133,15 @@ def test_ppo_trains_on_the_cycles_own_sampled_cells(store):
     from irpo_train.task.task import Task
 
     config = tiny(goals="sample:7", seed=3)
-    runner = _Runner(store, {"id": "run-9", "steps": []}, config, lambda m: None, Reporter())
+    runner = _Runner(store, {"id": "run-9", "steps": []}, config.check(), lambda m: None,
+                     Reporter())
     cells = Task.of("reach").goal_keys("sample:7", 3)
-    assert runner.train_goals() == "keys:" + ",".join(str(int(k)) for k in cells)
+    assert runner.train_goals().spec == "keys:" + ",".join(str(int(k)) for k in cells)
     for k in (1, 2):  # PPO's seed is the cycle's + k: the same cells all the same
         seed = config.ppo_config(k, Task.of("reach")).seed
-        assert list(Task.of("reach").goal_keys(runner.train_goals(), seed)) == list(cells)
-    assert _Runner(store, {"id": "run-9", "steps": []}, tiny(), lambda m: None,
-                   Reporter()).train_goals() == GOALS
+        assert list(Task.of("reach").goal_keys(runner.train_goals().spec, seed)) == list(cells)
+    assert _Runner(store, {"id": "run-9", "steps": []}, tiny().check(), lambda m: None,
+                   Reporter()).train_goals().spec == GOALS
 
 
 def test_log_std_floor_reaches_each_ppo_and_is_recorded(finished):

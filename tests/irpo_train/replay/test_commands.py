@@ -28,7 +28,7 @@ from irpo_train.task.cycle_config import CycleConfig
 def test_a_cycle_command_parses_back_to_its_config(config, monkeypatch, tmp_path):
     seen = {}
 
-    def capture(store, made):
+    def capture(store, made, plan=None):
         seen["config"] = made
         return "run-1"
 
