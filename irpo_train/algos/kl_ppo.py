@@ -40,6 +40,7 @@ from torch.distributions import Normal
 from torch.nn import functional as F
 
 from irpo_data.base.errors import InvalidData
+from irpo_train.policy.forward import values_and_distribution
 from irpo_train.policy.grouped_rollout import collect_grouped
 from irpo_train.policy.policy_io import policy_kwargs, policy_spec
 from irpo_train.policy.spaces import check_sorted
@@ -357,17 +358,6 @@ class KLPPO(PPO):
             return self.kl_coef * max(0.0, float(self._current_progress_remaining))
         return self.kl_coef
 
-    def _evaluate(self, obs: th.Tensor) -> tuple[th.Tensor, Distribution]:
-        """V(s) and π(·|s) from one forward pass (``ActorCriticPolicy.evaluate_actions``'s body)."""
-        features = self.policy.extract_features(obs)
-        if self.policy.share_features_extractor:
-            latent_pi, latent_vf = self.policy.mlp_extractor(features)
-        else:
-            latent_pi = self.policy.mlp_extractor.forward_actor(features[0])
-            latent_vf = self.policy.mlp_extractor.forward_critic(features[1])
-        values = self.policy.value_net(latent_vf).flatten()
-        return values, self.policy._get_action_dist_from_latent(latent_pi)
-
     def train(self) -> None:
         """One update on the rollout buffer: a warm-up update while the warm-up lasts, else PPO's
         clipped loss plus ``λ · kl_to_ref``; then ``after_update``."""
@@ -419,7 +409,7 @@ class KLPPO(PPO):
             approx_kl_divs = []
             for rows, rollout_data in self._minibatches():
                 obs, actions = rollout_data.observations, rollout_data.actions
-                values, distribution = self._evaluate(obs)
+                values, distribution = values_and_distribution(self.policy, obs)
                 log_prob = distribution.log_prob(actions)
                 entropy = distribution.entropy()
 

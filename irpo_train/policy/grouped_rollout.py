@@ -86,8 +86,9 @@ def _run(layers: list[Layer], x: np.ndarray) -> np.ndarray:
 @dataclass
 class NumpyPolicy:
     """An SB3 ``ActorCriticPolicy``'s action, value and log-probability in NumPy, one env (one
-    observation) at a time: the project's one NumPy forward pass (with no noise, ``act`` gives
-    π's mean, SB3's ``mode()``). Plain arrays and functions: it pickles to the worker
+    observation) at a time: the project's one NumPy forward pass, torch's
+    (:mod:`irpo_train.policy.forward`) in NumPy (with no noise, ``act`` gives π's mean, SB3's
+    ``mode()``). Plain arrays and functions: it pickles to the worker
     processes."""
 
     normalizer: tuple[np.ndarray, np.ndarray, float] | None

@@ -84,7 +84,10 @@ class PolicyActor:
     def __init__(self, policy, deterministic: bool = True):
         self.policy = policy
         self.deterministic = deterministic
-        self._mean_only = deterministic and _plain_mean(policy)  # decided once, not per step
+        from irpo_train.policy.forward import mean_action, plain_mean
+
+        # decided once, not per step: π's mean without predict()'s overhead, where it is that
+        self._mean = mean_action if deterministic and plain_mean(policy) else None
 
     def reset(self) -> None:
         if not self.deterministic and getattr(self.policy, "use_sde", False):
@@ -94,51 +97,10 @@ class PolicyActor:
         from irpo_train.policy.spaces import flatten_obs
 
         flat = flatten_obs(obs) if isinstance(obs, dict) else obs
-        if self._mean_only:
-            return _mean_action(self.policy, flat)
+        if self._mean is not None:
+            return self._mean(self.policy, flat)
         action, _ = self.policy.predict(flat, deterministic=self.deterministic)
         return action
-
-
-def _plain_mean(policy) -> bool:
-    """Whether ``policy``'s deterministic action is its Gaussian's mean clipped to a Box (no
-    tanh squashing): then :func:`_mean_action` computes it without ``predict``'s overhead."""
-    from gymnasium import spaces
-    from stable_baselines3.common.distributions import (
-        DiagGaussianDistribution,
-        StateDependentNoiseDistribution,
-    )
-    from stable_baselines3.common.policies import ActorCriticPolicy
-
-    return (type(policy) is ActorCriticPolicy and isinstance(policy.action_space, spaces.Box)
-            and isinstance(policy.observation_space, spaces.Box) and not policy.squash_output
-            and isinstance(policy.action_dist, DiagGaussianDistribution
-                           | StateDependentNoiseDistribution))
-
-
-def _mean_action(policy, obs: np.ndarray) -> np.ndarray:
-    """``policy.predict(obs, deterministic=True)[0]`` for one observation, bit for bit, by the
-    same operations (features, actor latent, action net, clip) without building the action
-    distribution, which costs more than the network here.
-
-    It stays in torch: the NumPy forward pass
-    (:class:`irpo_train.policy.grouped_rollout.NumpyPolicy`) agrees with torch's only to float32
-    rounding, and a recorded episode's actions, so its version's id, must be the ones
-    ``predict`` gives."""
-    import torch as th
-    from stable_baselines3.common.policies import BaseModel
-
-    policy.set_training_mode(False)
-    x = th.as_tensor(np.array(obs).reshape((-1, *policy.observation_space.shape)),
-                     device=policy.device).float()
-    with th.no_grad():
-        latent = policy.mlp_extractor.forward_actor(
-            BaseModel.extract_features(policy, x, policy.pi_features_extractor))
-        mean = policy.action_net(latent)
-    action = mean.cpu().numpy().reshape((-1, *policy.action_space.shape))
-    action = np.clip(action, policy.action_space.low, policy.action_space.high)
-    return action.squeeze(axis=0) if np.ndim(obs) == len(policy.observation_space.shape) \
-        else action
 
 
 def make_actor(task: Task, spec: ActorSpec, env) -> Callable[[Any], np.ndarray]:

@@ -12,6 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from irpo_train.algos.kl_ppo import make_kl_ppo
 from irpo_train.envs.vec_env import make_training_env
+from irpo_train.policy.forward import mean_action
 from irpo_train.policy.grouped_rollout import NumpyPolicy, grouped_env, step_group
 from irpo_train.policy.policy_io import build_policy, new_spec
 from irpo_train.task.ppo_config import KLPPOConfig
@@ -84,6 +85,7 @@ def test_the_numpy_mean_action_is_torch_s_to_1e_6(net_arch, activation, use_sde,
     with th.no_grad():
         mode = policy.get_distribution(th.as_tensor(obs)).mode().numpy()
     predicted = policy.predict(obs, deterministic=True)[0]
+    assert np.array_equal(mean_action(policy, obs), predicted)  # torch's one pass, the rollouts'
     np.testing.assert_allclose(means, mode, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(np.clip(means, act.low, act.high), predicted, rtol=1e-6,
                                atol=1e-6)

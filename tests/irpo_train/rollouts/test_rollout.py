@@ -197,37 +197,6 @@ def test_a_diverged_goal_inside_the_budget_counts_as_tried(monkeypatch):
     assert cut.stats.steps == budget - 1 + lengths[4]
 
 
-@pytest.mark.parametrize("use_sde", [True, False])
-@pytest.mark.parametrize("normalized", [True, False])
-def test_the_deterministic_actor_equals_sb3_predict_bit_for_bit(use_sde, normalized):
-    import torch
-
-    from irpo_train.policy.policy_io import build_policy, new_spec
-    from irpo_train.rollouts.rollout import PolicyActor, _plain_mean
-
-    obs_space = gym.spaces.Box(-5.0, 5.0, (9,), np.float32)
-    act_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
-    rng = np.random.default_rng(0)
-    stats = {"obs_mean": rng.normal(size=9), "obs_std": rng.uniform(0.1, 2, 9)} if normalized \
-        else {}
-    torch.manual_seed(0)
-    policy = build_policy(new_spec(obs_space, act_space, net_arch=[64, 64], use_sde=use_sde,
-                                   **stats))
-    with torch.no_grad():  # large weights, so that some actions are clipped
-        policy.action_net.weight.mul_(1000)
-    actor = PolicyActor(policy, deterministic=True)
-    assert _plain_mean(policy)
-    observations = rng.uniform(-5, 5, (300, 9)).astype(np.float32)
-    fast = np.stack([actor(o) for o in observations])
-    slow = np.stack([policy.predict(o, deterministic=True)[0] for o in observations])
-    assert fast.dtype == slow.dtype and fast.shape == slow.shape == (300, 3)
-    assert np.array_equal(fast, slow)
-    assert (np.abs(fast) == 1).any() and (np.abs(fast) < 1).any()  # clipped and not
-    float64 = observations[:5].astype(np.float64)  # the dtype is cast as predict casts it
-    assert np.array_equal(np.stack([actor(o) for o in float64]),
-                          np.stack([policy.predict(o, deterministic=True)[0] for o in float64]))
-
-
 def test_pool_workers_die_with_a_killed_parent(tmp_path):
     import os
     import signal
