@@ -5,7 +5,8 @@ imported back), so nothing stands in for them; a hub download and a D4RL file ar
 there. ``pip install`` and the test suite itself are skipped. ```console blocks are full-size
 runs (hours), shown, not run, and so is a block whose first line is ``# needs …`` (Spark, S3).
 The blocks that train (train, eval, rollout, cycle, report, quickstart) run in the slow test
-only; it checks that every PPO policy they make is better than the BC policy it started from.
+only; it checks that every Reach PPO policy they make is better than the BC policy it started
+from (the attitude ones, never worse: the README says they gain nothing at that budget).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -43,7 +45,9 @@ def commands(block: str) -> list[str]:
     return out
 
 
-def run_readme(tmp_path: Path, training: bool) -> list[str]:
+def run_readme(tmp_path: Path, training: bool) -> list[tuple[str, float]]:
+    """Run the README's blocks in order in ``tmp_path/work``: each command (or python block)
+    with the seconds it took."""
     work = tmp_path / "work"
     work.mkdir()
     env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari"),
@@ -58,17 +62,18 @@ def run_readme(tmp_path: Path, training: bool) -> list[str]:
         steps = [block] if kind == "python" else commands(block)
         for cmd in steps:
             argv = [sys.executable, "-c", cmd] if kind == "python" else ["bash", "-c", cmd]
+            began = time.monotonic()
             result = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True,
-                                    timeout=1800)
+                                    timeout=3600)
             output = result.stdout + result.stderr
             assert result.returncode == 0 and "Traceback" not in output, (
                 f"README command failed: {cmd}\n{output[-3000:]}")
-            ran.append(cmd if kind == "bash" else "<python block>")
+            ran.append((cmd if kind == "bash" else "<python block>", time.monotonic() - began))
     return ran
 
 
 def test_the_readme_data_blocks_run_as_written(tmp_path):
-    ran = run_readme(tmp_path, training=False)
+    ran = [cmd for cmd, _ in run_readme(tmp_path, training=False)]
     assert any(c.startswith("irpo-data boost") for c in ran)
     made = [c for c in ran if c.startswith(("irpo-data demos", "irpo-data export minari p-",
                                              "irpo-data import minari local/"))]
@@ -78,17 +83,45 @@ def test_the_readme_data_blocks_run_as_written(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_whole_readme_runs_as_written_and_every_ppo_example_keeps_its_start(tmp_path):
-    ran = run_readme(tmp_path, training=True)
-    assert any(c.startswith("irpo-data cycle") for c in ran)
+def test_the_whole_readme_runs_as_written_and_every_reach_ppo_example_beats_its_start(tmp_path):
+    """Every PPO policy the README's Reach training examples make (`train ppo`, the cycle's
+    π_1*) is better than the BC policy it started from, π^0, evaluated again on the goals and
+    seed its selection scored on, by the rank its selection used (success, then return on
+    ties); a π* that kept π^0 fails. The quickstart's loop improves as a whole (its last
+    iteration's best policy ≥ π_1^0 + 0.05 success) and no π_k* is worse than its π_k^0; the
+    attitude examples, which the README says gain nothing at their budget, are held to what
+    selection promises: never worse than π^0."""
     import irpo_data
+    from irpo_train.algos.selection import selection_score
+    from irpo_train.loop.cycle import quickstart_config
     from irpo_train.loop.train import evaluate_policy
+    from irpo_train.report.report import report
 
+    ran = run_readme(tmp_path, training=True)
+    print("\nseconds  command")
+    for cmd, seconds in ran:
+        print(f"{seconds:7.0f}  {cmd[:150]}")
+    assert any(c.startswith("irpo-data cycle") for c, _ in ran)
     store = irpo_data.open_store(tmp_path / "work" / "irpo-store")
+    quick = quickstart_config()
+    quickstart = [r for r in store.runs() if r["config"]["goals"] == quick.goals
+                  and r["config"]["iterations"] == quick.iterations]
+    assert len(quickstart) == 1, [r["id"] for r in store.runs()]
+    records = report(store, quickstart[0]["id"])[1:]
+    assert max(records[-1]["bc_success"], records[-1]["ppo_success"]) >= \
+        records[0]["bc_success"] + 0.05, records
+    ours = {s["output"] for s in quickstart[0]["steps"] if s["kind"] == "ppo"}
     trained = [r for r in store.policies.list() if r.card["algo"] == "kl_ppo"]
-    assert len(trained) >= 5  # train ppo, the cycles' π_k*
-    for record in trained:  # each π* against its own π^0, on the goals it trained on
-        goals = record.card.get("train_goals") or "sample:32"
-        start = evaluate_policy(store, record.card["init"], goals=goals)
-        end = evaluate_policy(store, record.id, goals=goals)
-        assert end["success_rate"] >= start["success_rate"] - 0.03, (record.name, start, end)
+    assert sorted(r.task for r in trained) == ["attitude"] * 4 + ["reach"] * 5
+    for record in trained:
+        selection = record.card["selection"]
+        goals, seed, rank = selection["select_goals"], selection["seed"], selection["rank"]
+        start = selection_score(evaluate_policy(store, record.card["init"], goals=goals,
+                                                seed=seed), rank)
+        end = selection_score(evaluate_policy(store, record.id, goals=goals, seed=seed), rank)
+        print(f"{record.name} ({record.task}): by {rank}, {start} -> {end} "
+              f"on {selection['goals']} goals")
+        if record.task == "reach" and record.id not in ours:
+            assert not selection["kept_start"] and end > start, (record.name, start, end)
+        else:
+            assert end >= start, (record.name, start, end)
