@@ -84,6 +84,22 @@ TrustOpt = Annotated[bool, typer.Option(
     callback=use_trust)]
 
 
+def comma_list(text: str, kind: type, flag: str, note: str = "") -> list:
+    """``--flag a,b,c`` as a list of ``kind``; an empty item or one that is not a ``kind`` is
+    one line naming the flag (``note``: what it takes, said after the empty-item refusal)."""
+    from irpo_data.base.errors import InvalidData
+
+    items = [x.strip() for x in text.split(",")]
+    if not all(items):
+        raise InvalidData(f"{flag} {text!r} has an empty item: give values separated by commas"
+                          + (f", {note}" if note else ""))
+    try:
+        return [kind(x) for x in items]
+    except ValueError:
+        word = {float: "numbers", int: "integers"}.get(kind, "values")
+        raise InvalidData(f"{flag} takes {word} separated by commas, not {text!r}") from None
+
+
 @dataclass(frozen=True)
 class FieldDoc:
     name: str

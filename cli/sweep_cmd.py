@@ -7,20 +7,8 @@ from typing import Annotated
 
 import typer
 
-from irpo_cli.options import open_named, store_option
+from irpo_cli.options import comma_list, open_named, store_option
 from irpo_cli.output import FormatOpt, OutOpt, emit_rows, notice
-
-
-def _list(text: str, kind: type, what: str) -> list:
-    from irpo_data.base.errors import InvalidData
-
-    items = [x.strip() for x in text.split(",")]
-    try:
-        if not all(items):
-            raise ValueError
-        return [kind(x) for x in items]
-    except ValueError:
-        raise InvalidData(f"{what} takes values separated by commas, not {text!r}") from None
 
 
 def sweep(
@@ -84,9 +72,9 @@ def sweep(
     from irpo_train.studies.sweep import SweepConfig
     from irpo_train.studies.sweep import sweep as run_sweep
 
-    config = SweepConfig(task=task, seeds=_list(seeds, int, "--seeds"),
-                         lambdas=_list(lambdas, float, "--lambdas"),
-                         arms=_list(arms, str, "--arms"), iterations=iterations, goals=goals,
+    config = SweepConfig(task=task, seeds=comma_list(seeds, int, "--seeds"),
+                         lambdas=comma_list(lambdas, float, "--lambdas"),
+                         arms=comma_list(arms, str, "--arms"), iterations=iterations, goals=goals,
                          ppo_steps=ppo_steps, value_warmup_steps=value_warmup, preset=preset,
                          learning_rate=ppo_lr, envs=envs, env_processes=env_processes,
                          select_every=select_every, select_goals=select_goals,

@@ -19,6 +19,7 @@ from irpo_cli.options import (
     CardOpt,
     StoreOpt,
     TrustOpt,
+    comma_list,
     default,
     option,
     ppo_option,
@@ -419,19 +420,6 @@ def policies(fmt: FormatOpt = "table", out: OutOpt = None, store: StoreOpt = Non
     emit_rows(rows, fmt, out)
 
 
-def _parse_lambdas(text: str) -> list[float]:
-    from irpo_data.base.errors import InvalidData
-
-    items = text.split(",")
-    if not all(x.strip() for x in items):
-        raise InvalidData(f"--lambda {text!r} has an empty item: give numbers separated by "
-                          "commas, one λ or one per iteration")
-    try:
-        return [float(x) for x in items]
-    except ValueError:
-        raise InvalidData(f"--lambda takes numbers separated by commas, not {text!r}") from None
-
-
 def _notify(message: str) -> None:
     notice(f"-- {message}")
 
@@ -531,7 +519,8 @@ def cycle(
         if task is None:
             raise InvalidData("--task is required (or --resume RUN)")
         config = CycleConfig(task=task, iterations=iterations, start=start, f=f,
-                             kl_coef=None if lam is None else _parse_lambdas(lam),
+                             kl_coef=None if lam is None else comma_list(
+                                 lam, float, "--lambda", "one λ or one per iteration"),
                              total_timesteps=ppo_steps,
                              preset=preset,
                              envs=envs, env_processes=env_processes,

@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 
 import pytest
@@ -236,3 +237,24 @@ def test_a_string_reward_column_in_a_parquet_import_is_one_line(world, tmp_path)
     lines = [x for x in out.output.splitlines() if x.strip()]
     assert out.exit_code == 6 and len(lines) == 1, out.output
     assert "column reward is string, not numbers" in lines[0]
+
+
+def test_ctrl_c_while_the_cli_is_still_importing_is_one_line_and_130():
+    """The entry point catches an interrupt that lands inside its own imports (a user who
+    presses Ctrl-C right after Enter): no traceback from inside an import, exit code 130."""
+    script = textwrap.dedent("""
+        import builtins
+        real = builtins.__import__
+        def interrupted(name, *args, **kwargs):
+            if name == "irpo_cli" and args[2] and "app" in args[2]:  # the import of the app
+                raise KeyboardInterrupt
+            return real(name, *args, **kwargs)
+        builtins.__import__ = interrupted
+        from irpo_cli.entry import main
+        main()
+    """)
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 130, result.stderr
+    assert result.stderr == "interrupted before the command began; nothing was changed\n"
+    assert result.stdout == ""

@@ -1,7 +1,9 @@
 """Options defined once: the CLI's defaults and help are the config dataclasses'."""
 
 import dataclasses
+import re
 
+import pytest
 import typer.main
 
 from irpo_cli.app import app
@@ -104,3 +106,28 @@ def test_every_command_takes_the_one_store_option():
             assert p.help.startswith(want.split(" (")[0] + " that every run writes into"), p.help
         else:
             assert p.help == want, (path, p.help)
+
+
+@pytest.mark.parametrize("text, kind, want", [
+    ("0.1", float, [0.1]), (" 1, 2 ,3", int, [1, 2, 3]), ("irpo,fixed", str, ["irpo", "fixed"]),
+])
+def test_a_comma_list_reads_each_item_as_its_kind(text, kind, want):
+    from irpo_cli.options import comma_list
+
+    assert comma_list(text, kind, "--x") == want
+
+
+@pytest.mark.parametrize("text, kind, message", [
+    ("0.1,,0.2", float, "--x '0.1,,0.2' has an empty item: give values separated by commas, "
+                        "one per run"),
+    ("0.1,", float, "has an empty item"),
+    (",", str, "has an empty item"),
+    ("0.1,abc", float, "--x takes numbers separated by commas, not '0.1,abc'"),
+    ("1.5", int, "--x takes integers separated by commas"),
+])
+def test_a_comma_list_refuses_an_empty_or_mistyped_item_naming_the_flag(text, kind, message):
+    from irpo_cli.options import comma_list
+    from irpo_data.base.errors import InvalidData
+
+    with pytest.raises(InvalidData, match=re.escape(message)):
+        comma_list(text, kind, "--x", "one per run")
