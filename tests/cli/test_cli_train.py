@@ -423,23 +423,21 @@ def test_eval_on_a_read_only_store_prints_its_metrics_and_warns(trained, monkeyp
         out.output)
 
 
-def test_a_taken_name_is_refused_in_under_2_s_before_any_env_is_made(trained, monkeypatch):
-    import time
-
+def test_a_taken_name_is_refused_before_any_env_is_made(trained, monkeypatch):
+    """A taken --name is refused up front: no env is made, no episode or epoch is run (where it
+    was checked at the commit, the refusal came after the whole rollout or training)."""
+    from irpo_train.loop import train as train_module
     from irpo_train.task.task import Task
 
     made: list[str] = []
     monkeypatch.setattr(Task, "make_env", lambda self, **kwargs: made.append(self.name))
+    monkeypatch.setattr(train_module, "train_bc", lambda *a, **k: made.append("bc"))
     assert run(trained, "tag", "v1", "play").exit_code == 0
     try:
         for args in (("rollout", "--policy", "pi1_0", "--goals", "sample:6", "--name", "play"),
                      ("demos", "--task", "reach", "--goals", "sample:6", "--name", "play"),
                      ("train", "bc", "--dataset", "v1", "--name", "pi1_0")):
-            start = time.perf_counter()
-            out = run(trained, *args)
-            took = time.perf_counter() - start
-            one_error_line(out, 4, "already names")
-            assert took < 2.0, (args, took)
+            one_error_line(run(trained, *args), 4, "already names")
     finally:
         assert run(trained, "untag", "play").exit_code == 0
     assert made == []
