@@ -269,7 +269,9 @@ def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
     import sys
     import time
 
-    args = ["train", "ppo", "--init", "pi1_0", "--preset", "paper", "--steps", "4096",
+    # 8 checkpoints' worth of steps after the first: the signal lands in training even when a
+    # loaded machine is slow to see that checkpoint
+    args = ["train", "ppo", "--init", "pi1_0", "--preset", "paper", "--steps", "8192",
             "--value-warmup", "256", "--checkpoint-every", "1024", "--name", "resumed",
             "--store", str(trained.root)]
     checkpoints = trained.root / "checkpoints"
@@ -292,7 +294,7 @@ def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
     out = runner.invoke(app, [*args, "--resume"])
     assert out.exit_code == 0, out.output
     assert "resumed from the checkpoint at" in out.output
-    assert trained.policies.get("resumed").card["metrics"]["timesteps"] == 4096
+    assert trained.policies.get("resumed").card["metrics"]["timesteps"] == 8192
 
 
 @pytest.mark.parametrize("args", [("policies",), ("eval", "--policy", "pi1_0", "--goals",
