@@ -84,6 +84,18 @@ def test_the_readme_data_blocks_run_as_written(tmp_path):
 
 @pytest.mark.slow
 def test_the_whole_readme_runs_as_written_and_every_reach_ppo_example_beats_its_start(tmp_path):
+    """The README's blocks, every one as written; then :func:`check_the_training_examples`."""
+    import irpo_data
+
+    ran = run_readme(tmp_path, training=True)
+    print("\nseconds  command")
+    for cmd, seconds in ran:
+        print(f"{seconds:7.0f}  {cmd[:150]}")
+    assert any(c.startswith("irpo-data cycle") for c, _ in ran)
+    check_the_training_examples(irpo_data.open_store(tmp_path / "work" / "irpo-store"))
+
+
+def check_the_training_examples(store) -> None:
     """Every PPO policy the README's Reach training examples make (`train ppo`, the cycle's
     π_1*) is better than the BC policy it started from, π^0, evaluated again on the goals and
     seed its selection scored on, by the rank its selection used (success, then return on
@@ -91,23 +103,18 @@ def test_the_whole_readme_runs_as_written_and_every_reach_ppo_example_beats_its_
     iteration's best policy ≥ π_1^0 + 0.05 success) and no π_k* is worse than its π_k^0; the
     attitude examples, which the README says gain nothing at their budget, are held to what
     selection promises: never worse than π^0."""
-    import irpo_data
     from irpo_train.algos.selection import selection_score
     from irpo_train.loop.cycle import quickstart_config
     from irpo_train.loop.train import evaluate_policy
     from irpo_train.report.report import report
 
-    ran = run_readme(tmp_path, training=True)
-    print("\nseconds  command")
-    for cmd, seconds in ran:
-        print(f"{seconds:7.0f}  {cmd[:150]}")
-    assert any(c.startswith("irpo-data cycle") for c, _ in ran)
-    store = irpo_data.open_store(tmp_path / "work" / "irpo-store")
     quick = quickstart_config()
-    quickstart = [r for r in store.runs() if r["config"]["goals"] == quick.goals
+    runs = [store.run(r["id"]) for r in store.runs()]
+    quickstart = [r for r in runs if r["config"]["goals"] == quick.goals
                   and r["config"]["iterations"] == quick.iterations]
-    assert len(quickstart) == 1, [r["id"] for r in store.runs()]
+    assert len(quickstart) == 1, [r["id"] for r in runs]
     records = report(store, quickstart[0]["id"])[1:]
+    print("quickstart:", [(r["bc_success"], r["ppo_success"]) for r in records])
     assert max(records[-1]["bc_success"], records[-1]["ppo_success"]) >= \
         records[0]["bc_success"] + 0.05, records
     ours = {s["output"] for s in quickstart[0]["steps"] if s["kind"] == "ppo"}
