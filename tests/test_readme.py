@@ -4,9 +4,10 @@ The data commands make their own datasets (the P controller's demos, exported to
 imported back), so nothing stands in for them; a hub download and a D4RL file are comments
 there. ``pip install`` and the test suite itself are skipped. ```console blocks are full-size
 runs (hours), shown, not run, and so is a block whose first line is ``# needs …`` (Spark, S3).
-The blocks that train (train, eval, rollout, cycle, report, quickstart) run in the slow test
-only; it checks that every Reach PPO policy they make is better than the BC policy it started
-from (the attitude ones, never worse: the README says they gain nothing at that budget).
+Both tests are slow (a minute, and most of an hour): the data blocks alone, then every block,
+training included (train, eval, rollout, cycle, report, quickstart), with the check that every
+Reach training example's PPO policy is better than the BC policy it started from (the attitude
+ones, never worse: the README says they gain nothing at that budget).
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ def run_readme(tmp_path: Path, training: bool) -> list[tuple[str, float]]:
     return ran
 
 
+@pytest.mark.slow  # a minute; each command has its own test under tests/cli
 def test_the_readme_data_blocks_run_as_written(tmp_path):
     ran = [cmd for cmd, _ in run_readme(tmp_path, training=False)]
     assert any(c.startswith("irpo-data boost") for c in ran)

@@ -262,6 +262,7 @@ def _provenance_of_a_finished_cycle(store):
 
 
 
+@pytest.mark.slow  # a minute of PPO; resuming itself: test_checkpoint, Ctrl-C: test_cli_hostile
 def test_ctrl_c_in_train_ppo_says_how_to_resume_and_resume_continues(trained):
     import os
     import signal
@@ -501,14 +502,17 @@ def test_a_policy_exported_for_sb3_reproduces_its_evaluation_in_a_fresh_process(
     env.close()
 
 
-def test_eval_told_no_goals_runs_a_bounded_sample_of_a_large_grid_and_says_so(trained):
+def test_eval_told_no_goals_runs_a_bounded_sample_of_a_large_grid_and_says_so(trained,
+                                                                             monkeypatch):
+    from irpo_train.loop import train as train_module
     from irpo_train.loop.train import default_eval_goals
 
+    assert default_eval_goals("reach") == "sample:256"  # of 4,096 cells
+    monkeypatch.setattr(train_module, "EVAL_GOALS", 12)  # the same rule, at a bound that is cheap
     out = run(trained, "eval", "--policy", "pi1_0", "--format", "json")
     got = json.loads(out.stdout)
-    assert got["goals"] == "sample:256" and got["tried"] == 256  # not all 4,096 cells
-    assert "eval on sample:256 of the grid's 4,096 cells (the default" in out.stderr
-    assert default_eval_goals("reach") == "sample:256"
+    assert got["goals"] == "sample:12" and got["tried"] == 12  # not all 4,096 cells
+    assert "eval on sample:12 of the grid's 4,096 cells (the default" in out.stderr
 
 
 def test_training_can_be_watched_its_log_kept_and_its_curve_shown(trained, monkeypatch):

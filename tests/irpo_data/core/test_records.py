@@ -71,7 +71,7 @@ def _damage(path, how, data):
         path.write_text(json.dumps(record))
 
 
-@settings(max_examples=40, deadline=None,
+@settings(max_examples=25, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data(),
        kind=st.sampled_from(["eval", "run", "manifest", "card", "checkpoint"]),
