@@ -35,6 +35,7 @@ from irpo_cli.output import (
     silence_stdout,
     version_record,
 )
+from irpo_data.base import interrupts
 from irpo_data.base.errors import InvalidData, IrpoError
 
 
@@ -625,6 +626,7 @@ def plot_curves(policies: Annotated[list[str], typer.Argument(
 
 def main() -> None:
     """Entry point (library errors are mapped in :class:`_Group`)."""
+    interrupts.install()
     try:
         app()
     except (KeyboardInterrupt, BrokenPipeError) as stop:  # outside a command (start-up, exit)

@@ -30,6 +30,8 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+from irpo_data.base.interrupts import raise_if_interrupted
+
 if TYPE_CHECKING:
     import pyarrow as pa
 
@@ -419,6 +421,7 @@ class _LineBar:
         self.done, self.info, self.printed = 0, "", None
 
     def update(self, completed: int, info: str = "") -> None:
+        raise_if_interrupted()
         self.done, self.info = completed, info
         now = time.monotonic()
         if now - self.last >= self.every:
@@ -451,6 +454,7 @@ class _RichBar:
         self.task = self.progress.add_task(label, total=total, info="")
 
     def update(self, completed: int, info: str = "") -> None:
+        raise_if_interrupted()
         self.progress.update(self.task, completed=completed, info=info)
 
     def close(self) -> None:

@@ -86,3 +86,23 @@ def store_files(store: irpo_data.Store) -> dict[str, str]:
             continue
         out[str(rel)] = hashlib.sha256(p.read_bytes()).hexdigest()
     return out
+
+
+def wait_for_query(proc, timeout: float = 60.0) -> None:
+    """Return once the command ``proc`` runs its query: the process that
+    :func:`irpo_data.base.sandbox.run_apart` forks for it exists. (A fixed sleep lands in
+    start-up on a loaded machine, where the command imports for seconds.)"""
+    import time
+    from pathlib import Path
+
+    import pytest
+
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"the command ended ({proc.returncode}) before its query ran")
+        if children.exists() and children.read_text().split():
+            return
+        time.sleep(0.02)
+    pytest.fail(f"no query process within {timeout} s")

@@ -29,6 +29,7 @@ from typing import TypeVar
 import duckdb
 
 from irpo_data.base.errors import InvalidData, QueryLimitExceeded, SqlRefused
+from irpo_data.base.interrupts import raise_if_interrupted
 
 T = TypeVar("T")
 Warn = Callable[[str], None]
@@ -222,6 +223,7 @@ def run_bounded(con: duckdb.DuckDBPyConnection, work: Callable[[], T],
     threading.Thread(target=target, name="irpo-sql", daemon=True).start()
     try:
         while not done.wait(0.05):
+            raise_if_interrupted()
             if time.monotonic() > deadline and "late" not in outcome:
                 outcome["late"] = True
                 con.interrupt()
@@ -244,6 +246,10 @@ def run_bounded(con: duckdb.DuckDBPyConnection, work: Callable[[], T],
 GRACE_S = 1.0
 """How long past its time limit a query's process may take to stop itself (an interrupt from
 :func:`run_bounded`, with its own line) before it is killed."""
+
+WAKE_S = 0.25
+"""How often a wait for a query looks for a Ctrl-C that Python dropped
+(:func:`irpo_data.base.interrupts.raise_if_interrupted`)."""
 
 _FRAME = struct.Struct("!cQ")  # kind, payload length
 _child_fd: int | None = None  # in a process of run_apart: where its frames go
@@ -269,14 +275,22 @@ def run_apart(job: Callable[[Warn], T], limits: QueryLimits | None = None,
     for stream in (sys.stdout, sys.stderr):  # what the child inherits unflushed, it would repeat
         stream.flush()
     read_fd, write_fd = os.pipe()
-    with warnings.catch_warnings():  # Python 3.12 warns of fork in a threaded process: the
-        warnings.simplefilter("ignore", DeprecationWarning)  # child runs only this job
-        pid = os.fork()
+    # a Ctrl-C is held from before the fork until the child is known, so that none can leave
+    # it running unseen (holding the command's stdout and stderr open)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        with warnings.catch_warnings():  # Python 3.12 warns of fork in a threaded process:
+            warnings.simplefilter("ignore", DeprecationWarning)  # the child runs only this job
+            pid = os.fork()
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        raise
     if pid == 0:  # pragma: no cover (the child; coverage does not follow it)
-        _child(job, read_fd, write_fd)
-    os.close(write_fd)
+        _child(job, read_fd, write_fd, mask)
     child = _Child(pid)
     try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a Ctrl-C held is raised here
+        os.close(write_fd)
         return _await_child(child, read_fd, limits, what, warn)
     finally:  # done, failed, past its limit or Ctrl-C: the child is gone when this returns
         os.close(read_fd)
@@ -289,10 +303,12 @@ def clock_starts() -> None:
         _send(_child_fd, b"R", b"")
 
 
-def _child(job: Callable[[Warn], T], read_fd: int, write_fd: int) -> None:  # pragma: no cover
+def _child(job: Callable[[Warn], T], read_fd: int, write_fd: int,
+           mask: Iterable[signal.Signals]) -> None:  # pragma: no cover
     global _child_fd
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent answers Ctrl-C and kills it
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         os.close(read_fd)
         _child_fd = write_fd
         try:
@@ -365,7 +381,8 @@ def _await_child(child: _Child, fd: int, limits: QueryLimits, what: str, warn: W
         if not receiving and left <= 0:
             raise QueryLimitExceeded(f"{what} was stopped at its time limit of "
                                      f"{limits.timeout_s:g} s (--timeout)")
-        ready, _, _ = select.select([fd], [], [], 1.0 if receiving else left)
+        raise_if_interrupted()  # a Ctrl-C that Python dropped still ends the wait
+        ready, _, _ = select.select([fd], [], [], min(WAKE_S, left) if not receiving else WAKE_S)
         if ready:
             chunk = os.read(fd, 1 << 20)
             if not chunk:

@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 import irpo_data
 from irpo_cli.app import app
-from tests.factories import reach_version, store_files
+from tests.factories import reach_version, store_files, wait_for_query
 
 runner = CliRunner()
 
@@ -155,7 +155,7 @@ SLOW_TO_PLAN = [
 
 
 def _start(store, args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "irpo_cli.app", *args, "--store",
+    return subprocess.Popen([sys.executable, "-m", "irpo_cli.entry", *args, "--store",
                              str(store.root)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
 
@@ -189,7 +189,8 @@ def test_the_timeout_bounds_planning_a_long_predicate(world, args):
 def test_ctrl_c_while_a_long_predicate_is_planned_is_one_line(world, args):
     store, _ = world
     proc = _start(store, [*args, "--timeout", "300"])
-    time.sleep(4)  # start-up, then inside the optimizer
+    wait_for_query(proc)
+    time.sleep(1)  # inside the optimizer
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
     out, err = _finish(proc, 30)

@@ -7,7 +7,7 @@ import pytest
 
 from irpo_data.base.errors import SqlRefused
 from irpo_data.ops.stats import diff, stats
-from tests.factories import reach_version, store_files
+from tests.factories import reach_version, store_files, wait_for_query
 
 
 @pytest.fixture
@@ -199,10 +199,11 @@ def test_ctrl_c_stops_a_running_query_at_once(store):
     import time
 
     proc = subprocess.Popen(
-        [sys.executable, "-m", "irpo_cli.app", "sql", RUNAWAY, "--timeout", "300",
+        [sys.executable, "-m", "irpo_cli.entry", "sql", RUNAWAY, "--timeout", "300",
          "--store", str(store.root)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONPATH": os.getcwd()})
-    time.sleep(4)  # start-up, then well inside the query
+    wait_for_query(proc)
+    time.sleep(1)  # well inside the query
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
