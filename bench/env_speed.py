@@ -17,7 +17,9 @@ second apart on this machine, whose rates drift from one minute to the next; the
 round is the env's steps/s over the bare loop's, and the medians over rounds are printed with
 every round's ratio, in wall time and in process CPU time (which other processes on the machine
 disturb less). Resets are printed apart: the env's against the bare setup (the same JSBSim
-load and trim, the same PyBullet state restore).
+load and trim, the same PyBullet state restore). For attitude, a breakdown follows: the FDM's
+own part of a step alone and with the env's Python work between its steps, and that work's own
+time (:func:`attitude_breakdown`).
 
     nice -n 5 python bench/env_speed.py [--steps 2000] [--rounds 5] [--tasks attitude,reach]
 """
@@ -153,6 +155,77 @@ def attitude_loops(steps: int) -> tuple[list[Episode], Callable, Callable]:
             bare_fdm_episode(F16()))
 
 
+class FixedReading:
+    """An :class:`F16` stand-in whose steps cost nothing: ``advance`` returns one reading, so
+    the env's step runs only its own Python (commands, reward, ends, observation, info)."""
+
+    def __init__(self, reading: tuple) -> None:
+        self.reading = reading
+
+    def set_controls(self, *commands: float) -> None:
+        pass
+
+    def advance(self, n: int) -> tuple:
+        return self.reading
+
+
+def attitude_breakdown(steps: int, rounds: int) -> None:
+    """Where the env's step time goes beyond the FDM's, per step, medians over ``rounds``:
+    the FDM part alone (four commands and 12 ``run()``, as the bare loop), the same FDM part
+    when the env's own Python step work runs between its steps (the env's ``step`` on a
+    :class:`FixedReading`), and that Python work itself. The first two differ by what the
+    interpreter's work costs the flight model in caches, the third is the wrapper's own time."""
+    env = make_env("attitude").unwrapped
+    env.reset(seed=0)
+    f16, stand_in = env.f16, FixedReading(env.f16.read())
+    actions = np.random.default_rng(0).uniform(-0.2, 0.2, (steps, 4)).astype(np.float32)
+    commands = attitude_commands(actions)
+
+    def python_step() -> None:
+        env.f16 = stand_in
+        env.step(actions[0])
+        env.f16 = f16
+
+    def fdm_part(between: Callable[[], None] | None) -> float:
+        bare = F16()
+        bare.reset()
+        fdm = bare.fdm
+        nodes = [fdm.get_property_manager().get_node(p) for p in ATTITUDE_COMMANDS]
+        aileron, elevator, rudder, throttle = (n.set_double_value for n in nodes)
+        fdm_run, clock, spent = fdm.run, time.perf_counter, 0.0
+        for a, e, r, t in commands:
+            start = clock()
+            aileron(a)
+            elevator(e)
+            rudder(r)
+            throttle(t)
+            for _ in range(FDM_STEPS):
+                fdm_run()
+            spent += clock() - start
+            if between is not None:
+                between()
+        return spent / len(commands)
+
+    def python_alone() -> float:
+        start = time.perf_counter()
+        for _ in range(steps):
+            python_step()
+        return (time.perf_counter() - start) / steps
+
+    alone, after, own = [], [], []
+    for _ in range(rounds):
+        alone.append(fdm_part(None))
+        after.append(fdm_part(python_step))
+        own.append(python_alone())
+    fdm, slowed, py = (1e6 * float(np.median(x)) for x in (alone, after, own))
+    print(f"  where the time goes (us a step, medians of {rounds} rounds of {steps}): the FDM "
+          f"part {fdm:.1f} alone, {slowed:.1f} with the env's Python between its steps "
+          f"(+{100 * (slowed / fdm - 1):.0f}%); that Python itself {py:.1f} "
+          f"({100 * py / fdm:.0f}% of the FDM's) when run alone")
+    print(f"  env / bare these allow: {fdm / (slowed + py):.2f}x (the Python's own time alone "
+          f"would allow {fdm / (fdm + py):.2f}x)")
+
+
 # -- reach ------------------------------------------------------------------------------------
 
 EE_LINK = 11
@@ -269,6 +342,8 @@ def main() -> None:
         parser.error(f"unknown task(s) {', '.join(unknown)}; known: {', '.join(LOOPS)}")
     for task in tasks:
         compare(task, args.steps, args.rounds)
+        if task == "attitude":
+            attitude_breakdown(min(args.steps, 1000), args.rounds)
 
 
 if __name__ == "__main__":
