@@ -293,8 +293,12 @@ def run_apart(job: Callable[[Warn], T], limits: QueryLimits | None = None,
         os.close(write_fd)
         return _await_child(child, read_fd, limits, what, warn)
     finally:  # done, failed, past its limit or Ctrl-C: the child is gone when this returns
-        os.close(read_fd)
-        child.end()
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # a second Ctrl-C
+        try:  # waits until the child is killed and reaped
+            os.close(read_fd)
+            child.end()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
 
 def clock_starts() -> None:
