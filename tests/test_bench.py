@@ -76,7 +76,7 @@ QUICK = {
                    "--repeat", "1"), "Minari's reading"),
     "demonstrators.py": (("--cells", "2",), "success"),
     "rollout.py": (("--goals", "2",), "x raw"),
-    "env_speed.py": (("--steps", "30", "--rounds", "2"), "env / bare"),
+    "env_speed.py": (("--steps", "30", "--rounds", "2"), "env / bare these allow"),
     "s3_store.py": (("--scale", "0.002", "--million-episodes", "20"), "the local speed"),
 }
 
