@@ -289,8 +289,8 @@ def run_apart(job: Callable[[Warn], T], limits: QueryLimits | None = None,
         _child(job, read_fd, write_fd, mask)
     child = _Child(pid)
     try:
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a Ctrl-C held is raised here
         os.close(write_fd)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a Ctrl-C held is raised here
         return _await_child(child, read_fd, limits, what, warn)
     finally:  # done, failed, past its limit or Ctrl-C: the child is gone when this returns
         held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # a second Ctrl-C
