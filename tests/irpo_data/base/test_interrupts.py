@@ -17,6 +17,8 @@ DROPPED_THEN_QUERY = textwrap.dedent("""
 
     if sys.argv[1] == "installed":
         interrupts.install()
+    else:  # Python's own (a parent that ignores SIGINT, as a test runner may, passes SIG_IGN on)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     class Dropper:
         def __del__(self):  # the signal is handled here, and its KeyboardInterrupt dropped
