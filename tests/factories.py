@@ -98,6 +98,9 @@ def wait_for_query(proc, timeout: float = 60.0) -> None:
     import pytest
 
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    if not Path(f"/proc/{proc.pid}").exists():  # no procfs (macOS): start-up, then inside
+        time.sleep(4)
+        return
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
