@@ -123,6 +123,12 @@ def attitude_end(fdm) -> tuple:
                                          "attitude/phi-deg"))
 
 
+def command_setters(fdm) -> list[Callable[[float], None]]:
+    """The setters of the four command properties, through their property nodes."""
+    nodes = fdm.get_property_manager()
+    return [nodes.get_node(p).set_double_value for p in ATTITUDE_COMMANDS]
+
+
 def bare_fdm_episode(f16: F16) -> Callable[[Episode], Run]:
     """One episode of the bare JSBSim loop: set the four commands and run 12 FDM steps per env
     step."""
@@ -132,8 +138,7 @@ def bare_fdm_episode(f16: F16) -> Callable[[Episode], Run]:
         with Clock() as reset:
             f16.reset()
         fdm = f16.fdm
-        nodes = [fdm.get_property_manager().get_node(p) for p in ATTITUDE_COMMANDS]
-        aileron, elevator, rudder, throttle = (n.set_double_value for n in nodes)
+        aileron, elevator, rudder, throttle = command_setters(fdm)
         fdm_run, inner = fdm.run, range(FDM_STEPS)
         with Clock() as c:
             for a, e, r, t in commands:
@@ -190,8 +195,7 @@ def attitude_breakdown(steps: int, rounds: int) -> None:
         bare = F16()
         bare.reset()
         fdm = bare.fdm
-        nodes = [fdm.get_property_manager().get_node(p) for p in ATTITUDE_COMMANDS]
-        aileron, elevator, rudder, throttle = (n.set_double_value for n in nodes)
+        aileron, elevator, rudder, throttle = command_setters(fdm)
         fdm_run, clock, spent = fdm.run, time.perf_counter, 0.0
         for a, e, r, t in commands:
             start = clock()
