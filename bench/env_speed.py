@@ -179,7 +179,9 @@ def attitude_breakdown(steps: int, rounds: int) -> None:
     the FDM part alone (four commands and 12 ``run()``, as the bare loop), the same FDM part
     when the env's own Python step work runs between its steps (the env's ``step`` on a
     :class:`FixedReading`), and that Python work itself. The first two differ by what the
-    interpreter's work costs the flight model in caches, the third is the wrapper's own time."""
+    interpreter's work costs the flight model in caches, the third is the wrapper's own time.
+    Last, the floor: the FDM behind :class:`F16`'s own command setting and state read, with no
+    env around it."""
     env = make_env("attitude").unwrapped
     env.reset(seed=0)
     f16, stand_in = env.f16, FixedReading(env.f16.read())
@@ -210,24 +212,41 @@ def attitude_breakdown(steps: int, rounds: int) -> None:
                 between()
         return spent / len(commands)
 
+    def wrapped_fdm() -> float:
+        """The FDM behind the wrapper's own calls (:meth:`F16.set_controls` with its clipping,
+        then :meth:`F16.advance`: 12 ``run()``, the state read and checked), nothing else: the
+        least any env of this simulator does per step."""
+        bare = F16()
+        bare.reset()
+        clock, spent = time.perf_counter, 0.0
+        for a, e, r, t in commands:
+            start = clock()
+            bare.set_controls(a, e, r, t)
+            bare.advance(FDM_STEPS)
+            spent += clock() - start
+        return spent / len(commands)
+
     def python_alone() -> float:
         start = time.perf_counter()
         for _ in range(steps):
             python_step()
         return (time.perf_counter() - start) / steps
 
-    alone, after, own = [], [], []
+    alone, after, own, wrapped = [], [], [], []
     for _ in range(rounds):
         alone.append(fdm_part(None))
         after.append(fdm_part(python_step))
         own.append(python_alone())
-    fdm, slowed, py = (1e6 * float(np.median(x)) for x in (alone, after, own))
+        wrapped.append(wrapped_fdm())
+    fdm, slowed, py, least = (1e6 * float(np.median(x)) for x in (alone, after, own, wrapped))
     print(f"  where the time goes (us a step, medians of {rounds} rounds of {steps}): the FDM "
           f"part {fdm:.1f} alone, {slowed:.1f} with the env's Python between its steps "
           f"(+{100 * (slowed / fdm - 1):.0f}%); that Python itself {py:.1f} "
           f"({100 * py / fdm:.0f}% of the FDM's) when run alone")
     print(f"  env / bare these allow: {fdm / (slowed + py):.2f}x (the Python's own time alone "
           f"would allow {fdm / (fdm + py):.2f}x)")
+    print(f"  the FDM behind F16's own commands and state read, nothing else: {least:.1f} us a "
+          f"step, {fdm / least:.2f}x the bare loop (what any env of this wrapper could reach)")
 
 
 # -- reach ------------------------------------------------------------------------------------

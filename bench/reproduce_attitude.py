@@ -52,7 +52,8 @@ PAPER = {1: {"demos": 10184, "length": "281.83±149.48", "smooth": "2.11±2.21",
 
 def compare(irpo: dict, fixed: dict | None, args) -> None:
     print(f"\nattitude, goals {args.goals}, {args.iterations} iterations x {args.ppo_steps} PPO "
-          f"steps, λ {args.lambdas}, fixed-KL λ {args.lam}")
+          f"steps, λ {args.lambdas}, fixed-KL λ {args.lam}, PPO start "
+          f"{getattr(args, 'ppo_start', 'restart')}")
     print("iter  demos  length (mean±std)  smooth (mean±std)  coverage  BC success/return  "
           "PPO success/return   paper (demos, length, smooth, success)")
     for r in irpo["records"]:
@@ -198,6 +199,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0,
                         help="the cycle's seed, both arms: goal samples, episodes, trainers "
                         "(default: %(default)s)")
+    parser.add_argument("--ppo-start", choices=("restart", "continue"), default="restart",
+                        help="IRPO's PPO from iteration 2 on: a fresh V(s) (the paper) or V(s) "
+                        "from the previous π* (default: %(default)s)")
     parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both",
                         help="the arms to run: both, IRPO only or fixed-KL only "
                         "(default: %(default)s)")
