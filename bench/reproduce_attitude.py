@@ -37,7 +37,12 @@ import json
 import time
 from pathlib import Path
 
-from reproduce_reach import fixed_arm, irpo_arm, read_arm  # bench/ is on sys.path as a script
+from reproduce_reach import (  # bench/ is on sys.path as a script
+    add_ppo_start,
+    fixed_arm,
+    irpo_arm,
+    read_arm,
+)
 
 import irpo_data
 from irpo_data.base.errors import IrpoError, PolicyNotFound
@@ -199,9 +204,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0,
                         help="the cycle's seed, both arms: goal samples, episodes, trainers "
                         "(default: %(default)s)")
-    parser.add_argument("--ppo-start", choices=("restart", "continue"), default="restart",
-                        help="IRPO's PPO from iteration 2 on: a fresh V(s) (the paper) or V(s) "
-                        "from the previous π* (default: %(default)s)")
+    add_ppo_start(parser)
     parser.add_argument("--part", choices=("both", "irpo", "fixed"), default="both",
                         help="the arms to run: both, IRPO only or fixed-KL only "
                         "(default: %(default)s)")

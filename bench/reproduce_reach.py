@@ -66,6 +66,14 @@ def _point(args, arm: str) -> RunPoint:
     return config.points()[0]
 
 
+def add_ppo_start(parser: argparse.ArgumentParser) -> None:
+    """``--ppo-start``: the library's :attr:`~irpo_train.studies.sweep.SweepConfig.ppo_start`,
+    read by :func:`_point` (this bench's and the attitude bench's)."""
+    parser.add_argument("--ppo-start", choices=("restart", "continue"), default="restart",
+                        help="IRPO's PPO from iteration 2 on: a fresh V(s) (the paper) or V(s) "
+                        "from the previous π* (default: %(default)s)")
+
+
 def _say(message: str) -> None:
     print(f"  {message}", flush=True)
 
@@ -184,9 +192,7 @@ def main() -> None:
     parser.add_argument("--log-std-floor", type=float, default=None,
                         help="raise the median log σ of each PPO start to this (default: BC's σ)")
     parser.add_argument("--seed", type=int, default=0, help="the cycle's seed (both arms)")
-    parser.add_argument("--ppo-start", choices=("restart", "continue"), default="restart",
-                        help="IRPO's PPO from iteration 2 on: a fresh V(s) (the paper) or V(s) "
-                        "from the previous π* (default: %(default)s)")
+    add_ppo_start(parser)
     parser.add_argument("--workers", type=int, default=2,
                         help="env processes for rollouts, evaluations and the IRPO arm's "
                         "checkpoint scores (default: %(default)s)")
