@@ -42,6 +42,7 @@ from reproduce_reach import (  # bench/ is on sys.path as a script
     fixed_arm,
     irpo_arm,
     read_arm,
+    run_facts,
 )
 
 import irpo_data
@@ -276,10 +277,10 @@ def main() -> None:
         irpo["play"] = played
     fixed = (fixed_arm(store, args, irpo["bc"] if irpo else args.bc)
              if args.part in ("both", "fixed") else None)
-    minutes = (time.perf_counter() - started) / 60
+    facts = run_facts(started)
     for arm in (irpo, fixed):
         if arm is not None:
-            arm.update(args=vars(args), minutes=minutes)
+            arm.update(args=vars(args), **facts)
     if args.json:
         Path(args.json).write_text(json.dumps({"irpo": irpo, "fixed": fixed}, indent=2))
     if irpo:
@@ -289,7 +290,7 @@ def main() -> None:
             table4(None, irpo)
         else:
             table4(irpo, pid)
-    print(f"\n{args.part}: {minutes:.1f} min on this machine")
+    print(f"\n{args.part}: {facts['minutes']:.1f} min on this machine")
 
 
 if __name__ == "__main__":

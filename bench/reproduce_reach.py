@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -72,6 +73,28 @@ def add_ppo_start(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ppo-start", choices=("restart", "continue"), default="restart",
                         help="IRPO's PPO from iteration 2 on: a fresh V(s) (the paper) or V(s) "
                         "from the previous π* (default: %(default)s)")
+
+
+def commit_of(folder: Path) -> str | None:
+    """The git commit ``folder`` is checked out at, ``+changes`` appended when a tracked file
+    differs from it; None outside a git checkout (or without git)."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True,
+                              check=True, timeout=30).stdout.strip()
+    try:
+        head = git("rev-parse", "HEAD")
+        changed = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+changes" if changed else "")
+
+
+def run_facts(started: float) -> dict:
+    """What a results JSON records of its run beside the settings: ``minutes``, the wall time of
+    this invocation since ``started`` (``time.perf_counter()``; a resumed run's earlier parts are
+    not in it), and ``commit``, the code it ran (:func:`commit_of` of this folder)."""
+    return {"minutes": (time.perf_counter() - started) / 60,
+            "commit": commit_of(Path(__file__).resolve().parent)}
 
 
 def _say(message: str) -> None:
@@ -220,11 +243,11 @@ def main() -> None:
         irpo = irpo_arm(store, args) if args.part in ("both", "irpo") else None
         fixed = (fixed_arm(store, args, irpo["bc"] if irpo else None)
                  if args.part in ("both", "fixed") else None)
-        minutes = (time.perf_counter() - started) / 60
-        print(f"\n{args.part}: {minutes:.1f} min on this machine")
+        facts = run_facts(started)
+        print(f"\n{args.part}: {facts['minutes']:.1f} min on this machine")
         for arm in (irpo, fixed):
             if arm is not None:
-                arm.update(args=vars(args), minutes=minutes)
+                arm.update(args=vars(args), **facts)
         if args.json:
             Path(args.json).write_text(json.dumps(irpo or fixed, indent=2))
             keep_policy(store, irpo or fixed, Path(args.json))

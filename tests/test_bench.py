@@ -219,3 +219,28 @@ def test_env_speed_refuses_what_it_cannot_measure_in_one_line(args, refusal):
                           capture_output=True, text=True, cwd=BENCH.parent, timeout=120)
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert refusal in done.stderr.splitlines()[-1]
+
+
+def test_a_results_file_records_the_commit_it_ran_at(tmp_path, monkeypatch):
+    """A reproduction's JSON names the code it ran: the checkout's HEAD, marked when a tracked
+    file differs from it; no commit outside a git checkout."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    import reproduce_reach as bench
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True,
+                              text=True, check=True).stdout.strip()
+
+    assert bench.commit_of(tmp_path) is None
+    git("init", "-q")
+    (tmp_path / "a.txt").write_text("one\n")
+    git("add", "a.txt")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "one")
+    head = git("rev-parse", "HEAD")
+    assert bench.commit_of(tmp_path) == head
+    (tmp_path / "b.txt").write_text("untracked\n")
+    assert bench.commit_of(tmp_path) == head
+    (tmp_path / "a.txt").write_text("two\n")
+    assert bench.commit_of(tmp_path) == head + "+changes"
+    facts = bench.run_facts(0.0)
+    assert set(facts) == {"minutes", "commit"} and facts["minutes"] > 0
