@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from reproduce_reach import commit_of  # bench/ is on sys.path as a script
 
 import irpo_data
 from irpo_data.base.errors import IrpoError
@@ -142,17 +143,6 @@ def _start_metrics(store, policy: str, goals: str, out: Path) -> dict:
     return metrics
 
 
-def _commit() -> str | None:
-    """The commit this script runs from (None outside a git checkout)."""
-    import subprocess
-
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--control", action="append", choices=sorted(CONTROLS), required=True,
@@ -200,7 +190,7 @@ def main() -> None:
         else:
             print(f"{name}: training", flush=True)
             result = run_control(store, name, args, inits) | {"args": vars(args),
-                                                               "commit": _commit()}
+                                                               "commit": commit_of()}
             out.write_text(json.dumps(result, indent=1))
         s, f = result["start"], result["final"]
         print(f"{name:12s} π^0 {s['success_rate']:.3f}/{s['return_mean']:7.2f}  →  "

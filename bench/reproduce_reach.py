@@ -75,9 +75,12 @@ def add_ppo_start(parser: argparse.ArgumentParser) -> None:
                         "from the previous π* (default: %(default)s)")
 
 
-def commit_of(folder: Path) -> str | None:
-    """The git commit ``folder`` is checked out at, ``+changes`` appended when a tracked file
-    differs from it; None outside a git checkout (or without git)."""
+BENCH_DIR = Path(__file__).resolve().parent
+
+
+def commit_of(folder: Path = BENCH_DIR) -> str | None:
+    """The git commit ``folder`` (default: bench/) is checked out at, ``+changes`` appended
+    when a tracked file differs from it; None outside a git checkout (or without git)."""
     def git(*args: str) -> str:
         return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True,
                               check=True, timeout=30).stdout.strip()
@@ -92,9 +95,9 @@ def commit_of(folder: Path) -> str | None:
 def run_facts(started: float) -> dict:
     """What a results JSON records of its run beside the settings: ``minutes``, the wall time of
     this invocation since ``started`` (``time.perf_counter()``; a resumed run's earlier parts are
-    not in it), and ``commit``, the code it ran (:func:`commit_of` of this folder)."""
+    not in it), and ``commit``, the code it ran (:func:`commit_of`)."""
     return {"minutes": (time.perf_counter() - started) / 60,
-            "commit": commit_of(Path(__file__).resolve().parent)}
+            "commit": commit_of()}
 
 
 def _say(message: str) -> None:
